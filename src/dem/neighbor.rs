@@ -1,0 +1,284 @@
+//! Neighbour search: a cell list with a Verlet skin, rebuilt when the particles may have
+//! moved half a skin since the last build, with the particles re-sorted by cell at each
+//! rebuild so that neighbours sit close in memory.
+//!
+//! The list is *full* (pair i-j appears under i and under j) and split into fixed-size
+//! chunks of consecutive particles. A chunk owns its particles' entries, their force
+//! slots and their contact histories, so the force loop runs in parallel over chunks with
+//! no locks and no writes to another chunk's particles. Chunk boundaries do not depend on
+//! the thread count, hence results are bitwise identical for any number of threads.
+//!
+//! Contact history (the tangential spring) is stored only for pairs in contact: an entry
+//! carries a slot into its chunk's history array, or `NO_HISTORY`. Across a rebuild the
+//! histories are carried by the permanent particle ids, so they survive re-sorting.
+
+use super::domain::Domain;
+use super::particles::Particles;
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+/// Entries at or above this index are walls: `WALL_BASE + 2 * axis + side` (side 0 = low).
+pub const WALL_BASE: u32 = u32::MAX - 8;
+pub const NO_HISTORY: u32 = u32::MAX;
+
+/// Particles per chunk: fixed, so that the work split never depends on the thread count.
+pub const CHUNK: usize = 512;
+
+#[derive(Clone, Debug, Default)]
+pub struct Chunk {
+    /// first particle slot of the chunk
+    pub start: usize,
+    /// local CSR offsets, len = particles in chunk + 1
+    pub offsets: Vec<u32>,
+    pub neighbors: Vec<u32>,
+    pub history_slot: Vec<u32>,
+    /// tangential displacement per active contact (m)
+    pub history: Vec<Vector3<f64>>,
+    /// the step's new histories; swapped with `history` after each force pass
+    pub history_next: Vec<Vector3<f64>>,
+}
+
+impl Chunk {
+    fn heap_bytes(&self) -> usize {
+        self.offsets.capacity() * 4
+            + self.neighbors.capacity() * 4
+            + self.history_slot.capacity() * 4
+            + (self.history.capacity() + self.history_next.capacity()) * 24
+    }
+}
+
+/// Uniform grid of cells no smaller than the interaction cutoff.
+#[derive(Clone, Debug, Default)]
+pub struct CellGrid {
+    pub dims: [usize; 3],
+    pub width: Vector3<f64>,
+    /// after sorting, particles of cell c are slots cell_start[c]..cell_start[c+1]
+    pub cell_start: Vec<u32>,
+}
+
+impl CellGrid {
+    fn new(domain: &Domain, cutoff: f64) -> Self {
+        let mut dims = [1usize; 3];
+        let mut width = Vector3::zeros();
+        for k in 0..3 {
+            dims[k] = ((domain.length[k] / cutoff).floor() as usize).max(1);
+            width[k] = domain.length[k] / dims[k] as f64;
+        }
+        Self { dims, width, cell_start: Vec::new() }
+    }
+
+    #[inline(always)]
+    fn coord(&self, x: &Vector3<f64>) -> [usize; 3] {
+        let mut c = [0usize; 3];
+        for k in 0..3 {
+            // positions on wall axes may sit slightly outside the box while overlapping a wall
+            let v = (x[k] / self.width[k]).floor();
+            c[k] = if v < 0.0 { 0 } else { (v as usize).min(self.dims[k] - 1) };
+        }
+        c
+    }
+
+    #[inline(always)]
+    fn index(&self, c: [usize; 3]) -> usize {
+        c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])
+    }
+
+    fn n_cells(&self) -> usize {
+        self.dims[0] * self.dims[1] * self.dims[2]
+    }
+
+    /// Distinct cells around `c` (periodic axes wrap; small grids are de-duplicated).
+    fn stencil(&self, c: [usize; 3], periodic: &[bool; 3], out: &mut Vec<usize>) {
+        out.clear();
+        let mut axis: [[usize; 3]; 3] = [[0; 3]; 3];
+        let mut count = [0usize; 3];
+        for k in 0..3 {
+            let n = self.dims[k] as isize;
+            for off in -1isize..=1 {
+                let mut v = c[k] as isize + off;
+                if periodic[k] {
+                    v = v.rem_euclid(n);
+                } else if v < 0 || v >= n {
+                    continue;
+                }
+                let v = v as usize;
+                if !axis[k][..count[k]].contains(&v) {
+                    axis[k][count[k]] = v;
+                    count[k] += 1;
+                }
+            }
+        }
+        for &z in &axis[2][..count[2]] {
+            for &y in &axis[1][..count[1]] {
+                for &x in &axis[0][..count[0]] {
+                    out.push(self.index([x, y, z]));
+                }
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct NeighborList {
+    pub skin: f64,
+    pub chunks: Vec<Chunk>,
+    pub grid: CellGrid,
+    /// upper bound of any particle's displacement since the last build (m)
+    pub drift: f64,
+    pub builds: u64,
+    max_radius: f64,
+}
+
+impl NeighborList {
+    pub fn new(domain: &Domain, max_radius: f64, skin: f64) -> Self {
+        Self {
+            skin,
+            chunks: Vec::new(),
+            grid: CellGrid::new(domain, 2.0 * max_radius + skin),
+            drift: 0.0,
+            builds: 0,
+            max_radius,
+        }
+    }
+
+    /// The list stays valid while no pair can have closed in by more than the skin.
+    pub fn needs_rebuild(&self) -> bool {
+        self.chunks.is_empty() || 2.0 * self.drift > self.skin
+    }
+
+    pub fn heap_bytes(&self) -> usize {
+        self.chunks.iter().map(Chunk::heap_bytes).sum::<usize>()
+            + self.chunks.capacity() * std::mem::size_of::<Chunk>()
+            + self.grid.cell_start.capacity() * 4
+    }
+
+    pub fn contact_count(&self) -> usize {
+        self.chunks.iter().map(|c| c.history.len()).sum()
+    }
+
+    /// Re-sort the particles by cell, rebuild the list, and carry the contact histories
+    /// over by particle id.
+    pub fn rebuild(&mut self, particles: &mut Particles, domain: &Domain) {
+        let n = particles.len();
+        debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
+
+        // 1. active contacts keyed by (id_i, id_j or wall)
+        let mut carried: Vec<(u64, Vector3<f64>)> = Vec::with_capacity(self.contact_count());
+        for chunk in &self.chunks {
+            for local in 0..chunk.offsets.len().saturating_sub(1) {
+                let id_i = particles.id[chunk.start + local] as u64;
+                for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
+                    let slot = chunk.history_slot[e];
+                    if slot != NO_HISTORY {
+                        let j = chunk.neighbors[e];
+                        let id_j = if j >= WALL_BASE { j } else { particles.id[j as usize] };
+                        carried.push(((id_i << 32) | id_j as u64, chunk.history[slot as usize]));
+                    }
+                }
+            }
+        }
+        carried.sort_unstable_by_key(|c| c.0);
+
+        // 2. counting sort by cell (stable, so the order is reproducible)
+        let grid = &mut self.grid;
+        let n_cells = grid.n_cells();
+        let cell_of: Vec<u32> = particles
+            .position
+            .iter()
+            .map(|x| grid.index(grid.coord(x)) as u32)
+            .collect();
+        let mut start = vec![0u32; n_cells + 1];
+        for &c in &cell_of {
+            start[c as usize + 1] += 1;
+        }
+        for c in 0..n_cells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut order = vec![0u32; n];
+        for (i, &c) in cell_of.iter().enumerate() {
+            order[fill[c as usize] as usize] = i as u32;
+            fill[c as usize] += 1;
+        }
+        drop(fill);
+        drop(cell_of);
+        particles.permute(&order);
+        drop(order);
+        grid.cell_start = start;
+
+        // 3. build the chunks in parallel
+        let n_chunks = n.div_ceil(CHUNK);
+        self.chunks.resize_with(n_chunks, Chunk::default);
+        self.chunks.truncate(n_chunks);
+        let grid = &self.grid;
+        let skin = self.skin;
+        let p = &*particles;
+        self.chunks.par_iter_mut().enumerate().for_each(|(ci, chunk)| {
+            build_chunk(chunk, ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin, &carried);
+        });
+        self.drift = 0.0;
+        self.builds += 1;
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn build_chunk(
+    chunk: &mut Chunk,
+    start: usize,
+    end: usize,
+    p: &Particles,
+    domain: &Domain,
+    grid: &CellGrid,
+    skin: f64,
+    carried: &[(u64, Vector3<f64>)],
+) {
+    chunk.start = start;
+    chunk.offsets.clear();
+    chunk.neighbors.clear();
+    chunk.history_slot.clear();
+    chunk.history.clear();
+    chunk.history_next.clear();
+    chunk.offsets.push(0);
+    let mut stencil = Vec::with_capacity(27);
+    for i in start..end {
+        let xi = p.position[i];
+        let ri = p.radius[i];
+        grid.stencil(grid.coord(&xi), &domain.periodic, &mut stencil);
+        let id_i = (p.id[i] as u64) << 32;
+        let push = |chunk: &mut Chunk, j: u32, id_j: u32| {
+            chunk.neighbors.push(j);
+            let key = id_i | id_j as u64;
+            match carried.binary_search_by_key(&key, |c| c.0) {
+                Ok(k) => {
+                    chunk.history_slot.push(chunk.history.len() as u32);
+                    chunk.history.push(carried[k].1);
+                }
+                Err(_) => chunk.history_slot.push(NO_HISTORY),
+            }
+        };
+        for &c in &stencil {
+            let (a, b) = (grid.cell_start[c] as usize, grid.cell_start[c + 1] as usize);
+            for j in a..b {
+                if j == i {
+                    continue;
+                }
+                let d = domain.min_image(xi - p.position[j]);
+                let reach = ri + p.radius[j] + skin;
+                if d.norm_squared() < reach * reach {
+                    push(chunk, j as u32, p.id[j]);
+                }
+            }
+        }
+        for k in 0..3 {
+            if !domain.periodic[k] {
+                if xi[k] - ri < skin {
+                    push(chunk, WALL_BASE + 2 * k as u32, WALL_BASE + 2 * k as u32);
+                }
+                if domain.length[k] - xi[k] - ri < skin {
+                    push(chunk, WALL_BASE + 2 * k as u32 + 1, WALL_BASE + 2 * k as u32 + 1);
+                }
+            }
+        }
+        chunk.offsets.push(chunk.neighbors.len() as u32);
+    }
+}

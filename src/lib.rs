@@ -1,0 +1,2 @@
+//! foamdem: a CFD-DEM (Euler-Lagrange) simulator for dense gas-particle flows.
+pub mod dem;

@@ -120,7 +120,7 @@ impl CellGrid {
 
 #[derive(Clone, Debug)]
 pub struct NeighborList {
-    pub skin: f64,
+    skin: f64,
     pub chunks: Vec<Chunk>,
     pub grid: CellGrid,
     /// upper bound of any particle's displacement since the last build (m)
@@ -139,6 +139,17 @@ impl NeighborList {
             builds: 0,
             max_radius,
         }
+    }
+
+    pub fn skin(&self) -> f64 {
+        self.skin
+    }
+
+    /// Change the skin; the cell grid follows and the next step rebuilds.
+    pub fn set_skin(&mut self, domain: &Domain, skin: f64) {
+        let chunks = std::mem::take(&mut self.chunks);
+        *self = Self { chunks, ..Self::new(domain, self.max_radius, skin) };
+        self.drift = f64::INFINITY;
     }
 
     /// The list stays valid while no pair can have closed in by more than the skin.

@@ -1,1 +1,239 @@
-fn main(){}
+//! The `foamdem` command line: parses arguments and calls the library.
+
+use clap::{Parser, Subcommand};
+use foamdem::{bench, coupling, drag, scene};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The scene `foamdem run` uses when none is given.
+const DEFAULT_SCENE: &str = include_str!("../scenes/default.toml");
+const DEFAULT_SCENE_NAME: &str = "scenes/default.toml (embedded)";
+
+#[derive(Parser)]
+#[command(
+    name = "foamdem",
+    version,
+    about = "CFD-DEM simulator for dense gas-particle flows"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scene (the embedded default when none is given).
+    Run {
+        scene: Option<PathBuf>,
+        /// Override a scene key, e.g. --set particles.count=1000 (repeatable)
+        #[arg(long = "set", value_name = "KEY.PATH=VALUE")]
+        set: Vec<String>,
+        /// Worker threads (default: all cores)
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress bar
+        #[arg(long)]
+        quiet: bool,
+        /// Print the run summary as JSON
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check a scene and print what the run will contain; non-zero exit on a bad scene.
+    Check {
+        scene: Option<PathBuf>,
+        #[arg(long = "set", value_name = "KEY.PATH=VALUE")]
+        set: Vec<String>,
+    },
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+    /// Terminal velocity and homogeneous-suspension slip of a drag law.
+    Drag {
+        #[arg(long, default_value = "beetstra")]
+        law: String,
+        /// Comma-separated volume fractions
+        #[arg(long, value_delimiter = ',', default_values_t = vec![0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5])]
+        phi: Vec<f64>,
+        /// Use the particles and gas of a scene instead of the reference particle
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// DEM on a fully periodic box of the reference particles (see docs/benchmarks.md).
+    Dem {
+        #[arg(long, default_value_t = 50_653)]
+        particles: usize,
+        #[arg(long, default_value_t = 0.1)]
+        phi: f64,
+        #[arg(long, default_value_t = 1000)]
+        steps: u64,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Verlet skin in particle diameters
+        #[arg(long, default_value_t = 0.1)]
+        skin: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn load_scene(path: &Option<PathBuf>, set: &[String]) -> Result<scene::Scene, scene::SceneError> {
+    match path {
+        Some(p) => scene::load(p, set),
+        None => scene::from_str(DEFAULT_SCENE, std::path::Path::new(DEFAULT_SCENE_NAME), set),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Check { scene, set } => match load_scene(&scene, &set) {
+            Ok(s) => {
+                print!("{}", s.summary());
+                println!("ok");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Run {
+            scene,
+            set,
+            threads,
+            quiet,
+            json,
+        } => {
+            let s = match load_scene(&scene, &set) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            if let Some(t) = threads {
+                if let Err(e) = rayon::ThreadPoolBuilder::new()
+                    .num_threads(t)
+                    .build_global()
+                {
+                    eprintln!("error: --threads {t}: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+            if !json {
+                print!("{}", s.summary());
+            }
+            match coupling::run(&s, !quiet && !json) {
+                Ok(summary) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&summary).unwrap());
+                    } else {
+                        println!("{summary}");
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Bench { which } => match which {
+            BenchCommand::Dem {
+                particles,
+                phi,
+                steps,
+                threads,
+                skin,
+                seed,
+                json,
+            } => {
+                let r = bench::dem::run(&bench::dem::DemBenchConfig {
+                    particles,
+                    phi,
+                    steps,
+                    threads,
+                    skin,
+                    seed,
+                });
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
+                } else {
+                    println!("{r:#?}");
+                }
+                ExitCode::SUCCESS
+            }
+        },
+        Command::Drag {
+            law,
+            phi,
+            scene,
+            json,
+        } => {
+            let Some(l) = drag::law_by_name(&law) else {
+                eprintln!(
+                    "error: --law {law:?}: unknown drag law; one of {}",
+                    drag::LAW_NAMES.join(", ")
+                );
+                return ExitCode::from(2);
+            };
+            let (d, rho_p, fluid, g) = match &scene {
+                None => (
+                    75e-6,
+                    1500.0,
+                    drag::Fluid {
+                        density: 1.3,
+                        viscosity: 1.8e-5,
+                    },
+                    9.81,
+                ),
+                Some(p) => match scene::load(p, &[]) {
+                    Ok(s) => match &s.fluid {
+                        Some(f) => (
+                            s.particles.mean_diameter,
+                            s.particles.density,
+                            f.fluid,
+                            s.gravity.norm(),
+                        ),
+                        None => {
+                            eprintln!("error: {}: the scene has no [fluid]", p.display());
+                            return ExitCode::from(2);
+                        }
+                    },
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return ExitCode::from(2);
+                    }
+                },
+            };
+            if let Some(bad) = phi.iter().find(|p| !(0.0..0.74).contains(*p)) {
+                eprintln!("error: --phi {bad}: volume fractions must be in [0, 0.74)");
+                return ExitCode::from(2);
+            }
+            match drag::suspension_table(l.as_ref(), &phi, d, rho_p, &fluid, g) {
+                Ok(t) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&t).unwrap());
+                    } else {
+                        print!("{t}");
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+    }
+}

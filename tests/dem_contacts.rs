@@ -40,12 +40,19 @@ fn head_on(e: f64, dt_fraction: f64) -> (f64, f64, f64) {
     let mut p = Particles::new(pos, vec![D / 2.0; 2], RHO);
     p.velocity[0] = Vector3::new(v0, 0.0, 0.0);
     p.velocity[1] = Vector3::new(-v0, 0.0, 0.0);
-    let params = ContactParams { normal_stiffness: k, restitution: e, friction: 0.1, ..Default::default() };
+    let params = ContactParams {
+        normal_stiffness: k,
+        restitution: e,
+        friction: 0.1,
+        ..Default::default()
+    };
     let dt = tc * dt_fraction;
     let mut dem = Dem::new(p, domain, params, dt, Vector3::zeros(), 0.1 * D);
     // overlap from the positions, slot order may change on re-sort so use ids
     let overlap = |dem: &Dem| {
-        let d = dem.domain.min_image(dem.particles.position[0] - dem.particles.position[1]);
+        let d = dem
+            .domain
+            .min_image(dem.particles.position[0] - dem.particles.position[1]);
         D - d.norm()
     };
     let mut prev = (0.0, overlap(&dem));
@@ -101,18 +108,33 @@ fn restitution_error_converges_first_order() {
 fn wall_impact(v_t: f64, v_n: f64, mu: f64, e: f64) -> (f64, f64) {
     let k = 1.0;
     let tc = analytic_tc(k, e, mass());
-    let domain = Domain::new(Vector3::new(10.0 * D, 10.0 * D, 10.0 * D), [true, false, true]);
+    let domain = Domain::new(
+        Vector3::new(10.0 * D, 10.0 * D, 10.0 * D),
+        [true, false, true],
+    );
     let r = D / 2.0;
-    let mut p = Particles::new(vec![Vector3::new(5.0 * D, r + 0.01 * D, 5.0 * D)], vec![r], RHO);
+    let mut p = Particles::new(
+        vec![Vector3::new(5.0 * D, r + 0.01 * D, 5.0 * D)],
+        vec![r],
+        RHO,
+    );
     p.velocity[0] = Vector3::new(v_t, -v_n, 0.0);
-    let params = ContactParams { normal_stiffness: k, restitution: e, friction: mu, ..Default::default() };
+    let params = ContactParams {
+        normal_stiffness: k,
+        restitution: e,
+        friction: mu,
+        ..Default::default()
+    };
     let dt = tc / 400.0;
     let mut dem = Dem::new(p, domain, params, dt, Vector3::zeros(), 0.1 * D);
     for _ in 0..(3.0 * tc / dt) as usize {
         dem.step();
     }
     assert!(dem.particles.velocity[0].y > 0.0, "no rebound");
-    (dem.particles.velocity[0].x, dem.particles.angular_velocity[0].z * r)
+    (
+        dem.particles.velocity[0].x,
+        dem.particles.angular_velocity[0].z * r,
+    )
 }
 
 /// Gross sliding (tan psi = v_t/v_n > 7/2 mu (1+e)): the slider carries mu |F_n| for the
@@ -161,16 +183,24 @@ fn oblique_pair_impact_sliding() {
     let c = 10.0 * D;
     let gap = 1e-4 * D;
     let (g_n, g_t) = (0.1, 0.5); // closing and sliding speeds: g_t/g_n = 5 > 7/2 mu (1+e) = 1.4
-    // start offset sideways so that the centres line up at mid-contact
+                                 // start offset sideways so that the centres line up at mid-contact
     let y_off = 0.5 * g_t * (2.0 * gap / g_n + 0.5 * tc);
     let mut p = Particles::new(
-        vec![Vector3::new(c - 0.5 * D - gap, c - y_off, c), Vector3::new(c + 0.5 * D + gap, c + y_off, c)],
+        vec![
+            Vector3::new(c - 0.5 * D - gap, c - y_off, c),
+            Vector3::new(c + 0.5 * D + gap, c + y_off, c),
+        ],
         vec![D / 2.0; 2],
         RHO,
     );
     p.velocity[0] = Vector3::new(0.5 * g_n, 0.5 * g_t, 0.0);
     p.velocity[1] = Vector3::new(-0.5 * g_n, -0.5 * g_t, 0.0);
-    let params = ContactParams { normal_stiffness: k, restitution: e, friction: mu, ..Default::default() };
+    let params = ContactParams {
+        normal_stiffness: k,
+        restitution: e,
+        friction: mu,
+        ..Default::default()
+    };
     let dt = tc / 400.0;
     let mut dem = Dem::new(p, domain, params, dt, Vector3::zeros(), 0.1 * D);
     for _ in 0..(3.0 * tc / dt) as usize {

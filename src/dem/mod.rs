@@ -75,8 +75,9 @@ impl Dem {
     ) -> Self {
         let max_radius = particles.radius.iter().cloned().fold(0.0, f64::max);
         let neighbors = NeighborList::new(&domain, max_radius, skin);
-        let rolling = (params.rolling_friction > 0.0)
-            .then_some(RollingResistance { coefficient: params.rolling_friction });
+        let rolling = (params.rolling_friction > 0.0).then_some(RollingResistance {
+            coefficient: params.rolling_friction,
+        });
         let mut dem = Self {
             particles,
             domain,
@@ -94,7 +95,14 @@ impl Dem {
         }
         dem.neighbors.rebuild(&mut dem.particles, &dem.domain);
         // The first force pass must not advance the tangential springs: dt = 0.
-        dem.stats = compute_forces(&mut dem.particles, &mut dem.neighbors, &dem.domain, &dem.law, dem.rolling.as_ref(), 0.0);
+        dem.stats = compute_forces(
+            &mut dem.particles,
+            &mut dem.neighbors,
+            &dem.domain,
+            &dem.law,
+            dem.rolling.as_ref(),
+            0.0,
+        );
         dem
     }
 
@@ -189,8 +197,13 @@ pub fn compute_forces(
         inv_mass,
         ..
     } = particles;
-    let (position, velocity, spin, radius, inv_mass) =
-        (&*position, &*velocity, &*angular_velocity, &*radius, &*inv_mass);
+    let (position, velocity, spin, radius, inv_mass) = (
+        &*position,
+        &*velocity,
+        &*angular_velocity,
+        &*radius,
+        &*inv_mass,
+    );
     let per_chunk: Vec<(ContactStats, usize, usize)> = force
         .par_chunks_mut(CHUNK)
         .zip(torque.par_chunks_mut(CHUNK))
@@ -231,7 +244,11 @@ pub fn compute_forces(
                         let w = (j - WALL_BASE) as usize;
                         let axis = w / 2;
                         let mut sep = Vector3::zeros();
-                        sep[axis] = if w % 2 == 0 { xi[axis] } else { xi[axis] - domain.length[axis] };
+                        sep[axis] = if w % 2 == 0 {
+                            xi[axis]
+                        } else {
+                            xi[axis] - domain.length[axis]
+                        };
                         (
                             PairKinematics {
                                 separation: sep,
@@ -265,8 +282,21 @@ pub fn compute_forces(
                     t += r.torque_on_i;
                     if let Some(roll) = rolling {
                         let inv_ii = 2.5 * mi / (ri * ri);
-                        let inv_ij = if wall { 0.0 } else { 2.5 * kin.inv_mass_j / (kin.radius_j * kin.radius_j) };
-                        t += roll.torque(ri, kin.radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
+                        let inv_ij = if wall {
+                            0.0
+                        } else {
+                            2.5 * kin.inv_mass_j / (kin.radius_j * kin.radius_j)
+                        };
+                        t += roll.torque(
+                            ri,
+                            kin.radius_j,
+                            inv_ii,
+                            inv_ij,
+                            wi,
+                            kin.spin_j,
+                            r.normal_force,
+                            dt,
+                        );
                     }
                     if law.params.friction > 0.0 {
                         chunk.history_slot[e] = chunk.history_next.len() as u32;
@@ -314,6 +344,10 @@ pub fn compute_forces(
     total.pair_contacts /= 2;
     total.sliding_contacts = sliding2 / 2 + sliding_wall;
     let contacts = total.pair_contacts + total.wall_contacts;
-    total.mean_relative_overlap = if contacts > 0 { overlap_sum / contacts as f64 } else { 0.0 };
+    total.mean_relative_overlap = if contacts > 0 {
+        overlap_sum / contacts as f64
+    } else {
+        0.0
+    };
     total
 }

@@ -64,7 +64,11 @@ impl CellGrid {
             dims[k] = ((domain.length[k] / cutoff).floor() as usize).max(1);
             width[k] = domain.length[k] / dims[k] as f64;
         }
-        Self { dims, width, cell_start: Vec::new() }
+        Self {
+            dims,
+            width,
+            cell_start: Vec::new(),
+        }
     }
 
     #[inline(always)]
@@ -73,7 +77,11 @@ impl CellGrid {
         for k in 0..3 {
             // positions on wall axes may sit slightly outside the box while overlapping a wall
             let v = (x[k] / self.width[k]).floor();
-            c[k] = if v < 0.0 { 0 } else { (v as usize).min(self.dims[k] - 1) };
+            c[k] = if v < 0.0 {
+                0
+            } else {
+                (v as usize).min(self.dims[k] - 1)
+            };
         }
         c
     }
@@ -148,7 +156,10 @@ impl NeighborList {
     /// Change the skin; the cell grid follows and the next step rebuilds.
     pub fn set_skin(&mut self, domain: &Domain, skin: f64) {
         let chunks = std::mem::take(&mut self.chunks);
-        *self = Self { chunks, ..Self::new(domain, self.max_radius, skin) };
+        *self = Self {
+            chunks,
+            ..Self::new(domain, self.max_radius, skin)
+        };
         self.drift = f64::INFINITY;
     }
 
@@ -182,7 +193,11 @@ impl NeighborList {
                     let slot = chunk.history_slot[e];
                     if slot != NO_HISTORY {
                         let j = chunk.neighbors[e];
-                        let id_j = if j >= WALL_BASE { j } else { particles.id[j as usize] };
+                        let id_j = if j >= WALL_BASE {
+                            j
+                        } else {
+                            particles.id[j as usize]
+                        };
                         carried.push(((id_i << 32) | id_j as u64, chunk.history[slot as usize]));
                     }
                 }
@@ -224,9 +239,21 @@ impl NeighborList {
         let grid = &self.grid;
         let skin = self.skin;
         let p = &*particles;
-        self.chunks.par_iter_mut().enumerate().for_each(|(ci, chunk)| {
-            build_chunk(chunk, ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin, &carried);
-        });
+        self.chunks
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(ci, chunk)| {
+                build_chunk(
+                    chunk,
+                    ci * CHUNK,
+                    ((ci + 1) * CHUNK).min(n),
+                    p,
+                    domain,
+                    grid,
+                    skin,
+                    &carried,
+                );
+            });
         self.drift = 0.0;
         self.builds += 1;
     }
@@ -286,7 +313,11 @@ fn build_chunk(
                     push(chunk, WALL_BASE + 2 * k as u32, WALL_BASE + 2 * k as u32);
                 }
                 if domain.length[k] - xi[k] - ri < skin {
-                    push(chunk, WALL_BASE + 2 * k as u32 + 1, WALL_BASE + 2 * k as u32 + 1);
+                    push(
+                        chunk,
+                        WALL_BASE + 2 * k as u32 + 1,
+                        WALL_BASE + 2 * k as u32 + 1,
+                    );
                 }
             }
         }

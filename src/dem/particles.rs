@@ -44,7 +44,10 @@ impl Particles {
             angular_velocity: vec![Vector3::zeros(); n],
             force: vec![Vector3::zeros(); n],
             torque: vec![Vector3::zeros(); n],
-            inv_mass: radius.iter().map(|&r| 1.0 / sphere_mass(r, density)).collect(),
+            inv_mass: radius
+                .iter()
+                .map(|&r| 1.0 / sphere_mass(r, density))
+                .collect(),
             radius,
             position,
         }
@@ -102,7 +105,9 @@ impl Particles {
 
     /// Sum of m|v| (kg m/s): the scale against which momentum drift is judged.
     pub fn momentum_scale(&self) -> f64 {
-        (0..self.len()).map(|i| self.mass(i) * self.velocity[i].norm()).sum()
+        (0..self.len())
+            .map(|i| self.mass(i) * self.velocity[i].norm())
+            .sum()
     }
 
     pub fn translational_energy(&self) -> f64 {

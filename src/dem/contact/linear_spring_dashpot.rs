@@ -114,7 +114,13 @@ impl ContactLaw {
     /// Force and torque on i, updating the pair's tangential history `xi` (m).
     /// Call only when the pair overlaps (`overlap > 0`); `dist` = |separation|.
     #[inline(always)]
-    pub fn force(&self, p: &PairKinematics, dist: f64, xi: &mut Vector3<f64>, dt: f64) -> PairResult {
+    pub fn force(
+        &self,
+        p: &PairKinematics,
+        dist: f64,
+        xi: &mut Vector3<f64>,
+        dt: f64,
+    ) -> PairResult {
         let overlap = p.radius_i + p.radius_j - dist;
         let n = p.separation / dist;
         // m_12 = 1/(1/m_i + 1/m_j): symmetric under i <-> j

@@ -1,0 +1,138 @@
+//! Errors that point into the scene file: file, line and column, key, value, and what is allowed.
+
+use std::fmt;
+use std::path::PathBuf;
+use toml_edit::{ImDocument, Item, Table};
+
+#[derive(Debug, Clone)]
+pub struct SceneError {
+    pub file: PathBuf,
+    pub key: Option<String>,
+    pub value: Option<String>,
+    pub message: String,
+    /// 1-based line and column
+    pub location: Option<(usize, usize)>,
+}
+
+impl fmt::Display for SceneError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some((l, c)) = self.location {
+            write!(f, ":{l}:{c}")?;
+        }
+        write!(f, ": ")?;
+        match (&self.key, &self.value) {
+            (Some(k), Some(v)) => write!(f, "`{k}` = {v}: ")?,
+            (Some(k), None) => write!(f, "`{k}`: ")?,
+            _ => {}
+        }
+        write!(f, "{}", self.message)
+    }
+}
+
+impl std::error::Error for SceneError {}
+
+/// The scene text after overrides, for locating keys in error messages.
+pub struct Source {
+    pub file: PathBuf,
+    pub text: String,
+    doc: Option<ImDocument<String>>,
+}
+
+impl Source {
+    pub fn new(file: PathBuf, text: String) -> Self {
+        let doc = ImDocument::parse(text.clone()).ok();
+        Self { file, text, doc }
+    }
+
+    fn line_col(&self, offset: usize) -> (usize, usize) {
+        let before = &self.text[..offset.min(self.text.len())];
+        let line = before.matches('\n').count() + 1;
+        let col = before.len() - before.rfind('\n').map(|p| p + 1).unwrap_or(0) + 1;
+        (line, col)
+    }
+
+    /// Line and column of the value at `key` (dotted path), or of the nearest table on it.
+    pub fn locate(&self, key: &str) -> Option<(usize, usize)> {
+        let doc = self.doc.as_ref()?;
+        let mut table: &Table = doc.as_table();
+        let mut best = None;
+        for part in key.split('.') {
+            let (k, item) = table.get_key_value(part)?;
+            let span = item.span().or_else(|| k.span());
+            if let Some(s) = span {
+                best = Some(s.start);
+            }
+            match item {
+                Item::Table(t) => table = t,
+                _ => break,
+            }
+        }
+        best.map(|o| self.line_col(o))
+    }
+
+    /// The dotted key whose key or value contains byte `offset` (deepest match).
+    pub fn key_at(&self, offset: usize) -> Option<String> {
+        fn walk(t: &Table, prefix: &str, offset: usize, out: &mut Option<String>) {
+            for (k, item) in t.iter() {
+                let path = if prefix.is_empty() {
+                    k.to_string()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                let key_span = t.key(k).and_then(|key| key.span());
+                let hit =
+                    |s: Option<std::ops::Range<usize>>| s.is_some_and(|s| s.contains(&offset));
+                if hit(key_span) || (!item.is_table() && hit(item.span())) {
+                    *out = Some(path.clone());
+                }
+                if let Item::Table(sub) = item {
+                    if hit(sub.span()) && out.is_none() {
+                        *out = Some(path.clone());
+                    }
+                    walk(sub, &path, offset, out);
+                }
+            }
+        }
+        let mut out = None;
+        walk(self.doc.as_ref()?.as_table(), "", offset, &mut out);
+        out
+    }
+
+    pub fn error(
+        &self,
+        key: &str,
+        value: impl fmt::Display,
+        message: impl Into<String>,
+    ) -> SceneError {
+        SceneError {
+            file: self.file.clone(),
+            key: Some(key.to_string()),
+            value: Some(value.to_string()),
+            location: self.locate(key),
+            message: message.into(),
+        }
+    }
+
+    pub fn error_key(&self, key: &str, message: impl Into<String>) -> SceneError {
+        SceneError {
+            file: self.file.clone(),
+            key: Some(key.to_string()),
+            value: None,
+            location: self.locate(key),
+            message: message.into(),
+        }
+    }
+
+    /// A serde/TOML error, with the key found from its span.
+    pub fn from_toml(&self, e: &toml::de::Error) -> SceneError {
+        let span = e.span();
+        SceneError {
+            file: self.file.clone(),
+            key: span.as_ref().and_then(|s| self.key_at(s.start)),
+            value: None,
+            location: span.map(|s| self.line_col(s.start)),
+            message: e.message().trim().to_string(),
+        }
+    }
+}

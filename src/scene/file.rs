@@ -1,0 +1,176 @@
+//! The scene file as written: TOML tables read with serde. Unknown keys are refused
+//! (`deny_unknown_fields`); the meaning of every key is in docs/scenes.md.
+
+use serde::Deserialize;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    pub domain: DomainFile,
+    #[serde(default)]
+    pub physics: PhysicsFile,
+    pub fluid: Option<FluidFile>,
+    pub dimensionless: Option<DimensionlessFile>,
+    pub particles: ParticlesFile,
+    #[serde(default)]
+    pub contact: ContactFile,
+    #[serde(default)]
+    pub neighbor: NeighborFile,
+    pub time: TimeFile,
+    #[serde(default)]
+    pub output: OutputFile,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DomainFile {
+    /// m
+    pub size: Option<[f64; 3]>,
+    /// in particle diameters (the mean diameter for polydisperse scenes)
+    pub size_in_diameters: Option<[f64; 3]>,
+    #[serde(default = "all_true")]
+    pub periodic: [bool; 3],
+}
+
+fn all_true() -> [bool; 3] {
+    [true; 3]
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhysicsFile {
+    /// m/s^2
+    #[serde(default = "default_gravity")]
+    pub gravity: [f64; 3],
+}
+
+impl Default for PhysicsFile {
+    fn default() -> Self {
+        Self {
+            gravity: default_gravity(),
+        }
+    }
+}
+
+fn default_gravity() -> [f64; 3] {
+    [0.0, -9.81, 0.0]
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FluidFile {
+    /// kg/m^3
+    pub density: Option<f64>,
+    /// dynamic viscosity, Pa s
+    pub viscosity: Option<f64>,
+    #[serde(default = "default_drag_law")]
+    pub drag_law: String,
+}
+
+fn default_drag_law() -> String {
+    "beetstra".into()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DimensionlessFile {
+    pub re_p: f64,
+    pub fr_p: f64,
+    pub density_ratio: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParticlesFile {
+    pub count: Option<i64>,
+    pub volume_fraction: Option<f64>,
+    /// m, monodisperse
+    pub diameter: Option<f64>,
+    /// m, a discrete list of sizes ...
+    pub diameters: Option<Vec<f64>>,
+    /// ... drawn with these number fractions (default equal)
+    pub number_fractions: Option<Vec<f64>>,
+    pub distribution: Option<DistributionFile>,
+    /// kg/m^3
+    pub density: Option<f64>,
+    #[serde(default = "default_placement")]
+    pub placement: String,
+    pub placement_file: Option<String>,
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    #[serde(default = "default_velocity")]
+    pub velocity: String,
+    pub velocity_value: Option<[f64; 3]>,
+    /// granular temperature, m^2/s^2 (per-component variance)
+    pub temperature: Option<f64>,
+}
+
+fn default_placement() -> String {
+    "random".into()
+}
+fn default_seed() -> u64 {
+    1
+}
+fn default_velocity() -> String {
+    "zero".into()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistributionFile {
+    /// "lognormal" or "uniform"
+    pub kind: String,
+    /// lognormal: median diameter (m); uniform: lower bound
+    pub median: Option<f64>,
+    /// lognormal: standard deviation of ln d
+    pub sigma: Option<f64>,
+    /// truncation (m)
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+    pub seed: Option<u64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactFile {
+    /// k_n, N/m
+    pub stiffness: Option<f64>,
+    /// k_n = rho_p d u_t^2 / gamma_star
+    pub gamma_star: Option<f64>,
+    pub restitution: Option<f64>,
+    pub friction: Option<f64>,
+    pub tangential_stiffness_ratio: Option<f64>,
+    pub tangential_damping_ratio: Option<f64>,
+    pub rolling_friction: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NeighborFile {
+    /// Verlet skin in (mean) particle diameters
+    pub skin: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeFile {
+    /// s
+    pub dem_step: Option<f64>,
+    /// of the contact time t_c
+    pub dem_step_fraction: Option<f64>,
+    /// s
+    pub duration: Option<f64>,
+    /// in t* = t g / u_t
+    pub duration_tstar: Option<f64>,
+    pub steps: Option<i64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputFile {
+    pub directory: Option<String>,
+    /// s between VTK particle snapshots (absent: none)
+    pub vtk_interval: Option<f64>,
+    /// s between rows of the CSV time series (absent: 100 rows over the run)
+    pub series_interval: Option<f64>,
+}

@@ -1,0 +1,1101 @@
+//! Scenes: read a TOML scene (with `--set` overrides), check every value before any work
+//! starts, and resolve it into dimensional inputs ([`Scene`]) from which the stages are built.
+//!
+//! Keys are documented in docs/scenes.md.
+
+mod error;
+mod file;
+pub mod overrides;
+
+pub use error::{SceneError, Source};
+
+use crate::dem::{insertion, ContactParams, Dem, Domain, Particles};
+use crate::drag::{self, Fluid};
+use file::SceneFile;
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+/// Largest DEM step accepted, as a fraction of the contact time. Velocity Verlet on a
+/// linear spring is unstable above 2/pi t_c for one contact and lower for many; t_c/5 is
+/// the edge where restitution errors reach several percent.
+pub const MAX_STEP_FRACTION: f64 = 0.2;
+/// Steps coarser than this are accepted with a warning in the summary.
+pub const WARN_STEP_FRACTION: f64 = 0.05;
+
+/// Gas properties with the velocity scale they imply.
+#[derive(Clone, Debug)]
+pub struct FluidSpec {
+    pub fluid: Fluid,
+    pub drag_law: String,
+    /// single-particle terminal velocity of `drag_law` (m/s): the scale of t* and gamma*
+    pub terminal_velocity: f64,
+    /// terminal velocity with Wen-Yu / Schiller-Naumann, the scale of Re_p and Fr_p (physics.md)
+    pub terminal_velocity_wen_yu: f64,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum Placement {
+    Random { seed: u64 },
+    Lattice,
+    File(PathBuf),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum VelocityInit {
+    Zero,
+    Uniform(Vector3<f64>),
+    Random { temperature: f64, seed: u64 },
+}
+
+#[derive(Clone, Debug)]
+pub struct ParticleSpec {
+    /// per particle (m)
+    pub diameters: Vec<f64>,
+    /// positions for file placement
+    pub positions: Option<Vec<Vector3<f64>>>,
+    /// kg/m^3
+    pub density: f64,
+    pub placement: Placement,
+    pub velocity: VelocityInit,
+    /// the mean diameter, scale of `size_in_diameters` and `neighbor.skin`
+    pub mean_diameter: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct OutputSpec {
+    pub directory: PathBuf,
+    pub vtk_interval: Option<f64>,
+    pub series_interval: f64,
+}
+
+/// A checked scene in SI units.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub source: PathBuf,
+    pub domain: Domain,
+    pub gravity: Vector3<f64>,
+    pub fluid: Option<FluidSpec>,
+    pub particles: ParticleSpec,
+    pub contact: ContactParams,
+    /// shortest contact time over the pairs of the size distribution (s)
+    pub contact_time: f64,
+    /// s
+    pub dem_step: f64,
+    pub steps: u64,
+    /// Verlet skin (m)
+    pub skin: f64,
+    pub output: OutputSpec,
+    /// given as Re_p, Fr_p, rho_p/rho_f
+    pub dimensionless_input: bool,
+    pub warnings: Vec<String>,
+}
+
+/// Read, override, check and resolve a scene file.
+pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
+    let text = std::fs::read_to_string(path).map_err(|e| SceneError {
+        file: path.to_path_buf(),
+        key: None,
+        value: None,
+        location: None,
+        message: format!("cannot read scene file: {e}"),
+    })?;
+    from_str(&text, path, overrides)
+}
+
+/// As [`load`], from text; `path` names the file in messages and anchors relative paths.
+pub fn from_str(text: &str, path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
+    let bare = |message: String| SceneError {
+        file: path.to_path_buf(),
+        key: None,
+        value: None,
+        location: None,
+        message,
+    };
+    let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e: toml_edit::TomlError| {
+        let src = Source::new(path.to_path_buf(), text.to_string());
+        let mut err = bare(e.message().to_string());
+        if let Some(span) = e.span() {
+            let before = &src.text[..span.start.min(src.text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before.len() - before.rfind('\n').map(|p| p + 1).unwrap_or(0) + 1;
+            err.location = Some((line, col));
+        }
+        err
+    })?;
+    for spec in overrides {
+        let (key, value) = overrides::parse_override(spec).map_err(bare)?;
+        overrides::apply(&mut doc, &key, value).map_err(bare)?;
+    }
+    let src = Source::new(path.to_path_buf(), doc.to_string());
+    let raw: SceneFile = toml::from_str(&src.text).map_err(|e| src.from_toml(&e))?;
+    resolve(raw, &src)
+}
+
+fn positive(src: &Source, key: &str, v: f64) -> Result<f64, SceneError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(src.error(key, v, "must be a finite number > 0"))
+    }
+}
+
+fn non_negative(src: &Source, key: &str, v: f64) -> Result<f64, SceneError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(src.error(key, v, "must be a finite number >= 0"))
+    }
+}
+
+fn exactly_one(src: &Source, keys: &[(&str, bool)]) -> Result<usize, SceneError> {
+    let given: Vec<usize> = (0..keys.len()).filter(|&i| keys[i].1).collect();
+    let names: Vec<String> = keys.iter().map(|k| format!("`{}`", k.0)).collect();
+    match given.len() {
+        1 => Ok(given[0]),
+        0 => Err(src.error_key(
+            keys[0].0.rsplit_once('.').map(|p| p.0).unwrap_or(keys[0].0),
+            format!("give one of {}", names.join(", ")),
+        )),
+        _ => Err(src.error_key(
+            keys[given[1]].0,
+            format!("give only one of {}", names.join(", ")),
+        )),
+    }
+}
+
+fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
+    let mut warnings = Vec::new();
+    let gravity = Vector3::from(raw.physics.gravity);
+    if !gravity.iter().all(|g| g.is_finite()) {
+        return Err(src.error(
+            "physics.gravity",
+            format!("{:?}", raw.physics.gravity),
+            "must be finite",
+        ));
+    }
+    let g = gravity.norm();
+    let p = &raw.particles;
+
+    // --- sizes --------------------------------------------------------------------
+    let size_kind = exactly_one(
+        src,
+        &[
+            ("particles.diameter", p.diameter.is_some()),
+            ("particles.diameters", p.diameters.is_some()),
+            ("particles.distribution", p.distribution.is_some()),
+            ("particles.placement_file", p.placement == "file"),
+        ],
+    )?;
+    let sampler = size_sampler(p, size_kind, src)?;
+    let mean_diameter = sampler.mean();
+
+    // --- gas and the velocity scale ----------------------------------------------
+    let mut particle_density = p.density;
+    let mut fluid = None;
+    let dimensionless_input = raw.dimensionless.is_some();
+    if let Some(dl) = &raw.dimensionless {
+        let f = raw.fluid.as_ref().ok_or_else(|| {
+            src.error_key(
+                "dimensionless",
+                "needs [fluid] with `density` (the gas density that fixes the scale)",
+            )
+        })?;
+        let rho_f = positive(
+            src,
+            "fluid.density",
+            f.density
+                .ok_or_else(|| src.error_key("fluid.density", "required with [dimensionless]"))?,
+        )?;
+        if f.viscosity.is_some() {
+            return Err(src.error_key(
+                "fluid.viscosity",
+                "follows from dimensionless.re_p; give one or the other",
+            ));
+        }
+        if p.density.is_some() {
+            return Err(src.error_key(
+                "particles.density",
+                "follows from dimensionless.density_ratio; give one or the other",
+            ));
+        }
+        let re = positive(src, "dimensionless.re_p", dl.re_p)?;
+        let fr = positive(src, "dimensionless.fr_p", dl.fr_p)?;
+        let ratio = positive(src, "dimensionless.density_ratio", dl.density_ratio)?;
+        if ratio <= 1.0 {
+            return Err(src.error(
+                "dimensionless.density_ratio",
+                ratio,
+                "must be > 1 (particles heavier than the gas)",
+            ));
+        }
+        if g == 0.0 {
+            return Err(src.error_key(
+                "physics.gravity",
+                "must be non-zero with [dimensionless] (Fr_p = u_t^2/(g d))",
+            ));
+        }
+        let u_t = (fr * g * mean_diameter).sqrt();
+        let viscosity = rho_f * mean_diameter * u_t / re;
+        particle_density = Some(ratio * rho_f);
+        fluid = Some((
+            Fluid {
+                density: rho_f,
+                viscosity,
+            },
+            f.drag_law.clone(),
+        ));
+    } else if let Some(f) = &raw.fluid {
+        let density = positive(
+            src,
+            "fluid.density",
+            f.density
+                .ok_or_else(|| src.error_key("fluid.density", "required (kg/m^3)"))?,
+        )?;
+        let viscosity = positive(
+            src,
+            "fluid.viscosity",
+            f.viscosity.ok_or_else(|| {
+                src.error_key("fluid.viscosity", "required (dynamic viscosity, Pa s)")
+            })?,
+        )?;
+        fluid = Some((Fluid { density, viscosity }, f.drag_law.clone()));
+    }
+    let density = positive(
+        src,
+        "particles.density",
+        particle_density.ok_or_else(|| src.error_key("particles.density", "required (kg/m^3)"))?,
+    )?;
+    let fluid = match fluid {
+        None => None,
+        Some((fl, law_name)) => {
+            let law = drag::law_by_name(&law_name).ok_or_else(|| {
+                src.error(
+                    "fluid.drag_law",
+                    format!("{law_name:?}"),
+                    format!("unknown drag law; one of {}", drag::LAW_NAMES.join(", ")),
+                )
+            })?;
+            let (u_t, u_wy) = if g > 0.0 && density > fl.density {
+                let wy = drag::law_by_name("wen-yu").unwrap();
+                (
+                    drag::terminal_velocity(law.as_ref(), mean_diameter, density, &fl, g)
+                        .map_err(|e| src.error_key("fluid", e.to_string()))?,
+                    drag::terminal_velocity(wy.as_ref(), mean_diameter, density, &fl, g)
+                        .map_err(|e| src.error_key("fluid", e.to_string()))?,
+                )
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+            if let Some(dl) = &raw.dimensionless {
+                let u_scale = (dl.fr_p * g * mean_diameter).sqrt();
+                let mismatch = (u_wy - u_scale).abs() / u_scale;
+                if mismatch > 0.01 {
+                    warnings.push(format!(
+                        "Re_p, Fr_p and rho_p/rho_f are not consistent with a settling particle: u_t = sqrt(Fr_p g d) = {u_scale:.4} m/s but the Wen-Yu terminal velocity of the resulting gas is {u_wy:.4} m/s ({:.1}% apart)",
+                        100.0 * mismatch
+                    ));
+                }
+            }
+            Some(FluidSpec {
+                fluid: fl,
+                drag_law: law_name,
+                terminal_velocity: u_t,
+                terminal_velocity_wen_yu: u_wy,
+            })
+        }
+    };
+    let velocity_scale = fluid
+        .as_ref()
+        .map(|f| f.terminal_velocity)
+        .filter(|u| u.is_finite());
+
+    // --- contact ---------------------------------------------------------------------
+    let c = &raw.contact;
+    let stiffness = match (c.stiffness, c.gamma_star) {
+        (Some(_), Some(_)) => {
+            return Err(src.error_key(
+                "contact.gamma_star",
+                "give only one of `contact.stiffness`, `contact.gamma_star`",
+            ))
+        }
+        (Some(k), None) => positive(src, "contact.stiffness", k)?,
+        (None, gs) => {
+            let gs = positive(src, "contact.gamma_star", gs.unwrap_or(1e-3))?;
+            let u_t = velocity_scale.ok_or_else(|| {
+                src.error_key("contact", "give `stiffness` (N/m): `gamma_star` (the default) needs a [fluid] and gravity for the velocity scale u_t")
+            })?;
+            density * mean_diameter * u_t * u_t / gs
+        }
+    };
+    let restitution = c.restitution.unwrap_or(0.9);
+    if !(restitution > 0.0 && restitution <= 1.0) {
+        return Err(src.error("contact.restitution", restitution, "must be in (0, 1]"));
+    }
+    let contact = ContactParams {
+        normal_stiffness: stiffness,
+        restitution,
+        friction: non_negative(src, "contact.friction", c.friction.unwrap_or(0.1))?,
+        tangential_stiffness_ratio: non_negative(
+            src,
+            "contact.tangential_stiffness_ratio",
+            c.tangential_stiffness_ratio.unwrap_or(2.0 / 7.0),
+        )?,
+        tangential_damping_ratio: non_negative(
+            src,
+            "contact.tangential_damping_ratio",
+            c.tangential_damping_ratio.unwrap_or(1.0),
+        )?,
+        rolling_friction: non_negative(
+            src,
+            "contact.rolling_friction",
+            c.rolling_friction.unwrap_or(0.0),
+        )?,
+    };
+
+    // --- domain ----------------------------------------------------------------------
+    let d = &raw.domain;
+    let size_key = ["domain.size", "domain.size_in_diameters"][exactly_one(
+        src,
+        &[
+            ("domain.size", d.size.is_some()),
+            ("domain.size_in_diameters", d.size_in_diameters.is_some()),
+        ],
+    )?];
+    let length = match (d.size, d.size_in_diameters) {
+        (Some(s), _) => Vector3::from(s),
+        (_, Some(s)) => Vector3::from(s) * mean_diameter,
+        _ => unreachable!(),
+    };
+    for k in 0..3 {
+        if !(length[k].is_finite() && length[k] > 0.0) {
+            return Err(src.error(
+                size_key,
+                format!("{:?}", length.as_slice()),
+                "every side must be > 0",
+            ));
+        }
+    }
+    let skin = raw.neighbor.skin.unwrap_or(0.1);
+    if !(skin > 0.0 && skin <= 2.0) {
+        return Err(src.error(
+            "neighbor.skin",
+            skin,
+            "must be in (0, 2] particle diameters",
+        ));
+    }
+    let skin = skin * mean_diameter;
+    let domain = Domain::new(length, d.periodic);
+
+    // --- particles -------------------------------------------------------------------
+    let volume = domain.volume();
+    let (diameters, positions) = if p.placement == "file" {
+        if p.count.is_some() || p.volume_fraction.is_some() {
+            return Err(src.error_key("particles.count", "the particle count comes from `placement_file`; remove `count` / `volume_fraction`"));
+        }
+        let rel = p.placement_file.as_ref().ok_or_else(|| {
+            src.error_key(
+                "particles.placement_file",
+                "required with placement = \"file\"",
+            )
+        })?;
+        let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
+        let (pos, dia) = read_particle_file(&path)
+            .map_err(|m| src.error("particles.placement_file", format!("{rel:?}"), m))?;
+        (dia, Some(pos))
+    } else {
+        let which = exactly_one(
+            src,
+            &[
+                ("particles.count", p.count.is_some()),
+                ("particles.volume_fraction", p.volume_fraction.is_some()),
+            ],
+        )?;
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(sampler.seed());
+        let mut dia = Vec::new();
+        if which == 0 {
+            let n = p.count.unwrap();
+            if n <= 0 || n > u32::MAX as i64 / 2 {
+                return Err(src.error("particles.count", n, "must be between 1 and 2^31"));
+            }
+            for _ in 0..n {
+                dia.push(sampler.sample(&mut rng));
+            }
+        } else {
+            let phi = p.volume_fraction.unwrap();
+            if !(phi > 0.0 && phi < 0.74) {
+                return Err(src.error("particles.volume_fraction", phi, "must be in (0, 0.74)"));
+            }
+            let target = phi * volume;
+            let mut solid = 0.0;
+            // add particles while that brings the solid volume closer to the target
+            loop {
+                let next = sampler.sample(&mut rng);
+                let v = PI / 6.0 * next.powi(3);
+                if solid + 0.5 * v > target {
+                    break;
+                }
+                solid += v;
+                dia.push(next);
+            }
+            if dia.is_empty() {
+                return Err(src.error(
+                    "particles.volume_fraction",
+                    phi,
+                    "gives no particle in this box",
+                ));
+            }
+        }
+        (dia, None)
+    };
+    let d_max = diameters.iter().cloned().fold(0.0, f64::max);
+    let d_min = diameters.iter().cloned().fold(f64::INFINITY, f64::min);
+    for k in 0..3 {
+        if length[k] < d_max {
+            return Err(src.error(
+                size_key,
+                format!("{:?}", length.as_slice()),
+                format!(
+                    "side {k} ({:.4e} m) is smaller than a particle ({d_max:.4e} m)",
+                    length[k]
+                ),
+            ));
+        }
+        if domain.periodic[k] && length[k] <= 2.0 * (d_max + skin) {
+            return Err(src.error(
+                size_key,
+                format!("{:?}", length.as_slice()),
+                format!("periodic side {k} ({:.4e} m) must exceed 2 (d_max + skin) = {:.4e} m for the minimum-image convention", length[k], 2.0 * (d_max + skin)),
+            ));
+        }
+    }
+    let solid: f64 = diameters.iter().map(|d| PI / 6.0 * d.powi(3)).sum();
+    let phi = solid / volume;
+    let placement = match p.placement.as_str() {
+        "random" => {
+            if phi > insertion::RANDOM_INSERTION_MAX_PHI {
+                let key = if p.volume_fraction.is_some() {
+                    "particles.volume_fraction"
+                } else {
+                    "particles.count"
+                };
+                return Err(src.error(key, format!("{phi:.4} (volume fraction)"), format!(
+                    "random insertion cannot reach volume fraction {phi:.3} (limit {}); use placement = \"lattice\" (up to {:.3})",
+                    insertion::RANDOM_INSERTION_MAX_PHI, insertion::LATTICE_MAX_PHI
+                )));
+            }
+            Placement::Random { seed: p.seed }
+        }
+        "lattice" => {
+            if phi > insertion::LATTICE_MAX_PHI {
+                return Err(src.error(
+                    "particles.placement",
+                    "\"lattice\"",
+                    format!(
+                        "volume fraction {phi:.3} exceeds the simple-cubic limit {:.3}",
+                        insertion::LATTICE_MAX_PHI
+                    ),
+                ));
+            }
+            insertion::lattice_positions(&domain, diameters.len(), d_max / 2.0)
+                .map_err(|e| src.error("particles.placement", "\"lattice\"", e.to_string()))?;
+            Placement::Lattice
+        }
+        "file" => Placement::File(PathBuf::from(p.placement_file.clone().unwrap_or_default())),
+        other => {
+            return Err(src.error(
+                "particles.placement",
+                format!("{other:?}"),
+                "one of \"random\", \"lattice\", \"file\"",
+            ))
+        }
+    };
+    let velocity = match p.velocity.as_str() {
+        "zero" => VelocityInit::Zero,
+        "uniform" => VelocityInit::Uniform(Vector3::from(p.velocity_value.ok_or_else(|| {
+            src.error_key(
+                "particles.velocity_value",
+                "required with velocity = \"uniform\" (m/s)",
+            )
+        })?)),
+        "random" => VelocityInit::Random {
+            temperature: non_negative(
+                src,
+                "particles.temperature",
+                p.temperature.ok_or_else(|| {
+                    src.error_key(
+                        "particles.temperature",
+                        "required with velocity = \"random\" (m^2/s^2)",
+                    )
+                })?,
+            )?,
+            seed: p.seed.wrapping_add(1),
+        },
+        other => {
+            return Err(src.error(
+                "particles.velocity",
+                format!("{other:?}"),
+                "one of \"zero\", \"uniform\", \"random\"",
+            ))
+        }
+    };
+
+    // --- time ------------------------------------------------------------------------
+    let m_min = density * PI / 6.0 * d_min.powi(3);
+    let contact_time = contact.contact_time(m_min / 2.0);
+    let t = &raw.time;
+    let dem_step = match exactly_one(
+        src,
+        &[
+            ("time.dem_step", t.dem_step.is_some()),
+            ("time.dem_step_fraction", t.dem_step_fraction.is_some()),
+        ],
+    ) {
+        Ok(0) => positive(src, "time.dem_step", t.dem_step.unwrap())?,
+        Ok(_) => {
+            positive(src, "time.dem_step_fraction", t.dem_step_fraction.unwrap())? * contact_time
+        }
+        Err(_) if t.dem_step.is_none() && t.dem_step_fraction.is_none() => contact_time / 50.0,
+        Err(e) => return Err(e),
+    };
+    let fraction = dem_step / contact_time;
+    if fraction > MAX_STEP_FRACTION {
+        let key = if t.dem_step.is_some() {
+            "time.dem_step"
+        } else {
+            "time.dem_step_fraction"
+        };
+        let shown = if t.dem_step.is_some() {
+            format!("{dem_step:e}")
+        } else {
+            format!("{fraction}")
+        };
+        return Err(src.error(key, shown, format!(
+            "the DEM step is {fraction:.3} t_c (t_c = {contact_time:.4e} s); at most {MAX_STEP_FRACTION} t_c = {:.4e} s is allowed",
+            MAX_STEP_FRACTION * contact_time
+        )));
+    }
+    if fraction > WARN_STEP_FRACTION {
+        warnings.push(format!(
+            "DEM step {fraction:.3} t_c is coarser than t_c/20: restitution errors of order {:.1}%",
+            100.0 * fraction * 0.35
+        ));
+    }
+    let duration = match exactly_one(
+        src,
+        &[
+            ("time.duration", t.duration.is_some()),
+            ("time.duration_tstar", t.duration_tstar.is_some()),
+            ("time.steps", t.steps.is_some()),
+        ],
+    )? {
+        0 => positive(src, "time.duration", t.duration.unwrap())?,
+        1 => {
+            let ts = positive(src, "time.duration_tstar", t.duration_tstar.unwrap())?;
+            let u_t = velocity_scale.ok_or_else(|| {
+                src.error_key(
+                    "time.duration_tstar",
+                    "t* = t g/u_t needs a [fluid] and gravity; give `duration` in seconds",
+                )
+            })?;
+            ts * u_t / g
+        }
+        _ => {
+            let n = t.steps.unwrap();
+            if n <= 0 {
+                return Err(src.error("time.steps", n, "must be >= 1"));
+            }
+            n as f64 * dem_step
+        }
+    };
+    let steps = t
+        .steps
+        .map(|s| s as u64)
+        .unwrap_or_else(|| (duration / dem_step).round().max(1.0) as u64);
+
+    // --- output ----------------------------------------------------------------------
+    let o = &raw.output;
+    let stem = src
+        .file
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "scene".into());
+    let directory = o
+        .directory
+        .clone()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("out").join(stem));
+    let vtk_interval = o
+        .vtk_interval
+        .map(|v| positive(src, "output.vtk_interval", v))
+        .transpose()?;
+    let series_interval = match o.series_interval {
+        Some(v) => positive(src, "output.series_interval", v)?,
+        None => (steps as f64 * dem_step / 100.0).max(dem_step),
+    };
+
+    Ok(Scene {
+        source: src.file.clone(),
+        domain,
+        gravity,
+        fluid,
+        particles: ParticleSpec {
+            diameters,
+            positions,
+            density,
+            placement,
+            velocity,
+            mean_diameter,
+        },
+        contact,
+        contact_time,
+        dem_step,
+        steps,
+        skin,
+        output: OutputSpec {
+            directory,
+            vtk_interval,
+            series_interval,
+        },
+        dimensionless_input,
+        warnings,
+    })
+}
+
+enum SizeSampler {
+    Mono(f64),
+    List {
+        values: Vec<f64>,
+        cumulative: Vec<f64>,
+        seed: u64,
+    },
+    LogNormal {
+        median: f64,
+        sigma: f64,
+        min: f64,
+        max: f64,
+        seed: u64,
+    },
+    Uniform {
+        min: f64,
+        max: f64,
+        seed: u64,
+    },
+    File,
+}
+
+impl SizeSampler {
+    fn seed(&self) -> u64 {
+        match self {
+            Self::List { seed, .. } | Self::LogNormal { seed, .. } | Self::Uniform { seed, .. } => {
+                *seed
+            }
+            _ => 0,
+        }
+    }
+    fn mean(&self) -> f64 {
+        match self {
+            Self::Mono(d) => *d,
+            Self::List {
+                values, cumulative, ..
+            } => {
+                let mut prev = 0.0;
+                values
+                    .iter()
+                    .zip(cumulative)
+                    .map(|(v, c)| {
+                        let w = c - prev;
+                        prev = *c;
+                        v * w
+                    })
+                    .sum()
+            }
+            Self::LogNormal { median, .. } => *median,
+            Self::Uniform { min, max, .. } => 0.5 * (min + max),
+            Self::File => f64::NAN,
+        }
+    }
+    fn sample(&self, rng: &mut Xoshiro256PlusPlus) -> f64 {
+        match self {
+            Self::Mono(d) => *d,
+            Self::List {
+                values, cumulative, ..
+            } => {
+                let u: f64 = rng.gen();
+                values[cumulative
+                    .iter()
+                    .position(|&c| u < c)
+                    .unwrap_or(values.len() - 1)]
+            }
+            Self::LogNormal {
+                median,
+                sigma,
+                min,
+                max,
+                ..
+            } => {
+                let n = Normal::new(median.ln(), *sigma).unwrap();
+                loop {
+                    let d = n.sample(rng).exp();
+                    if d >= *min && d <= *max {
+                        return d;
+                    }
+                }
+            }
+            Self::Uniform { min, max, .. } => min + (max - min) * rng.gen::<f64>(),
+            Self::File => unreachable!(),
+        }
+    }
+}
+
+fn size_sampler(
+    p: &file::ParticlesFile,
+    kind: usize,
+    src: &Source,
+) -> Result<SizeSampler, SceneError> {
+    Ok(match kind {
+        0 => SizeSampler::Mono(positive(src, "particles.diameter", p.diameter.unwrap())?),
+        1 => {
+            let values = p.diameters.clone().unwrap();
+            if values.is_empty() {
+                return Err(src.error_key("particles.diameters", "must list at least one diameter"));
+            }
+            for &v in &values {
+                positive(src, "particles.diameters", v)?;
+            }
+            let fr = p
+                .number_fractions
+                .clone()
+                .unwrap_or_else(|| vec![1.0; values.len()]);
+            if fr.len() != values.len()
+                || fr.iter().any(|&f| !(f >= 0.0))
+                || fr.iter().sum::<f64>() <= 0.0
+            {
+                return Err(src.error(
+                    "particles.number_fractions",
+                    format!("{fr:?}"),
+                    format!(
+                        "needs {} non-negative numbers with a positive sum",
+                        values.len()
+                    ),
+                ));
+            }
+            let total: f64 = fr.iter().sum();
+            let mut acc = 0.0;
+            let cumulative = fr
+                .iter()
+                .map(|f| {
+                    acc += f / total;
+                    acc
+                })
+                .collect();
+            SizeSampler::List {
+                values,
+                cumulative,
+                seed: p.seed,
+            }
+        }
+        2 => {
+            let dist = p.distribution.as_ref().unwrap();
+            let seed = dist.seed.unwrap_or(p.seed);
+            match dist.kind.as_str() {
+                "lognormal" => {
+                    let median = positive(
+                        src,
+                        "particles.distribution.median",
+                        dist.median.ok_or_else(|| {
+                            src.error_key("particles.distribution.median", "required (m)")
+                        })?,
+                    )?;
+                    let sigma = positive(
+                        src,
+                        "particles.distribution.sigma",
+                        dist.sigma.ok_or_else(|| {
+                            src.error_key(
+                                "particles.distribution.sigma",
+                                "required (std. dev. of ln d)",
+                            )
+                        })?,
+                    )?;
+                    let min = dist.min.unwrap_or(median * (-3.0 * sigma).exp());
+                    let max = dist.max.unwrap_or(median * (3.0 * sigma).exp());
+                    if !(min > 0.0 && min < max) {
+                        return Err(src.error(
+                            "particles.distribution.min",
+                            min,
+                            "must be > 0 and below `max`",
+                        ));
+                    }
+                    SizeSampler::LogNormal {
+                        median,
+                        sigma,
+                        min,
+                        max,
+                        seed,
+                    }
+                }
+                "uniform" => {
+                    let min = positive(
+                        src,
+                        "particles.distribution.min",
+                        dist.min.ok_or_else(|| {
+                            src.error_key("particles.distribution.min", "required (m)")
+                        })?,
+                    )?;
+                    let max = positive(
+                        src,
+                        "particles.distribution.max",
+                        dist.max.ok_or_else(|| {
+                            src.error_key("particles.distribution.max", "required (m)")
+                        })?,
+                    )?;
+                    if min >= max {
+                        return Err(src.error(
+                            "particles.distribution.max",
+                            max,
+                            "must exceed `min`",
+                        ));
+                    }
+                    SizeSampler::Uniform { min, max, seed }
+                }
+                other => {
+                    return Err(src.error(
+                        "particles.distribution.kind",
+                        format!("{other:?}"),
+                        "one of \"lognormal\", \"uniform\"",
+                    ))
+                }
+            }
+        }
+        _ => SizeSampler::File,
+    })
+}
+
+/// CSV with header `x,y,z,diameter` (m), one particle per line.
+fn read_particle_file(path: &Path) -> Result<(Vec<Vector3<f64>>, Vec<f64>), String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let mut pos = Vec::new();
+    let mut dia = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') || (n == 0 && line.starts_with('x')) {
+            continue;
+        }
+        let v: Result<Vec<f64>, _> = line.split(',').map(|s| s.trim().parse::<f64>()).collect();
+        match v {
+            Ok(v) if v.len() == 4 && v.iter().all(|x| x.is_finite()) && v[3] > 0.0 => {
+                pos.push(Vector3::new(v[0], v[1], v[2]));
+                dia.push(v[3]);
+            }
+            _ => {
+                return Err(format!(
+                    "{}:{}: expected `x,y,z,diameter` with diameter > 0, got {line:?}",
+                    path.display(),
+                    n + 1
+                ))
+            }
+        }
+    }
+    if pos.is_empty() {
+        return Err(format!("{} holds no particles", path.display()));
+    }
+    Ok((pos, dia))
+}
+
+impl Scene {
+    pub fn particle_count(&self) -> usize {
+        self.particles.diameters.len()
+    }
+
+    pub fn volume_fraction(&self) -> f64 {
+        self.particles
+            .diameters
+            .iter()
+            .map(|d| PI / 6.0 * d.powi(3))
+            .sum::<f64>()
+            / self.domain.volume()
+    }
+
+    /// Place the particles and build the DEM stage. Fails (before any step) when random
+    /// insertion jams.
+    pub fn build_dem(&self) -> Result<Dem, SceneError> {
+        let radii: Vec<f64> = self.particles.diameters.iter().map(|d| 0.5 * d).collect();
+        let err = |m: String| SceneError {
+            file: self.source.clone(),
+            key: Some("particles.placement".into()),
+            value: None,
+            location: None,
+            message: m,
+        };
+        let positions = match &self.particles.placement {
+            Placement::Random { seed } => insertion::random_positions(&self.domain, &radii, *seed)
+                .map_err(|e| err(e.to_string()))?,
+            Placement::Lattice => {
+                let r_max = radii.iter().cloned().fold(0.0, f64::max);
+                insertion::lattice_positions(&self.domain, radii.len(), r_max)
+                    .map_err(|e| err(e.to_string()))?
+            }
+            Placement::File(_) => self.particles.positions.clone().unwrap(),
+        };
+        let mut particles = Particles::new(positions, radii, self.particles.density);
+        match &self.particles.velocity {
+            VelocityInit::Zero => {}
+            VelocityInit::Uniform(v) => particles.velocity.iter_mut().for_each(|x| *x = *v),
+            VelocityInit::Random { temperature, seed } => {
+                particles.velocity =
+                    insertion::thermal_velocities(particles.len(), *temperature, *seed)
+            }
+        }
+        Ok(Dem::new(
+            particles,
+            self.domain.clone(),
+            self.contact,
+            self.dem_step,
+            self.gravity,
+            self.skin,
+        ))
+    }
+
+    /// Bytes the DEM stage will take, estimated before it is built: particle arrays,
+    /// the full neighbour list at this phi and skin, contact histories, cells.
+    pub fn estimated_dem_bytes(&self) -> f64 {
+        let n = self.particle_count() as f64;
+        let phi = self.volume_fraction();
+        let d = self.particles.mean_diameter;
+        let reach = 1.0 + self.skin / d;
+        let entries = 8.0 * phi * reach.powi(3);
+        let cell =
+            2.0 * self.particles.diameters.iter().cloned().fold(0.0, f64::max) / 2.0 + self.skin;
+        let cells = self.domain.volume() / cell.powi(3);
+        n * (140.0 + 4.0 + 8.0 * entries + 0.6 * 48.0) + 4.0 * cells
+    }
+
+    /// What the run will contain, for `foamdem check` and the top of `foamdem run`.
+    pub fn summary(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let n = self.particle_count();
+        let l = self.domain.length;
+        let d = self.particles.mean_diameter;
+        let periodic: Vec<&str> = self
+            .domain
+            .periodic
+            .iter()
+            .map(|&p| if p { "periodic" } else { "walls" })
+            .collect();
+        let _ = writeln!(s, "scene        {}", self.source.display());
+        let _ = writeln!(
+            s,
+            "domain       {:.4e} x {:.4e} x {:.4e} m ({:.1} x {:.1} x {:.1} d), x {}, y {}, z {}",
+            l.x,
+            l.y,
+            l.z,
+            l.x / d,
+            l.y / d,
+            l.z / d,
+            periodic[0],
+            periodic[1],
+            periodic[2]
+        );
+        let dmin = self
+            .particles
+            .diameters
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min);
+        let dmax = self.particles.diameters.iter().cloned().fold(0.0, f64::max);
+        let sizes = if dmin == dmax {
+            format!("d = {d:.4e} m")
+        } else {
+            format!("d = {dmin:.3e}..{dmax:.3e} m (mean {d:.3e})")
+        };
+        let _ = writeln!(s, "particles    {n}, {sizes}, rho_p = {} kg/m^3, phi = {:.4}, placement {:?}, velocity {:?}", self.particles.density, self.volume_fraction(), self.particles.placement, self.particles.velocity);
+        if let Some(f) = &self.fluid {
+            let re = f.fluid.density * d * f.terminal_velocity_wen_yu / f.fluid.viscosity;
+            let fr = f.terminal_velocity_wen_yu.powi(2) / (self.gravity.norm() * d);
+            let _ = writeln!(
+                s,
+                "gas          rho_f = {:.4} kg/m^3, mu_f = {:.4e} Pa s, rho_p/rho_f = {:.1}{}",
+                f.fluid.density,
+                f.fluid.viscosity,
+                self.particles.density / f.fluid.density,
+                if self.dimensionless_input {
+                    " (from Re_p, Fr_p, density ratio)"
+                } else {
+                    ""
+                }
+            );
+            let _ = writeln!(s, "scales       u_t = {:.4} m/s ({}), Wen-Yu u_t = {:.4} m/s, Re_p = {re:.4}, Fr_p = {fr:.3}", f.terminal_velocity, f.drag_law, f.terminal_velocity_wen_yu);
+        }
+        let c = &self.contact;
+        let _ = writeln!(s, "contact      k_n = {:.4e} N/m, e = {}, mu = {}, k_t/k_n = {:.4}, gamma_t/gamma_n = {}, rolling mu_r = {}", c.normal_stiffness, c.restitution, c.friction, c.tangential_stiffness_ratio, c.tangential_damping_ratio, c.rolling_friction);
+        let _ = writeln!(
+            s,
+            "time         t_c = {:.4e} s, dt = {:.4e} s = t_c/{:.1}, {} steps = {:.4e} s{}",
+            self.contact_time,
+            self.dem_step,
+            self.contact_time / self.dem_step,
+            self.steps,
+            self.steps as f64 * self.dem_step,
+            self.fluid
+                .as_ref()
+                .filter(|f| f.terminal_velocity.is_finite())
+                .map(|f| format!(
+                    " = {:.2} t*",
+                    self.steps as f64 * self.dem_step * self.gravity.norm() / f.terminal_velocity
+                ))
+                .unwrap_or_default()
+        );
+        let _ = writeln!(s, "stages:");
+        let tangential = c.friction > 0.0 && c.tangential_stiffness_ratio > 0.0;
+        let _ = writeln!(
+            s,
+            "  dem        normal spring-dashpot{}{}{}, Verlet skin {:.3} d",
+            if tangential {
+                " + tangential spring/slider (per-contact history)"
+            } else {
+                " (frictionless: no tangential history)"
+            },
+            if c.rolling_friction > 0.0 {
+                " + rolling resistance"
+            } else {
+                ""
+            },
+            if self.domain.periodic.iter().any(|p| !p) {
+                " + walls"
+            } else {
+                ""
+            },
+            self.skin / d
+        );
+        let _ = writeln!(s, "  gravity    {:?} m/s^2", self.gravity.as_slice());
+        let _ = writeln!(
+            s,
+            "  fluid      none (dry granular scene: no fluid grid, no mapping)"
+        );
+        let _ = writeln!(
+            s,
+            "  output     {} (series every {:.3e} s{})",
+            self.output.directory.display(),
+            self.output.series_interval,
+            self.output
+                .vtk_interval
+                .map(|v| format!(", VTK every {v:.3e} s"))
+                .unwrap_or_else(|| ", no VTK".into())
+        );
+        let _ = writeln!(
+            s,
+            "memory       about {:.1} MB for the DEM stage ({:.0} bytes/particle)",
+            self.estimated_dem_bytes() / 1e6,
+            self.estimated_dem_bytes() / n as f64
+        );
+        for w in &self.warnings {
+            let _ = writeln!(s, "warning      {w}");
+        }
+        s
+    }
+}

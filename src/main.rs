@@ -10,11 +10,7 @@ const DEFAULT_SCENE: &str = include_str!("../scenes/default.toml");
 const DEFAULT_SCENE_NAME: &str = "scenes/default.toml (embedded)";
 
 #[derive(Parser)]
-#[command(
-    name = "foamdem",
-    version,
-    about = "CFD-DEM simulator for dense gas-particle flows"
-)]
+#[command(name = "foamdem", version, about = "CFD-DEM simulator for dense gas-particle flows")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -83,6 +79,9 @@ enum BenchCommand {
         seed: u64,
         #[arg(long)]
         json: bool,
+        /// Write the initial state as a LIGGGHTS data file and exit (for scripts/bench-liggghts.sh)
+        #[arg(long, value_name = "FILE")]
+        write_liggghts_data: Option<PathBuf>,
     },
 }
 
@@ -107,13 +106,7 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Command::Run {
-            scene,
-            set,
-            threads,
-            quiet,
-            json,
-        } => {
+        Command::Run { scene, set, threads, quiet, json } => {
             let s = match load_scene(&scene, &set) {
                 Ok(s) => s,
                 Err(e) => {
@@ -122,10 +115,7 @@ fn main() -> ExitCode {
                 }
             };
             if let Some(t) = threads {
-                if let Err(e) = rayon::ThreadPoolBuilder::new()
-                    .num_threads(t)
-                    .build_global()
-                {
+                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
                     eprintln!("error: --threads {t}: {e}");
                     return ExitCode::from(2);
                 }
@@ -149,23 +139,18 @@ fn main() -> ExitCode {
             }
         }
         Command::Bench { which } => match which {
-            BenchCommand::Dem {
-                particles,
-                phi,
-                steps,
-                threads,
-                skin,
-                seed,
-                json,
-            } => {
-                let r = bench::dem::run(&bench::dem::DemBenchConfig {
-                    particles,
-                    phi,
-                    steps,
-                    threads,
-                    skin,
-                    seed,
-                });
+            BenchCommand::Dem { particles, phi, steps, threads, skin, seed, json, write_liggghts_data } => {
+                let cfg = bench::dem::DemBenchConfig { particles, phi, steps, threads, skin, seed };
+                if let Some(path) = write_liggghts_data {
+                    return match foamdem::io::atomic::write(&path, bench::dem::liggghts_data(&cfg).as_bytes()) {
+                        Ok(()) => ExitCode::SUCCESS,
+                        Err(e) => {
+                            eprintln!("error: {}: {e}", path.display());
+                            ExitCode::FAILURE
+                        }
+                    };
+                }
+                let r = bench::dem::run(&cfg);
                 if json {
                     println!("{}", serde_json::to_string_pretty(&r).unwrap());
                 } else {
@@ -174,37 +159,16 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
         },
-        Command::Drag {
-            law,
-            phi,
-            scene,
-            json,
-        } => {
+        Command::Drag { law, phi, scene, json } => {
             let Some(l) = drag::law_by_name(&law) else {
-                eprintln!(
-                    "error: --law {law:?}: unknown drag law; one of {}",
-                    drag::LAW_NAMES.join(", ")
-                );
+                eprintln!("error: --law {law:?}: unknown drag law; one of {}", drag::LAW_NAMES.join(", "));
                 return ExitCode::from(2);
             };
             let (d, rho_p, fluid, g) = match &scene {
-                None => (
-                    75e-6,
-                    1500.0,
-                    drag::Fluid {
-                        density: 1.3,
-                        viscosity: 1.8e-5,
-                    },
-                    9.81,
-                ),
+                None => (75e-6, 1500.0, drag::Fluid { density: 1.3, viscosity: 1.8e-5 }, 9.81),
                 Some(p) => match scene::load(p, &[]) {
                     Ok(s) => match &s.fluid {
-                        Some(f) => (
-                            s.particles.mean_diameter,
-                            s.particles.density,
-                            f.fluid,
-                            s.gravity.norm(),
-                        ),
+                        Some(f) => (s.particles.mean_diameter, s.particles.density, f.fluid, s.gravity.norm()),
                         None => {
                             eprintln!("error: {}: the scene has no [fluid]", p.display());
                             return ExitCode::from(2);

@@ -33,26 +33,16 @@ fn head_on(e: f64, dt_fraction: f64) -> (f64, f64, f64) {
     let domain = Domain::new(Vector3::new(20.0 * D, 20.0 * D, 20.0 * D), [true; 3]);
     let gap = 0.01 * D;
     let c = 10.0 * D;
-    let pos = vec![
-        Vector3::new(c - 0.5 * D - gap, c, c),
-        Vector3::new(c + 0.5 * D + gap, c, c),
-    ];
+    let pos = vec![Vector3::new(c - 0.5 * D - gap, c, c), Vector3::new(c + 0.5 * D + gap, c, c)];
     let mut p = Particles::new(pos, vec![D / 2.0; 2], RHO);
     p.velocity[0] = Vector3::new(v0, 0.0, 0.0);
     p.velocity[1] = Vector3::new(-v0, 0.0, 0.0);
-    let params = ContactParams {
-        normal_stiffness: k,
-        restitution: e,
-        friction: 0.1,
-        ..Default::default()
-    };
+    let params = ContactParams { normal_stiffness: k, restitution: e, friction: 0.1, ..Default::default() };
     let dt = tc * dt_fraction;
     let mut dem = Dem::new(p, domain, params, dt, Vector3::zeros(), 0.1 * D);
     // overlap from the positions, slot order may change on re-sort so use ids
     let overlap = |dem: &Dem| {
-        let d = dem
-            .domain
-            .min_image(dem.particles.position[0] - dem.particles.position[1]);
+        let d = dem.domain.min_image(dem.particles.position[0] - dem.particles.position[1]);
         D - d.norm()
     };
     let mut prev = (0.0, overlap(&dem));
@@ -82,7 +72,9 @@ fn head_on_restitution_and_contact_time() {
         let (e_m, t_m, tc) = head_on(e, frac);
         let e_err = (e_m - e).abs() / e;
         let t_err = (t_m - tc).abs() / tc;
-        println!("e={e} dt=tc*{frac}: e_measured={e_m:.6} ({e_err:.2e}), t_contact={t_m:.4e} vs {tc:.4e} ({t_err:.2e})");
+        println!(
+            "e={e} dt=tc*{frac}: e_measured={e_m:.6} ({e_err:.2e}), t_contact={t_m:.4e} vs {tc:.4e} ({t_err:.2e})"
+        );
         assert!(e_err < 0.005, "restitution {e_m} vs {e}");
         assert!(t_err < 0.01, "contact time {t_m} vs {tc}");
     }
@@ -92,10 +84,8 @@ fn head_on_restitution_and_contact_time() {
 /// would converge to the wrong e, or not at all).
 #[test]
 fn restitution_error_converges_first_order() {
-    let errs: Vec<f64> = [1.0 / 50.0, 1.0 / 100.0, 1.0 / 200.0]
-        .iter()
-        .map(|&f| (head_on(0.5, f).0 - 0.5).abs())
-        .collect();
+    let errs: Vec<f64> =
+        [1.0 / 50.0, 1.0 / 100.0, 1.0 / 200.0].iter().map(|&f| (head_on(0.5, f).0 - 0.5).abs()).collect();
     for w in errs.windows(2) {
         let order = (w[0] / w[1]).log2();
         println!("observed order {order:.3}");
@@ -108,33 +98,18 @@ fn restitution_error_converges_first_order() {
 fn wall_impact(v_t: f64, v_n: f64, mu: f64, e: f64) -> (f64, f64) {
     let k = 1.0;
     let tc = analytic_tc(k, e, mass());
-    let domain = Domain::new(
-        Vector3::new(10.0 * D, 10.0 * D, 10.0 * D),
-        [true, false, true],
-    );
+    let domain = Domain::new(Vector3::new(10.0 * D, 10.0 * D, 10.0 * D), [true, false, true]);
     let r = D / 2.0;
-    let mut p = Particles::new(
-        vec![Vector3::new(5.0 * D, r + 0.01 * D, 5.0 * D)],
-        vec![r],
-        RHO,
-    );
+    let mut p = Particles::new(vec![Vector3::new(5.0 * D, r + 0.01 * D, 5.0 * D)], vec![r], RHO);
     p.velocity[0] = Vector3::new(v_t, -v_n, 0.0);
-    let params = ContactParams {
-        normal_stiffness: k,
-        restitution: e,
-        friction: mu,
-        ..Default::default()
-    };
+    let params = ContactParams { normal_stiffness: k, restitution: e, friction: mu, ..Default::default() };
     let dt = tc / 400.0;
     let mut dem = Dem::new(p, domain, params, dt, Vector3::zeros(), 0.1 * D);
     for _ in 0..(3.0 * tc / dt) as usize {
         dem.step();
     }
     assert!(dem.particles.velocity[0].y > 0.0, "no rebound");
-    (
-        dem.particles.velocity[0].x,
-        dem.particles.angular_velocity[0].z * r,
-    )
+    (dem.particles.velocity[0].x, dem.particles.angular_velocity[0].z * r)
 }
 
 /// Gross sliding (tan psi = v_t/v_n > 7/2 mu (1+e)): the slider carries mu |F_n| for the
@@ -148,7 +123,10 @@ fn oblique_wall_impact_sliding() {
     let (vt_after, r_omega) = wall_impact(v_t, v_n, mu, e);
     let dv_expected = -mu * (1.0 + e) * v_n; // = -0.02 m/s
     let dv = vt_after - v_t;
-    println!("sliding: dv_t {dv:.6e} (expected {dv_expected:.6e}), r omega {r_omega:.6e} (expected {:.6e})", 2.5 * dv_expected);
+    println!(
+        "sliding: dv_t {dv:.6e} (expected {dv_expected:.6e}), r omega {r_omega:.6e} (expected {:.6e})",
+        2.5 * dv_expected
+    );
     assert!((dv - dv_expected).abs() < 0.01 * dv_expected.abs());
     assert!((r_omega - 2.5 * dv_expected).abs() < 0.01 * dv_expected.abs() * 2.5);
 }
@@ -165,7 +143,11 @@ fn oblique_wall_impact_sticking() {
     let (vt_after, r_omega) = wall_impact(v_t, v_n, mu, e);
     let dv_expected = -4.0 / 7.0 * v_t;
     let dv = vt_after - v_t;
-    println!("sticking: dv_t {dv:.6e} (expected {dv_expected:.6e}); contact-point velocity after {:.6e} (expected {:.6e})", vt_after + r_omega, -v_t);
+    println!(
+        "sticking: dv_t {dv:.6e} (expected {dv_expected:.6e}); contact-point velocity after {:.6e} (expected {:.6e})",
+        vt_after + r_omega,
+        -v_t
+    );
     assert!((dv - dv_expected).abs() < 0.01 * dv_expected.abs());
     assert!((vt_after + r_omega + v_t).abs() < 0.01 * v_t);
 }
@@ -186,21 +168,13 @@ fn oblique_pair_impact_sliding() {
                                  // start offset sideways so that the centres line up at mid-contact
     let y_off = 0.5 * g_t * (2.0 * gap / g_n + 0.5 * tc);
     let mut p = Particles::new(
-        vec![
-            Vector3::new(c - 0.5 * D - gap, c - y_off, c),
-            Vector3::new(c + 0.5 * D + gap, c + y_off, c),
-        ],
+        vec![Vector3::new(c - 0.5 * D - gap, c - y_off, c), Vector3::new(c + 0.5 * D + gap, c + y_off, c)],
         vec![D / 2.0; 2],
         RHO,
     );
     p.velocity[0] = Vector3::new(0.5 * g_n, 0.5 * g_t, 0.0);
     p.velocity[1] = Vector3::new(-0.5 * g_n, -0.5 * g_t, 0.0);
-    let params = ContactParams {
-        normal_stiffness: k,
-        restitution: e,
-        friction: mu,
-        ..Default::default()
-    };
+    let params = ContactParams { normal_stiffness: k, restitution: e, friction: mu, ..Default::default() };
     let dt = tc / 400.0;
     let mut dem = Dem::new(p, domain, params, dt, Vector3::zeros(), 0.1 * D);
     for _ in 0..(3.0 * tc / dt) as usize {

@@ -14,12 +14,7 @@ fn mass() -> f64 {
 }
 
 fn tc(k: f64, e: f64) -> f64 {
-    ContactParams {
-        normal_stiffness: k,
-        restitution: e,
-        ..Default::default()
-    }
-    .contact_time(mass() / 2.0)
+    ContactParams { normal_stiffness: k, restitution: e, ..Default::default() }.contact_time(mass() / 2.0)
 }
 
 /// Random gas in a periodic cube of side `side_d` diameters.
@@ -74,12 +69,7 @@ fn periodic_gas_conserves_momentum() {
 /// spring energy. Velocity Verlet is symplectic: the error oscillates (second order in dt)
 /// with the number of simultaneous contacts instead of drifting.
 fn energy_error(phi: f64, dt_fraction: f64, steps: usize) -> (f64, f64, usize) {
-    let params = ContactParams {
-        normal_stiffness: 1.0,
-        restitution: 1.0,
-        friction: 0.0,
-        ..Default::default()
-    };
+    let params = ContactParams { normal_stiffness: 1.0, restitution: 1.0, friction: 0.0, ..Default::default() };
     let side = 12.0;
     let n = count_for_phi(phi, side);
     let mut dem = gas(n, side, params, 0.01, 5);
@@ -132,12 +122,7 @@ fn homogeneous_cooling_follows_haff() {
     let e = 0.9;
     let phi = 0.1;
     // smooth spheres; stiff enough that t_c is far below the collision time (hard-sphere limit)
-    let params = ContactParams {
-        normal_stiffness: 10.0,
-        restitution: e,
-        friction: 0.0,
-        ..Default::default()
-    };
+    let params = ContactParams { normal_stiffness: 10.0, restitution: e, friction: 0.0, ..Default::default() };
     let side = 16.0;
     let n = count_for_phi(phi, side);
     let t0: f64 = 0.01; // m^2/s^2, sqrt(T0) = 0.1 m/s
@@ -159,22 +144,13 @@ fn homogeneous_cooling_follows_haff() {
         }
         let t = step as f64 * dt;
         if k < checkpoints.len() && t >= checkpoints[k] * tau {
-            let temp: f64 = dems
-                .iter()
-                .map(|d| 2.0 * d.particles.translational_energy() / (3.0 * n as f64 * mass()))
-                .sum::<f64>()
-                / dems.len() as f64;
+            let temp: f64 =
+                dems.iter().map(|d| 2.0 * d.particles.translational_energy() / (3.0 * n as f64 * mass())).sum::<f64>()
+                    / dems.len() as f64;
             let haff = t0 / (1.0 + t / tau).powi(2);
             let err = (temp - haff) / haff;
-            println!(
-                "t/tau={:.2}: T={temp:.5e} Haff={haff:.5e} rel.err={err:+.4}",
-                t / tau
-            );
-            assert!(
-                err.abs() < 0.05,
-                "Haff deviation {err} at t/tau = {}",
-                t / tau
-            );
+            println!("t/tau={:.2}: T={temp:.5e} Haff={haff:.5e} rel.err={err:+.4}", t / tau);
+            assert!(err.abs() < 0.05, "Haff deviation {err} at t/tau = {}", t / tau);
             k += 1;
         }
     }
@@ -187,20 +163,11 @@ fn homogeneous_cooling_follows_haff() {
 fn contacts_across_every_periodic_face_edge_and_corner() {
     let side = 8.0 * D;
     let domain = Domain::new(Vector3::repeat(side), [true; 3]);
-    let params = ContactParams {
-        normal_stiffness: 1.0,
-        restitution: 0.8,
-        friction: 0.3,
-        ..Default::default()
-    };
+    let params = ContactParams { normal_stiffness: 1.0, restitution: 0.8, friction: 0.3, ..Default::default() };
     let sep = Vector3::new(0.6, -0.5, 0.62).normalize() * (0.98 * D);
     let vel = Vector3::new(0.03, 0.01, -0.02);
     let force_for = |centre: Vector3<f64>| {
-        let mut p = Particles::new(
-            vec![centre - sep * 0.5, centre + sep * 0.5],
-            vec![D / 2.0; 2],
-            RHO,
-        );
+        let mut p = Particles::new(vec![centre - sep * 0.5, centre + sep * 0.5], vec![D / 2.0; 2], RHO);
         p.velocity[0] = vel;
         p.angular_velocity[1] = Vector3::new(10.0, -20.0, 5.0);
         let dem = Dem::new(p, domain.clone(), params, 1e-7, Vector3::zeros(), 0.1 * D);
@@ -269,10 +236,7 @@ fn frictional_gas() -> Dem {
 #[test]
 fn results_identical_for_any_thread_count() {
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let mut dem = frictional_gas();
             dem.run_steps(1500);
@@ -285,15 +249,9 @@ fn results_identical_for_any_thread_count() {
     assert!(a.neighbors.builds > 5);
     for other in [&b, &c] {
         assert_eq!(a.particles.id, other.particles.id);
-        assert_eq!(
-            a.particles.position, other.particles.position,
-            "positions differ bitwise"
-        );
+        assert_eq!(a.particles.position, other.particles.position, "positions differ bitwise");
         assert_eq!(a.particles.velocity, other.particles.velocity);
-        assert_eq!(
-            a.particles.angular_velocity,
-            other.particles.angular_velocity
-        );
+        assert_eq!(a.particles.angular_velocity, other.particles.angular_velocity);
     }
 }
 
@@ -312,16 +270,9 @@ fn contact_history_survives_rebuilds_and_resorting() {
         often.step();
         sticking += rare.stats.pair_contacts - rare.stats.sliding_contacts;
     }
-    assert!(
-        often.neighbors.builds >= 290,
-        "often rebuilt {} times",
-        often.neighbors.builds
-    );
+    assert!(often.neighbors.builds >= 290, "often rebuilt {} times", often.neighbors.builds);
     assert!(rare.neighbors.builds < 10);
-    assert!(
-        sticking > 100,
-        "the test needs sticking contacts with tangential history"
-    );
+    assert!(sticking > 100, "the test needs sticking contacts with tangential history");
     let order = |dem: &Dem| {
         let mut idx: Vec<usize> = (0..dem.particles.len()).collect();
         idx.sort_by_key(|&i| dem.particles.id[i]);

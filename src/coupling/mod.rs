@@ -38,14 +38,12 @@ impl std::fmt::Display for RunSummary {
             "  kinetic energy {:.4e} J -> {:.4e} J (rotational {:.4e} J)",
             self.kinetic_energy_start, self.kinetic_energy_end, self.rotational_energy_end
         )?;
-        writeln!(f, "  momentum drift {:.3e} of sum m|v|; largest overlap {:.3e} d/2; coordination number {:.3}",
-            self.momentum_drift, self.max_relative_overlap, self.coordination_number_end)?;
-        write!(
+        writeln!(
             f,
-            "  output in {} ({} VTK snapshots)",
-            self.output_directory.display(),
-            self.vtk_files
-        )
+            "  momentum drift {:.3e} of sum m|v|; largest overlap {:.3e} d/2; coordination number {:.3}",
+            self.momentum_drift, self.max_relative_overlap, self.coordination_number_end
+        )?;
+        write!(f, "  output in {} ({} VTK snapshots)", self.output_directory.display(), self.vtk_files)
     }
 }
 
@@ -116,10 +114,7 @@ pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
         .max(f64::MIN_POSITIVE);
     let ke0 = dem.particles.translational_energy();
     let series_every = ((scene.output.series_interval / scene.dem_step).round() as u64).max(1);
-    let vtk_every = scene
-        .output
-        .vtk_interval
-        .map(|v| ((v / scene.dem_step).round() as u64).max(1));
+    let vtk_every = scene.output.vtk_interval.map(|v| ((v / scene.dem_step).round() as u64).max(1));
     let mut vtk_entries: Vec<(f64, String)> = Vec::new();
     let write_vtk = |dem: &Dem, entries: &mut Vec<(f64, String)>| -> std::io::Result<()> {
         let name = format!("particles_{:06}.vtu", entries.len());
@@ -131,11 +126,7 @@ pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
     if vtk_every.is_some() {
         write_vtk(&dem, &mut vtk_entries)?;
     }
-    let bar = if progress {
-        ProgressBar::new(scene.steps)
-    } else {
-        ProgressBar::hidden()
-    };
+    let bar = if progress { ProgressBar::new(scene.steps) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{bar:30} step {pos}/{len} | t = {msg} | ETA {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -157,10 +148,7 @@ pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
         if step % update_every == 0 {
             let rate = (step as f64 * n as f64) / start.elapsed().as_secs_f64().max(1e-9);
             bar.set_position(step);
-            bar.set_message(format!(
-                "{:.4e} s | {:.2e} particle-steps/s",
-                dem.time, rate
-            ));
+            bar.set_message(format!("{:.4e} s | {:.2e} particle-steps/s", dem.time, rate));
         }
     }
     bar.finish_and_clear();

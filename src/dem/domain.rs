@@ -18,14 +18,19 @@ impl Domain {
         self.length.x * self.length.y * self.length.z
     }
 
-    /// Minimum-image separation. Written so that `min_image(-d) == -min_image(d)` bitwise
-    /// (`round` is symmetric), which keeps pair forces exactly antisymmetric.
+    /// Minimum-image separation of two wrapped positions (|d| < L on periodic axes).
+    /// The two branches mirror each other, so `min_image(-d) == -min_image(d)` bitwise,
+    /// which keeps pair forces exactly antisymmetric.
     #[inline(always)]
     pub fn min_image(&self, mut d: Vector3<f64>) -> Vector3<f64> {
         for k in 0..3 {
             if self.periodic[k] {
                 let l = self.length[k];
-                d[k] -= l * (d[k] / l).round();
+                if d[k] > 0.5 * l {
+                    d[k] -= l;
+                } else if d[k] < -0.5 * l {
+                    d[k] += l;
+                }
             }
         }
         d
@@ -57,7 +62,7 @@ mod tests {
     #[test]
     fn min_image_is_antisymmetric_and_short() {
         let d = Domain::new(Vector3::new(1.0, 2.0, 3.0), [true, true, false]);
-        let a = Vector3::new(0.9, -1.7, 2.5);
+        let a = Vector3::new(0.9, -1.7, 2.5); // |d| < L on the periodic axes
         let m = d.min_image(a);
         // 0.9 - 1 = -0.1 ; -1.7 + 2 = 0.3 ; z not periodic stays 2.5
         assert!((m.x + 0.1).abs() < 1e-15 && (m.y - 0.3).abs() < 1e-15 && m.z == 2.5);

@@ -17,27 +17,15 @@ pub const LATTICE_MAX_PHI: f64 = std::f64::consts::PI / 6.0;
 #[derive(Debug, thiserror::Error)]
 pub enum InsertionError {
     #[error("random insertion placed only {placed} of {wanted} particles after {attempts} attempts (volume fraction too high for random insertion; use placement = \"lattice\")")]
-    Jammed {
-        placed: usize,
-        wanted: usize,
-        attempts: u64,
-    },
+    Jammed { placed: usize, wanted: usize, attempts: u64 },
     #[error("a lattice of {wanted} particles of diameter {diameter:e} m does not fit in the box: spacing {spacing:e} m is smaller than a diameter")]
-    LatticeTooTight {
-        wanted: usize,
-        diameter: f64,
-        spacing: f64,
-    },
+    LatticeTooTight { wanted: usize, diameter: f64, spacing: f64 },
 }
 
 /// Place spheres of the given radii without overlap, uniformly at random, using a
 /// hash grid of cell size = largest diameter. Larger spheres go first (they are the
 /// hardest to fit); the returned positions follow the order of `radii`.
-pub fn random_positions(
-    domain: &Domain,
-    radii: &[f64],
-    seed: u64,
-) -> Result<Vec<Vector3<f64>>, InsertionError> {
+pub fn random_positions(domain: &Domain, radii: &[f64], seed: u64) -> Result<Vec<Vector3<f64>>, InsertionError> {
     let n = radii.len();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let d_max = 2.0 * radii.iter().cloned().fold(0.0, f64::max);
@@ -119,11 +107,7 @@ pub fn random_positions(
             }
         }
         if !ok {
-            return Err(InsertionError::Jammed {
-                placed,
-                wanted: n,
-                attempts: attempts_total,
-            });
+            return Err(InsertionError::Jammed { placed, wanted: n, attempts: attempts_total });
         }
     }
     Ok(pos)
@@ -131,11 +115,7 @@ pub fn random_positions(
 
 /// A near-cubic simple lattice filling the box: n_x : n_y : n_z follow the box's
 /// aspect ratio, and the first `n` sites (x fastest) are used. Sites sit at cell centres.
-pub fn lattice_positions(
-    domain: &Domain,
-    n: usize,
-    max_radius: f64,
-) -> Result<Vec<Vector3<f64>>, InsertionError> {
+pub fn lattice_positions(domain: &Domain, n: usize, max_radius: f64) -> Result<Vec<Vector3<f64>>, InsertionError> {
     let l = domain.length;
     let spacing0 = (domain.volume() / n as f64).cbrt();
     let mut counts = [0usize; 3];
@@ -150,15 +130,9 @@ pub fn lattice_positions(
         }
         s *= 0.999;
     }
-    let spacing = (0..3)
-        .map(|k| l[k] / counts[k] as f64)
-        .fold(f64::INFINITY, f64::min);
+    let spacing = (0..3).map(|k| l[k] / counts[k] as f64).fold(f64::INFINITY, f64::min);
     if spacing < 2.0 * max_radius {
-        return Err(InsertionError::LatticeTooTight {
-            wanted: n,
-            diameter: 2.0 * max_radius,
-            spacing,
-        });
+        return Err(InsertionError::LatticeTooTight { wanted: n, diameter: 2.0 * max_radius, spacing });
     }
     let mut pos = Vec::with_capacity(n);
     'fill: for iz in 0..counts[2] {
@@ -198,11 +172,7 @@ pub fn thermal_velocities(n: usize, temperature: f64, seed: u64) -> Vec<Vector3<
         }
     }
     let t_sample = v.iter().map(|x| x.norm_squared()).sum::<f64>() / (3.0 * n as f64);
-    let scale = if t_sample > 0.0 {
-        (temperature / t_sample).sqrt()
-    } else {
-        0.0
-    };
+    let scale = if t_sample > 0.0 { (temperature / t_sample).sqrt() } else { 0.0 };
     for x in &mut v {
         *x *= scale;
     }

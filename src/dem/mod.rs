@@ -47,6 +47,12 @@ impl ContactStats {
 }
 
 /// The DEM stage.
+///
+/// Time integration is velocity Verlet in its leapfrog form, fused for memory traffic:
+/// one pass computes the contact forces at x^n from the velocities v^(n-1/2) and kicks
+/// v^(n+1/2) = v^(n-1/2) + dt a^n into a second buffer; a second pass drifts
+/// x^(n+1) = x^n + dt v^(n+1/2). The synchronized velocity v^n = (v^(n-1/2) + v^(n+1/2))/2
+/// is exactly the one of the kick-drift-kick form. Forces are never stored.
 #[derive(Clone, Debug)]
 pub struct Dem {
     pub particles: Particles,
@@ -58,13 +64,25 @@ pub struct Dem {
     pub dt: f64,
     /// m/s^2
     pub gravity: Vector3<f64>,
+    /// time of the positions (s)
     pub time: f64,
     pub step_count: u64,
+    /// contact statistics at the positions' time
     pub stats: ContactStats,
+    /// wall time per stage of `step` (s), for the run's timing breakdown
+    pub timing: StageTiming,
+}
+
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StageTiming {
+    pub drift: f64,
+    pub neighbor_rebuild: f64,
+    pub contact_forces: f64,
 }
 
 impl Dem {
-    /// `skin` (m) is the Verlet skin added to the contact distance.
+    /// `skin` (m) is the Verlet skin added to the contact distance. The particles'
+    /// velocities are taken as the velocities at t = 0.
     pub fn new(
         particles: Particles,
         domain: Domain,
@@ -75,9 +93,8 @@ impl Dem {
     ) -> Self {
         let max_radius = particles.radius.iter().cloned().fold(0.0, f64::max);
         let neighbors = NeighborList::new(&domain, max_radius, skin);
-        let rolling = (params.rolling_friction > 0.0).then_some(RollingResistance {
-            coefficient: params.rolling_friction,
-        });
+        let rolling =
+            (params.rolling_friction > 0.0).then_some(RollingResistance { coefficient: params.rolling_friction });
         let mut dem = Self {
             particles,
             domain,
@@ -89,73 +106,76 @@ impl Dem {
             time: 0.0,
             step_count: 0,
             stats: ContactStats::default(),
+            timing: StageTiming::default(),
         };
         for i in 0..dem.particles.len() {
             dem.particles.position[i] = dem.domain.wrap(dem.particles.position[i]);
         }
         dem.neighbors.rebuild(&mut dem.particles, &dem.domain);
-        // The first force pass must not advance the tangential springs: dt = 0.
-        dem.stats = compute_forces(
-            &mut dem.particles,
-            &mut dem.neighbors,
-            &dem.domain,
-            &dem.law,
-            dem.rolling.as_ref(),
-            0.0,
-        );
+        // Start the leapfrog: v^(1/2) = v^0 + dt/2 a^0 (springs not advanced), and
+        // v^(-1/2) = 2 v^0 - v^(1/2) so that the synchronized velocity at t = 0 is v^0.
+        dem.force_kick(0.5 * dt, 0.0);
+        let p = &mut dem.particles;
+        for i in 0..p.len() {
+            let (v_half, w_half) = (p.velocity_prev[i], p.angular_velocity_prev[i]);
+            p.velocity_prev[i] = p.velocity[i] * 2.0 - v_half;
+            p.angular_velocity_prev[i] = p.angular_velocity[i] * 2.0 - w_half;
+            p.velocity[i] = v_half;
+            p.angular_velocity[i] = w_half;
+        }
         dem
     }
 
-    /// One velocity-Verlet step: half kick, drift, forces at the new positions, half kick.
-    pub fn step(&mut self) {
-        let h = 0.5 * self.dt;
-        let dt = self.dt;
-        let g = self.gravity;
-        let domain = &self.domain;
-        let p = &mut self.particles;
-        let max_speed = p
-            .position
-            .par_iter_mut()
-            .zip(p.velocity.par_iter_mut())
-            .zip(p.angular_velocity.par_iter_mut())
-            .zip(p.force.par_iter())
-            .zip(p.torque.par_iter())
-            .zip(p.inv_mass.par_iter())
-            .zip(p.radius.par_iter())
-            .map(|((((((x, v), w), f), t), &im), &r)| {
-                *v += (*f * im + g) * h;
-                *w += *t * (2.5 * im / (r * r) * h);
-                *x = domain.wrap(*x + *v * dt);
-                v.norm_squared()
-            })
-            .reduce(|| 0.0, f64::max)
-            .sqrt();
-        self.neighbors.drift += max_speed * dt;
-        if self.neighbors.needs_rebuild() {
-            self.neighbors.rebuild(&mut self.particles, &self.domain);
-        }
-        self.stats = compute_forces(
+    /// Forces at the current positions, kicked into the `_prev` buffers with step `kick`;
+    /// `history_dt` advances the tangential springs. Buffers are not swapped here.
+    fn force_kick(&mut self, kick: f64, history_dt: f64) {
+        self.stats = force_kick(
             &mut self.particles,
             &mut self.neighbors,
             &self.domain,
             &self.law,
             self.rolling.as_ref(),
-            dt,
+            self.gravity,
+            kick,
+            history_dt,
         );
+    }
+
+    /// One step: drift with v^(n+1/2), rebuild the neighbour list if needed, forces at
+    /// x^(n+1) and the kick to v^(n+3/2).
+    pub fn step(&mut self) {
+        let t0 = std::time::Instant::now();
+        let dt = self.dt;
+        let domain = &self.domain;
         let p = &mut self.particles;
-        p.velocity
-            .par_iter_mut()
-            .zip(p.angular_velocity.par_iter_mut())
-            .zip(p.force.par_iter())
-            .zip(p.torque.par_iter())
-            .zip(p.inv_mass.par_iter())
-            .zip(p.radius.par_iter())
-            .for_each(|(((((v, w), f), t), &im), &r)| {
-                *v += (*f * im + g) * h;
-                *w += *t * (2.5 * im / (r * r) * h);
-            });
+        let max_speed2 = p
+            .position
+            .par_chunks_mut(CHUNK)
+            .zip(p.velocity.par_chunks(CHUNK))
+            .map(|(x, v)| {
+                let mut vmax2: f64 = 0.0;
+                for k in 0..x.len() {
+                    x[k] = domain.wrap(x[k] + v[k] * dt);
+                    vmax2 = vmax2.max(v[k].norm_squared());
+                }
+                vmax2
+            })
+            .reduce(|| 0.0, f64::max);
+        self.neighbors.drift += max_speed2.sqrt() * dt;
         self.time += dt;
         self.step_count += 1;
+        let t1 = std::time::Instant::now();
+        self.timing.drift += (t1 - t0).as_secs_f64();
+        if self.neighbors.needs_rebuild() {
+            self.neighbors.rebuild(&mut self.particles, &self.domain);
+        }
+        let t2 = std::time::Instant::now();
+        self.timing.neighbor_rebuild += (t2 - t1).as_secs_f64();
+        self.force_kick(dt, dt);
+        self.timing.contact_forces += t2.elapsed().as_secs_f64();
+        let p = &mut self.particles;
+        std::mem::swap(&mut p.velocity, &mut p.velocity_prev);
+        std::mem::swap(&mut p.angular_velocity, &mut p.angular_velocity_prev);
     }
 
     pub fn run_steps(&mut self, steps: u64) {
@@ -164,11 +184,39 @@ impl Dem {
         }
     }
 
+    /// Velocity of particle slot i at the positions' time.
+    #[inline]
+    pub fn synchronized_velocity(&self, i: usize) -> Vector3<f64> {
+        (self.particles.velocity[i] + self.particles.velocity_prev[i]) * 0.5
+    }
+
+    #[inline]
+    pub fn synchronized_angular_velocity(&self, i: usize) -> Vector3<f64> {
+        (self.particles.angular_velocity[i] + self.particles.angular_velocity_prev[i]) * 0.5
+    }
+
+    /// Translational kinetic energy at the positions' time (J).
+    pub fn kinetic_energy(&self) -> f64 {
+        (0..self.particles.len())
+            .map(|i| 0.5 * self.particles.mass(i) * self.synchronized_velocity(i).norm_squared())
+            .sum()
+    }
+
+    pub fn rotational_energy(&self) -> f64 {
+        (0..self.particles.len())
+            .map(|i| 0.5 * self.synchronized_angular_velocity(i).norm_squared() / self.particles.inv_inertia(i))
+            .sum()
+    }
+
+    /// Total momentum at the positions' time (kg m/s).
+    pub fn momentum(&self) -> Vector3<f64> {
+        (0..self.particles.len())
+            .fold(Vector3::zeros(), |acc, i| acc + self.synchronized_velocity(i) * self.particles.mass(i))
+    }
+
     /// Kinetic (translational + rotational) plus elastic energy (J).
     pub fn total_energy(&self) -> f64 {
-        self.particles.translational_energy()
-            + self.particles.rotational_energy()
-            + self.stats.elastic_energy
+        self.kinetic_energy() + self.rotational_energy() + self.stats.elastic_energy
     }
 
     /// Heap bytes of the DEM stage (particles, neighbour list, histories, cells).
@@ -178,37 +226,30 @@ impl Dem {
 }
 
 /// Contact forces and torques for every particle, in parallel over the neighbour-list
-/// chunks. Each chunk writes only its own particles' forces and histories.
-pub fn compute_forces(
+/// chunks, and the kick of each particle's velocity into the `_prev` buffers. A chunk
+/// reads everyone's current velocities and writes only its own particles' new
+/// velocities and histories.
+#[allow(clippy::too_many_arguments)]
+fn force_kick(
     particles: &mut Particles,
     neighbors: &mut neighbor::NeighborList,
     domain: &Domain,
     law: &ContactLaw,
     rolling: Option<&RollingResistance>,
+    gravity: Vector3<f64>,
+    kick: f64,
     dt: f64,
 ) -> ContactStats {
     let Particles {
-        position,
-        velocity,
-        angular_velocity,
-        force,
-        torque,
-        radius,
-        inv_mass,
-        ..
+        position, velocity, angular_velocity, velocity_prev, angular_velocity_prev, radius, inv_mass, ..
     } = particles;
-    let (position, velocity, spin, radius, inv_mass) = (
-        &*position,
-        &*velocity,
-        &*angular_velocity,
-        &*radius,
-        &*inv_mass,
-    );
-    let per_chunk: Vec<(ContactStats, usize, usize)> = force
+    let (position, velocity, spin, radius, inv_mass) =
+        (&*position, &*velocity, &*angular_velocity, &*radius, &*inv_mass);
+    let per_chunk: Vec<(ContactStats, usize, usize)> = velocity_prev
         .par_chunks_mut(CHUNK)
-        .zip(torque.par_chunks_mut(CHUNK))
+        .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
         .zip(neighbors.chunks.par_iter_mut())
-        .map(|((force, torque), chunk)| {
+        .map(|((v_new, w_new), chunk)| {
             let mut stats = ContactStats::default();
             let mut overlap_sum = 0.0;
             let mut elastic2 = 0.0; // pairs are seen twice
@@ -216,7 +257,7 @@ pub fn compute_forces(
             let mut sliding2 = 0usize; // pairs are seen twice
             let mut sliding_wall = 0usize;
             chunk.history_next.clear();
-            for local in 0..force.len() {
+            for local in 0..v_new.len() {
                 let i = chunk.start + local;
                 let (xi, ri, mi) = (position[i], radius[i], inv_mass[i]);
                 let (vi, wi) = (velocity[i], spin[i]);
@@ -224,79 +265,59 @@ pub fn compute_forces(
                 let mut t = Vector3::zeros();
                 for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
                     let j = chunk.neighbors[e];
-                    let (kin, wall) = if j < WALL_BASE {
-                        let j = j as usize;
-                        (
-                            PairKinematics {
-                                separation: domain.min_image(xi - position[j]),
-                                radius_i: ri,
-                                radius_j: radius[j],
-                                inv_mass_i: mi,
-                                inv_mass_j: inv_mass[j],
-                                velocity_i: vi,
-                                velocity_j: velocity[j],
-                                spin_i: wi,
-                                spin_j: spin[j],
-                            },
-                            false,
-                        )
+                    // distance first: most list entries are not in contact, and only
+                    // contacts need the partner's velocity, spin and mass
+                    let (separation, radius_j, wall) = if j < WALL_BASE {
+                        (domain.min_image(xi - position[j as usize]), radius[j as usize], false)
                     } else {
                         let w = (j - WALL_BASE) as usize;
                         let axis = w / 2;
                         let mut sep = Vector3::zeros();
-                        sep[axis] = if w % 2 == 0 {
-                            xi[axis]
-                        } else {
-                            xi[axis] - domain.length[axis]
-                        };
-                        (
-                            PairKinematics {
-                                separation: sep,
-                                radius_i: ri,
-                                radius_j: 0.0,
-                                inv_mass_i: mi,
-                                inv_mass_j: 0.0,
-                                velocity_i: vi,
-                                velocity_j: Vector3::zeros(),
-                                spin_i: wi,
-                                spin_j: Vector3::zeros(),
-                            },
-                            true,
-                        )
+                        sep[axis] = if w % 2 == 0 { xi[axis] } else { xi[axis] - domain.length[axis] };
+                        (sep, 0.0, true)
                     };
-                    let d2 = kin.separation.norm_squared();
-                    let reach = kin.radius_i + kin.radius_j;
+                    let d2 = separation.norm_squared();
+                    let reach = ri + radius_j;
                     if d2 >= reach * reach {
                         chunk.history_slot[e] = NO_HISTORY;
                         continue;
                     }
+                    let kin = if wall {
+                        PairKinematics {
+                            separation,
+                            radius_i: ri,
+                            radius_j,
+                            inv_mass_i: mi,
+                            inv_mass_j: 0.0,
+                            velocity_i: vi,
+                            velocity_j: Vector3::zeros(),
+                            spin_i: wi,
+                            spin_j: Vector3::zeros(),
+                        }
+                    } else {
+                        let j = j as usize;
+                        PairKinematics {
+                            separation,
+                            radius_i: ri,
+                            radius_j,
+                            inv_mass_i: mi,
+                            inv_mass_j: inv_mass[j],
+                            velocity_i: vi,
+                            velocity_j: velocity[j],
+                            spin_i: wi,
+                            spin_j: spin[j],
+                        }
+                    };
                     let dist = d2.sqrt();
                     let slot = chunk.history_slot[e];
-                    let mut xi_t = if slot == NO_HISTORY {
-                        Vector3::zeros()
-                    } else {
-                        chunk.history[slot as usize]
-                    };
+                    let mut xi_t = if slot == NO_HISTORY { Vector3::zeros() } else { chunk.history[slot as usize] };
                     let r = law.force(&kin, dist, &mut xi_t, dt);
                     f += r.force_on_i;
                     t += r.torque_on_i;
                     if let Some(roll) = rolling {
                         let inv_ii = 2.5 * mi / (ri * ri);
-                        let inv_ij = if wall {
-                            0.0
-                        } else {
-                            2.5 * kin.inv_mass_j / (kin.radius_j * kin.radius_j)
-                        };
-                        t += roll.torque(
-                            ri,
-                            kin.radius_j,
-                            inv_ii,
-                            inv_ij,
-                            wi,
-                            kin.spin_j,
-                            r.normal_force,
-                            dt,
-                        );
+                        let inv_ij = if wall { 0.0 } else { 2.5 * kin.inv_mass_j / (kin.radius_j * kin.radius_j) };
+                        t += roll.torque(ri, kin.radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
                     }
                     if law.params.friction > 0.0 {
                         chunk.history_slot[e] = chunk.history_next.len() as u32;
@@ -319,8 +340,8 @@ pub fn compute_forces(
                         elastic2 += energy;
                     }
                 }
-                force[local] = f;
-                torque[local] = t;
+                v_new[local] = vi + (f * mi + gravity) * kick;
+                w_new[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
             }
             std::mem::swap(&mut chunk.history, &mut chunk.history_next);
             stats.mean_relative_overlap = overlap_sum; // a sum until reduced
@@ -344,10 +365,6 @@ pub fn compute_forces(
     total.pair_contacts /= 2;
     total.sliding_contacts = sliding2 / 2 + sliding_wall;
     let contacts = total.pair_contacts + total.wall_contacts;
-    total.mean_relative_overlap = if contacts > 0 {
-        overlap_sum / contacts as f64
-    } else {
-        0.0
-    };
+    total.mean_relative_overlap = if contacts > 0 { overlap_sum / contacts as f64 } else { 0.0 };
     total
 }

@@ -52,6 +52,7 @@ impl Chunk {
 pub struct CellGrid {
     pub dims: [usize; 3],
     pub width: Vector3<f64>,
+    pub inv_width: Vector3<f64>,
     /// after sorting, particles of cell c are slots cell_start[c]..cell_start[c+1]
     pub cell_start: Vec<u32>,
 }
@@ -64,11 +65,7 @@ impl CellGrid {
             dims[k] = ((domain.length[k] / cutoff).floor() as usize).max(1);
             width[k] = domain.length[k] / dims[k] as f64;
         }
-        Self {
-            dims,
-            width,
-            cell_start: Vec::new(),
-        }
+        Self { dims, width, inv_width: width.map(|w| 1.0 / w), cell_start: Vec::new() }
     }
 
     #[inline(always)]
@@ -77,11 +74,7 @@ impl CellGrid {
         for k in 0..3 {
             // positions on wall axes may sit slightly outside the box while overlapping a wall
             let v = (x[k] / self.width[k]).floor();
-            c[k] = if v < 0.0 {
-                0
-            } else {
-                (v as usize).min(self.dims[k] - 1)
-            };
+            c[k] = if v < 0.0 { 0 } else { (v as usize).min(self.dims[k] - 1) };
         }
         c
     }
@@ -93,6 +86,63 @@ impl CellGrid {
 
     fn n_cells(&self) -> usize {
         self.dims[0] * self.dims[1] * self.dims[2]
+    }
+
+    /// Slot ranges holding every particle of the 27 cells around `c`, as at most
+    /// 9 rows x 2 pieces: the three x-neighbours of a row are consecutive cells, hence one
+    /// consecutive range of sorted particles unless the row wraps. Needs dims >= 3 on
+    /// periodic axes (smaller grids use [`Self::stencil`]).
+    #[inline(always)]
+    fn row_ranges(&self, c: [usize; 3], periodic: &[bool; 3], out: &mut [(u32, u32); 18]) -> usize {
+        let [nx, ny, nz] = self.dims;
+        let mut count = 0;
+        let neighbours = |v: usize, n: usize, p: bool| -> ([usize; 3], usize) {
+            let mut a = [0usize; 3];
+            let mut k = 0;
+            for off in [n - 1, 0, 1] {
+                let w = v + off;
+                if p {
+                    a[k] = w % n;
+                    k += 1;
+                } else if (off != n - 1 || v > 0) && (off != 1 || v + 1 < n) {
+                    a[k] = w % n;
+                    k += 1;
+                }
+            }
+            (a, k)
+        };
+        let (zs, zk) = neighbours(c[2], nz, periodic[2]);
+        let (ys, yk) = neighbours(c[1], ny, periodic[1]);
+        // x pieces: [lo, hi] inclusive cell ranges of the row
+        let x = c[0];
+        let mut pieces = [(0usize, 0usize); 2];
+        let np;
+        if x > 0 && x + 1 < nx {
+            pieces[0] = (x - 1, x + 1);
+            np = 1;
+        } else if periodic[0] {
+            if x == 0 {
+                pieces[0] = (0, 1.min(nx - 1));
+                pieces[1] = (nx - 1, nx - 1);
+            } else {
+                pieces[0] = (x - 1, x);
+                pieces[1] = (0, 0);
+            }
+            np = 2;
+        } else {
+            pieces[0] = (x.saturating_sub(1), (x + 1).min(nx - 1));
+            np = 1;
+        }
+        for &z in &zs[..zk] {
+            for &y in &ys[..yk] {
+                let row = nx * (y + ny * z);
+                for &(lo, hi) in &pieces[..np] {
+                    out[count] = (self.cell_start[row + lo], self.cell_start[row + hi + 1]);
+                    count += 1;
+                }
+            }
+        }
+        count
     }
 
     /// Distinct cells around `c` (periodic axes wrap; small grids are de-duplicated).
@@ -156,10 +206,7 @@ impl NeighborList {
     /// Change the skin; the cell grid follows and the next step rebuilds.
     pub fn set_skin(&mut self, domain: &Domain, skin: f64) {
         let chunks = std::mem::take(&mut self.chunks);
-        *self = Self {
-            chunks,
-            ..Self::new(domain, self.max_radius, skin)
-        };
+        *self = Self { chunks, ..Self::new(domain, self.max_radius, skin) };
         self.drift = f64::INFINITY;
     }
 
@@ -184,6 +231,7 @@ impl NeighborList {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
 
+        let tt0 = std::time::Instant::now();
         // 1. active contacts keyed by (id_i, id_j or wall)
         let mut carried: Vec<(u64, Vector3<f64>)> = Vec::with_capacity(self.contact_count());
         for chunk in &self.chunks {
@@ -193,11 +241,7 @@ impl NeighborList {
                     let slot = chunk.history_slot[e];
                     if slot != NO_HISTORY {
                         let j = chunk.neighbors[e];
-                        let id_j = if j >= WALL_BASE {
-                            j
-                        } else {
-                            particles.id[j as usize]
-                        };
+                        let id_j = if j >= WALL_BASE { j } else { particles.id[j as usize] };
                         carried.push(((id_i << 32) | id_j as u64, chunk.history[slot as usize]));
                     }
                 }
@@ -205,14 +249,11 @@ impl NeighborList {
         }
         carried.sort_unstable_by_key(|c| c.0);
 
+        let tt1 = std::time::Instant::now();
         // 2. counting sort by cell (stable, so the order is reproducible)
         let grid = &mut self.grid;
         let n_cells = grid.n_cells();
-        let cell_of: Vec<u32> = particles
-            .position
-            .iter()
-            .map(|x| grid.index(grid.coord(x)) as u32)
-            .collect();
+        let cell_of: Vec<u32> = particles.position.iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
         let mut start = vec![0u32; n_cells + 1];
         for &c in &cell_of {
             start[c as usize + 1] += 1;
@@ -232,6 +273,7 @@ impl NeighborList {
         drop(order);
         grid.cell_start = start;
 
+        let tt2 = std::time::Instant::now();
         // 3. build the chunks in parallel
         let n_chunks = n.div_ceil(CHUNK);
         self.chunks.resize_with(n_chunks, Chunk::default);
@@ -239,27 +281,19 @@ impl NeighborList {
         let grid = &self.grid;
         let skin = self.skin;
         let p = &*particles;
-        self.chunks
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(ci, chunk)| {
-                build_chunk(
-                    chunk,
-                    ci * CHUNK,
-                    ((ci + 1) * CHUNK).min(n),
-                    p,
-                    domain,
-                    grid,
-                    skin,
-                    &carried,
-                );
-            });
+        self.chunks.par_iter_mut().enumerate().for_each(|(ci, chunk)| {
+            build_chunk(chunk, ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin, &carried);
+        });
         self.drift = 0.0;
         self.builds += 1;
+        if std::env::var("FOAMDEM_PROFILE").is_ok() {
+            eprintln!("rebuild: carry {:?} sort {:?} build {:?}", tt1 - tt0, tt2 - tt1, tt2.elapsed());
+        }
     }
 }
 
 #[allow(clippy::too_many_arguments)]
+#[inline(never)]
 fn build_chunk(
     chunk: &mut Chunk,
     start: usize,
@@ -278,46 +312,59 @@ fn build_chunk(
     chunk.history_next.clear();
     chunk.offsets.push(0);
     let mut stencil = Vec::with_capacity(27);
+    let mut ranges = [(0u32, 0u32); 18];
+    let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
     for i in start..end {
         let xi = p.position[i];
         let ri = p.radius[i];
-        grid.stencil(grid.coord(&xi), &domain.periodic, &mut stencil);
+        let c = grid.coord(&xi);
+        let n_ranges = if small {
+            // tiny periodic grids: explicit, de-duplicated cell list
+            grid.stencil(c, &domain.periodic, &mut stencil);
+            for (k, &cell) in stencil.iter().enumerate() {
+                ranges[k] = (grid.cell_start[cell], grid.cell_start[cell + 1]);
+            }
+            stencil.len()
+        } else {
+            grid.row_ranges(c, &domain.periodic, &mut ranges)
+        };
         let id_i = (p.id[i] as u64) << 32;
-        let push = |chunk: &mut Chunk, j: u32, id_j: u32| {
+        // history is carried only for pairs in contact now; a pair that separated
+        // during the last steps has no spring left to carry
+        let push = |chunk: &mut Chunk, j: u32, id_j: u32, touching: bool| {
             chunk.neighbors.push(j);
-            let key = id_i | id_j as u64;
-            match carried.binary_search_by_key(&key, |c| c.0) {
-                Ok(k) => {
+            let found = if touching { carried.binary_search_by_key(&(id_i | id_j as u64), |c| c.0).ok() } else { None };
+            match found {
+                Some(k) => {
                     chunk.history_slot.push(chunk.history.len() as u32);
                     chunk.history.push(carried[k].1);
                 }
-                Err(_) => chunk.history_slot.push(NO_HISTORY),
+                None => chunk.history_slot.push(NO_HISTORY),
             }
         };
-        for &c in &stencil {
-            let (a, b) = (grid.cell_start[c] as usize, grid.cell_start[c + 1] as usize);
-            for j in a..b {
+        for &(a, b) in &ranges[..n_ranges] {
+            for j in a as usize..b as usize {
                 if j == i {
                     continue;
                 }
                 let d = domain.min_image(xi - p.position[j]);
-                let reach = ri + p.radius[j] + skin;
-                if d.norm_squared() < reach * reach {
-                    push(chunk, j as u32, p.id[j]);
+                let contact = ri + p.radius[j];
+                let reach = contact + skin;
+                let d2 = d.norm_squared();
+                if d2 < reach * reach {
+                    push(chunk, j as u32, p.id[j], d2 < contact * contact);
                 }
             }
         }
         for k in 0..3 {
             if !domain.periodic[k] {
-                if xi[k] - ri < skin {
-                    push(chunk, WALL_BASE + 2 * k as u32, WALL_BASE + 2 * k as u32);
+                let (low, high) = (xi[k] - ri, domain.length[k] - xi[k] - ri);
+                let wall = WALL_BASE + 2 * k as u32;
+                if low < skin {
+                    push(chunk, wall, wall, low < 0.0);
                 }
-                if domain.length[k] - xi[k] - ri < skin {
-                    push(
-                        chunk,
-                        WALL_BASE + 2 * k as u32 + 1,
-                        WALL_BASE + 2 * k as u32 + 1,
-                    );
+                if high < skin {
+                    push(chunk, wall + 1, wall + 1, high < 0.0);
                 }
             }
         }

@@ -11,14 +11,15 @@ pub struct Particles {
     pub id: Vec<u32>,
     /// m
     pub position: Vec<Vector3<f64>>,
-    /// m/s
+    /// m/s. Inside a run this is the leapfrog velocity, half a step ahead of the
+    /// positions; [`crate::dem::Dem::synchronized_velocity`] gives it at the positions' time.
     pub velocity: Vec<Vector3<f64>>,
-    /// rad/s
+    /// rad/s, leapfrog like `velocity`
     pub angular_velocity: Vec<Vector3<f64>>,
-    /// N, contact force of the current step (external fields are added in the integrator)
-    pub force: Vec<Vector3<f64>>,
-    /// N m
-    pub torque: Vec<Vector3<f64>>,
+    /// the previous leapfrog velocity (half a step behind the positions); also the
+    /// buffer the force pass writes the new velocities into
+    pub velocity_prev: Vec<Vector3<f64>>,
+    pub angular_velocity_prev: Vec<Vector3<f64>>,
     /// m
     pub radius: Vec<f64>,
     /// 1/kg
@@ -42,12 +43,9 @@ impl Particles {
             id: (0..n as u32).collect(),
             velocity: vec![Vector3::zeros(); n],
             angular_velocity: vec![Vector3::zeros(); n],
-            force: vec![Vector3::zeros(); n],
-            torque: vec![Vector3::zeros(); n],
-            inv_mass: radius
-                .iter()
-                .map(|&r| 1.0 / sphere_mass(r, density))
-                .collect(),
+            velocity_prev: vec![Vector3::zeros(); n],
+            angular_velocity_prev: vec![Vector3::zeros(); n],
+            inv_mass: radius.iter().map(|&r| 1.0 / sphere_mass(r, density)).collect(),
             radius,
             position,
         }
@@ -78,8 +76,8 @@ impl Particles {
         apply(&mut self.position, order);
         apply(&mut self.velocity, order);
         apply(&mut self.angular_velocity, order);
-        apply(&mut self.force, order);
-        apply(&mut self.torque, order);
+        apply(&mut self.velocity_prev, order);
+        apply(&mut self.angular_velocity_prev, order);
         apply(&mut self.radius, order);
         apply(&mut self.inv_mass, order);
     }
@@ -91,35 +89,27 @@ impl Particles {
             + (self.position.capacity()
                 + self.velocity.capacity()
                 + self.angular_velocity.capacity()
-                + self.force.capacity()
-                + self.torque.capacity())
+                + self.velocity_prev.capacity()
+                + self.angular_velocity_prev.capacity())
                 * v3
             + (self.radius.capacity() + self.inv_mass.capacity()) * 8
     }
 
     pub fn total_momentum(&self) -> Vector3<f64> {
-        (0..self.len()).fold(Vector3::zeros(), |acc, i| {
-            acc + self.velocity[i] * self.mass(i)
-        })
+        (0..self.len()).fold(Vector3::zeros(), |acc, i| acc + self.velocity[i] * self.mass(i))
     }
 
     /// Sum of m|v| (kg m/s): the scale against which momentum drift is judged.
     pub fn momentum_scale(&self) -> f64 {
-        (0..self.len())
-            .map(|i| self.mass(i) * self.velocity[i].norm())
-            .sum()
+        (0..self.len()).map(|i| self.mass(i) * self.velocity[i].norm()).sum()
     }
 
     pub fn translational_energy(&self) -> f64 {
-        (0..self.len())
-            .map(|i| 0.5 * self.mass(i) * self.velocity[i].norm_squared())
-            .sum()
+        (0..self.len()).map(|i| 0.5 * self.mass(i) * self.velocity[i].norm_squared()).sum()
     }
 
     pub fn rotational_energy(&self) -> f64 {
-        (0..self.len())
-            .map(|i| 0.5 * self.angular_velocity[i].norm_squared() / self.inv_inertia(i))
-            .sum()
+        (0..self.len()).map(|i| 0.5 * self.angular_velocity[i].norm_squared() / self.inv_inertia(i)).sum()
     }
 
     pub fn solid_volume(&self) -> f64 {

@@ -61,11 +61,7 @@ pub fn reynolds(phi: f64, slip: f64, diameter: f64, fluid: &Fluid) -> f64 {
 /// Clamp inputs as the trait documents; returns (phi, eps, Re).
 #[inline]
 pub(crate) fn clamp_inputs(phi: f64, slip: f64, diameter: f64, fluid: &Fluid) -> (f64, f64, f64) {
-    let phi = if phi.is_nan() {
-        0.0
-    } else {
-        phi.clamp(0.0, PHI_EVAL_MAX)
-    };
+    let phi = if phi.is_nan() { 0.0 } else { phi.clamp(0.0, PHI_EVAL_MAX) };
     let re = reynolds(phi, slip, diameter, fluid).max(RE_FLOOR);
     (phi, 1.0 - phi, re)
 }
@@ -81,16 +77,8 @@ pub fn cd_schiller_naumann(re: f64) -> f64 {
 }
 
 /// All laws by their scene name.
-pub const LAW_NAMES: &[&str] = &[
-    "beetstra",
-    "wen-yu",
-    "gidaspow",
-    "di-felice",
-    "koch-hill",
-    "tenneti",
-    "tang",
-    "schiller-naumann",
-];
+pub const LAW_NAMES: &[&str] =
+    &["beetstra", "wen-yu", "gidaspow", "di-felice", "koch-hill", "tenneti", "tang", "schiller-naumann"];
 
 /// Run-time selection: one scene key picks the law.
 pub fn law_by_name(name: &str) -> Option<Box<dyn DragLaw>> {

@@ -10,9 +10,13 @@ use super::{DragLaw, Fluid};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SolveError {
-    #[error("no slip in [1e-12, 1e4] m/s balances the weight for law {law} at phi = {phi} (drag too weak or too strong)")]
+    #[error(
+        "no slip in [1e-12, 1e4] m/s balances the weight for law {law} at phi = {phi} (drag too weak or too strong)"
+    )]
     NoBracket { law: &'static str, phi: f64 },
-    #[error("particle density {rho_p} kg/m^3 is not above the gas density {rho_f} kg/m^3: the particles do not settle")]
+    #[error(
+        "particle density {rho_p} kg/m^3 is not above the gas density {rho_f} kg/m^3: the particles do not settle"
+    )]
     NotHeavier { rho_p: f64, rho_f: f64 },
 }
 
@@ -26,19 +30,13 @@ pub fn homogeneous_slip(
     gravity: f64,
 ) -> Result<f64, SolveError> {
     if particle_density <= fluid.density {
-        return Err(SolveError::NotHeavier {
-            rho_p: particle_density,
-            rho_f: fluid.density,
-        });
+        return Err(SolveError::NotHeavier { rho_p: particle_density, rho_f: fluid.density });
     }
     let rhs = (1.0 - phi) * (particle_density - fluid.density) * gravity.abs();
     let residual = |w: f64| law.beta(phi, w, diameter, fluid) * w - rhs;
     let (mut lo, mut hi) = (1e-12f64, 1e4f64);
     if residual(lo) > 0.0 || residual(hi) < 0.0 {
-        return Err(SolveError::NoBracket {
-            law: law.name(),
-            phi,
-        });
+        return Err(SolveError::NoBracket { law: law.name(), phi });
     }
     for _ in 0..200 {
         let mid = (lo * hi).sqrt();
@@ -127,18 +125,13 @@ pub fn suspension_table(
 
 impl std::fmt::Display for SuspensionTable {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "drag law {}: d = {:.4e} m, rho_p = {} kg/m^3, rho_f = {} kg/m^3, mu_f = {:.4e} Pa s, g = {} m/s^2",
-            self.law, self.diameter, self.particle_density, self.fluid.density, self.fluid.viscosity, self.gravity)?;
         writeln!(
             f,
-            "terminal velocity u_t = {:.6} m/s",
-            self.terminal_velocity
+            "drag law {}: d = {:.4e} m, rho_p = {} kg/m^3, rho_f = {} kg/m^3, mu_f = {:.4e} Pa s, g = {} m/s^2",
+            self.law, self.diameter, self.particle_density, self.fluid.density, self.fluid.viscosity, self.gravity
         )?;
-        writeln!(
-            f,
-            "{:>8} {:>12} {:>10} {:>10} {:>12} {}",
-            "phi", "slip [m/s]", "slip/u_t", "Re", "beta", ""
-        )?;
+        writeln!(f, "terminal velocity u_t = {:.6} m/s", self.terminal_velocity)?;
+        writeln!(f, "{:>8} {:>12} {:>10} {:>10} {:>12} {}", "phi", "slip [m/s]", "slip/u_t", "Re", "beta", "")?;
         for r in &self.rows {
             writeln!(
                 f,
@@ -148,11 +141,7 @@ impl std::fmt::Display for SuspensionTable {
                 r.slip_over_terminal,
                 r.reynolds,
                 r.beta,
-                if r.in_validity_range {
-                    ""
-                } else {
-                    "(outside the law's fitted range)"
-                }
+                if r.in_validity_range { "" } else { "(outside the law's fitted range)" }
             )?;
         }
         Ok(())

@@ -16,10 +16,7 @@ impl Series {
         }
         let mut out = BufWriter::new(File::create(path)?);
         writeln!(out, "{}", header.join(","))?;
-        Ok(Self {
-            out,
-            columns: header.len(),
-        })
+        Ok(Self { out, columns: header.len() })
     }
 
     pub fn row(&mut self, values: &[f64]) -> std::io::Result<()> {

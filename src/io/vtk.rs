@@ -34,25 +34,13 @@ pub fn particles_vtu(p: &Particles) -> Vec<u8> {
     add("diameter", 1, "Float64", n * 8, &mut point_data);
     push_f64s(&mut data, p.radius.iter().map(|r| 2.0 * r), n);
     add("velocity", 3, "Float64", n * 24, &mut point_data);
-    push_f64s(
-        &mut data,
-        p.velocity.iter().flat_map(|v| [v.x, v.y, v.z]),
-        3 * n,
-    );
+    push_f64s(&mut data, p.velocity.iter().flat_map(|v| [v.x, v.y, v.z]), 3 * n);
     add("angular_velocity", 3, "Float64", n * 24, &mut point_data);
-    push_f64s(
-        &mut data,
-        p.angular_velocity.iter().flat_map(|v| [v.x, v.y, v.z]),
-        3 * n,
-    );
+    push_f64s(&mut data, p.angular_velocity.iter().flat_map(|v| [v.x, v.y, v.z]), 3 * n);
     // points
     let mut points = String::new();
     add("Points", 3, "Float64", n * 24, &mut points);
-    push_f64s(
-        &mut data,
-        p.position.iter().flat_map(|v| [v.x, v.y, v.z]),
-        3 * n,
-    );
+    push_f64s(&mut data, p.position.iter().flat_map(|v| [v.x, v.y, v.z]), 3 * n);
     // one vertex cell per particle
     let mut cells = String::new();
     add("connectivity", 1, "Int64", n * 8, &mut cells);
@@ -71,11 +59,9 @@ pub fn particles_vtu(p: &Particles) -> Vec<u8> {
         xml,
         r#"<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" header_type="UInt64">"#
     );
-    let _ = writeln!(
-        xml,
-        "  <UnstructuredGrid>\n    <Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{n}\">"
-    );
-    let _ = write!(xml, "      <PointData Scalars=\"diameter\" Vectors=\"velocity\">\n{point_data}      </PointData>\n");
+    let _ = writeln!(xml, "  <UnstructuredGrid>\n    <Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{n}\">");
+    let _ =
+        write!(xml, "      <PointData Scalars=\"diameter\" Vectors=\"velocity\">\n{point_data}      </PointData>\n");
     let _ = write!(xml, "      <Points>\n{points}      </Points>\n");
     let _ = write!(xml, "      <Cells>\n{cells}      </Cells>\n");
     let _ = writeln!(xml, "    </Piece>\n  </UnstructuredGrid>");
@@ -88,14 +74,10 @@ pub fn particles_vtu(p: &Particles) -> Vec<u8> {
 
 /// A ParaView collection listing (time, file) pairs.
 pub fn pvd(entries: &[(f64, String)]) -> String {
-    let mut s = String::from(
-        "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n  <Collection>\n",
-    );
+    let mut s =
+        String::from("<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n  <Collection>\n");
     for (t, f) in entries {
-        let _ = writeln!(
-            s,
-            "    <DataSet timestep=\"{t:e}\" part=\"0\" file=\"{f}\"/>"
-        );
+        let _ = writeln!(s, "    <DataSet timestep=\"{t:e}\" part=\"0\" file=\"{f}\"/>");
     }
     s.push_str("  </Collection>\n</VTKFile>\n");
     s

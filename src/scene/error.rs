@@ -75,14 +75,9 @@ impl Source {
     pub fn key_at(&self, offset: usize) -> Option<String> {
         fn walk(t: &Table, prefix: &str, offset: usize, out: &mut Option<String>) {
             for (k, item) in t.iter() {
-                let path = if prefix.is_empty() {
-                    k.to_string()
-                } else {
-                    format!("{prefix}.{k}")
-                };
+                let path = if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") };
                 let key_span = t.key(k).and_then(|key| key.span());
-                let hit =
-                    |s: Option<std::ops::Range<usize>>| s.is_some_and(|s| s.contains(&offset));
+                let hit = |s: Option<std::ops::Range<usize>>| s.is_some_and(|s| s.contains(&offset));
                 if hit(key_span) || (!item.is_table() && hit(item.span())) {
                     *out = Some(path.clone());
                 }
@@ -99,12 +94,7 @@ impl Source {
         out
     }
 
-    pub fn error(
-        &self,
-        key: &str,
-        value: impl fmt::Display,
-        message: impl Into<String>,
-    ) -> SceneError {
+    pub fn error(&self, key: &str, value: impl fmt::Display, message: impl Into<String>) -> SceneError {
         SceneError {
             file: self.file.clone(),
             key: Some(key.to_string()),

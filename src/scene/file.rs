@@ -46,9 +46,7 @@ pub struct PhysicsFile {
 
 impl Default for PhysicsFile {
     fn default() -> Self {
-        Self {
-            gravity: default_gravity(),
-        }
+        Self { gravity: default_gravity() }
     }
 }
 

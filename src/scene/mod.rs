@@ -108,13 +108,8 @@ pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
 
 /// As [`load`], from text; `path` names the file in messages and anchors relative paths.
 pub fn from_str(text: &str, path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
-    let bare = |message: String| SceneError {
-        file: path.to_path_buf(),
-        key: None,
-        value: None,
-        location: None,
-        message,
-    };
+    let bare =
+        |message: String| SceneError { file: path.to_path_buf(), key: None, value: None, location: None, message };
     let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e: toml_edit::TomlError| {
         let src = Source::new(path.to_path_buf(), text.to_string());
         let mut err = bare(e.message().to_string());
@@ -160,10 +155,7 @@ fn exactly_one(src: &Source, keys: &[(&str, bool)]) -> Result<usize, SceneError>
             keys[0].0.rsplit_once('.').map(|p| p.0).unwrap_or(keys[0].0),
             format!("give one of {}", names.join(", ")),
         )),
-        _ => Err(src.error_key(
-            keys[given[1]].0,
-            format!("give only one of {}", names.join(", ")),
-        )),
+        _ => Err(src.error_key(keys[given[1]].0, format!("give only one of {}", names.join(", ")))),
     }
 }
 
@@ -171,11 +163,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     let mut warnings = Vec::new();
     let gravity = Vector3::from(raw.physics.gravity);
     if !gravity.iter().all(|g| g.is_finite()) {
-        return Err(src.error(
-            "physics.gravity",
-            format!("{:?}", raw.physics.gravity),
-            "must be finite",
-        ));
+        return Err(src.error("physics.gravity", format!("{:?}", raw.physics.gravity), "must be finite"));
     }
     let g = gravity.norm();
     let p = &raw.particles;
@@ -199,28 +187,20 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     let dimensionless_input = raw.dimensionless.is_some();
     if let Some(dl) = &raw.dimensionless {
         let f = raw.fluid.as_ref().ok_or_else(|| {
-            src.error_key(
-                "dimensionless",
-                "needs [fluid] with `density` (the gas density that fixes the scale)",
-            )
+            src.error_key("dimensionless", "needs [fluid] with `density` (the gas density that fixes the scale)")
         })?;
         let rho_f = positive(
             src,
             "fluid.density",
-            f.density
-                .ok_or_else(|| src.error_key("fluid.density", "required with [dimensionless]"))?,
+            f.density.ok_or_else(|| src.error_key("fluid.density", "required with [dimensionless]"))?,
         )?;
         if f.viscosity.is_some() {
-            return Err(src.error_key(
-                "fluid.viscosity",
-                "follows from dimensionless.re_p; give one or the other",
-            ));
+            return Err(src.error_key("fluid.viscosity", "follows from dimensionless.re_p; give one or the other"));
         }
         if p.density.is_some() {
-            return Err(src.error_key(
-                "particles.density",
-                "follows from dimensionless.density_ratio; give one or the other",
-            ));
+            return Err(
+                src.error_key("particles.density", "follows from dimensionless.density_ratio; give one or the other")
+            );
         }
         let re = positive(src, "dimensionless.re_p", dl.re_p)?;
         let fr = positive(src, "dimensionless.fr_p", dl.fr_p)?;
@@ -233,34 +213,22 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             ));
         }
         if g == 0.0 {
-            return Err(src.error_key(
-                "physics.gravity",
-                "must be non-zero with [dimensionless] (Fr_p = u_t^2/(g d))",
-            ));
+            return Err(src.error_key("physics.gravity", "must be non-zero with [dimensionless] (Fr_p = u_t^2/(g d))"));
         }
         let u_t = (fr * g * mean_diameter).sqrt();
         let viscosity = rho_f * mean_diameter * u_t / re;
         particle_density = Some(ratio * rho_f);
-        fluid = Some((
-            Fluid {
-                density: rho_f,
-                viscosity,
-            },
-            f.drag_law.clone(),
-        ));
+        fluid = Some((Fluid { density: rho_f, viscosity }, f.drag_law.clone()));
     } else if let Some(f) = &raw.fluid {
         let density = positive(
             src,
             "fluid.density",
-            f.density
-                .ok_or_else(|| src.error_key("fluid.density", "required (kg/m^3)"))?,
+            f.density.ok_or_else(|| src.error_key("fluid.density", "required (kg/m^3)"))?,
         )?;
         let viscosity = positive(
             src,
             "fluid.viscosity",
-            f.viscosity.ok_or_else(|| {
-                src.error_key("fluid.viscosity", "required (dynamic viscosity, Pa s)")
-            })?,
+            f.viscosity.ok_or_else(|| src.error_key("fluid.viscosity", "required (dynamic viscosity, Pa s)"))?,
         )?;
         fluid = Some((Fluid { density, viscosity }, f.drag_law.clone()));
     }
@@ -300,27 +268,18 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     ));
                 }
             }
-            Some(FluidSpec {
-                fluid: fl,
-                drag_law: law_name,
-                terminal_velocity: u_t,
-                terminal_velocity_wen_yu: u_wy,
-            })
+            Some(FluidSpec { fluid: fl, drag_law: law_name, terminal_velocity: u_t, terminal_velocity_wen_yu: u_wy })
         }
     };
-    let velocity_scale = fluid
-        .as_ref()
-        .map(|f| f.terminal_velocity)
-        .filter(|u| u.is_finite());
+    let velocity_scale = fluid.as_ref().map(|f| f.terminal_velocity).filter(|u| u.is_finite());
 
     // --- contact ---------------------------------------------------------------------
     let c = &raw.contact;
     let stiffness = match (c.stiffness, c.gamma_star) {
         (Some(_), Some(_)) => {
-            return Err(src.error_key(
-                "contact.gamma_star",
-                "give only one of `contact.stiffness`, `contact.gamma_star`",
-            ))
+            return Err(
+                src.error_key("contact.gamma_star", "give only one of `contact.stiffness`, `contact.gamma_star`")
+            )
         }
         (Some(k), None) => positive(src, "contact.stiffness", k)?,
         (None, gs) => {
@@ -349,21 +308,14 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             "contact.tangential_damping_ratio",
             c.tangential_damping_ratio.unwrap_or(1.0),
         )?,
-        rolling_friction: non_negative(
-            src,
-            "contact.rolling_friction",
-            c.rolling_friction.unwrap_or(0.0),
-        )?,
+        rolling_friction: non_negative(src, "contact.rolling_friction", c.rolling_friction.unwrap_or(0.0))?,
     };
 
     // --- domain ----------------------------------------------------------------------
     let d = &raw.domain;
     let size_key = ["domain.size", "domain.size_in_diameters"][exactly_one(
         src,
-        &[
-            ("domain.size", d.size.is_some()),
-            ("domain.size_in_diameters", d.size_in_diameters.is_some()),
-        ],
+        &[("domain.size", d.size.is_some()), ("domain.size_in_diameters", d.size_in_diameters.is_some())],
     )?];
     let length = match (d.size, d.size_in_diameters) {
         (Some(s), _) => Vector3::from(s),
@@ -372,20 +324,12 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     };
     for k in 0..3 {
         if !(length[k].is_finite() && length[k] > 0.0) {
-            return Err(src.error(
-                size_key,
-                format!("{:?}", length.as_slice()),
-                "every side must be > 0",
-            ));
+            return Err(src.error(size_key, format!("{:?}", length.as_slice()), "every side must be > 0"));
         }
     }
     let skin = raw.neighbor.skin.unwrap_or(0.1);
     if !(skin > 0.0 && skin <= 2.0) {
-        return Err(src.error(
-            "neighbor.skin",
-            skin,
-            "must be in (0, 2] particle diameters",
-        ));
+        return Err(src.error("neighbor.skin", skin, "must be in (0, 2] particle diameters"));
     }
     let skin = skin * mean_diameter;
     let domain = Domain::new(length, d.periodic);
@@ -394,25 +338,23 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     let volume = domain.volume();
     let (diameters, positions) = if p.placement == "file" {
         if p.count.is_some() || p.volume_fraction.is_some() {
-            return Err(src.error_key("particles.count", "the particle count comes from `placement_file`; remove `count` / `volume_fraction`"));
+            return Err(src.error_key(
+                "particles.count",
+                "the particle count comes from `placement_file`; remove `count` / `volume_fraction`",
+            ));
         }
-        let rel = p.placement_file.as_ref().ok_or_else(|| {
-            src.error_key(
-                "particles.placement_file",
-                "required with placement = \"file\"",
-            )
-        })?;
+        let rel = p
+            .placement_file
+            .as_ref()
+            .ok_or_else(|| src.error_key("particles.placement_file", "required with placement = \"file\""))?;
         let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
-        let (pos, dia) = read_particle_file(&path)
-            .map_err(|m| src.error("particles.placement_file", format!("{rel:?}"), m))?;
+        let (pos, dia) =
+            read_particle_file(&path).map_err(|m| src.error("particles.placement_file", format!("{rel:?}"), m))?;
         (dia, Some(pos))
     } else {
         let which = exactly_one(
             src,
-            &[
-                ("particles.count", p.count.is_some()),
-                ("particles.volume_fraction", p.volume_fraction.is_some()),
-            ],
+            &[("particles.count", p.count.is_some()), ("particles.volume_fraction", p.volume_fraction.is_some())],
         )?;
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(sampler.seed());
         let mut dia = Vec::new();
@@ -442,11 +384,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                 dia.push(next);
             }
             if dia.is_empty() {
-                return Err(src.error(
-                    "particles.volume_fraction",
-                    phi,
-                    "gives no particle in this box",
-                ));
+                return Err(src.error("particles.volume_fraction", phi, "gives no particle in this box"));
             }
         }
         (dia, None)
@@ -458,10 +396,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             return Err(src.error(
                 size_key,
                 format!("{:?}", length.as_slice()),
-                format!(
-                    "side {k} ({:.4e} m) is smaller than a particle ({d_max:.4e} m)",
-                    length[k]
-                ),
+                format!("side {k} ({:.4e} m) is smaller than a particle ({d_max:.4e} m)", length[k]),
             ));
         }
         if domain.periodic[k] && length[k] <= 2.0 * (d_max + skin) {
@@ -477,11 +412,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     let placement = match p.placement.as_str() {
         "random" => {
             if phi > insertion::RANDOM_INSERTION_MAX_PHI {
-                let key = if p.volume_fraction.is_some() {
-                    "particles.volume_fraction"
-                } else {
-                    "particles.count"
-                };
+                let key = if p.volume_fraction.is_some() { "particles.volume_fraction" } else { "particles.count" };
                 return Err(src.error(key, format!("{phi:.4} (volume fraction)"), format!(
                     "random insertion cannot reach volume fraction {phi:.3} (limit {}); use placement = \"lattice\" (up to {:.3})",
                     insertion::RANDOM_INSERTION_MAX_PHI, insertion::LATTICE_MAX_PHI
@@ -513,35 +444,30 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             ))
         }
     };
-    let velocity = match p.velocity.as_str() {
-        "zero" => VelocityInit::Zero,
-        "uniform" => VelocityInit::Uniform(Vector3::from(p.velocity_value.ok_or_else(|| {
-            src.error_key(
-                "particles.velocity_value",
-                "required with velocity = \"uniform\" (m/s)",
-            )
-        })?)),
-        "random" => VelocityInit::Random {
-            temperature: non_negative(
-                src,
-                "particles.temperature",
-                p.temperature.ok_or_else(|| {
-                    src.error_key(
-                        "particles.temperature",
-                        "required with velocity = \"random\" (m^2/s^2)",
-                    )
-                })?,
-            )?,
-            seed: p.seed.wrapping_add(1),
-        },
-        other => {
-            return Err(src.error(
-                "particles.velocity",
-                format!("{other:?}"),
-                "one of \"zero\", \"uniform\", \"random\"",
-            ))
-        }
-    };
+    let velocity =
+        match p.velocity.as_str() {
+            "zero" => VelocityInit::Zero,
+            "uniform" => VelocityInit::Uniform(Vector3::from(p.velocity_value.ok_or_else(|| {
+                src.error_key("particles.velocity_value", "required with velocity = \"uniform\" (m/s)")
+            })?)),
+            "random" => VelocityInit::Random {
+                temperature: non_negative(
+                    src,
+                    "particles.temperature",
+                    p.temperature.ok_or_else(|| {
+                        src.error_key("particles.temperature", "required with velocity = \"random\" (m^2/s^2)")
+                    })?,
+                )?,
+                seed: p.seed.wrapping_add(1),
+            },
+            other => {
+                return Err(src.error(
+                    "particles.velocity",
+                    format!("{other:?}"),
+                    "one of \"zero\", \"uniform\", \"random\"",
+                ))
+            }
+        };
 
     // --- time ------------------------------------------------------------------------
     let m_min = density * PI / 6.0 * d_min.powi(3);
@@ -549,30 +475,17 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     let t = &raw.time;
     let dem_step = match exactly_one(
         src,
-        &[
-            ("time.dem_step", t.dem_step.is_some()),
-            ("time.dem_step_fraction", t.dem_step_fraction.is_some()),
-        ],
+        &[("time.dem_step", t.dem_step.is_some()), ("time.dem_step_fraction", t.dem_step_fraction.is_some())],
     ) {
         Ok(0) => positive(src, "time.dem_step", t.dem_step.unwrap())?,
-        Ok(_) => {
-            positive(src, "time.dem_step_fraction", t.dem_step_fraction.unwrap())? * contact_time
-        }
+        Ok(_) => positive(src, "time.dem_step_fraction", t.dem_step_fraction.unwrap())? * contact_time,
         Err(_) if t.dem_step.is_none() && t.dem_step_fraction.is_none() => contact_time / 50.0,
         Err(e) => return Err(e),
     };
     let fraction = dem_step / contact_time;
     if fraction > MAX_STEP_FRACTION {
-        let key = if t.dem_step.is_some() {
-            "time.dem_step"
-        } else {
-            "time.dem_step_fraction"
-        };
-        let shown = if t.dem_step.is_some() {
-            format!("{dem_step:e}")
-        } else {
-            format!("{fraction}")
-        };
+        let key = if t.dem_step.is_some() { "time.dem_step" } else { "time.dem_step_fraction" };
+        let shown = if t.dem_step.is_some() { format!("{dem_step:e}") } else { format!("{fraction}") };
         return Err(src.error(key, shown, format!(
             "the DEM step is {fraction:.3} t_c (t_c = {contact_time:.4e} s); at most {MAX_STEP_FRACTION} t_c = {:.4e} s is allowed",
             MAX_STEP_FRACTION * contact_time
@@ -611,27 +524,13 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             n as f64 * dem_step
         }
     };
-    let steps = t
-        .steps
-        .map(|s| s as u64)
-        .unwrap_or_else(|| (duration / dem_step).round().max(1.0) as u64);
+    let steps = t.steps.map(|s| s as u64).unwrap_or_else(|| (duration / dem_step).round().max(1.0) as u64);
 
     // --- output ----------------------------------------------------------------------
     let o = &raw.output;
-    let stem = src
-        .file
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_else(|| "scene".into());
-    let directory = o
-        .directory
-        .clone()
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("out").join(stem));
-    let vtk_interval = o
-        .vtk_interval
-        .map(|v| positive(src, "output.vtk_interval", v))
-        .transpose()?;
+    let stem = src.file.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "scene".into());
+    let directory = o.directory.clone().map(PathBuf::from).unwrap_or_else(|| PathBuf::from("out").join(stem));
+    let vtk_interval = o.vtk_interval.map(|v| positive(src, "output.vtk_interval", v)).transpose()?;
     let series_interval = match o.series_interval {
         Some(v) => positive(src, "output.series_interval", v)?,
         None => (steps as f64 * dem_step / 100.0).max(dem_step),
@@ -642,24 +541,13 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         domain,
         gravity,
         fluid,
-        particles: ParticleSpec {
-            diameters,
-            positions,
-            density,
-            placement,
-            velocity,
-            mean_diameter,
-        },
+        particles: ParticleSpec { diameters, positions, density, placement, velocity, mean_diameter },
         contact,
         contact_time,
         dem_step,
         steps,
         skin,
-        output: OutputSpec {
-            directory,
-            vtk_interval,
-            series_interval,
-        },
+        output: OutputSpec { directory, vtk_interval, series_interval },
         dimensionless_input,
         warnings,
     })
@@ -667,41 +555,23 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
 
 enum SizeSampler {
     Mono(f64),
-    List {
-        values: Vec<f64>,
-        cumulative: Vec<f64>,
-        seed: u64,
-    },
-    LogNormal {
-        median: f64,
-        sigma: f64,
-        min: f64,
-        max: f64,
-        seed: u64,
-    },
-    Uniform {
-        min: f64,
-        max: f64,
-        seed: u64,
-    },
+    List { values: Vec<f64>, cumulative: Vec<f64>, seed: u64 },
+    LogNormal { median: f64, sigma: f64, min: f64, max: f64, seed: u64 },
+    Uniform { min: f64, max: f64, seed: u64 },
     File,
 }
 
 impl SizeSampler {
     fn seed(&self) -> u64 {
         match self {
-            Self::List { seed, .. } | Self::LogNormal { seed, .. } | Self::Uniform { seed, .. } => {
-                *seed
-            }
+            Self::List { seed, .. } | Self::LogNormal { seed, .. } | Self::Uniform { seed, .. } => *seed,
             _ => 0,
         }
     }
     fn mean(&self) -> f64 {
         match self {
             Self::Mono(d) => *d,
-            Self::List {
-                values, cumulative, ..
-            } => {
+            Self::List { values, cumulative, .. } => {
                 let mut prev = 0.0;
                 values
                     .iter()
@@ -721,22 +591,11 @@ impl SizeSampler {
     fn sample(&self, rng: &mut Xoshiro256PlusPlus) -> f64 {
         match self {
             Self::Mono(d) => *d,
-            Self::List {
-                values, cumulative, ..
-            } => {
+            Self::List { values, cumulative, .. } => {
                 let u: f64 = rng.gen();
-                values[cumulative
-                    .iter()
-                    .position(|&c| u < c)
-                    .unwrap_or(values.len() - 1)]
+                values[cumulative.iter().position(|&c| u < c).unwrap_or(values.len() - 1)]
             }
-            Self::LogNormal {
-                median,
-                sigma,
-                min,
-                max,
-                ..
-            } => {
+            Self::LogNormal { median, sigma, min, max, .. } => {
                 let n = Normal::new(median.ln(), *sigma).unwrap();
                 loop {
                     let d = n.sample(rng).exp();
@@ -751,11 +610,7 @@ impl SizeSampler {
     }
 }
 
-fn size_sampler(
-    p: &file::ParticlesFile,
-    kind: usize,
-    src: &Source,
-) -> Result<SizeSampler, SceneError> {
+fn size_sampler(p: &file::ParticlesFile, kind: usize, src: &Source) -> Result<SizeSampler, SceneError> {
     Ok(match kind {
         0 => SizeSampler::Mono(positive(src, "particles.diameter", p.diameter.unwrap())?),
         1 => {
@@ -766,21 +621,12 @@ fn size_sampler(
             for &v in &values {
                 positive(src, "particles.diameters", v)?;
             }
-            let fr = p
-                .number_fractions
-                .clone()
-                .unwrap_or_else(|| vec![1.0; values.len()]);
-            if fr.len() != values.len()
-                || fr.iter().any(|&f| !(f >= 0.0))
-                || fr.iter().sum::<f64>() <= 0.0
-            {
+            let fr = p.number_fractions.clone().unwrap_or_else(|| vec![1.0; values.len()]);
+            if fr.len() != values.len() || fr.iter().any(|&f| !(f >= 0.0)) || fr.iter().sum::<f64>() <= 0.0 {
                 return Err(src.error(
                     "particles.number_fractions",
                     format!("{fr:?}"),
-                    format!(
-                        "needs {} non-negative numbers with a positive sum",
-                        values.len()
-                    ),
+                    format!("needs {} non-negative numbers with a positive sum", values.len()),
                 ));
             }
             let total: f64 = fr.iter().sum();
@@ -792,11 +638,7 @@ fn size_sampler(
                     acc
                 })
                 .collect();
-            SizeSampler::List {
-                values,
-                cumulative,
-                seed: p.seed,
-            }
+            SizeSampler::List { values, cumulative, seed: p.seed }
         }
         2 => {
             let dist = p.distribution.as_ref().unwrap();
@@ -806,58 +648,35 @@ fn size_sampler(
                     let median = positive(
                         src,
                         "particles.distribution.median",
-                        dist.median.ok_or_else(|| {
-                            src.error_key("particles.distribution.median", "required (m)")
-                        })?,
+                        dist.median.ok_or_else(|| src.error_key("particles.distribution.median", "required (m)"))?,
                     )?;
                     let sigma = positive(
                         src,
                         "particles.distribution.sigma",
                         dist.sigma.ok_or_else(|| {
-                            src.error_key(
-                                "particles.distribution.sigma",
-                                "required (std. dev. of ln d)",
-                            )
+                            src.error_key("particles.distribution.sigma", "required (std. dev. of ln d)")
                         })?,
                     )?;
                     let min = dist.min.unwrap_or(median * (-3.0 * sigma).exp());
                     let max = dist.max.unwrap_or(median * (3.0 * sigma).exp());
                     if !(min > 0.0 && min < max) {
-                        return Err(src.error(
-                            "particles.distribution.min",
-                            min,
-                            "must be > 0 and below `max`",
-                        ));
+                        return Err(src.error("particles.distribution.min", min, "must be > 0 and below `max`"));
                     }
-                    SizeSampler::LogNormal {
-                        median,
-                        sigma,
-                        min,
-                        max,
-                        seed,
-                    }
+                    SizeSampler::LogNormal { median, sigma, min, max, seed }
                 }
                 "uniform" => {
                     let min = positive(
                         src,
                         "particles.distribution.min",
-                        dist.min.ok_or_else(|| {
-                            src.error_key("particles.distribution.min", "required (m)")
-                        })?,
+                        dist.min.ok_or_else(|| src.error_key("particles.distribution.min", "required (m)"))?,
                     )?;
                     let max = positive(
                         src,
                         "particles.distribution.max",
-                        dist.max.ok_or_else(|| {
-                            src.error_key("particles.distribution.max", "required (m)")
-                        })?,
+                        dist.max.ok_or_else(|| src.error_key("particles.distribution.max", "required (m)"))?,
                     )?;
                     if min >= max {
-                        return Err(src.error(
-                            "particles.distribution.max",
-                            max,
-                            "must exceed `min`",
-                        ));
+                        return Err(src.error("particles.distribution.max", max, "must exceed `min`"));
                     }
                     SizeSampler::Uniform { min, max, seed }
                 }
@@ -876,8 +695,7 @@ fn size_sampler(
 
 /// CSV with header `x,y,z,diameter` (m), one particle per line.
 fn read_particle_file(path: &Path) -> Result<(Vec<Vector3<f64>>, Vec<f64>), String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let mut pos = Vec::new();
     let mut dia = Vec::new();
     for (n, line) in text.lines().enumerate() {
@@ -912,12 +730,7 @@ impl Scene {
     }
 
     pub fn volume_fraction(&self) -> f64 {
-        self.particles
-            .diameters
-            .iter()
-            .map(|d| PI / 6.0 * d.powi(3))
-            .sum::<f64>()
-            / self.domain.volume()
+        self.particles.diameters.iter().map(|d| PI / 6.0 * d.powi(3)).sum::<f64>() / self.domain.volume()
     }
 
     /// Place the particles and build the DEM stage. Fails (before any step) when random
@@ -932,12 +745,12 @@ impl Scene {
             message: m,
         };
         let positions = match &self.particles.placement {
-            Placement::Random { seed } => insertion::random_positions(&self.domain, &radii, *seed)
-                .map_err(|e| err(e.to_string()))?,
+            Placement::Random { seed } => {
+                insertion::random_positions(&self.domain, &radii, *seed).map_err(|e| err(e.to_string()))?
+            }
             Placement::Lattice => {
                 let r_max = radii.iter().cloned().fold(0.0, f64::max);
-                insertion::lattice_positions(&self.domain, radii.len(), r_max)
-                    .map_err(|e| err(e.to_string()))?
+                insertion::lattice_positions(&self.domain, radii.len(), r_max).map_err(|e| err(e.to_string()))?
             }
             Placement::File(_) => self.particles.positions.clone().unwrap(),
         };
@@ -946,18 +759,10 @@ impl Scene {
             VelocityInit::Zero => {}
             VelocityInit::Uniform(v) => particles.velocity.iter_mut().for_each(|x| *x = *v),
             VelocityInit::Random { temperature, seed } => {
-                particles.velocity =
-                    insertion::thermal_velocities(particles.len(), *temperature, *seed)
+                particles.velocity = insertion::thermal_velocities(particles.len(), *temperature, *seed)
             }
         }
-        Ok(Dem::new(
-            particles,
-            self.domain.clone(),
-            self.contact,
-            self.dem_step,
-            self.gravity,
-            self.skin,
-        ))
+        Ok(Dem::new(particles, self.domain.clone(), self.contact, self.dem_step, self.gravity, self.skin))
     }
 
     /// Bytes the DEM stage will take, estimated before it is built: particle arrays,
@@ -968,8 +773,7 @@ impl Scene {
         let d = self.particles.mean_diameter;
         let reach = 1.0 + self.skin / d;
         let entries = 8.0 * phi * reach.powi(3);
-        let cell =
-            2.0 * self.particles.diameters.iter().cloned().fold(0.0, f64::max) / 2.0 + self.skin;
+        let cell = 2.0 * self.particles.diameters.iter().cloned().fold(0.0, f64::max) / 2.0 + self.skin;
         let cells = self.domain.volume() / cell.powi(3);
         n * (140.0 + 4.0 + 8.0 * entries + 0.6 * 48.0) + 4.0 * cells
     }
@@ -981,12 +785,7 @@ impl Scene {
         let n = self.particle_count();
         let l = self.domain.length;
         let d = self.particles.mean_diameter;
-        let periodic: Vec<&str> = self
-            .domain
-            .periodic
-            .iter()
-            .map(|&p| if p { "periodic" } else { "walls" })
-            .collect();
+        let periodic: Vec<&str> = self.domain.periodic.iter().map(|&p| if p { "periodic" } else { "walls" }).collect();
         let _ = writeln!(s, "scene        {}", self.source.display());
         let _ = writeln!(
             s,
@@ -1001,19 +800,21 @@ impl Scene {
             periodic[1],
             periodic[2]
         );
-        let dmin = self
-            .particles
-            .diameters
-            .iter()
-            .cloned()
-            .fold(f64::INFINITY, f64::min);
+        let dmin = self.particles.diameters.iter().cloned().fold(f64::INFINITY, f64::min);
         let dmax = self.particles.diameters.iter().cloned().fold(0.0, f64::max);
         let sizes = if dmin == dmax {
             format!("d = {d:.4e} m")
         } else {
             format!("d = {dmin:.3e}..{dmax:.3e} m (mean {d:.3e})")
         };
-        let _ = writeln!(s, "particles    {n}, {sizes}, rho_p = {} kg/m^3, phi = {:.4}, placement {:?}, velocity {:?}", self.particles.density, self.volume_fraction(), self.particles.placement, self.particles.velocity);
+        let _ = writeln!(
+            s,
+            "particles    {n}, {sizes}, rho_p = {} kg/m^3, phi = {:.4}, placement {:?}, velocity {:?}",
+            self.particles.density,
+            self.volume_fraction(),
+            self.particles.placement,
+            self.particles.velocity
+        );
         if let Some(f) = &self.fluid {
             let re = f.fluid.density * d * f.terminal_velocity_wen_yu / f.fluid.viscosity;
             let fr = f.terminal_velocity_wen_yu.powi(2) / (self.gravity.norm() * d);
@@ -1023,16 +824,25 @@ impl Scene {
                 f.fluid.density,
                 f.fluid.viscosity,
                 self.particles.density / f.fluid.density,
-                if self.dimensionless_input {
-                    " (from Re_p, Fr_p, density ratio)"
-                } else {
-                    ""
-                }
+                if self.dimensionless_input { " (from Re_p, Fr_p, density ratio)" } else { "" }
             );
-            let _ = writeln!(s, "scales       u_t = {:.4} m/s ({}), Wen-Yu u_t = {:.4} m/s, Re_p = {re:.4}, Fr_p = {fr:.3}", f.terminal_velocity, f.drag_law, f.terminal_velocity_wen_yu);
+            let _ = writeln!(
+                s,
+                "scales       u_t = {:.4} m/s ({}), Wen-Yu u_t = {:.4} m/s, Re_p = {re:.4}, Fr_p = {fr:.3}",
+                f.terminal_velocity, f.drag_law, f.terminal_velocity_wen_yu
+            );
         }
         let c = &self.contact;
-        let _ = writeln!(s, "contact      k_n = {:.4e} N/m, e = {}, mu = {}, k_t/k_n = {:.4}, gamma_t/gamma_n = {}, rolling mu_r = {}", c.normal_stiffness, c.restitution, c.friction, c.tangential_stiffness_ratio, c.tangential_damping_ratio, c.rolling_friction);
+        let _ = writeln!(
+            s,
+            "contact      k_n = {:.4e} N/m, e = {}, mu = {}, k_t/k_n = {:.4}, gamma_t/gamma_n = {}, rolling mu_r = {}",
+            c.normal_stiffness,
+            c.restitution,
+            c.friction,
+            c.tangential_stiffness_ratio,
+            c.tangential_damping_ratio,
+            c.rolling_friction
+        );
         let _ = writeln!(
             s,
             "time         t_c = {:.4e} s, dt = {:.4e} s = t_c/{:.1}, {} steps = {:.4e} s{}",
@@ -1060,32 +870,18 @@ impl Scene {
             } else {
                 " (frictionless: no tangential history)"
             },
-            if c.rolling_friction > 0.0 {
-                " + rolling resistance"
-            } else {
-                ""
-            },
-            if self.domain.periodic.iter().any(|p| !p) {
-                " + walls"
-            } else {
-                ""
-            },
+            if c.rolling_friction > 0.0 { " + rolling resistance" } else { "" },
+            if self.domain.periodic.iter().any(|p| !p) { " + walls" } else { "" },
             self.skin / d
         );
         let _ = writeln!(s, "  gravity    {:?} m/s^2", self.gravity.as_slice());
-        let _ = writeln!(
-            s,
-            "  fluid      none (dry granular scene: no fluid grid, no mapping)"
-        );
+        let _ = writeln!(s, "  fluid      none (dry granular scene: no fluid grid, no mapping)");
         let _ = writeln!(
             s,
             "  output     {} (series every {:.3e} s{})",
             self.output.directory.display(),
             self.output.series_interval,
-            self.output
-                .vtk_interval
-                .map(|v| format!(", VTK every {v:.3e} s"))
-                .unwrap_or_else(|| ", no VTK".into())
+            self.output.vtk_interval.map(|v| format!(", VTK every {v:.3e} s")).unwrap_or_else(|| ", no VTK".into())
         );
         let _ = writeln!(
             s,

@@ -6,21 +6,13 @@ use toml_edit::{DocumentMut, Item, Table, Value};
 /// Parse `key.path=value`. The value is read as a TOML value (number, bool, array,
 /// quoted string); anything that is not valid TOML is taken as a bare string.
 pub fn parse_override(spec: &str) -> Result<(Vec<String>, Value), String> {
-    let (path, raw) = spec
-        .split_once('=')
-        .ok_or_else(|| format!("--set {spec:?}: expected key.path=value"))?;
-    let path: Vec<String> = path
-        .trim()
-        .split('.')
-        .map(|s| s.trim().to_string())
-        .collect();
+    let (path, raw) = spec.split_once('=').ok_or_else(|| format!("--set {spec:?}: expected key.path=value"))?;
+    let path: Vec<String> = path.trim().split('.').map(|s| s.trim().to_string()).collect();
     if path.iter().any(|p| p.is_empty()) {
         return Err(format!("--set {spec:?}: empty key in path"));
     }
     let raw = raw.trim();
-    let value = raw
-        .parse::<Value>()
-        .unwrap_or_else(|_| Value::from(raw.to_string()));
+    let value = raw.parse::<Value>().unwrap_or_else(|_| Value::from(raw.to_string()));
     Ok((path, value))
 }
 
@@ -32,19 +24,13 @@ pub fn apply(doc: &mut DocumentMut, path: &[String], value: Value) -> Result<(),
             table.insert(key, Item::Value(value));
             return Ok(());
         }
-        let entry = table
-            .entry(key)
-            .or_insert_with(|| Item::Table(Table::new()));
+        let entry = table.entry(key).or_insert_with(|| Item::Table(Table::new()));
         if let Some(inline) = entry.as_inline_table().cloned() {
             *entry = Item::Table(inline.into_table());
         }
-        table = entry.as_table_mut().ok_or_else(|| {
-            format!(
-                "--set {}: `{}` is not a table",
-                path.join("."),
-                path[..=k].join(".")
-            )
-        })?;
+        table = entry
+            .as_table_mut()
+            .ok_or_else(|| format!("--set {}: `{}` is not a table", path.join("."), path[..=k].join(".")))?;
     }
     Ok(())
 }

@@ -114,13 +114,7 @@ impl ContactLaw {
     /// Force and torque on i, updating the pair's tangential history `xi` (m).
     /// Call only when the pair overlaps (`overlap > 0`); `dist` = |separation|.
     #[inline(always)]
-    pub fn force(
-        &self,
-        p: &PairKinematics,
-        dist: f64,
-        xi: &mut Vector3<f64>,
-        dt: f64,
-    ) -> PairResult {
+    pub fn force(&self, p: &PairKinematics, dist: f64, xi: &mut Vector3<f64>, dt: f64) -> PairResult {
         let overlap = p.radius_i + p.radius_j - dist;
         let n = p.separation / dist;
         // m_12 = 1/(1/m_i + 1/m_j): symmetric under i <-> j
@@ -146,11 +140,7 @@ impl ContactLaw {
             if old_len2 > 0.0 {
                 let projected = *xi - n * xi.dot(&n);
                 let new_len2 = projected.norm_squared();
-                *xi = if new_len2 > 0.0 {
-                    projected * (old_len2 / new_len2).sqrt()
-                } else {
-                    Vector3::zeros()
-                };
+                *xi = if new_len2 > 0.0 { projected * (old_len2 / new_len2).sqrt() } else { Vector3::zeros() };
             }
             *xi += v_t * dt;
             let gamma_t = self.params.tangential_damping_ratio * gamma_n;
@@ -170,18 +160,11 @@ impl ContactLaw {
             torque = (n * (-p.radius_i)).cross(&f_t);
         }
 
-        PairResult {
-            force_on_i: force,
-            torque_on_i: torque,
-            overlap,
-            normal_force: f_n.abs(),
-            sliding,
-        }
+        PairResult { force_on_i: force, torque_on_i: torque, overlap, normal_force: f_n.abs(), sliding }
     }
 
     /// Elastic energy stored in a contact (J): normal and tangential springs.
     pub fn elastic_energy(&self, overlap: f64, xi: &Vector3<f64>) -> f64 {
-        0.5 * self.params.normal_stiffness * overlap * overlap
-            + 0.5 * self.tangential_stiffness * xi.norm_squared()
+        0.5 * self.params.normal_stiffness * overlap * overlap + 0.5 * self.tangential_stiffness * xi.norm_squared()
     }
 }

@@ -32,11 +32,7 @@ impl RollingResistance {
         if speed == 0.0 {
             return Vector3::zeros();
         }
-        let r_eff = if radius_j > 0.0 {
-            radius_i * radius_j / (radius_i + radius_j)
-        } else {
-            radius_i
-        };
+        let r_eff = if radius_j > 0.0 { radius_i * radius_j / (radius_i + radius_j) } else { radius_i };
         let inertia_eff = 1.0 / (inv_inertia_i + inv_inertia_j);
         let magnitude = (self.coefficient * r_eff * normal_force).min(inertia_eff * speed / dt);
         -rel * (magnitude / speed)

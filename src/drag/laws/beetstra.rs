@@ -15,8 +15,7 @@ impl Beetstra {
         let eps = 1.0 - phi;
         10.0 * phi / (eps * eps)
             + eps * eps * (1.0 + 1.5 * phi.sqrt())
-            + 0.413 * re / (24.0 * eps * eps)
-                * (1.0 / eps + 3.0 * eps * phi + 8.4 * re.powf(-0.343))
+            + 0.413 * re / (24.0 * eps * eps) * (1.0 / eps + 3.0 * eps * phi + 8.4 * re.powf(-0.343))
                 / (1.0 + 10f64.powf(3.0 * phi) * re.powf(-(1.0 + 4.0 * phi) / 2.0))
     }
 }

@@ -12,11 +12,7 @@ impl DragLaw for DiFelice {
         "di-felice"
     }
     fn validity(&self) -> Validity {
-        Validity {
-            max_phi: 0.6,
-            max_reynolds: 1000.0,
-            note: "Dallavalle Cd; smooth in Re",
-        }
+        Validity { max_phi: 0.6, max_reynolds: 1000.0, note: "Dallavalle Cd; smooth in Re" }
     }
     fn beta(&self, phi: f64, slip: f64, d: f64, fluid: &Fluid) -> f64 {
         let (_, eps, re) = clamp_inputs(phi, slip, d, fluid);

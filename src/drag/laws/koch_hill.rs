@@ -27,11 +27,7 @@ impl DragLaw for KochHill {
         "koch-hill"
     }
     fn validity(&self) -> Validity {
-        Validity {
-            max_phi: 0.6,
-            max_reynolds: 100.0,
-            note: "moderate Re; F0 has a small jump at phi = 0.4",
-        }
+        Validity { max_phi: 0.6, max_reynolds: 100.0, note: "moderate Re; F0 has a small jump at phi = 0.4" }
     }
     fn beta(&self, phi: f64, slip: f64, d: f64, fluid: &Fluid) -> f64 {
         let (phi, eps, re) = clamp_inputs(phi, slip, d, fluid);

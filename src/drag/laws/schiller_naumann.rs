@@ -11,11 +11,7 @@ impl DragLaw for SchillerNaumann {
         "schiller-naumann"
     }
     fn validity(&self) -> Validity {
-        Validity {
-            max_phi: 0.0,
-            max_reynolds: 1000.0,
-            note: "isolated sphere; phi is ignored",
-        }
+        Validity { max_phi: 0.0, max_reynolds: 1000.0, note: "isolated sphere; phi is ignored" }
     }
     fn beta(&self, _phi: f64, slip: f64, d: f64, fluid: &Fluid) -> f64 {
         let re = (fluid.density * d * slip.abs() / fluid.viscosity).max(RE_FLOOR);

@@ -13,20 +13,14 @@ impl DragLaw for Tang {
         "tang"
     }
     fn validity(&self) -> Validity {
-        Validity {
-            max_phi: 0.6,
-            max_reynolds: 1000.0,
-            note: "fitted for 0.1 <= phi <= 0.6, Re <= 1000",
-        }
+        Validity { max_phi: 0.6, max_reynolds: 1000.0, note: "fitted for 0.1 <= phi <= 0.6, Re <= 1000" }
     }
     fn beta(&self, phi: f64, slip: f64, d: f64, fluid: &Fluid) -> f64 {
         let (phi, eps, re) = clamp_inputs(phi, slip, d, fluid);
         let eps4 = eps.powi(4);
         let f = 10.0 * phi / (eps * eps)
             + eps * eps * (1.0 + 1.5 * phi.sqrt())
-            + (0.11 * phi * (1.0 + phi) - 0.00456 / eps4
-                + (0.169 * eps + 0.0644 / eps4) * re.powf(-0.343))
-                * re;
+            + (0.11 * phi * (1.0 + phi) - 0.00456 / eps4 + (0.169 * eps + 0.0644 / eps4) * re.powf(-0.343)) * re;
         18.0 * fluid.viscosity * eps * f / (d * d)
     }
 }

@@ -13,11 +13,7 @@ impl DragLaw for Tenneti {
         "tenneti"
     }
     fn validity(&self) -> Validity {
-        Validity {
-            max_phi: 0.5,
-            max_reynolds: 300.0,
-            note: "fitted for 0.1 <= phi <= 0.5, 0.01 <= Re <= 300",
-        }
+        Validity { max_phi: 0.5, max_reynolds: 300.0, note: "fitted for 0.1 <= phi <= 0.5, 0.01 <= Re <= 300" }
     }
     fn beta(&self, phi: f64, slip: f64, d: f64, fluid: &Fluid) -> f64 {
         let (phi, eps, re) = clamp_inputs(phi, slip, d, fluid);

@@ -11,11 +11,7 @@ impl DragLaw for WenYu {
         "wen-yu"
     }
     fn validity(&self) -> Validity {
-        Validity {
-            max_phi: 0.2,
-            max_reynolds: 1000.0,
-            note: "Cd jumps 0.4% at Re = 1000 (0.44 above)",
-        }
+        Validity { max_phi: 0.2, max_reynolds: 1000.0, note: "Cd jumps 0.4% at Re = 1000 (0.44 above)" }
     }
     fn beta(&self, phi: f64, slip: f64, d: f64, fluid: &Fluid) -> f64 {
         let (_, eps, re) = clamp_inputs(phi, slip, d, fluid);

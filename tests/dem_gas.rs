@@ -19,11 +19,16 @@ fn tc(k: f64, e: f64) -> f64 {
 
 /// Random gas in a periodic cube of side `side_d` diameters.
 fn gas(n: usize, side_d: f64, params: ContactParams, temperature: f64, seed: u64) -> Dem {
+    gas_drifting(n, side_d, params, temperature, seed, Vector3::zeros())
+}
+
+/// As `gas`, with a uniform velocity added to every particle.
+fn gas_drifting(n: usize, side_d: f64, params: ContactParams, temperature: f64, seed: u64, drift: Vector3<f64>) -> Dem {
     let domain = Domain::new(Vector3::repeat(side_d * D), [true; 3]);
     let radii = vec![D / 2.0; n];
     let pos = insertion::random_positions(&domain, &radii, seed).unwrap();
     let mut p = Particles::new(pos, radii, RHO);
-    p.velocity = insertion::thermal_velocities(n, temperature, seed);
+    p.velocity = insertion::thermal_velocities(n, temperature, seed).into_iter().map(|v| v + drift).collect();
     let dt = params.contact_time(mass() / 2.0) / 50.0;
     Dem::new(p, domain, params, dt, Vector3::zeros(), 0.1 * D)
 }
@@ -44,19 +49,16 @@ fn periodic_gas_conserves_momentum() {
     };
     let side = 15.0;
     let n = count_for_phi(0.3, side);
-    let mut dem = gas(n, side, params, 0.01, 3);
-    // give the gas a net drift so the momentum is not trivially zero
-    for v in &mut dem.particles.velocity {
-        *v += Vector3::new(0.05, -0.02, 0.01);
-    }
-    let p0 = dem.particles.total_momentum();
+    // a net drift so that the momentum is not trivially zero
+    let mut dem = gas_drifting(n, side, params, 0.01, 3, Vector3::new(0.05, -0.02, 0.01));
+    let p0 = dem.momentum();
     let scale = dem.particles.momentum_scale();
     let mut max_contacts = 0;
     for _ in 0..3000 {
         dem.step();
         max_contacts = max_contacts.max(dem.stats.pair_contacts);
     }
-    let drift = (dem.particles.total_momentum() - p0).norm() / scale;
+    let drift = (dem.momentum() - p0).norm() / scale;
     println!(
         "n={n}, contacts up to {max_contacts}, rebuilds {}, momentum drift {drift:.3e} of sum m|v|",
         dem.neighbors.builds
@@ -172,7 +174,7 @@ fn contacts_across_every_periodic_face_edge_and_corner() {
         p.angular_velocity[1] = Vector3::new(10.0, -20.0, 5.0);
         let dem = Dem::new(p, domain.clone(), params, 1e-7, Vector3::zeros(), 0.1 * D);
         let i0 = dem.particles.id.iter().position(|&id| id == 0).unwrap();
-        (dem.particles.force[i0], dem.stats.pair_contacts)
+        (dem.contact_force(i0).0, dem.stats.pair_contacts)
     };
     let (reference, contacts) = force_for(Vector3::repeat(side / 2.0));
     assert_eq!(contacts, 1);

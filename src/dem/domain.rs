@@ -22,36 +22,55 @@ impl Domain {
     /// The two branches mirror each other, so `min_image(-d) == -min_image(d)` bitwise,
     /// which keeps pair forces exactly antisymmetric.
     #[inline(always)]
-    pub fn min_image(&self, mut d: Vector3<f64>) -> Vector3<f64> {
-        for k in 0..3 {
-            if self.periodic[k] {
-                let l = self.length[k];
-                if d[k] > 0.5 * l {
-                    d[k] -= l;
-                } else if d[k] < -0.5 * l {
-                    d[k] += l;
-                }
+    pub fn min_image(&self, d: Vector3<f64>) -> Vector3<f64> {
+        #[inline(always)]
+        fn axis(d: f64, l: f64, periodic: bool) -> f64 {
+            if !periodic {
+                d
+            } else if d > 0.5 * l {
+                d - l
+            } else if d < -0.5 * l {
+                d + l
+            } else {
+                d
             }
         }
-        d
+        Vector3::new(
+            axis(d.x, self.length.x, self.periodic[0]),
+            axis(d.y, self.length.y, self.periodic[1]),
+            axis(d.z, self.length.z, self.periodic[2]),
+        )
     }
 
     /// Map a position back into the box on periodic axes.
     #[inline(always)]
-    pub fn wrap(&self, mut x: Vector3<f64>) -> Vector3<f64> {
-        for k in 0..3 {
-            if self.periodic[k] {
-                let l = self.length[k];
-                if x[k] < 0.0 || x[k] >= l {
-                    x[k] -= l * (x[k] / l).floor();
-                    // floor can leave x == l through rounding of tiny negatives
-                    if x[k] >= l {
-                        x[k] -= l;
-                    }
-                }
+    pub fn wrap(&self, x: Vector3<f64>) -> Vector3<f64> {
+        #[inline(always)]
+        fn axis(x: f64, l: f64, periodic: bool) -> f64 {
+            if !periodic || (x >= 0.0 && x < l) {
+                return x;
+            }
+            // one box length covers every step (a particle never moves a box per step);
+            // the general formula handles the rest, and the last guard catches x == l
+            // produced by rounding a tiny negative x up
+            let w = if x < 0.0 && x >= -l {
+                x + l
+            } else if x >= l && x < 2.0 * l {
+                x - l
+            } else {
+                x - l * (x / l).floor()
+            };
+            if w >= l {
+                w - l
+            } else {
+                w
             }
         }
-        x
+        Vector3::new(
+            axis(x.x, self.length.x, self.periodic[0]),
+            axis(x.y, self.length.y, self.periodic[1]),
+            axis(x.z, self.length.z, self.periodic[2]),
+        )
     }
 }
 

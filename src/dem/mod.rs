@@ -17,7 +17,7 @@ pub use particles::Particles;
 
 use contact::PairKinematics;
 use nalgebra::Vector3;
-use neighbor::{CHUNK, NO_HISTORY, WALL_BASE};
+use neighbor::{Chunk, CHUNK, NO_HISTORY, WALL_BASE};
 use rayon::prelude::*;
 
 /// Per-step contact statistics, reduced in chunk order (deterministic).
@@ -154,9 +154,9 @@ impl Dem {
             .zip(p.velocity.par_chunks(CHUNK))
             .map(|(x, v)| {
                 let mut vmax2: f64 = 0.0;
-                for k in 0..x.len() {
-                    x[k] = domain.wrap(x[k] + v[k] * dt);
-                    vmax2 = vmax2.max(v[k].norm_squared());
+                for (x, v) in x.iter_mut().zip(v) {
+                    *x = domain.wrap(*x + v * dt);
+                    vmax2 = vmax2.max(v.norm_squared());
                 }
                 vmax2
             })
@@ -219,6 +219,44 @@ impl Dem {
         self.kinetic_energy() + self.rotational_energy() + self.stats.elastic_energy
     }
 
+    /// Contact force and torque on particle slot `i` in the current state (diagnostic:
+    /// re-evaluates its contacts with the stored springs, changing nothing).
+    pub fn contact_force(&self, i: usize) -> (Vector3<f64>, Vector3<f64>) {
+        let chunk = &self.neighbors.chunks[i / CHUNK];
+        let local = i - chunk.start;
+        let p = &self.particles;
+        let mut f = Vector3::zeros();
+        let mut t = Vector3::zeros();
+        for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
+            let j = chunk.neighbors[e];
+            if j >= WALL_BASE {
+                continue;
+            }
+            let j = j as usize;
+            let kin = PairKinematics {
+                separation: self.domain.min_image(p.position[i] - p.position[j]),
+                radius_i: p.radius[i],
+                radius_j: p.radius[j],
+                inv_mass_i: p.inv_mass[i],
+                inv_mass_j: p.inv_mass[j],
+                velocity_i: p.velocity[i],
+                velocity_j: p.velocity[j],
+                spin_i: p.angular_velocity[i],
+                spin_j: p.angular_velocity[j],
+            };
+            let dist = kin.separation.norm();
+            if dist >= kin.radius_i + kin.radius_j {
+                continue;
+            }
+            let slot = chunk.history_slot[e];
+            let mut xi = if slot == NO_HISTORY { Vector3::zeros() } else { chunk.history[slot as usize] };
+            let r = self.law.force(&kin, dist, &mut xi, 0.0);
+            f += r.force_on_i;
+            t += r.torque_on_i;
+        }
+        (f, t)
+    }
+
     /// Heap bytes of the DEM stage (particles, neighbour list, histories, cells).
     pub fn heap_bytes(&self) -> usize {
         self.particles.heap_bytes() + self.neighbors.heap_bytes()
@@ -245,43 +283,47 @@ fn force_kick(
     } = particles;
     let (position, velocity, spin, radius, inv_mass) =
         (&*position, &*velocity, &*angular_velocity, &*radius, &*inv_mass);
-    let per_chunk: Vec<(ContactStats, usize, usize)> = velocity_prev
+    let per_chunk: Vec<ChunkTally> = velocity_prev
         .par_chunks_mut(CHUNK)
         .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
         .zip(neighbors.chunks.par_iter_mut())
         .map(|((v_new, w_new), chunk)| {
-            let mut stats = ContactStats::default();
-            let mut overlap_sum = 0.0;
-            let mut elastic2 = 0.0; // pairs are seen twice
-            let mut elastic_wall = 0.0;
-            let mut sliding2 = 0usize; // pairs are seen twice
-            let mut sliding_wall = 0usize;
-            chunk.history_next.clear();
-            for local in 0..v_new.len() {
-                let i = chunk.start + local;
-                let (xi, ri, mi) = (position[i], radius[i], inv_mass[i]);
-                let (vi, wi) = (velocity[i], spin[i]);
+            let mut tally = ChunkTally::default();
+            let n_local = v_new.len();
+            let start = chunk.start;
+            let own = start..start + n_local;
+            let (pos_c, vel_c, spin_c) = (&position[own.clone()], &velocity[own.clone()], &spin[own.clone()]);
+            let (rad_c, im_c) = (&radius[own.clone()], &inv_mass[own]);
+            let Chunk { offsets, neighbors, history_slot, history, history_next, .. } = chunk;
+            history_next.clear();
+            let gravity_kick = gravity * kick;
+            for local in 0..n_local {
+                let (e0, e1) = (offsets[local] as usize, offsets[local + 1] as usize);
+                let (xi, vi, wi) = (pos_c[local], vel_c[local], spin_c[local]);
+                let (ri, mi) = (rad_c[local], im_c[local]);
                 let mut f = Vector3::zeros();
                 let mut t = Vector3::zeros();
-                for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
-                    let j = chunk.neighbors[e];
+                let mut touching = false;
+                for (&j, slot) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()) {
                     // distance first: most list entries are not in contact, and only
                     // contacts need the partner's velocity, spin and mass
-                    let (separation, radius_j, wall) = if j < WALL_BASE {
-                        (domain.min_image(xi - position[j as usize]), radius[j as usize], false)
+                    let wall = j >= WALL_BASE;
+                    let (separation, radius_j) = if !wall {
+                        (domain.min_image(xi - position[j as usize]), radius[j as usize])
                     } else {
                         let w = (j - WALL_BASE) as usize;
                         let axis = w / 2;
                         let mut sep = Vector3::zeros();
                         sep[axis] = if w % 2 == 0 { xi[axis] } else { xi[axis] - domain.length[axis] };
-                        (sep, 0.0, true)
+                        (sep, 0.0)
                     };
                     let d2 = separation.norm_squared();
                     let reach = ri + radius_j;
                     if d2 >= reach * reach {
-                        chunk.history_slot[e] = NO_HISTORY;
+                        *slot = NO_HISTORY;
                         continue;
                     }
+                    touching = true;
                     let kin = if wall {
                         PairKinematics {
                             separation,
@@ -309,62 +351,94 @@ fn force_kick(
                         }
                     };
                     let dist = d2.sqrt();
-                    let slot = chunk.history_slot[e];
-                    let mut xi_t = if slot == NO_HISTORY { Vector3::zeros() } else { chunk.history[slot as usize] };
+                    let mut xi_t = if *slot == NO_HISTORY { Vector3::zeros() } else { history[*slot as usize] };
                     let r = law.force(&kin, dist, &mut xi_t, dt);
                     f += r.force_on_i;
                     t += r.torque_on_i;
                     if let Some(roll) = rolling {
                         let inv_ii = 2.5 * mi / (ri * ri);
-                        let inv_ij = if wall { 0.0 } else { 2.5 * kin.inv_mass_j / (kin.radius_j * kin.radius_j) };
-                        t += roll.torque(ri, kin.radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
+                        let inv_ij = if wall { 0.0 } else { 2.5 * kin.inv_mass_j / (radius_j * radius_j) };
+                        t += roll.torque(ri, radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
                     }
                     if law.params.friction > 0.0 {
-                        chunk.history_slot[e] = chunk.history_next.len() as u32;
-                        chunk.history_next.push(xi_t);
+                        *slot = history_next.len() as u32;
+                        history_next.push(xi_t);
                     } else {
-                        chunk.history_slot[e] = NO_HISTORY;
+                        *slot = NO_HISTORY;
                     }
-                    let rel = r.overlap / ri;
-                    stats.max_relative_overlap = stats.max_relative_overlap.max(rel);
-                    let energy = law.elastic_energy(r.overlap, &xi_t);
-                    if wall {
-                        sliding_wall += r.sliding as usize;
-                        stats.wall_contacts += 1;
-                        overlap_sum += rel;
-                        elastic_wall += energy;
-                    } else {
-                        sliding2 += r.sliding as usize;
-                        stats.pair_contacts += 1; // counted twice, halved below
-                        overlap_sum += 0.5 * rel;
-                        elastic2 += energy;
-                    }
+                    tally.add(wall, r.overlap / ri, r.sliding, law.elastic_energy(r.overlap, &xi_t));
                 }
-                v_new[local] = vi + (f * mi + gravity) * kick;
-                w_new[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
+                if touching {
+                    v_new[local] = vi + f * (mi * kick) + gravity_kick;
+                    w_new[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
+                } else {
+                    // the common case in a dilute gas: free flight
+                    v_new[local] = vi + gravity_kick;
+                    w_new[local] = wi;
+                }
             }
-            std::mem::swap(&mut chunk.history, &mut chunk.history_next);
-            stats.mean_relative_overlap = overlap_sum; // a sum until reduced
-            stats.elastic_energy = 0.5 * elastic2 + elastic_wall;
-            (stats, sliding2, sliding_wall)
+            std::mem::swap(history, history_next);
+            tally
         })
         .collect();
 
     let mut total = ContactStats::default();
-    let mut overlap_sum = 0.0;
-    let (mut sliding2, mut sliding_wall) = (0, 0);
-    for (s, s2, sw) in &per_chunk {
-        sliding2 += s2;
-        sliding_wall += sw;
-        total.pair_contacts += s.pair_contacts;
-        total.wall_contacts += s.wall_contacts;
-        total.max_relative_overlap = total.max_relative_overlap.max(s.max_relative_overlap);
-        total.elastic_energy += s.elastic_energy;
-        overlap_sum += s.mean_relative_overlap;
+    let mut t = ChunkTally::default();
+    for c in &per_chunk {
+        t.merge(c);
     }
-    total.pair_contacts /= 2;
-    total.sliding_contacts = sliding2 / 2 + sliding_wall;
+    // pairs were seen from both sides
+    total.pair_contacts = t.pair_sides / 2;
+    total.wall_contacts = t.wall;
+    total.sliding_contacts = t.sliding_pair_sides / 2 + t.sliding_wall;
+    total.max_relative_overlap = t.max_overlap;
+    total.elastic_energy = 0.5 * t.elastic_pair_sides + t.elastic_wall;
     let contacts = total.pair_contacts + total.wall_contacts;
-    total.mean_relative_overlap = if contacts > 0 { overlap_sum / contacts as f64 } else { 0.0 };
+    total.mean_relative_overlap =
+        if contacts > 0 { (0.5 * t.overlap_pair_sides + t.overlap_wall) / contacts as f64 } else { 0.0 };
     total
+}
+
+/// Per-chunk sums, merged in chunk order so the totals do not depend on the threads.
+#[derive(Clone, Copy, Debug, Default)]
+struct ChunkTally {
+    pair_sides: usize,
+    wall: usize,
+    sliding_pair_sides: usize,
+    sliding_wall: usize,
+    max_overlap: f64,
+    overlap_pair_sides: f64,
+    overlap_wall: f64,
+    elastic_pair_sides: f64,
+    elastic_wall: f64,
+}
+
+impl ChunkTally {
+    #[inline]
+    fn add(&mut self, wall: bool, relative_overlap: f64, sliding: bool, elastic: f64) {
+        self.max_overlap = self.max_overlap.max(relative_overlap);
+        if wall {
+            self.wall += 1;
+            self.sliding_wall += sliding as usize;
+            self.overlap_wall += relative_overlap;
+            self.elastic_wall += elastic;
+        } else {
+            self.pair_sides += 1;
+            self.sliding_pair_sides += sliding as usize;
+            self.overlap_pair_sides += relative_overlap;
+            self.elastic_pair_sides += elastic;
+        }
+    }
+
+    fn merge(&mut self, o: &ChunkTally) {
+        self.pair_sides += o.pair_sides;
+        self.wall += o.wall;
+        self.sliding_pair_sides += o.sliding_pair_sides;
+        self.sliding_wall += o.sliding_wall;
+        self.max_overlap = self.max_overlap.max(o.max_overlap);
+        self.overlap_pair_sides += o.overlap_pair_sides;
+        self.overlap_wall += o.overlap_wall;
+        self.elastic_pair_sides += o.elastic_pair_sides;
+        self.elastic_wall += o.elastic_wall;
+    }
 }

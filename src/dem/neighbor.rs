@@ -72,9 +72,10 @@ impl CellGrid {
     fn coord(&self, x: &Vector3<f64>) -> [usize; 3] {
         let mut c = [0usize; 3];
         for k in 0..3 {
-            // positions on wall axes may sit slightly outside the box while overlapping a wall
-            let v = (x[k] / self.width[k]).floor();
-            c[k] = if v < 0.0 { 0 } else { (v as usize).min(self.dims[k] - 1) };
+            // truncation toward zero = floor for x >= 0; positions slightly outside a wall
+            // (overlapping it) land in the edge cell either way
+            let v = (x[k] * self.inv_width[k]) as isize;
+            c[k] = v.clamp(0, self.dims[k] as isize - 1) as usize;
         }
         c
     }

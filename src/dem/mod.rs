@@ -75,8 +75,8 @@ pub struct Dem {
 
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StageTiming {
-    pub drift: f64,
     pub neighbor_rebuild: f64,
+    /// the fused contact-force, kick and drift pass
     pub contact_forces: f64,
 }
 
@@ -108,9 +108,11 @@ impl Dem {
             stats: ContactStats::default(),
             timing: StageTiming::default(),
         };
-        for i in 0..dem.particles.len() {
-            dem.particles.position[i] = dem.domain.wrap(dem.particles.position[i]);
+        let p = &mut dem.particles;
+        for i in 0..p.len() {
+            p.position[i] = dem.domain.wrap(p.position[i]);
         }
+        p.position_next.clone_from(&p.position);
         dem.neighbors.rebuild(&mut dem.particles, &dem.domain);
         // Start the leapfrog: v^(1/2) = v^0 + dt/2 a^0 (springs not advanced), and
         // v^(-1/2) = 2 v^0 - v^(1/2) so that the synchronized velocity at t = 0 is v^0.
@@ -123,13 +125,15 @@ impl Dem {
             p.velocity[i] = v_half;
             p.angular_velocity[i] = w_half;
         }
+        std::mem::swap(&mut p.position, &mut p.position_next);
         dem
     }
 
-    /// Forces at the current positions, kicked into the `_prev` buffers with step `kick`;
-    /// `history_dt` advances the tangential springs. Buffers are not swapped here.
+    /// Forces at `position_next`, kicked into the `_prev` velocity buffers with step
+    /// `kick` and drifted into the `position` buffer; `history_dt` advances the
+    /// tangential springs. Buffers are swapped by the caller.
     fn force_kick(&mut self, kick: f64, history_dt: f64) {
-        self.stats = force_kick(
+        let (stats, max_speed) = force_kick(
             &mut self.particles,
             &mut self.neighbors,
             &self.domain,
@@ -138,44 +142,30 @@ impl Dem {
             self.gravity,
             kick,
             history_dt,
+            self.dt,
         );
+        self.stats = stats;
+        self.neighbors.drift += max_speed * self.dt;
     }
 
-    /// One step: drift with v^(n+1/2), rebuild the neighbour list if needed, forces at
-    /// x^(n+1) and the kick to v^(n+3/2).
+    /// One step, t^n -> t^(n+1): rebuild the neighbour list if needed, then one fused pass
+    /// computes the forces at x^(n+1), kicks v^(n+1/2) -> v^(n+3/2) and drifts
+    /// x^(n+2) = x^(n+1) + dt v^(n+3/2). Afterwards `position` holds x^(n+1).
     pub fn step(&mut self) {
         let t0 = std::time::Instant::now();
-        let dt = self.dt;
-        let domain = &self.domain;
-        let p = &mut self.particles;
-        let max_speed2 = p
-            .position
-            .par_chunks_mut(CHUNK)
-            .zip(p.velocity.par_chunks(CHUNK))
-            .map(|(x, v)| {
-                let mut vmax2: f64 = 0.0;
-                for (x, v) in x.iter_mut().zip(v) {
-                    *x = domain.wrap(*x + v * dt);
-                    vmax2 = vmax2.max(v.norm_squared());
-                }
-                vmax2
-            })
-            .reduce(|| 0.0, f64::max);
-        self.neighbors.drift += max_speed2.sqrt() * dt;
-        self.time += dt;
-        self.step_count += 1;
-        let t1 = std::time::Instant::now();
-        self.timing.drift += (t1 - t0).as_secs_f64();
         if self.neighbors.needs_rebuild() {
             self.neighbors.rebuild(&mut self.particles, &self.domain);
         }
-        let t2 = std::time::Instant::now();
-        self.timing.neighbor_rebuild += (t2 - t1).as_secs_f64();
-        self.force_kick(dt, dt);
-        self.timing.contact_forces += t2.elapsed().as_secs_f64();
+        let t1 = std::time::Instant::now();
+        self.timing.neighbor_rebuild += (t1 - t0).as_secs_f64();
+        self.force_kick(self.dt, self.dt);
+        self.timing.contact_forces += t1.elapsed().as_secs_f64();
         let p = &mut self.particles;
         std::mem::swap(&mut p.velocity, &mut p.velocity_prev);
         std::mem::swap(&mut p.angular_velocity, &mut p.angular_velocity_prev);
+        std::mem::swap(&mut p.position, &mut p.position_next);
+        self.time += self.dt;
+        self.step_count += 1;
     }
 
     pub fn run_steps(&mut self, steps: u64) {
@@ -239,10 +229,10 @@ impl Dem {
                 radius_j: p.radius[j],
                 inv_mass_i: p.inv_mass[i],
                 inv_mass_j: p.inv_mass[j],
-                velocity_i: p.velocity[i],
-                velocity_j: p.velocity[j],
-                spin_i: p.angular_velocity[i],
-                spin_j: p.angular_velocity[j],
+                velocity_i: self.synchronized_velocity(i),
+                velocity_j: self.synchronized_velocity(j),
+                spin_i: self.synchronized_angular_velocity(i),
+                spin_j: self.synchronized_angular_velocity(j),
             };
             let dist = kin.separation.norm();
             if dist >= kin.radius_i + kin.radius_j {
@@ -277,17 +267,27 @@ fn force_kick(
     gravity: Vector3<f64>,
     kick: f64,
     dt: f64,
-) -> ContactStats {
+    drift_dt: f64,
+) -> (ContactStats, f64) {
     let Particles {
-        position, velocity, angular_velocity, velocity_prev, angular_velocity_prev, radius, inv_mass, ..
+        position: x_new_all,
+        position_next: position,
+        velocity,
+        angular_velocity,
+        velocity_prev,
+        angular_velocity_prev,
+        radius,
+        inv_mass,
+        ..
     } = particles;
     let (position, velocity, spin, radius, inv_mass) =
         (&*position, &*velocity, &*angular_velocity, &*radius, &*inv_mass);
     let per_chunk: Vec<ChunkTally> = velocity_prev
         .par_chunks_mut(CHUNK)
         .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
+        .zip(x_new_all.par_chunks_mut(CHUNK))
         .zip(neighbors.chunks.par_iter_mut())
-        .map(|((v_new, w_new), chunk)| {
+        .map(|(((v_new, w_new), x_new), chunk)| {
             let mut tally = ChunkTally::default();
             let n_local = v_new.len();
             let start = chunk.start;
@@ -368,14 +368,17 @@ fn force_kick(
                     }
                     tally.add(wall, r.overlap / ri, r.sliding, law.elastic_energy(r.overlap, &xi_t));
                 }
-                if touching {
-                    v_new[local] = vi + f * (mi * kick) + gravity_kick;
+                let v = if touching {
                     w_new[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
+                    vi + f * (mi * kick) + gravity_kick
                 } else {
                     // the common case in a dilute gas: free flight
-                    v_new[local] = vi + gravity_kick;
                     w_new[local] = wi;
-                }
+                    vi + gravity_kick
+                };
+                v_new[local] = v;
+                x_new[local] = domain.wrap(xi + v * drift_dt);
+                tally.max_speed2 = tally.max_speed2.max(v.norm_squared());
             }
             std::mem::swap(history, history_next);
             tally
@@ -396,7 +399,7 @@ fn force_kick(
     let contacts = total.pair_contacts + total.wall_contacts;
     total.mean_relative_overlap =
         if contacts > 0 { (0.5 * t.overlap_pair_sides + t.overlap_wall) / contacts as f64 } else { 0.0 };
-    total
+    (total, t.max_speed2.sqrt())
 }
 
 /// Per-chunk sums, merged in chunk order so the totals do not depend on the threads.
@@ -411,6 +414,7 @@ struct ChunkTally {
     overlap_wall: f64,
     elastic_pair_sides: f64,
     elastic_wall: f64,
+    max_speed2: f64,
 }
 
 impl ChunkTally {
@@ -440,5 +444,6 @@ impl ChunkTally {
         self.overlap_wall += o.overlap_wall;
         self.elastic_pair_sides += o.elastic_pair_sides;
         self.elastic_wall += o.elastic_wall;
+        self.max_speed2 = self.max_speed2.max(o.max_speed2);
     }
 }

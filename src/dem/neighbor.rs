@@ -254,7 +254,7 @@ impl NeighborList {
         // 2. counting sort by cell (stable, so the order is reproducible)
         let grid = &mut self.grid;
         let n_cells = grid.n_cells();
-        let cell_of: Vec<u32> = particles.position.iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
+        let cell_of: Vec<u32> = particles.position_next.iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
         let mut start = vec![0u32; n_cells + 1];
         for &c in &cell_of {
             start[c as usize + 1] += 1;
@@ -316,7 +316,7 @@ fn build_chunk(
     let mut ranges = [(0u32, 0u32); 18];
     let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
     for i in start..end {
-        let xi = p.position[i];
+        let xi = p.position_next[i];
         let ri = p.radius[i];
         let c = grid.coord(&xi);
         let n_ranges = if small {
@@ -348,7 +348,7 @@ fn build_chunk(
                 if j == i {
                     continue;
                 }
-                let d = domain.min_image(xi - p.position[j]);
+                let d = domain.min_image(xi - p.position_next[j]);
                 let contact = ri + p.radius[j];
                 let reach = contact + skin;
                 let d2 = d.norm_squared();

@@ -9,15 +9,16 @@ use std::f64::consts::PI;
 pub struct Particles {
     /// Permanent particle number (0..n), stable across re-sorting.
     pub id: Vec<u32>,
-    /// m
+    /// m, at the DEM stage's current time t^n
     pub position: Vec<Vector3<f64>>,
-    /// m/s. Inside a run this is the leapfrog velocity, half a step ahead of the
-    /// positions; [`crate::dem::Dem::synchronized_velocity`] gives it at the positions' time.
+    /// m, x^(n+1) = x^n + dt v^(n+1/2): where the next force evaluation happens
+    pub position_next: Vec<Vector3<f64>>,
+    /// m/s. Inside a run this is the leapfrog velocity v^(n+1/2) that carries `position`
+    /// to `position_next`; [`crate::dem::Dem::synchronized_velocity`] gives v^n.
     pub velocity: Vec<Vector3<f64>>,
     /// rad/s, leapfrog like `velocity`
     pub angular_velocity: Vec<Vector3<f64>>,
-    /// the previous leapfrog velocity (half a step behind the positions); also the
-    /// buffer the force pass writes the new velocities into
+    /// v^(n-1/2); also the buffer the force pass writes the new velocities into
     pub velocity_prev: Vec<Vector3<f64>>,
     pub angular_velocity_prev: Vec<Vector3<f64>>,
     /// m
@@ -44,6 +45,7 @@ impl Particles {
             velocity: vec![Vector3::zeros(); n],
             angular_velocity: vec![Vector3::zeros(); n],
             velocity_prev: vec![Vector3::zeros(); n],
+            position_next: position.clone(),
             angular_velocity_prev: vec![Vector3::zeros(); n],
             inv_mass: radius.iter().map(|&r| 1.0 / sphere_mass(r, density)).collect(),
             radius,
@@ -74,6 +76,7 @@ impl Particles {
         }
         apply(&mut self.id, order);
         apply(&mut self.position, order);
+        apply(&mut self.position_next, order);
         apply(&mut self.velocity, order);
         apply(&mut self.angular_velocity, order);
         apply(&mut self.velocity_prev, order);
@@ -87,6 +90,7 @@ impl Particles {
         let v3 = std::mem::size_of::<Vector3<f64>>();
         self.id.capacity() * 4
             + (self.position.capacity()
+                + self.position_next.capacity()
                 + self.velocity.capacity()
                 + self.angular_velocity.capacity()
                 + self.velocity_prev.capacity()

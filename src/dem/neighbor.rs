@@ -275,15 +275,99 @@ impl NeighborList {
         grid.cell_start = start;
 
         let tt2 = std::time::Instant::now();
-        // 3. build the chunks in parallel
+        // 3. forward half lists (j > i only) in parallel: particles are sorted by cell,
+        //    so clamping each candidate range at i + 1 skips half the scan
         let n_chunks = n.div_ceil(CHUNK);
-        self.chunks.resize_with(n_chunks, Chunk::default);
-        self.chunks.truncate(n_chunks);
         let grid = &self.grid;
         let skin = self.skin;
         let p = &*particles;
-        self.chunks.par_iter_mut().enumerate().for_each(|(ci, chunk)| {
-            build_chunk(chunk, ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin, &carried);
+        let halves: Vec<HalfList> = (0..n_chunks)
+            .into_par_iter()
+            .map(|ci| half_list(ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin))
+            .collect();
+
+        // 4. full lists: degrees, exact-size chunk arrays, then a sequential fill
+        //    (each half pair written under both particles, in a fixed order)
+        let mut degree = vec![0u32; n];
+        for (ci, h) in halves.iter().enumerate() {
+            for local in 0..h.offsets.len() - 1 {
+                let i = ci * CHUNK + local;
+                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
+                    degree[i] += 1;
+                    if j < WALL_BASE {
+                        degree[j as usize] += 1;
+                    }
+                }
+            }
+        }
+        self.chunks.resize_with(n_chunks, Chunk::default);
+        self.chunks.truncate(n_chunks);
+        let mut cursor = degree; // becomes the write position of each particle
+        for (ci, chunk) in self.chunks.iter_mut().enumerate() {
+            let start = ci * CHUNK;
+            let end = (start + CHUNK).min(n);
+            chunk.start = start;
+            chunk.offsets.clear();
+            chunk.offsets.push(0);
+            let mut total = 0u32;
+            for c in &mut cursor[start..end] {
+                let d = *c;
+                *c = total;
+                total += d;
+                chunk.offsets.push(total);
+            }
+            chunk.neighbors.clear();
+            chunk.neighbors.resize(total as usize, 0);
+            chunk.history_slot.clear();
+            chunk.history_slot.resize(total as usize, NO_HISTORY);
+            chunk.history.clear();
+            chunk.history_next.clear();
+        }
+        for (ci, h) in halves.iter().enumerate() {
+            for local in 0..h.offsets.len() - 1 {
+                let i = ci * CHUNK + local;
+                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
+                    let c = &mut cursor[i];
+                    self.chunks[i / CHUNK].neighbors[*c as usize] = j;
+                    *c += 1;
+                    if j < WALL_BASE {
+                        let j = j as usize;
+                        let c = &mut cursor[j];
+                        self.chunks[j / CHUNK].neighbors[*c as usize] = i as u32;
+                        *c += 1;
+                    }
+                }
+            }
+        }
+        drop(cursor);
+        drop(halves);
+
+        // 5. carry the springs of pairs in contact now (by id, so re-sorting is harmless)
+        let p = &*particles;
+        self.chunks.par_iter_mut().for_each(|chunk| {
+            for local in 0..chunk.offsets.len() - 1 {
+                let i = chunk.start + local;
+                let (xi, ri) = (p.position_next[i], p.radius[i]);
+                let id_i = (p.id[i] as u64) << 32;
+                for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
+                    let j = chunk.neighbors[e];
+                    let (touching, id_j) = if j < WALL_BASE {
+                        let reach = ri + p.radius[j as usize];
+                        (domain.min_image(xi - p.position_next[j as usize]).norm_squared() < reach * reach, p.id[j as usize])
+                    } else {
+                        let w = j - WALL_BASE;
+                        let k = (w / 2) as usize;
+                        let gap = if w % 2 == 0 { xi[k] - ri } else { domain.length[k] - xi[k] - ri };
+                        (gap < 0.0, j)
+                    };
+                    if touching {
+                        if let Ok(k) = carried.binary_search_by_key(&(id_i | id_j as u64), |c| c.0) {
+                            chunk.history_slot[e] = chunk.history.len() as u32;
+                            chunk.history.push(carried[k].1);
+                        }
+                    }
+                }
+            }
         });
         self.drift = 0.0;
         self.builds += 1;
@@ -293,27 +377,19 @@ impl NeighborList {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Forward neighbours (slot j > i, within the cutoff plus skin) and nearby walls of the
+/// particles start..end, as local CSR.
+struct HalfList {
+    offsets: Vec<u32>,
+    neighbors: Vec<u32>,
+}
+
 #[inline(never)]
-fn build_chunk(
-    chunk: &mut Chunk,
-    start: usize,
-    end: usize,
-    p: &Particles,
-    domain: &Domain,
-    grid: &CellGrid,
-    skin: f64,
-    carried: &[(u64, Vector3<f64>)],
-) {
-    chunk.start = start;
-    chunk.offsets.clear();
-    chunk.neighbors.clear();
-    chunk.history_slot.clear();
-    chunk.history.clear();
-    chunk.history_next.clear();
-    chunk.offsets.push(0);
+fn half_list(start: usize, end: usize, p: &Particles, domain: &Domain, grid: &CellGrid, skin: f64) -> HalfList {
+    let mut out = HalfList { offsets: Vec::with_capacity(end - start + 1), neighbors: Vec::new() };
+    out.offsets.push(0);
     let mut stencil = Vec::with_capacity(27);
-    let mut ranges = [(0u32, 0u32); 18];
+    let mut ranges = [(0u32, 0u32); 27];
     let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
     for i in start..end {
         let xi = p.position_next[i];
@@ -327,48 +403,32 @@ fn build_chunk(
             }
             stencil.len()
         } else {
-            grid.row_ranges(c, &domain.periodic, &mut ranges)
-        };
-        let id_i = (p.id[i] as u64) << 32;
-        // history is carried only for pairs in contact now; a pair that separated
-        // during the last steps has no spring left to carry
-        let push = |chunk: &mut Chunk, j: u32, id_j: u32, touching: bool| {
-            chunk.neighbors.push(j);
-            let found = if touching { carried.binary_search_by_key(&(id_i | id_j as u64), |c| c.0).ok() } else { None };
-            match found {
-                Some(k) => {
-                    chunk.history_slot.push(chunk.history.len() as u32);
-                    chunk.history.push(carried[k].1);
-                }
-                None => chunk.history_slot.push(NO_HISTORY),
-            }
+            let mut r18 = [(0u32, 0u32); 18];
+            let m = grid.row_ranges(c, &domain.periodic, &mut r18);
+            ranges[..m].copy_from_slice(&r18[..m]);
+            m
         };
         for &(a, b) in &ranges[..n_ranges] {
-            for j in a as usize..b as usize {
-                if j == i {
-                    continue;
-                }
+            for j in (a as usize).max(i + 1)..b as usize {
                 let d = domain.min_image(xi - p.position_next[j]);
-                let contact = ri + p.radius[j];
-                let reach = contact + skin;
-                let d2 = d.norm_squared();
-                if d2 < reach * reach {
-                    push(chunk, j as u32, p.id[j], d2 < contact * contact);
+                let reach = ri + p.radius[j] + skin;
+                if d.norm_squared() < reach * reach {
+                    out.neighbors.push(j as u32);
                 }
             }
         }
         for k in 0..3 {
             if !domain.periodic[k] {
-                let (low, high) = (xi[k] - ri, domain.length[k] - xi[k] - ri);
                 let wall = WALL_BASE + 2 * k as u32;
-                if low < skin {
-                    push(chunk, wall, wall, low < 0.0);
+                if xi[k] - ri < skin {
+                    out.neighbors.push(wall);
                 }
-                if high < skin {
-                    push(chunk, wall + 1, wall + 1, high < 0.0);
+                if domain.length[k] - xi[k] - ri < skin {
+                    out.neighbors.push(wall + 1);
                 }
             }
         }
-        chunk.offsets.push(chunk.neighbors.len() as u32);
+        out.offsets.push(out.neighbors.len() as u32);
     }
+    out
 }

@@ -254,7 +254,7 @@ impl NeighborList {
         // 2. counting sort by cell (stable, so the order is reproducible)
         let grid = &mut self.grid;
         let n_cells = grid.n_cells();
-        let cell_of: Vec<u32> = particles.position_next.iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
+        let cell_of: Vec<u32> = particles.position_next.par_iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
         let mut start = vec![0u32; n_cells + 1];
         for &c in &cell_of {
             start[c as usize + 1] += 1;
@@ -369,6 +369,8 @@ impl NeighborList {
                 }
             }
         });
+        // the cells are only needed while building: do not hold their memory between builds
+        self.grid.cell_start = Vec::new();
         self.drift = 0.0;
         self.builds += 1;
         if std::env::var("FOAMDEM_PROFILE").is_ok() {

@@ -70,8 +70,9 @@ impl Particles {
 
     /// Reorder every array so that slot `k` holds what was in slot `order[k]`.
     pub fn permute(&mut self, order: &[u32]) {
-        fn apply<T: Copy>(v: &mut Vec<T>, order: &[u32]) {
-            let new: Vec<T> = order.iter().map(|&o| v[o as usize]).collect();
+        fn apply<T: Copy + Send + Sync>(v: &mut Vec<T>, order: &[u32]) {
+            use rayon::prelude::*;
+            let new: Vec<T> = order.par_iter().map(|&o| v[o as usize]).collect();
             *v = new;
         }
         apply(&mut self.id, order);

@@ -70,17 +70,17 @@ pub const SERIES_COLUMNS: &[&str] = &[
 /// conservation holds in fully periodic boxes; walls exchange momentum with the particles.
 fn momentum_drift(dem: &Dem, p0: nalgebra::Vector3<f64>, scale: f64) -> f64 {
     let total_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
-    (dem.particles.total_momentum() - p0 - dem.gravity * (total_mass * dem.time)).norm() / scale
+    (dem.momentum() - p0 - dem.gravity * (total_mass * dem.time)).norm() / scale
 }
 
 fn series_row(dem: &Dem, p0: nalgebra::Vector3<f64>, scale: f64) -> Vec<f64> {
-    let p = dem.particles.total_momentum();
+    let p = dem.momentum();
     let s = &dem.stats;
     vec![
         dem.time,
         dem.step_count as f64,
-        dem.particles.translational_energy(),
-        dem.particles.rotational_energy(),
+        dem.kinetic_energy(),
+        dem.rotational_energy(),
         s.elastic_energy,
         p.x,
         p.y,
@@ -104,7 +104,7 @@ pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
     io::atomic::write(&out.join("scene-summary.txt"), scene.summary().as_bytes())?;
     let mut series = Series::create(&out.join("series.csv"), SERIES_COLUMNS)?;
     let n = dem.particles.len();
-    let p0 = dem.particles.total_momentum();
+    let p0 = dem.momentum();
     // sum m|v| at the start, or the weight impulse over the run for a bed at rest
     let total_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
     let scale = dem
@@ -112,13 +112,13 @@ pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
         .momentum_scale()
         .max(total_mass * scene.gravity.norm() * scene.dem_step * scene.steps as f64)
         .max(f64::MIN_POSITIVE);
-    let ke0 = dem.particles.translational_energy();
+    let ke0 = dem.kinetic_energy();
     let series_every = ((scene.output.series_interval / scene.dem_step).round() as u64).max(1);
     let vtk_every = scene.output.vtk_interval.map(|v| ((v / scene.dem_step).round() as u64).max(1));
     let mut vtk_entries: Vec<(f64, String)> = Vec::new();
     let write_vtk = |dem: &Dem, entries: &mut Vec<(f64, String)>| -> std::io::Result<()> {
         let name = format!("particles_{:06}.vtu", entries.len());
-        io::vtk::write_particles(&out.join(&name), &dem.particles)?;
+        io::vtk::write_particles(&out.join(&name), &dem.synchronized_particles())?;
         entries.push((dem.time, name));
         io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(entries).as_bytes())
     };
@@ -151,6 +151,9 @@ pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
             bar.set_message(format!("{:.4e} s | {:.2e} particle-steps/s", dem.time, rate));
         }
     }
+    if vtk_every.is_some_and(|every| scene.steps % every != 0) {
+        write_vtk(&dem, &mut vtk_entries)?; // the final state, always
+    }
     bar.finish_and_clear();
     let wall = start.elapsed().as_secs_f64();
     Ok(RunSummary {
@@ -161,8 +164,8 @@ pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
         ns_per_particle_step: wall * 1e9 / (scene.steps as f64 * n as f64),
         neighbor_rebuilds: dem.neighbors.builds,
         kinetic_energy_start: ke0,
-        kinetic_energy_end: dem.particles.translational_energy(),
-        rotational_energy_end: dem.particles.rotational_energy(),
+        kinetic_energy_end: dem.kinetic_energy(),
+        rotational_energy_end: dem.rotational_energy(),
         momentum_drift: momentum_drift(&dem, p0, scale),
         max_relative_overlap: max_overlap,
         coordination_number_end: dem.stats.coordination_number(n),

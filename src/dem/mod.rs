@@ -185,6 +185,16 @@ impl Dem {
         (self.particles.angular_velocity[i] + self.particles.angular_velocity_prev[i]) * 0.5
     }
 
+    /// A copy of the particles with velocities at the positions' time, for output.
+    pub fn synchronized_particles(&self) -> Particles {
+        let mut p = self.particles.clone();
+        for i in 0..p.len() {
+            p.velocity[i] = self.synchronized_velocity(i);
+            p.angular_velocity[i] = self.synchronized_angular_velocity(i);
+        }
+        p
+    }
+
     /// Translational kinetic energy at the positions' time (J).
     pub fn kinetic_energy(&self) -> f64 {
         (0..self.particles.len())

@@ -353,7 +353,10 @@ impl NeighborList {
                     let j = chunk.neighbors[e];
                     let (touching, id_j) = if j < WALL_BASE {
                         let reach = ri + p.radius[j as usize];
-                        (domain.min_image(xi - p.position_next[j as usize]).norm_squared() < reach * reach, p.id[j as usize])
+                        (
+                            domain.min_image(xi - p.position_next[j as usize]).norm_squared() < reach * reach,
+                            p.id[j as usize],
+                        )
                     } else {
                         let w = j - WALL_BASE;
                         let k = (w / 2) as usize;

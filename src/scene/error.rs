@@ -37,12 +37,19 @@ pub struct Source {
     pub file: PathBuf,
     pub text: String,
     doc: Option<ImDocument<String>>,
+    /// keys set by `--set`: their line numbers would point at nothing the user wrote
+    overridden: Vec<String>,
 }
 
 impl Source {
     pub fn new(file: PathBuf, text: String) -> Self {
         let doc = ImDocument::parse(text.clone()).ok();
-        Self { file, text, doc }
+        Self { file, text, doc, overridden: Vec::new() }
+    }
+
+    pub fn with_overrides(mut self, keys: Vec<String>) -> Self {
+        self.overridden = keys;
+        self
     }
 
     fn line_col(&self, offset: usize) -> (usize, usize) {
@@ -54,6 +61,9 @@ impl Source {
 
     /// Line and column of the value at `key` (dotted path), or of the nearest table on it.
     pub fn locate(&self, key: &str) -> Option<(usize, usize)> {
+        if self.overridden.iter().any(|k| k == key) {
+            return None;
+        }
         let doc = self.doc.as_ref()?;
         let mut table: &Table = doc.as_table();
         let mut best = None;
@@ -100,7 +110,15 @@ impl Source {
             key: Some(key.to_string()),
             value: Some(value.to_string()),
             location: self.locate(key),
-            message: message.into(),
+            message: self.annotate(key, message.into()),
+        }
+    }
+
+    fn annotate(&self, key: &str, message: String) -> String {
+        if self.overridden.iter().any(|k| k == key) {
+            format!("{message} (value given with --set)")
+        } else {
+            message
         }
     }
 
@@ -110,19 +128,24 @@ impl Source {
             key: Some(key.to_string()),
             value: None,
             location: self.locate(key),
-            message: message.into(),
+            message: self.annotate(key, message.into()),
         }
     }
 
     /// A serde/TOML error, with the key found from its span.
     pub fn from_toml(&self, e: &toml::de::Error) -> SceneError {
         let span = e.span();
+        let key = span.as_ref().and_then(|s| self.key_at(s.start));
+        let overridden = key.as_ref().is_some_and(|k| self.overridden.contains(k));
         SceneError {
             file: self.file.clone(),
-            key: span.as_ref().and_then(|s| self.key_at(s.start)),
+            location: if overridden { None } else { span.map(|s| self.line_col(s.start)) },
+            message: match &key {
+                Some(k) => self.annotate(k, e.message().trim().to_string()),
+                None => e.message().trim().to_string(),
+            },
+            key,
             value: None,
-            location: span.map(|s| self.line_col(s.start)),
-            message: e.message().trim().to_string(),
         }
     }
 }

@@ -121,11 +121,13 @@ pub fn from_str(text: &str, path: &Path, overrides: &[String]) -> Result<Scene, 
         }
         err
     })?;
+    let mut overridden = Vec::new();
     for spec in overrides {
         let (key, value) = overrides::parse_override(spec).map_err(bare)?;
         overrides::apply(&mut doc, &key, value).map_err(bare)?;
+        overridden.push(key.join("."));
     }
-    let src = Source::new(path.to_path_buf(), doc.to_string());
+    let src = Source::new(path.to_path_buf(), doc.to_string()).with_overrides(overridden);
     let raw: SceneFile = toml::from_str(&src.text).map_err(|e| src.from_toml(&e))?;
     resolve(raw, &src)
 }
@@ -317,6 +319,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         src,
         &[("domain.size", d.size.is_some()), ("domain.size_in_diameters", d.size_in_diameters.is_some())],
     )?];
+    let given = format!("{:?}", d.size.or(d.size_in_diameters).unwrap_or_default());
     let length = match (d.size, d.size_in_diameters) {
         (Some(s), _) => Vector3::from(s),
         (_, Some(s)) => Vector3::from(s) * mean_diameter,
@@ -324,7 +327,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     };
     for k in 0..3 {
         if !(length[k].is_finite() && length[k] > 0.0) {
-            return Err(src.error(size_key, format!("{:?}", length.as_slice()), "every side must be > 0"));
+            return Err(src.error(size_key, &given, "every side must be > 0"));
         }
     }
     let skin = raw.neighbor.skin.unwrap_or(0.1);
@@ -336,21 +339,14 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
 
     // --- particles -------------------------------------------------------------------
     let volume = domain.volume();
-    let (diameters, positions) = if p.placement == "file" {
+    let (diameters, positions) = if let SizeSampler::File { positions, diameters } = &sampler {
         if p.count.is_some() || p.volume_fraction.is_some() {
             return Err(src.error_key(
                 "particles.count",
                 "the particle count comes from `placement_file`; remove `count` / `volume_fraction`",
             ));
         }
-        let rel = p
-            .placement_file
-            .as_ref()
-            .ok_or_else(|| src.error_key("particles.placement_file", "required with placement = \"file\""))?;
-        let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
-        let (pos, dia) =
-            read_particle_file(&path).map_err(|m| src.error("particles.placement_file", format!("{rel:?}"), m))?;
-        (dia, Some(pos))
+        (diameters.clone(), Some(positions.clone()))
     } else {
         let which = exactly_one(
             src,
@@ -395,14 +391,14 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         if length[k] < d_max {
             return Err(src.error(
                 size_key,
-                format!("{:?}", length.as_slice()),
+                &given,
                 format!("side {k} ({:.4e} m) is smaller than a particle ({d_max:.4e} m)", length[k]),
             ));
         }
         if domain.periodic[k] && length[k] <= 2.0 * (d_max + skin) {
             return Err(src.error(
                 size_key,
-                format!("{:?}", length.as_slice()),
+                &given,
                 format!("periodic side {k} ({:.4e} m) must exceed 2 (d_max + skin) = {:.4e} m for the minimum-image convention", length[k], 2.0 * (d_max + skin)),
             ));
         }
@@ -558,7 +554,7 @@ enum SizeSampler {
     List { values: Vec<f64>, cumulative: Vec<f64>, seed: u64 },
     LogNormal { median: f64, sigma: f64, min: f64, max: f64, seed: u64 },
     Uniform { min: f64, max: f64, seed: u64 },
-    File,
+    File { positions: Vec<Vector3<f64>>, diameters: Vec<f64> },
 }
 
 impl SizeSampler {
@@ -585,7 +581,7 @@ impl SizeSampler {
             }
             Self::LogNormal { median, .. } => *median,
             Self::Uniform { min, max, .. } => 0.5 * (min + max),
-            Self::File => f64::NAN,
+            Self::File { diameters, .. } => diameters.iter().sum::<f64>() / diameters.len() as f64,
         }
     }
     fn sample(&self, rng: &mut Xoshiro256PlusPlus) -> f64 {
@@ -605,7 +601,7 @@ impl SizeSampler {
                 }
             }
             Self::Uniform { min, max, .. } => min + (max - min) * rng.gen::<f64>(),
-            Self::File => unreachable!(),
+            Self::File { .. } => unreachable!("file sizes are not sampled"),
         }
     }
 }
@@ -689,7 +685,16 @@ fn size_sampler(p: &file::ParticlesFile, kind: usize, src: &Source) -> Result<Si
                 }
             }
         }
-        _ => SizeSampler::File,
+        _ => {
+            let rel = p
+                .placement_file
+                .as_ref()
+                .ok_or_else(|| src.error_key("particles.placement_file", "required with placement = \"file\""))?;
+            let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
+            let (positions, diameters) =
+                read_particle_file(&path).map_err(|m| src.error("particles.placement_file", format!("{rel:?}"), m))?;
+            SizeSampler::File { positions, diameters }
+        }
     })
 }
 
@@ -816,8 +821,6 @@ impl Scene {
             self.particles.velocity
         );
         if let Some(f) = &self.fluid {
-            let re = f.fluid.density * d * f.terminal_velocity_wen_yu / f.fluid.viscosity;
-            let fr = f.terminal_velocity_wen_yu.powi(2) / (self.gravity.norm() * d);
             let _ = writeln!(
                 s,
                 "gas          rho_f = {:.4} kg/m^3, mu_f = {:.4e} Pa s, rho_p/rho_f = {:.1}{}",
@@ -826,11 +829,17 @@ impl Scene {
                 self.particles.density / f.fluid.density,
                 if self.dimensionless_input { " (from Re_p, Fr_p, density ratio)" } else { "" }
             );
-            let _ = writeln!(
-                s,
-                "scales       u_t = {:.4} m/s ({}), Wen-Yu u_t = {:.4} m/s, Re_p = {re:.4}, Fr_p = {fr:.3}",
-                f.terminal_velocity, f.drag_law, f.terminal_velocity_wen_yu
-            );
+            if f.terminal_velocity.is_finite() {
+                let re = f.fluid.density * d * f.terminal_velocity_wen_yu / f.fluid.viscosity;
+                let fr = f.terminal_velocity_wen_yu.powi(2) / (self.gravity.norm() * d);
+                let _ = writeln!(
+                    s,
+                    "scales       u_t = {:.4} m/s ({}), Wen-Yu u_t = {:.4} m/s, Re_p = {re:.4}, Fr_p = {fr:.3}",
+                    f.terminal_velocity, f.drag_law, f.terminal_velocity_wen_yu
+                );
+            } else {
+                let _ = writeln!(s, "scales       no terminal velocity (no gravity): u_t, Re_p, Fr_p and t* undefined");
+            }
         }
         let c = &self.contact;
         let _ = writeln!(

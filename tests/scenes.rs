@@ -1,0 +1,235 @@
+//! Scene files: shipped examples, every refusal (file, key, value, what is allowed),
+//! `--set` overrides, dimensionless inputs giving the same run as dimensional ones.
+
+use foamdem::scene::{self, Placement};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn default_scene() -> PathBuf {
+    root().join("scenes/default.toml")
+}
+
+#[test]
+fn every_shipped_scene_checks() {
+    let mut n = 0;
+    for entry in std::fs::read_dir(root().join("scenes")).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let s = scene::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
+            assert!(s.particle_count() > 0);
+            assert!(s.summary().contains("stages:"));
+            n += 1;
+        }
+    }
+    assert!(n >= 4);
+}
+
+/// (override, key the error must name, words the message must contain)
+const REFUSALS: &[(&str, &str, &str)] = &[
+    ("particles.colour=3", "particles.colour", "unknown field"),
+    ("particles.diameter=\"big\"", "particles.diameter", "invalid type"),
+    ("particles.diameter=-1e-6", "particles.diameter", "> 0"),
+    ("particles.diameter=0", "particles.diameter", "> 0"),
+    ("particles.density=-5", "particles.density", "> 0"),
+    ("contact.restitution=1.5", "contact.restitution", "(0, 1]"),
+    ("contact.restitution=0", "contact.restitution", "(0, 1]"),
+    ("contact.friction=-0.1", "contact.friction", ">= 0"),
+    ("particles.volume_fraction=0.5", "particles.volume_fraction", "random insertion cannot reach"),
+    ("particles.volume_fraction=0.8", "particles.volume_fraction", "(0, 0.74)"),
+    ("time.dem_step_fraction=0.3", "time.dem_step_fraction", "at most 0.2 t_c"),
+    ("domain.size_in_diameters=[0.5,20,20]", "domain.size_in_diameters", "smaller than a particle"),
+    ("domain.size_in_diameters=[2.1,20,20]", "domain.size_in_diameters", "minimum-image"),
+    ("domain.size_in_diameters=[-1,20,20]", "domain.size_in_diameters", "> 0"),
+    ("fluid.drag_law=\"stokes\"", "fluid.drag_law", "unknown drag law"),
+    ("particles.count=100", "particles.volume_fraction", "only one of"),
+    ("particles.placement=\"hexagonal\"", "particles.placement", "one of"),
+    ("particles.velocity=\"uniform\"", "particles.velocity_value", "required"),
+    ("time.duration_tstar=3", "time.duration_tstar", "only one of"),
+    ("neighbor.skin=0", "neighbor.skin", "(0, 2]"),
+    ("output.vtk_interval=-1", "output.vtk_interval", "> 0"),
+];
+
+#[test]
+fn bad_values_are_refused_naming_key_value_and_rule() {
+    for (set, key, words) in REFUSALS {
+        let err = scene::load(&default_scene(), &[set.to_string()]).expect_err(set);
+        let text = err.to_string();
+        assert_eq!(err.key.as_deref(), Some(*key), "{set}: {text}");
+        assert!(text.contains(words), "{set}: {text}");
+        assert!(text.contains("default.toml"), "{set}: names the file: {text}");
+    }
+}
+
+#[test]
+fn errors_in_the_file_carry_line_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    let text = std::fs::read_to_string(default_scene()).unwrap().replace("restitution = 0.9", "restitution = 2.0");
+    std::fs::write(&path, &text).unwrap();
+    let err = scene::load(&path, &[]).unwrap_err();
+    let line = text.lines().position(|l| l.starts_with("restitution = 2.0")).unwrap() + 1;
+    assert_eq!(err.location, Some((line, 15)), "{err}");
+    assert!(err.to_string().contains(&format!("bad.toml:{line}:15: `contact.restitution` = 2")), "{err}");
+
+    std::fs::write(&path, "[domain\nsize = 1").unwrap();
+    let err = scene::load(&path, &[]).unwrap_err();
+    assert_eq!(err.location.map(|l| l.0), Some(1), "syntax error located: {err}");
+}
+
+#[test]
+fn check_exit_codes() {
+    let bin = env!("CARGO_BIN_EXE_foamdem");
+    let good = Command::new(bin).args(["check"]).arg(default_scene()).output().unwrap();
+    assert!(good.status.success());
+    assert!(String::from_utf8_lossy(&good.stdout).contains("stages:"));
+    let bad = Command::new(bin)
+        .args(["check"])
+        .arg(default_scene())
+        .args(["--set", "contact.restitution=7"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("contact.restitution"));
+    // a bad scene never starts a run
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let run = Command::new(bin)
+        .args(["run"])
+        .arg(default_scene())
+        .args(["--set", "time.dem_step_fraction=0.5", "--set"])
+        .arg(format!("output.directory=\"{}\"", out.display()))
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(2));
+    assert!(!out.exists(), "nothing written for a refused scene");
+}
+
+#[test]
+fn overrides_change_exactly_one_key() {
+    let a = scene::load(&default_scene(), &[]).unwrap();
+    let b = scene::load(&default_scene(), &["contact.friction=0.4".into(), "particles.seed=9".into()]).unwrap();
+    assert_eq!(b.contact.friction, 0.4);
+    assert_eq!(a.contact.restitution, b.contact.restitution);
+    assert_eq!(a.particle_count(), b.particle_count());
+    assert_eq!(b.particles.placement, Placement::Random { seed: 9 });
+    // an override can create a key that the file leaves to its default
+    let c = scene::load(&default_scene(), &["contact.rolling_friction=0.1".into()]).unwrap();
+    assert_eq!(c.contact.rolling_friction, 0.1);
+}
+
+/// The reference case given dimensionally and through (Re_p, Fr_p, rho_p/rho_f) computed
+/// from it must resolve to the same gas and particles and give the same trajectory.
+#[test]
+fn dimensionless_input_gives_the_same_run() {
+    let dimensional = r#"
+[domain]
+size_in_diameters = [12.0, 12.0, 12.0]
+[physics]
+gravity = [0.0, -9.81, 0.0]
+[fluid]
+density = 1.3
+viscosity = 1.8e-5
+[particles]
+volume_fraction = 0.1
+diameter = 75e-6
+density = 1500.0
+velocity = "random"
+temperature = 1e-3
+[contact]
+gamma_star = 1e-3
+[time]
+steps = 300
+"#;
+    let a = scene::from_str(dimensional, Path::new("a.toml"), &[]).unwrap();
+    let fa = a.fluid.as_ref().unwrap();
+    // physics.md: Re_p and Fr_p use the Wen-Yu terminal velocity
+    let u = fa.terminal_velocity_wen_yu;
+    let (d, g) = (75e-6, 9.81);
+    let re = 1.3 * d * u / 1.8e-5;
+    let fr = u * u / (g * d);
+    let ratio = 1500.0 / 1.3;
+    println!("Re_p = {re:.6}, Fr_p = {fr:.6}, ratio = {ratio:.6}");
+    assert!((re - 1.18).abs() < 0.01 && (fr - 65.0).abs() < 0.5, "physics.md quotes Re_p 1.18, Fr_p 65");
+    let dimensionless = dimensional.replace("viscosity = 1.8e-5\n", "").replace("density = 1500.0\n", "").replace(
+        "[particles]",
+        &format!("[dimensionless]\nre_p = {re:.17e}\nfr_p = {fr:.17e}\ndensity_ratio = {ratio:.17e}\n[particles]"),
+    );
+    let b = scene::from_str(&dimensionless, Path::new("b.toml"), &[]).unwrap();
+    let fb = b.fluid.as_ref().unwrap();
+    let rel = |x: f64, y: f64| (x - y).abs() / x.abs();
+    assert!(rel(fa.fluid.viscosity, fb.fluid.viscosity) < 1e-12);
+    assert!(rel(a.particles.density, b.particles.density) < 1e-12);
+    assert!(rel(a.contact.normal_stiffness, b.contact.normal_stiffness) < 1e-12);
+    assert!(rel(a.dem_step, b.dem_step) < 1e-12);
+    assert_eq!(a.steps, b.steps);
+    let mut da = a.build_dem().unwrap();
+    let mut db = b.build_dem().unwrap();
+    da.run_steps(a.steps);
+    db.run_steps(b.steps);
+    let worst = (0..da.particles.len())
+        .map(|i| (da.particles.position[i] - db.particles.position[i]).norm())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-9 * d, "trajectories differ by {worst:e} m");
+}
+
+#[test]
+fn size_distributions_and_file_placement() {
+    let poly = scene::load(&root().join("scenes/polydisperse.toml"), &[]).unwrap();
+    let ds = &poly.particles.diameters;
+    assert!(ds.iter().all(|&d| (50e-6..=120e-6).contains(&d)));
+    let mean_ln = ds.iter().map(|d| d.ln()).sum::<f64>() / ds.len() as f64;
+    // truncation at +-1.6 sigma is nearly symmetric in ln d around the median
+    assert!((mean_ln - 75e-6f64.ln()).abs() < 0.02, "median of ln d");
+    assert!((poly.volume_fraction() - 0.15).abs() < 0.005);
+
+    let list = scene::load(
+        &default_scene(),
+        &["particles.diameters=[60e-6, 90e-6]".into(), "particles.number_fractions=[3, 1]".into()],
+    );
+    let err = list.unwrap_err();
+    assert!(err.to_string().contains("only one of"), "diameter and diameters together: {err}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("p.csv");
+    std::fs::write(&csv, "x,y,z,diameter\n1e-4,1e-4,1e-4,75e-6\n3e-4,1e-4,1e-4,75e-6\n").unwrap();
+    let text = std::fs::read_to_string(default_scene())
+        .unwrap()
+        .replace("volume_fraction = 0.1\ndiameter = 75e-6            # m\n", "")
+        .replace(
+            "placement = \"random\"",
+            &format!("placement = \"file\"\nplacement_file = {:?}", csv.display().to_string()),
+        );
+    let s = scene::from_str(&text, &dir.path().join("f.toml"), &[]).unwrap();
+    assert_eq!(s.particle_count(), 2);
+    let dem = s.build_dem().unwrap();
+    assert_eq!(dem.particles.len(), 2);
+}
+
+#[test]
+fn default_scene_runs_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let bin = env!("CARGO_BIN_EXE_foamdem");
+    let run = Command::new(bin)
+        .args(["run", "--quiet", "--json", "--set", "time.duration=2e-4", "--set", "output.vtk_interval=1e-4", "--set"])
+        .arg(format!("output.directory=\"{}\"", out.display()))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert!(summary["momentum_drift"].as_f64().unwrap() < 1e-12);
+    let series = std::fs::read_to_string(out.join("series.csv")).unwrap();
+    assert!(series.lines().count() > 10);
+    assert!(series.starts_with("time,step,kinetic_energy"));
+    // VTK: well-formed XML header, as many points as particles
+    let vtu = std::fs::read(out.join("particles_000001.vtu")).unwrap();
+    let head = String::from_utf8_lossy(&vtu[..600]);
+    assert!(head.contains("<VTKFile type=\"UnstructuredGrid\""));
+    assert!(head.contains(&format!("NumberOfPoints=\"{}\"", summary["particles"])));
+    let pvd = std::fs::read_to_string(out.join("particles.pvd")).unwrap();
+    assert!(pvd.matches("<DataSet").count() >= 3);
+}

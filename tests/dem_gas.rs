@@ -114,10 +114,11 @@ fn elastic_frictionless_gas_conserves_energy() {
 /// - a collision of normal closing speed g_n dissipates (1 - e^2) (m/4) g_n^2, and the
 ///   collision-weighted mean of g_n^2 for Maxwellian velocities is 4T, i.e. (1 - e^2) m T
 ///   per collision;
-/// - n/2 omega collisions per unit volume and time, energy density 3/2 n m T:
+/// - n/2 omega collisions per unit volume and time, energy density 3/2 n m T give
 ///   dT/dt = -(1 - e^2) omega T / 3 = -A T^(3/2), A = 4 sqrt(pi)/3 (1 - e^2) n d^2 g0.
+///
 /// Solution T(t) = T0 / (1 + t/tau)^2 with 1/tau = A sqrt(T0) / 2
-///   = 4 (1 - e^2) phi g0 sqrt(T0) / (sqrt(pi) d)    (using n d^2 = 6 phi / (pi d)),
+/// = 4 (1 - e^2) phi g0 sqrt(T0) / (sqrt(pi) d)    (using n d^2 = 6 phi / (pi d)),
 /// g0 = (1 - phi/2) / (1 - phi)^3 (Carnahan-Starling contact value).
 #[test]
 fn homogeneous_cooling_follows_haff() {

@@ -29,10 +29,7 @@ pub fn random_positions(domain: &Domain, radii: &[f64], seed: u64) -> Result<Vec
     let n = radii.len();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let d_max = 2.0 * radii.iter().cloned().fold(0.0, f64::max);
-    let mut dims = [1usize; 3];
-    for k in 0..3 {
-        dims[k] = ((domain.length[k] / d_max).floor() as usize).max(1);
-    }
+    let dims: [usize; 3] = std::array::from_fn(|k| ((domain.length[k] / d_max).floor() as usize).max(1));
     let width = Vector3::new(
         domain.length.x / dims[0] as f64,
         domain.length.y / dims[1] as f64,

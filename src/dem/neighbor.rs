@@ -102,10 +102,8 @@ impl CellGrid {
             let mut k = 0;
             for off in [n - 1, 0, 1] {
                 let w = v + off;
-                if p {
-                    a[k] = w % n;
-                    k += 1;
-                } else if (off != n - 1 || v > 0) && (off != 1 || v + 1 < n) {
+                // wall axes: no neighbour below cell 0 or above the last cell
+                if p || ((off != n - 1 || v > 0) && (off != 1 || v + 1 < n)) {
                     a[k] = w % n;
                     k += 1;
                 }

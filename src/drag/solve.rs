@@ -131,7 +131,7 @@ impl std::fmt::Display for SuspensionTable {
             self.law, self.diameter, self.particle_density, self.fluid.density, self.fluid.viscosity, self.gravity
         )?;
         writeln!(f, "terminal velocity u_t = {:.6} m/s", self.terminal_velocity)?;
-        writeln!(f, "{:>8} {:>12} {:>10} {:>10} {:>12} {}", "phi", "slip [m/s]", "slip/u_t", "Re", "beta", "")?;
+        writeln!(f, "{:>8} {:>12} {:>10} {:>10} {:>12}", "phi", "slip [m/s]", "slip/u_t", "Re", "beta")?;
         for r in &self.rows {
             writeln!(
                 f,

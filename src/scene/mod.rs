@@ -618,7 +618,7 @@ fn size_sampler(p: &file::ParticlesFile, kind: usize, src: &Source) -> Result<Si
                 positive(src, "particles.diameters", v)?;
             }
             let fr = p.number_fractions.clone().unwrap_or_else(|| vec![1.0; values.len()]);
-            if fr.len() != values.len() || fr.iter().any(|&f| !(f >= 0.0)) || fr.iter().sum::<f64>() <= 0.0 {
+            if fr.len() != values.len() || fr.iter().any(|&f| f.is_nan() || f < 0.0) || fr.iter().sum::<f64>() <= 0.0 {
                 return Err(src.error(
                     "particles.number_fractions",
                     format!("{fr:?}"),

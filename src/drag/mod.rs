@@ -6,6 +6,8 @@
 //! Re = rho_f d eps |w| / mu_f uses the superficial slip, w = u - v the interstitial slip.
 //! beta_p is in kg m^-3 s^-1 (force per particle volume per unit slip).
 
+pub mod filtered;
+pub mod forces;
 pub mod laws;
 pub mod solve;
 
@@ -37,7 +39,7 @@ pub const RE_FLOOR: f64 = 1e-12;
 
 /// A microscopic drag law: beta_p from the local volume fraction and slip.
 pub trait DragLaw: Send + Sync + std::fmt::Debug {
-    fn name(&self) -> &'static str;
+    fn name(&self) -> &str;
     fn validity(&self) -> Validity;
     /// beta_p (kg m^-3 s^-1) at particle volume fraction `phi`, interstitial slip speed
     /// `slip` = |u - v| (m/s), particle diameter `diameter` (m).

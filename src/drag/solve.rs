@@ -13,7 +13,7 @@ pub enum SolveError {
     #[error(
         "no slip in [1e-12, 1e4] m/s balances the weight for law {law} at phi = {phi} (drag too weak or too strong)"
     )]
-    NoBracket { law: &'static str, phi: f64 },
+    NoBracket { law: String, phi: f64 },
     #[error(
         "particle density {rho_p} kg/m^3 is not above the gas density {rho_f} kg/m^3: the particles do not settle"
     )]
@@ -36,7 +36,7 @@ pub fn homogeneous_slip(
     let residual = |w: f64| law.beta(phi, w, diameter, fluid) * w - rhs;
     let (mut lo, mut hi) = (1e-12f64, 1e4f64);
     if residual(lo) > 0.0 || residual(hi) < 0.0 {
-        return Err(SolveError::NoBracket { law: law.name(), phi });
+        return Err(SolveError::NoBracket { law: law.name().to_string(), phi });
     }
     for _ in 0..200 {
         let mid = (lo * hi).sqrt();
@@ -79,7 +79,7 @@ pub struct SuspensionRow {
 
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct SuspensionTable {
-    pub law: &'static str,
+    pub law: String,
     pub diameter: f64,
     pub particle_density: f64,
     pub fluid: Fluid,
@@ -113,7 +113,7 @@ pub fn suspension_table(
         })
         .collect::<Result<Vec<_>, SolveError>>()?;
     Ok(SuspensionTable {
-        law: law.name(),
+        law: law.name().to_string(),
         diameter,
         particle_density,
         fluid: *fluid,

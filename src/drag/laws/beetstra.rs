@@ -21,7 +21,7 @@ impl Beetstra {
 }
 
 impl DragLaw for Beetstra {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "beetstra"
     }
     fn validity(&self) -> Validity {

@@ -8,7 +8,7 @@ use crate::drag::{clamp_inputs, DragLaw, Fluid, Validity};
 pub struct DiFelice;
 
 impl DragLaw for DiFelice {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "di-felice"
     }
     fn validity(&self) -> Validity {

@@ -10,7 +10,7 @@ use super::WenYu;
 pub struct Gidaspow;
 
 impl DragLaw for Gidaspow {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "gidaspow"
     }
     fn validity(&self) -> Validity {

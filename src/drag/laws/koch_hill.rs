@@ -23,7 +23,7 @@ impl KochHill {
 }
 
 impl DragLaw for KochHill {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "koch-hill"
     }
     fn validity(&self) -> Validity {

@@ -7,7 +7,7 @@ use crate::drag::{cd_schiller_naumann, DragLaw, Fluid, Validity, RE_FLOOR};
 pub struct SchillerNaumann;
 
 impl DragLaw for SchillerNaumann {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "schiller-naumann"
     }
     fn validity(&self) -> Validity {

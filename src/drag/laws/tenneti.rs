@@ -9,7 +9,7 @@ use crate::drag::{clamp_inputs, DragLaw, Fluid, Validity};
 pub struct Tenneti;
 
 impl DragLaw for Tenneti {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "tenneti"
     }
     fn validity(&self) -> Validity {

@@ -7,7 +7,7 @@ use crate::drag::{cd_schiller_naumann, clamp_inputs, DragLaw, Fluid, Validity};
 pub struct WenYu;
 
 impl DragLaw for WenYu {
-    fn name(&self) -> &'static str {
+    fn name(&self) -> &str {
         "wen-yu"
     }
     fn validity(&self) -> Validity {

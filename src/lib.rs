@@ -4,4 +4,5 @@ pub mod coupling;
 pub mod dem;
 pub mod drag;
 pub mod io;
+pub mod mapping;
 pub mod scene;

@@ -1,0 +1,12 @@
+//! Particle-grid mapping: kernels (run-time selectable by name), deposition of the
+//! coupling fields (void fraction, K, S), and trilinear interpolation back to particles.
+
+pub mod deposit;
+pub mod grid;
+pub mod interpolate;
+pub mod kernel;
+
+pub use deposit::{deposit, CouplingFields, ParticleSample};
+pub use grid::Grid;
+pub use interpolate::{interpolate_scalars, interpolate_vectors};
+pub use kernel::{kernel_by_name, Centre, Kernel, Quartic, Trilinear, KERNEL_NAMES};

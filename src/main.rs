@@ -62,6 +62,23 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Particle-to-grid deposition of eps, K, S and interpolation of u, grad p back.
+    Mapping {
+        #[arg(long, default_value_t = 1_000_000)]
+        particles: usize,
+        /// NXxNYxNZ, cells 3.33 d wide
+        #[arg(long, default_value = "16x64x16", value_parser = parse_cells)]
+        cells: [usize; 3],
+        #[arg(long, default_value = "quartic")]
+        kernel: String,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// timed repetitions; the fastest is reported
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// DEM on a fully periodic box of the reference particles (see docs/benchmarks.md).
     Dem {
         #[arg(long, default_value_t = 50_653)]
@@ -83,6 +100,15 @@ enum BenchCommand {
         #[arg(long, value_name = "FILE")]
         write_liggghts_data: Option<PathBuf>,
     },
+}
+
+fn parse_cells(s: &str) -> Result<[usize; 3], String> {
+    let v: Vec<usize> =
+        s.split('x').map(|p| p.trim().parse::<usize>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
+    match v[..] {
+        [a, b, c] if a > 0 && b > 0 && c > 0 => Ok([a, b, c]),
+        _ => Err(format!("{s:?}: expected NXxNYxNZ with positive counts, e.g. 16x64x16")),
+    }
 }
 
 fn load_scene(path: &Option<PathBuf>, set: &[String]) -> Result<scene::Scene, scene::SceneError> {
@@ -139,6 +165,23 @@ fn main() -> ExitCode {
             }
         }
         Command::Bench { which } => match which {
+            BenchCommand::Mapping { particles, cells, kernel, threads, repeats, json } => {
+                match bench::mapping::run(&bench::mapping::MappingBenchConfig {
+                    particles,
+                    cells,
+                    kernel,
+                    threads,
+                    repeats,
+                }) {
+                    Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
+                    Ok(r) => println!("{r:#?}"),
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return ExitCode::from(2);
+                    }
+                }
+                ExitCode::SUCCESS
+            }
             BenchCommand::Dem { particles, phi, steps, threads, skin, seed, json, write_liggghts_data } => {
                 let cfg = bench::dem::DemBenchConfig { particles, phi, steps, threads, skin, seed };
                 if let Some(path) = write_liggghts_data {

@@ -2,6 +2,7 @@
 //! scripts under scripts/ running the same case. CI never times anything.
 
 pub mod dem;
+pub mod mapping;
 
 /// Peak resident memory of this process (bytes), from /proc/self/status (VmHWM).
 pub fn peak_rss_bytes() -> Option<u64> {

@@ -12,8 +12,8 @@
 //! count), each slab deposits into its own buffer covering its planes plus the kernel's
 //! reach, and the buffers are summed plane by plane in slab order.
 
-use super::grid::Grid;
-use super::kernel::{Kernel, Weights1D};
+use super::grid::{floor_i64, Grid};
+use super::kernel::{Kernel, Weights1D, MAX_CELLS_PER_AXIS};
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
@@ -67,8 +67,7 @@ pub fn deposit(grid: &Grid, kernel: &dyn Kernel, p: &ParticleSample) -> Coupling
     let vc = grid.cell_volume();
 
     // bucket particles by the z-plane of their centre (stable counting sort)
-    let zcell: Vec<u32> =
-        p.position.par_iter().map(|x| grid.fold(2, (x.z / grid.cell.z).floor() as i64) as u32).collect();
+    let zcell: Vec<u32> = p.position.par_iter().map(|x| grid.fold(2, floor_i64(x.z / grid.cell.z)) as u32).collect();
     let mut start = vec![0usize; nz + 1];
     for &z in &zcell {
         start[z as usize + 1] += 1;
@@ -120,14 +119,19 @@ pub fn deposit(grid: &Grid, kernel: &dyn Kernel, p: &ParticleSample) -> Coupling
                 } else {
                     (0.0, Vector3::zeros())
                 };
+                // fold each axis once: cell offsets along x and y, local planes along z
+                let ix: [usize; MAX_CELLS_PER_AXIS] =
+                    std::array::from_fn(|k| if k < wx.len { grid.fold(0, wx.first + k as i64) } else { 0 });
+                let iy: [usize; MAX_CELLS_PER_AXIS] =
+                    std::array::from_fn(|k| if k < wy.len { nx * grid.fold(1, wy.first + k as i64) } else { 0 });
                 for (cz, fz) in wz.cells() {
                     let lz = local_plane(grid.fold(2, cz));
-                    for (cy, fy) in wy.cells() {
-                        let row = lz * plane + nx * grid.fold(1, cy);
+                    for (ky, &fy) in wy.w[..wy.len].iter().enumerate() {
+                        let row = lz * plane + iy[ky];
                         let fyz = fy * fz;
-                        for (cx, fx) in wx.cells() {
+                        for (kx, &fx) in wx.w[..wx.len].iter().enumerate() {
                             let w = fx * fyz;
-                            let c = &mut cells[row + grid.fold(0, cx)];
+                            let c = &mut cells[row + ix[kx]];
                             c.solid += w * volume;
                             if with_drag {
                                 c.k += w * vb;

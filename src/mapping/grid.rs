@@ -50,9 +50,36 @@ impl Grid {
     pub fn fold(&self, axis: usize, c: i64) -> usize {
         let n = self.dims[axis] as i64;
         if self.periodic[axis] {
-            c.rem_euclid(n) as usize
+            // kernels reach at most a few cells past the box: add or subtract, and fall
+            // back to the division only when a particle is larger than the box
+            if c < 0 {
+                if c >= -n {
+                    (c + n) as usize
+                } else {
+                    c.rem_euclid(n) as usize
+                }
+            } else if c >= n {
+                if c < 2 * n {
+                    (c - n) as usize
+                } else {
+                    c.rem_euclid(n) as usize
+                }
+            } else {
+                c as usize
+            }
         } else {
             c.clamp(0, n - 1) as usize
         }
+    }
+}
+
+/// floor(x) as an integer without a libm call (exact for |x| < 2^62).
+#[inline(always)]
+pub fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t - 1
+    } else {
+        t
     }
 }

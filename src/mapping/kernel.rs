@@ -10,6 +10,8 @@
 //!   C(u) = 1/2 + 15/16 (u - 2u^3/3 + u^5/5), u = s/r clamped to [-1, 1].
 //!   Its moments per axis: zeroth 1, second r^2/7.
 
+use super::grid::floor_i64;
+
 /// Largest number of cells a particle may touch along one axis.
 pub const MAX_CELLS_PER_AXIS: usize = 16;
 
@@ -52,7 +54,7 @@ impl Kernel for Centre {
     fn weights_1d(&self, x: f64, _radius: f64, h: f64) -> Weights1D {
         let mut w = [0.0; MAX_CELLS_PER_AXIS];
         w[0] = 1.0;
-        Weights1D { first: (x / h).floor() as i64, len: 1, w }
+        Weights1D { first: floor_i64(x / h), len: 1, w }
     }
     fn reach(&self, _radius: f64, _h: f64) -> usize {
         0
@@ -65,12 +67,12 @@ impl Kernel for Trilinear {
     }
     fn weights_1d(&self, x: f64, _radius: f64, h: f64) -> Weights1D {
         let c = x / h - 0.5;
-        let i0 = c.floor();
-        let f = c - i0;
+        let i0 = floor_i64(c);
+        let f = c - i0 as f64;
         let mut w = [0.0; MAX_CELLS_PER_AXIS];
         w[0] = 1.0 - f;
         w[1] = f;
-        Weights1D { first: i0 as i64, len: 2, w }
+        Weights1D { first: i0, len: 2, w }
     }
     fn reach(&self, _radius: f64, _h: f64) -> usize {
         1
@@ -96,8 +98,8 @@ impl Kernel for Quartic {
         "quartic"
     }
     fn weights_1d(&self, x: f64, radius: f64, h: f64) -> Weights1D {
-        let first = ((x - radius) / h).floor() as i64;
-        let last = ((x + radius) / h).floor() as i64;
+        let first = floor_i64((x - radius) / h);
+        let last = floor_i64((x + radius) / h);
         let len = (last - first + 1) as usize;
         assert!(len <= MAX_CELLS_PER_AXIS, "a particle spans {len} cells along an axis (at most {MAX_CELLS_PER_AXIS})");
         let mut w = [0.0; MAX_CELLS_PER_AXIS];

@@ -3,6 +3,7 @@ pub mod bench;
 pub mod coupling;
 pub mod dem;
 pub mod drag;
+pub mod fluid;
 pub mod io;
 pub mod mapping;
 pub mod scene;

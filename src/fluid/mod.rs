@@ -1,0 +1,58 @@
+//! The gas phase: the `FluidSolver` seam and its native implementation (`native/`).
+//! The OpenFOAM co-simulation will implement the same trait.
+//!
+//! A solver takes per cell the void fraction eps, the implicit coupling coefficient K
+//! and the explicit source S (physics.md section 4) and returns the cell-centred gas
+//! velocity and pressure gradient.
+
+pub mod native;
+
+use crate::mapping::Grid;
+use nalgebra::Vector3;
+
+/// Per-cell coupling input for one fluid step.
+#[derive(Clone, Debug)]
+pub struct FluidInput<'a> {
+    /// eps at the new time level
+    pub void_fraction: &'a [f64],
+    /// K (kg m^-3 s^-1)
+    pub implicit: &'a [f64],
+    /// S (N/m^3): the explicit part of the particle force on the gas
+    pub explicit: &'a [Vector3<f64>],
+}
+
+/// Cell-centred results of a step.
+#[derive(Clone, Debug, Default)]
+pub struct FluidState {
+    /// interstitial gas velocity u (m/s)
+    pub velocity: Vec<Vector3<f64>>,
+    /// total pressure gradient grad p = grad p_dyn + rho_mix g in a periodic box (Pa/m)
+    pub pressure_gradient: Vec<Vector3<f64>>,
+    /// p_dyn (Pa), zero mean in a periodic box
+    pub pressure: Vec<f64>,
+}
+
+/// What one step did: iterations, residuals and the continuity error.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct StepReport {
+    pub time: f64,
+    pub dt: f64,
+    pub courant: f64,
+    pub outer_iterations: usize,
+    /// per pressure solve: iterations and final relative residual
+    pub pressure_iterations: Vec<usize>,
+    pub pressure_residuals: Vec<f64>,
+    pub momentum_iterations: Vec<usize>,
+    /// sum |div(eps u) + d eps/dt| V over sum |eps u . n| A: relative continuity error
+    pub continuity_error: f64,
+    /// mean removed from the pressure right-hand side (a periodic box needs it zero)
+    pub pressure_rhs_mean: f64,
+}
+
+pub trait FluidSolver {
+    fn grid(&self) -> &Grid;
+    /// Advance one fluid step of length `dt` (s) with the given coupling fields.
+    fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport;
+    fn state(&self) -> FluidState;
+    fn time(&self) -> f64;
+}

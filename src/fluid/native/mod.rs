@@ -1,0 +1,432 @@
+//! The native finite-volume solver for the volume-averaged gas equations (physics.md
+//! section 4, model A) on a uniform, fully periodic Cartesian grid.
+//!
+//! Staggered (MAC) grid: pressure, eps, K and S at cell centres, each velocity component
+//! on the faces normal to it. On a uniform Cartesian grid this gives the exact discrete
+//! compatibility of divergence and gradient, hence no pressure-velocity decoupling and no
+//! Rhie-Chow interpolation (whose momentum-interpolation terms interact badly with the
+//! steep K and eps gradients of CFD-DEM), and convective and pressure fluxes that
+//! telescope exactly, so the discrete momentum balance holds to round-off.
+//! Cell-centred results are face averages.
+//!
+//! Time: BDF2 with variable step (Euler on the first step or on request). PIMPLE: each
+//! step runs `outer_correctors` outer iterations (momentum predictor with convection
+//! lagged at the previous iterate, then `pressure_correctors` pressure solves), with
+//! under-relaxation of momentum and pressure on all but the last. The pressure equation
+//! carries eps_f^2 / (a_P + K)_f and the d(eps)/dt term (switchable).
+//! Viscous term: div(eps mu grad u) (the div(eps mu grad u^T) part is neglected, as is usual
+//! in CFD-DEM codes).
+
+pub mod pressure;
+
+use super::{FluidInput, FluidSolver, FluidState, StepReport};
+use crate::mapping::Grid;
+use nalgebra::Vector3;
+use pressure::PressureSolver;
+
+#[derive(Clone, Debug)]
+pub struct NativeSettings {
+    /// rho_f (kg/m^3)
+    pub density: f64,
+    /// mu_f (Pa s)
+    pub viscosity: f64,
+    /// m/s^2
+    pub gravity: Vector3<f64>,
+    /// rho_mix for the periodic-box split p = p_dyn + rho_mix g.x (None: plain gravity)
+    pub mixture_density: Option<f64>,
+    pub outer_correctors: usize,
+    pub pressure_correctors: usize,
+    pub velocity_relaxation: f64,
+    pub pressure_relaxation: f64,
+    /// false: first-order Euler every step
+    pub bdf2: bool,
+    /// include d(eps)/dt in the pressure equation
+    pub void_fraction_time_derivative: bool,
+    pub pressure_tolerance: f64,
+    pub momentum_tolerance: f64,
+}
+
+impl Default for NativeSettings {
+    fn default() -> Self {
+        Self {
+            density: 1.3,
+            viscosity: 1.8e-5,
+            gravity: Vector3::new(0.0, -9.81, 0.0),
+            mixture_density: None,
+            outer_correctors: 6,
+            pressure_correctors: 2,
+            velocity_relaxation: 0.6,
+            pressure_relaxation: 0.3,
+            bdf2: true,
+            void_fraction_time_derivative: true,
+            pressure_tolerance: 1e-10,
+            momentum_tolerance: 1e-12,
+        }
+    }
+}
+
+pub struct NativeSolver {
+    grid: Grid,
+    pub settings: NativeSettings,
+    /// face velocities per component: u[d][c] on the low face of cell c along d
+    pub u: [Vec<f64>; 3],
+    u_old: [Vec<f64>; 3],
+    u_old2: [Vec<f64>; 3],
+    eps: Vec<f64>,
+    eps_old: Vec<f64>,
+    eps_old2: Vec<f64>,
+    /// p_dyn at cell centres
+    pub p: Vec<f64>,
+    plus: [Vec<u32>; 3],
+    minus: [Vec<u32>; 3],
+    time: f64,
+    dt_old: f64,
+    steps: u64,
+    pressure: PressureSolver,
+    h: [f64; 3],
+}
+
+fn shifted(grid: &Grid, a: usize, s: i64) -> Vec<u32> {
+    let [nx, ny, nz] = grid.dims;
+    let mut out = vec![0u32; grid.n_cells()];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let mut ijk = [i as i64, j as i64, k as i64];
+                ijk[a] = (ijk[a] + s).rem_euclid(grid.dims[a] as i64);
+                out[grid.index(i, j, k)] = grid.index(ijk[0] as usize, ijk[1] as usize, ijk[2] as usize) as u32;
+            }
+        }
+    }
+    out
+}
+
+impl NativeSolver {
+    pub fn new(grid: Grid, settings: NativeSettings) -> Self {
+        assert!(grid.periodic.iter().all(|&p| p), "the native solver handles fully periodic boxes only (walls: not yet)");
+        let n = grid.n_cells();
+        let h = [grid.cell.x, grid.cell.y, grid.cell.z];
+        Self {
+            plus: std::array::from_fn(|a| shifted(&grid, a, 1)),
+            minus: std::array::from_fn(|a| shifted(&grid, a, -1)),
+            pressure: PressureSolver::new(grid.dims, h),
+            u: std::array::from_fn(|_| vec![0.0; n]),
+            u_old: std::array::from_fn(|_| vec![0.0; n]),
+            u_old2: std::array::from_fn(|_| vec![0.0; n]),
+            eps: vec![1.0; n],
+            eps_old: vec![1.0; n],
+            eps_old2: vec![1.0; n],
+            p: vec![0.0; n],
+            grid,
+            settings,
+            time: 0.0,
+            dt_old: 0.0,
+            steps: 0,
+            h,
+        }
+    }
+
+    /// Initial face velocities from a function of (component, face position).
+    pub fn set_face_velocity(&mut self, f: impl Fn(usize, Vector3<f64>) -> f64) {
+        let [nx, ny, nz] = self.grid.dims;
+        for d in 0..3 {
+            for k in 0..nz {
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let mut x = self.grid.centre(i, j, k);
+                        x[d] -= 0.5 * self.h[d];
+                        let c = self.grid.index(i, j, k);
+                        self.u[d][c] = f(d, x);
+                    }
+                }
+            }
+            self.u_old[d].clone_from(&self.u[d]);
+            self.u_old2[d].clone_from(&self.u[d]);
+        }
+    }
+
+    /// Initial void fraction (all time levels).
+    pub fn set_void_fraction(&mut self, eps: &[f64]) {
+        self.eps.copy_from_slice(eps);
+        self.eps_old.copy_from_slice(eps);
+        self.eps_old2.copy_from_slice(eps);
+    }
+
+    /// Fluid momentum sum rho eps_f u_f V (kg m/s), on the faces.
+    pub fn momentum(&self) -> Vector3<f64> {
+        let v = self.grid.cell_volume() * self.settings.density;
+        Vector3::from_fn(|d, _| (0..self.grid.n_cells()).map(|c| self.face_eps(&self.eps, d, c) * self.u[d][c]).sum::<f64>() * v)
+    }
+
+    #[inline(always)]
+    fn face_eps(&self, eps: &[f64], d: usize, c: usize) -> f64 {
+        0.5 * (eps[c] + eps[self.minus[d][c] as usize])
+    }
+
+    /// eps between face (d, c) and face (d, c + e_a)
+    #[inline(always)]
+    fn eps_between(&self, d: usize, a: usize, c: usize) -> f64 {
+        let cm = self.minus[d][c] as usize;
+        if a == d {
+            self.eps[c]
+        } else {
+            let cp = self.plus[a][c] as usize;
+            let cpm = self.minus[d][cp] as usize;
+            0.25 * (self.eps[c] + self.eps[cm] + self.eps[cp] + self.eps[cpm])
+        }
+    }
+
+    /// div(eps u u_d) at every face of component d, from the current iterate.
+    fn convection(&self, d: usize, out: &mut [f64]) {
+        let n = self.grid.n_cells();
+        let u = &self.u;
+        // G_a(c): flux through the +a side of the control volume of face (d, c)
+        let mut g = vec![0.0; n];
+        out.iter_mut().for_each(|x| *x = 0.0);
+        for a in 0..3 {
+            for c in 0..n {
+                let cp = self.plus[a][c] as usize;
+                let transport = if a == d {
+                    0.5 * (u[d][c] + u[d][cp])
+                } else {
+                    let cpm = self.minus[d][cp] as usize;
+                    0.5 * (u[a][cp] + u[a][cpm])
+                };
+                g[c] = self.eps_between(d, a, c) * transport * 0.5 * (u[d][c] + u[d][cp]);
+            }
+            let inv_h = 1.0 / self.h[a];
+            for c in 0..n {
+                out[c] += (g[c] - g[self.minus[a][c] as usize]) * inv_h;
+            }
+        }
+    }
+
+    /// Solve diag u - sum_a (cp_a[c] u[c + e_a] + cp_a[c - e_a] u[c - e_a]) = rhs by
+    /// Jacobi-preconditioned conjugate gradients (the matrix is symmetric positive definite).
+    fn solve_momentum(&self, diag: &[f64], cp: &[Vec<f64>; 3], rhs: &[f64], x: &mut [f64]) -> usize {
+        let n = rhs.len();
+        let apply = |v: &[f64], y: &mut [f64]| {
+            for c in 0..n {
+                let mut s = diag[c] * v[c];
+                for a in 0..3 {
+                    let (p, m) = (self.plus[a][c] as usize, self.minus[a][c] as usize);
+                    s -= cp[a][c] * v[p] + cp[a][m] * v[m];
+                }
+                y[c] = s;
+            }
+        };
+        let mut r = vec![0.0; n];
+        apply(x, &mut r);
+        for c in 0..n {
+            r[c] = rhs[c] - r[c];
+        }
+        let b_norm = rhs.iter().map(|v| v * v).sum::<f64>().sqrt().max(f64::MIN_POSITIVE);
+        let mut z: Vec<f64> = (0..n).map(|c| r[c] / diag[c]).collect();
+        let mut d = z.clone();
+        let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+        let mut ad = vec![0.0; n];
+        let mut it = 0;
+        while it < 500 {
+            let res = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
+            if res <= self.settings.momentum_tolerance {
+                break;
+            }
+            apply(&d, &mut ad);
+            let alpha = rz / d.iter().zip(&ad).map(|(a, b)| a * b).sum::<f64>();
+            for c in 0..n {
+                x[c] += alpha * d[c];
+                r[c] -= alpha * ad[c];
+                z[c] = r[c] / diag[c];
+            }
+            let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for c in 0..n {
+                d[c] = z[c] + beta * d[c];
+            }
+            it += 1;
+        }
+        it
+    }
+
+    /// Relative continuity error: sum |div(eps u) + d eps/dt| V / sum |eps_f u_f| A.
+    fn continuity_error(&self, deps_dt: &[f64]) -> f64 {
+        let n = self.grid.n_cells();
+        let mut err = 0.0;
+        let mut scale = 0.0;
+        let vol = self.grid.cell_volume();
+        for c in 0..n {
+            let mut div = deps_dt[c];
+            for d in 0..3 {
+                let cp = self.plus[d][c] as usize;
+                let f_lo = self.face_eps(&self.eps, d, c) * self.u[d][c];
+                let f_hi = self.face_eps(&self.eps, d, cp) * self.u[d][cp];
+                div += (f_hi - f_lo) / self.h[d];
+                scale += f_lo.abs() * vol / self.h[d];
+            }
+            err += div.abs() * vol;
+        }
+        if scale > 0.0 {
+            err / scale
+        } else {
+            err
+        }
+    }
+
+    /// Largest face Courant number |u| dt / h.
+    pub fn courant(&self, dt: f64) -> f64 {
+        (0..3).map(|d| self.u[d].iter().fold(0.0f64, |m, v| m.max(v.abs())) * dt / self.h[d]).fold(0.0, f64::max)
+    }
+}
+
+impl FluidSolver for NativeSolver {
+    fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport {
+        let n = self.grid.n_cells();
+        let s = self.settings.clone();
+        let rho = s.density;
+        // rotate time levels
+        std::mem::swap(&mut self.eps_old2, &mut self.eps_old);
+        std::mem::swap(&mut self.eps_old, &mut self.eps);
+        self.eps.copy_from_slice(input.void_fraction);
+        for d in 0..3 {
+            std::mem::swap(&mut self.u_old2[d], &mut self.u_old[d]);
+            self.u_old[d].clone_from(&self.u[d]);
+        }
+        // d/dt coefficients: a0 x^(n+1) + a1 x^n + a2 x^(n-1)
+        let (a0, a1, a2) = if s.bdf2 && self.steps > 0 {
+            let w = dt / self.dt_old;
+            ((1.0 + 2.0 * w) / ((1.0 + w) * dt), -(1.0 + w) / dt, w * w / ((1.0 + w) * dt))
+        } else {
+            (1.0 / dt, -1.0 / dt, 0.0)
+        };
+        let deps_dt: Vec<f64> = if s.void_fraction_time_derivative {
+            (0..n).map(|c| a0 * self.eps[c] + a1 * self.eps_old[c] + a2 * self.eps_old2[c]).collect()
+        } else {
+            vec![0.0; n]
+        };
+        let body = match s.mixture_density {
+            Some(rho_mix) => s.gravity * (rho - rho_mix),
+            None => s.gravity * rho,
+        };
+        // face data per component
+        let mut eps_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut k_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut src_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut time_rhs: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut visc: [[Vec<f64>; 3]; 3] = std::array::from_fn(|_| std::array::from_fn(|_| vec![0.0; n]));
+        for d in 0..3 {
+            for c in 0..n {
+                let m = self.minus[d][c] as usize;
+                eps_f[d][c] = 0.5 * (self.eps[c] + self.eps[m]);
+                k_f[d][c] = 0.5 * (input.implicit[c] + input.implicit[m]);
+                src_f[d][c] = 0.5 * (input.explicit[c][d] + input.explicit[m][d]) + eps_f[d][c] * body[d];
+                let e1 = 0.5 * (self.eps_old[c] + self.eps_old[m]);
+                let e2 = 0.5 * (self.eps_old2[c] + self.eps_old2[m]);
+                time_rhs[d][c] = -rho * (a1 * e1 * self.u_old[d][c] + a2 * e2 * self.u_old2[d][c]);
+                for a in 0..3 {
+                    visc[d][a][c] = s.viscosity * self.eps_between(d, a, c) / (self.h[a] * self.h[a]);
+                }
+            }
+        }
+        let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
+        let mut conv = vec![0.0; n];
+        let mut a_p: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut b: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut rhs = vec![0.0; n];
+        let mut p_rhs = vec![0.0; n];
+        let mut coef: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let mut hbya: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        for outer in 0..s.outer_correctors {
+            let last = outer + 1 == s.outer_correctors;
+            let alpha_u = if last { 1.0 } else { s.velocity_relaxation };
+            let p_prev = self.p.clone();
+            // momentum predictor, per component
+            for d in 0..3 {
+                self.convection(d, &mut conv);
+                for c in 0..n {
+                    let nb: f64 = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
+                    let ap = rho * a0 * eps_f[d][c] + k_f[d][c] + nb;
+                    a_p[d][c] = ap / alpha_u;
+                    b[d][c] = time_rhs[d][c] - rho * conv[c] + src_f[d][c] + (1.0 - alpha_u) / alpha_u * ap * self.u[d][c];
+                    let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
+                    rhs[c] = b[d][c] - eps_f[d][c] * grad_p;
+                }
+                let mut x = self.u[d].clone();
+                let it = self.solve_momentum(&a_p[d], &visc[d], &rhs, &mut x);
+                self.u[d] = x;
+                report.momentum_iterations.push(it);
+            }
+            // pressure correctors
+            for d in 0..3 {
+                for c in 0..n {
+                    coef[d][c] = eps_f[d][c] * eps_f[d][c] / a_p[d][c];
+                }
+            }
+            self.pressure.set_coefficients([&coef[0], &coef[1], &coef[2]]);
+            for _ in 0..s.pressure_correctors {
+                for d in 0..3 {
+                    for c in 0..n {
+                        let mut off = 0.0;
+                        for a in 0..3 {
+                            let (pp, m) = (self.plus[a][c] as usize, self.minus[a][c] as usize);
+                            off += visc[d][a][c] * self.u[d][pp] + visc[d][a][m] * self.u[d][m];
+                        }
+                        hbya[d][c] = (b[d][c] + off) / a_p[d][c];
+                    }
+                }
+                // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad)
+                for c in 0..n {
+                    let mut div = deps_dt[c];
+                    for d in 0..3 {
+                        let cp = self.plus[d][c] as usize;
+                        div += (eps_f[d][cp] * hbya[d][cp] - eps_f[d][c] * hbya[d][c]) / self.h[d];
+                    }
+                    p_rhs[c] = -div;
+                }
+                let (it, res, mean) = self.pressure.solve(&p_rhs, &mut self.p);
+                report.pressure_iterations.push(it);
+                report.pressure_residuals.push(res);
+                report.pressure_rhs_mean = report.pressure_rhs_mean.max(mean.abs());
+                if !last {
+                    for c in 0..n {
+                        self.p[c] = p_prev[c] + s.pressure_relaxation * (self.p[c] - p_prev[c]);
+                    }
+                }
+                for d in 0..3 {
+                    for c in 0..n {
+                        let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
+                        self.u[d][c] = hbya[d][c] - eps_f[d][c] / a_p[d][c] * grad_p;
+                    }
+                }
+            }
+            report.outer_iterations += 1;
+        }
+        report.continuity_error = self.continuity_error(&deps_dt);
+        self.time += dt;
+        self.dt_old = dt;
+        self.steps += 1;
+        report
+    }
+
+    fn state(&self) -> FluidState {
+        let n = self.grid.n_cells();
+        let rho_mix_g = self.settings.mixture_density.map(|r| self.settings.gravity * r).unwrap_or_else(Vector3::zeros);
+        let mut st = FluidState { velocity: vec![Vector3::zeros(); n], pressure_gradient: vec![Vector3::zeros(); n], pressure: self.p.clone() };
+        for c in 0..n {
+            for d in 0..3 {
+                let (cp, cm) = (self.plus[d][c] as usize, self.minus[d][c] as usize);
+                st.velocity[c][d] = 0.5 * (self.u[d][c] + self.u[d][cp]);
+                st.pressure_gradient[c][d] = (self.p[cp] - self.p[cm]) / (2.0 * self.h[d]) + rho_mix_g[d];
+            }
+        }
+        st
+    }
+}

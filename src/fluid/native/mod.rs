@@ -103,7 +103,10 @@ fn shifted(grid: &Grid, a: usize, s: i64) -> Vec<u32> {
 
 impl NativeSolver {
     pub fn new(grid: Grid, settings: NativeSettings) -> Self {
-        assert!(grid.periodic.iter().all(|&p| p), "the native solver handles fully periodic boxes only (walls: not yet)");
+        assert!(
+            grid.periodic.iter().all(|&p| p),
+            "the native solver handles fully periodic boxes only (walls: not yet)"
+        );
         let n = grid.n_cells();
         let h = [grid.cell.x, grid.cell.y, grid.cell.z];
         Self {
@@ -155,7 +158,9 @@ impl NativeSolver {
     /// Fluid momentum sum rho eps_f u_f V (kg m/s), on the faces.
     pub fn momentum(&self) -> Vector3<f64> {
         let v = self.grid.cell_volume() * self.settings.density;
-        Vector3::from_fn(|d, _| (0..self.grid.n_cells()).map(|c| self.face_eps(&self.eps, d, c) * self.u[d][c]).sum::<f64>() * v)
+        Vector3::from_fn(|d, _| {
+            (0..self.grid.n_cells()).map(|c| self.face_eps(&self.eps, d, c) * self.u[d][c]).sum::<f64>() * v
+        })
     }
 
     #[inline(always)]
@@ -355,7 +360,8 @@ impl FluidSolver for NativeSolver {
                     let nb: f64 = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
                     let ap = rho * a0 * eps_f[d][c] + k_f[d][c] + nb;
                     a_p[d][c] = ap / alpha_u;
-                    b[d][c] = time_rhs[d][c] - rho * conv[c] + src_f[d][c] + (1.0 - alpha_u) / alpha_u * ap * self.u[d][c];
+                    b[d][c] =
+                        time_rhs[d][c] - rho * conv[c] + src_f[d][c] + (1.0 - alpha_u) / alpha_u * ap * self.u[d][c];
                     let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
                     rhs[c] = b[d][c] - eps_f[d][c] * grad_p;
                 }
@@ -419,7 +425,11 @@ impl FluidSolver for NativeSolver {
     fn state(&self) -> FluidState {
         let n = self.grid.n_cells();
         let rho_mix_g = self.settings.mixture_density.map(|r| self.settings.gravity * r).unwrap_or_else(Vector3::zeros);
-        let mut st = FluidState { velocity: vec![Vector3::zeros(); n], pressure_gradient: vec![Vector3::zeros(); n], pressure: self.p.clone() };
+        let mut st = FluidState {
+            velocity: vec![Vector3::zeros(); n],
+            pressure_gradient: vec![Vector3::zeros(); n],
+            pressure: self.p.clone(),
+        };
         for c in 0..n {
             for d in 0..3 {
                 let (cp, cm) = (self.plus[d][c] as usize, self.minus[d][c] as usize);

@@ -37,7 +37,8 @@ impl Level {
             for j in 0..d[1] {
                 for i in 0..d[0] {
                     let c = idx(&d, i, j, k);
-                    let up = [idx(&d, (i + 1) % d[0], j, k), idx(&d, i, (j + 1) % d[1], k), idx(&d, i, j, (k + 1) % d[2])];
+                    let up =
+                        [idx(&d, (i + 1) % d[0], j, k), idx(&d, i, (j + 1) % d[1], k), idx(&d, i, j, (k + 1) % d[2])];
                     let mut s = 0.0;
                     for a in 0..3 {
                         s += (self.coef[a][c] + self.coef[a][up[a]]) * self.inv_h2[a];
@@ -142,7 +143,14 @@ impl PressureSolver {
             d = std::array::from_fn(|a| d[a] / factor[a]);
             hh = std::array::from_fn(|a| hh[a] * factor[a] as f64);
         }
-        Self { levels, relative_tolerance: 1e-10, absolute_tolerance: 0.0, max_iterations: 200, smoothing_sweeps: 2, coarse_sweeps: 30 }
+        Self {
+            levels,
+            relative_tolerance: 1e-10,
+            absolute_tolerance: 0.0,
+            max_iterations: 200,
+            smoothing_sweeps: 2,
+            coarse_sweeps: 30,
+        }
     }
 
     pub fn levels(&self) -> usize {
@@ -299,7 +307,10 @@ impl PressureSolver {
         let mut ad = vec![0.0; n];
         let mut iterations = 0;
         let mut res = dot(&r, &r).sqrt() / b_norm;
-        while iterations < self.max_iterations && res > self.relative_tolerance && res * b_norm > self.absolute_tolerance {
+        while iterations < self.max_iterations
+            && res > self.relative_tolerance
+            && res * b_norm > self.absolute_tolerance
+        {
             self.levels[0].apply(&d, &mut ad);
             let alpha = rz / dot(&d, &ad);
             for i in 0..n {

@@ -62,6 +62,18 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// The native gas solver on a periodic box with the reference PIMPLE settings.
+    Fluid {
+        /// NXxNYxNZ, cells 250 um wide
+        #[arg(long, default_value = "16x64x16", value_parser = parse_cells)]
+        cells: [usize; 3],
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Particle-to-grid deposition of eps, K, S and interpolation of u, grad p back.
     Mapping {
         #[arg(long, default_value_t = 1_000_000)]
@@ -165,6 +177,15 @@ fn main() -> ExitCode {
             }
         }
         Command::Bench { which } => match which {
+            BenchCommand::Fluid { cells, steps, threads, json } => {
+                let r = bench::fluid::run(cells, steps, threads);
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
+                } else {
+                    println!("{r:#?}");
+                }
+                ExitCode::SUCCESS
+            }
             BenchCommand::Mapping { particles, cells, kernel, threads, repeats, json } => {
                 match bench::mapping::run(&bench::mapping::MappingBenchConfig {
                     particles,

@@ -2,6 +2,7 @@
 //! scripts under scripts/ running the same case. CI never times anything.
 
 pub mod dem;
+pub mod fluid;
 pub mod mapping;
 
 /// Peak resident memory of this process (bytes), from /proc/self/status (VmHWM).

@@ -17,12 +17,14 @@
 //! Viscous term: div(eps mu grad u) (the div(eps mu grad u^T) part is neglected, as is usual
 //! in CFD-DEM codes).
 
+pub mod par;
 pub mod pressure;
 
 use super::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::Grid;
 use nalgebra::Vector3;
 use pressure::PressureSolver;
+use rayon::prelude::*;
 
 #[derive(Clone, Debug)]
 pub struct NativeSettings {
@@ -42,7 +44,10 @@ pub struct NativeSettings {
     pub bdf2: bool,
     /// include d(eps)/dt in the pressure equation
     pub void_fraction_time_derivative: bool,
+    /// relative residual of the final pressure solve of a step
     pub pressure_tolerance: f64,
+    /// non-final pressure solves stop once the residual fell by this factor (relTol)
+    pub pressure_relative_tolerance: f64,
     pub momentum_tolerance: f64,
 }
 
@@ -60,7 +65,8 @@ impl Default for NativeSettings {
             bdf2: true,
             void_fraction_time_derivative: true,
             pressure_tolerance: 1e-10,
-            momentum_tolerance: 1e-12,
+            pressure_relative_tolerance: 0.01,
+            momentum_tolerance: 1e-10,
         }
     }
 }
@@ -183,67 +189,57 @@ impl NativeSolver {
 
     /// div(eps u u_d) at every face of component d, from the current iterate.
     fn convection(&self, d: usize, out: &mut [f64]) {
-        let n = self.grid.n_cells();
         let u = &self.u;
         // G_a(c): flux through the +a side of the control volume of face (d, c)
-        let mut g = vec![0.0; n];
-        out.iter_mut().for_each(|x| *x = 0.0);
-        for a in 0..3 {
-            for c in 0..n {
-                let cp = self.plus[a][c] as usize;
-                let transport = if a == d {
-                    0.5 * (u[d][c] + u[d][cp])
-                } else {
-                    let cpm = self.minus[d][cp] as usize;
-                    0.5 * (u[a][cp] + u[a][cpm])
-                };
-                g[c] = self.eps_between(d, a, c) * transport * 0.5 * (u[d][c] + u[d][cp]);
-            }
-            let inv_h = 1.0 / self.h[a];
-            for c in 0..n {
-                out[c] += (g[c] - g[self.minus[a][c] as usize]) * inv_h;
-            }
-        }
+        let g = |a: usize, c: usize| -> f64 {
+            let cp = self.plus[a][c] as usize;
+            let transport = if a == d {
+                0.5 * (u[d][c] + u[d][cp])
+            } else {
+                let cpm = self.minus[d][cp] as usize;
+                0.5 * (u[a][cp] + u[a][cpm])
+            };
+            self.eps_between(d, a, c) * transport * 0.5 * (u[d][c] + u[d][cp])
+        };
+        par::fill(out, |c| (0..3).map(|a| (g(a, c) - g(a, self.minus[a][c] as usize)) / self.h[a]).sum());
     }
 
     /// Solve diag u - sum_a (cp_a[c] u[c + e_a] + cp_a[c - e_a] u[c - e_a]) = rhs by
     /// Jacobi-preconditioned conjugate gradients (the matrix is symmetric positive definite).
     fn solve_momentum(&self, diag: &[f64], cp: &[Vec<f64>; 3], rhs: &[f64], x: &mut [f64]) -> usize {
         let n = rhs.len();
+        let (plus, minus) = (&self.plus, &self.minus);
         let apply = |v: &[f64], y: &mut [f64]| {
             for c in 0..n {
                 let mut s = diag[c] * v[c];
                 for a in 0..3 {
-                    let (p, m) = (self.plus[a][c] as usize, self.minus[a][c] as usize);
+                    let (p, m) = (plus[a][c] as usize, minus[a][c] as usize);
                     s -= cp[a][c] * v[p] + cp[a][m] * v[m];
                 }
                 y[c] = s;
             }
         };
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let mut r = vec![0.0; n];
         apply(x, &mut r);
         for c in 0..n {
             r[c] = rhs[c] - r[c];
         }
-        let b_norm = rhs.iter().map(|v| v * v).sum::<f64>().sqrt().max(f64::MIN_POSITIVE);
+        let b_norm = dot(rhs, rhs).sqrt().max(f64::MIN_POSITIVE);
         let mut z: Vec<f64> = (0..n).map(|c| r[c] / diag[c]).collect();
         let mut d = z.clone();
-        let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+        let mut rz = dot(&r, &z);
         let mut ad = vec![0.0; n];
         let mut it = 0;
-        while it < 500 {
-            let res = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
-            if res <= self.settings.momentum_tolerance {
-                break;
-            }
+        while it < 500 && dot(&r, &r).sqrt() / b_norm > self.settings.momentum_tolerance {
             apply(&d, &mut ad);
-            let alpha = rz / d.iter().zip(&ad).map(|(a, b)| a * b).sum::<f64>();
+            let alpha = rz / dot(&d, &ad);
             for c in 0..n {
                 x[c] += alpha * d[c];
                 r[c] -= alpha * ad[c];
                 z[c] = r[c] / diag[c];
             }
-            let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+            let rz_new = dot(&r, &z);
             let beta = rz_new / rz;
             rz = rz_new;
             for c in 0..n {
@@ -342,10 +338,8 @@ impl FluidSolver for NativeSolver {
             }
         }
         let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
-        let mut conv = vec![0.0; n];
         let mut a_p: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
         let mut b: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut rhs = vec![0.0; n];
         let mut p_rhs = vec![0.0; n];
         let mut coef: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
         let mut hbya: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
@@ -353,21 +347,34 @@ impl FluidSolver for NativeSolver {
             let last = outer + 1 == s.outer_correctors;
             let alpha_u = if last { 1.0 } else { s.velocity_relaxation };
             let p_prev = self.p.clone();
-            // momentum predictor, per component
-            for d in 0..3 {
-                self.convection(d, &mut conv);
-                for c in 0..n {
-                    let nb: f64 = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
-                    let ap = rho * a0 * eps_f[d][c] + k_f[d][c] + nb;
-                    a_p[d][c] = ap / alpha_u;
-                    b[d][c] =
-                        time_rhs[d][c] - rho * conv[c] + src_f[d][c] + (1.0 - alpha_u) / alpha_u * ap * self.u[d][c];
-                    let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
-                    rhs[c] = b[d][c] - eps_f[d][c] * grad_p;
-                }
-                let mut x = self.u[d].clone();
-                let it = self.solve_momentum(&a_p[d], &visc[d], &rhs, &mut x);
+            // momentum predictor: the three components are independent, solved in parallel
+            let predicted: Vec<(Vec<f64>, Vec<f64>, Vec<f64>, usize)> = (0..3)
+                .into_par_iter()
+                .map(|d| {
+                    let mut conv = vec![0.0; n];
+                    self.convection(d, &mut conv);
+                    let mut ap_d = vec![0.0; n];
+                    let mut b_d = vec![0.0; n];
+                    let mut rhs = vec![0.0; n];
+                    for c in 0..n {
+                        let nb: f64 = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
+                        let ap = rho * a0 * eps_f[d][c] + k_f[d][c] + nb;
+                        ap_d[c] = ap / alpha_u;
+                        b_d[c] = time_rhs[d][c] - rho * conv[c]
+                            + src_f[d][c]
+                            + (1.0 - alpha_u) / alpha_u * ap * self.u[d][c];
+                        let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
+                        rhs[c] = b_d[c] - eps_f[d][c] * grad_p;
+                    }
+                    let mut x = self.u[d].clone();
+                    let it = self.solve_momentum(&ap_d, &visc[d], &rhs, &mut x);
+                    (x, ap_d, b_d, it)
+                })
+                .collect();
+            for (d, (x, ap_d, b_d, it)) in predicted.into_iter().enumerate() {
                 self.u[d] = x;
+                a_p[d] = ap_d;
+                b[d] = b_d;
                 report.momentum_iterations.push(it);
             }
             // pressure correctors
@@ -377,7 +384,8 @@ impl FluidSolver for NativeSolver {
                 }
             }
             self.pressure.set_coefficients([&coef[0], &coef[1], &coef[2]]);
-            for _ in 0..s.pressure_correctors {
+            for corrector in 0..s.pressure_correctors {
+                let final_solve = last && corrector + 1 == s.pressure_correctors;
                 for d in 0..3 {
                     for c in 0..n {
                         let mut off = 0.0;
@@ -397,7 +405,9 @@ impl FluidSolver for NativeSolver {
                     }
                     p_rhs[c] = -div;
                 }
-                let (it, res, mean) = self.pressure.solve(&p_rhs, &mut self.p);
+                self.pressure.relative_tolerance = s.pressure_tolerance;
+                let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
+                let (it, res, mean) = self.pressure.solve_with(&p_rhs, &mut self.p, rel);
                 report.pressure_iterations.push(it);
                 report.pressure_residuals.push(res);
                 report.pressure_rhs_mean = report.pressure_rhs_mean.max(mean.abs());

@@ -5,6 +5,8 @@
 //! with face-averaged coefficients. The constant null space of the periodic problem is
 //! removed from the right-hand side and every preconditioned residual.
 
+use rayon::prelude::*;
+
 /// Operator on one level: face coefficients c_d[cell] for the face between cell - e_d and cell.
 #[derive(Clone, Debug)]
 struct Level {
@@ -49,52 +51,117 @@ impl Level {
         }
     }
 
-    /// y = A x
+    /// (sum of coefficient-weighted neighbours, diagonal) at cell (i, j, k) of x
+    #[inline(always)]
+    fn row_terms(&self, x: &[f64], j: usize, k: usize, i: usize, row: &RowIdx) -> f64 {
+        let d = self.dims;
+        let c = row.base + i;
+        let (im, ip) = if i == 0 {
+            (d[0] - 1, 1 % d[0])
+        } else if i + 1 == d[0] {
+            (i - 1, 0)
+        } else {
+            (i - 1, i + 1)
+        };
+        let _ = (j, k);
+        let (cxm, cxp) = (row.base + im, row.base + ip);
+        let (cym, cyp) = (row.ym + i, row.yp + i);
+        let (czm, czp) = (row.zm + i, row.zp + i);
+        (self.coef[0][c] * x[cxm] + self.coef[0][cxp] * x[cxp]) * self.inv_h2[0]
+            + (self.coef[1][c] * x[cym] + self.coef[1][cyp] * x[cyp]) * self.inv_h2[1]
+            + (self.coef[2][c] * x[czm] + self.coef[2][czp] * x[czp]) * self.inv_h2[2]
+    }
+
+    fn row_idx(&self, j: usize, k: usize) -> RowIdx {
+        let d = self.dims;
+        let (jm, jp) = ((j + d[1] - 1) % d[1], (j + 1) % d[1]);
+        let (km, kp) = ((k + d[2] - 1) % d[2], (k + 1) % d[2]);
+        RowIdx {
+            base: idx(&d, 0, j, k),
+            ym: idx(&d, 0, jm, k),
+            yp: idx(&d, 0, jp, k),
+            zm: idx(&d, 0, j, km),
+            zp: idx(&d, 0, j, kp),
+        }
+    }
+
+    /// y = A x, in parallel over z-planes on large levels
     fn apply(&self, x: &[f64], y: &mut [f64]) {
         let d = self.dims;
-        for k in 0..d[2] {
-            let (km, kp) = ((k + d[2] - 1) % d[2], (k + 1) % d[2]);
+        let plane = d[0] * d[1];
+        let body = |k: usize, out: &mut [f64]| {
             for j in 0..d[1] {
-                let (jm, jp) = ((j + d[1] - 1) % d[1], (j + 1) % d[1]);
+                let row = self.row_idx(j, k);
                 for i in 0..d[0] {
-                    let (im, ip) = ((i + d[0] - 1) % d[0], (i + 1) % d[0]);
-                    let c = idx(&d, i, j, k);
-                    let (cxp, cyp, czp) = (idx(&d, ip, j, k), idx(&d, i, jp, k), idx(&d, i, j, kp));
-                    let (cxm, cym, czm) = (idx(&d, im, j, k), idx(&d, i, jm, k), idx(&d, i, j, km));
-                    let xc = x[c];
-                    y[c] = (self.coef[0][c] * (xc - x[cxm]) + self.coef[0][cxp] * (xc - x[cxp])) * self.inv_h2[0]
-                        + (self.coef[1][c] * (xc - x[cym]) + self.coef[1][cyp] * (xc - x[cyp])) * self.inv_h2[1]
-                        + (self.coef[2][c] * (xc - x[czm]) + self.coef[2][czp] * (xc - x[czp])) * self.inv_h2[2];
+                    let c = row.base + i;
+                    out[c - k * plane] = self.diag[c] * x[c] - self.row_terms(x, j, k, i, &row);
                 }
+            }
+        };
+        if self.n() >= PARALLEL_CELLS {
+            y.par_chunks_mut(plane).enumerate().for_each(|(k, out)| body(k, out));
+        } else {
+            for (k, out) in y.chunks_mut(plane).enumerate() {
+                body(k, out);
             }
         }
     }
 
     /// One red-black Gauss-Seidel sweep on (x, b); `reverse` runs black before red.
+    /// Cells of one colour depend only on the other colour, so each colour is updated in
+    /// parallel over planes, and the result is the same for any thread count.
     fn smooth(x: &mut [f64], b: &[f64], lv: &Level, reverse: bool) {
         let d = lv.dims;
         let colors = if reverse { [1, 0] } else { [0, 1] };
+        let plane = d[0] * d[1];
         for color in colors {
-            for k in 0..d[2] {
-                let (km, kp) = ((k + d[2] - 1) % d[2], (k + 1) % d[2]);
+            let ptr = SharedMut(x.as_mut_ptr());
+            let len = x.len();
+            let body = |k: usize| {
+                // SAFETY: this pass writes only cells of `color` and reads only cells of the
+                // other colour (and its own), so no cell is written while another thread reads it;
+                // each plane k is written by one task.
+                let x: &mut [f64] = unsafe { std::slice::from_raw_parts_mut(ptr.get(), len) };
                 for j in 0..d[1] {
-                    let (jm, jp) = ((j + d[1] - 1) % d[1], (j + 1) % d[1]);
-                    let start = (color + j + k) % 2;
-                    let mut i = start;
+                    let row = lv.row_idx(j, k);
+                    let mut i = (color + j + k) % 2;
                     while i < d[0] {
-                        let (im, ip) = ((i + d[0] - 1) % d[0], (i + 1) % d[0]);
-                        let c = idx(&d, i, j, k);
-                        let (cxp, cyp, czp) = (idx(&d, ip, j, k), idx(&d, i, jp, k), idx(&d, i, j, kp));
-                        let (cxm, cym, czm) = (idx(&d, im, j, k), idx(&d, i, jm, k), idx(&d, i, j, km));
-                        let off = (lv.coef[0][c] * x[cxm] + lv.coef[0][cxp] * x[cxp]) * lv.inv_h2[0]
-                            + (lv.coef[1][c] * x[cym] + lv.coef[1][cyp] * x[cyp]) * lv.inv_h2[1]
-                            + (lv.coef[2][c] * x[czm] + lv.coef[2][czp] * x[czp]) * lv.inv_h2[2];
-                        x[c] = (b[c] + off) / lv.diag[c];
+                        let c = row.base + i;
+                        x[c] = (b[c] + lv.row_terms(x, j, k, i, &row)) / lv.diag[c];
                         i += 2;
                     }
                 }
+            };
+            // red-black independence needs even extents on periodic axes
+            if lv.n() >= PARALLEL_CELLS && d.iter().all(|n| n % 2 == 0) {
+                (0..d[2]).into_par_iter().for_each(body);
+            } else {
+                (0..d[2]).for_each(body);
             }
+            let _ = plane;
         }
+    }
+}
+
+/// Start offsets of the rows around (j, k).
+struct RowIdx {
+    base: usize,
+    ym: usize,
+    yp: usize,
+    zm: usize,
+    zp: usize,
+}
+
+/// Levels at least this large run their sweeps in parallel.
+const PARALLEL_CELLS: usize = 4096;
+
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f64);
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+impl SharedMut {
+    fn get(self) -> *mut f64 {
+        self.0
     }
 }
 
@@ -125,7 +192,7 @@ impl PressureSolver {
         let (mut d, mut hh) = (dims, h);
         loop {
             let n = d[0] * d[1] * d[2];
-            let factor: [usize; 3] = std::array::from_fn(|a| if d[a] % 2 == 0 && d[a] >= 4 { 2 } else { 1 });
+            let factor: [usize; 3] = std::array::from_fn(|a| if d[a] % 2 == 0 && d[a] >= 2 { 2 } else { 1 });
             levels.push(Level {
                 dims: d,
                 inv_h2: std::array::from_fn(|a| 1.0 / (hh[a] * hh[a])),
@@ -136,7 +203,7 @@ impl PressureSolver {
                 b: vec![0.0; n],
                 r: vec![0.0; n],
             });
-            if factor == [1, 1, 1] || n <= 64 {
+            if factor == [1, 1, 1] || n <= 8 {
                 levels.last_mut().unwrap().factor = [1, 1, 1];
                 break;
             }
@@ -284,8 +351,15 @@ impl PressureSolver {
     }
 
     /// Solve A p = rhs (A = -div(c grad)); `p` holds the initial guess and the result.
+    /// Stops at |r| <= max(relative_tolerance |b|, relative_to_initial |r0|).
     /// Returns (iterations, final residual / initial right-hand-side norm, removed rhs mean).
     pub fn solve(&mut self, rhs: &[f64], p: &mut [f64]) -> (usize, f64, f64) {
+        self.solve_with(rhs, p, 0.0)
+    }
+
+    /// As `solve`, also stopping once the residual fell by `relative_to_initial` (OpenFOAM's
+    /// relTol, used on non-final PIMPLE correctors).
+    pub fn solve_with(&mut self, rhs: &[f64], p: &mut [f64], relative_to_initial: f64) -> (usize, f64, f64) {
         let n = rhs.len();
         let mut b = rhs.to_vec();
         let mean = remove_mean(&mut b);
@@ -307,10 +381,8 @@ impl PressureSolver {
         let mut ad = vec![0.0; n];
         let mut iterations = 0;
         let mut res = dot(&r, &r).sqrt() / b_norm;
-        while iterations < self.max_iterations
-            && res > self.relative_tolerance
-            && res * b_norm > self.absolute_tolerance
-        {
+        let target = self.relative_tolerance.max(relative_to_initial * res);
+        while iterations < self.max_iterations && res > target && res * b_norm > self.absolute_tolerance {
             self.levels[0].apply(&d, &mut ad);
             let alpha = rz / dot(&d, &ad);
             for i in 0..n {
@@ -319,7 +391,7 @@ impl PressureSolver {
             }
             iterations += 1;
             res = dot(&r, &r).sqrt() / b_norm;
-            if res <= self.relative_tolerance {
+            if res <= target {
                 break;
             }
             self.precondition(&r, &mut z);

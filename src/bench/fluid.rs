@@ -1,0 +1,77 @@
+//! `foamdem bench fluid`: the native gas solver on a fully periodic box of cells 3.33 d
+//! (250 um) wide, the reference gas (rho 1.3 kg/m^3, mu 1.8e-5 Pa s), eps = 1, K = 0, with
+//! the reference PIMPLE settings (6 outer, 2 pressure correctors, relaxation 0.6/0.3,
+//! BDF2, pressure tolerance 1e-10 relative), from a Taylor-Green-like field of 0.1 m/s
+//! amplitude, fixed step at Courant 0.3. scripts/bench-pimplefoam.sh runs the same case.
+
+use crate::fluid::native::{NativeSettings, NativeSolver};
+use crate::fluid::{FluidInput, FluidSolver};
+use crate::mapping::Grid;
+use nalgebra::Vector3;
+use std::f64::consts::PI;
+use std::time::Instant;
+
+pub const CELL: f64 = 250e-6;
+pub const AMPLITUDE: f64 = 0.1;
+
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct FluidBenchResult {
+    pub benchmark: &'static str,
+    pub cells: [usize; 3],
+    pub steps: usize,
+    pub threads: usize,
+    pub dt: f64,
+    pub seconds_per_step: f64,
+    pub microseconds_per_cell_step: f64,
+    pub mean_pressure_iterations: f64,
+    pub max_continuity_error: f64,
+    pub kinetic_energy_ratio: f64,
+}
+
+/// The initial field, also written by the pimpleFoam script: u = A sin(2 pi y/Ly) cos(2 pi z/Lz),
+/// v = A sin(2 pi x/Lx), w = 0 (divergence-free, periodic).
+pub fn initial_velocity(d: usize, x: Vector3<f64>, l: Vector3<f64>) -> f64 {
+    match d {
+        0 => AMPLITUDE * (2.0 * PI * x.y / l.y).sin() * (2.0 * PI * x.z / l.z).cos(),
+        1 => AMPLITUDE * (2.0 * PI * x.x / l.x).sin(),
+        _ => 0.0,
+    }
+}
+
+pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+    pool.install(|| {
+        let l = Vector3::new(cells[0] as f64 * CELL, cells[1] as f64 * CELL, cells[2] as f64 * CELL);
+        let grid = Grid::new(l, cells, [true; 3]);
+        let n = grid.n_cells();
+        let mut s = NativeSolver::new(grid, NativeSettings { gravity: Vector3::zeros(), ..Default::default() });
+        s.set_face_velocity(|d, x| initial_velocity(d, x, l));
+        let ke0: f64 = (0..3).map(|d| s.u[d].iter().map(|v| v * v).sum::<f64>()).sum();
+        let (eps, k, src) = (vec![1.0; n], vec![0.0; n], vec![Vector3::zeros(); n]);
+        let dt = 0.3 * CELL / AMPLITUDE;
+        let mut iterations = 0usize;
+        let mut solves = 0usize;
+        let mut cont: f64 = 0.0;
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            let r = s.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &src }, dt);
+            iterations += r.pressure_iterations.iter().sum::<usize>();
+            solves += r.pressure_iterations.len();
+            cont = cont.max(r.continuity_error);
+        }
+        let wall = t0.elapsed().as_secs_f64();
+        let ke: f64 = (0..3).map(|d| s.u[d].iter().map(|v| v * v).sum::<f64>()).sum();
+        FluidBenchResult {
+            benchmark: "fluid",
+            cells,
+            steps,
+            threads,
+            dt,
+            seconds_per_step: wall / steps as f64,
+            microseconds_per_cell_step: wall * 1e6 / (steps * n) as f64,
+            mean_pressure_iterations: iterations as f64 / solves.max(1) as f64,
+            max_continuity_error: cont,
+            kinetic_energy_ratio: ke / ke0,
+        }
+    })
+}

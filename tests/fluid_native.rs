@@ -312,7 +312,11 @@ fn pressure_iterations_flat_under_refinement_and_contrast() {
         let grid = Grid::new(Vector3::new(1.0, 1.0, 1.0), [n, n, n], [true; 3]);
         let g = grid.clone();
         let cells = grid.n_cells();
-        let mut s = NativeSolver::new(grid, NativeSettings { outer_correctors: 2, ..unit_settings(0.01) });
+        // every solve to full tolerance, to count the iterations a full solve takes
+        let mut s = NativeSolver::new(
+            grid,
+            NativeSettings { outer_correctors: 2, pressure_relative_tolerance: 0.0, ..unit_settings(0.01) },
+        );
         // a divergent start (u_x = sin 2 pi x + ...) so the first pressure solve has work
         s.set_face_velocity(
             |d, x| if d == 0 { (2.0 * PI * x.x).sin() + 0.5 * (2.0 * PI * (x.y + x.z)).cos() } else { 0.0 },

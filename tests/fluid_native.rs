@@ -203,13 +203,13 @@ fn momentum_balance_to_round_off() {
         })
         .collect();
     let dt = 0.01;
-    let mut p_prev = s.momentum();
+    let mut p_prev = s.face_momentum();
     // the first step is Euler: rho eps (u1 - u0)/dt summed = sum (S - K u1) V
     for step in 0..5 {
-        let before = s.momentum();
+        let before = s.face_momentum();
         let u_before: [Vec<f64>; 3] = s.u.clone();
         s.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &src }, dt);
-        let after = s.momentum();
+        let after = s.face_momentum();
         // coupling force on the faces: S_f - K_f u_f (S and K face-averaged)
         let mut force: Vector3<f64> = Vector3::zeros();
         for d in 0..3 {

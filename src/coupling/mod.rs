@@ -1,6 +1,8 @@
 //! The loop that owns time. A scene builds only the stages it needs; a dry granular scene
 //! is the DEM stage alone (no fluid grid, no mapping).
 
+pub mod coupled;
+
 use crate::dem::Dem;
 use crate::io::{self, series::Series};
 use crate::scene::Scene;

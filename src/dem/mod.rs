@@ -20,6 +20,19 @@ use nalgebra::Vector3;
 use neighbor::{Chunk, CHUNK, NO_HISTORY, WALL_BASE};
 use rayon::prelude::*;
 
+/// The gas acting on each particle (slot order), for the implicit drag update of
+/// physics.md section 2: v^new = (v + dt [beta u / rho_p - grad p / rho_p + g + F_c/m])
+/// / (1 + dt beta / rho_p).
+#[derive(Clone, Copy, Debug)]
+pub struct FluidForces<'a> {
+    /// u at the particle (m/s)
+    pub fluid_velocity: &'a [Vector3<f64>],
+    /// grad p at the particle, total (Pa/m)
+    pub pressure_gradient: &'a [Vector3<f64>],
+    /// beta_p (kg m^-3 s^-1)
+    pub beta: &'a [f64],
+}
+
 /// Per-step contact statistics, reduced in chunk order (deterministic).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ContactStats {
@@ -71,6 +84,8 @@ pub struct Dem {
     pub stats: ContactStats,
     /// wall time per stage of `step` (s), for the run's timing breakdown
     pub timing: StageTiming,
+    /// false: particles pass through each other (no contact forces, no neighbour lists)
+    pub collisions: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -107,6 +122,7 @@ impl Dem {
             step_count: 0,
             stats: ContactStats::default(),
             timing: StageTiming::default(),
+            collisions: true,
         };
         let p = &mut dem.particles;
         for i in 0..p.len() {
@@ -116,7 +132,7 @@ impl Dem {
         dem.neighbors.rebuild(&mut dem.particles, &dem.domain);
         // Start the leapfrog: v^(1/2) = v^0 + dt/2 a^0 (springs not advanced), and
         // v^(-1/2) = 2 v^0 - v^(1/2) so that the synchronized velocity at t = 0 is v^0.
-        dem.force_kick(0.5 * dt, 0.0);
+        dem.force_kick(0.5 * dt, 0.0, None);
         let p = &mut dem.particles;
         for i in 0..p.len() {
             let (v_half, w_half) = (p.velocity_prev[i], p.angular_velocity_prev[i]);
@@ -132,7 +148,7 @@ impl Dem {
     /// Forces at `position_next`, kicked into the `_prev` velocity buffers with step
     /// `kick` and drifted into the `position` buffer; `history_dt` advances the
     /// tangential springs. Buffers are swapped by the caller.
-    fn force_kick(&mut self, kick: f64, history_dt: f64) {
+    fn force_kick(&mut self, kick: f64, history_dt: f64, fluid: Option<&FluidForces>) {
         let (stats, max_speed) = force_kick(
             &mut self.particles,
             &mut self.neighbors,
@@ -143,6 +159,8 @@ impl Dem {
             kick,
             history_dt,
             self.dt,
+            fluid,
+            self.collisions,
         );
         self.stats = stats;
         self.neighbors.drift += max_speed * self.dt;
@@ -152,13 +170,25 @@ impl Dem {
     /// computes the forces at x^(n+1), kicks v^(n+1/2) -> v^(n+3/2) and drifts
     /// x^(n+2) = x^(n+1) + dt v^(n+3/2). Afterwards `position` holds x^(n+1).
     pub fn step(&mut self) {
-        let t0 = std::time::Instant::now();
-        if self.neighbors.needs_rebuild() {
+        self.update_neighbors();
+        self.advance(None);
+    }
+
+    /// Rebuild the neighbour list if the particles may have moved half a skin (this
+    /// re-sorts the particles: call it before reading slot-ordered arrays for `advance`).
+    pub fn update_neighbors(&mut self) {
+        if self.collisions && self.neighbors.needs_rebuild() {
+            let t0 = std::time::Instant::now();
             self.neighbors.rebuild(&mut self.particles, &self.domain);
+            self.timing.neighbor_rebuild += t0.elapsed().as_secs_f64();
         }
+    }
+
+    /// The fused force-kick-drift pass and the buffer swap, with the gas forces if given
+    /// (slot order, at `position_next`).
+    pub fn advance(&mut self, fluid: Option<&FluidForces>) {
         let t1 = std::time::Instant::now();
-        self.timing.neighbor_rebuild += (t1 - t0).as_secs_f64();
-        self.force_kick(self.dt, self.dt);
+        self.force_kick(self.dt, self.dt, fluid);
         self.timing.contact_forces += t1.elapsed().as_secs_f64();
         let p = &mut self.particles;
         std::mem::swap(&mut p.velocity, &mut p.velocity_prev);
@@ -278,6 +308,8 @@ fn force_kick(
     kick: f64,
     dt: f64,
     drift_dt: f64,
+    fluid: Option<&FluidForces>,
+    collisions: bool,
 ) -> (ContactStats, f64) {
     let Particles {
         position: x_new_all,
@@ -303,7 +335,9 @@ fn force_kick(
             let start = chunk.start;
             let own = start..start + n_local;
             let (pos_c, vel_c, spin_c) = (&position[own.clone()], &velocity[own.clone()], &spin[own.clone()]);
-            let (rad_c, im_c) = (&radius[own.clone()], &inv_mass[own]);
+            let (rad_c, im_c) = (&radius[own.clone()], &inv_mass[own.clone()]);
+            let fluid_c =
+                fluid.map(|f| (&f.fluid_velocity[own.clone()], &f.pressure_gradient[own.clone()], &f.beta[own]));
             let Chunk { offsets, neighbors, history_slot, history, history_next, .. } = chunk;
             history_next.clear();
             let gravity_kick = gravity * kick;
@@ -314,7 +348,8 @@ fn force_kick(
                 let mut f = Vector3::zeros();
                 let mut t = Vector3::zeros();
                 let mut touching = false;
-                for (&j, slot) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()) {
+                let entries = if collisions { e0..e1 } else { e0..e0 };
+                for (&j, slot) in neighbors[entries.clone()].iter().zip(history_slot[entries].iter_mut()) {
                     // distance first: most list entries are not in contact, and only
                     // contacts need the partner's velocity, spin and mass
                     let wall = j >= WALL_BASE;
@@ -378,7 +413,7 @@ fn force_kick(
                     }
                     tally.add(wall, r.overlap / ri, r.sliding, law.elastic_energy(r.overlap, &xi_t));
                 }
-                let v = if touching {
+                let mut v = if touching {
                     w_new[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
                     vi + f * (mi * kick) + gravity_kick
                 } else {
@@ -386,6 +421,12 @@ fn force_kick(
                     w_new[local] = wi;
                     vi + gravity_kick
                 };
+                if let Some((u_c, gp_c, beta_c)) = fluid_c {
+                    // 1/rho_p = V / m: the drag relaxation rate beta/rho_p and the buoyancy
+                    let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
+                    let rate = beta_c[local] * volume_over_mass;
+                    v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass) * kick) / (1.0 + kick * rate);
+                }
                 v_new[local] = v;
                 x_new[local] = domain.wrap(xi + v * drift_dt);
                 tally.max_speed2 = tally.max_speed2.max(v.norm_squared());

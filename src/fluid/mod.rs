@@ -55,4 +55,6 @@ pub trait FluidSolver {
     fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport;
     fn state(&self) -> FluidState;
     fn time(&self) -> f64;
+    /// Gas momentum sum rho_f eps u V (kg m/s).
+    fn momentum(&self) -> Vector3<f64>;
 }

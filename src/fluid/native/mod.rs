@@ -162,7 +162,7 @@ impl NativeSolver {
     }
 
     /// Fluid momentum sum rho eps_f u_f V (kg m/s), on the faces.
-    pub fn momentum(&self) -> Vector3<f64> {
+    pub fn face_momentum(&self) -> Vector3<f64> {
         let v = self.grid.cell_volume() * self.settings.density;
         Vector3::from_fn(|d, _| {
             (0..self.grid.n_cells()).map(|c| self.face_eps(&self.eps, d, c) * self.u[d][c]).sum::<f64>() * v
@@ -430,6 +430,10 @@ impl FluidSolver for NativeSolver {
         self.dt_old = dt;
         self.steps += 1;
         report
+    }
+
+    fn momentum(&self) -> Vector3<f64> {
+        self.face_momentum()
     }
 
     fn state(&self) -> FluidState {

@@ -1,0 +1,225 @@
+//! The four-way coupled CFD-DEM loop (physics.md sections 2-5). One loop owns time:
+//! per fluid step, map the particles to eps, K and S, advance the gas, then run the DEM
+//! substeps the fluid step spans, each interpolating u and grad p to the particles,
+//! re-evaluating beta at the current slip and applying the implicit drag update.
+
+use crate::dem::{Dem, FluidForces};
+use crate::drag::{DragLaw, Fluid};
+use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};
+use crate::mapping::{self, Grid, Kernel, ParticleSample};
+use nalgebra::Vector3;
+
+/// What a scene couples; only the stages it needs are run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum CouplingMode {
+    /// particles feel the gas; the gas does not feel the particles; no collisions
+    OneWay,
+    /// both ways, no collisions
+    TwoWay,
+    /// both ways and collisions
+    FourWay,
+}
+
+impl CouplingMode {
+    pub fn feeds_back(self) -> bool {
+        !matches!(self, CouplingMode::OneWay)
+    }
+    pub fn collisions(self) -> bool {
+        matches!(self, CouplingMode::FourWay)
+    }
+}
+
+/// Domain averages reported every fluid step.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct CoupledSample {
+    pub time: f64,
+    /// fluid-phase-weighted mean gas velocity minus mean particle velocity (m/s)
+    pub slip: Vector3<f64>,
+    pub particle_velocity: Vector3<f64>,
+    pub gas_velocity: Vector3<f64>,
+    pub void_fraction_variance: f64,
+    /// gas + particle momentum change over the particle momentum scale M_p u_t
+    pub momentum_drift: f64,
+    pub fluid: StepReport,
+}
+
+pub struct CoupledSimulation {
+    pub dem: Dem,
+    pub fluid: Box<dyn FluidSolver>,
+    pub kernel: Box<dyn Kernel>,
+    pub law: Box<dyn DragLaw>,
+    pub gas: Fluid,
+    pub mode: CouplingMode,
+    pub substeps: usize,
+    /// rho_mix of the periodic-box pressure split (kg/m^3)
+    pub mixture_density: f64,
+    /// per particle, slot order: gas velocity, pressure gradient, beta, local phi
+    fluid_velocity: Vec<Vector3<f64>>,
+    pressure_gradient: Vec<Vector3<f64>>,
+    beta: Vec<f64>,
+    state: FluidState,
+    void_fraction: Vec<f64>,
+    momentum0: Vector3<f64>,
+    momentum_scale: f64,
+    total_mass_gravity: Vector3<f64>,
+}
+
+impl CoupledSimulation {
+    /// `velocity_scale` (m/s, e.g. u_t) sets the momentum scale M_p u_t of the drift.
+    pub fn new(
+        dem: Dem,
+        fluid: Box<dyn FluidSolver>,
+        kernel: Box<dyn Kernel>,
+        law: Box<dyn DragLaw>,
+        gas: Fluid,
+        mode: CouplingMode,
+        substeps: usize,
+        mixture_density: f64,
+        velocity_scale: f64,
+    ) -> Self {
+        let n = dem.particles.len();
+        let cells = fluid.grid().n_cells();
+        let mut dem = dem;
+        dem.collisions = mode.collisions();
+        let particle_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
+        let grid_volume = fluid.grid().length().x * fluid.grid().length().y * fluid.grid().length().z;
+        let gas_mass = gas.density * (grid_volume - dem.particles.solid_volume());
+        let mut sim = Self {
+            state: fluid.state(),
+            fluid,
+            kernel,
+            law,
+            gas,
+            mode,
+            substeps: substeps.max(1),
+            mixture_density,
+            fluid_velocity: vec![Vector3::zeros(); n],
+            pressure_gradient: vec![Vector3::zeros(); n],
+            beta: vec![0.0; n],
+            void_fraction: vec![1.0; cells],
+            momentum0: Vector3::zeros(),
+            momentum_scale: particle_mass * velocity_scale,
+            total_mass_gravity: dem.gravity * (particle_mass + gas_mass),
+            dem,
+        };
+        sim.momentum0 = sim.total_momentum();
+        sim
+    }
+
+    pub fn grid(&self) -> &Grid {
+        self.fluid.grid()
+    }
+
+    pub fn fluid_state(&self) -> &FluidState {
+        &self.state
+    }
+
+    pub fn void_fraction(&self) -> &[f64] {
+        &self.void_fraction
+    }
+
+    pub fn total_momentum(&self) -> Vector3<f64> {
+        self.dem.momentum() + self.fluid.momentum()
+    }
+
+    /// Interpolate the gas to the particles at the next force evaluation and evaluate beta.
+    fn gas_at_particles(&mut self) {
+        let grid = self.fluid.grid().clone();
+        let p = &self.dem.particles;
+        self.fluid_velocity = mapping::interpolate_vectors(&grid, &self.state.velocity, &p.position_next);
+        self.pressure_gradient = mapping::interpolate_vectors(&grid, &self.state.pressure_gradient, &p.position_next);
+        let eps_p = mapping::interpolate_scalars(&grid, &self.void_fraction, &p.position_next);
+        let n = p.len();
+        self.beta.resize(n, 0.0);
+        for i in 0..n {
+            // beta at the slip of the previous step (the leapfrog velocity)
+            let slip = (self.fluid_velocity[i] - p.velocity[i]).norm();
+            self.beta[i] = self.law.beta(1.0 - eps_p[i], slip, 2.0 * p.radius[i], &self.gas);
+        }
+    }
+
+    /// One fluid step and its DEM substeps.
+    pub fn step(&mut self) -> CoupledSample {
+        let dt_f = self.dem.dt * self.substeps as f64;
+        let n = self.dem.particles.len();
+        if self.beta.len() != n || self.dem.step_count == 0 && self.beta.iter().all(|&b| b == 0.0) {
+            self.gas_at_particles();
+        }
+        // map particles to the grid: eps, K and S from the same weights
+        let p = &self.dem.particles;
+        let slip: Vec<Vector3<f64>> = (0..n).map(|i| p.velocity[i] - self.fluid_velocity[i]).collect();
+        let grid = self.fluid.grid().clone();
+        let fields = mapping::deposit(
+            &grid,
+            self.kernel.as_ref(),
+            &ParticleSample { position: &p.position_next, radius: &p.radius, beta: &self.beta, slip: &slip },
+        );
+        self.void_fraction = fields.void_fraction.clone();
+        let cells = grid.n_cells();
+        let report = if self.mode.feeds_back() {
+            let source = fields.explicit_source(&self.state.velocity);
+            self.fluid.advance(
+                &FluidInput { void_fraction: &fields.void_fraction, implicit: &fields.implicit, explicit: &source },
+                dt_f,
+            )
+        } else {
+            let ones = vec![1.0; cells];
+            self.fluid.advance(
+                &FluidInput {
+                    void_fraction: &ones,
+                    implicit: &vec![0.0; cells],
+                    explicit: &vec![Vector3::zeros(); cells],
+                },
+                dt_f,
+            )
+        };
+        self.state = self.fluid.state();
+        for _ in 0..self.substeps {
+            self.dem.update_neighbors();
+            self.gas_at_particles();
+            let forces = FluidForces {
+                fluid_velocity: &self.fluid_velocity,
+                pressure_gradient: &self.pressure_gradient,
+                beta: &self.beta,
+            };
+            self.dem.advance(Some(&forces));
+        }
+        self.sample(report)
+    }
+
+    fn sample(&self, fluid: StepReport) -> CoupledSample {
+        let n = self.dem.particles.len().max(1);
+        let vp = (0..self.dem.particles.len()).fold(Vector3::zeros(), |a, i| a + self.dem.synchronized_velocity(i))
+            / n as f64;
+        let eps_sum: f64 = self.void_fraction.iter().sum();
+        let ug = self.state.velocity.iter().zip(&self.void_fraction).fold(Vector3::zeros(), |a, (u, e)| a + u * *e)
+            / eps_sum;
+        let mean_eps = eps_sum / self.void_fraction.len() as f64;
+        let var =
+            self.void_fraction.iter().map(|e| (e - mean_eps).powi(2)).sum::<f64>() / self.void_fraction.len() as f64;
+        // periodic box: the mixture split makes the net external force zero
+        let external = if self.fluid.grid().periodic.iter().all(|&p| p) {
+            Vector3::zeros()
+        } else {
+            self.total_mass_gravity * self.dem.time
+        };
+        let drift =
+            (self.total_momentum() - self.momentum0 - external).norm() / self.momentum_scale.max(f64::MIN_POSITIVE);
+        CoupledSample {
+            time: self.dem.time,
+            slip: ug - vp,
+            particle_velocity: vp,
+            gas_velocity: ug,
+            void_fraction_variance: var,
+            momentum_drift: drift,
+            fluid,
+        }
+    }
+}
+
+/// rho_mix = (rho_f V_gas + sum m_p) / V_box.
+pub fn mixture_density(dem: &Dem, gas: &Fluid, box_volume: f64) -> f64 {
+    let solid = dem.particles.solid_volume();
+    let particle_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
+    (gas.density * (box_volume - solid) + particle_mass) / box_volume
+}

@@ -1,0 +1,181 @@
+//! The coupled CFD-DEM loop: single-particle settling, homogeneous suspensions against the
+//! force balance of the drag library, momentum conservation, void-fraction volume.
+
+use foamdem::coupling::coupled::{mixture_density, CoupledSimulation, CouplingMode};
+use foamdem::dem::{insertion, ContactParams, Dem, Domain, Particles};
+use foamdem::drag::{self, DragLaw, Fluid};
+use foamdem::fluid::native::{NativeSettings, NativeSolver};
+use foamdem::mapping::{Grid, Quartic};
+use nalgebra::Vector3;
+use std::f64::consts::PI;
+
+const GAS: Fluid = Fluid { density: 1.3, viscosity: 1.8e-5 };
+const D: f64 = 75e-6;
+const RHO_P: f64 = 1500.0;
+const G: f64 = 9.81;
+
+fn simulation(
+    positions: Vec<Vector3<f64>>,
+    cells: [usize; 3],
+    h: f64,
+    law: &str,
+    mode: CouplingMode,
+    dt: f64,
+    velocity: Vector3<f64>,
+) -> CoupledSimulation {
+    let length = Vector3::new(cells[0] as f64 * h, cells[1] as f64 * h, cells[2] as f64 * h);
+    let domain = Domain::new(length, [true; 3]);
+    let n = positions.len();
+    let mut p = Particles::new(positions, vec![D / 2.0; n], RHO_P);
+    p.velocity = vec![velocity; n];
+    let gravity = Vector3::new(0.0, -G, 0.0);
+    let dem = Dem::new(
+        p,
+        domain.clone(),
+        ContactParams { normal_stiffness: 6.0, ..Default::default() },
+        dt,
+        gravity,
+        0.1 * D,
+    );
+    let rho_mix = if mode.feeds_back() { mixture_density(&dem, &GAS, domain.volume()) } else { GAS.density };
+    let grid = Grid::new(length, cells, [true; 3]);
+    let settings = NativeSettings {
+        density: GAS.density,
+        viscosity: GAS.viscosity,
+        gravity,
+        mixture_density: Some(rho_mix),
+        ..Default::default()
+    };
+    let fluid = Box::new(NativeSolver::new(grid, settings));
+    let u_t = drag::terminal_velocity(drag::law_by_name(law).unwrap().as_ref(), D, RHO_P, &GAS, G).unwrap();
+    CoupledSimulation::new(dem, fluid, Box::new(Quartic), drag::law_by_name(law).unwrap(), GAS, mode, 1, rho_mix, u_t)
+}
+
+/// One particle settling through quiescent gas (one-way: the gas stays hydrostatic):
+/// its slip reaches the Schiller-Naumann terminal velocity within 1% and follows the
+/// transient dv/dt = g (1 - rho_f/rho_p) - beta(|v|) v / rho_p, integrated independently
+/// here with RK4 on a fine step.
+#[test]
+fn single_particle_settles_at_terminal_velocity() {
+    let h = 3.33 * D;
+    let dt = 2e-4;
+    let mut sim = simulation(
+        vec![Vector3::new(4.0 * h, 8.0 * h, 4.0 * h)],
+        [8, 16, 8],
+        h,
+        "schiller-naumann",
+        CouplingMode::OneWay,
+        dt,
+        Vector3::zeros(),
+    );
+    let u_t = drag::terminal_velocity(&drag::laws::SchillerNaumann, D, RHO_P, &GAS, G).unwrap();
+    // reference transient (the slip grows from 0 to u_t)
+    let accel =
+        |v: f64| G * (1.0 - GAS.density / RHO_P) - drag::laws::SchillerNaumann.beta(0.0, v, D, &GAS) * v / RHO_P;
+    let mut v_ref = 0.0;
+    let fine = dt / 100.0;
+    let mut worst: f64 = 0.0;
+    for step in 1..=1000 {
+        let s = sim.step();
+        for _ in 0..100 {
+            let k1 = accel(v_ref);
+            let k2 = accel(v_ref + 0.5 * fine * k1);
+            let k3 = accel(v_ref + 0.5 * fine * k2);
+            let k4 = accel(v_ref + fine * k3);
+            v_ref += fine / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+        }
+        let slip = s.slip.y; // gas at rest: slip = -v_y of the particle, upwards
+        worst = worst.max((slip - v_ref).abs() / u_t);
+        if step == 1000 {
+            println!("slip {slip:.6} m/s, u_t {u_t:.6} m/s, transient worst deviation {worst:.4} u_t");
+            assert!((slip - u_t).abs() < 0.01 * u_t, "slip {slip} vs u_t {u_t}");
+        }
+    }
+    // the implicit update lags the transient by O(dt / tau_p)
+    assert!(worst < 0.02, "transient deviates by {worst} u_t");
+}
+
+/// Particles on a lattice commensurate with the cells (so eps is uniform), no collisions,
+/// two-way coupling with the mixture-weight split: the steady slip equals the force-balance
+/// value beta(phi, w) w = (1 - phi)(rho_p - rho_f) g of the drag library within 1%.
+#[test]
+fn homogeneous_suspension_matches_force_balance() {
+    for (phi_target, per_cell) in [(0.05, [2usize, 1, 2]), (0.25, [2, 2, 2])] {
+        // the cell holding `per_cell` particles at the target phi
+        let count = (per_cell[0] * per_cell[1] * per_cell[2]) as f64;
+        let h = (count * PI / 6.0 * D.powi(3) / phi_target).cbrt();
+        let cells = [4usize, 8, 4];
+        let mut pos = Vec::new();
+        for k in 0..cells[2] * per_cell[2] {
+            for j in 0..cells[1] * per_cell[1] {
+                for i in 0..cells[0] * per_cell[0] {
+                    pos.push(Vector3::new(
+                        (i as f64 + 0.5) * h / per_cell[0] as f64,
+                        (j as f64 + 0.5) * h / per_cell[1] as f64,
+                        (k as f64 + 0.5) * h / per_cell[2] as f64,
+                    ));
+                }
+            }
+        }
+        for law in ["beetstra", "wen-yu"] {
+            // the explicit part of the coupling lags the particles by one fluid step: a
+            // first-order splitting error in the momentum exchange while the suspension
+            // accelerates, largest in dense suspensions (1.1% of M_p u_t at phi 0.25 with
+            // dt = 2e-4 s, half that at 1e-4 s)
+            let dt = if phi_target > 0.1 { 1e-4 } else { 2e-4 };
+            let mut sim = simulation(pos.clone(), cells, h, law, CouplingMode::TwoWay, dt, Vector3::zeros());
+            let expected =
+                drag::homogeneous_slip(drag::law_by_name(law).unwrap().as_ref(), phi_target, D, RHO_P, &GAS, G)
+                    .unwrap();
+            let mut s = sim.step();
+            for _ in 0..(0.3 / dt) as usize {
+                s = sim.step();
+            }
+            let var = s.void_fraction_variance;
+            println!(
+                "phi {phi_target} {law}: slip {:.6} vs {expected:.6} ({:+.3}%), eps variance {var:.2e}, drift {:.2e}",
+                s.slip.y,
+                100.0 * (s.slip.y - expected) / expected,
+                s.momentum_drift
+            );
+            // uniform to round-off at the start; the dense suspension's clustering
+            // instability then grows from round-off, but stays far below 1e-3 here
+            assert!(var.sqrt() < 1e-3, "eps must stay nearly uniform for this test");
+            assert!((s.slip.y - expected).abs() < 0.01 * expected, "{law} at phi {phi_target}");
+            assert!(s.momentum_drift < 0.01);
+        }
+    }
+}
+
+/// A dense frictional suspension with collisions (four-way): gas plus particle momentum
+/// stays within 1% of M_p u_t, and the void fraction seen by the gas integrates to the
+/// particle volume.
+#[test]
+fn four_way_momentum_conservation_and_volume() {
+    let h = 3.33 * D;
+    let cells = [6usize, 12, 6];
+    let length = Vector3::new(6.0 * h, 12.0 * h, 6.0 * h);
+    let domain = Domain::new(length, [true; 3]);
+    let n = (0.15 * domain.volume() / (PI / 6.0 * D.powi(3))) as usize;
+    let pos = insertion::random_positions(&domain, &vec![D / 2.0; n], 5).unwrap();
+    // DEM step t_c/50 for k_n = 6 N/m: 3.3e-7 s; 20 substeps per fluid step
+    let mut sim = simulation(pos, cells, h, "beetstra", CouplingMode::FourWay, 3.3e-7, Vector3::zeros());
+    sim.substeps = 20;
+    sim.dem.particles.velocity = insertion::thermal_velocities(n, 1e-3, 2);
+    let mut s = sim.step();
+    for _ in 0..150 {
+        s = sim.step();
+    }
+    let solid: f64 = sim.dem.particles.solid_volume();
+    let cell_volume = sim.grid().cell_volume();
+    let mapped: f64 = sim.void_fraction().iter().map(|e| (1.0 - e) * cell_volume).sum();
+    println!(
+        "n = {n}, drift {:.3e}, contacts {}, mapped volume error {:.2e}",
+        s.momentum_drift,
+        sim.dem.stats.pair_contacts,
+        (mapped - solid).abs() / solid
+    );
+    assert!((mapped - solid).abs() < 1e-12 * solid);
+    assert!(s.momentum_drift < 0.01, "momentum drift {}", s.momentum_drift);
+    assert!(s.fluid.continuity_error < 1e-8);
+}

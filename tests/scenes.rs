@@ -9,8 +9,9 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// the dry scene most refusal tests perturb
 fn default_scene() -> PathBuf {
-    root().join("scenes/default.toml")
+    root().join("scenes/granular_gas.toml")
 }
 
 #[test]
@@ -60,7 +61,7 @@ fn bad_values_are_refused_naming_key_value_and_rule() {
         let text = err.to_string();
         assert_eq!(err.key.as_deref(), Some(*key), "{set}: {text}");
         assert!(text.contains(words), "{set}: {text}");
-        assert!(text.contains("default.toml"), "{set}: names the file: {text}");
+        assert!(text.contains("granular_gas.toml"), "{set}: names the file: {text}");
     }
 }
 
@@ -210,12 +211,14 @@ fn size_distributions_and_file_placement() {
 }
 
 #[test]
-fn default_scene_runs_end_to_end() {
+fn dry_scene_runs_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let bin = env!("CARGO_BIN_EXE_foamdem");
     let run = Command::new(bin)
-        .args(["run", "--quiet", "--json", "--set", "time.duration=2e-4", "--set", "output.vtk_interval=1e-4", "--set"])
+        .arg("run")
+        .arg(default_scene())
+        .args(["--quiet", "--json", "--set", "time.duration=2e-4", "--set", "output.vtk_interval=1e-4", "--set"])
         .arg(format!("output.directory=\"{}\"", out.display()))
         .output()
         .unwrap();
@@ -232,4 +235,37 @@ fn default_scene_runs_end_to_end() {
     assert!(head.contains(&format!("NumberOfPoints=\"{}\"", summary["particles"])));
     let pvd = std::fs::read_to_string(out.join("particles.pvd")).unwrap();
     assert!(pvd.matches("<DataSet").count() >= 3);
+}
+
+/// The embedded default (the coupled periodic box) runs a few fluid steps end to end and
+/// writes the coupled series, particle .vtu and gas .vti snapshots.
+#[test]
+fn embedded_default_runs_coupled() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("coupled");
+    let bin = env!("CARGO_BIN_EXE_foamdem");
+    let run = Command::new(bin)
+        .args([
+            "run",
+            "--quiet",
+            "--json",
+            "--set",
+            "time.duration_tstar=0.02",
+            "--set",
+            "output.vtk_interval=3e-4",
+            "--set",
+        ])
+        .arg(format!("output.directory=\"{}\"", out.display()))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert!(summary["fluid_steps"].as_u64().unwrap() >= 1);
+    assert!(summary["max_continuity_error"].as_f64().unwrap() < 1e-8);
+    assert!(summary["max_momentum_drift"].as_f64().unwrap() < 0.01);
+    let series = std::fs::read_to_string(out.join("series.csv")).unwrap();
+    assert!(series.starts_with("time,tstar,slip_x"));
+    let vti = std::fs::read(out.join("gas_000001.vti")).unwrap();
+    assert!(String::from_utf8_lossy(&vti[..400]).contains("<ImageData WholeExtent=\"0 10 0 40 0 10\""));
+    assert!(out.join("gas.pvd").exists() && out.join("particles.pvd").exists());
 }

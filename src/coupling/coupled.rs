@@ -102,6 +102,18 @@ impl CoupledSimulation {
             total_mass_gravity: dem.gravity * (particle_mass + gas_mass),
             dem,
         };
+        // the gas starts from the particles' void fraction
+        let grid = sim.fluid.grid().clone();
+        let p = &sim.dem.particles;
+        let fields = mapping::deposit(
+            &grid,
+            sim.kernel.as_ref(),
+            &ParticleSample { position: &p.position_next, radius: &p.radius, beta: &[], slip: &[] },
+        );
+        if sim.mode.feeds_back() {
+            sim.fluid.initialize_void_fraction(&fields.void_fraction);
+        }
+        sim.void_fraction = fields.void_fraction;
         sim.momentum0 = sim.total_momentum();
         sim
     }
@@ -122,20 +134,38 @@ impl CoupledSimulation {
         self.dem.momentum() + self.fluid.momentum()
     }
 
-    /// Interpolate the gas to the particles at the next force evaluation and evaluate beta.
+    /// Interpolate the gas to the particles at the next force evaluation and evaluate beta,
+    /// in one parallel pass (one trilinear stencil per particle for u, grad p and eps).
     fn gas_at_particles(&mut self) {
-        let grid = self.fluid.grid().clone();
+        use rayon::prelude::*;
+        let grid = self.fluid.grid();
         let p = &self.dem.particles;
-        self.fluid_velocity = mapping::interpolate_vectors(&grid, &self.state.velocity, &p.position_next);
-        self.pressure_gradient = mapping::interpolate_vectors(&grid, &self.state.pressure_gradient, &p.position_next);
-        let eps_p = mapping::interpolate_scalars(&grid, &self.void_fraction, &p.position_next);
         let n = p.len();
+        self.fluid_velocity.resize(n, Vector3::zeros());
+        self.pressure_gradient.resize(n, Vector3::zeros());
         self.beta.resize(n, 0.0);
-        for i in 0..n {
-            // beta at the slip of the previous step (the leapfrog velocity)
-            let slip = (self.fluid_velocity[i] - p.velocity[i]).norm();
-            self.beta[i] = self.law.beta(1.0 - eps_p[i], slip, 2.0 * p.radius[i], &self.gas);
-        }
+        let (state, eps, law, gas) = (&self.state, &self.void_fraction, self.law.as_ref(), &self.gas);
+        self.fluid_velocity
+            .par_iter_mut()
+            .zip(self.pressure_gradient.par_iter_mut())
+            .zip(self.beta.par_iter_mut())
+            .enumerate()
+            .with_min_len(1024)
+            .for_each(|(i, ((u, gp), beta))| {
+                let (cells, w) = mapping::interpolate::stencil(grid, &p.position_next[i]);
+                let mut uu = Vector3::zeros();
+                let mut gg = Vector3::zeros();
+                let mut e = 0.0;
+                for k in 0..8 {
+                    uu += state.velocity[cells[k]] * w[k];
+                    gg += state.pressure_gradient[cells[k]] * w[k];
+                    e += eps[cells[k]] * w[k];
+                }
+                *u = uu;
+                *gp = gg;
+                // beta at the slip of the previous step (the leapfrog velocity)
+                *beta = law.beta(1.0 - e, (uu - p.velocity[i]).norm(), 2.0 * p.radius[i], gas);
+            });
     }
 
     /// One fluid step and its DEM substeps.

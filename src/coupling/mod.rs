@@ -99,7 +99,247 @@ fn series_row(dem: &Dem, p0: nalgebra::Vector3<f64>, scale: f64) -> Vec<f64> {
 }
 
 /// Run a scene to its end, writing its outputs. `progress` shows a bar on a terminal.
-pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
+pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunReport> {
+    match &scene.coupling {
+        Some(c) => Ok(RunReport::Coupled(run_coupled(scene, c, progress)?)),
+        None => Ok(RunReport::Dry(run_dry(scene, progress)?)),
+    }
+}
+
+/// The summary of either kind of run.
+#[derive(Clone, Debug, serde::Serialize)]
+#[serde(untagged)]
+pub enum RunReport {
+    Dry(RunSummary),
+    Coupled(CoupledRunSummary),
+}
+
+impl std::fmt::Display for RunReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RunReport::Dry(s) => s.fmt(f),
+            RunReport::Coupled(s) => s.fmt(f),
+        }
+    }
+}
+
+/// What a coupled run reports.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CoupledRunSummary {
+    pub particles: usize,
+    pub cells: [usize; 3],
+    pub fluid_steps: u64,
+    pub dem_substeps: usize,
+    pub simulated_time: f64,
+    pub simulated_tstar: f64,
+    pub wall_seconds: f64,
+    pub terminal_velocity: f64,
+    /// domain-averaged slip along gravity over the second half of the run, over u_t
+    pub mean_slip_over_terminal: f64,
+    /// standard error of that mean from 10 time blocks
+    pub mean_slip_standard_error: f64,
+    /// the force-balance slip of a homogeneous suspension at the mean phi, over u_t
+    pub homogeneous_slip_over_terminal: f64,
+    pub void_fraction_variance_end: f64,
+    pub max_momentum_drift: f64,
+    pub max_continuity_error: f64,
+    pub mean_pressure_iterations: f64,
+    pub output_directory: PathBuf,
+}
+
+impl std::fmt::Display for CoupledRunSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "run summary (coupled)")?;
+        writeln!(
+            f,
+            "  {} particles on {}x{}x{} cells, {} fluid steps x {} DEM steps, {:.4e} s = {:.2} t* in {:.1} s wall",
+            self.particles,
+            self.cells[0],
+            self.cells[1],
+            self.cells[2],
+            self.fluid_steps,
+            self.dem_substeps,
+            self.simulated_time,
+            self.simulated_tstar,
+            self.wall_seconds
+        )?;
+        writeln!(f, "  domain-averaged slip (second half) {:.4} +- {:.4} u_t; homogeneous-suspension value {:.4} u_t (u_t = {:.4} m/s)",
+            self.mean_slip_over_terminal, self.mean_slip_standard_error, self.homogeneous_slip_over_terminal, self.terminal_velocity)?;
+        writeln!(f, "  void-fraction variance {:.3e} at the end; momentum drift <= {:.3e} of M_p u_t; continuity error <= {:.2e}; {:.2} pressure iterations per solve",
+            self.void_fraction_variance_end, self.max_momentum_drift, self.max_continuity_error, self.mean_pressure_iterations)?;
+        write!(f, "  output in {}", self.output_directory.display())
+    }
+}
+
+pub const COUPLED_SERIES_COLUMNS: &[&str] = &[
+    "time",
+    "tstar",
+    "slip_x",
+    "slip_y",
+    "slip_z",
+    "slip_along_gravity_over_terminal",
+    "particle_velocity_y",
+    "gas_velocity_y",
+    "void_fraction_variance",
+    "momentum_drift",
+    "courant",
+    "pressure_iterations",
+    "continuity_error",
+    "coordination_number",
+];
+
+fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool) -> anyhow::Result<CoupledRunSummary> {
+    use crate::coupling::coupled::{mixture_density, CoupledSimulation};
+    use crate::fluid::native::NativeSolver;
+    let gas = scene.fluid.as_ref().expect("checked by the scene").clone();
+    let dem = scene.build_dem()?;
+    let out = &scene.output.directory;
+    std::fs::create_dir_all(out)?;
+    io::atomic::write(&out.join("scene-summary.txt"), scene.summary().as_bytes())?;
+    let rho_mix = mixture_density(&dem, &gas.fluid, scene.domain.volume());
+    let grid = crate::mapping::Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
+    let settings = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
+    let fluid = Box::new(NativeSolver::new(grid.clone(), settings));
+    let kernel = crate::mapping::kernel_by_name(&spec.kernel).expect("checked");
+    let law = crate::drag::law_by_name(&gas.drag_law).expect("checked");
+    let u_t = gas.terminal_velocity;
+    let g = scene.gravity.norm();
+    let g_dir = scene.gravity / g;
+    let phi_mean = scene.volume_fraction();
+    let w_hom = crate::drag::homogeneous_slip(
+        law.as_ref(),
+        phi_mean,
+        scene.particles.mean_diameter,
+        scene.particles.density,
+        &gas.fluid,
+        g,
+    )?;
+    let n = dem.particles.len();
+    let mut sim = CoupledSimulation::new(
+        dem,
+        fluid,
+        kernel,
+        crate::drag::law_by_name(&gas.drag_law).unwrap(),
+        gas.fluid,
+        spec.mode,
+        spec.substeps,
+        rho_mix,
+        u_t,
+    );
+    let mut series = Series::create(&out.join("series.csv"), COUPLED_SERIES_COLUMNS)?;
+    let fluid_steps = scene.steps / spec.substeps as u64;
+    let dt_f = scene.dem_step * spec.substeps as f64;
+    let vtk_every = scene.output.vtk_interval.map(|v| ((v / dt_f).round() as u64).max(1));
+    let series_every = ((scene.output.series_interval / dt_f).round() as u64).max(1);
+    let mut vtk_entries: Vec<(f64, String)> = Vec::new();
+    let mut gas_entries: Vec<(f64, String)> = Vec::new();
+    let write_vtk =
+        |sim: &CoupledSimulation, pe: &mut Vec<(f64, String)>, ge: &mut Vec<(f64, String)>| -> std::io::Result<()> {
+            let name = format!("particles_{:06}.vtu", pe.len());
+            io::vtk::write_particles(&out.join(&name), &sim.dem.synchronized_particles())?;
+            pe.push((sim.dem.time, name));
+            let gname = format!("gas_{:06}.vti", ge.len());
+            let st = sim.fluid_state();
+            let h = grid.cell;
+            let bytes = io::vtk::grid_vti(
+                grid.dims,
+                [h.x, h.y, h.z],
+                &[("void_fraction", sim.void_fraction()), ("p_dyn", &st.pressure)],
+                &[("U", &st.velocity), ("grad_p", &st.pressure_gradient)],
+            );
+            io::atomic::write(&out.join(&gname), &bytes)?;
+            ge.push((sim.dem.time, gname));
+            io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(pe).as_bytes())?;
+            io::atomic::write(&out.join("gas.pvd"), io::vtk::pvd(ge).as_bytes())
+        };
+    let bar = if progress { ProgressBar::new(fluid_steps) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} fluid step {pos}/{len} | {msg} | ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let start = Instant::now();
+    let mut slips = Vec::with_capacity(fluid_steps as usize);
+    let (mut max_drift, mut max_cont, mut p_iters, mut p_solves) = (0.0f64, 0.0f64, 0usize, 0usize);
+    let mut last_var = 0.0;
+    if vtk_every.is_some() {
+        write_vtk(&sim, &mut vtk_entries, &mut gas_entries)?;
+    }
+    for step in 1..=fluid_steps {
+        let s = sim.step();
+        let slip_g = -s.slip.dot(&g_dir) / u_t; // positive: gas moving against gravity relative to particles
+        slips.push(slip_g);
+        max_drift = max_drift.max(s.momentum_drift);
+        max_cont = max_cont.max(s.fluid.continuity_error);
+        p_iters += s.fluid.pressure_iterations.iter().sum::<usize>();
+        p_solves += s.fluid.pressure_iterations.len();
+        last_var = s.void_fraction_variance;
+        let bad = !(s.slip.iter().all(|v| v.is_finite()) && s.void_fraction_variance.is_finite());
+        if step % series_every == 0 || step == fluid_steps || bad {
+            series.row(&[
+                s.time,
+                s.time * g / u_t,
+                s.slip.x,
+                s.slip.y,
+                s.slip.z,
+                slip_g,
+                s.particle_velocity.y,
+                s.gas_velocity.y,
+                s.void_fraction_variance,
+                s.momentum_drift,
+                s.fluid.courant,
+                s.fluid.pressure_iterations.iter().sum::<usize>() as f64,
+                s.fluid.continuity_error,
+                sim.dem.stats.coordination_number(n),
+            ])?;
+        }
+        if bad {
+            anyhow::bail!("non-finite slip or void fraction at fluid step {step} (t = {:.6e} s): stopping; the last outputs are intact", s.time);
+        }
+        if let Some(every) = vtk_every {
+            if step % every == 0 {
+                write_vtk(&sim, &mut vtk_entries, &mut gas_entries)?;
+            }
+        }
+        bar.set_position(step);
+        bar.set_message(format!("t* = {:.2}, slip {:.3} u_t", s.time * g / u_t, slip_g));
+    }
+    bar.finish_and_clear();
+    // mean over the second half, standard error from 10 blocks
+    let half = &slips[slips.len() / 2..];
+    let mean = half.iter().sum::<f64>() / half.len().max(1) as f64;
+    let blocks = 10.min(half.len().max(1));
+    let bl = half.len() / blocks.max(1);
+    let block_means: Vec<f64> =
+        (0..blocks).filter(|_| bl > 0).map(|b| half[b * bl..(b + 1) * bl].iter().sum::<f64>() / bl as f64).collect();
+    let se = if block_means.len() > 1 {
+        let m = block_means.iter().sum::<f64>() / block_means.len() as f64;
+        (block_means.iter().map(|x| (x - m).powi(2)).sum::<f64>()
+            / ((block_means.len() - 1) * block_means.len()) as f64)
+            .sqrt()
+    } else {
+        f64::NAN
+    };
+    Ok(CoupledRunSummary {
+        particles: n,
+        cells: spec.cells,
+        fluid_steps,
+        dem_substeps: spec.substeps,
+        simulated_time: sim.dem.time,
+        simulated_tstar: sim.dem.time * g / u_t,
+        wall_seconds: start.elapsed().as_secs_f64(),
+        terminal_velocity: u_t,
+        mean_slip_over_terminal: mean,
+        mean_slip_standard_error: se,
+        homogeneous_slip_over_terminal: w_hom / u_t,
+        void_fraction_variance_end: last_var,
+        max_momentum_drift: max_drift,
+        max_continuity_error: max_cont,
+        mean_pressure_iterations: p_iters as f64 / p_solves.max(1) as f64,
+        output_directory: out.clone(),
+    })
+}
+
+fn run_dry(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
     let mut dem = scene.build_dem()?;
     let out = &scene.output.directory;
     std::fs::create_dir_all(out)?;

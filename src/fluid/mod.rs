@@ -57,4 +57,7 @@ pub trait FluidSolver {
     fn time(&self) -> f64;
     /// Gas momentum sum rho_f eps u V (kg m/s).
     fn momentum(&self) -> Vector3<f64>;
+    /// The void fraction before the first step (all stored time levels), so that the first
+    /// d(eps)/dt is the particles' motion and not the switch from eps = 1.
+    fn initialize_void_fraction(&mut self, eps: &[f64]);
 }

@@ -86,3 +86,51 @@ pub fn pvd(entries: &[(f64, String)]) -> String {
 pub fn write_particles(path: &Path, p: &Particles) -> std::io::Result<()> {
     super::atomic::write(path, &particles_vtu(p))
 }
+
+/// Cell fields on the uniform fluid grid as VTK ImageData (.vti), binary appended:
+/// scalars and vectors per cell, origin 0, spacing = cell size. ParaView opens it
+/// together with the particle .vtu files (same coordinates).
+pub fn grid_vti(
+    dims: [usize; 3],
+    spacing: [f64; 3],
+    scalars: &[(&str, &[f64])],
+    vectors: &[(&str, &[nalgebra::Vector3<f64>])],
+) -> Vec<u8> {
+    let n = dims[0] * dims[1] * dims[2];
+    let mut data = Vec::new();
+    let mut arrays = String::new();
+    let mut offset = 0usize;
+    for (name, v) in scalars {
+        let _ = writeln!(
+            arrays,
+            r#"        <DataArray type="Float64" Name="{name}" NumberOfComponents="1" format="appended" offset="{offset}"/>"#
+        );
+        push_f64s(&mut data, v.iter().cloned(), n);
+        offset += 8 + 8 * n;
+    }
+    for (name, v) in vectors {
+        let _ = writeln!(
+            arrays,
+            r#"        <DataArray type="Float64" Name="{name}" NumberOfComponents="3" format="appended" offset="{offset}"/>"#
+        );
+        push_f64s(&mut data, v.iter().flat_map(|x| [x.x, x.y, x.z]), 3 * n);
+        offset += 8 + 24 * n;
+    }
+    let mut xml = String::new();
+    let extent = format!("0 {} 0 {} 0 {}", dims[0], dims[1], dims[2]);
+    let _ = writeln!(xml, r#"<?xml version="1.0"?>"#);
+    let _ = writeln!(xml, r#"<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian" header_type="UInt64">"#);
+    let _ = writeln!(
+        xml,
+        r#"  <ImageData WholeExtent="{extent}" Origin="0 0 0" Spacing="{:e} {:e} {:e}">"#,
+        spacing[0], spacing[1], spacing[2]
+    );
+    let _ = writeln!(xml, r#"    <Piece Extent="{extent}">"#);
+    let _ = write!(xml, "      <CellData>\n{arrays}      </CellData>\n");
+    let _ = writeln!(xml, "    </Piece>\n  </ImageData>");
+    let _ = write!(xml, "  <AppendedData encoding=\"raw\">\n   _");
+    let mut out = xml.into_bytes();
+    out.extend_from_slice(&data);
+    out.extend_from_slice(b"\n  </AppendedData>\n</VTKFile>\n");
+    out
+}

@@ -19,6 +19,35 @@ pub struct SceneFile {
     pub time: TimeFile,
     #[serde(default)]
     pub output: OutputFile,
+    pub coupling: Option<CouplingFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CouplingFile {
+    /// "none", "one-way", "two-way", "four-way"
+    #[serde(default = "default_mode")]
+    pub mode: String,
+    /// fluid cells per axis
+    pub cells: Option<[i64; 3]>,
+    /// or the fluid cell size in mean particle diameters
+    pub cell_size_in_diameters: Option<f64>,
+    #[serde(default = "default_kernel")]
+    pub kernel: String,
+    /// s; default from a Courant number of 0.3 at the terminal velocity
+    pub fluid_step: Option<f64>,
+    pub outer_correctors: Option<i64>,
+    pub pressure_correctors: Option<i64>,
+    pub velocity_relaxation: Option<f64>,
+    pub pressure_relaxation: Option<f64>,
+    pub void_fraction_time_derivative: Option<bool>,
+}
+
+fn default_mode() -> String {
+    "four-way".into()
+}
+fn default_kernel() -> String {
+    "quartic".into()
 }
 
 #[derive(Debug, Deserialize)]

@@ -72,6 +72,17 @@ pub struct OutputSpec {
     pub series_interval: f64,
 }
 
+/// The coupled gas phase of a scene.
+#[derive(Clone, Debug)]
+pub struct CouplingSpec {
+    pub mode: crate::coupling::coupled::CouplingMode,
+    pub cells: [usize; 3],
+    pub kernel: String,
+    /// DEM steps per fluid step; the fluid step is substeps x dem_step
+    pub substeps: usize,
+    pub fluid: crate::fluid::native::NativeSettings,
+}
+
 /// A checked scene in SI units.
 #[derive(Clone, Debug)]
 pub struct Scene {
@@ -92,6 +103,8 @@ pub struct Scene {
     /// given as Re_p, Fr_p, rho_p/rho_f
     pub dimensionless_input: bool,
     pub warnings: Vec<String>,
+    /// None: a dry granular scene (no fluid grid, no mapping)
+    pub coupling: Option<CouplingSpec>,
 }
 
 /// Read, override, check and resolve a scene file.
@@ -532,7 +545,121 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         None => (steps as f64 * dem_step / 100.0).max(dem_step),
     };
 
+    // --- coupling ------------------------------------------------------------------------
+    let coupling = match &raw.coupling {
+        None => None,
+        Some(c) if c.mode == "none" => None,
+        Some(c) => {
+            use crate::coupling::coupled::CouplingMode;
+            let mode = match c.mode.as_str() {
+                "one-way" => CouplingMode::OneWay,
+                "two-way" => CouplingMode::TwoWay,
+                "four-way" => CouplingMode::FourWay,
+                other => {
+                    return Err(src.error(
+                        "coupling.mode",
+                        format!("{other:?}"),
+                        "one of \"none\", \"one-way\", \"two-way\", \"four-way\"",
+                    ))
+                }
+            };
+            let f = fluid.as_ref().ok_or_else(|| {
+                src.error_key("coupling", "a coupled scene needs a [fluid] table (density, viscosity, drag_law)")
+            })?;
+            if !f.terminal_velocity.is_finite() {
+                return Err(
+                    src.error_key("coupling", "a coupled scene needs gravity (the fluid step and t* scale with u_t)")
+                );
+            }
+            if domain.periodic.iter().any(|p| !p) {
+                return Err(src.error(
+                    "domain.periodic",
+                    format!("{:?}", domain.periodic),
+                    "the native fluid solver handles fully periodic boxes only (walls are not implemented yet)",
+                ));
+            }
+            let cells: [usize; 3] = match (c.cells, c.cell_size_in_diameters) {
+                (Some(_), Some(_)) => {
+                    return Err(src.error_key(
+                        "coupling.cell_size_in_diameters",
+                        "give only one of `coupling.cells`, `coupling.cell_size_in_diameters`",
+                    ))
+                }
+                (Some(n), None) => {
+                    if n.iter().any(|&v| v < 1 || v > 4096) {
+                        return Err(src.error(
+                            "coupling.cells",
+                            format!("{n:?}"),
+                            "every count must be between 1 and 4096",
+                        ));
+                    }
+                    [n[0] as usize, n[1] as usize, n[2] as usize]
+                }
+                (None, h) => {
+                    let h = positive(src, "coupling.cell_size_in_diameters", h.unwrap_or(3.33))? * mean_diameter;
+                    std::array::from_fn(|k| ((length[k] / h).round() as usize).max(1))
+                }
+            };
+            let h_min = (0..3).map(|k| length[k] / cells[k] as f64).fold(f64::INFINITY, f64::min);
+            if d_max / h_min > 14.0 {
+                return Err(src.error_key("coupling.cells", format!("fluid cells of {h_min:.3e} m are smaller than a 14th of a particle ({d_max:.3e} m): the mapping kernels handle at most 16 cells per particle and axis")));
+            }
+            if crate::mapping::kernel_by_name(&c.kernel).is_none() {
+                return Err(src.error(
+                    "coupling.kernel",
+                    format!("{:?}", c.kernel),
+                    format!("one of {}", crate::mapping::KERNEL_NAMES.join(", ")),
+                ));
+            }
+            let fluid_step = match c.fluid_step {
+                Some(v) => positive(src, "coupling.fluid_step", v)?,
+                None => 0.3 * h_min / f.terminal_velocity,
+            };
+            if fluid_step < dem_step {
+                return Err(src.error(
+                    "coupling.fluid_step",
+                    fluid_step,
+                    format!("must not be shorter than the DEM step {dem_step:.4e} s"),
+                ));
+            }
+            let substeps = (fluid_step / dem_step).round().max(1.0) as usize;
+            let count = |key: &str, v: Option<i64>, default: usize| -> Result<usize, SceneError> {
+                match v {
+                    None => Ok(default),
+                    Some(n) if (1..=100).contains(&n) => Ok(n as usize),
+                    Some(n) => Err(src.error(key, n, "must be between 1 and 100")),
+                }
+            };
+            let relax = |key: &str, v: Option<f64>, default: f64| -> Result<f64, SceneError> {
+                match v {
+                    None => Ok(default),
+                    Some(x) if x > 0.0 && x <= 1.0 => Ok(x),
+                    Some(x) => Err(src.error(key, x, "must be in (0, 1]")),
+                }
+            };
+            let settings = crate::fluid::native::NativeSettings {
+                density: f.fluid.density,
+                viscosity: f.fluid.viscosity,
+                gravity,
+                mixture_density: None, // set when the particles are placed
+                outer_correctors: count("coupling.outer_correctors", c.outer_correctors, 6)?,
+                pressure_correctors: count("coupling.pressure_correctors", c.pressure_correctors, 2)?,
+                velocity_relaxation: relax("coupling.velocity_relaxation", c.velocity_relaxation, 0.6)?,
+                pressure_relaxation: relax("coupling.pressure_relaxation", c.pressure_relaxation, 0.3)?,
+                void_fraction_time_derivative: c.void_fraction_time_derivative.unwrap_or(true),
+                ..Default::default()
+            };
+            Some(CouplingSpec { mode, cells, kernel: c.kernel.clone(), substeps, fluid: settings })
+        }
+    };
+    let steps = match &coupling {
+        // whole fluid steps
+        Some(c) => steps.div_ceil(c.substeps as u64) * c.substeps as u64,
+        None => steps,
+    };
+
     Ok(Scene {
+        coupling,
         source: src.file.clone(),
         domain,
         gravity,
@@ -884,7 +1011,32 @@ impl Scene {
             self.skin / d
         );
         let _ = writeln!(s, "  gravity    {:?} m/s^2", self.gravity.as_slice());
-        let _ = writeln!(s, "  fluid      none (dry granular scene: no fluid grid, no mapping)");
+        match &self.coupling {
+            None => {
+                let _ = writeln!(s, "  fluid      none (dry granular scene: no fluid grid, no mapping)");
+            }
+            Some(c) => {
+                let l = self.domain.length;
+                let _ = writeln!(
+                    s,
+                    "  fluid      native finite volume, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {:.4e} s = {} DEM steps",
+                    c.cells[0], c.cells[1], c.cells[2], l.x / c.cells[0] as f64 / d, c.fluid.outer_correctors, c.fluid.pressure_correctors,
+                    c.substeps as f64 * self.dem_step, c.substeps
+                );
+                let _ = writeln!(
+                    s,
+                    "  coupling   {:?}: {} kernel, drag {} at every DEM step, mixture-weight pressure split{}",
+                    c.mode,
+                    c.kernel,
+                    self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
+                    if c.mode.collisions() { "" } else { ", no collisions" }
+                );
+                let _ = writeln!(
+                    s,
+                    "  off        hydrodynamic torque, fluctuating drag, filtered drag correction (not requested)"
+                );
+            }
+        }
         let _ = writeln!(
             s,
             "  output     {} (series every {:.3e} s{})",

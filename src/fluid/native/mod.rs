@@ -436,6 +436,10 @@ impl FluidSolver for NativeSolver {
         self.face_momentum()
     }
 
+    fn initialize_void_fraction(&mut self, eps: &[f64]) {
+        self.set_void_fraction(eps);
+    }
+
     fn state(&self) -> FluidState {
         let n = self.grid.n_cells();
         let rho_mix_g = self.settings.mixture_density.map(|r| self.settings.gravity * r).unwrap_or_else(Vector3::zeros);

@@ -120,15 +120,18 @@ fn homogeneous_suspension_matches_force_balance() {
         for law in ["beetstra", "wen-yu"] {
             // the explicit part of the coupling lags the particles by one fluid step: a
             // first-order splitting error in the momentum exchange while the suspension
-            // accelerates, largest in dense suspensions (1.1% of M_p u_t at phi 0.25 with
-            // dt = 2e-4 s, half that at 1e-4 s)
+            // accelerates (measured 1.0e-3 to 1.9e-3 of M_p u_t here); the dense case runs
+            // at the smaller step
             let dt = if phi_target > 0.1 { 1e-4 } else { 2e-4 };
             let mut sim = simulation(pos.clone(), cells, h, law, CouplingMode::TwoWay, dt, Vector3::zeros());
             let expected =
                 drag::homogeneous_slip(drag::law_by_name(law).unwrap().as_ref(), phi_target, D, RHO_P, &GAS, G)
                     .unwrap();
             let mut s = sim.step();
-            for _ in 0..(0.3 / dt) as usize {
+            // >= 15 particle relaxation times rho_p/beta (17 ms at phi 0.05, 6 ms at 0.25);
+            // shorter for the dense case, whose clustering instability grows from round-off
+            let duration = if phi_target > 0.1 { 0.12 } else { 0.3 };
+            for _ in 0..(duration / dt) as usize {
                 s = sim.step();
             }
             let var = s.void_fraction_variance;

@@ -63,7 +63,7 @@ PIMPLE { nOuterCorrectors 6; nCorrectors 2; nNonOrthogonalCorrectors 0; pRefCell
 relaxationFactors { fields { p 0.3; pFinal 1; } equations { U 0.6; UFinal 1; } }
 EOD
 } > system/fvSolution
-{ header dictionary decomposeParDict; printf 'numberOfSubdomains %s;\nmethod scotch;\n' "$ranks"; } > system/decomposeParDict
+{ header dictionary decomposeParDict; printf 'numberOfSubdomains %s;\nmethod simple;\nsimpleCoeffs { n (1 %s 1); delta 0.001; }\n' "$ranks" "$ranks"; } > system/decomposeParDict
 { header dictionary transportProperties; echo 'transportModel Newtonian; nu 1.3846153846e-5;'; } > constant/transportProperties
 { header dictionary momentumTransport; echo 'simulationType laminar;'; } > constant/momentumTransport
 cp constant/momentumTransport constant/turbulenceProperties

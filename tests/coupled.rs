@@ -182,3 +182,109 @@ fn four_way_momentum_conservation_and_volume() {
     assert!(s.momentum_drift < 0.01, "momentum drift {}", s.momentum_drift);
     assert!(s.fluid.continuity_error < 1e-8);
 }
+
+/// Hydrodynamic torque on: a particle spinning in quiescent gas slows at the Stokes
+/// rotlet rate, d(omega)/dt = -8 pi mu r^3 omega / I = -(20 pi mu r / m) omega
+/// (Re_R = rho omega d^2 / mu = 0.4 < 32), i.e. omega = omega0 exp(-128 t / s).
+#[test]
+fn hydrodynamic_torque_spins_a_particle_down() {
+    let h = 3.33 * D;
+    let dt = 2e-5;
+    let mut sim = simulation(
+        vec![Vector3::new(4.0 * h, 8.0 * h, 4.0 * h)],
+        [8, 16, 8],
+        h,
+        "schiller-naumann",
+        CouplingMode::OneWay,
+        dt,
+        Vector3::zeros(),
+    );
+    sim.hydrodynamic_torque = true;
+    // spin set in both leapfrog buffers so the synchronized spin is omega0
+    sim.dem.particles.angular_velocity[0] = Vector3::new(0.0, 0.0, 1000.0);
+    sim.dem.particles.angular_velocity_prev[0] = Vector3::new(0.0, 0.0, 1000.0);
+    let m = RHO_P * PI / 6.0 * D.powi(3);
+    let rate = 20.0 * PI * GAS.viscosity * (D / 2.0) / m;
+    for _ in 0..1000 {
+        sim.step();
+    }
+    let t = sim.dem.time;
+    let w = sim.dem.synchronized_angular_velocity(0).z;
+    let expected = 1000.0 * (-rate * t).exp();
+    println!("omega {w:.4} rad/s at t = {t:.4e} s, expected {expected:.4} (rate {rate:.2}/s)");
+    assert!((w - expected).abs() < 0.01 * expected);
+    // off: the spin is kept
+    let mut off = simulation(
+        vec![Vector3::new(4.0 * h, 8.0 * h, 4.0 * h)],
+        [8, 16, 8],
+        h,
+        "schiller-naumann",
+        CouplingMode::OneWay,
+        dt,
+        Vector3::zeros(),
+    );
+    off.dem.particles.angular_velocity[0] = Vector3::new(0.0, 0.0, 1000.0);
+    off.dem.particles.angular_velocity_prev[0] = Vector3::new(0.0, 0.0, 1000.0);
+    for _ in 0..100 {
+        off.step();
+    }
+    assert_eq!(off.dem.synchronized_angular_velocity(0).z, 1000.0);
+}
+
+fn lattice(cells: [usize; 3], h: f64, per_cell: [usize; 3]) -> Vec<Vector3<f64>> {
+    let mut pos = Vec::new();
+    for k in 0..cells[2] * per_cell[2] {
+        for j in 0..cells[1] * per_cell[1] {
+            for i in 0..cells[0] * per_cell[0] {
+                pos.push(Vector3::new(
+                    (i as f64 + 0.5) * h / per_cell[0] as f64,
+                    (j as f64 + 0.5) * h / per_cell[1] as f64,
+                    (k as f64 + 0.5) * h / per_cell[2] as f64,
+                ));
+            }
+        }
+    }
+    pos
+}
+
+/// Fluctuating drag on. One-way with Schiller-Naumann (no phi dependence, nearly linear in
+/// the slip, and the gas cannot cluster the suspension): the particles spread in velocity
+/// while the mean slip stays at the terminal velocity within 1% (zero-mean fluctuations). Two-way: the gas receives the reaction of every fluctuation, so gas plus
+/// particle momentum stays within 1% of M_p u_t; without the reaction it drifts by the
+/// random-walk sum of the fluctuation impulses.
+#[test]
+fn fluctuating_drag_keeps_momentum_and_mean_slip() {
+    let phi = 0.05;
+    let h = (4.0 * PI / 6.0 * D.powi(3) / phi).cbrt();
+    let cells = [4usize, 8, 4];
+    let pos = lattice(cells, h, [2, 1, 2]);
+    let fd = foamdem::drag::forces::FluctuatingDrag { relative_intensity: 0.1, correlation_time: 1e-3, seed: 7 };
+    let dt = 2e-4;
+    let mut one = simulation(pos.clone(), cells, h, "schiller-naumann", CouplingMode::OneWay, dt, Vector3::zeros());
+    one.fluctuating_drag = Some(fd);
+    let expected = drag::terminal_velocity(&drag::laws::SchillerNaumann, D, RHO_P, &GAS, G).unwrap();
+    let mut slips = Vec::new();
+    for step in 0..1500 {
+        let s = one.step();
+        if step >= 500 {
+            slips.push(s.slip.y);
+        }
+    }
+    let mean = slips.iter().sum::<f64>() / slips.len() as f64;
+    let n = one.dem.particles.len();
+    let vy: Vec<f64> = (0..n).map(|i| one.dem.synchronized_velocity(i).y).collect();
+    let vm = vy.iter().sum::<f64>() / n as f64;
+    let spread = (vy.iter().map(|v| (v - vm).powi(2)).sum::<f64>() / n as f64).sqrt();
+    println!("one-way: mean slip {mean:.5} vs {expected:.5}, velocity spread {spread:.3e} m/s");
+    assert!(spread > 1e-3 * expected, "fluctuations must spread the particles");
+    assert!((mean - expected).abs() < 0.01 * expected, "mean slip {mean}");
+
+    let mut two = simulation(pos, cells, h, "beetstra", CouplingMode::TwoWay, dt, Vector3::zeros());
+    two.fluctuating_drag = Some(fd);
+    let mut s = two.step();
+    for _ in 0..500 {
+        s = two.step();
+    }
+    println!("two-way: drift {:.3e}", s.momentum_drift);
+    assert!(s.momentum_drift < 0.01, "drift {}", s.momentum_drift);
+}

@@ -62,6 +62,16 @@ pub struct CoupledSimulation {
     momentum0: Vector3<f64>,
     momentum_scale: f64,
     total_mass_gravity: Vector3<f64>,
+    /// optional: hydrodynamic torque from the gas vorticity (off by default)
+    pub hydrodynamic_torque: bool,
+    /// optional: Ornstein-Uhlenbeck fluctuating drag (off by default)
+    pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
+    /// fluctuating force per slot (N), and its state per particle id
+    fluctuation: Vec<Vector3<f64>>,
+    fluctuation_by_id: Vec<Vector3<f64>>,
+    torque: Vec<Vector3<f64>>,
+    vorticity: Vec<Vector3<f64>>,
+    substep_count: u64,
 }
 
 impl CoupledSimulation {
@@ -100,6 +110,13 @@ impl CoupledSimulation {
             momentum0: Vector3::zeros(),
             momentum_scale: particle_mass * velocity_scale,
             total_mass_gravity: dem.gravity * (particle_mass + gas_mass),
+            hydrodynamic_torque: false,
+            fluctuating_drag: None,
+            fluctuation: vec![Vector3::zeros(); n],
+            fluctuation_by_id: vec![Vector3::zeros(); n],
+            torque: Vec::new(),
+            vorticity: Vec::new(),
+            substep_count: 0,
             dem,
         };
         // the gas starts from the particles' void fraction
@@ -168,6 +185,39 @@ impl CoupledSimulation {
             });
     }
 
+    /// The optional torque and fluctuating drag at the particles (slot order). The OU state
+    /// is kept per particle id, so re-sorting does not scramble it.
+    fn optional_forces(&mut self) {
+        let p = &self.dem.particles;
+        let n = p.len();
+        if let Some(fd) = self.fluctuating_drag {
+            self.fluctuation_by_id.resize(n, Vector3::zeros());
+            self.fluctuation.resize(n, Vector3::zeros());
+            for i in 0..n {
+                let id = p.id[i] as usize;
+                let v = 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
+                let mean = v * self.beta[i] * (self.fluid_velocity[i] - p.velocity[i]).norm();
+                let f = fd.advance(self.fluctuation_by_id[id], mean, id as u64, self.substep_count, self.dem.dt);
+                self.fluctuation_by_id[id] = f;
+                self.fluctuation[i] = f;
+            }
+        }
+        if self.hydrodynamic_torque {
+            let grid = self.fluid.grid();
+            let vort = mapping::interpolate_vectors(grid, &self.vorticity, &p.position_next);
+            self.torque = (0..n)
+                .map(|i| {
+                    crate::drag::forces::hydrodynamic_torque(
+                        2.0 * p.radius[i],
+                        p.angular_velocity[i],
+                        vort[i],
+                        &self.gas,
+                    )
+                })
+                .collect();
+        }
+    }
+
     /// One fluid step and its DEM substeps.
     pub fn step(&mut self) -> CoupledSample {
         let dt_f = self.dem.dt * self.substeps as f64;
@@ -177,7 +227,18 @@ impl CoupledSimulation {
         }
         // map particles to the grid: eps, K and S from the same weights
         let p = &self.dem.particles;
-        let slip: Vec<Vector3<f64>> = (0..n).map(|i| p.velocity[i] - self.fluid_velocity[i]).collect();
+        // the gas receives the reaction of the fluctuating drag too: V beta slip' = V beta (v - u) - F'
+        let slip: Vec<Vector3<f64>> = (0..n)
+            .map(|i| {
+                let base = p.velocity[i] - self.fluid_velocity[i];
+                if self.fluctuating_drag.is_some() && self.beta[i] > 0.0 {
+                    let v = 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
+                    base - self.fluctuation[i] / (v * self.beta[i])
+                } else {
+                    base
+                }
+            })
+            .collect();
         let grid = self.fluid.grid().clone();
         let fields = mapping::deposit(
             &grid,
@@ -204,15 +265,22 @@ impl CoupledSimulation {
             )
         };
         self.state = self.fluid.state();
+        if self.hydrodynamic_torque {
+            self.vorticity = vorticity(&grid, &self.state.velocity);
+        }
         for _ in 0..self.substeps {
             self.dem.update_neighbors();
             self.gas_at_particles();
+            self.optional_forces();
             let forces = FluidForces {
                 fluid_velocity: &self.fluid_velocity,
                 pressure_gradient: &self.pressure_gradient,
                 beta: &self.beta,
+                extra_force: self.fluctuating_drag.map(|_| self.fluctuation.as_slice()),
+                torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
             };
             self.dem.advance(Some(&forces));
+            self.substep_count += 1;
         }
         self.sample(report)
     }
@@ -252,4 +320,28 @@ pub fn mixture_density(dem: &Dem, gas: &Fluid, box_volume: f64) -> f64 {
     let solid = dem.particles.solid_volume();
     let particle_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
     (gas.density * (box_volume - solid) + particle_mass) / box_volume
+}
+
+/// Cell-centred vorticity curl u by central differences on the periodic grid (1/s).
+pub fn vorticity(grid: &Grid, u: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
+    let [nx, ny, nz] = grid.dims;
+    let mut out = vec![Vector3::zeros(); grid.n_cells()];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let at = |di: i64, dj: i64, dk: i64| {
+                    u[grid.index(grid.fold(0, i as i64 + di), grid.fold(1, j as i64 + dj), grid.fold(2, k as i64 + dk))]
+                };
+                let d = |a: usize, comp: usize| -> f64 {
+                    let mut o = [0i64; 3];
+                    o[a] = 1;
+                    let p = at(o[0], o[1], o[2])[comp];
+                    let m = at(-o[0], -o[1], -o[2])[comp];
+                    (p - m) / (2.0 * grid.cell[a])
+                };
+                out[grid.index(i, j, k)] = Vector3::new(d(1, 2) - d(2, 1), d(2, 0) - d(0, 2), d(0, 1) - d(1, 0));
+            }
+        }
+    }
+    out
 }

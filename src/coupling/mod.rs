@@ -226,6 +226,8 @@ fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool)
         rho_mix,
         u_t,
     );
+    sim.hydrodynamic_torque = spec.hydrodynamic_torque;
+    sim.fluctuating_drag = spec.fluctuating_drag;
     let mut series = Series::create(&out.join("series.csv"), COUPLED_SERIES_COLUMNS)?;
     let fluid_steps = scene.steps / spec.substeps as u64;
     let dt_f = scene.dem_step * spec.substeps as f64;

@@ -31,6 +31,10 @@ pub struct FluidForces<'a> {
     pub pressure_gradient: &'a [Vector3<f64>],
     /// beta_p (kg m^-3 s^-1)
     pub beta: &'a [f64],
+    /// optional explicit extra force (N), e.g. the fluctuating drag
+    pub extra_force: Option<&'a [Vector3<f64>]>,
+    /// optional hydrodynamic torque (N m)
+    pub torque: Option<&'a [Vector3<f64>]>,
 }
 
 /// Per-step contact statistics, reduced in chunk order (deterministic).
@@ -336,8 +340,10 @@ fn force_kick(
             let own = start..start + n_local;
             let (pos_c, vel_c, spin_c) = (&position[own.clone()], &velocity[own.clone()], &spin[own.clone()]);
             let (rad_c, im_c) = (&radius[own.clone()], &inv_mass[own.clone()]);
-            let fluid_c =
-                fluid.map(|f| (&f.fluid_velocity[own.clone()], &f.pressure_gradient[own.clone()], &f.beta[own]));
+            let fluid_c = fluid
+                .map(|f| (&f.fluid_velocity[own.clone()], &f.pressure_gradient[own.clone()], &f.beta[own.clone()]));
+            let extra_c = fluid.and_then(|f| f.extra_force).map(|e| &e[own.clone()]);
+            let torque_c = fluid.and_then(|f| f.torque).map(|t| &t[own]);
             let Chunk { offsets, neighbors, history_slot, history, history_next, .. } = chunk;
             history_next.clear();
             let gravity_kick = gravity * kick;
@@ -425,7 +431,11 @@ fn force_kick(
                     // 1/rho_p = V / m: the drag relaxation rate beta/rho_p and the buoyancy
                     let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
                     let rate = beta_c[local] * volume_over_mass;
-                    v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass) * kick) / (1.0 + kick * rate);
+                    let extra = extra_c.map(|e| e[local] * mi).unwrap_or_else(Vector3::zeros);
+                    v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
+                    if let Some(tq) = torque_c {
+                        w_new[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
+                    }
                 }
                 v_new[local] = v;
                 x_new[local] = domain.wrap(xi + v * drift_dt);

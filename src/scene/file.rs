@@ -41,6 +41,21 @@ pub struct CouplingFile {
     pub velocity_relaxation: Option<f64>,
     pub pressure_relaxation: Option<f64>,
     pub void_fraction_time_derivative: Option<bool>,
+    /// torque of the gas on spinning particles (off by default)
+    pub hydrodynamic_torque: Option<bool>,
+    /// stochastic fluctuating drag (off by default)
+    pub fluctuating_drag: Option<FluctuatingDragFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FluctuatingDragFile {
+    /// standard deviation per component over |mean drag|
+    pub relative_intensity: f64,
+    /// s
+    pub correlation_time: f64,
+    #[serde(default = "default_seed")]
+    pub seed: u64,
 }
 
 fn default_mode() -> String {

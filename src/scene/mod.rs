@@ -81,6 +81,8 @@ pub struct CouplingSpec {
     /// DEM steps per fluid step; the fluid step is substeps x dem_step
     pub substeps: usize,
     pub fluid: crate::fluid::native::NativeSettings,
+    pub hydrodynamic_torque: bool,
+    pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
 }
 
 /// A checked scene in SI units.
@@ -649,7 +651,27 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                 void_fraction_time_derivative: c.void_fraction_time_derivative.unwrap_or(true),
                 ..Default::default()
             };
-            Some(CouplingSpec { mode, cells, kernel: c.kernel.clone(), substeps, fluid: settings })
+            let fluctuating_drag = match &c.fluctuating_drag {
+                None => None,
+                Some(fd) => Some(crate::drag::forces::FluctuatingDrag {
+                    relative_intensity: non_negative(
+                        src,
+                        "coupling.fluctuating_drag.relative_intensity",
+                        fd.relative_intensity,
+                    )?,
+                    correlation_time: positive(src, "coupling.fluctuating_drag.correlation_time", fd.correlation_time)?,
+                    seed: fd.seed,
+                }),
+            };
+            Some(CouplingSpec {
+                mode,
+                cells,
+                kernel: c.kernel.clone(),
+                substeps,
+                fluid: settings,
+                hydrodynamic_torque: c.hydrodynamic_torque.unwrap_or(false),
+                fluctuating_drag,
+            })
         }
     };
     let steps = match &coupling {
@@ -1031,10 +1053,24 @@ impl Scene {
                     self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
                     if c.mode.collisions() { "" } else { ", no collisions" }
                 );
-                let _ = writeln!(
-                    s,
-                    "  off        hydrodynamic torque, fluctuating drag, filtered drag correction (not requested)"
-                );
+                let mut on = Vec::new();
+                let mut off = vec!["filtered drag correction"];
+                if c.hydrodynamic_torque {
+                    on.push("hydrodynamic torque (Dennis et al. C_R; reaction on the gas neglected)".to_string());
+                } else {
+                    off.push("hydrodynamic torque");
+                }
+                match &c.fluctuating_drag {
+                    Some(fd) => on.push(format!(
+                        "fluctuating drag (Ornstein-Uhlenbeck, {} x |mean drag|, correlation time {:.3e} s, seed {})",
+                        fd.relative_intensity, fd.correlation_time, fd.seed
+                    )),
+                    None => off.push("fluctuating drag"),
+                }
+                for o in on {
+                    let _ = writeln!(s, "  ON         {o}");
+                }
+                let _ = writeln!(s, "  off        {} (not requested)", off.join(", "));
             }
         }
         let _ = writeln!(

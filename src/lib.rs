@@ -1,4 +1,8 @@
 //! foamdem: a CFD-DEM (Euler-Lagrange) simulator for dense gas-particle flows.
+//!
+//! Stencil and particle loops index several parallel arrays with one cell or particle
+//! index; clippy's iterator rewrite would obscure them.
+#![allow(clippy::needless_range_loop)]
 pub mod bench;
 pub mod coupling;
 pub mod dem;

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Verification of the native gas solver: Taylor-Green vortex (decay rate, orders in space
 //! and time), Darcy flow, continuity, momentum balance, manufactured solution.
 

@@ -76,6 +76,7 @@ pub struct CoupledSimulation {
 
 impl CoupledSimulation {
     /// `velocity_scale` (m/s, e.g. u_t) sets the momentum scale M_p u_t of the drift.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         dem: Dem,
         fluid: Box<dyn FluidSolver>,

@@ -235,7 +235,7 @@ impl Sarkar2016 {
         let v = slip.abs() / self.settling_velocity;
         // V* -> 0: the exponent c + d/V* grows without bound and phi^exponent -> 0 faster
         // than b/V* grows, so H -> 0 (evaluated in logs to stay finite)
-        if phi == 0.0 || !(v > 0.0) {
+        if phi == 0.0 || v.is_nan() || v <= 0.0 {
             return 0.0;
         }
         let delta = self.filter_size_star.max(0.5);

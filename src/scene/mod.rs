@@ -588,7 +588,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     ))
                 }
                 (Some(n), None) => {
-                    if n.iter().any(|&v| v < 1 || v > 4096) {
+                    if n.iter().any(|v| !(1..=4096).contains(v)) {
                         return Err(src.error(
                             "coupling.cells",
                             format!("{n:?}"),

@@ -2,9 +2,10 @@
 //! beta = 18 mu eps F / d^2,
 //! F = 10 phi/eps^2 + eps^2 (1 + 1.5 sqrt(phi))
 //!   + [0.11 phi (1 + phi) - 0.00456/eps^4 + (0.169 eps + 0.0644/eps^4) Re^-0.343] Re.
+//!
 //! Far outside the fit (dense and Re of several thousand) the -0.00456/eps^4 term turns the
-//! inertial correction negative; F is then held at its Re -> 0 value (never below Stokes-
-//! Carman drag), rather than returning a negative drag.
+//! inertial correction negative; F is then held at its Re -> 0 value (never below
+//! Stokes-Carman drag), rather than returning a negative drag.
 
 use crate::drag::{clamp_inputs, DragLaw, Fluid, Validity};
 

@@ -348,7 +348,9 @@ impl FluidSolver for NativeSolver {
             let alpha_u = if last { 1.0 } else { s.velocity_relaxation };
             let p_prev = self.p.clone();
             // momentum predictor: the three components are independent, solved in parallel
-            let predicted: Vec<(Vec<f64>, Vec<f64>, Vec<f64>, usize)> = (0..3)
+            // per component: (new velocities, a_P, b, CG iterations)
+            type Predicted = (Vec<f64>, Vec<f64>, Vec<f64>, usize);
+            let predicted: Vec<Predicted> = (0..3)
                 .into_par_iter()
                 .map(|d| {
                     let mut conv = vec![0.0; n];

@@ -88,7 +88,7 @@ fn switch_points() {
     // Koch-Hill F0 branches at phi = 0.4: 10*0.4/0.6^3 = 18.5185 above; the low-phi fit gives
     // [1 + 3 sqrt(0.2) + 135/64*0.4 ln 0.4 + 6.456]/[1 + 0.2724 - 1.3568 + 0.52224] = 11.18...
     // published jump; checked by value on both sides.
-    assert_relative_eq!(KochHill::f0(0.4), 18.518518518518519, max_relative = 1e-12);
+    assert_relative_eq!(KochHill::f0(0.4), 18.518_518_518_518_52, max_relative = 1e-12);
     let low = (1.0 + 3.0 * 0.2f64.sqrt() + 135.0 / 64.0 * 0.4 * 0.4f64.ln() + 16.14 * 0.4)
         / (1.0 + 0.681 * 0.4 - 8.48 * 0.16 + 8.16 * 0.064);
     assert_relative_eq!(KochHill::f0(0.4 - 1e-12), low, max_relative = 1e-9);

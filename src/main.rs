@@ -33,6 +33,9 @@ enum Command {
         /// Print the run summary as JSON
         #[arg(long)]
         json: bool,
+        /// Continue the coupled run whose output folder is DIR (from DIR/checkpoint.bin)
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["scene", "set"])]
+        resume: Option<PathBuf>,
     },
     /// Check a scene and print what the run will contain; non-zero exit on a bad scene.
     Check {
@@ -144,7 +147,29 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Command::Run { scene, set, threads, quiet, json } => {
+        Command::Run { scene, set, threads, quiet, json, resume } => {
+            if let Some(t) = threads {
+                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
+                    eprintln!("error: --threads {t}: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+            if let Some(dir) = resume {
+                return match coupling::resume(&dir, !quiet && !json) {
+                    Ok(summary) => {
+                        if json {
+                            println!("{}", serde_json::to_string_pretty(&summary).unwrap());
+                        } else {
+                            println!("{summary}");
+                        }
+                        ExitCode::SUCCESS
+                    }
+                    Err(e) => {
+                        eprintln!("error: {e:#}");
+                        ExitCode::FAILURE
+                    }
+                };
+            }
             let s = match load_scene(&scene, &set) {
                 Ok(s) => s,
                 Err(e) => {
@@ -152,12 +177,6 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            if let Some(t) = threads {
-                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
-                    eprintln!("error: --threads {t}: {e}");
-                    return ExitCode::from(2);
-                }
-            }
             if !json {
                 print!("{}", s.summary());
             }

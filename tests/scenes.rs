@@ -269,3 +269,47 @@ fn embedded_default_runs_coupled() {
     assert!(String::from_utf8_lossy(&vti[..400]).contains("<ImageData WholeExtent=\"0 10 0 40 0 10\""));
     assert!(out.join("gas.pvd").exists() && out.join("particles.pvd").exists());
 }
+
+/// A coupled run stopped after fluid step 2 of 4 and resumed from its checkpoint ends
+/// bitwise where the uninterrupted run ends (same thread count): same series.csv bytes,
+/// same final checkpoint state.
+#[test]
+fn resume_equals_uninterrupted_run() {
+    let bin = env!("CARGO_BIN_EXE_foamdem");
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, stop: Option<u64>| {
+        let out = dir.path().join(name);
+        let mut cmd = Command::new(bin);
+        cmd.args(["run", "--quiet", "--json", "--threads", "2"])
+            .args(["--set", "domain.size_in_diameters=[20.0, 40.0, 20.0]", "--set", "time.duration_tstar=0.06"])
+            .args(["--set", "output.checkpoint_interval=3e-4", "--set", "output.vtk_interval=1.0", "--set"])
+            .arg(format!("output.directory=\"{}\"", out.display()));
+        if let Some(k) = stop {
+            cmd.env("FOAMDEM_STOP_AFTER", k.to_string());
+        }
+        (cmd.output().unwrap(), out)
+    };
+    let (full, full_dir) = run("full", None);
+    assert!(full.status.success(), "{}", String::from_utf8_lossy(&full.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&full.stdout).unwrap();
+    assert!(summary["fluid_steps"].as_u64().unwrap() >= 4, "{summary}");
+    let (stopped, part_dir) = run("part", Some(2));
+    assert!(!stopped.status.success(), "the stop switch must end the run early");
+    assert!(part_dir.join("checkpoint.bin").exists());
+    let resumed = Command::new(bin)
+        .args(["run", "--quiet", "--json", "--threads", "2", "--resume"])
+        .arg(&part_dir)
+        .output()
+        .unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let a = std::fs::read(full_dir.join("series.csv")).unwrap();
+    let b = std::fs::read(part_dir.join("series.csv")).unwrap();
+    assert_eq!(String::from_utf8_lossy(&a), String::from_utf8_lossy(&b), "series differ after resume");
+    let ca: foamdem::coupling::RunCheckpoint =
+        bincode::deserialize(&std::fs::read(full_dir.join("checkpoint.bin")).unwrap()).unwrap();
+    let cb: foamdem::coupling::RunCheckpoint =
+        bincode::deserialize(&std::fs::read(part_dir.join("checkpoint.bin")).unwrap()).unwrap();
+    assert_eq!(ca.completed_fluid_steps, cb.completed_fluid_steps);
+    assert_eq!(ca.simulation.dem.particles, cb.simulation.dem.particles, "particle state differs bitwise");
+    assert_eq!(ca.simulation.fluid, cb.simulation.fluid, "gas state differs bitwise");
+}

@@ -152,6 +152,45 @@ impl CoupledSimulation {
         self.dem.momentum() + self.fluid.momentum()
     }
 
+    /// Everything needed to continue exactly where the run stopped.
+    pub fn checkpoint(&self) -> CoupledCheckpoint {
+        CoupledCheckpoint {
+            dem: self.dem.checkpoint(),
+            fluid: self.fluid.checkpoint(),
+            state: self.state.clone(),
+            fluid_velocity: self.fluid_velocity.clone(),
+            pressure_gradient: self.pressure_gradient.clone(),
+            beta: self.beta.clone(),
+            void_fraction: self.void_fraction.clone(),
+            fluctuation: self.fluctuation.clone(),
+            fluctuation_by_id: self.fluctuation_by_id.clone(),
+            substep_count: self.substep_count,
+            momentum0: self.momentum0,
+        }
+    }
+
+    pub fn restore(&mut self, c: CoupledCheckpoint) -> Result<(), String> {
+        if c.dem.particles.len() != self.dem.particles.len() {
+            return Err(format!(
+                "checkpoint has {} particles, the scene {}",
+                c.dem.particles.len(),
+                self.dem.particles.len()
+            ));
+        }
+        self.dem.restore(c.dem);
+        self.fluid.restore(&c.fluid)?;
+        self.state = c.state;
+        self.fluid_velocity = c.fluid_velocity;
+        self.pressure_gradient = c.pressure_gradient;
+        self.beta = c.beta;
+        self.void_fraction = c.void_fraction;
+        self.fluctuation = c.fluctuation;
+        self.fluctuation_by_id = c.fluctuation_by_id;
+        self.substep_count = c.substep_count;
+        self.momentum0 = c.momentum0;
+        Ok(())
+    }
+
     /// Interpolate the gas to the particles at the next force evaluation and evaluate beta,
     /// in one parallel pass (one trilinear stencil per particle for u, grad p and eps).
     fn gas_at_particles(&mut self) {
@@ -314,6 +353,21 @@ impl CoupledSimulation {
             fluid,
         }
     }
+}
+
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct CoupledCheckpoint {
+    pub dem: crate::dem::DemCheckpoint,
+    pub fluid: Vec<u8>,
+    pub state: FluidState,
+    pub fluid_velocity: Vec<Vector3<f64>>,
+    pub pressure_gradient: Vec<Vector3<f64>>,
+    pub beta: Vec<f64>,
+    pub void_fraction: Vec<f64>,
+    pub fluctuation: Vec<Vector3<f64>>,
+    pub fluctuation_by_id: Vec<Vector3<f64>>,
+    pub substep_count: u64,
+    pub momentum0: Vector3<f64>,
 }
 
 /// rho_mix = (rho_f V_gas + sum m_p) / V_box.

@@ -188,7 +188,62 @@ pub const COUPLED_SERIES_COLUMNS: &[&str] = &[
     "coordination_number",
 ];
 
+/// The state of a coupled run at a fluid-step boundary (written atomically to
+/// `checkpoint.bin`, bincode): the scene as run, the simulation, and the run's running sums.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct RunCheckpoint {
+    pub version: u32,
+    pub scene_source: PathBuf,
+    pub scene_text: String,
+    pub completed_fluid_steps: u64,
+    pub simulation: crate::coupling::coupled::CoupledCheckpoint,
+    pub slips: Vec<f64>,
+    pub max_drift: f64,
+    pub max_continuity: f64,
+    pub pressure_iterations: usize,
+    pub pressure_solves: usize,
+    pub last_variance: f64,
+    pub series_bytes: u64,
+    pub vtk_entries: Vec<(f64, String)>,
+    pub gas_entries: Vec<(f64, String)>,
+    pub wall_seconds: f64,
+}
+
+const CHECKPOINT_VERSION: u32 = 1;
+
+/// Continue a coupled run from `dir/checkpoint.bin`; the result equals an uninterrupted
+/// run bitwise on the same thread count.
+pub fn resume(dir: &std::path::Path, progress: bool) -> anyhow::Result<RunReport> {
+    let path = dir.join("checkpoint.bin");
+    let bytes =
+        std::fs::read(&path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
+    let ck: RunCheckpoint = bincode::deserialize(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
+    if ck.version != CHECKPOINT_VERSION {
+        anyhow::bail!(
+            "{}: checkpoint version {} (this foamdem reads {CHECKPOINT_VERSION})",
+            path.display(),
+            ck.version
+        );
+    }
+    let scene = crate::scene::from_str(&ck.scene_text, &ck.scene_source, &[])?;
+    let spec = scene
+        .coupling
+        .clone()
+        .ok_or_else(|| anyhow::anyhow!("{}: the checkpointed scene is not coupled", path.display()))?;
+    Ok(RunReport::Coupled(run_coupled_from(&scene, &spec, progress, Some(ck))?))
+}
+
 fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool) -> anyhow::Result<CoupledRunSummary> {
+    run_coupled_from(scene, spec, progress, None)
+}
+
+fn run_coupled_from(
+    scene: &Scene,
+    spec: &crate::scene::CouplingSpec,
+    progress: bool,
+    resume_from: Option<RunCheckpoint>,
+) -> anyhow::Result<CoupledRunSummary> {
     use crate::coupling::coupled::{mixture_density, CoupledSimulation};
     use crate::fluid::native::NativeSolver;
     let gas = scene.fluid.as_ref().expect("checked by the scene").clone();
@@ -228,7 +283,11 @@ fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool)
     );
     sim.hydrodynamic_torque = spec.hydrodynamic_torque;
     sim.fluctuating_drag = spec.fluctuating_drag;
-    let mut series = Series::create(&out.join("series.csv"), COUPLED_SERIES_COLUMNS)?;
+    let series_path = out.join("series.csv");
+    let mut series = match &resume_from {
+        Some(ck) => Series::resume(&series_path, ck.series_bytes, COUPLED_SERIES_COLUMNS.len())?,
+        None => Series::create(&series_path, COUPLED_SERIES_COLUMNS)?,
+    };
     let fluid_steps = scene.steps / spec.substeps as u64;
     let dt_f = scene.dem_step * spec.substeps as f64;
     let vtk_every = scene.output.vtk_interval.map(|v| ((v / dt_f).round() as u64).max(1));
@@ -263,10 +322,32 @@ fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool)
     let mut slips = Vec::with_capacity(fluid_steps as usize);
     let (mut max_drift, mut max_cont, mut p_iters, mut p_solves) = (0.0f64, 0.0f64, 0usize, 0usize);
     let mut last_var = 0.0;
-    if vtk_every.is_some() {
-        write_vtk(&sim, &mut vtk_entries, &mut gas_entries)?;
+    let mut first_step = 1;
+    let mut wall_before = 0.0;
+    match resume_from {
+        Some(ck) => {
+            sim.restore(ck.simulation).map_err(|e| anyhow::anyhow!("checkpoint does not fit the scene: {e}"))?;
+            (slips, max_drift, max_cont, p_iters, p_solves, last_var) = (
+                ck.slips,
+                ck.max_drift,
+                ck.max_continuity,
+                ck.pressure_iterations,
+                ck.pressure_solves,
+                ck.last_variance,
+            );
+            (vtk_entries, gas_entries) = (ck.vtk_entries, ck.gas_entries);
+            first_step = ck.completed_fluid_steps + 1;
+            wall_before = ck.wall_seconds;
+            bar.set_position(ck.completed_fluid_steps);
+        }
+        None => {
+            if vtk_every.is_some() {
+                write_vtk(&sim, &mut vtk_entries, &mut gas_entries)?;
+            }
+        }
     }
-    for step in 1..=fluid_steps {
+    let checkpoint_every = ((scene.output.checkpoint_interval / dt_f).round() as u64).max(1);
+    for step in first_step..=fluid_steps {
         let s = sim.step();
         let slip_g = -s.slip.dot(&g_dir) / u_t; // positive: gas moving against gravity relative to particles
         slips.push(slip_g);
@@ -304,6 +385,34 @@ fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool)
         }
         bar.set_position(step);
         bar.set_message(format!("t* = {:.2}, slip {:.3} u_t", s.time * g / u_t, slip_g));
+        if step % checkpoint_every == 0 || step == fluid_steps {
+            let ck = RunCheckpoint {
+                version: CHECKPOINT_VERSION,
+                scene_source: scene.source.clone(),
+                scene_text: scene.text.clone(),
+                completed_fluid_steps: step,
+                simulation: sim.checkpoint(),
+                slips: slips.clone(),
+                max_drift,
+                max_continuity: max_cont,
+                pressure_iterations: p_iters,
+                pressure_solves: p_solves,
+                last_variance: last_var,
+                series_bytes: std::fs::metadata(&series_path)?.len(),
+                vtk_entries: vtk_entries.clone(),
+                gas_entries: gas_entries.clone(),
+                wall_seconds: wall_before + start.elapsed().as_secs_f64(),
+            };
+            io::atomic::write(&out.join("checkpoint.bin"), &bincode::serialize(&ck)?)?;
+        }
+        if std::env::var_os("FOAMDEM_STOP_AFTER").and_then(|v| v.to_str().and_then(|v| v.parse::<u64>().ok()))
+            == Some(step)
+        {
+            anyhow::bail!(
+                "stopped after fluid step {step} (FOAMDEM_STOP_AFTER): resume with `foamdem run --resume {}`",
+                out.display()
+            );
+        }
     }
     bar.finish_and_clear();
     // mean over the second half, standard error from 10 blocks
@@ -328,7 +437,7 @@ fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool)
         dem_substeps: spec.substeps,
         simulated_time: sim.dem.time,
         simulated_tstar: sim.dem.time * g / u_t,
-        wall_seconds: start.elapsed().as_secs_f64(),
+        wall_seconds: wall_before + start.elapsed().as_secs_f64(),
         terminal_velocity: u_t,
         mean_slip_over_terminal: mean,
         mean_slip_standard_error: se,

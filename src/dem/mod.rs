@@ -38,7 +38,7 @@ pub struct FluidForces<'a> {
 }
 
 /// Per-step contact statistics, reduced in chunk order (deterministic).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ContactStats {
     /// particle-particle contacts (each pair once)
     pub pair_contacts: usize,
@@ -92,7 +92,7 @@ pub struct Dem {
     pub collisions: bool,
 }
 
-#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct StageTiming {
     pub neighbor_rebuild: f64,
     /// the fused contact-force, kick and drift pass
@@ -294,6 +294,42 @@ impl Dem {
     /// Heap bytes of the DEM stage (particles, neighbour list, histories, cells).
     pub fn heap_bytes(&self) -> usize {
         self.particles.heap_bytes() + self.neighbors.heap_bytes()
+    }
+}
+
+/// Everything needed to continue a DEM run exactly where it stopped.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct DemCheckpoint {
+    pub particles: Particles,
+    pub chunks: Vec<neighbor::Chunk>,
+    pub drift: f64,
+    pub builds: u64,
+    pub time: f64,
+    pub step_count: u64,
+    pub stats: ContactStats,
+}
+
+impl Dem {
+    pub fn checkpoint(&self) -> DemCheckpoint {
+        let (chunks, drift, builds) = self.neighbors.checkpoint();
+        DemCheckpoint {
+            particles: self.particles.clone(),
+            chunks,
+            drift,
+            builds,
+            time: self.time,
+            step_count: self.step_count,
+            stats: self.stats,
+        }
+    }
+
+    /// Restore into a Dem built from the same scene.
+    pub fn restore(&mut self, c: DemCheckpoint) {
+        self.particles = c.particles;
+        self.neighbors.restore(c.chunks, c.drift, c.builds);
+        self.time = c.time;
+        self.step_count = c.step_count;
+        self.stats = c.stats;
     }
 }
 

@@ -24,7 +24,7 @@ pub const NO_HISTORY: u32 = u32::MAX;
 /// Particles per chunk: fixed, so that the work split never depends on the thread count.
 pub const CHUNK: usize = 512;
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct Chunk {
     /// first particle slot of the chunk
     pub start: usize,
@@ -200,6 +200,18 @@ impl NeighborList {
 
     pub fn skin(&self) -> f64 {
         self.skin
+    }
+
+    /// The state a checkpoint must keep to continue bitwise: chunks (lists and springs),
+    /// the displacement bound and the rebuild count.
+    pub fn checkpoint(&self) -> (Vec<Chunk>, f64, u64) {
+        (self.chunks.clone(), self.drift, self.builds)
+    }
+
+    pub fn restore(&mut self, chunks: Vec<Chunk>, drift: f64, builds: u64) {
+        self.chunks = chunks;
+        self.drift = drift;
+        self.builds = builds;
     }
 
     /// Change the skin; the cell grid follows and the next step rebuilds.

@@ -5,7 +5,7 @@
 use nalgebra::Vector3;
 use std::f64::consts::PI;
 
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Particles {
     /// Permanent particle number (0..n), stable across re-sorting.
     pub id: Vec<u32>,

@@ -22,7 +22,7 @@ pub struct FluidInput<'a> {
 }
 
 /// Cell-centred results of a step.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct FluidState {
     /// interstitial gas velocity u (m/s)
     pub velocity: Vec<Vector3<f64>>,
@@ -60,4 +60,7 @@ pub trait FluidSolver {
     /// The void fraction before the first step (all stored time levels), so that the first
     /// d(eps)/dt is the particles' motion and not the switch from eps = 1.
     fn initialize_void_fraction(&mut self, eps: &[f64]);
+    /// The solver's complete time-level state, to continue a run bitwise.
+    fn checkpoint(&self) -> Vec<u8>;
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), String>;
 }

@@ -19,6 +19,16 @@ impl Series {
         Ok(Self { out, columns: header.len() })
     }
 
+    /// Continue a series after a resume: cut it back to `len` bytes (what the checkpoint
+    /// had seen) and append from there.
+    pub fn resume(path: &Path, len: u64, columns: usize) -> std::io::Result<Self> {
+        let f = std::fs::OpenOptions::new().write(true).open(path)?;
+        f.set_len(len)?;
+        drop(f);
+        let f = std::fs::OpenOptions::new().append(true).open(path)?;
+        Ok(Self { out: BufWriter::new(f), columns })
+    }
+
     pub fn row(&mut self, values: &[f64]) -> std::io::Result<()> {
         debug_assert_eq!(values.len(), self.columns);
         let line: Vec<String> = values.iter().map(|v| format!("{v:.10e}")).collect();

@@ -215,4 +215,6 @@ pub struct OutputFile {
     pub vtk_interval: Option<f64>,
     /// s between rows of the CSV time series (absent: 100 rows over the run)
     pub series_interval: Option<f64>,
+    /// s between checkpoints of a coupled run (absent: 10 over the run; one at the end always)
+    pub checkpoint_interval: Option<f64>,
 }

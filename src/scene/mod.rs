@@ -70,6 +70,7 @@ pub struct OutputSpec {
     pub directory: PathBuf,
     pub vtk_interval: Option<f64>,
     pub series_interval: f64,
+    pub checkpoint_interval: f64,
 }
 
 /// The coupled gas phase of a scene.
@@ -107,6 +108,8 @@ pub struct Scene {
     pub warnings: Vec<String>,
     /// None: a dry granular scene (no fluid grid, no mapping)
     pub coupling: Option<CouplingSpec>,
+    /// the scene text with the overrides applied (what a checkpoint stores)
+    pub text: String,
 }
 
 /// Read, override, check and resolve a scene file.
@@ -542,6 +545,10 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     let stem = src.file.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "scene".into());
     let directory = o.directory.clone().map(PathBuf::from).unwrap_or_else(|| PathBuf::from("out").join(stem));
     let vtk_interval = o.vtk_interval.map(|v| positive(src, "output.vtk_interval", v)).transpose()?;
+    let checkpoint_interval = match o.checkpoint_interval {
+        Some(v) => positive(src, "output.checkpoint_interval", v)?,
+        None => (steps as f64 * dem_step / 10.0).max(dem_step),
+    };
     let series_interval = match o.series_interval {
         Some(v) => positive(src, "output.series_interval", v)?,
         None => (steps as f64 * dem_step / 100.0).max(dem_step),
@@ -681,6 +688,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     };
 
     Ok(Scene {
+        text: src.text.clone(),
         coupling,
         source: src.file.clone(),
         domain,
@@ -692,7 +700,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         dem_step,
         steps,
         skin,
-        output: OutputSpec { directory, vtk_interval, series_interval },
+        output: OutputSpec { directory, vtk_interval, series_interval, checkpoint_interval },
         dimensionless_input,
         warnings,
     })

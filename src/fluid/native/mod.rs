@@ -71,6 +71,18 @@ impl Default for NativeSettings {
     }
 }
 
+#[derive(serde::Serialize, serde::Deserialize)]
+struct NativeCheckpoint {
+    u: [Vec<f64>; 3],
+    u_old: [Vec<f64>; 3],
+    u_old2: [Vec<f64>; 3],
+    eps: [Vec<f64>; 3],
+    p: Vec<f64>,
+    time: f64,
+    dt_old: f64,
+    steps: u64,
+}
+
 pub struct NativeSolver {
     grid: Grid,
     pub settings: NativeSettings,
@@ -440,6 +452,32 @@ impl FluidSolver for NativeSolver {
 
     fn initialize_void_fraction(&mut self, eps: &[f64]) {
         self.set_void_fraction(eps);
+    }
+
+    fn checkpoint(&self) -> Vec<u8> {
+        let c = NativeCheckpoint {
+            u: self.u.clone(),
+            u_old: self.u_old.clone(),
+            u_old2: self.u_old2.clone(),
+            eps: [self.eps.clone(), self.eps_old.clone(), self.eps_old2.clone()],
+            p: self.p.clone(),
+            time: self.time,
+            dt_old: self.dt_old,
+            steps: self.steps,
+        };
+        bincode::serialize(&c).expect("in-memory serialisation")
+    }
+
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let c: NativeCheckpoint = bincode::deserialize(bytes).map_err(|e| e.to_string())?;
+        if c.p.len() != self.p.len() {
+            return Err(format!("checkpoint has {} cells, the scene {}", c.p.len(), self.p.len()));
+        }
+        let [e0, e1, e2] = c.eps;
+        (self.u, self.u_old, self.u_old2, self.eps, self.eps_old, self.eps_old2, self.p) =
+            (c.u, c.u_old, c.u_old2, e0, e1, e2, c.p);
+        (self.time, self.dt_old, self.steps) = (c.time, c.dt_old, c.steps);
+        Ok(())
     }
 
     fn state(&self) -> FluidState {

@@ -288,3 +288,75 @@ fn fluctuating_drag_keeps_momentum_and_mean_slip() {
     println!("two-way: drift {:.3e}", s.momentum_drift);
     assert!(s.momentum_drift < 0.01, "drift {}", s.momentum_drift);
 }
+
+/// A fixed bed (frozen lattice particles, uniform eps) with an imposed mean pressure
+/// gradient G along y and no gravity: the steady gas momentum balance is
+/// eps G = phi beta(phi, u) u (model A; the drag excludes the mean-pressure-gradient force),
+/// whose root u gives the superficial velocity eps u the drag law predicts. Measured within 2%.
+#[test]
+fn fixed_bed_superficial_velocity() {
+    let phi = 0.3;
+    let h = (8.0 * PI / 6.0 * D.powi(3) / phi).cbrt();
+    let cells = [4usize, 8, 4];
+    let pos = lattice(cells, h, [2, 2, 2]);
+    let length = Vector3::new(4.0 * h, 8.0 * h, 4.0 * h);
+    let domain = Domain::new(length, [true; 3]);
+    let n = pos.len();
+    let p = Particles::new(pos, vec![D / 2.0; n], RHO_P);
+    let mut dem = Dem::new(
+        p,
+        domain,
+        ContactParams { normal_stiffness: 6.0, ..Default::default() },
+        1e-4,
+        Vector3::zeros(),
+        0.1 * D,
+    );
+    dem.frozen = true;
+    let grad = 2000.0; // Pa/m, gas pushed towards +y
+    let settings = NativeSettings {
+        density: GAS.density,
+        viscosity: GAS.viscosity,
+        gravity: Vector3::zeros(),
+        mean_pressure_gradient: Vector3::new(0.0, -grad, 0.0),
+        ..Default::default()
+    };
+    let fluid = Box::new(NativeSolver::new(Grid::new(length, cells, [true; 3]), settings));
+    for law in ["beetstra", "wen-yu"] {
+        let mut sim = CoupledSimulation::new(
+            dem.clone(),
+            NativeSolver::boxed_like(&fluid),
+            Box::new(Quartic),
+            drag::law_by_name(law).unwrap(),
+            GAS,
+            CouplingMode::TwoWay,
+            1,
+            GAS.density,
+            0.2,
+        );
+        sim.dem.frozen = true;
+        let mut s = sim.step();
+        for _ in 0..200 {
+            s = sim.step();
+        }
+        let l = drag::law_by_name(law).unwrap();
+        // bisection on eps G = phi beta(phi, u) u
+        let eps = 1.0 - phi;
+        let (mut lo, mut hi) = (1e-9f64, 10.0f64);
+        for _ in 0..200 {
+            let mid = (lo * hi).sqrt();
+            if phi * l.beta(phi, mid, D, &GAS) * mid > eps * grad {
+                hi = mid
+            } else {
+                lo = mid
+            }
+        }
+        let u = (lo * hi).sqrt();
+        let superficial = eps * s.gas_velocity.y;
+        println!(
+            "{law}: superficial velocity {superficial:.6e} m/s, drag-law prediction {:.6e} ({:+.3}%)",
+            eps * u,
+            100.0 * (superficial - eps * u) / (eps * u)
+        );
+        assert!((superficial - eps * u).abs() < 0.02 * eps * u);
+    }
+}

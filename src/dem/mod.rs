@@ -90,6 +90,8 @@ pub struct Dem {
     pub timing: StageTiming,
     /// false: particles pass through each other (no contact forces, no neighbour lists)
     pub collisions: bool,
+    /// true: a fixed bed; particles keep their positions and zero velocity
+    pub frozen: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -127,6 +129,7 @@ impl Dem {
             stats: ContactStats::default(),
             timing: StageTiming::default(),
             collisions: true,
+            frozen: false,
         };
         let p = &mut dem.particles;
         for i in 0..p.len() {
@@ -192,7 +195,15 @@ impl Dem {
     /// (slot order, at `position_next`).
     pub fn advance(&mut self, fluid: Option<&FluidForces>) {
         let t1 = std::time::Instant::now();
-        self.force_kick(self.dt, self.dt, fluid);
+        if self.frozen {
+            // a fixed bed: forces act on the gas only
+            let p = &mut self.particles;
+            p.velocity.iter_mut().chain(p.velocity_prev.iter_mut()).for_each(|v| *v = Vector3::zeros());
+            p.angular_velocity.iter_mut().chain(p.angular_velocity_prev.iter_mut()).for_each(|v| *v = Vector3::zeros());
+            p.position_next.clone_from(&p.position);
+        } else {
+            self.force_kick(self.dt, self.dt, fluid);
+        }
         self.timing.contact_forces += t1.elapsed().as_secs_f64();
         let p = &mut self.particles;
         std::mem::swap(&mut p.velocity, &mut p.velocity_prev);

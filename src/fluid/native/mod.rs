@@ -36,6 +36,9 @@ pub struct NativeSettings {
     pub gravity: Vector3<f64>,
     /// rho_mix for the periodic-box split p = p_dyn + rho_mix g.x (None: plain gravity)
     pub mixture_density: Option<f64>,
+    /// an imposed mean pressure gradient (Pa/m) on top of p_dyn, e.g. to drive gas
+    /// through a fixed bed: the gas feels -eps grad p_mean, the particles -V grad p_mean
+    pub mean_pressure_gradient: Vector3<f64>,
     pub outer_correctors: usize,
     pub pressure_correctors: usize,
     pub velocity_relaxation: f64,
@@ -58,6 +61,7 @@ impl Default for NativeSettings {
             viscosity: 1.8e-5,
             gravity: Vector3::new(0.0, -9.81, 0.0),
             mixture_density: None,
+            mean_pressure_gradient: Vector3::zeros(),
             outer_correctors: 6,
             pressure_correctors: 2,
             velocity_relaxation: 0.6,
@@ -145,6 +149,11 @@ impl NativeSolver {
             steps: 0,
             h,
         }
+    }
+
+    /// A fresh solver on the same grid and settings (at rest, eps = 1).
+    pub fn boxed_like(other: &NativeSolver) -> Box<NativeSolver> {
+        Box::new(NativeSolver::new(other.grid.clone(), other.settings.clone()))
     }
 
     /// Initial face velocities from a function of (component, face position).
@@ -328,7 +337,7 @@ impl FluidSolver for NativeSolver {
         let body = match s.mixture_density {
             Some(rho_mix) => s.gravity * (rho - rho_mix),
             None => s.gravity * rho,
-        };
+        } - s.mean_pressure_gradient;
         // face data per component
         let mut eps_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
         let mut k_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
@@ -482,7 +491,8 @@ impl FluidSolver for NativeSolver {
 
     fn state(&self) -> FluidState {
         let n = self.grid.n_cells();
-        let rho_mix_g = self.settings.mixture_density.map(|r| self.settings.gravity * r).unwrap_or_else(Vector3::zeros);
+        let rho_mix_g = self.settings.mixture_density.map(|r| self.settings.gravity * r).unwrap_or_else(Vector3::zeros)
+            + self.settings.mean_pressure_gradient;
         let mut st = FluidState {
             velocity: vec![Vector3::zeros(); n],
             pressure_gradient: vec![Vector3::zeros(); n],

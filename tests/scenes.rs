@@ -268,6 +268,16 @@ fn embedded_default_runs_coupled() {
     let vti = std::fs::read(out.join("gas_000001.vti")).unwrap();
     assert!(String::from_utf8_lossy(&vti[..400]).contains("<ImageData WholeExtent=\"0 10 0 40 0 10\""));
     assert!(out.join("gas.pvd").exists() && out.join("particles.pvd").exists());
+    // the binary snapshot for the filtered statistics reads back consistently
+    let snap = foamdem::io::snapshot::Snapshot::read(&out.join("snapshot_000000.fdsnap")).unwrap();
+    assert_eq!(snap.position.len() as u64, summary["particles"].as_u64().unwrap());
+    assert_eq!(snap.dims, [10, 40, 10]);
+    let cell_volume = snap.cell.iter().product::<f64>();
+    let solid: f64 = snap.diameter.iter().map(|d| std::f64::consts::PI / 6.0 * d.powi(3)).sum();
+    let mapped: f64 = snap.void_fraction.iter().map(|e| (1.0 - e) * cell_volume).sum();
+    assert!((mapped - solid).abs() < 1e-12 * solid);
+    assert!(snap.beta.iter().all(|b| b.is_finite() && *b > 0.0));
+    assert_eq!(foamdem::io::snapshot::Snapshot::from_bytes(&snap.to_bytes()).unwrap(), snap);
 }
 
 /// A coupled run stopped after fluid step 2 of 4 and resumed from its checkpoint ends

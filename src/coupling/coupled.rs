@@ -152,6 +152,34 @@ impl CoupledSimulation {
         self.dem.momentum() + self.fluid.momentum()
     }
 
+    /// The state the filtered statistics need (synchronized particle velocities).
+    pub fn snapshot(&self, terminal_velocity: f64) -> crate::io::snapshot::Snapshot {
+        let p = &self.dem.particles;
+        let grid = self.fluid.grid();
+        let n = p.len();
+        crate::io::snapshot::Snapshot {
+            time: self.dem.time,
+            dims: grid.dims,
+            cell: [grid.cell.x, grid.cell.y, grid.cell.z],
+            gravity: [self.dem.gravity.x, self.dem.gravity.y, self.dem.gravity.z],
+            terminal_velocity,
+            particle_density: 1.0
+                / (p.inv_mass.first().copied().unwrap_or(1.0)
+                    * p.radius.first().map(|&r| crate::dem::particles::sphere_volume(r)).unwrap_or(1.0)),
+            gas_density: self.gas.density,
+            gas_viscosity: self.gas.viscosity,
+            position: p.position.clone(),
+            velocity: (0..n).map(|i| self.dem.synchronized_velocity(i)).collect(),
+            diameter: p.radius.iter().map(|r| 2.0 * r).collect(),
+            beta: self.beta.clone(),
+            gas_velocity_at_particle: self.fluid_velocity.clone(),
+            pressure_gradient_at_particle: self.pressure_gradient.clone(),
+            void_fraction: self.void_fraction.clone(),
+            gas_velocity: self.state.velocity.clone(),
+            pressure: self.state.pressure.clone(),
+        }
+    }
+
     /// Everything needed to continue exactly where the run stopped.
     pub fn checkpoint(&self) -> CoupledCheckpoint {
         CoupledCheckpoint {

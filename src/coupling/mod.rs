@@ -206,6 +206,7 @@ pub struct RunCheckpoint {
     pub series_bytes: u64,
     pub vtk_entries: Vec<(f64, String)>,
     pub gas_entries: Vec<(f64, String)>,
+    pub snapshots: usize,
     pub wall_seconds: f64,
 }
 
@@ -324,6 +325,8 @@ fn run_coupled_from(
     let mut last_var = 0.0;
     let mut first_step = 1;
     let mut wall_before = 0.0;
+    let mut snapshots = 0usize;
+    let snapshot_every = scene.output.snapshot_interval.map(|v| ((v / dt_f).round() as u64).max(1));
     match resume_from {
         Some(ck) => {
             sim.restore(ck.simulation).map_err(|e| anyhow::anyhow!("checkpoint does not fit the scene: {e}"))?;
@@ -338,6 +341,7 @@ fn run_coupled_from(
             (vtk_entries, gas_entries) = (ck.vtk_entries, ck.gas_entries);
             first_step = ck.completed_fluid_steps + 1;
             wall_before = ck.wall_seconds;
+            snapshots = ck.snapshots;
             bar.set_position(ck.completed_fluid_steps);
         }
         None => {
@@ -385,6 +389,12 @@ fn run_coupled_from(
         }
         bar.set_position(step);
         bar.set_message(format!("t* = {:.2}, slip {:.3} u_t", s.time * g / u_t, slip_g));
+        if let Some(every) = snapshot_every {
+            if step % every == 0 {
+                sim.snapshot(u_t).write(&out.join(format!("snapshot_{snapshots:06}.fdsnap")))?;
+                snapshots += 1;
+            }
+        }
         if step % checkpoint_every == 0 || step == fluid_steps {
             let ck = RunCheckpoint {
                 version: CHECKPOINT_VERSION,
@@ -401,6 +411,7 @@ fn run_coupled_from(
                 series_bytes: std::fs::metadata(&series_path)?.len(),
                 vtk_entries: vtk_entries.clone(),
                 gas_entries: gas_entries.clone(),
+                snapshots,
                 wall_seconds: wall_before + start.elapsed().as_secs_f64(),
             };
             io::atomic::write(&out.join("checkpoint.bin"), &bincode::serialize(&ck)?)?;

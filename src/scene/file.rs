@@ -217,4 +217,6 @@ pub struct OutputFile {
     pub series_interval: Option<f64>,
     /// s between checkpoints of a coupled run (absent: 10 over the run; one at the end always)
     pub checkpoint_interval: Option<f64>,
+    /// s between binary snapshots for the filtered statistics (absent: none)
+    pub snapshot_interval: Option<f64>,
 }

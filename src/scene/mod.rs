@@ -71,6 +71,7 @@ pub struct OutputSpec {
     pub vtk_interval: Option<f64>,
     pub series_interval: f64,
     pub checkpoint_interval: f64,
+    pub snapshot_interval: Option<f64>,
 }
 
 /// The coupled gas phase of a scene.
@@ -700,7 +701,13 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         dem_step,
         steps,
         skin,
-        output: OutputSpec { directory, vtk_interval, series_interval, checkpoint_interval },
+        output: OutputSpec {
+            directory,
+            vtk_interval,
+            series_interval,
+            checkpoint_interval,
+            snapshot_interval: o.snapshot_interval.map(|v| positive(src, "output.snapshot_interval", v)).transpose()?,
+        },
         dimensionless_input,
         warnings,
     })

@@ -254,6 +254,8 @@ fn embedded_default_runs_coupled() {
             "--set",
             "output.vtk_interval=3e-4",
             "--set",
+            "output.snapshot_interval=3e-4",
+            "--set",
         ])
         .arg(format!("output.directory=\"{}\"", out.display()))
         .output()

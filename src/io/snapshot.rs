@@ -75,14 +75,9 @@ impl Snapshot {
         if b.len() < 8 + 32 || &b[..8] != MAGIC {
             return Err("not a foamdem snapshot (magic FDSNAP01 missing)".into());
         }
-        let mut at = 8;
-        let u = |at: &mut usize| -> u64 {
-            let v = u64::from_le_bytes(b[*at..*at + 8].try_into().unwrap());
-            *at += 8;
-            v
-        };
-        let n = u(&mut at) as usize;
-        let dims = [u(&mut at) as usize, u(&mut at) as usize, u(&mut at) as usize];
+        let mut r = Reader { b, at: 8 };
+        let n = r.u64() as usize;
+        let dims = [r.u64() as usize, r.u64() as usize, r.u64() as usize];
         let cells = dims.iter().product::<usize>();
         let expected = 8 + 32 + 8 * (1 + 3 + 3 + 4) + 8 * (n * (3 + 3 + 1 + 1 + 3 + 3) + cells * (1 + 3 + 1));
         if b.len() != expected {
@@ -91,67 +86,24 @@ impl Snapshot {
                 b.len()
             ));
         }
-        let mut f = |at: &mut usize| -> f64 {
-            let v = f64::from_le_bytes(b[*at..*at + 8].try_into().unwrap());
-            *at += 8;
-            v
-        };
-        let time = f(&mut at);
-        let cell = [f(&mut at), f(&mut at), f(&mut at)];
-        let gravity = [f(&mut at), f(&mut at), f(&mut at)];
-        let (terminal_velocity, particle_density, gas_density, gas_viscosity) =
-            (f(&mut at), f(&mut at), f(&mut at), f(&mut at));
-        let mut vecs = |at: &mut usize, m: usize| -> Vec<Vector3<f64>> {
-            (0..m).map(|_| Vector3::new(f(at), f(at), f(at))).collect()
-        };
-        let position = vecs(&mut at, n);
-        let velocity = vecs(&mut at, n);
-        let mut scal = |at: &mut usize, m: usize| -> Vec<f64> {
-            (0..m)
-                .map(|_| {
-                    let v = f64::from_le_bytes(b[*at..*at + 8].try_into().unwrap());
-                    *at += 8;
-                    v
-                })
-                .collect()
-        };
-        let diameter = scal(&mut at, n);
-        let beta = scal(&mut at, n);
-        let mut vecs = |at: &mut usize, m: usize| -> Vec<Vector3<f64>> {
-            (0..m)
-                .map(|_| {
-                    let g = |at: &mut usize| {
-                        let v = f64::from_le_bytes(b[*at..*at + 8].try_into().unwrap());
-                        *at += 8;
-                        v
-                    };
-                    Vector3::new(g(at), g(at), g(at))
-                })
-                .collect()
-        };
-        let gas_velocity_at_particle = vecs(&mut at, n);
-        let pressure_gradient_at_particle = vecs(&mut at, n);
-        let void_fraction = scal(&mut at, cells);
-        let gas_velocity = vecs(&mut at, cells);
-        let pressure = scal(&mut at, cells);
         Ok(Self {
-            time,
+            time: r.f64(),
             dims,
-            cell,
-            gravity,
-            terminal_velocity,
-            particle_density,
-            gas_density,
-            gas_viscosity,
-            position,
-            velocity,
-            diameter,
-            beta,
-            gas_velocity_at_particle,
-            pressure_gradient_at_particle,
-            void_fraction,
-            gas_velocity,
-            pressure,
+            cell: [r.f64(), r.f64(), r.f64()],
+            gravity: [r.f64(), r.f64(), r.f64()],
+            terminal_velocity: r.f64(),
+            particle_density: r.f64(),
+            gas_density: r.f64(),
+            gas_viscosity: r.f64(),
+            position: r.vectors(n),
+            velocity: r.vectors(n),
+            diameter: r.scalars(n),
+            beta: r.scalars(n),
+            gas_velocity_at_particle: r.vectors(n),
+            pressure_gradient_at_particle: r.vectors(n),
+            void_fraction: r.scalars(cells),
+            gas_velocity: r.vectors(cells),
+            pressure: r.scalars(cells),
         })
     }
 
@@ -162,5 +114,31 @@ impl Snapshot {
     pub fn read(path: &Path) -> Result<Self, String> {
         let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
         Self::from_bytes(&b).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+/// Sequential little-endian reads (lengths checked by the caller).
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl Reader<'_> {
+    fn bytes8(&mut self) -> [u8; 8] {
+        let v: [u8; 8] = self.b[self.at..self.at + 8].try_into().unwrap();
+        self.at += 8;
+        v
+    }
+    fn u64(&mut self) -> u64 {
+        u64::from_le_bytes(self.bytes8())
+    }
+    fn f64(&mut self) -> f64 {
+        f64::from_le_bytes(self.bytes8())
+    }
+    fn scalars(&mut self, m: usize) -> Vec<f64> {
+        (0..m).map(|_| self.f64()).collect()
+    }
+    fn vectors(&mut self, m: usize) -> Vec<Vector3<f64>> {
+        (0..m).map(|_| Vector3::new(self.f64(), self.f64(), self.f64())).collect()
     }
 }

@@ -65,6 +65,18 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Fluid steps of the coupled periodic box (the embedded default scene scaled to the cells).
+    Coupled {
+        /// NXxNYxNZ cells of 3.33 d; the particle count follows from <phi> = 0.05
+        #[arg(long, default_value = "16x64x16", value_parser = parse_cells)]
+        cells: [usize; 3],
+        #[arg(long, default_value_t = 3)]
+        steps: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// The native gas solver on a periodic box with the reference PIMPLE settings.
     Fluid {
         /// NXxNYxNZ, cells 250 um wide
@@ -196,6 +208,22 @@ fn main() -> ExitCode {
             }
         }
         Command::Bench { which } => match which {
+            BenchCommand::Coupled { cells, steps, threads, json } => {
+                match bench::coupled::run(DEFAULT_SCENE, cells, steps, threads) {
+                    Ok(r) if json => {
+                        println!("{}", serde_json::to_string_pretty(&r).unwrap());
+                        ExitCode::SUCCESS
+                    }
+                    Ok(r) => {
+                        println!("{r:#?}");
+                        ExitCode::SUCCESS
+                    }
+                    Err(e) => {
+                        eprintln!("error: {e:#}");
+                        ExitCode::FAILURE
+                    }
+                }
+            }
             BenchCommand::Fluid { cells, steps, threads, json } => {
                 let r = bench::fluid::run(cells, steps, threads);
                 if json {

@@ -1,6 +1,7 @@
 //! `foamdem bench ...`: fixed, reproducible workloads timed in-process, with the peer
 //! scripts under scripts/ running the same case. CI never times anything.
 
+pub mod coupled;
 pub mod dem;
 pub mod fluid;
 pub mod mapping;

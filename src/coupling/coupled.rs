@@ -72,6 +72,21 @@ pub struct CoupledSimulation {
     torque: Vec<Vector3<f64>>,
     vorticity: Vec<Vector3<f64>>,
     substep_count: u64,
+    /// wall time per stage (s)
+    pub timing: CoupledTiming,
+}
+
+/// Where a coupled run spends its time (s).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct CoupledTiming {
+    /// particle-to-grid deposit of eps, K, S
+    pub mapping: f64,
+    /// the gas solver
+    pub fluid: f64,
+    /// interpolation of u, grad p, eps to the particles and beta, every substep
+    pub interpolation_and_drag: f64,
+    /// contacts, implicit drag update and drift (the DEM stage)
+    pub dem: f64,
 }
 
 impl CoupledSimulation {
@@ -118,6 +133,7 @@ impl CoupledSimulation {
             torque: Vec::new(),
             vorticity: Vec::new(),
             substep_count: 0,
+            timing: CoupledTiming::default(),
             dem,
         };
         // the gas starts from the particles' void fraction
@@ -294,6 +310,7 @@ impl CoupledSimulation {
             self.gas_at_particles();
         }
         // map particles to the grid: eps, K and S from the same weights
+        let t0 = std::time::Instant::now();
         let p = &self.dem.particles;
         // the gas receives the reaction of the fluctuating drag too: V beta slip' = V beta (v - u) - F'
         let slip: Vec<Vector3<f64>> = (0..n)
@@ -315,6 +332,8 @@ impl CoupledSimulation {
         );
         self.void_fraction = fields.void_fraction.clone();
         let cells = grid.n_cells();
+        let t1 = std::time::Instant::now();
+        self.timing.mapping += (t1 - t0).as_secs_f64();
         let report = if self.mode.feeds_back() {
             let source = fields.explicit_source(&self.state.velocity);
             self.fluid.advance(
@@ -333,13 +352,19 @@ impl CoupledSimulation {
             )
         };
         self.state = self.fluid.state();
+        self.timing.fluid += t1.elapsed().as_secs_f64();
         if self.hydrodynamic_torque {
             self.vorticity = vorticity(&grid, &self.state.velocity);
         }
         for _ in 0..self.substeps {
+            let t2 = std::time::Instant::now();
             self.dem.update_neighbors();
+            let t3 = std::time::Instant::now();
             self.gas_at_particles();
             self.optional_forces();
+            let t4 = std::time::Instant::now();
+            self.timing.interpolation_and_drag += (t4 - t3).as_secs_f64();
+            self.timing.dem += (t3 - t2).as_secs_f64();
             let forces = FluidForces {
                 fluid_velocity: &self.fluid_velocity,
                 pressure_gradient: &self.pressure_gradient,
@@ -348,6 +373,7 @@ impl CoupledSimulation {
                 torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
             };
             self.dem.advance(Some(&forces));
+            self.timing.dem += t4.elapsed().as_secs_f64();
             self.substep_count += 1;
         }
         self.sample(report)

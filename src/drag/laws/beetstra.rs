@@ -13,10 +13,15 @@ impl Beetstra {
     /// The dimensionless force F(phi, Re).
     pub fn force(phi: f64, re: f64) -> f64 {
         let eps = 1.0 - phi;
+        // the three powers share ln Re: exp(a ln Re) costs a fraction of powf, and this
+        // runs for every particle at every DEM substep
+        let ln_re = re.ln();
+        let re_m0343 = (-0.343 * ln_re).exp();
+        // 10^(3 phi) Re^(-(1 + 4 phi)/2)
+        let denominator = (3.0 * phi * std::f64::consts::LN_10 - 0.5 * (1.0 + 4.0 * phi) * ln_re).exp();
         10.0 * phi / (eps * eps)
             + eps * eps * (1.0 + 1.5 * phi.sqrt())
-            + 0.413 * re / (24.0 * eps * eps) * (1.0 / eps + 3.0 * eps * phi + 8.4 * re.powf(-0.343))
-                / (1.0 + 10f64.powf(3.0 * phi) * re.powf(-(1.0 + 4.0 * phi) / 2.0))
+            + 0.413 * re / (24.0 * eps * eps) * (1.0 / eps + 3.0 * eps * phi + 8.4 * re_m0343) / (1.0 + denominator)
     }
 }
 

@@ -380,7 +380,20 @@ fn run_coupled_from(
             ])?;
         }
         if bad {
-            anyhow::bail!("non-finite slip or void fraction at fluid step {step} (t = {:.6e} s): stopping; the last outputs are intact", s.time);
+            anyhow::bail!(
+                "non-finite slip or void fraction at fluid step {step} (t = {:.6e} s): stopping; the last checkpoint and outputs are intact",
+                s.time
+            );
+        }
+        // the fluid step is fixed (Courant 0.3 at u_t by default): refuse to go on
+        // silently once the gas outruns it
+        if s.fluid.courant > 1.0 {
+            anyhow::bail!(
+                "the gas Courant number reached {:.2} at fluid step {step} (t = {:.6e} s): the fixed fluid step is too long for the gas velocities; \
+                 rerun with a smaller `coupling.fluid_step`",
+                s.fluid.courant,
+                s.time
+            );
         }
         if let Some(every) = vtk_every {
             if step % every == 0 {

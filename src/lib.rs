@@ -11,3 +11,4 @@ pub mod fluid;
 pub mod io;
 pub mod mapping;
 pub mod scene;
+pub mod util;

@@ -129,6 +129,24 @@ enum BenchCommand {
     },
 }
 
+/// Print a run's summary (text or JSON), or its error.
+fn report(result: anyhow::Result<coupling::RunReport>, json: bool) -> ExitCode {
+    match result {
+        Ok(summary) if json => {
+            println!("{}", serde_json::to_string_pretty(&summary).unwrap());
+            ExitCode::SUCCESS
+        }
+        Ok(summary) => {
+            println!("{summary}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn parse_cells(s: &str) -> Result<[usize; 3], String> {
     let v: Vec<usize> =
         s.split('x').map(|p| p.trim().parse::<usize>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
@@ -167,20 +185,7 @@ fn main() -> ExitCode {
                 }
             }
             if let Some(dir) = resume {
-                return match coupling::resume(&dir, !quiet && !json) {
-                    Ok(summary) => {
-                        if json {
-                            println!("{}", serde_json::to_string_pretty(&summary).unwrap());
-                        } else {
-                            println!("{summary}");
-                        }
-                        ExitCode::SUCCESS
-                    }
-                    Err(e) => {
-                        eprintln!("error: {e:#}");
-                        ExitCode::FAILURE
-                    }
-                };
+                return report(coupling::resume(&dir, !quiet && !json), json);
             }
             let s = match load_scene(&scene, &set) {
                 Ok(s) => s,
@@ -192,20 +197,7 @@ fn main() -> ExitCode {
             if !json {
                 print!("{}", s.summary());
             }
-            match coupling::run(&s, !quiet && !json) {
-                Ok(summary) => {
-                    if json {
-                        println!("{}", serde_json::to_string_pretty(&summary).unwrap());
-                    } else {
-                        println!("{summary}");
-                    }
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e:#}");
-                    ExitCode::FAILURE
-                }
-            }
+            report(coupling::run(&s, !quiet && !json), json)
         }
         Command::Bench { which } => match which {
             BenchCommand::Coupled { cells, steps, threads, json } => {

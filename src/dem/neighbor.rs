@@ -265,20 +265,7 @@ impl NeighborList {
         let grid = &mut self.grid;
         let n_cells = grid.n_cells();
         let cell_of: Vec<u32> = particles.position_next.par_iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
-        let mut start = vec![0u32; n_cells + 1];
-        for &c in &cell_of {
-            start[c as usize + 1] += 1;
-        }
-        for c in 0..n_cells {
-            start[c + 1] += start[c];
-        }
-        let mut fill = start.clone();
-        let mut order = vec![0u32; n];
-        for (i, &c) in cell_of.iter().enumerate() {
-            order[fill[c as usize] as usize] = i as u32;
-            fill[c as usize] += 1;
-        }
-        drop(fill);
+        let (start, order) = crate::util::counting_sort(&cell_of, n_cells);
         drop(cell_of);
         particles.permute(&order);
         drop(order);

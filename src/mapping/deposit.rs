@@ -68,20 +68,8 @@ pub fn deposit(grid: &Grid, kernel: &dyn Kernel, p: &ParticleSample) -> Coupling
 
     // bucket particles by the z-plane of their centre (stable counting sort)
     let zcell: Vec<u32> = p.position.par_iter().map(|x| grid.fold(2, floor_i64(x.z / grid.cell.z)) as u32).collect();
-    let mut start = vec![0usize; nz + 1];
-    for &z in &zcell {
-        start[z as usize + 1] += 1;
-    }
-    for z in 0..nz {
-        start[z + 1] += start[z];
-    }
-    let mut fill = start.clone();
-    let mut order = vec![0u32; n];
-    for (i, &z) in zcell.iter().enumerate() {
-        order[fill[z as usize]] = i as u32;
-        fill[z as usize] += 1;
-    }
-    drop(fill);
+    let (start, order) = crate::util::counting_sort(&zcell, nz);
+    let start: Vec<usize> = start.iter().map(|&s| s as usize).collect();
 
     let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
     let halo = kernel.reach(r_max, grid.cell.z).min(nz);

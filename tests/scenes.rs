@@ -325,3 +325,32 @@ fn resume_equals_uninterrupted_run() {
     assert_eq!(ca.simulation.dem.particles, cb.simulation.dem.particles, "particle state differs bitwise");
     assert_eq!(ca.simulation.fluid, cb.simulation.fluid, "gas state differs bitwise");
 }
+
+/// The adaptive fluid step: particles launched at 2 m/s (9 u_t) drag the gas along; the
+/// fluid step shrinks so the gas Courant number stays at or below 0.3 (plus the growth
+/// within one step), and the run takes more fluid steps than the fixed step would.
+#[test]
+fn fluid_step_adapts_to_the_courant_limit() {
+    let bin = env!("CARGO_BIN_EXE_foamdem");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("fast");
+    let run = Command::new(bin)
+        .args(["run", "--quiet", "--json", "--threads", "2"])
+        .args(["--set", "domain.size_in_diameters=[20.0, 40.0, 20.0]", "--set", "time.duration_tstar=0.2"])
+        .args(["--set", "particles.velocity=\"uniform\"", "--set", "particles.velocity_value=[0.0, 2.0, 0.0]"])
+        .args(["--set", "output.series_interval=1e-9", "--set"])
+        .arg(format!("output.directory=\"{}\"", out.display()))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let fixed_steps = (0.2f64 * 0.2320 / 9.81 / 3.2292e-4).ceil() as u64; // fluid steps at the longest step
+    let steps = summary["fluid_steps"].as_u64().unwrap();
+    let series = std::fs::read_to_string(out.join("series.csv")).unwrap();
+    let col = series.lines().next().unwrap().split(',').position(|c| c == "courant").unwrap();
+    let max_co =
+        series.lines().skip(1).map(|l| l.split(',').nth(col).unwrap().parse::<f64>().unwrap()).fold(0.0, f64::max);
+    println!("fluid steps {steps} (fixed step would take {fixed_steps}), max Courant {max_co:.3}");
+    assert!(steps > fixed_steps, "the step must have shrunk");
+    assert!(max_co < 0.45, "Courant {max_co}");
+}

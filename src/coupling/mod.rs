@@ -289,10 +289,13 @@ fn run_coupled_from(
         Some(ck) => Series::resume(&series_path, ck.series_bytes, COUPLED_SERIES_COLUMNS.len())?,
         None => Series::create(&series_path, COUPLED_SERIES_COLUMNS)?,
     };
-    let fluid_steps = scene.steps / spec.substeps as u64;
-    let dt_f = scene.dem_step * spec.substeps as f64;
-    let vtk_every = scene.output.vtk_interval.map(|v| ((v / dt_f).round() as u64).max(1));
-    let series_every = ((scene.output.series_interval / dt_f).round() as u64).max(1);
+    // the longest fluid step; with a Courant limit the step shrinks when the gas is fast
+    let fluid_steps = scene.steps.div_ceil(spec.substeps as u64);
+    let h_min = grid.cell.x.min(grid.cell.y).min(grid.cell.z);
+    // an output is due when the step crossed a multiple of its interval
+    let due = |interval: f64, before: f64, after: f64| {
+        ((after / interval) + 1e-9).floor() > ((before / interval) + 1e-9).floor()
+    };
     let mut vtk_entries: Vec<(f64, String)> = Vec::new();
     let mut gas_entries: Vec<(f64, String)> = Vec::new();
     let write_vtk =
@@ -314,9 +317,9 @@ fn run_coupled_from(
             io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(pe).as_bytes())?;
             io::atomic::write(&out.join("gas.pvd"), io::vtk::pvd(ge).as_bytes())
         };
-    let bar = if progress { ProgressBar::new(fluid_steps) } else { ProgressBar::hidden() };
+    let bar = if progress { ProgressBar::new(scene.steps) } else { ProgressBar::hidden() };
     bar.set_style(
-        ProgressStyle::with_template("{bar:30} fluid step {pos}/{len} | {msg} | ETA {eta}")
+        ProgressStyle::with_template("{bar:30} DEM step {pos}/{len} | {msg} | ETA {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let start = Instant::now();
@@ -326,7 +329,7 @@ fn run_coupled_from(
     let mut first_step = 1;
     let mut wall_before = 0.0;
     let mut snapshots = 0usize;
-    let snapshot_every = scene.output.snapshot_interval.map(|v| ((v / dt_f).round() as u64).max(1));
+
     match resume_from {
         Some(ck) => {
             sim.restore(ck.simulation).map_err(|e| anyhow::anyhow!("checkpoint does not fit the scene: {e}"))?;
@@ -342,17 +345,32 @@ fn run_coupled_from(
             first_step = ck.completed_fluid_steps + 1;
             wall_before = ck.wall_seconds;
             snapshots = ck.snapshots;
-            bar.set_position(ck.completed_fluid_steps);
+            bar.set_position(sim.dem.step_count);
         }
         None => {
-            if vtk_every.is_some() {
+            if scene.output.vtk_interval.is_some() {
                 write_vtk(&sim, &mut vtk_entries, &mut gas_entries)?;
             }
         }
     }
-    let checkpoint_every = ((scene.output.checkpoint_interval / dt_f).round() as u64).max(1);
-    for step in first_step..=fluid_steps {
+    let mut step = first_step - 1;
+    while sim.dem.step_count < scene.steps {
+        step += 1;
+        // substeps of this fluid step: the Courant limit on the gas (if set), never more than
+        // the scene's fluid step, never past the end of the run
+        let remaining = (scene.steps - sim.dem.step_count) as usize;
+        let mut substeps = spec.substeps;
+        if let Some(co) = spec.courant {
+            let u_max = sim.fluid_state().velocity.iter().fold(0.0f64, |m, u| m.max(u.norm()));
+            if u_max > 0.0 {
+                let allowed = (co * h_min / (u_max * scene.dem_step)).floor() as usize;
+                substeps = substeps.min(allowed.max(1));
+            }
+        }
+        sim.substeps = substeps.min(remaining);
+        let t_before = sim.dem.time;
         let s = sim.step();
+        let last = sim.dem.step_count >= scene.steps;
         let slip_g = -s.slip.dot(&g_dir) / u_t; // positive: gas moving against gravity relative to particles
         slips.push(slip_g);
         max_drift = max_drift.max(s.momentum_drift);
@@ -361,7 +379,7 @@ fn run_coupled_from(
         p_solves += s.fluid.pressure_iterations.len();
         last_var = s.void_fraction_variance;
         let bad = !(s.slip.iter().all(|v| v.is_finite()) && s.void_fraction_variance.is_finite());
-        if step % series_every == 0 || step == fluid_steps || bad {
+        if due(scene.output.series_interval, t_before, s.time) || last || bad {
             series.row(&[
                 s.time,
                 s.time * g / u_t,
@@ -385,8 +403,8 @@ fn run_coupled_from(
                 s.time
             );
         }
-        // the fluid step is fixed (Courant 0.3 at u_t by default): refuse to go on
-        // silently once the gas outruns it
+        // refuse to go on silently once the gas outruns the fluid step (a fixed step, or a
+        // Courant-limited one that cannot shrink below one DEM step)
         if s.fluid.courant > 1.0 {
             anyhow::bail!(
                 "the gas Courant number reached {:.2} at fluid step {step} (t = {:.6e} s): the fixed fluid step is too long for the gas velocities; \
@@ -395,20 +413,20 @@ fn run_coupled_from(
                 s.time
             );
         }
-        if let Some(every) = vtk_every {
-            if step % every == 0 {
+        if let Some(interval) = scene.output.vtk_interval {
+            if due(interval, t_before, s.time) {
                 write_vtk(&sim, &mut vtk_entries, &mut gas_entries)?;
             }
         }
-        bar.set_position(step);
+        bar.set_position(sim.dem.step_count);
         bar.set_message(format!("t* = {:.2}, slip {:.3} u_t", s.time * g / u_t, slip_g));
-        if let Some(every) = snapshot_every {
-            if step % every == 0 {
+        if let Some(interval) = scene.output.snapshot_interval {
+            if due(interval, t_before, s.time) {
                 sim.snapshot(u_t).write(&out.join(format!("snapshot_{snapshots:06}.fdsnap")))?;
                 snapshots += 1;
             }
         }
-        if step % checkpoint_every == 0 || step == fluid_steps {
+        if due(scene.output.checkpoint_interval, t_before, s.time) || last {
             let ck = RunCheckpoint {
                 version: CHECKPOINT_VERSION,
                 scene_source: scene.source.clone(),
@@ -457,7 +475,7 @@ fn run_coupled_from(
     Ok(CoupledRunSummary {
         particles: n,
         cells: spec.cells,
-        fluid_steps,
+        fluid_steps: step,
         dem_substeps: spec.substeps,
         simulated_time: sim.dem.time,
         simulated_tstar: sim.dem.time * g / u_t,

@@ -34,8 +34,10 @@ pub struct CouplingFile {
     pub cell_size_in_diameters: Option<f64>,
     #[serde(default = "default_kernel")]
     pub kernel: String,
-    /// s; default from a Courant number of 0.3 at the terminal velocity
+    /// s, fixed; default: adaptive with `courant`
     pub fluid_step: Option<f64>,
+    /// Courant limit of the adaptive fluid step (default 0.3)
+    pub courant: Option<f64>,
     pub outer_correctors: Option<i64>,
     pub pressure_correctors: Option<i64>,
     pub velocity_relaxation: Option<f64>,

@@ -82,6 +82,8 @@ pub struct CouplingSpec {
     pub kernel: String,
     /// DEM steps per fluid step; the fluid step is substeps x dem_step
     pub substeps: usize,
+    /// Some(Co): shrink the fluid step when the gas is fast so that max|u| dt / h <= Co
+    pub courant: Option<f64>,
     pub fluid: crate::fluid::native::NativeSettings,
     pub hydrodynamic_torque: bool,
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
@@ -621,9 +623,26 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     format!("one of {}", crate::mapping::KERNEL_NAMES.join(", ")),
                 ));
             }
+            let courant = match (c.fluid_step, c.courant) {
+                (Some(_), Some(_)) => {
+                    return Err(src.error_key(
+                        "coupling.courant",
+                        "give only one of `coupling.fluid_step` (fixed) and `coupling.courant` (adaptive)",
+                    ))
+                }
+                (Some(_), None) => None,
+                (None, co) => {
+                    let co = co.unwrap_or(0.3);
+                    if !(co > 0.0 && co <= 1.0) {
+                        return Err(src.error("coupling.courant", co, "must be in (0, 1]"));
+                    }
+                    Some(co)
+                }
+            };
             let fluid_step = match c.fluid_step {
                 Some(v) => positive(src, "coupling.fluid_step", v)?,
-                None => 0.3 * h_min / f.terminal_velocity,
+                // the longest step: the Courant limit at the terminal velocity
+                None => courant.unwrap() * h_min / f.terminal_velocity,
             };
             if fluid_step < dem_step {
                 return Err(src.error(
@@ -676,16 +695,12 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                 cells,
                 kernel: c.kernel.clone(),
                 substeps,
+                courant,
                 fluid: settings,
                 hydrodynamic_torque: c.hydrodynamic_torque.unwrap_or(false),
                 fluctuating_drag,
             })
         }
-    };
-    let steps = match &coupling {
-        // whole fluid steps
-        Some(c) => steps.div_ceil(c.substeps as u64) * c.substeps as u64,
-        None => steps,
     };
 
     Ok(Scene {
@@ -1056,9 +1071,11 @@ impl Scene {
                 let l = self.domain.length;
                 let _ = writeln!(
                     s,
-                    "  fluid      native finite volume, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {:.4e} s = {} DEM steps",
+                    "  fluid      native finite volume, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {}{:.4e} s = {} DEM steps{}",
                     c.cells[0], c.cells[1], c.cells[2], l.x / c.cells[0] as f64 / d, c.fluid.outer_correctors, c.fluid.pressure_correctors,
-                    c.substeps as f64 * self.dem_step, c.substeps
+                    if c.courant.is_some() { "up to " } else { "" },
+                    c.substeps as f64 * self.dem_step, c.substeps,
+                    c.courant.map(|co| format!(", shortened to keep the gas Courant number <= {co}")).unwrap_or_default()
                 );
                 let _ = writeln!(
                     s,

@@ -242,7 +242,6 @@ impl NeighborList {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
 
-        let tt0 = std::time::Instant::now();
         // 1. active contacts keyed by (id_i, id_j or wall)
         let mut carried: Vec<(u64, Vector3<f64>)> = Vec::with_capacity(self.contact_count());
         for chunk in &self.chunks {
@@ -260,7 +259,6 @@ impl NeighborList {
         }
         carried.sort_unstable_by_key(|c| c.0);
 
-        let tt1 = std::time::Instant::now();
         // 2. counting sort by cell (stable, so the order is reproducible)
         let grid = &mut self.grid;
         let n_cells = grid.n_cells();
@@ -271,7 +269,6 @@ impl NeighborList {
         drop(order);
         grid.cell_start = start;
 
-        let tt2 = std::time::Instant::now();
         // 3. forward half lists (j > i only) in parallel: particles are sorted by cell,
         //    so clamping each candidate range at i + 1 skips half the scan
         let n_chunks = n.div_ceil(CHUNK);
@@ -373,9 +370,6 @@ impl NeighborList {
         self.grid.cell_start = Vec::new();
         self.drift = 0.0;
         self.builds += 1;
-        if std::env::var("FOAMDEM_PROFILE").is_ok() {
-            eprintln!("rebuild: carry {:?} sort {:?} build {:?}", tt1 - tt0, tt2 - tt1, tt2.elapsed());
-        }
     }
 }
 

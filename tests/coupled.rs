@@ -51,15 +51,11 @@ fn simulation(
     CoupledSimulation::new(dem, fluid, Box::new(Quartic), drag::law_by_name(law).unwrap(), GAS, mode, 1, rho_mix, u_t)
 }
 
-/// One particle settling through quiescent gas (one-way: the gas stays hydrostatic):
-/// its slip reaches the Schiller-Naumann terminal velocity within 1% and follows the
-/// transient dv/dt = g (1 - rho_f/rho_p) - beta(|v|) v / rho_p, integrated independently
-/// here with RK4 on a fine step.
-#[test]
-fn single_particle_settles_at_terminal_velocity() {
+/// One particle in the middle of an 8 x 16 x 8 box of 3.33 d cells, one-way coupled with
+/// Schiller-Naumann drag.
+fn lone_particle(dt: f64) -> CoupledSimulation {
     let h = 3.33 * D;
-    let dt = 2e-4;
-    let mut sim = simulation(
+    simulation(
         vec![Vector3::new(4.0 * h, 8.0 * h, 4.0 * h)],
         [8, 16, 8],
         h,
@@ -67,7 +63,17 @@ fn single_particle_settles_at_terminal_velocity() {
         CouplingMode::OneWay,
         dt,
         Vector3::zeros(),
-    );
+    )
+}
+
+/// One particle settling through quiescent gas (one-way: the gas stays hydrostatic):
+/// its slip reaches the Schiller-Naumann terminal velocity within 1% and follows the
+/// transient dv/dt = g (1 - rho_f/rho_p) - beta(|v|) v / rho_p, integrated independently
+/// here with RK4 on a fine step.
+#[test]
+fn single_particle_settles_at_terminal_velocity() {
+    let dt = 2e-4;
+    let mut sim = lone_particle(dt);
     let u_t = drag::terminal_velocity(&drag::laws::SchillerNaumann, D, RHO_P, &GAS, G).unwrap();
     // reference transient (the slip grows from 0 to u_t)
     let accel =
@@ -105,18 +111,7 @@ fn homogeneous_suspension_matches_force_balance() {
         let count = (per_cell[0] * per_cell[1] * per_cell[2]) as f64;
         let h = (count * PI / 6.0 * D.powi(3) / phi_target).cbrt();
         let cells = [4usize, 8, 4];
-        let mut pos = Vec::new();
-        for k in 0..cells[2] * per_cell[2] {
-            for j in 0..cells[1] * per_cell[1] {
-                for i in 0..cells[0] * per_cell[0] {
-                    pos.push(Vector3::new(
-                        (i as f64 + 0.5) * h / per_cell[0] as f64,
-                        (j as f64 + 0.5) * h / per_cell[1] as f64,
-                        (k as f64 + 0.5) * h / per_cell[2] as f64,
-                    ));
-                }
-            }
-        }
+        let pos = lattice(cells, h, per_cell);
         for law in ["beetstra", "wen-yu"] {
             // the explicit part of the coupling lags the particles by one fluid step: a
             // first-order splitting error in the momentum exchange while the suspension
@@ -188,17 +183,8 @@ fn four_way_momentum_conservation_and_volume() {
 /// (Re_R = rho omega d^2 / mu = 0.4 < 32), i.e. omega = omega0 exp(-128 t / s).
 #[test]
 fn hydrodynamic_torque_spins_a_particle_down() {
-    let h = 3.33 * D;
     let dt = 2e-5;
-    let mut sim = simulation(
-        vec![Vector3::new(4.0 * h, 8.0 * h, 4.0 * h)],
-        [8, 16, 8],
-        h,
-        "schiller-naumann",
-        CouplingMode::OneWay,
-        dt,
-        Vector3::zeros(),
-    );
+    let mut sim = lone_particle(dt);
     sim.hydrodynamic_torque = true;
     // spin set in both leapfrog buffers so the synchronized spin is omega0
     sim.dem.particles.angular_velocity[0] = Vector3::new(0.0, 0.0, 1000.0);
@@ -214,15 +200,7 @@ fn hydrodynamic_torque_spins_a_particle_down() {
     println!("omega {w:.4} rad/s at t = {t:.4e} s, expected {expected:.4} (rate {rate:.2}/s)");
     assert!((w - expected).abs() < 0.01 * expected);
     // off: the spin is kept
-    let mut off = simulation(
-        vec![Vector3::new(4.0 * h, 8.0 * h, 4.0 * h)],
-        [8, 16, 8],
-        h,
-        "schiller-naumann",
-        CouplingMode::OneWay,
-        dt,
-        Vector3::zeros(),
-    );
+    let mut off = lone_particle(dt);
     off.dem.particles.angular_velocity[0] = Vector3::new(0.0, 0.0, 1000.0);
     off.dem.particles.angular_velocity_prev[0] = Vector3::new(0.0, 0.0, 1000.0);
     for _ in 0..100 {
@@ -231,6 +209,8 @@ fn hydrodynamic_torque_spins_a_particle_down() {
     assert_eq!(off.dem.synchronized_angular_velocity(0).z, 1000.0);
 }
 
+/// `per_cell` particles per cell and axis, at the centres of the sub-cells: a lattice
+/// commensurate with the fluid cells, so every cell holds the same volume.
 fn lattice(cells: [usize; 3], h: f64, per_cell: [usize; 3]) -> Vec<Vector3<f64>> {
     let mut pos = Vec::new();
     for k in 0..cells[2] * per_cell[2] {

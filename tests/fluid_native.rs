@@ -208,7 +208,6 @@ fn momentum_balance_to_round_off() {
     // the first step is Euler: rho eps (u1 - u0)/dt summed = sum (S - K u1) V
     for step in 0..5 {
         let before = s.face_momentum();
-        let u_before: [Vec<f64>; 3] = s.u.clone();
         s.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &src }, dt);
         let after = s.face_momentum();
         // coupling force on the faces: S_f - K_f u_f (S and K face-averaged)
@@ -228,7 +227,6 @@ fn momentum_balance_to_round_off() {
         println!("step {step}: d(momentum)/dt {rate:?} vs force {force:?}");
         assert!((rate - force).norm() < 1e-10 * scale + 1e-12, "step {step}");
         p_prev = before;
-        let _ = u_before;
     }
 }
 

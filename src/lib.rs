@@ -10,5 +10,6 @@ pub mod drag;
 pub mod fluid;
 pub mod io;
 pub mod mapping;
+pub mod post;
 pub mod scene;
 pub mod util;

@@ -1,7 +1,7 @@
 //! The `foamdem` command line: parses arguments and calls the library.
 
 use clap::{Parser, Subcommand};
-use foamdem::{bench, coupling, drag, scene};
+use foamdem::{bench, coupling, drag, post, scene};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -34,7 +34,8 @@ enum Command {
         #[arg(long)]
         json: bool,
         /// Continue the coupled run whose output folder is DIR (from DIR/checkpoint.bin)
-        #[arg(long, value_name = "DIR", conflicts_with_all = ["scene", "set"])]
+        /// (with --set, only output.* and the run length may change)
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["scene"])]
         resume: Option<PathBuf>,
     },
     /// Check a scene and print what the run will contain; non-zero exit on a bad scene.
@@ -47,6 +48,39 @@ enum Command {
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
+    },
+    /// Filtered statistics of a run's snapshots: binned filtered slip and drag per filter
+    /// size, time-averaged, fitted to the Radl-Sundaresan form; CSV, JSON and PNG/SVG plots.
+    Filter {
+        /// the run's output folder (with snapshot_*.fdsnap)
+        run_dir: PathBuf,
+        /// comma-separated filter sizes: cells ("3") or particle diameters ("10d")
+        #[arg(long, value_delimiter = ',', default_values_t = vec!["3".to_string(), "5".into(), "8".into(), "16".into()])]
+        filters: Vec<String>,
+        /// volume-fraction bins on [0, phi_max)
+        #[arg(long, default_value_t = 100)]
+        bins: usize,
+        #[arg(long, default_value_t = 0.64)]
+        phi_max: f64,
+        /// skip snapshots before this t* (development time)
+        #[arg(long, default_value_t = 15.0)]
+        from_tstar: f64,
+        /// contiguous time blocks for the statistical uncertainty
+        #[arg(long, default_value_t = 5)]
+        blocks: usize,
+        /// bins with fewer samples are marked sparse and not fitted
+        #[arg(long, default_value_t = 100)]
+        min_samples: u64,
+        /// microscopic drag law for the normalisation (default: the run's)
+        #[arg(long)]
+        law: Option<String>,
+        /// output folder (default RUN_DIR/filter)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long)]
+        json: bool,
     },
     /// Terminal velocity and homogeneous-suspension slip of a drag law.
     Drag {
@@ -74,6 +108,23 @@ enum BenchCommand {
         steps: usize,
         #[arg(long, default_value_t = 1)]
         threads: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Filtered statistics of one synthetic snapshot (random particles and fields).
+    Filter {
+        #[arg(long, default_value_t = 1_000_000)]
+        particles: usize,
+        /// NXxNYxNZ, cells 3.33 d wide
+        #[arg(long, default_value = "64x256x64", value_parser = parse_cells)]
+        cells: [usize; 3],
+        /// how many of the sizes 3, 5, 8, 16, 24, 32 cells
+        #[arg(long, default_value_t = 4)]
+        filters: usize,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
         #[arg(long)]
         json: bool,
     },
@@ -185,7 +236,7 @@ fn main() -> ExitCode {
                 }
             }
             if let Some(dir) = resume {
-                return report(coupling::resume(&dir, !quiet && !json), json);
+                return report(coupling::resume(&dir, &set, !quiet && !json), json);
             }
             let s = match load_scene(&scene, &set) {
                 Ok(s) => s,
@@ -215,6 +266,17 @@ fn main() -> ExitCode {
                         ExitCode::FAILURE
                     }
                 }
+            }
+            BenchCommand::Filter { particles, cells, filters, threads, repeats, json } => {
+                match bench::filter::run(particles, cells, filters, threads, repeats) {
+                    Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
+                    Ok(r) => println!("{r:#?}"),
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return ExitCode::from(2);
+                    }
+                }
+                ExitCode::SUCCESS
             }
             BenchCommand::Fluid { cells, steps, threads, json } => {
                 let r = bench::fluid::run(cells, steps, threads);
@@ -262,6 +324,60 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
         },
+        Command::Filter {
+            run_dir,
+            filters,
+            bins,
+            phi_max,
+            from_tstar,
+            blocks,
+            min_samples,
+            law,
+            out,
+            threads,
+            json,
+        } => {
+            if let Some(t) = threads {
+                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
+                    eprintln!("error: --threads {t}: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+            let filters = match filters.iter().map(|f| post::FilterSize::parse(f)).collect::<Result<Vec<_>, _>>() {
+                Ok(f) => f,
+                Err(e) => {
+                    eprintln!("error: --filters: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let settings = post::FilterSettings {
+                filters,
+                bins,
+                phi_max,
+                from_tstar,
+                blocks,
+                min_samples,
+                law,
+                brute_force: false,
+            };
+            match post::filter_run(&run_dir, &settings, out.as_deref()) {
+                Ok((r, files)) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&r).unwrap());
+                    } else {
+                        print!("{}", post::report::text(&r));
+                        for f in files {
+                            println!("wrote        {}", f.display());
+                        }
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Drag { law, phi, scene, json } => {
             let Some(l) = drag::law_by_name(&law) else {
                 eprintln!("error: --law {law:?}: unknown drag law; one of {}", drag::LAW_NAMES.join(", "));

@@ -184,6 +184,13 @@ impl CoupledSimulation {
                     * p.radius.first().map(|&r| crate::dem::particles::sphere_volume(r)).unwrap_or(1.0)),
             gas_density: self.gas.density,
             gas_viscosity: self.gas.viscosity,
+            // periodic central differences of p_dyn sum to zero: the cell mean is the uniform part
+            uniform_pressure_gradient: {
+                let m = self.state.pressure_gradient.iter().sum::<Vector3<f64>>()
+                    / self.state.pressure_gradient.len().max(1) as f64;
+                Some([m.x, m.y, m.z])
+            },
+            drag_law: Some(self.law.name().to_string()),
             position: p.position.clone(),
             velocity: (0..n).map(|i| self.dem.synchronized_velocity(i)).collect(),
             diameter: p.radius.iter().map(|r| 2.0 * r).collect(),

@@ -212,9 +212,24 @@ pub struct RunCheckpoint {
 
 const CHECKPOINT_VERSION: u32 = 1;
 
+/// Scene keys that `foamdem run --resume DIR --set ...` may change: outputs and the run
+/// length, which leave the trajectory so far (and its bitwise continuation) untouched.
+pub const RESUME_OVERRIDABLE: &[&str] = &["output.", "time.duration", "time.duration_tstar", "time.steps"];
+
 /// Continue a coupled run from `dir/checkpoint.bin`; the result equals an uninterrupted
-/// run bitwise on the same thread count.
-pub fn resume(dir: &std::path::Path, progress: bool) -> anyhow::Result<RunReport> {
+/// run bitwise on the same thread count. `overrides` may change only the keys of
+/// [`RESUME_OVERRIDABLE`] (e.g. add snapshots or extend the run).
+pub fn resume(dir: &std::path::Path, overrides: &[String], progress: bool) -> anyhow::Result<RunReport> {
+    for o in overrides {
+        let key = o.split('=').next().unwrap_or("").trim();
+        let allowed = RESUME_OVERRIDABLE.iter().any(|p| if p.ends_with('.') { key.starts_with(p) } else { key == *p });
+        if !allowed || key == "output.directory" {
+            anyhow::bail!(
+                "--set {o}: a resumed run may change only output.* (not output.directory) and the run length \
+                 (time.duration, time.duration_tstar, time.steps); other keys would change the trajectory"
+            );
+        }
+    }
     let path = dir.join("checkpoint.bin");
     let bytes =
         std::fs::read(&path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
@@ -227,7 +242,7 @@ pub fn resume(dir: &std::path::Path, progress: bool) -> anyhow::Result<RunReport
             ck.version
         );
     }
-    let scene = crate::scene::from_str(&ck.scene_text, &ck.scene_source, &[])?;
+    let scene = crate::scene::from_str(&ck.scene_text, &ck.scene_source, overrides)?;
     let spec = scene
         .coupling
         .clone()

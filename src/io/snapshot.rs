@@ -6,7 +6,11 @@
 use nalgebra::Vector3;
 use std::path::Path;
 
-pub const MAGIC: &[u8; 8] = b"FDSNAP01";
+pub const MAGIC: &[u8; 8] = b"FDSNAP02";
+/// Version 1 lacked the uniform pressure gradient and the drag law; still read.
+pub const MAGIC_V1: &[u8; 8] = b"FDSNAP01";
+/// Bytes of the NUL-padded drag-law name.
+const LAW_BYTES: usize = 32;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Snapshot {
@@ -20,6 +24,11 @@ pub struct Snapshot {
     pub particle_density: f64,
     pub gas_density: f64,
     pub gas_viscosity: f64,
+    /// the uniform part of the total pressure gradient (Pa/m): rho_mix g plus any imposed
+    /// mean gradient; `None` in version-1 files
+    pub uniform_pressure_gradient: Option<[f64; 3]>,
+    /// the microscopic drag law of the run; `None` in version-1 files
+    pub drag_law: Option<String>,
     pub position: Vec<Vector3<f64>>,
     pub velocity: Vec<Vector3<f64>>,
     pub diameter: Vec<f64>,
@@ -59,6 +68,11 @@ impl Snapshot {
         for v in [self.terminal_velocity, self.particle_density, self.gas_density, self.gas_viscosity] {
             put(&mut b, v);
         }
+        self.uniform_pressure_gradient.unwrap_or([f64::NAN; 3]).iter().for_each(|&v| put(&mut b, v));
+        let mut law = [0u8; LAW_BYTES];
+        let name = self.drag_law.as_deref().unwrap_or("").as_bytes();
+        law[..name.len().min(LAW_BYTES)].copy_from_slice(&name[..name.len().min(LAW_BYTES)]);
+        b.extend_from_slice(&law);
         put_vecs(&mut b, &self.position);
         put_vecs(&mut b, &self.velocity);
         self.diameter.iter().for_each(|&v| put(&mut b, v));
@@ -72,29 +86,46 @@ impl Snapshot {
     }
 
     pub fn from_bytes(b: &[u8]) -> Result<Self, String> {
-        if b.len() < 8 + 32 || &b[..8] != MAGIC {
-            return Err("not a foamdem snapshot (magic FDSNAP01 missing)".into());
+        if b.len() < 8 + 32 || (&b[..8] != MAGIC && &b[..8] != MAGIC_V1) {
+            return Err("not a foamdem snapshot (magic FDSNAP02 or FDSNAP01 missing)".into());
         }
+        let v2 = &b[..8] == MAGIC;
         let mut r = Reader { b, at: 8 };
         let n = r.u64() as usize;
         let dims = [r.u64() as usize, r.u64() as usize, r.u64() as usize];
         let cells = dims.iter().product::<usize>();
-        let expected = 8 + 32 + 8 * (1 + 3 + 3 + 4) + 8 * (n * (3 + 3 + 1 + 1 + 3 + 3) + cells * (1 + 3 + 1));
+        let extra = if v2 { 24 + LAW_BYTES } else { 0 };
+        let expected = 8 + 32 + 8 * (1 + 3 + 3 + 4) + extra + 8 * (n * (3 + 3 + 1 + 1 + 3 + 3) + cells * (1 + 3 + 1));
         if b.len() != expected {
             return Err(format!(
                 "snapshot of {} bytes, expected {expected} for {n} particles and {cells} cells",
                 b.len()
             ));
         }
+        let time = r.f64();
+        let cell = [r.f64(), r.f64(), r.f64()];
+        let gravity = [r.f64(), r.f64(), r.f64()];
+        let [terminal_velocity, particle_density, gas_density, gas_viscosity] = [r.f64(), r.f64(), r.f64(), r.f64()];
+        let (uniform_pressure_gradient, drag_law) = if v2 {
+            let g = [r.f64(), r.f64(), r.f64()];
+            let raw = &r.b[r.at..r.at + LAW_BYTES];
+            r.at += LAW_BYTES;
+            let name = String::from_utf8_lossy(raw).trim_end_matches('\0').to_string();
+            (g.iter().all(|v| v.is_finite()).then_some(g), (!name.is_empty()).then_some(name))
+        } else {
+            (None, None)
+        };
         Ok(Self {
-            time: r.f64(),
+            time,
             dims,
-            cell: [r.f64(), r.f64(), r.f64()],
-            gravity: [r.f64(), r.f64(), r.f64()],
-            terminal_velocity: r.f64(),
-            particle_density: r.f64(),
-            gas_density: r.f64(),
-            gas_viscosity: r.f64(),
+            cell,
+            gravity,
+            terminal_velocity,
+            particle_density,
+            gas_density,
+            gas_viscosity,
+            uniform_pressure_gradient,
+            drag_law,
             position: r.vectors(n),
             velocity: r.vectors(n),
             diameter: r.scalars(n),

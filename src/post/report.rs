@@ -1,0 +1,291 @@
+//! The filtered-statistics report: estimators per filter, the domain-averaged slip, the
+//! Radl-Sundaresan fit beside the published coefficients, written as CSV, JSON and plots.
+
+use super::fit::{self, BinFit};
+use super::plot::{Plot, Series, Style};
+use super::{block_ratio, estimate, Accumulated, FilterResult};
+use crate::drag::filtered::{RadlSundaresan, RadlSundaresanCoefficients, RadlSundaresanVariant};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct FilterReport {
+    pub law: String,
+    pub snapshots: usize,
+    pub skipped_before_from_tstar: usize,
+    pub tstar_first: f64,
+    pub tstar_last: f64,
+    pub mean_volume_fraction: f64,
+    pub terminal_velocity: f64,
+    /// domain-averaged slip along -g (m/s), time mean and block standard error
+    pub domain_slip: f64,
+    pub domain_slip_uncertainty: f64,
+    /// the slip of a homogeneous suspension at the mean volume fraction (m/s)
+    pub homogeneous_slip: f64,
+    /// L_c = d_p Fr_p^(1/3) with the Wen-Yu u_t, as in Radl & Sundaresan (m)
+    pub length_scale: f64,
+    pub filters: Vec<FilterResult>,
+    pub fit: Vec<BinFit>,
+    /// the fit as the drag library reads it (`fluid.filtered_correction_file`)
+    pub fitted_coefficients: Option<RadlSundaresanCoefficients>,
+}
+
+pub fn build(acc: &Accumulated) -> Result<FilterReport, String> {
+    let law = crate::drag::law_by_name(&acc.law).ok_or("unknown law")?;
+    let filters: Vec<FilterResult> = acc.filters.iter().map(|f| estimate(acc, f)).collect();
+    let pairs: Vec<(f64, f64)> = acc.domain_slip.iter().map(|&s| (s, 1.0)).collect();
+    let (slip, slip_unc) = block_ratio(&pairs, acc.settings.blocks);
+    let hom = crate::drag::homogeneous_slip(
+        law.as_ref(),
+        acc.mean_phi,
+        acc.diameter,
+        acc.particle_density,
+        &acc.fluid,
+        acc.gravity,
+    )
+    .map_err(|e| e.to_string())?;
+    let length_scale = length_scale(acc)?;
+    // per bin, the filters whose bin is populated enough
+    let mut fits = Vec::new();
+    for k in 0..acc.settings.bins {
+        let used: Vec<&FilterResult> =
+            filters.iter().filter(|f| !f.bins[k].sparse && f.bins[k].normalised_drag.is_finite()).collect();
+        let pts: Vec<(f64, f64)> =
+            used.iter().map(|f| (length_scale / f.width, 1.0 - f.bins[k].normalised_drag)).collect();
+        if pts.len() >= 2 {
+            if let Some((h, a, rms)) = fit::fit_bin(&pts) {
+                let phi = used.iter().map(|f| f.bins[k].phi_mean).sum::<f64>() / used.len() as f64;
+                let at_bound = a <= 0.0 || a >= fit::A_MAX * 0.999;
+                fits.push(BinFit { phi, h, a, rms_residual: rms, filters_used: pts.len(), at_bound });
+            }
+        }
+    }
+    let reliable: Vec<BinFit> = fits.iter().filter(|f| !f.at_bound).cloned().collect();
+    let fitted = fit::coefficients(
+        &reliable,
+        format!(
+            "foamdem filter: {} snapshots, t* {:.1} to {:.1}, <phi> = {:.3}, {} law",
+            acc.times.len(),
+            acc.tstars.first().unwrap_or(&f64::NAN),
+            acc.tstars.last().unwrap_or(&f64::NAN),
+            acc.mean_phi,
+            acc.law
+        ),
+    );
+    Ok(FilterReport {
+        law: acc.law.clone(),
+        snapshots: acc.times.len(),
+        skipped_before_from_tstar: acc.skipped_early,
+        tstar_first: *acc.tstars.first().unwrap_or(&f64::NAN),
+        tstar_last: *acc.tstars.last().unwrap_or(&f64::NAN),
+        mean_volume_fraction: acc.mean_phi,
+        terminal_velocity: acc.terminal_velocity,
+        domain_slip: slip,
+        domain_slip_uncertainty: slip_unc,
+        homogeneous_slip: hom,
+        length_scale,
+        filters,
+        fit: fits,
+        fitted_coefficients: fitted,
+    })
+}
+
+/// L_c = d_p Fr_p^(1/3), Fr_p = u_t^2 / (g d_p) with the Wen-Yu terminal velocity.
+pub fn length_scale(acc: &Accumulated) -> Result<f64, String> {
+    let wy = crate::drag::law_by_name("wen-yu").unwrap();
+    let ut = crate::drag::terminal_velocity(wy.as_ref(), acc.diameter, acc.particle_density, &acc.fluid, acc.gravity)
+        .map_err(|e| e.to_string())?;
+    let fr = ut * ut / (acc.gravity * acc.diameter);
+    Ok(acc.diameter * fr.cbrt())
+}
+
+fn published(report: &FilterReport, width: f64, diameter: f64) -> RadlSundaresan {
+    let mut r = RadlSundaresan::new(
+        RadlSundaresanCoefficients::published(RadlSundaresanVariant::Continuous),
+        diameter,
+        1.0,
+        width,
+    );
+    r.length_scale = report.length_scale;
+    r
+}
+
+fn label(f: &FilterResult) -> String {
+    let n = format!("{:.2}", f.width_cells);
+    format!("{}cells", n.trim_end_matches('0').trim_end_matches('.'))
+}
+
+/// Writes summary.json, bins_<filter>.csv, fit.csv, fitted_radl_sundaresan.json and the
+/// plots drag.{png,svg} and slip.{png,svg} into `out`; returns the files written.
+pub fn write(report: &FilterReport, acc: &Accumulated, out: &Path) -> Result<Vec<PathBuf>, String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let io = |p: &Path, e: std::io::Error| format!("{}: {e}", p.display());
+    let mut files = Vec::new();
+    let summary = out.join("summary.json");
+    let json = serde_json::to_string_pretty(report).map_err(|e| e.to_string())?;
+    crate::io::atomic::write(&summary, json.as_bytes()).map_err(|e| io(&summary, e))?;
+    files.push(summary);
+    for f in &report.filters {
+        let rs = published(report, f.width, acc.diameter);
+        let mut t = String::from(
+            "phi_lo,phi_hi,count,sparse,phi_mean,slip_mean,slip_std,slip_uncertainty,filtered_beta,\
+             normalised_drag,normalised_drag_uncertainty,mean_ratio,ratio_std,published_radl_sundaresan\n",
+        );
+        for b in &f.bins {
+            let _ = writeln!(
+                t,
+                "{:.4},{:.4},{},{},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e}",
+                b.phi_lo,
+                b.phi_hi,
+                b.count,
+                b.sparse as u8,
+                b.phi_mean,
+                b.slip_mean,
+                b.slip_std,
+                b.slip_uncertainty,
+                b.filtered_beta,
+                b.normalised_drag,
+                b.normalised_drag_uncertainty,
+                b.mean_ratio,
+                b.ratio_std,
+                1.0 - rs.h_total(0.5 * (b.phi_lo + b.phi_hi)),
+            );
+        }
+        let p = out.join(format!("bins_{}.csv", label(f)));
+        crate::io::atomic::write(&p, t.as_bytes()).map_err(|e| io(&p, e))?;
+        files.push(p);
+    }
+    let pub_c = RadlSundaresanCoefficients::published(RadlSundaresanVariant::Continuous);
+    let mut t = String::from("phi,h_fit,a_fit,h_published,a_published,rms_residual,filters_used,a_at_bound\n");
+    for b in &report.fit {
+        let _ = writeln!(
+            t,
+            "{:.5},{:.5},{:.5},{:.5},{:.5},{:.3e},{},{}",
+            b.phi,
+            b.h,
+            b.a,
+            pub_c.h.eval(b.phi),
+            pub_c.a.eval(b.phi),
+            b.rms_residual,
+            b.filters_used,
+            b.at_bound as u8
+        );
+    }
+    let p = out.join("fit.csv");
+    crate::io::atomic::write(&p, t.as_bytes()).map_err(|e| io(&p, e))?;
+    files.push(p);
+    if let Some(c) = &report.fitted_coefficients {
+        let p = out.join("fitted_radl_sundaresan.json");
+        let j = serde_json::to_string_pretty(c).map_err(|e| e.to_string())?;
+        crate::io::atomic::write(&p, j.as_bytes()).map_err(|e| io(&p, e))?;
+        files.push(p);
+    }
+    // plots
+    let mut drag = Plot {
+        title: format!(
+            "Filtered drag, {} snapshots t* {:.0}-{:.0}",
+            report.snapshots, report.tstar_first, report.tstar_last
+        ),
+        x_label: "filtered particle volume fraction".into(),
+        y_label: format!("filtered drag / {} drag", report.law),
+        series: vec![],
+        y_range: Some((0.0, 1.6)),
+    };
+    let mut slip = Plot {
+        title: "Filtered slip along -g".into(),
+        x_label: "filtered particle volume fraction".into(),
+        y_label: "filtered slip / u_t".into(),
+        series: vec![],
+        y_range: None,
+    };
+    let ut = report.terminal_velocity;
+    for (c, f) in report.filters.iter().enumerate() {
+        let name = format!("{:.1} d ({:.1} cells)", f.width_diameters, f.width_cells);
+        let dense: Vec<_> = f.bins.iter().filter(|b| !b.sparse).collect();
+        let sparse: Vec<_> = f.bins.iter().filter(|b| b.sparse && b.count > 0).collect();
+        drag.series.push(Series {
+            label: name.clone(),
+            points: dense.iter().map(|b| (b.phi_mean, b.normalised_drag, b.normalised_drag_uncertainty)).collect(),
+            style: Style::Points,
+            colour: c,
+        });
+        drag.series.push(Series {
+            label: String::new(),
+            points: sparse.iter().map(|b| (b.phi_mean, b.normalised_drag, f64::NAN)).collect(),
+            style: Style::Hollow,
+            colour: c,
+        });
+        let rs = published(report, f.width, acc.diameter);
+        drag.series.push(Series {
+            label: if c == 0 { "Radl & Sundaresan (dashed)".into() } else { String::new() },
+            points: (1..60).map(|k| k as f64 * 0.01).map(|p| (p, 1.0 - rs.h_total(p), f64::NAN)).collect(),
+            style: Style::Dashed,
+            colour: c,
+        });
+        slip.series.push(Series {
+            label: name,
+            points: dense.iter().map(|b| (b.phi_mean, b.slip_mean / ut, b.slip_uncertainty / ut)).collect(),
+            style: Style::Points,
+            colour: c,
+        });
+    }
+    let law = crate::drag::law_by_name(&report.law).unwrap();
+    let phi_top =
+        report.filters.iter().flat_map(|f| f.bins.iter()).filter(|b| !b.sparse).fold(0.1f64, |m, b| m.max(b.phi_hi));
+    let hom: Vec<(f64, f64, f64)> = (0..=50)
+        .map(|k| k as f64 / 50.0 * phi_top)
+        .filter_map(|p| {
+            crate::drag::homogeneous_slip(law.as_ref(), p, acc.diameter, acc.particle_density, &acc.fluid, acc.gravity)
+                .ok()
+                .map(|w| (p, w / ut, f64::NAN))
+        })
+        .collect();
+    slip.series.push(Series { label: "homogeneous suspension".into(), points: hom, style: Style::Line, colour: 5 });
+    for (plot, stem) in [(&drag, "drag"), (&slip, "slip")] {
+        plot.write(&out.join(stem))?;
+        files.push(out.join(format!("{stem}.png")));
+        files.push(out.join(format!("{stem}.svg")));
+    }
+    Ok(files)
+}
+
+/// A short human-readable summary.
+pub fn text(report: &FilterReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "snapshots    {} (t* {:.2} to {:.2}; {} before the development time skipped)",
+        report.snapshots, report.tstar_first, report.tstar_last, report.skipped_before_from_tstar
+    );
+    let _ = writeln!(
+        s,
+        "domain slip  {:.4} +- {:.4} m/s = {:.3} +- {:.3} u_t (homogeneous suspension {:.3} u_t), {} law",
+        report.domain_slip,
+        report.domain_slip_uncertainty,
+        report.domain_slip / report.terminal_velocity,
+        report.domain_slip_uncertainty / report.terminal_velocity,
+        report.homogeneous_slip / report.terminal_velocity,
+        report.law
+    );
+    for f in &report.filters {
+        let pop: Vec<_> = f.bins.iter().filter(|b| !b.sparse).collect();
+        let n: u64 = f.bins.iter().map(|b| b.count).sum();
+        let (lo, hi) = (pop.first().map_or(f64::NAN, |b| b.phi_lo), pop.last().map_or(f64::NAN, |b| b.phi_hi));
+        // the sample-weighted mean normalised drag over populated bins
+        let (num, den) =
+            pop.iter().fold((0.0, 0.0), |(a, c), b| (a + b.normalised_drag * b.count as f64, c + b.count as f64));
+        let _ = writeln!(
+            s,
+            "filter       {:6.2} d ({:5.2} cells): {} samples, {} bins populated (phi {:.3}-{:.3}), mean normalised drag {:.3}, {} out of range, {} undefined",
+            f.width_diameters, f.width_cells, n, pop.len(), lo, hi, num / den, f.out_of_range, f.undefined
+        );
+    }
+    let _ = writeln!(s, "fit          {} bins fitted to h/(1 + a L_c/Delta) ({} with a at its bound 0 or {}, left out of the table), L_c = {:.3e} m",
+        report.fit.len(),
+        report.fit.iter().filter(|f| f.at_bound).count(),
+        fit::A_MAX,
+        report.length_scale
+    );
+    s
+}

@@ -1,0 +1,363 @@
+//! Filtered statistics (physics.md section 6): box filters against analytic averages and the
+//! brute-force overlap sums, the filtered drag of hand-computable suspensions, binning and
+//! time averaging against direct computation, the Radl-Sundaresan fit, and a coupled run's
+//! snapshots through `foamdem filter`.
+
+use foamdem::bench::filter::synthetic_snapshot;
+use foamdem::drag::{law_by_name, DragLaw, Fluid};
+use foamdem::io::snapshot::Snapshot;
+use foamdem::post::box_filter::{box_integral_brute, SummedVolumeTable};
+use foamdem::post::statistics::{bin_samples, domain_slip, filter_snapshot, Sample};
+use foamdem::post::{self, FilterSettings, FilterSize};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use std::f64::consts::PI;
+
+const D: f64 = 75e-6;
+
+fn beetstra() -> Box<dyn DragLaw> {
+    law_by_name("beetstra").unwrap()
+}
+
+/// A snapshot on `dims` cells of side h = 3.33 d with the given cell fields and particles.
+fn snapshot(dims: [usize; 3], eps: Vec<f64>, u: Vec<Vector3<f64>>, pos: Vec<Vector3<f64>>) -> Snapshot {
+    let n = pos.len();
+    let nc = eps.len();
+    Snapshot {
+        time: 0.5,
+        dims,
+        cell: [3.33 * D; 3],
+        gravity: [0.0, -9.81, 0.0],
+        terminal_velocity: 0.232,
+        particle_density: 1500.0,
+        gas_density: 1.3,
+        gas_viscosity: 1.8e-5,
+        uniform_pressure_gradient: Some([0.0, -700.0, 0.0]),
+        drag_law: Some("beetstra".into()),
+        position: pos,
+        velocity: vec![Vector3::zeros(); n],
+        diameter: vec![D; n],
+        beta: vec![0.0; n],
+        gas_velocity_at_particle: vec![Vector3::zeros(); n],
+        pressure_gradient_at_particle: vec![Vector3::new(0.0, -700.0, 0.0); n],
+        void_fraction: eps,
+        gas_velocity: u,
+        pressure: vec![0.0; nc],
+    }
+}
+
+fn centre(dims: [usize; 3], i: usize, j: usize, k: usize) -> Vector3<f64> {
+    let h = 3.33 * D;
+    let _ = dims;
+    Vector3::new((i as f64 + 0.5) * h, (j as f64 + 0.5) * h, (k as f64 + 0.5) * h)
+}
+
+/// Uniform eps and u, particles on a lattice all moving alike with beta from the law at
+/// their own slip: every filtered quantity equals the unfiltered one and the normalised
+/// drag is 1 to round-off, for every filter size (including one wider than the box).
+#[test]
+fn uniform_fields_and_lattice_give_unit_normalised_drag() {
+    let dims = [8, 16, 8];
+    let nc = 8 * 16 * 8;
+    let (eps, u_gas, v) = (0.9, Vector3::new(0.01, 0.15, -0.02), Vector3::new(0.0, -0.05, 0.01));
+    let mut pos = vec![];
+    for k in 0..4 {
+        for j in 0..8 {
+            for i in 0..4 {
+                pos.push(Vector3::new(i as f64 + 0.3, j as f64 + 0.7, k as f64 + 0.1) * (2.0 * 3.33 * D));
+            }
+        }
+    }
+    let mut s = snapshot(dims, vec![eps; nc], vec![u_gas; nc], pos);
+    let n = s.position.len();
+    let fluid = Fluid { density: 1.3, viscosity: 1.8e-5 };
+    let beta = beetstra().beta(1.0 - eps, (u_gas - v).norm(), D, &fluid);
+    s.velocity = vec![v; n];
+    s.beta = vec![beta; n];
+    s.gas_velocity_at_particle = vec![u_gas; n];
+    let widths: Vec<f64> = [1.0, 3.0, 4.5, 8.0, 20.0].iter().map(|w| w * s.cell[0]).collect();
+    for brute in [false, true] {
+        for samples in filter_snapshot(&s, &widths, beetstra().as_ref(), brute).unwrap() {
+            for x in samples {
+                assert!((x.phi - 0.1).abs() < 1e-13, "phi_bar {}", x.phi);
+                assert!((x.gas_velocity - u_gas).norm() < 1e-14, "u_bar {:?}", x.gas_velocity);
+                assert!((x.slip - (u_gas.y - v.y)).abs() < 1e-14);
+                // F = beta (u - v)_y since the pressure terms cancel
+                assert!((x.force - beta * (u_gas.y - v.y)).abs() < 1e-9 * beta);
+                assert!((x.force / x.micro_force - 1.0).abs() < 1e-12, "normalised {}", x.force / x.micro_force);
+            }
+        }
+    }
+    assert!((domain_slip(&s).unwrap() - (u_gas.y - v.y)).abs() < 1e-14);
+}
+
+/// eps varying sinusoidally along x (cell values = exact cell averages of
+/// 0.8 + 0.1 sin(2 pi x / L)) and linearly along y within the box: for a particle at a cell
+/// centre and an odd number of cells the box is cell-aligned and its mean is analytic:
+/// mean over [x - w/2, x + w/2] of sin(k x) = sin(k x) sin(k w/2) / (k w/2).
+#[test]
+fn box_means_of_sinusoidal_and_linear_fields_are_analytic() {
+    let dims = [16, 16, 4];
+    let h = 3.33 * D;
+    let lx = 16.0 * h;
+    let kx = 2.0 * PI / lx;
+    let cell_mean_sin = |i: usize| {
+        // exact mean of sin(k x) over [i h, (i + 1) h]
+        ((kx * i as f64 * h).cos() - (kx * (i + 1) as f64 * h).cos()) / (kx * h)
+    };
+    let mut eps = vec![0.0; 16 * 16 * 4];
+    for k in 0..4 {
+        for j in 0..16 {
+            for i in 0..16 {
+                eps[i + 16 * (j + 16 * k)] = 0.8 + 0.1 * cell_mean_sin(i) - 0.002 * j as f64;
+            }
+        }
+    }
+    let mut pos = vec![];
+    for (i, j) in [(0, 5), (3, 7), (9, 6), (15, 8), (12, 5)] {
+        pos.push(centre(dims, i, j, 2));
+    }
+    let s = snapshot(dims, eps, vec![Vector3::zeros(); 16 * 16 * 4], pos.clone());
+    for m in [1.0, 3.0, 5.0, 9.0] {
+        let w = m * h;
+        let samples = &filter_snapshot(&s, &[w], beetstra().as_ref(), false).unwrap()[0];
+        for (x, p) in samples.iter().zip(&pos) {
+            // phi = 1 - eps; the linear part's box mean is its value at the centre
+            // (boxes of at most 9 cells in y stay inside j = 1..14)
+            let j = (p.y / h - 0.5).round();
+            let sin_mean = (kx * p.x).sin() * (kx * w / 2.0).sin() / (kx * w / 2.0);
+            let expected = 1.0 - (0.8 + 0.1 * sin_mean - 0.002 * j);
+            assert!((x.phi - expected).abs() < 1e-13, "w = {m} cells at {p:?}: {} vs {expected}", x.phi);
+        }
+    }
+}
+
+/// The summed-volume path equals the direct overlap sums for random boxes: random
+/// positions (some outside the box, so they wrap), non-integer widths, widths larger than
+/// the box along an axis, five random fields.
+#[test]
+fn summed_volume_tables_equal_brute_force_overlaps() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+    let dims = [7, 12, 5];
+    let fields = 5;
+    let nc = 7 * 12 * 5;
+    let values: Vec<f64> = (0..nc * fields).map(|_| rng.gen::<f64>() - 0.3).collect();
+    let table = SummedVolumeTable::new(dims, fields, &values, [9.0, 9.0, 9.0]);
+    for _ in 0..2000 {
+        let lo = [0, 1, 2].map(|a| (rng.gen::<f64>() * 3.0 - 1.0) * dims[a] as f64);
+        let width = [0, 1, 2].map(|_| 0.2 + 8.7 * rng.gen::<f64>());
+        let mut fast = vec![0.0; fields];
+        table.box_integral(lo, width, &mut fast);
+        let slow = box_integral_brute(dims, fields, &values, lo, width);
+        for f in 0..fields {
+            assert!(
+                (fast[f] - slow[f]).abs() < 1e-11 * (1.0 + slow[f].abs()),
+                "{lo:?} {width:?}: {fast:?} vs {slow:?}"
+            );
+        }
+    }
+    // and whole snapshots: every sample field of every particle
+    let s = synthetic_snapshot(3000, [10, 20, 6], 9);
+    let widths = [2.5, 5.0, 7.3].map(|w| w * s.cell[0]);
+    let fast = filter_snapshot(&s, &widths, beetstra().as_ref(), false).unwrap();
+    let slow = filter_snapshot(&s, &widths, beetstra().as_ref(), true).unwrap();
+    for (a, b) in fast.iter().flatten().zip(slow.iter().flatten()) {
+        let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (x.abs() + y.abs() + 1e-12);
+        assert!(close(a.phi, b.phi) && close(a.slip, b.slip) && close(a.force, b.force), "{a:?} vs {b:?}");
+        assert!(close(a.micro_force, b.micro_force) && (a.gas_velocity - b.gas_velocity).norm() < 1e-12);
+    }
+}
+
+/// Two slabs, x < L/2 dense (eps_A = 0.8) and x > L/2 dilute (eps_B = 0.98), uniform in y
+/// and z, each with its own gas and particle velocity and beta of the law at its own slip.
+/// A filter as wide as the box sees the whole box from every particle, so by hand:
+/// phi_bar = 1 - (eps_A + eps_B) / 2, u_bar = (eps_A u_A + eps_B u_B) / (eps_A + eps_B),
+/// and the bin estimate of beta_bar is sum_i beta_i w_i / sum_i (u_bar - v_i).
+#[test]
+fn two_region_suspension_filtered_drag_by_hand() {
+    let dims = [16, 8, 8];
+    let h = 3.33 * D;
+    let (ea, eb) = (0.8, 0.98);
+    let (ua, ub) = (0.30, 0.05);
+    let (va, vb) = (-0.10, -0.20);
+    let fluid = Fluid { density: 1.3, viscosity: 1.8e-5 };
+    let law = beetstra();
+    let (ba, bb) = (law.beta(1.0 - ea, ua - va, D, &fluid), law.beta(1.0 - eb, ub - vb, D, &fluid));
+    let mut eps = vec![0.0; 16 * 64];
+    let mut u = vec![Vector3::zeros(); 16 * 64];
+    for c in 0..16 * 64 {
+        let dense = c % 16 < 8;
+        eps[c] = if dense { ea } else { eb };
+        u[c] = Vector3::new(0.0, if dense { ua } else { ub }, 0.0);
+    }
+    // 40 particles per cell-column in A and 5 in B (the counts need not match eps for the test)
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(4);
+    let (mut pos, mut vel, mut beta, mut ug) = (vec![], vec![], vec![], vec![]);
+    for (count, x0, v, b, uu) in [(400, 0.0, va, ba, ua), (50, 8.0, vb, bb, ub)] {
+        for _ in 0..count {
+            pos.push(Vector3::new(
+                (x0 + 8.0 * rng.gen::<f64>()) * h,
+                8.0 * h * rng.gen::<f64>(),
+                8.0 * h * rng.gen::<f64>(),
+            ));
+            vel.push(Vector3::new(0.0, v, 0.0));
+            beta.push(b);
+            ug.push(Vector3::new(0.0, uu, 0.0));
+        }
+    }
+    let mut s = snapshot(dims, eps, u, pos);
+    (s.velocity, s.beta, s.gas_velocity_at_particle) = (vel, beta, ug);
+    let samples = &filter_snapshot(&s, &[16.0 * h], law.as_ref(), false).unwrap()[0];
+    let phi_bar = 1.0 - 0.5 * (ea + eb);
+    let u_bar = (ea * ua + eb * ub) / (ea + eb);
+    for x in samples {
+        assert!((x.phi - phi_bar).abs() < 1e-13 && (x.gas_velocity.y - u_bar).abs() < 1e-14);
+    }
+    let (na, nb) = (400.0, 50.0);
+    let by_hand = (na * ba * (ua - va) + nb * bb * (ub - vb)) / (na * (u_bar - va) + nb * (u_bar - vb));
+    let binned = bin_samples(samples, 100, 0.64);
+    let k = (phi_bar / 0.64 * 100.0) as usize;
+    let b = &binned.bins[k];
+    assert_eq!(b.count, 450);
+    let got = b.force / b.slip;
+    assert!((got - by_hand).abs() < 1e-11 * by_hand, "beta_bar {got} vs {by_hand}");
+    // and normalised by the law at (phi_bar, filtered slip) of each particle
+    let micro: f64 =
+        [(na, va), (nb, vb)].iter().map(|&(n, v)| n * law.beta(phi_bar, u_bar - v, D, &fluid) * (u_bar - v)).sum();
+    // here the normalised drag exceeds 1: the dense slab's particles, whose local slip
+    // (0.40 m/s) beats their filtered slip (0.26 m/s), carry most of the force
+    let force = na * ba * (ua - va) + nb * bb * (ub - vb);
+    assert!((b.force - force).abs() < 1e-11 * force);
+    assert!((b.force / b.micro_force - force / micro).abs() < 1e-11 * force / micro);
+}
+
+/// Three synthetic snapshots through `accumulate` and the estimators: the per-bin counts,
+/// sums and block uncertainties equal a direct computation from the brute-force samples.
+#[test]
+fn binning_and_time_averaging_match_direct_computation() {
+    let snaps: Vec<Snapshot> = (0..3)
+        .map(|k| {
+            let mut s = synthetic_snapshot(2000, [8, 16, 8], 20 + k);
+            s.time = 1.0 + k as f64; // t* = t g / u_t: 42, 84, 127
+            s
+        })
+        .collect();
+    let settings = FilterSettings {
+        filters: vec![FilterSize::Cells(3.0), FilterSize::Diameters(20.0)],
+        bins: 20,
+        phi_max: 0.5,
+        from_tstar: 50.0, // skips the first
+        blocks: 2,
+        min_samples: 10,
+        law: None,
+        brute_force: true,
+    };
+    let acc = post::accumulate(snaps.iter().cloned().map(Ok), &settings).unwrap();
+    assert_eq!((acc.times.len(), acc.skipped_early), (2, 1));
+    let h = snaps[0].cell[0];
+    for (fi, width) in [3.0 * h, 20.0 * D].into_iter().enumerate() {
+        let res = post::estimate(&acc, &acc.filters[fi]);
+        // direct: samples of snapshots 1 and 2, bins by hand
+        let per: Vec<Vec<Sample>> = snaps[1..]
+            .iter()
+            .map(|s| filter_snapshot(s, &[width], beetstra().as_ref(), true).unwrap().remove(0))
+            .collect();
+        for k in 0..20 {
+            let in_bin = |x: &&Sample| ((x.phi / 0.5 * 20.0).floor() as usize) == k;
+            let block: Vec<(f64, f64, usize)> = per
+                .iter()
+                .map(|v| {
+                    let b: Vec<&Sample> = v.iter().filter(in_bin).collect();
+                    (b.iter().map(|x| x.force).sum(), b.iter().map(|x| x.micro_force).sum(), b.len())
+                })
+                .collect();
+            let count: usize = block.iter().map(|b| b.2).sum();
+            let r = &res.bins[k];
+            assert_eq!(r.count as usize, count, "bin {k}");
+            if count == 0 {
+                continue;
+            }
+            let drag = (block[0].0 + block[1].0) / (block[0].1 + block[1].1);
+            assert!((r.normalised_drag - drag).abs() < 1e-12 * drag.abs(), "bin {k}");
+            // two blocks of one snapshot each: standard error = |e1 - e2| / 2
+            if block.iter().all(|b| b.2 > 0) {
+                let (e1, e2) = (block[0].0 / block[0].1, block[1].0 / block[1].1);
+                let se = (e1 - e2).abs() / 2.0;
+                assert!((r.normalised_drag_uncertainty - se).abs() < 1e-12 * (1.0 + se), "bin {k}");
+            }
+            assert_eq!(r.sparse, count < 10);
+        }
+    }
+}
+
+/// H = h / (1 + a L_c / Delta) made from known h, a at four filter sizes is fitted back to
+/// 1e-6, and the fitted table, read as the drag library's coefficients, reproduces it.
+#[test]
+fn radl_sundaresan_fit_recovers_known_coefficients() {
+    for (h, a) in [(0.6, 3.0), (0.9, 0.5), (0.3, 12.0), (-0.2, 2.0)] {
+        let pts: Vec<(f64, f64)> = [0.4, 0.24, 0.15, 0.075].iter().map(|&x| (x, h / (1.0 + a * x))).collect();
+        let (hf, af, rms) = post::fit::fit_bin(&pts).unwrap();
+        assert!((hf - h).abs() < 1e-6 && (af - a).abs() < 1e-5 * a.max(1.0) && rms < 1e-8, "{h},{a}: {hf},{af}");
+    }
+    let fits: Vec<post::fit::BinFit> = [(0.05, 0.5, 3.0), (0.1, 0.7, 2.0), (0.2, 0.8, 1.5)]
+        .iter()
+        .map(|&(phi, h, a)| post::fit::BinFit { phi, h, a, rms_residual: 0.0, filters_used: 4, at_bound: false })
+        .collect();
+    let c = post::fit::coefficients(&fits, "test".into()).unwrap();
+    assert!((c.h.eval(0.1) - 0.7).abs() < 1e-14 && (c.a.eval(0.15) - 1.75).abs() < 1e-14);
+    assert!((c.h.eval(0.01) - 0.5).abs() < 1e-14 && (c.a.eval(0.5) - 1.5).abs() < 1e-14);
+}
+
+/// A short coupled run writes snapshots; `foamdem filter` on them gives, for each snapshot,
+/// the domain-averaged slip the run itself logged at that time (an independent computation
+/// from the cell fields), and writes its tables and valid PNG plots.
+#[test]
+fn filter_command_on_a_coupled_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let exe = env!("CARGO_BIN_EXE_foamdem");
+    let st = std::process::Command::new(exe)
+        .args(["run", "--quiet", "--set", "time.duration_tstar=0.1", "--set", "output.snapshot_interval=0.0008"])
+        .args(["--set", "output.series_interval=0.0008", "--set"])
+        .arg(format!("output.directory=\"{}\"", out.display()))
+        .args(["--set", "output.vtk_interval=1.0"])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let snaps = post::snapshot_files(&out).unwrap();
+    assert!(snaps.len() >= 2, "{} snapshots", snaps.len());
+    let series = std::fs::read_to_string(out.join("series.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        series.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    for p in &snaps {
+        let s = Snapshot::read(p).unwrap();
+        let row = rows.iter().find(|r| (r[0] - s.time).abs() < 1e-12).expect("a series row at the snapshot time");
+        let slip = domain_slip(&s).unwrap();
+        // column 5: slip along gravity over u_t, positive against gravity
+        assert!(
+            (slip / s.terminal_velocity - row[5]).abs() < 1e-9,
+            "t = {}: {} vs {}",
+            s.time,
+            slip / s.terminal_velocity,
+            row[5]
+        );
+    }
+    let settings = FilterSettings { from_tstar: 0.0, min_samples: 5, ..Default::default() };
+    let (rep, files) = post::filter_run(&out, &settings, None).unwrap();
+    assert_eq!(rep.snapshots, snaps.len());
+    assert_eq!(rep.filters.len(), 4);
+    let n: u64 = rep.filters[0].bins.iter().map(|b| b.count).sum::<u64>()
+        + rep.filters[0].out_of_range
+        + rep.filters[0].undefined;
+    let particles = Snapshot::read(&snaps[0]).unwrap().position.len() as u64;
+    assert_eq!(n, particles * snaps.len() as u64, "every particle sampled once per snapshot");
+    for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "png")) {
+        let b = std::fs::read(f).unwrap();
+        assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{}", f.display());
+        let (w, h) =
+            (u32::from_be_bytes(b[16..20].try_into().unwrap()), u32::from_be_bytes(b[20..24].try_into().unwrap()));
+        assert_eq!((w, h), (900, 620));
+    }
+    assert!(files.iter().any(|f| f.ends_with("summary.json")));
+}

@@ -361,3 +361,60 @@ fn filter_command_on_a_coupled_run() {
     }
     assert!(files.iter().any(|f| f.ends_with("summary.json")));
 }
+
+/// The scene's filtered correction as the coupling sees it: Radl-Sundaresan at phi = 0.05
+/// with Delta_f = one cell of 3.33 d, by hand from physics.md section 3:
+/// h(0.05) = 0.239 + 4.64 x - 4.41 x^2 + 253.63 x^3 (x = 0.02) = 0.332065,
+/// a(0.05) = 1.96 + 29.40 phi + 164.91 phi^2 - 1923 phi^3 = 3.601900,
+/// L_c = d Fr_p^(1/3) with the Wen-Yu u_t, H = h / (1 + a L_c / Delta_f),
+/// beta = (1 - H) beta_Beetstra. A fitted coefficients file is read back the same way.
+#[test]
+fn scene_filtered_correction_is_the_published_closure() {
+    use foamdem::scene;
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/default.toml")).unwrap();
+    let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/default.toml"));
+    let s = scene::from_str(&text, path, &["fluid.filtered_correction=\"radl-sundaresan\"".into()]).unwrap();
+    assert!(s.summary().contains("filtered drag correction radl-sundaresan on beetstra"));
+    let law = s.coupling_drag_law().unwrap();
+    assert_eq!(law.microscopic_name(), "beetstra");
+    let fluid = s.fluid.as_ref().unwrap();
+    let u_wy = fluid.terminal_velocity_wen_yu;
+    let lc = D * (u_wy * u_wy / (9.81 * D)).cbrt();
+    let cell = s.domain.length.x / s.coupling.as_ref().unwrap().cells[0] as f64;
+    let h = 0.239 + 4.64 * 0.02 - 4.41 * 0.02f64.powi(2) + 253.63 * 0.02f64.powi(3);
+    let a = 1.96 + 29.40 * 0.05 + 164.91 * 0.05f64.powi(2) - 1923.0 * 0.05f64.powi(3);
+    let factor = 1.0 - h / (1.0 + a * lc / cell);
+    let micro = beetstra().beta(0.05, 0.1, D, &fluid.fluid);
+    let got = law.beta(0.05, 0.1, D, &fluid.fluid);
+    println!("h {h:.6} a {a:.6} L_c/Delta {:.4} factor {factor:.5}", lc / cell);
+    assert!((got / micro - factor).abs() < 1e-12, "{} vs {factor}", got / micro);
+    // t* keeps the microscopic u_t
+    assert!((fluid.terminal_velocity - 0.2320).abs() < 5e-5);
+
+    // a coefficients file (h = 0.5, a = 2 everywhere) and twice the filter size
+    let dir = tempfile::tempdir().unwrap();
+    let fits = [0.01, 0.3].map(|phi| post::fit::BinFit { phi, h: 0.5, a: 2.0, rms_residual: 0.0, filters_used: 3, at_bound: false });
+    let c = post::fit::coefficients(&fits, "test".into()).unwrap();
+    std::fs::write(dir.path().join("fit.json"), serde_json::to_string(&c).unwrap()).unwrap();
+    let scene_path = dir.path().join("coarse.toml");
+    let sets = [
+        "fluid.filtered_correction=\"radl-sundaresan\"".to_string(),
+        "fluid.filtered_coefficients=\"fit.json\"".into(),
+        "fluid.filter_size_in_cells=2.0".into(),
+    ];
+    let s = scene::from_str(&text, &scene_path, &sets).unwrap();
+    let got = s.coupling_drag_law().unwrap().beta(0.05, 0.1, D, &fluid.fluid) / micro;
+    let factor = 1.0 - 0.5 / (1.0 + 2.0 * lc / (2.0 * cell));
+    assert!((got - factor).abs() < 1e-12, "{got} vs {factor}");
+    // refusals name the key
+    for (set, key) in [
+        ("fluid.filtered_correction=\"radl\"", "fluid.filtered_correction"),
+        ("fluid.filter_size_in_cells=2.0", "fluid.filter_size_in_cells"),
+    ] {
+        let e = scene::from_str(&text, &scene_path, &[set.to_string()]).unwrap_err().to_string();
+        assert!(e.contains(key), "{e}");
+    }
+    let missing = ["fluid.filtered_correction=\"radl-sundaresan\"".to_string(), "fluid.filtered_coefficients=\"nope.json\"".into()];
+    let e = scene::from_str(&text, &scene_path, &missing).unwrap_err().to_string();
+    assert!(e.contains("fluid.filtered_coefficients") && e.contains("nope.json"), "{e}");
+}

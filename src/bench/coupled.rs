@@ -41,7 +41,7 @@ pub fn run(scene_text: &str, cells: [usize; 3], steps: usize, threads: usize) ->
             dem,
             fluid,
             crate::mapping::kernel_by_name(&spec.kernel).unwrap(),
-            crate::drag::law_by_name(&gas.drag_law).unwrap(),
+            scene.coupling_drag_law().unwrap(),
             gas.fluid,
             spec.mode,
             spec.substeps,

@@ -190,7 +190,7 @@ impl CoupledSimulation {
                     / self.state.pressure_gradient.len().max(1) as f64;
                 Some([m.x, m.y, m.z])
             },
-            drag_law: Some(self.law.name().to_string()),
+            drag_law: Some(self.law.microscopic_name().to_string()),
             position: p.position.clone(),
             velocity: (0..n).map(|i| self.dem.synchronized_velocity(i)).collect(),
             diameter: p.radius.iter().map(|r| 2.0 * r).collect(),

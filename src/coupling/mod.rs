@@ -290,7 +290,7 @@ fn run_coupled_from(
         dem,
         fluid,
         kernel,
-        crate::drag::law_by_name(&gas.drag_law).unwrap(),
+        scene.coupling_drag_law().expect("checked by the scene"),
         gas.fluid,
         spec.mode,
         spec.substeps,

@@ -278,6 +278,9 @@ impl DragLaw for Filtered {
     fn name(&self) -> &str {
         &self.name
     }
+    fn microscopic_name(&self) -> &str {
+        self.base.microscopic_name()
+    }
     fn validity(&self) -> Validity {
         self.base.validity()
     }

@@ -40,6 +40,10 @@ pub const RE_FLOOR: f64 = 1e-12;
 /// A microscopic drag law: beta_p from the local volume fraction and slip.
 pub trait DragLaw: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &str;
+    /// the microscopic law underneath (itself, except for filtered wrappers)
+    fn microscopic_name(&self) -> &str {
+        self.name()
+    }
     fn validity(&self) -> Validity;
     /// beta_p (kg m^-3 s^-1) at particle volume fraction `phi`, interstitial slip speed
     /// `slip` = |u - v| (m/s), particle diameter `diameter` (m).

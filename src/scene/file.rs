@@ -109,6 +109,14 @@ pub struct FluidFile {
     pub viscosity: Option<f64>,
     #[serde(default = "default_drag_law")]
     pub drag_law: String,
+    /// coarse-grid correction of the drag law: "none", "radl-sundaresan",
+    /// "radl-sundaresan-alternative", "igci2012", "sarkar2016"
+    pub filtered_correction: Option<String>,
+    /// JSON coefficients for "radl-sundaresan" (e.g. fitted_radl_sundaresan.json of
+    /// `foamdem filter`), relative to the scene file
+    pub filtered_coefficients: Option<String>,
+    /// filter size Delta_f in fluid cells (default 1: the coarse grid's cell)
+    pub filter_size_in_cells: Option<f64>,
 }
 
 fn default_drag_law() -> String {

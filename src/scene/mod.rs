@@ -35,7 +35,24 @@ pub struct FluidSpec {
     pub terminal_velocity: f64,
     /// terminal velocity with Wen-Yu / Schiller-Naumann, the scale of Re_p and Fr_p (physics.md)
     pub terminal_velocity_wen_yu: f64,
+    /// a coarse-grid correction applied to `drag_law` in the coupling (t* and gamma* keep
+    /// the microscopic u_t)
+    pub filtered: Option<FilteredSpec>,
 }
+
+/// The filtered drag correction a coarse-grid scene asks for.
+#[derive(Clone, Debug)]
+pub struct FilteredSpec {
+    /// one of [`FILTERED_CORRECTIONS`]
+    pub model: String,
+    /// Radl-Sundaresan coefficients read from a file (`None`: the published ones)
+    pub coefficients: Option<drag::filtered::RadlSundaresanCoefficients>,
+    pub coefficients_file: Option<PathBuf>,
+    pub filter_size_in_cells: f64,
+}
+
+pub const FILTERED_CORRECTIONS: &[&str] =
+    &["none", "radl-sundaresan", "radl-sundaresan-alternative", "igci2012", "sarkar2016"];
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum Placement {
@@ -87,6 +104,42 @@ pub struct CouplingSpec {
     pub fluid: crate::fluid::native::NativeSettings,
     pub hydrodynamic_torque: bool,
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
+}
+
+impl Scene {
+    /// The drag law the coupling evaluates: the microscopic `fluid.drag_law`, wrapped in the
+    /// scene's filtered correction if it asks for one (filter size in fluid cells).
+    pub fn coupling_drag_law(&self) -> Option<Box<dyn drag::DragLaw>> {
+        use drag::filtered::*;
+        let f = self.fluid.as_ref()?;
+        let base = drag::law_by_name(&f.drag_law)?;
+        let (Some(spec), Some(c)) = (&f.filtered, &self.coupling) else {
+            return Some(base);
+        };
+        let l = self.domain.length;
+        let cell = (l.x * l.y * l.z / (c.cells[0] * c.cells[1] * c.cells[2]) as f64).cbrt();
+        let delta = spec.filter_size_in_cells * cell;
+        let d = self.particles.mean_diameter;
+        let g = self.gravity.norm();
+        let v_t = stokes_settling_velocity(d, self.particles.density, &f.fluid, g);
+        let correction: Box<dyn FilteredCorrection> = match spec.model.as_str() {
+            "radl-sundaresan" | "radl-sundaresan-alternative" => {
+                let coefficients = spec.coefficients.clone().unwrap_or_else(|| {
+                    RadlSundaresanCoefficients::published(if spec.model == "radl-sundaresan" {
+                        RadlSundaresanVariant::Continuous
+                    } else {
+                        RadlSundaresanVariant::Alternative
+                    })
+                });
+                let froude = f.terminal_velocity_wen_yu.powi(2) / (g * d);
+                Box::new(RadlSundaresan::new(coefficients, d, froude, delta))
+            }
+            "igci2012" => Box::new(Igci2012::new(delta, v_t, g)),
+            "sarkar2016" => Box::new(Sarkar2016::new(delta, v_t, g)),
+            _ => return Some(base),
+        };
+        Some(Box::new(Filtered::new(base, correction)))
+    }
 }
 
 /// A checked scene in SI units.
@@ -153,6 +206,61 @@ pub fn from_str(text: &str, path: &Path, overrides: &[String]) -> Result<Scene, 
     resolve(raw, &src)
 }
 
+/// `[fluid] filtered_correction`, `filtered_coefficients`, `filter_size_in_cells`.
+fn filtered_spec(src: &Source, f: &file::FluidFile) -> Result<Option<FilteredSpec>, SceneError> {
+    let model = f.filtered_correction.clone().unwrap_or_else(|| "none".into());
+    if !FILTERED_CORRECTIONS.contains(&model.as_str()) {
+        return Err(src.error(
+            "fluid.filtered_correction",
+            format!("{model:?}"),
+            format!("one of {}", FILTERED_CORRECTIONS.join(", ")),
+        ));
+    }
+    if model == "none" {
+        for (key, set) in [
+            ("fluid.filtered_coefficients", f.filtered_coefficients.is_some()),
+            ("fluid.filter_size_in_cells", f.filter_size_in_cells.is_some()),
+        ] {
+            if set {
+                return Err(src.error_key(key, "only with fluid.filtered_correction set to a correction"));
+            }
+        }
+        return Ok(None);
+    }
+    let size = match f.filter_size_in_cells {
+        Some(v) => positive(src, "fluid.filter_size_in_cells", v)?,
+        None => 1.0,
+    };
+    let (coefficients, coefficients_file) = match &f.filtered_coefficients {
+        None => (None, None),
+        Some(rel) => {
+            if model != "radl-sundaresan" {
+                return Err(src.error(
+                    "fluid.filtered_coefficients",
+                    format!("{rel:?}"),
+                    "coefficients files hold the Radl-Sundaresan form: use filtered_correction = \"radl-sundaresan\"",
+                ));
+            }
+            let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
+            let text = std::fs::read_to_string(&path).map_err(|e| {
+                src.error("fluid.filtered_coefficients", format!("{rel:?}"), format!("cannot read {}: {e}", path.display()))
+            })?;
+            let c: drag::filtered::RadlSundaresanCoefficients = serde_json::from_str(&text).map_err(|e| {
+                src.error(
+                    "fluid.filtered_coefficients",
+                    format!("{rel:?}"),
+                    format!("{}: not Radl-Sundaresan coefficients (h and a as piecewise cubics, as `foamdem filter` writes them): {e}", path.display()),
+                )
+            })?;
+            if c.h.segments.is_empty() || c.a.segments.is_empty() {
+                return Err(src.error("fluid.filtered_coefficients", format!("{rel:?}"), "h and a need at least one segment each"));
+            }
+            (Some(c), Some(path))
+        }
+    };
+    Ok(Some(FilteredSpec { model, coefficients, coefficients_file, filter_size_in_cells: size }))
+}
+
 fn positive(src: &Source, key: &str, v: f64) -> Result<f64, SceneError> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
@@ -207,6 +315,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     // --- gas and the velocity scale ----------------------------------------------
     let mut particle_density = p.density;
     let mut fluid = None;
+    let mut filtered_raw: Option<&file::FluidFile> = None;
     let dimensionless_input = raw.dimensionless.is_some();
     if let Some(dl) = &raw.dimensionless {
         let f = raw.fluid.as_ref().ok_or_else(|| {
@@ -242,6 +351,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         let viscosity = rho_f * mean_diameter * u_t / re;
         particle_density = Some(ratio * rho_f);
         fluid = Some((Fluid { density: rho_f, viscosity }, f.drag_law.clone()));
+        filtered_raw = Some(f);
     } else if let Some(f) = &raw.fluid {
         let density = positive(
             src,
@@ -254,7 +364,12 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             f.viscosity.ok_or_else(|| src.error_key("fluid.viscosity", "required (dynamic viscosity, Pa s)"))?,
         )?;
         fluid = Some((Fluid { density, viscosity }, f.drag_law.clone()));
+        filtered_raw = Some(f);
     }
+    let filtered = match filtered_raw {
+        Some(f) => filtered_spec(src, f)?,
+        None => None,
+    };
     let density = positive(
         src,
         "particles.density",
@@ -291,7 +406,13 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     ));
                 }
             }
-            Some(FluidSpec { fluid: fl, drag_law: law_name, terminal_velocity: u_t, terminal_velocity_wen_yu: u_wy })
+            Some(FluidSpec {
+                fluid: fl,
+                drag_law: law_name,
+                terminal_velocity: u_t,
+                terminal_velocity_wen_yu: u_wy,
+                filtered: filtered.clone(),
+            })
         }
     };
     let velocity_scale = fluid.as_ref().map(|f| f.terminal_velocity).filter(|u| u.is_finite());
@@ -1086,7 +1207,20 @@ impl Scene {
                     if c.mode.collisions() { "" } else { ", no collisions" }
                 );
                 let mut on = Vec::new();
-                let mut off = vec!["filtered drag correction"];
+                let mut off = vec![];
+                match self.fluid.as_ref().and_then(|f| f.filtered.as_ref()) {
+                    Some(fs) => on.push(format!(
+                        "filtered drag correction {} on {} ({}), filter {} cell(s)",
+                        fs.model,
+                        self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
+                        fs.coefficients_file
+                            .as_ref()
+                            .map(|p| format!("coefficients from {}", p.display()))
+                            .unwrap_or_else(|| "published coefficients".into()),
+                        fs.filter_size_in_cells
+                    )),
+                    None => off.push("filtered drag correction"),
+                }
                 if c.hydrodynamic_torque {
                     on.push("hydrodynamic torque (Dennis et al. C_R; reaction on the gas neglected)".to_string());
                 } else {

@@ -1,0 +1,18 @@
+// Momentum predictor: K on the diagonal, S explicit, -eps grad p on the right
+fvVectorMatrix UEqn
+(
+    fvm::ddt(voidfraction, U)
+  + fvm::div(phi, U)
+  - fvm::laplacian(voidfraction*nu, U)
+  + fvm::Sp(K, U)
+ ==
+    voidfraction*bodyForce
+  + S
+);
+
+UEqn.relax();
+
+if (pimple.momentumPredictor())
+{
+    solve(UEqn == -voidfraction*fvc::grad(p));
+}

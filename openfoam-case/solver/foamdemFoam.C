@@ -1,0 +1,173 @@
+/*---------------------------------------------------------------------------*\
+Application
+    foamdemFoam
+
+Description
+    The gas phase of foamdem's CFD-DEM co-simulation: the volume-averaged
+    incompressible equations ("model A", ../shared/docs/physics.md section 4),
+    derived from pimpleFoam's structure, driven step by step by foamdem
+    through its exchange (exchange.H):
+
+        d(eps)/dt + div(eps U) = 0
+        d(eps U)/dt + div(eps U U) - div(eps nu grad U) + K U
+            = -eps grad p + eps (1 - rhoMix/rhoF) g - eps G/rhoF + S
+
+    in kinematic form (p, K and S divided by rhoF). K is implicit (on the matrix
+    diagonal), S explicit, both received each step with eps; the pressure is the
+    dynamic part p_dyn of p = p_dyn + rhoMix g.x (+ G.x) of a periodic box.
+    The pressure equation carries eps^2/(a_P + K) and d(eps)/dt (switchable by
+    PIMPLE/ddtVoidfraction). Returns cell-centred U, the total pressure gradient
+    grad p_dyn + rhoMix g + G (Pa/m) and p_dyn (Pa).
+
+Usage
+    foamdemFoam -case DIR -transport file|shm -exchange PATH [-timeout S]
+\*---------------------------------------------------------------------------*/
+
+#include "fvCFD.H"
+#include "pimpleControl.H"
+#include "exchange.H"
+
+int main(int argc, char *argv[])
+{
+    argList::addNote("Gas phase of foamdem's CFD-DEM co-simulation, driven through its exchange");
+    argList::addOption("transport", "file|shm", "exchange transport");
+    argList::addOption("exchange", "path", "exchange folder (file) or mapped file (shm)");
+    argList::addOption("timeout", "s", "give up when foamdem is silent this long (default 3600)");
+
+    #include "setRootCase.H"
+    #include "createTime.H"
+    #include "createMesh.H"
+
+    pimpleControl pimple(mesh);
+
+    #include "createFields.H"
+
+    const word transport = args.getOrDefault<word>("transport", "file");
+    const fileName exchangePath = args.get<fileName>("exchange");
+    const scalar timeout = args.getOrDefault<scalar>("timeout", 3600);
+
+    try
+    {
+        foamdem::Exchange exchange(transport, exchangePath, timeout);
+        const label nCells = mesh.nCells();
+        uint64_t seqIn = 0, seqOut = 0;
+
+        auto fail = [&](const std::string& why)
+        {
+            foamdem::Message e;
+            e.kind = foamdem::ERROR;
+            e.text = why;
+            exchange.send(e, ++seqOut);
+        };
+
+        Info<< "foamdemFoam: " << nCells << " cells, transport " << transport << nl << endl;
+
+        for (;;)
+        {
+            foamdem::Message m = exchange.receive(++seqIn);
+            if (m.kind == foamdem::STOP)
+            {
+                Info<< "foamdemFoam: stop at step " << m.step << endl;
+                break;
+            }
+            if (m.cells != uint64_t(nCells))
+            {
+                fail("cell count " + std::to_string(m.cells) + " from foamdem, the mesh has "
+                    + std::to_string(nCells));
+                FatalErrorInFunction << "cell count mismatch" << exit(FatalError);
+            }
+            const size_t n = nCells;
+            const size_t expected = m.kind == foamdem::INIT ? n : 5*n;
+            if ((m.kind != foamdem::INIT && m.kind != foamdem::STEP) || m.data.size() != expected)
+            {
+                fail("message kind " + std::to_string(m.kind) + " with " + std::to_string(m.data.size())
+                    + " values at step " + std::to_string(m.step) + " (expected " + std::to_string(expected) + ")");
+                FatalErrorInFunction << "unexpected message" << exit(FatalError);
+            }
+
+            if (m.kind == foamdem::INIT)
+            {
+                // all stored time levels: the first d(eps)/dt is the particles' motion
+                forAll(voidfraction, i) { voidfraction[i] = m.data[i]; }
+                voidfraction.correctBoundaryConditions();
+                voidfraction.oldTime() = voidfraction;
+                voidfraction.oldTime().oldTime() = voidfraction;
+                phi = fvc::interpolate(voidfraction)*fvc::flux(U);
+                foamdem::Message ack;
+                ack.kind = foamdem::STATE;
+                ack.step = 0;
+                ack.cells = n;
+                ack.layout = "ack";
+                exchange.send(ack, ++seqOut);
+                continue;
+            }
+
+            runTime.setDeltaT(m.dt);
+            ++runTime;
+
+            forAll(voidfraction, i)
+            {
+                voidfraction[i] = m.data[i];
+                K[i] = m.data[n + i]/rhoF.value();
+                S[i] = vector(m.data[2*n + 3*i], m.data[2*n + 3*i + 1], m.data[2*n + 3*i + 2])/rhoF.value();
+            }
+            voidfraction.correctBoundaryConditions();
+            K.correctBoundaryConditions();
+            S.correctBoundaryConditions();
+
+            label pIterations = 0, outer = 0;
+            scalar lastResidual = 0;
+            while (pimple.loop())
+            {
+                ++outer;
+                #include "UEqn.H"
+                while (pimple.correct())
+                {
+                    #include "pEqn.H"
+                }
+            }
+
+            // zero-mean p_dyn, as the native solver keeps it
+            p -= fvc::domainIntegrate(p)/gSum(mesh.V());
+            p.correctBoundaryConditions();
+
+            const volVectorField gradP(fvc::grad(p)*rhoF + rhoMix*g + meanPressureGradient);
+            const volScalarField contErr(fvc::div(phi) + fvc::ddt(voidfraction));
+            const scalar fluxScale = gSum(mag(phi.primitiveField()));
+            const scalar continuity =
+                gSum(mag(contErr.primitiveField())*mesh.V().field())/max(fluxScale, SMALL);
+
+            foamdem::Message out;
+            out.kind = foamdem::STATE;
+            out.step = m.step;
+            out.time = runTime.value();
+            out.dt = m.dt;
+            out.cells = n;
+            out.layout = "U3,gradp3,p";
+            out.stats[0] = continuity;
+            out.stats[1] = pIterations;
+            out.stats[2] = lastResidual;
+            out.stats[3] = outer;
+            out.data.resize(7*n);
+            forAll(U, i)
+            {
+                for (direction d = 0; d < 3; ++d)
+                {
+                    out.data[3*i + d] = U[i][d];
+                    out.data[3*n + 3*i + d] = gradP[i][d];
+                }
+                out.data[6*n + i] = p[i]*rhoF.value();
+            }
+            exchange.send(out, ++seqOut);
+
+            runTime.write();
+        }
+    }
+    catch (const std::exception& e)
+    {
+        FatalErrorInFunction << e.what() << exit(FatalError);
+    }
+
+    Info<< "End" << nl << endl;
+    return 0;
+}

@@ -393,7 +393,14 @@ fn scene_filtered_correction_is_the_published_closure() {
 
     // a coefficients file (h = 0.5, a = 2 everywhere) and twice the filter size
     let dir = tempfile::tempdir().unwrap();
-    let fits = [0.01, 0.3].map(|phi| post::fit::BinFit { phi, h: 0.5, a: 2.0, rms_residual: 0.0, filters_used: 3, at_bound: false });
+    let fits = [0.01, 0.3].map(|phi| post::fit::BinFit {
+        phi,
+        h: 0.5,
+        a: 2.0,
+        rms_residual: 0.0,
+        filters_used: 3,
+        at_bound: false,
+    });
     let c = post::fit::coefficients(&fits, "test".into()).unwrap();
     std::fs::write(dir.path().join("fit.json"), serde_json::to_string(&c).unwrap()).unwrap();
     let scene_path = dir.path().join("coarse.toml");
@@ -414,7 +421,10 @@ fn scene_filtered_correction_is_the_published_closure() {
         let e = scene::from_str(&text, &scene_path, &[set.to_string()]).unwrap_err().to_string();
         assert!(e.contains(key), "{e}");
     }
-    let missing = ["fluid.filtered_correction=\"radl-sundaresan\"".to_string(), "fluid.filtered_coefficients=\"nope.json\"".into()];
+    let missing = [
+        "fluid.filtered_correction=\"radl-sundaresan\"".to_string(),
+        "fluid.filtered_coefficients=\"nope.json\"".into(),
+    ];
     let e = scene::from_str(&text, &scene_path, &missing).unwrap_err().to_string();
     assert!(e.contains("fluid.filtered_coefficients") && e.contains("nope.json"), "{e}");
 }

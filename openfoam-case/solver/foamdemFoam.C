@@ -128,7 +128,7 @@ int main(int argc, char *argv[])
             }
 
             // zero-mean p_dyn, as the native solver keeps it
-            p -= fvc::domainIntegrate(p)/gSum(mesh.V());
+            p -= fvc::domainIntegrate(p)/dimensionedScalar("V", dimVolume, gSum(mesh.V()));
             p.correctBoundaryConditions();
 
             const volVectorField gradP(fvc::grad(p)*rhoF + rhoMix*g + meanPressureGradient);

@@ -6,6 +6,7 @@
 //! velocity and pressure gradient.
 
 pub mod native;
+pub mod openfoam;
 
 use crate::mapping::Grid;
 use nalgebra::Vector3;
@@ -47,6 +48,9 @@ pub struct StepReport {
     pub continuity_error: f64,
     /// mean removed from the pressure right-hand side (a periodic box needs it zero)
     pub pressure_rhs_mean: f64,
+    /// the solver could not make the step (a co-simulation peer died, stalled or spoke
+    /// another format); the coupled loop stops with this message
+    pub failure: Option<String>,
 }
 
 pub trait FluidSolver {
@@ -63,4 +67,8 @@ pub trait FluidSolver {
     /// The solver's complete time-level state, to continue a run bitwise.
     fn checkpoint(&self) -> Vec<u8>;
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String>;
+    /// Seconds spent in a co-simulation exchange (moving bytes, not waiting): 0 in-process.
+    fn exchange_seconds(&self) -> f64 {
+        0.0
+    }
 }

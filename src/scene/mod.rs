@@ -243,7 +243,11 @@ fn filtered_spec(src: &Source, f: &file::FluidFile) -> Result<Option<FilteredSpe
             }
             let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
             let text = std::fs::read_to_string(&path).map_err(|e| {
-                src.error("fluid.filtered_coefficients", format!("{rel:?}"), format!("cannot read {}: {e}", path.display()))
+                src.error(
+                    "fluid.filtered_coefficients",
+                    format!("{rel:?}"),
+                    format!("cannot read {}: {e}", path.display()),
+                )
             })?;
             let c: drag::filtered::RadlSundaresanCoefficients = serde_json::from_str(&text).map_err(|e| {
                 src.error(
@@ -253,7 +257,11 @@ fn filtered_spec(src: &Source, f: &file::FluidFile) -> Result<Option<FilteredSpe
                 )
             })?;
             if c.h.segments.is_empty() || c.a.segments.is_empty() {
-                return Err(src.error("fluid.filtered_coefficients", format!("{rel:?}"), "h and a need at least one segment each"));
+                return Err(src.error(
+                    "fluid.filtered_coefficients",
+                    format!("{rel:?}"),
+                    "h and a need at least one segment each",
+                ));
             }
             (Some(c), Some(path))
         }

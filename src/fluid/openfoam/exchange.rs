@@ -1,0 +1,304 @@
+//! The two transports of the wire format ([`super::wire`]): files renamed into place, and
+//! a memory-mapped file with sequence counters. Both move the same bytes, so runs over
+//! either are bitwise identical.
+//!
+//! Waiting spins for about 50 us (a fast peer answers within it), then sleeps 50 us between
+//! checks; every 10 ms it asks `alive` whether the peer still runs and gives up after the
+//! timeout. Neither side ever sleeps for whole seconds.
+
+use super::wire::{self, Message, HEADER};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum Transport {
+    File,
+    Shm,
+}
+
+impl Transport {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "file" => Some(Self::File),
+            "shm" => Some(Self::Shm),
+            _ => None,
+        }
+    }
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::File => "file",
+            Self::Shm => "shm",
+        }
+    }
+}
+
+/// Which way a transport sends: foamdem writes "to fluid" and reads "from fluid"; the
+/// peer (foamdemFoam, or the echo peer of `foamdem bench exchange`) the other way round.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Side {
+    Foamdem,
+    Fluid,
+}
+
+pub trait Exchange: Send {
+    fn send(&mut self, m: &Message) -> Result<(), String>;
+    /// Blocks for the next message; `alive` is polled every 10 ms while waiting.
+    fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String>;
+    /// Seconds spent encoding, writing, reading and decoding (not waiting for the peer).
+    fn busy_seconds(&self) -> f64;
+    /// What the peer needs to find us: the folder (file) or the mapped file (shm).
+    fn address(&self) -> &Path;
+}
+
+/// Wait until `ready()` or fail: spin ~50 us, then sleep 50 us per check.
+fn wait(
+    timeout: Duration,
+    what: &str,
+    mut ready: impl FnMut() -> Result<bool, String>,
+    alive: &mut dyn FnMut() -> Result<(), String>,
+) -> Result<(), String> {
+    let start = Instant::now();
+    let mut last_alive = start;
+    loop {
+        if ready()? {
+            return Ok(());
+        }
+        let now = Instant::now();
+        let waited = now - start;
+        if waited < Duration::from_micros(50) {
+            std::hint::spin_loop();
+            continue;
+        }
+        if now - last_alive > Duration::from_millis(10) {
+            alive()?;
+            last_alive = now;
+            if waited > timeout {
+                return Err(format!("no {what} within {:.0} s (the peer stalls)", timeout.as_secs_f64()));
+            }
+        }
+        std::thread::sleep(Duration::from_micros(50));
+    }
+}
+
+pub struct FileExchange {
+    dir: PathBuf,
+    outgoing: PathBuf,
+    incoming: PathBuf,
+    timeout: Duration,
+    buf: Vec<u8>,
+    busy: f64,
+}
+
+impl FileExchange {
+    pub fn new(dir: &Path, side: Side, timeout: Duration) -> Result<Self, String> {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let (to, from) = (dir.join("to_fluid.bin"), dir.join("from_fluid.bin"));
+        let (outgoing, incoming) = match side {
+            Side::Foamdem => (to, from),
+            Side::Fluid => (from, to),
+        };
+        if side == Side::Foamdem {
+            // leftovers of an earlier run would be read as this run's messages
+            for p in [&outgoing, &incoming] {
+                let _ = std::fs::remove_file(p);
+            }
+        }
+        Ok(Self { dir: dir.to_path_buf(), outgoing, incoming, timeout, buf: Vec::new(), busy: 0.0 })
+    }
+}
+
+impl Exchange for FileExchange {
+    fn send(&mut self, m: &Message) -> Result<(), String> {
+        let t0 = Instant::now();
+        wire::encode_into(m, &mut self.buf);
+        let tmp = self.outgoing.with_extension("bin.tmp");
+        std::fs::write(&tmp, &self.buf).map_err(|e| format!("{}: {e}", tmp.display()))?;
+        std::fs::rename(&tmp, &self.outgoing).map_err(|e| format!("{}: {e}", self.outgoing.display()))?;
+        self.busy += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String> {
+        let path = self.incoming.clone();
+        let mut bytes = None;
+        let mut t_read = 0.0;
+        wait(
+            self.timeout,
+            "message",
+            || match std::fs::read(&path) {
+                Ok(b) => {
+                    let t0 = Instant::now();
+                    std::fs::remove_file(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+                    bytes = Some(b);
+                    t_read = t0.elapsed().as_secs_f64();
+                    Ok(true)
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+                Err(e) => Err(format!("{}: {e}", path.display())),
+            },
+            alive,
+        )?;
+        let t0 = Instant::now();
+        let m = wire::decode(&bytes.unwrap(), &path.display().to_string());
+        self.busy += t_read + t0.elapsed().as_secs_f64();
+        m
+    }
+
+    fn busy_seconds(&self) -> f64 {
+        self.busy
+    }
+    fn address(&self) -> &Path {
+        &self.dir
+    }
+}
+
+/// Page 0 of the mapped file: magic, then the offsets of the two slots.
+const SHM_MAGIC: &[u8; 8] = b"FDXSHM01";
+const PAGE: usize = 4096;
+
+pub struct ShmExchange {
+    path: PathBuf,
+    map: memmap2::MmapMut,
+    outgoing: usize,
+    incoming: usize,
+    sent: u64,
+    received: u64,
+    timeout: Duration,
+    buf: Vec<u8>,
+    busy: f64,
+    owner: bool,
+}
+
+fn round_up(n: usize) -> usize {
+    n.div_ceil(PAGE) * PAGE
+}
+
+impl ShmExchange {
+    /// foamdem creates the file, sized for `cells`: to-fluid slot (eps, K, S) and
+    /// from-fluid slot (U, grad p, p_dyn, or an error text).
+    pub fn create(path: &Path, cells: usize, timeout: Duration) -> Result<Self, String> {
+        let to_cap = round_up(64 + HEADER + 5 * cells * 8);
+        let from_cap = round_up(64 + HEADER + (7 * cells * 8).max(PAGE));
+        let size = PAGE + to_cap + from_cap;
+        let f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        f.set_len(size as u64).map_err(|e| format!("{}: {e}", path.display()))?;
+        // SAFETY: the file is ours and stays mapped for the exchange's life; the peer writes
+        // only its own slot and publishes it through the atomic counter
+        let mut map = unsafe { memmap2::MmapMut::map_mut(&f) }.map_err(|e| format!("{}: {e}", path.display()))?;
+        map[..8].copy_from_slice(SHM_MAGIC);
+        map[8..16].copy_from_slice(&(PAGE as u64).to_le_bytes());
+        map[16..24].copy_from_slice(&((PAGE + to_cap) as u64).to_le_bytes());
+        Ok(Self {
+            path: path.to_path_buf(),
+            map,
+            outgoing: PAGE,
+            incoming: PAGE + to_cap,
+            sent: 0,
+            received: 0,
+            timeout,
+            buf: Vec::new(),
+            busy: 0.0,
+            owner: true,
+        })
+    }
+
+    /// The peer's side of an existing file.
+    pub fn open(path: &Path, timeout: Duration) -> Result<Self, String> {
+        let f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        // SAFETY: as in `create`
+        let map = unsafe { memmap2::MmapMut::map_mut(&f) }.map_err(|e| format!("{}: {e}", path.display()))?;
+        if map.len() < PAGE || &map[..8] != SHM_MAGIC {
+            return Err(format!("{}: not a foamdem shared-memory exchange", path.display()));
+        }
+        let to = u64::from_le_bytes(map[8..16].try_into().unwrap()) as usize;
+        let from = u64::from_le_bytes(map[16..24].try_into().unwrap()) as usize;
+        Ok(Self {
+            path: path.to_path_buf(),
+            map,
+            outgoing: from,
+            incoming: to,
+            sent: 0,
+            received: 0,
+            timeout,
+            buf: Vec::new(),
+            busy: 0.0,
+            owner: false,
+        })
+    }
+
+    fn counter(&self, slot: usize) -> &AtomicU64 {
+        // SAFETY: slots start on page boundaries of a live mapping; AtomicU64 has the
+        // alignment and size of u64, and the peer accesses the word only atomically
+        unsafe { &*(self.map.as_ptr().add(slot) as *const AtomicU64) }
+    }
+
+    fn capacity(&self, slot: usize) -> usize {
+        let end =
+            if slot < self.incoming.max(self.outgoing) { self.incoming.max(self.outgoing) } else { self.map.len() };
+        end - slot - 64
+    }
+}
+
+impl Exchange for ShmExchange {
+    fn send(&mut self, m: &Message) -> Result<(), String> {
+        let t0 = Instant::now();
+        wire::encode_into(m, &mut self.buf);
+        let cap = self.capacity(self.outgoing);
+        if self.buf.len() > cap {
+            return Err(format!(
+                "shared-memory slot of {cap} bytes is too small for a {}-byte message",
+                self.buf.len()
+            ));
+        }
+        let at = self.outgoing + 64;
+        self.map[at..at + self.buf.len()].copy_from_slice(&self.buf);
+        self.sent += 1;
+        self.counter(self.outgoing).store(self.sent, Ordering::Release);
+        self.busy += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String> {
+        let want = self.received + 1;
+        let slot = self.incoming;
+        {
+            let counter = self.counter(slot);
+            wait(self.timeout, "message", || Ok(counter.load(Ordering::Acquire) >= want), alive)?;
+        }
+        let t0 = Instant::now();
+        self.received = want;
+        let at = slot + 64;
+        let cap = self.capacity(slot);
+        let announced = u64::from_le_bytes(self.map[at + 48..at + 56].try_into().unwrap()) as usize;
+        let len = (HEADER + announced).min(cap);
+        let m = wire::decode(&self.map[at..at + len], &format!("shared memory {}", self.path.display()));
+        self.busy += t0.elapsed().as_secs_f64();
+        m
+    }
+
+    fn busy_seconds(&self) -> f64 {
+        self.busy
+    }
+    fn address(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for ShmExchange {
+    fn drop(&mut self) {
+        if self.owner {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}

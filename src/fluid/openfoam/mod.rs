@@ -1,0 +1,318 @@
+//! The OpenFOAM co-simulation: foamdemFoam (openfoam-case/solver) as a child process,
+//! driven step by step through an [`exchange::Exchange`], behind the same
+//! [`FluidSolver`] trait as the native solver. foamdem writes the case from the template
+//! ([`case`]), runs blockMesh, starts the solver, and each fluid step sends eps, K and S
+//! and receives U, grad p and p_dyn ([`wire`]).
+//!
+//! Failure handling: a peer that exits, stalls past the timeout or answers in another
+//! format version makes the step report a failure naming the step and the cause (the
+//! coupled loop then stops before writing a checkpoint); OpenFOAM's log stays in the case
+//! folder (log.foamdemFoam).
+
+pub mod case;
+pub mod exchange;
+pub mod wire;
+
+use super::native::NativeSettings;
+use super::{FluidInput, FluidSolver, FluidState, StepReport};
+use crate::mapping::Grid;
+use exchange::{Exchange, FileExchange, ShmExchange, Side, Transport};
+use nalgebra::Vector3;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+use wire::{Kind, Message};
+
+/// Where the built solver is and the OpenFOAM share folder it needs at run time.
+#[derive(Clone, Debug)]
+pub struct Installation {
+    pub solver: PathBuf,
+    /// WM_PROJECT_DIR: the package's share folder with etc/controlDict
+    pub project_dir: PathBuf,
+}
+
+fn read_env_file(path: &Path) -> Option<Installation> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let get = |k: &str| text.lines().find_map(|l| l.strip_prefix(&format!("{k}=")).map(PathBuf::from));
+    Some(Installation { solver: get("FOAMDEM_OPENFOAM_SOLVER")?, project_dir: get("WM_PROJECT_DIR")? })
+}
+
+/// FOAMDEM_OPENFOAM_SOLVER (with WM_PROJECT_DIR), else the env file that
+/// scripts/install-openfoam.sh writes under target/openfoam/ (next to this executable, or
+/// in the source tree it was built from).
+pub fn find_installation() -> Result<Installation, String> {
+    if let Some(s) = std::env::var_os("FOAMDEM_OPENFOAM_SOLVER") {
+        let project_dir =
+            std::env::var_os("WM_PROJECT_DIR").map(PathBuf::from).unwrap_or_else(|| "/usr/share/openfoam".into());
+        return Ok(Installation { solver: s.into(), project_dir });
+    }
+    let mut candidates = Vec::new();
+    if let Ok(exe) = std::env::current_exe() {
+        for dir in exe.ancestors().skip(1).take(3) {
+            candidates.push(dir.join("openfoam/env"));
+        }
+    }
+    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("target/openfoam/env"));
+    for c in &candidates {
+        if let Some(i) = read_env_file(c) {
+            if i.solver.is_file() {
+                return Ok(i);
+            }
+        }
+    }
+    Err("the OpenFOAM solver foamdemFoam is not built: run scripts/install-openfoam.sh \
+         (or set FOAMDEM_OPENFOAM_SOLVER to its path)"
+        .into())
+}
+
+#[derive(Clone, Debug)]
+pub struct OpenFoamOptions {
+    pub transport: Transport,
+    /// the case folder foamdem creates (log.foamdemFoam, time folders)
+    pub case_dir: PathBuf,
+    /// give up when the peer is silent this long
+    pub timeout: Duration,
+    /// s between OpenFOAM's own field writes
+    pub write_interval: f64,
+    pub installation: Installation,
+}
+
+pub struct OpenFoamSolver {
+    grid: Grid,
+    settings: NativeSettings,
+    child: Child,
+    exchange: Box<dyn Exchange>,
+    log: PathBuf,
+    state: FluidState,
+    eps: Vec<f64>,
+    time: f64,
+    steps: u64,
+    failure: Option<String>,
+    buf: Vec<f64>,
+}
+
+/// The last lines of the solver's log, for error messages.
+fn log_tail(path: &Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    lines[lines.len().saturating_sub(6)..].join(" | ")
+}
+
+impl OpenFoamSolver {
+    /// Write the case, mesh it, start foamdemFoam. Fails with a clear message before any
+    /// step when OpenFOAM is missing or the case does not mesh.
+    pub fn new(grid: Grid, settings: NativeSettings, o: OpenFoamOptions) -> Result<Self, String> {
+        let case_dir = &o.case_dir;
+        if case_dir.exists() {
+            std::fs::remove_dir_all(case_dir).map_err(|e| format!("{}: {e}", case_dir.display()))?;
+        }
+        case::write_case(case_dir, &grid, &settings, o.write_interval)?;
+        case::block_mesh(case_dir, &o.installation.project_dir)?;
+        let exchange: Box<dyn Exchange> = match o.transport {
+            Transport::File => Box::new(FileExchange::new(&case_dir.join("exchange"), Side::Foamdem, o.timeout)?),
+            Transport::Shm => {
+                let base = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { case_dir.clone() };
+                let name = format!("foamdem-{}-{:x}.shm", std::process::id(), fastrand_suffix(case_dir));
+                Box::new(ShmExchange::create(&base.join(name), grid.n_cells(), o.timeout)?)
+            }
+        };
+        let log = case_dir.join("log.foamdemFoam");
+        let out = std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?;
+        let err = out.try_clone().map_err(|e| e.to_string())?;
+        let child = Command::new(&o.installation.solver)
+            .arg("-case")
+            .arg(case_dir)
+            .args(["-transport", o.transport.name(), "-exchange"])
+            .arg(exchange.address())
+            .args(["-timeout", &format!("{}", o.timeout.as_secs_f64())])
+            .env("WM_PROJECT_DIR", &o.installation.project_dir)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .map_err(|e| format!("cannot start {}: {e}", o.installation.solver.display()))?;
+        let n = grid.n_cells();
+        Ok(Self {
+            grid,
+            settings,
+            child,
+            exchange,
+            log,
+            state: FluidState {
+                velocity: vec![Vector3::zeros(); n],
+                pressure_gradient: vec![Vector3::zeros(); n],
+                pressure: vec![0.0; n],
+            },
+            eps: vec![1.0; n],
+            time: 0.0,
+            steps: 0,
+            failure: None,
+            buf: Vec::new(),
+        })
+    }
+
+    /// Seconds spent moving bytes (encode, write, read, decode), not waiting for OpenFOAM.
+    pub fn exchange_seconds(&self) -> f64 {
+        self.exchange.busy_seconds()
+    }
+
+    pub fn log_path(&self) -> &Path {
+        &self.log
+    }
+
+    pub fn child_id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// One request and its answer, with the peer watched while waiting.
+    fn round_trip(&mut self, m: &Message) -> Result<Message, String> {
+        self.exchange.send(m)?;
+        let (child, log, step) = (&mut self.child, &self.log, m.step);
+        let mut alive = || match child.try_wait() {
+            Ok(Some(status)) => Err(format!(
+                "foamdemFoam exited ({status}) during fluid step {step}; its log {}: {}",
+                log.display(),
+                log_tail(log)
+            )),
+            Ok(None) => Ok(()),
+            Err(e) => Err(format!("cannot watch foamdemFoam: {e}")),
+        };
+        let reply = self.exchange.receive(&mut alive).map_err(|e| format!("fluid step {step}: {e}"))?;
+        if reply.kind == Kind::Error {
+            return Err(format!("foamdemFoam failed at fluid step {step}: {}", reply.text));
+        }
+        if reply.kind != Kind::State || reply.step != m.step || reply.cells != m.cells {
+            return Err(format!(
+                "fluid step {step}: unexpected answer (kind {:?}, step {}, {} cells)",
+                reply.kind, reply.step, reply.cells
+            ));
+        }
+        Ok(reply)
+    }
+
+    fn fail(&mut self, why: String) -> StepReport {
+        self.failure.get_or_insert(why.clone());
+        StepReport { time: self.time, failure: Some(why), ..Default::default() }
+    }
+}
+
+/// A per-run suffix for the shared-memory name (no extra crate: the clock and the path).
+fn fastrand_suffix(p: &Path) -> u64 {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    wire::fnv1a(format!("{t}{}", p.display()).as_bytes())
+}
+
+impl FluidSolver for OpenFoamSolver {
+    fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport {
+        if let Some(f) = &self.failure {
+            return StepReport { time: self.time, failure: Some(f.clone()), ..Default::default() };
+        }
+        let n = self.grid.n_cells();
+        self.buf.clear();
+        self.buf.extend_from_slice(input.void_fraction);
+        self.buf.extend_from_slice(input.implicit);
+        for s in input.explicit {
+            self.buf.extend_from_slice(&[s.x, s.y, s.z]);
+        }
+        let mut m = Message::new(Kind::Step, self.steps + 1, n, "eps,K,S3", std::mem::take(&mut self.buf));
+        m.time = self.time + dt;
+        m.dt = dt;
+        let reply = self.round_trip(&m);
+        self.buf = m.data;
+        let reply = match reply {
+            Ok(r) => r,
+            Err(e) => return self.fail(e),
+        };
+        if reply.data.len() != 7 * n {
+            return self.fail(format!(
+                "fluid step {}: {} values in the state, expected {}",
+                m.step,
+                reply.data.len(),
+                7 * n
+            ));
+        }
+        let d = &reply.data;
+        for c in 0..n {
+            self.state.velocity[c] = Vector3::new(d[3 * c], d[3 * c + 1], d[3 * c + 2]);
+            self.state.pressure_gradient[c] =
+                Vector3::new(d[3 * n + 3 * c], d[3 * n + 3 * c + 1], d[3 * n + 3 * c + 2]);
+            self.state.pressure[c] = d[6 * n + c];
+        }
+        self.eps.copy_from_slice(input.void_fraction);
+        self.time += dt;
+        self.steps += 1;
+        let h = self.grid.cell.x.min(self.grid.cell.y).min(self.grid.cell.z);
+        let u_max = self.state.velocity.iter().fold(0.0f64, |a, u| a.max(u.norm()));
+        StepReport {
+            time: self.time,
+            dt,
+            courant: u_max * dt / h,
+            outer_iterations: reply.stats[3] as usize,
+            pressure_iterations: vec![reply.stats[1] as usize],
+            pressure_residuals: vec![reply.stats[2]],
+            momentum_iterations: vec![],
+            continuity_error: reply.stats[0],
+            pressure_rhs_mean: 0.0,
+            failure: None,
+        }
+    }
+
+    fn state(&self) -> FluidState {
+        self.state.clone()
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn momentum(&self) -> Vector3<f64> {
+        let v = self.grid.cell_volume() * self.settings.density;
+        self.state.velocity.iter().zip(&self.eps).map(|(u, e)| u * (e * v)).sum()
+    }
+
+    fn initialize_void_fraction(&mut self, eps: &[f64]) {
+        let m = Message::new(Kind::Init, 0, self.grid.n_cells(), "eps", eps.to_vec());
+        match self.round_trip(&m) {
+            Ok(_) => self.eps.copy_from_slice(eps),
+            Err(e) => {
+                self.failure = Some(e);
+            }
+        }
+    }
+
+    fn checkpoint(&self) -> Vec<u8> {
+        b"OPENFOAM".to_vec()
+    }
+
+    fn restore(&mut self, _bytes: &[u8]) -> Result<(), String> {
+        Err("resuming a run with the OpenFOAM fluid is not supported yet (its state lives in the \
+             foamdemFoam process); rerun it, or use the native fluid for resumable runs"
+            .into())
+    }
+
+    fn exchange_seconds(&self) -> f64 {
+        self.exchange.busy_seconds()
+    }
+}
+
+impl Drop for OpenFoamSolver {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let stop = Message::new(Kind::Stop, self.steps + 1, self.grid.n_cells(), "", vec![]);
+            let _ = self.exchange.send(&stop);
+            let t0 = std::time::Instant::now();
+            while t0.elapsed() < Duration::from_secs(5) {
+                if self.child.try_wait().ok().flatten().is_some() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}

@@ -66,12 +66,12 @@ export PATH="$WM_DIR:$PATH"
 mkdir -p "$FOAM_USER_APPBIN" "$FOAM_USER_LIBBIN"
 
 # 4. wmake's own tools and the lnInclude folders of the libraries the solver includes
-if [ ! -x "$WM_DIR/platforms/linux64Gcc/wmkdepend" ]; then
+if [ ! -x "$WM_PROJECT_DIR/platforms/tools/linux64Gcc/wmkdepend" ]; then
     echo "install-openfoam: building wmake tools"
     (cd "$WM_DIR/src" && ./Allmake >/dev/null)
 fi
 for lib in OpenFOAM OSspecific/POSIX finiteVolume meshTools; do
-    wmakeLnInclude -u "$FOAM_SRC/$lib" >/dev/null
+    wmakeLnInclude -u "$FOAM_SRC/$lib" >/dev/null 2>&1
 done
 
 # 5. the solver

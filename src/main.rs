@@ -33,6 +33,12 @@ enum Command {
         /// Print the run summary as JSON
         #[arg(long)]
         json: bool,
+        /// Gas solver: native or openfoam (sets coupling.fluid_solver)
+        #[arg(long, value_parser = ["native", "openfoam"])]
+        fluid: Option<String>,
+        /// OpenFOAM exchange transport: file or shm (sets coupling.exchange)
+        #[arg(long, value_parser = ["file", "shm"])]
+        exchange: Option<String>,
         /// Continue the coupled run whose output folder is DIR (from DIR/checkpoint.bin)
         /// (with --set, only output.* and the run length may change)
         #[arg(long, value_name = "DIR", conflicts_with_all = ["scene"])]
@@ -48,6 +54,25 @@ enum Command {
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
+    },
+    /// Run a coupled scene with the native and with the OpenFOAM gas solver from the same
+    /// initial state and report both side by side (into OUT/native and OUT/openfoam).
+    Compare {
+        scene: Option<PathBuf>,
+        #[arg(long = "set", value_name = "KEY.PATH=VALUE")]
+        set: Vec<String>,
+        /// OpenFOAM exchange transport
+        #[arg(long, value_parser = ["file", "shm"], default_value = "shm")]
+        exchange: String,
+        /// s between the snapshots whose fields are compared (default: 5 per run)
+        #[arg(long)]
+        snapshot_interval: Option<f64>,
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long)]
+        quiet: bool,
+        #[arg(long)]
+        json: bool,
     },
     /// Filtered statistics of a run's snapshots: binned filtered slip and drag per filter
     /// size, time-averaged, fitted to the Radl-Sundaresan form; CSV, JSON and PNG/SVG plots.
@@ -228,7 +253,13 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Command::Run { scene, set, threads, quiet, json, resume } => {
+        Command::Run { scene, mut set, threads, quiet, json, fluid, exchange, resume } => {
+            if let Some(f) = fluid {
+                set.push(format!("coupling.fluid_solver=\"{f}\""));
+            }
+            if let Some(x) = exchange {
+                set.push(format!("coupling.exchange=\"{x}\""));
+            }
             if let Some(t) = threads {
                 if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
                     eprintln!("error: --threads {t}: {e}");
@@ -324,6 +355,38 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
         },
+        Command::Compare { scene, mut set, exchange, snapshot_interval, threads, quiet, json } => {
+            if let Some(t) = threads {
+                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
+                    eprintln!("error: --threads {t}: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+            set.push("coupling.fluid_solver=\"openfoam\"".into());
+            set.push(format!("coupling.exchange=\"{exchange}\""));
+            let s = match load_scene(&scene, &set) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let interval = snapshot_interval.unwrap_or(s.steps as f64 * s.dem_step / 5.0);
+            match coupling::compare::compare(&s, interval, !quiet && !json) {
+                Ok(r) if json => {
+                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
+                    ExitCode::SUCCESS
+                }
+                Ok(r) => {
+                    println!("{r}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Filter {
             run_dir,
             filters,

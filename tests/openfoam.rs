@@ -106,3 +106,364 @@ fn cell_order_and_darcy_flow_match_the_native_solver() {
     }
     assert!(worst < 1e-6, "per-cell difference {worst:.3e} of S/K");
 }
+
+/// Smooth, spatially varying eps, K and S (one wavelength per box side, 12 to 24 cells per
+/// wavelength), pressure-driven as well as shear flow: both second-order solvers (staggered
+/// native, collocated OpenFOAM) give the same velocity and pressure gradient to the
+/// discretisation error, which falls at second order when the grid is refined.
+#[test]
+fn smooth_variable_void_fraction_flow_matches_the_native_solver() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let mut errors = vec![];
+    for (level, m) in [(0, 1usize), (1, 2)] {
+        let cells = [6 * m, 12 * m, 6 * m];
+        let h = 3.33 * D / m as f64;
+        let length = Vector3::new(6.0 * 3.33 * D, 12.0 * 3.33 * D, 6.0 * 3.33 * D);
+        let grid = Grid::new(length, cells, [true; 3]);
+        let settings = NativeSettings {
+            density: GAS.density,
+            viscosity: GAS.viscosity,
+            gravity: Vector3::zeros(),
+            ..Default::default()
+        };
+        let n = grid.n_cells();
+        let (mut eps, mut k, mut s) = (vec![0.0; n], vec![0.0; n], vec![Vector3::zeros(); n]);
+        let tau = 2.0 * PI;
+        for kk in 0..cells[2] {
+            for j in 0..cells[1] {
+                for i in 0..cells[0] {
+                    let x = grid.centre(i, j, kk);
+                    let (a, b, c) = (tau * x.x / length.x, tau * x.y / length.y, tau * x.z / length.z);
+                    let c_ = grid.index(i, j, kk);
+                    eps[c_] = 0.85 + 0.08 * a.sin() * b.cos();
+                    k[c_] = 3000.0 * (1.0 - eps[c_]) / 0.15;
+                    s[c_] = Vector3::new(40.0 * b.sin(), 150.0 * (1.0 + 0.5 * c.cos() + 0.3 * a.sin()), 30.0 * a.cos());
+                }
+            }
+        }
+        let _ = h;
+        let mut native = NativeSolver::new(grid.clone(), settings.clone());
+        let mut of = openfoam(&grid, &settings, &dir.path().join(format!("case{level}")), Transport::Shm);
+        native.initialize_void_fraction(&eps);
+        of.initialize_void_fraction(&eps);
+        let input = FluidInput { void_fraction: &eps, implicit: &k, explicit: &s };
+        for _ in 0..40 {
+            native.advance(&input, 2e-4);
+            let r = of.advance(&input, 2e-4);
+            assert!(r.failure.is_none(), "{:?}", r.failure);
+        }
+        let (a, b) = (native.state(), of.state());
+        let du: f64 = a.velocity.iter().zip(&b.velocity).map(|(x, y)| (x - y).norm_squared()).sum::<f64>().sqrt();
+        let nu: f64 = a.velocity.iter().map(|x| x.norm_squared()).sum::<f64>().sqrt();
+        let dg: f64 = a
+            .pressure_gradient
+            .iter()
+            .zip(&b.pressure_gradient)
+            .map(|(x, y)| (x - y).norm_squared())
+            .sum::<f64>()
+            .sqrt();
+        let ng: f64 = a.pressure_gradient.iter().map(|x| x.norm_squared()).sum::<f64>().sqrt();
+        println!("{cells:?}: relative L2 difference u {:.3e}, grad p {:.3e}", du / nu, dg / ng);
+        errors.push(du / nu);
+    }
+    let order = (errors[0] / errors[1]).log2();
+    println!("observed order of the difference {order:.2}");
+    assert!(errors[0] < 0.03, "u differs by {:.3e} on the coarse grid", errors[0]);
+    assert!(order > 1.6, "the difference should fall at second order, got {order:.2}");
+}
+
+fn lattice(cells: [usize; 3], h: f64, per_cell: [usize; 3]) -> Vec<Vector3<f64>> {
+    let mut pos = vec![];
+    for k in 0..cells[2] * per_cell[2] {
+        for j in 0..cells[1] * per_cell[1] {
+            for i in 0..cells[0] * per_cell[0] {
+                let f = |n: usize, p: usize| (n as f64 + 0.5) * h / p as f64;
+                pos.push(Vector3::new(f(i, per_cell[0]), f(j, per_cell[1]), f(k, per_cell[2])));
+            }
+        }
+    }
+    pos
+}
+
+/// A coupled simulation on a lattice (uniform eps) with either gas solver.
+fn lattice_simulation(
+    phi: f64,
+    law: &str,
+    gravity: f64,
+    mean_gradient: f64,
+    of_dir: Option<&Path>,
+) -> (CoupledSimulation, f64) {
+    let h = (8.0 * PI / 6.0 * D.powi(3) / phi).cbrt();
+    let cells = [4usize, 8, 4];
+    let pos = lattice(cells, h, [2, 2, 2]);
+    let length = Vector3::new(4.0 * h, 8.0 * h, 4.0 * h);
+    let domain = Domain::new(length, [true; 3]);
+    let n = pos.len();
+    let g = Vector3::new(0.0, -gravity, 0.0);
+    let p = Particles::new(pos, vec![D / 2.0; n], RHO_P);
+    let dem =
+        Dem::new(p, domain.clone(), ContactParams { normal_stiffness: 6.0, ..Default::default() }, 2e-4, g, 0.1 * D);
+    let rho_mix = if gravity > 0.0 { mixture_density(&dem, &GAS, domain.volume()) } else { GAS.density };
+    let settings = NativeSettings {
+        density: GAS.density,
+        viscosity: GAS.viscosity,
+        gravity: g,
+        mixture_density: Some(rho_mix),
+        mean_pressure_gradient: Vector3::new(0.0, -mean_gradient, 0.0),
+        ..Default::default()
+    };
+    let grid = Grid::new(length, cells, [true; 3]);
+    let fluid: Box<dyn FluidSolver> = match of_dir {
+        None => Box::new(NativeSolver::new(grid, settings)),
+        Some(d) => Box::new(openfoam(&grid, &settings, d, Transport::Shm)),
+    };
+    let sim = CoupledSimulation::new(
+        dem,
+        fluid,
+        Box::new(Quartic),
+        drag::law_by_name(law).unwrap(),
+        GAS,
+        CouplingMode::TwoWay,
+        1,
+        rho_mix,
+        0.23,
+    );
+    (sim, h)
+}
+
+/// A fixed bed (frozen lattice, phi = 0.3) with an imposed mean pressure gradient of
+/// 2000 Pa/m and no gravity: both gas solvers give the same superficial velocity within 1%
+/// and the drag law's value (eps G = phi beta(phi, u) u, solved here by bisection) within 2%.
+#[test]
+fn fixed_bed_superficial_velocity_agrees() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (phi, grad) = (0.3, 2000.0);
+    let law = drag::law_by_name("beetstra").unwrap();
+    let (mut lo, mut hi) = (1e-9f64, 10.0f64);
+    for _ in 0..200 {
+        let mid = (lo * hi).sqrt();
+        if phi * law.beta(phi, mid, D, &GAS) * mid > (1.0 - phi) * grad {
+            hi = mid
+        } else {
+            lo = mid
+        }
+    }
+    let expected = (1.0 - phi) * lo;
+    let mut got = vec![];
+    for of in [None, Some(dir.path().join("bed"))] {
+        let (mut sim, _) = lattice_simulation(phi, "beetstra", 0.0, grad, of.as_deref());
+        sim.dem.frozen = true;
+        let mut s = sim.step();
+        for _ in 0..200 {
+            s = sim.step();
+        }
+        assert!(s.fluid.failure.is_none(), "{:?}", s.fluid.failure);
+        got.push((1.0 - phi) * s.gas_velocity.y);
+    }
+    println!("superficial velocity: native {:.6e}, OpenFOAM {:.6e}, Beetstra {expected:.6e} m/s", got[0], got[1]);
+    assert!((got[1] - got[0]).abs() < 0.01 * got[0]);
+    assert!((got[1] - expected).abs() < 0.02 * expected);
+}
+
+/// A homogeneous lattice suspension (phi = 0.05, no collisions, two-way, Wen-Yu): both
+/// gas solvers reach the same steady slip within 1%, and the force-balance slip of the drag
+/// library within 1%.
+#[test]
+fn homogeneous_suspension_slip_agrees() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let expected =
+        drag::homogeneous_slip(drag::law_by_name("wen-yu").unwrap().as_ref(), 0.05, D, RHO_P, &GAS, 9.81).unwrap();
+    let mut got = vec![];
+    for of in [None, Some(dir.path().join("susp"))] {
+        let (mut sim, _) = lattice_simulation(0.05, "wen-yu", 9.81, 0.0, of.as_deref());
+        let mut s = sim.step();
+        for _ in 0..1500 {
+            s = sim.step();
+        }
+        assert!(s.fluid.failure.is_none(), "{:?}", s.fluid.failure);
+        got.push(s.slip.y);
+    }
+    println!("steady slip: native {:.6}, OpenFOAM {:.6}, force balance {expected:.6} m/s", got[0], got[1]);
+    assert!((got[1] - got[0]).abs() < 0.01 * got[0]);
+    assert!((got[1] - expected).abs() < 0.01 * expected);
+}
+
+/// The default scene for a short coupled comparison: `cell` d cells, `tstar` long.
+fn short_scene(dir: &Path, cell: f64, tstar: f64, extra: &[&str]) -> foamdem::scene::Scene {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/default.toml")).unwrap();
+    let mut sets = vec![
+        format!("time.duration_tstar={tstar}"),
+        format!("coupling.cell_size_in_diameters={cell}"),
+        format!("output.directory=\"{}\"", dir.display()),
+        "output.vtk_interval=1.0".into(),
+        "coupling.fluid_solver=\"openfoam\"".into(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    foamdem::scene::from_str(&text, Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/default.toml")), &sets)
+        .unwrap()
+}
+
+/// The fully coupled default box (14,105 particles, four-way) from one initial state with
+/// both solvers: the domain-averaged slip histories agree within 2% on cells of 6.66 d.
+/// On the reference 3.33 d cells (3.5 particles per cell) they differ by about 6%: the
+/// grid-scale response of a staggered and a collocated discretisation to the particles'
+/// cell-to-cell forcing differs, as the smooth-field test shows converging at second order
+/// (docs/openfoam.md).
+#[test]
+fn short_coupled_run_slip_history_agrees() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let s = short_scene(dir.path(), 6.66, 0.2, &["coupling.exchange=\"shm\""]);
+    let r = foamdem::coupling::compare::compare(&s, 0.002, false).unwrap();
+    println!("{r}");
+    assert!(r.rows.len() >= 5, "{} rows", r.rows.len());
+    assert!(r.max_slip_difference < 0.02, "slip histories differ by {:.2}%", 100.0 * r.max_slip_difference);
+    assert!(!r.fields.is_empty() && r.fields.iter().all(|f| f.void_fraction.is_finite() && f.gas_velocity.is_finite()));
+}
+
+/// File and shared-memory transports move the same bytes: the two runs' series and
+/// snapshots are bitwise identical.
+#[test]
+fn file_and_shm_transports_give_identical_runs() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let mut outputs = vec![];
+    for t in ["file", "shm"] {
+        let out = dir.path().join(t);
+        let s =
+            short_scene(&out, 3.33, 0.05, &[&format!("coupling.exchange=\"{t}\""), "output.snapshot_interval=0.0005"]);
+        foamdem::coupling::run(&s, false).unwrap();
+        outputs.push(out);
+    }
+    let series = |d: &Path| std::fs::read(d.join("series.csv")).unwrap();
+    assert!(series(&outputs[0]) == series(&outputs[1]), "series differ");
+    let snaps = foamdem::post::snapshot_files(&outputs[0]).unwrap();
+    assert!(snaps.len() >= 2);
+    for p in snaps {
+        let other = outputs[1].join(p.file_name().unwrap());
+        assert!(std::fs::read(&p).unwrap() == std::fs::read(&other).unwrap(), "{} differs", p.display());
+    }
+}
+
+/// Killing foamdemFoam mid-run makes `foamdem run` exit non-zero within 10 s with a message
+/// that names the cause, and leaves the last checkpoint intact: it reads back and holds a
+/// step before the failed one. (The death is noticed at the next exchange, so within one
+/// fluid step's DEM work: about 3 s here on one thread.)
+#[test]
+fn killed_openfoam_is_detected_within_seconds() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
+        .args(["run", "--quiet", "--fluid", "openfoam", "--exchange", "shm", "--threads", "1"])
+        .args(["--set", "time.duration_tstar=1.0", "--set", "output.checkpoint_interval=0.0003"])
+        .args(["--set", "output.vtk_interval=1.0", "--set"])
+        .arg(format!("output.directory=\"{}\"", out.display()))
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // wait for a checkpoint, then find and kill the solver
+    let ck = out.join("checkpoint.bin");
+    let t0 = std::time::Instant::now();
+    while !ck.exists() {
+        assert!(t0.elapsed().as_secs() < 120, "no checkpoint appeared");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let children = std::fs::read_to_string(format!("/proc/{0}/task/{0}/children", child.id())).unwrap_or_default();
+    let solver: i32 = children
+        .split_whitespace()
+        .map(|p| p.parse().unwrap())
+        .find(|p: &i32| std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default().trim() == "foamdemFoam")
+        .expect("foamdemFoam is a child of foamdem");
+    std::thread::sleep(Duration::from_millis(200));
+    let killed = std::time::Instant::now();
+    std::process::Command::new("kill").args(["-9", &solver.to_string()]).status().unwrap();
+    let status = child.wait().unwrap();
+    let took = killed.elapsed().as_secs_f64();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    println!("exit {status} after {took:.2} s: {err}");
+    assert!(!status.success());
+    assert!(took < 10.0, "took {took} s");
+    assert!(err.contains("foamdemFoam exited") && err.contains("signal: 9"), "{err}");
+    let failed: u64 =
+        err.split("run stopped at fluid step ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    let c: foamdem::coupling::RunCheckpoint = bincode::deserialize(&std::fs::read(&ck).unwrap()).unwrap();
+    println!("failed at fluid step {failed}, checkpoint holds {} completed steps", c.completed_fluid_steps);
+    assert!(c.completed_fluid_steps < failed && c.completed_fluid_steps > 0);
+}
+
+/// Bad messages are refused by the solver with the cause sent back: a wrong cell count, a
+/// version mismatch, a corrupted and a truncated payload.
+#[test]
+fn bad_messages_are_refused_with_the_cause() {
+    use foamdem::fluid::openfoam::wire::{encode, Kind, Message};
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let h = 3.33 * D;
+    let grid = Grid::new(Vector3::new(4.0 * h, 4.0 * h, 4.0 * h), [4, 4, 4], [true; 3]);
+    let settings = NativeSettings::default();
+    let n = grid.n_cells();
+    let step = |cells: usize| {
+        let mut m = Message::new(Kind::Step, 1, cells, "eps,K,S3", vec![0.9; 5 * cells]);
+        m.dt = 1e-4;
+        m
+    };
+    type Spoil = fn(&mut Vec<u8>);
+    let cases: [(&str, usize, Spoil, &str); 4] = [
+        ("cells", n + 3, |_| {}, "cell count 67 from foamdem at step 1, the mesh has 64"),
+        ("version", n, |b| b[8] = 2, "wire format version 2, this solver speaks version 1"),
+        ("corrupt", n, |b| b[200] ^= 0x40, "corrupted message (payload checksum mismatch)"),
+        // in shared memory the announced length is read from the slot: a short write shows as
+        // a checksum mismatch there
+        ("truncated", n, |b| b.truncate(b.len() - 80), "truncated message|checksum mismatch"),
+    ];
+    for (name, cells, spoil, expected) in cases {
+        for transport in [Transport::File, Transport::Shm] {
+            let mut of =
+                openfoam(&grid, &settings, &dir.path().join(format!("{name}-{}", transport.name())), transport);
+            of.initialize_void_fraction(&vec![0.9; n]);
+            let m = step(cells);
+            let mut bytes = encode(&m);
+            spoil(&mut bytes);
+            let e = of.request_raw(&m, &bytes).unwrap_err();
+            println!("{name} over {}: {e}", transport.name());
+            assert!(expected.split('|').any(|x| e.contains(x)), "{name} over {}: {e}", transport.name());
+        }
+    }
+}
+
+/// The wire format on foamdem's side (no OpenFOAM needed): a message survives the round
+/// trip bit for bit, and truncated, corrupted, foreign and future-version messages are
+/// refused naming the cause.
+#[test]
+fn wire_format_round_trip_and_refusals() {
+    use foamdem::fluid::openfoam::wire::{decode, encode, Kind, Message};
+    let mut m = Message::new(Kind::State, 7, 3, "U3,gradp3,p", (0..21).map(|i| i as f64 * 0.1 - 1.0).collect());
+    (m.time, m.dt, m.stats) = (1.5e-3, 2e-4, [1e-12, 48.0, 3e-11, 12.0]);
+    let b = encode(&m);
+    assert_eq!(b.len(), 128 + 21 * 8);
+    assert_eq!(decode(&b, "test").unwrap(), m);
+    let refuse = |bytes: &[u8], cause: &str| {
+        let e = decode(bytes, "from_fluid.bin").unwrap_err();
+        assert!(e.contains("from_fluid.bin") && e.contains(cause), "{e}");
+    };
+    refuse(&b[..100], "truncated message (100 bytes");
+    refuse(&b[..b.len() - 8], "truncated message (160 payload bytes, the header announces 168)");
+    let mut c = b.clone();
+    c[140] ^= 1;
+    refuse(&c, "checksum mismatch");
+    let mut v = b.clone();
+    v[8] = 9;
+    refuse(&v, "wire format version 9; this foamdem speaks version 1");
+    let mut f = b.clone();
+    f[..8].copy_from_slice(b"NOTFOAMD");
+    refuse(&f, "not a foamdem exchange message");
+    let mut e = Message::new(Kind::Error, 3, 3, "", vec![]);
+    e.text = "cell count 67 from foamdem".into();
+    assert_eq!(decode(&encode(&e), "x").unwrap().text, e.text);
+}

@@ -26,6 +26,7 @@ Usage
 #include "fvCFD.H"
 #include "pimpleControl.H"
 #include "exchange.H"
+#include <memory>
 
 int main(int argc, char *argv[])
 {
@@ -46,19 +47,22 @@ int main(int argc, char *argv[])
     const fileName exchangePath = args.get<fileName>("exchange");
     const scalar timeout = args.getOrDefault<scalar>("timeout", 3600);
 
+    std::unique_ptr<foamdem::Exchange> exchangePtr;
+    uint64_t seqIn = 0, seqOut = 0;
+    // tell foamdem why we stop, so its error names the cause and not only our exit
+    auto fail = [&](const std::string& why)
+    {
+        if (!exchangePtr) return;
+        foamdem::Message e;
+        e.kind = foamdem::ERROR;
+        e.text = why;
+        try { exchangePtr->send(e, ++seqOut); } catch (...) {}
+    };
     try
     {
-        foamdem::Exchange exchange(transport, exchangePath, timeout);
+        exchangePtr.reset(new foamdem::Exchange(transport, exchangePath, timeout));
+        foamdem::Exchange& exchange = *exchangePtr;
         const label nCells = mesh.nCells();
-        uint64_t seqIn = 0, seqOut = 0;
-
-        auto fail = [&](const std::string& why)
-        {
-            foamdem::Message e;
-            e.kind = foamdem::ERROR;
-            e.text = why;
-            exchange.send(e, ++seqOut);
-        };
 
         Info<< "foamdemFoam: " << nCells << " cells, transport " << transport << nl << endl;
 
@@ -72,17 +76,16 @@ int main(int argc, char *argv[])
             }
             if (m.cells != uint64_t(nCells))
             {
-                fail("cell count " + std::to_string(m.cells) + " from foamdem, the mesh has "
-                    + std::to_string(nCells));
-                FatalErrorInFunction << "cell count mismatch" << exit(FatalError);
+                throw std::runtime_error("cell count " + std::to_string(m.cells) + " from foamdem at step "
+                    + std::to_string(m.step) + ", the mesh has " + std::to_string(nCells));
             }
             const size_t n = nCells;
             const size_t expected = m.kind == foamdem::INIT ? n : 5*n;
             if ((m.kind != foamdem::INIT && m.kind != foamdem::STEP) || m.data.size() != expected)
             {
-                fail("message kind " + std::to_string(m.kind) + " with " + std::to_string(m.data.size())
-                    + " values at step " + std::to_string(m.step) + " (expected " + std::to_string(expected) + ")");
-                FatalErrorInFunction << "unexpected message" << exit(FatalError);
+                throw std::runtime_error("message kind " + std::to_string(m.kind) + " with "
+                    + std::to_string(m.data.size()) + " values at step " + std::to_string(m.step)
+                    + " (expected " + std::to_string(expected) + ")");
             }
 
             if (m.kind == foamdem::INIT)
@@ -115,11 +118,10 @@ int main(int argc, char *argv[])
             K.correctBoundaryConditions();
             S.correctBoundaryConditions();
 
-            label pIterations = 0, outer = 0;
+            label pIterations = 0, pSolves = 0;
             scalar lastResidual = 0;
             while (pimple.loop())
             {
-                ++outer;
                 #include "UEqn.H"
                 while (pimple.correct())
                 {
@@ -147,7 +149,7 @@ int main(int argc, char *argv[])
             out.stats[0] = continuity;
             out.stats[1] = pIterations;
             out.stats[2] = lastResidual;
-            out.stats[3] = outer;
+            out.stats[3] = pSolves;
             out.data.resize(7*n);
             forAll(U, i)
             {
@@ -165,6 +167,7 @@ int main(int argc, char *argv[])
     }
     catch (const std::exception& e)
     {
+        fail(e.what());
         FatalErrorInFunction << e.what() << exit(FatalError);
     }
 

@@ -20,6 +20,7 @@ while (pimple.correctNonOrthogonal())
     pEqn.setReference(pRefCell, pRefValue);
     SolverPerformance<scalar> perf = pEqn.solve(mesh.solver(p.select(pimple.finalInnerIter())));
     pIterations += perf.nIterations();
+    ++pSolves;
     lastResidual = perf.finalResidual();
 
     if (pimple.finalNonOrthogonalIter())

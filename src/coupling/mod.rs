@@ -1,6 +1,7 @@
 //! The loop that owns time. A scene builds only the stages it needs; a dry granular scene
 //! is the DEM stage alone (no fluid grid, no mapping).
 
+pub mod compare;
 pub mod coupled;
 
 use crate::dem::Dem;
@@ -144,6 +145,12 @@ pub struct CoupledRunSummary {
     pub max_momentum_drift: f64,
     pub max_continuity_error: f64,
     pub mean_pressure_iterations: f64,
+    /// "native" or "openfoam/file", "openfoam/shm"
+    pub fluid_solver: String,
+    /// wall time per stage (s): mapping, fluid (including any exchange), interpolation and
+    /// drag, DEM; and the part of the fluid time spent moving bytes through the exchange
+    pub timing: crate::coupling::coupled::CoupledTiming,
+    pub exchange_seconds: f64,
     pub output_directory: PathBuf,
 }
 
@@ -167,6 +174,18 @@ impl std::fmt::Display for CoupledRunSummary {
             self.mean_slip_over_terminal, self.mean_slip_standard_error, self.homogeneous_slip_over_terminal, self.terminal_velocity)?;
         writeln!(f, "  void-fraction variance {:.3e} at the end; momentum drift <= {:.3e} of M_p u_t; continuity error <= {:.2e}; {:.2} pressure iterations per solve",
             self.void_fraction_variance_end, self.max_momentum_drift, self.max_continuity_error, self.mean_pressure_iterations)?;
+        let t = &self.timing;
+        let total = (t.mapping + t.fluid + t.interpolation_and_drag + t.dem).max(1e-12);
+        writeln!(
+            f,
+            "  time split: DEM {:.1}%, interpolation + drag {:.1}%, mapping {:.1}%, fluid ({}) {:.1}%, of it exchange {:.2}%",
+            100.0 * t.dem / total,
+            100.0 * t.interpolation_and_drag / total,
+            100.0 * t.mapping / total,
+            self.fluid_solver,
+            100.0 * t.fluid / total,
+            100.0 * self.exchange_seconds / total
+        )?;
         write!(f, "  output in {}", self.output_directory.display())
     }
 }
@@ -250,6 +269,33 @@ pub fn resume(dir: &std::path::Path, overrides: &[String], progress: bool) -> an
     Ok(RunReport::Coupled(run_coupled_from(&scene, &spec, progress, Some(ck))?))
 }
 
+/// The scene's gas solver: the native one, or foamdemFoam started in OUT/openfoam.
+pub fn build_fluid(
+    scene: &Scene,
+    spec: &crate::scene::CouplingSpec,
+    grid: crate::mapping::Grid,
+    settings: crate::fluid::native::NativeSettings,
+) -> anyhow::Result<(Box<dyn crate::fluid::FluidSolver>, String)> {
+    use crate::fluid::openfoam::{find_installation, OpenFoamOptions, OpenFoamSolver};
+    Ok(match &spec.fluid_solver {
+        crate::scene::FluidChoice::Native => {
+            (Box::new(crate::fluid::native::NativeSolver::new(grid, settings)), "native".into())
+        }
+        crate::scene::FluidChoice::OpenFoam { transport, timeout } => {
+            let installation = find_installation().map_err(|e| anyhow::anyhow!(e))?;
+            let o = OpenFoamOptions {
+                transport: *transport,
+                case_dir: scene.output.directory.join("openfoam"),
+                timeout: std::time::Duration::from_secs_f64(*timeout),
+                write_interval: scene.output.vtk_interval.unwrap_or(1e30),
+                installation,
+            };
+            let solver = OpenFoamSolver::new(grid, settings, o).map_err(|e| anyhow::anyhow!(e))?;
+            (Box::new(solver), format!("openfoam/{}", transport.name()))
+        }
+    })
+}
+
 fn run_coupled(scene: &Scene, spec: &crate::scene::CouplingSpec, progress: bool) -> anyhow::Result<CoupledRunSummary> {
     run_coupled_from(scene, spec, progress, None)
 }
@@ -261,7 +307,6 @@ fn run_coupled_from(
     resume_from: Option<RunCheckpoint>,
 ) -> anyhow::Result<CoupledRunSummary> {
     use crate::coupling::coupled::{mixture_density, CoupledSimulation};
-    use crate::fluid::native::NativeSolver;
     let gas = scene.fluid.as_ref().expect("checked by the scene").clone();
     let dem = scene.build_dem()?;
     let out = &scene.output.directory;
@@ -270,7 +315,7 @@ fn run_coupled_from(
     let rho_mix = mixture_density(&dem, &gas.fluid, scene.domain.volume());
     let grid = crate::mapping::Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
     let settings = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
-    let fluid = Box::new(NativeSolver::new(grid.clone(), settings));
+    let (fluid, fluid_name) = build_fluid(scene, spec, grid.clone(), settings)?;
     let kernel = crate::mapping::kernel_by_name(&spec.kernel).expect("checked");
     let law = crate::drag::law_by_name(&gas.drag_law).expect("checked");
     let u_t = gas.terminal_velocity;
@@ -385,6 +430,13 @@ fn run_coupled_from(
         sim.substeps = substeps.min(remaining);
         let t_before = sim.dem.time;
         let s = sim.step();
+        if let Some(why) = &s.fluid.failure {
+            anyhow::bail!(
+                "{why}\nthe run stopped at fluid step {step} (t = {:.6e} s); the last checkpoint in {} is intact",
+                t_before,
+                out.display()
+            );
+        }
         let last = sim.dem.step_count >= scene.steps;
         let slip_g = -s.slip.dot(&g_dir) / u_t; // positive: gas moving against gravity relative to particles
         slips.push(slip_g);
@@ -503,6 +555,9 @@ fn run_coupled_from(
         max_momentum_drift: max_drift,
         max_continuity_error: max_cont,
         mean_pressure_iterations: p_iters as f64 / p_solves.max(1) as f64,
+        fluid_solver: fluid_name,
+        timing: sim.timing.clone(),
+        exchange_seconds: sim.fluid.exchange_seconds(),
         output_directory: out.clone(),
     })
 }

@@ -47,6 +47,12 @@ pub struct CouplingFile {
     pub hydrodynamic_torque: Option<bool>,
     /// stochastic fluctuating drag (off by default)
     pub fluctuating_drag: Option<FluctuatingDragFile>,
+    /// "native" (default) or "openfoam" (the foamdemFoam co-simulation)
+    pub fluid_solver: Option<String>,
+    /// OpenFOAM exchange transport: "file" (default) or "shm"
+    pub exchange: Option<String>,
+    /// s the OpenFOAM peer may stay silent before the run stops (default 600)
+    pub exchange_timeout: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]

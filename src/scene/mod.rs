@@ -104,6 +104,14 @@ pub struct CouplingSpec {
     pub fluid: crate::fluid::native::NativeSettings,
     pub hydrodynamic_torque: bool,
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
+    pub fluid_solver: FluidChoice,
+}
+
+/// Which gas solver a coupled scene runs.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FluidChoice {
+    Native,
+    OpenFoam { transport: crate::fluid::openfoam::exchange::Transport, timeout: f64 },
 }
 
 impl Scene {
@@ -819,7 +827,40 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     seed: fd.seed,
                 }),
             };
+            let fluid_solver = match c.fluid_solver.as_deref().unwrap_or("native") {
+                "native" => {
+                    for (key, set) in [
+                        ("coupling.exchange", c.exchange.is_some()),
+                        ("coupling.exchange_timeout", c.exchange_timeout.is_some()),
+                    ] {
+                        if set {
+                            return Err(src.error_key(key, "only with coupling.fluid_solver = \"openfoam\""));
+                        }
+                    }
+                    FluidChoice::Native
+                }
+                "openfoam" => {
+                    if domain.periodic != [true; 3] {
+                        return Err(src.error_key(
+                            "coupling.fluid_solver",
+                            "the OpenFOAM case template is for fully periodic boxes (cyclic patches on every axis)",
+                        ));
+                    }
+                    let name = c.exchange.clone().unwrap_or_else(|| "file".into());
+                    let transport = crate::fluid::openfoam::exchange::Transport::parse(&name)
+                        .ok_or_else(|| src.error("coupling.exchange", format!("{name:?}"), "one of file, shm"))?;
+                    let timeout = match c.exchange_timeout {
+                        Some(v) => positive(src, "coupling.exchange_timeout", v)?,
+                        None => 600.0,
+                    };
+                    FluidChoice::OpenFoam { transport, timeout }
+                }
+                other => {
+                    return Err(src.error("coupling.fluid_solver", format!("{other:?}"), "one of native, openfoam"))
+                }
+            };
             Some(CouplingSpec {
+                fluid_solver,
                 mode,
                 cells,
                 kernel: c.kernel.clone(),
@@ -1200,7 +1241,15 @@ impl Scene {
                 let l = self.domain.length;
                 let _ = writeln!(
                     s,
-                    "  fluid      native finite volume, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {}{:.4e} s = {} DEM steps{}",
+                    "  fluid      {}, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {}{:.4e} s = {} DEM steps{}",
+                    match &c.fluid_solver {
+                        FluidChoice::Native => "native finite volume".to_string(),
+                        FluidChoice::OpenFoam { transport, timeout } => format!(
+                            "OpenFOAM foamdemFoam co-simulation ({} exchange, peer timeout {timeout} s, case in {})",
+                            transport.name(),
+                            self.output.directory.join("openfoam").display()
+                        ),
+                    },
                     c.cells[0], c.cells[1], c.cells[2], l.x / c.cells[0] as f64 / d, c.fluid.outer_correctors, c.fluid.pressure_correctors,
                     if c.courant.is_some() { "up to " } else { "" },
                     c.substeps as f64 * self.dem_step, c.substeps,

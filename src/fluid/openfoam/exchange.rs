@@ -42,7 +42,20 @@ pub enum Side {
 }
 
 pub trait Exchange: Send {
-    fn send(&mut self, m: &Message) -> Result<(), String>;
+    fn send(&mut self, m: &Message) -> Result<(), String> {
+        let t0 = Instant::now();
+        let mut buf = std::mem::take(self.buffer());
+        wire::encode_into(m, &mut buf);
+        let r = self.send_bytes(&buf);
+        *self.buffer() = buf;
+        self.add_busy(t0.elapsed().as_secs_f64());
+        r
+    }
+    /// Put encoded bytes on the wire as they are.
+    fn send_bytes(&mut self, bytes: &[u8]) -> Result<(), String>;
+    /// the reusable encoding buffer
+    fn buffer(&mut self) -> &mut Vec<u8>;
+    fn add_busy(&mut self, seconds: f64);
     /// Blocks for the next message; `alive` is polled every 10 ms while waiting.
     fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String>;
     /// Seconds spent encoding, writing, reading and decoding (not waiting for the peer).
@@ -109,14 +122,16 @@ impl FileExchange {
 }
 
 impl Exchange for FileExchange {
-    fn send(&mut self, m: &Message) -> Result<(), String> {
-        let t0 = Instant::now();
-        wire::encode_into(m, &mut self.buf);
+    fn send_bytes(&mut self, bytes: &[u8]) -> Result<(), String> {
         let tmp = self.outgoing.with_extension("bin.tmp");
-        std::fs::write(&tmp, &self.buf).map_err(|e| format!("{}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, &self.outgoing).map_err(|e| format!("{}: {e}", self.outgoing.display()))?;
-        self.busy += t0.elapsed().as_secs_f64();
-        Ok(())
+        std::fs::write(&tmp, bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
+        std::fs::rename(&tmp, &self.outgoing).map_err(|e| format!("{}: {e}", self.outgoing.display()))
+    }
+    fn buffer(&mut self) -> &mut Vec<u8> {
+        &mut self.buf
+    }
+    fn add_busy(&mut self, seconds: f64) {
+        self.busy += seconds;
     }
 
     fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String> {
@@ -251,22 +266,22 @@ impl ShmExchange {
 }
 
 impl Exchange for ShmExchange {
-    fn send(&mut self, m: &Message) -> Result<(), String> {
-        let t0 = Instant::now();
-        wire::encode_into(m, &mut self.buf);
+    fn send_bytes(&mut self, bytes: &[u8]) -> Result<(), String> {
         let cap = self.capacity(self.outgoing);
-        if self.buf.len() > cap {
-            return Err(format!(
-                "shared-memory slot of {cap} bytes is too small for a {}-byte message",
-                self.buf.len()
-            ));
+        if bytes.len() > cap {
+            return Err(format!("shared-memory slot of {cap} bytes is too small for a {}-byte message", bytes.len()));
         }
         let at = self.outgoing + 64;
-        self.map[at..at + self.buf.len()].copy_from_slice(&self.buf);
+        self.map[at..at + bytes.len()].copy_from_slice(bytes);
         self.sent += 1;
         self.counter(self.outgoing).store(self.sent, Ordering::Release);
-        self.busy += t0.elapsed().as_secs_f64();
         Ok(())
+    }
+    fn buffer(&mut self) -> &mut Vec<u8> {
+        &mut self.buf
+    }
+    fn add_busy(&mut self, seconds: f64) {
+        self.busy += seconds;
     }
 
     fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String> {

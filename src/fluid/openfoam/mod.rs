@@ -164,9 +164,22 @@ impl OpenFoamSolver {
         self.child.id()
     }
 
-    /// One request and its answer, with the peer watched while waiting.
-    fn round_trip(&mut self, m: &Message) -> Result<Message, String> {
-        self.exchange.send(m)?;
+    /// One request and its answer, with the peer watched while waiting (the low-level
+    /// path that `advance` uses; public for the failure tests).
+    pub fn request(&mut self, m: &Message) -> Result<Message, String> {
+        self.round_trip(m, None)
+    }
+
+    /// As [`Self::request`] with the bytes on the wire replaced (corruption tests).
+    pub fn request_raw(&mut self, m: &Message, bytes: &[u8]) -> Result<Message, String> {
+        self.round_trip(m, Some(bytes))
+    }
+
+    fn round_trip(&mut self, m: &Message, raw: Option<&[u8]>) -> Result<Message, String> {
+        match raw {
+            Some(b) => self.exchange.send_bytes(b)?,
+            None => self.exchange.send(m)?,
+        }
         let (child, log, step) = (&mut self.child, &self.log, m.step);
         let mut alive = || match child.try_wait() {
             Ok(Some(status)) => Err(format!(
@@ -221,7 +234,7 @@ impl FluidSolver for OpenFoamSolver {
         let mut m = Message::new(Kind::Step, self.steps + 1, n, "eps,K,S3", std::mem::take(&mut self.buf));
         m.time = self.time + dt;
         m.dt = dt;
-        let reply = self.round_trip(&m);
+        let reply = self.round_trip(&m, None);
         self.buf = m.data;
         let reply = match reply {
             Ok(r) => r,
@@ -251,8 +264,12 @@ impl FluidSolver for OpenFoamSolver {
             time: self.time,
             dt,
             courant: u_max * dt / h,
-            outer_iterations: reply.stats[3] as usize,
-            pressure_iterations: vec![reply.stats[1] as usize],
+            outer_iterations: self.settings.outer_correctors,
+            // OpenFOAM reports the total over the step's solves: spread it evenly
+            pressure_iterations: {
+                let solves = (reply.stats[3] as usize).max(1);
+                vec![(reply.stats[1] / solves as f64).round() as usize; solves]
+            },
             pressure_residuals: vec![reply.stats[2]],
             momentum_iterations: vec![],
             continuity_error: reply.stats[0],
@@ -276,7 +293,7 @@ impl FluidSolver for OpenFoamSolver {
 
     fn initialize_void_fraction(&mut self, eps: &[f64]) {
         let m = Message::new(Kind::Init, 0, self.grid.n_cells(), "eps", eps.to_vec());
-        match self.round_trip(&m) {
+        match self.round_trip(&m, None) {
             Ok(_) => self.eps.copy_from_slice(eps),
             Err(e) => {
                 self.failure = Some(e);

@@ -136,6 +136,28 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Round trip of one coupling step through the OpenFOAM exchange, with an echo peer.
+    Exchange {
+        /// cell count, or NXxNYxNZ
+        #[arg(long, default_value = "16x64x16", value_parser = parse_cell_count)]
+        cells: usize,
+        #[arg(long, value_parser = ["file", "shm"], default_value = "shm")]
+        transport: String,
+        #[arg(long, default_value_t = 1000)]
+        round_trips: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// (internal) the echo peer of `bench exchange`
+    #[command(hide = true)]
+    ExchangePeer {
+        #[arg(long)]
+        transport: String,
+        #[arg(long)]
+        cells: usize,
+        #[arg(long)]
+        address: PathBuf,
+    },
     /// Filtered statistics of one synthetic snapshot (random particles and fields).
     Filter {
         #[arg(long, default_value_t = 1_000_000)]
@@ -232,6 +254,18 @@ fn parse_cells(s: &str) -> Result<[usize; 3], String> {
     }
 }
 
+fn parse_cell_count(s: &str) -> Result<usize, String> {
+    if s.contains('x') {
+        parse_cells(s).map(|c| c.iter().product())
+    } else {
+        s.trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|&n| n > 0)
+            .ok_or_else(|| format!("{s:?}: a positive cell count or NXxNYxNZ"))
+    }
+}
+
 fn load_scene(path: &Option<PathBuf>, set: &[String]) -> Result<scene::Scene, scene::SceneError> {
     match path {
         Some(p) => scene::load(p, set),
@@ -294,6 +328,28 @@ fn main() -> ExitCode {
                     }
                     Err(e) => {
                         eprintln!("error: {e:#}");
+                        ExitCode::FAILURE
+                    }
+                }
+            }
+            BenchCommand::Exchange { cells, transport, round_trips, json } => {
+                let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).unwrap();
+                match bench::exchange::run(cells, t, round_trips) {
+                    Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
+                    Ok(r) => println!("{r:#?}"),
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return ExitCode::FAILURE;
+                    }
+                }
+                ExitCode::SUCCESS
+            }
+            BenchCommand::ExchangePeer { transport, cells, address } => {
+                let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).unwrap();
+                match bench::exchange::peer(t, &address, cells) {
+                    Ok(()) => ExitCode::SUCCESS,
+                    Err(e) => {
+                        eprintln!("error: exchange peer: {e}");
                         ExitCode::FAILURE
                     }
                 }

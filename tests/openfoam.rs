@@ -5,7 +5,7 @@
 
 use foamdem::coupling::coupled::{mixture_density, CoupledSimulation, CouplingMode};
 use foamdem::dem::{ContactParams, Dem, Domain, Particles};
-use foamdem::drag::{self, DragLaw, Fluid};
+use foamdem::drag::{self, Fluid};
 use foamdem::fluid::native::{NativeSettings, NativeSolver};
 use foamdem::fluid::openfoam::exchange::Transport;
 use foamdem::fluid::openfoam::{find_installation, OpenFoamOptions, OpenFoamSolver};
@@ -397,8 +397,10 @@ fn killed_openfoam_is_detected_within_seconds() {
     assert!(c.completed_fluid_steps < failed && c.completed_fluid_steps > 0);
 }
 
-/// Bad messages are refused by the solver with the cause sent back: a wrong cell count, a
-/// version mismatch, a corrupted and a truncated payload.
+/// Bad messages are refused by the solver with the cause sent back: a wrong cell count and
+/// a version mismatch over both transports, a corrupted and a truncated exchange file.
+/// (Shared memory carries no payload checksum: its sequence counter publishes whole
+/// messages, and the 1.5 MB checksum would double the round trip.)
 #[test]
 fn bad_messages_are_refused_with_the_cause() {
     use foamdem::fluid::openfoam::wire::{encode, Kind, Message};
@@ -418,12 +420,13 @@ fn bad_messages_are_refused_with_the_cause() {
         ("cells", n + 3, |_| {}, "cell count 67 from foamdem at step 1, the mesh has 64"),
         ("version", n, |b| b[8] = 2, "wire format version 2, this solver speaks version 1"),
         ("corrupt", n, |b| b[200] ^= 0x40, "corrupted message (payload checksum mismatch)"),
-        // in shared memory the announced length is read from the slot: a short write shows as
-        // a checksum mismatch there
-        ("truncated", n, |b| b.truncate(b.len() - 80), "truncated message|checksum mismatch"),
+        ("truncated", n, |b| b.truncate(b.len() - 80), "truncated message"),
     ];
     for (name, cells, spoil, expected) in cases {
         for transport in [Transport::File, Transport::Shm] {
+            if transport == Transport::Shm && (name == "corrupt" || name == "truncated") {
+                continue;
+            }
             let mut of =
                 openfoam(&grid, &settings, &dir.path().join(format!("{name}-{}", transport.name())), transport);
             of.initialize_void_fraction(&vec![0.9; n]);
@@ -432,7 +435,7 @@ fn bad_messages_are_refused_with_the_cause() {
             spoil(&mut bytes);
             let e = of.request_raw(&m, &bytes).unwrap_err();
             println!("{name} over {}: {e}", transport.name());
-            assert!(expected.split('|').any(|x| e.contains(x)), "{name} over {}: {e}", transport.name());
+            assert!(e.contains(expected), "{name} over {}: {e}", transport.name());
         }
     }
 }

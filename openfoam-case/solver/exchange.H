@@ -12,7 +12,7 @@
     32  f64      dt (s)
     40  u64      cell count
     48  u64      payload bytes
-    56  u64      FNV-1a 64 of the payload
+    56  u64      payload checksum, fnv1a() below (0: not computed; shared memory)
     64  char[32] field layout, e.g. "eps,K,S3" or "U3,gradp3,p"
     96  f64[4]   statistics (state: continuity error, pressure iterations,
                  last pressure residual, outer iterations)
@@ -60,14 +60,32 @@ struct Message
     std::string text;   // ERROR payload
 };
 
+// FNV-1a 64 over little-endian 64-bit words in four interleaved lanes, tail bytes into
+// lane 0 .. 3 by 8-byte chunk, lanes folded with FNV-1a; never 0 (wire.rs is the reference)
 inline uint64_t fnv1a(const unsigned char* p, size_t n)
 {
-    uint64_t h = 1469598103934665603ULL;
-    for (size_t i = 0; i < n; ++i) { h ^= p[i]; h *= 1099511628211ULL; }
-    return h;
+    const uint64_t basis = 1469598103934665603ULL, prime = 1099511628211ULL;
+    uint64_t lane[4] = {basis, basis ^ 1, basis ^ 2, basis ^ 3};
+    const size_t full = n/32*32;
+    for (size_t i = 0; i < full; i += 32)
+    {
+        for (int k = 0; k < 4; ++k)
+        {
+            uint64_t w; std::memcpy(&w, p + i + 8*k, 8);
+            lane[k] = (lane[k] ^ w)*prime;
+        }
+    }
+    for (size_t i = full, k = 0; i < n; i += 8, ++k)
+    {
+        uint64_t w = 0; std::memcpy(&w, p + i, std::min<size_t>(8, n - i));
+        lane[k] = (lane[k] ^ w)*prime;
+    }
+    uint64_t h = basis ^ uint64_t(n);
+    for (int k = 0; k < 4; ++k) h = (h ^ lane[k])*prime;
+    return h ? h : 1;
 }
 
-template<class T> inline void put(std::vector<unsigned char>& b, size_t at, T v)
+template<class T, class B> inline void put(B& b, size_t at, T v)
 {
     std::memcpy(b.data() + at, &v, sizeof(T));
 }
@@ -76,10 +94,17 @@ template<class T> inline T get(const unsigned char* b, size_t at)
     T v; std::memcpy(&v, b + at, sizeof(T)); return v;
 }
 
-inline std::vector<unsigned char> encode(const Message& m)
+inline size_t encodedSize(const Message& m)
 {
-    const size_t payload = m.kind == ERROR ? m.text.size() : m.data.size()*8;
-    std::vector<unsigned char> b(HEADER + payload, 0);
+    return HEADER + (m.kind == ERROR ? m.text.size() : m.data.size()*8);
+}
+
+// Encode into b[0, encodedSize(m)); checksum false writes 0 (shared memory)
+inline void encodeTo(const Message& m, unsigned char* out, bool checksum)
+{
+    const size_t payload = encodedSize(m) - HEADER;
+    std::memset(out, 0, HEADER);
+    struct View { unsigned char* p; unsigned char* data() { return p; } } b{out};
     std::memcpy(b.data(), MAGIC, 8);
     put<uint32_t>(b, 8, VERSION);
     put<uint32_t>(b, 12, m.kind);
@@ -92,7 +117,13 @@ inline std::vector<unsigned char> encode(const Message& m)
     for (int i = 0; i < 4; ++i) put<double>(b, 96 + 8*i, m.stats[i]);
     if (m.kind == ERROR) std::memcpy(b.data() + HEADER, m.text.data(), payload);
     else if (payload) std::memcpy(b.data() + HEADER, m.data.data(), payload);
-    put<uint64_t>(b, 56, fnv1a(b.data() + HEADER, payload));
+    put<uint64_t>(b, 56, checksum ? fnv1a(b.data() + HEADER, payload) : 0);
+}
+
+inline std::vector<unsigned char> encode(const Message& m)
+{
+    std::vector<unsigned char> b(encodedSize(m), 0);
+    encodeTo(m, b.data(), true);
     return b;
 }
 
@@ -115,7 +146,8 @@ inline Message decode(const unsigned char* b, size_t n, const std::string& where
     if (n < HEADER + payload)
         throw std::runtime_error(where + ": truncated message (" + std::to_string(n - HEADER)
             + " payload bytes, header says " + std::to_string(payload) + ")");
-    if (fnv1a(b + HEADER, payload) != get<uint64_t>(b, 56))
+    const uint64_t sum = get<uint64_t>(b, 56);
+    if (sum != 0 && fnv1a(b + HEADER, payload) != sum)
         throw std::runtime_error(where + ": corrupted message (payload checksum mismatch)");
     char layout[33] = {0};
     std::memcpy(layout, b + 64, 32);
@@ -233,9 +265,9 @@ public:
 
     void send(const Message& m, uint64_t seq)
     {
-        const std::vector<unsigned char> b = encode(m);
         if (transport_ == "file")
         {
+            const std::vector<unsigned char> b = encode(m);
             const std::string tmp = dir_ + "/from_fluid.bin.tmp", path = dir_ + "/from_fluid.bin";
             int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
             if (fd < 0) throw std::runtime_error("cannot write " + tmp);
@@ -250,8 +282,8 @@ public:
             if (::rename(tmp.c_str(), path.c_str()) != 0) throw std::runtime_error("rename failed: " + path);
             return;
         }
-        if (slotOut_ + 64 + b.size() > mapSize_) throw std::runtime_error("shared memory slot too small for the state");
-        std::memcpy(map_ + slotOut_ + 64, b.data(), b.size());
+        if (slotOut_ + 64 + encodedSize(m) > mapSize_) throw std::runtime_error("shared memory slot too small for the state");
+        encodeTo(m, map_ + slotOut_ + 64, false);
         volatile uint64_t* counter = reinterpret_cast<volatile uint64_t*>(map_ + slotOut_);
         __atomic_store_n(counter, seq, __ATOMIC_RELEASE);
     }

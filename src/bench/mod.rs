@@ -3,6 +3,7 @@
 
 pub mod coupled;
 pub mod dem;
+pub mod exchange;
 pub mod filter;
 pub mod fluid;
 pub mod mapping;

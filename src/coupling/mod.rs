@@ -556,7 +556,7 @@ fn run_coupled_from(
         max_continuity_error: max_cont,
         mean_pressure_iterations: p_iters as f64 / p_solves.max(1) as f64,
         fluid_solver: fluid_name,
-        timing: sim.timing.clone(),
+        timing: sim.timing,
         exchange_seconds: sim.fluid.exchange_seconds(),
         output_directory: out.clone(),
     })

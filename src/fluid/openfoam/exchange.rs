@@ -266,6 +266,21 @@ impl ShmExchange {
 }
 
 impl Exchange for ShmExchange {
+    /// Straight into the slot, without a checksum: the counter publishes whole messages.
+    fn send(&mut self, m: &Message) -> Result<(), String> {
+        let t0 = Instant::now();
+        let len = wire::encoded_len(m);
+        let cap = self.capacity(self.outgoing);
+        if len > cap {
+            return Err(format!("shared-memory slot of {cap} bytes is too small for a {len}-byte message"));
+        }
+        let at = self.outgoing + 64;
+        wire::encode_to_slice(m, &mut self.map[at..at + len], false);
+        self.sent += 1;
+        self.counter(self.outgoing).store(self.sent, Ordering::Release);
+        self.busy += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
     fn send_bytes(&mut self, bytes: &[u8]) -> Result<(), String> {
         let cap = self.capacity(self.outgoing);
         if bytes.len() > cap {

@@ -11,7 +11,7 @@
 //! | 32 | f64 | dt (s) |
 //! | 40 | u64 | cell count |
 //! | 48 | u64 | payload bytes |
-//! | 56 | u64 | FNV-1a 64 of the payload |
+//! | 56 | u64 | checksum of the payload ([`fnv1a`]); 0 = not computed (shared memory, where the sequence counter already publishes whole messages) |
 //! | 64 | [u8; 32] | field layout, NUL-padded ("eps,K,S3", "U3,gradp3,p") |
 //! | 96 | [f64; 4] | statistics (state: continuity error, pressure iterations, last pressure residual, outer iterations) |
 //!
@@ -77,13 +77,31 @@ impl Message {
     }
 }
 
+/// The payload checksum: FNV-1a 64 over little-endian 64-bit words in four interleaved
+/// lanes (fast enough for megabytes per step), tail bytes into lane 0, lanes folded with
+/// FNV-1a; never 0 (0 marks "not computed").
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 1469598103934665603;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(1099511628211);
+    const BASIS: u64 = 1469598103934665603;
+    const PRIME: u64 = 1099511628211;
+    let mut lane = [BASIS, BASIS ^ 1, BASIS ^ 2, BASIS ^ 3];
+    let words = bytes.chunks_exact(32);
+    let tail = words.remainder();
+    for c in words {
+        for k in 0..4 {
+            let w = u64::from_le_bytes(c[8 * k..8 * k + 8].try_into().unwrap());
+            lane[k] = (lane[k] ^ w).wrapping_mul(PRIME);
+        }
     }
-    h
+    for (k, w) in tail.chunks(8).enumerate() {
+        let mut b = [0u8; 8];
+        b[..w.len()].copy_from_slice(w);
+        lane[k] = (lane[k] ^ u64::from_le_bytes(b)).wrapping_mul(PRIME);
+    }
+    let mut h = BASIS ^ bytes.len() as u64;
+    for l in lane {
+        h = (h ^ l).wrapping_mul(PRIME);
+    }
+    h.max(1)
 }
 
 /// Bytes of the encoded message.
@@ -91,10 +109,17 @@ pub fn encoded_len(m: &Message) -> usize {
     HEADER + if m.kind == Kind::Error { m.text.len() } else { m.data.len() * 8 }
 }
 
-/// Encode into `buf` (cleared first; capacity is reused between steps).
+/// Encode into `buf` (cleared first; capacity is reused between steps), with the checksum.
 pub fn encode_into(m: &Message, buf: &mut Vec<u8>) {
     buf.clear();
     buf.resize(encoded_len(m), 0);
+    encode_to_slice(m, buf, true);
+}
+
+/// Encode into `buf[..encoded_len(m)]` (e.g. straight into a shared-memory slot);
+/// `checksum = false` writes 0 in the checksum field.
+pub fn encode_to_slice(m: &Message, buf: &mut [u8], checksum: bool) {
+    let buf = &mut buf[..encoded_len(m)];
     buf[..8].copy_from_slice(MAGIC);
     buf[8..12].copy_from_slice(&VERSION.to_le_bytes());
     buf[12..16].copy_from_slice(&(m.kind as u32).to_le_bytes());
@@ -116,7 +141,7 @@ pub fn encode_into(m: &Message, buf: &mut Vec<u8>) {
             chunk.copy_from_slice(&v.to_le_bytes());
         }
     }
-    let sum = fnv1a(&buf[HEADER..]);
+    let sum = if checksum { fnv1a(&buf[HEADER..]) } else { 0 };
     buf[56..64].copy_from_slice(&sum.to_le_bytes());
 }
 
@@ -155,7 +180,8 @@ pub fn decode(b: &[u8], place: &str) -> Result<Message, String> {
         ));
     }
     let body = &b[HEADER..HEADER + payload];
-    if fnv1a(body) != u64_at(b, 56) {
+    let sum = u64_at(b, 56);
+    if sum != 0 && fnv1a(body) != sum {
         return Err(format!("{place}: corrupted message (payload checksum mismatch)"));
     }
     let layout = String::from_utf8_lossy(&b[64..96]).trim_end_matches('\0').to_string();

@@ -470,3 +470,65 @@ fn wire_format_round_trip_and_refusals() {
     e.text = "cell count 67 from foamdem".into();
     assert_eq!(decode(&encode(&e), "x").unwrap().text, e.text);
 }
+
+/// The peer that stalls (stopped with SIGSTOP) ends the run after `coupling.exchange_timeout`
+/// with a message saying so; and a foamdem that dies leaves no orphan: foamdemFoam notices
+/// its parent is gone and exits within a second.
+#[test]
+fn stalled_peer_and_dead_parent_are_detected() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let find_solver = |pid: u32| -> Option<i32> {
+        let children = std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
+        children.split_whitespace().filter_map(|p| p.parse().ok()).find(|p: &i32| {
+            std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default().trim() == "foamdemFoam"
+        })
+    };
+    let start = |out: &Path, timeout: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
+            .args(["run", "--quiet", "--fluid", "openfoam", "--exchange", "shm", "--threads", "1"])
+            .args(["--set", "time.duration_tstar=1.0", "--set", "output.vtk_interval=1.0"])
+            .args(["--set", &format!("coupling.exchange_timeout={timeout}"), "--set"])
+            .arg(format!("output.directory=\"{}\"", out.display()))
+            .stderr(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let wait_for_solver = |child: &std::process::Child| {
+        let t0 = std::time::Instant::now();
+        loop {
+            if let Some(p) = find_solver(child.id()) {
+                return p;
+            }
+            assert!(t0.elapsed().as_secs() < 60, "foamdemFoam never started");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // a stalled peer
+    let mut child = start(&dir.path().join("stall"), "2.0");
+    let solver = wait_for_solver(&child);
+    std::process::Command::new("kill").args(["-STOP", &solver.to_string()]).status().unwrap();
+    let t0 = std::time::Instant::now();
+    let status = child.wait().unwrap();
+    let took = t0.elapsed().as_secs_f64();
+    std::process::Command::new("kill").args(["-9", &solver.to_string()]).status().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    println!("stalled peer: exit {status} after {took:.2} s: {}", err.lines().next().unwrap_or(""));
+    assert!(!status.success() && err.contains("within 2 s (the peer stalls)"), "{err}");
+    // a dead parent
+    let mut child = start(&dir.path().join("orphan"), "600");
+    let solver = wait_for_solver(&child);
+    std::thread::sleep(Duration::from_millis(300));
+    child.kill().unwrap();
+    let _ = child.wait();
+    let t0 = std::time::Instant::now();
+    while Path::new(&format!("/proc/{solver}")).exists()
+        && !std::fs::read_to_string(format!("/proc/{solver}/stat")).unwrap_or_default().contains(") Z")
+    {
+        assert!(t0.elapsed().as_secs_f64() < 5.0, "foamdemFoam outlived its parent by 5 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    println!("orphaned foamdemFoam exited {:.2} s after foamdem died", t0.elapsed().as_secs_f64());
+}

@@ -107,6 +107,14 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// A PNG (and SVG) picture of a snapshot: the z-averaged solid fraction and the particles
+    /// of a one-cell slab, to see clusters.
+    Picture {
+        snapshot: PathBuf,
+        /// default: the snapshot's name with .png
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Terminal velocity and homogeneous-suspension slip of a drag law.
     Drag {
         #[arg(long, default_value = "beetstra")]
@@ -489,6 +497,33 @@ fn main() -> ExitCode {
                             println!("wrote        {}", f.display());
                         }
                     }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Picture { snapshot, out } => {
+            let s = match foamdem::io::snapshot::Snapshot::read(&snapshot) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let out = out.unwrap_or_else(|| snapshot.with_extension("png"));
+            let g = (s.gravity[0].powi(2) + s.gravity[1].powi(2) + s.gravity[2].powi(2)).sqrt();
+            let title = format!(
+                "t = {:.4} s, t* = {:.2}, {} particles",
+                s.time,
+                s.time * g / s.terminal_velocity,
+                s.position.len()
+            );
+            match post::plot::snapshot_picture(&s, &out, &title) {
+                Ok(()) => {
+                    println!("wrote {}", out.display());
                     ExitCode::SUCCESS
                 }
                 Err(e) => {

@@ -357,9 +357,11 @@ fn filter_command_on_a_coupled_run() {
         assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{}", f.display());
         let (w, h) =
             (u32::from_be_bytes(b[16..20].try_into().unwrap()), u32::from_be_bytes(b[20..24].try_into().unwrap()));
-        assert_eq!((w, h), (900, 620));
+        if !f.ends_with("clusters.png") {
+            assert_eq!((w, h), (900, 620));
+        }
     }
-    assert!(files.iter().any(|f| f.ends_with("summary.json")));
+    assert!(files.iter().any(|f| f.ends_with("summary.json")) && files.iter().any(|f| f.ends_with("clusters.png")));
 }
 
 /// The scene's filtered correction as the coupling sees it: Radl-Sundaresan at phi = 0.05

@@ -310,6 +310,7 @@ pub fn filter_run(
         return Err("--filters: give at least one filter size".into());
     }
     let files = snapshot_files(dir)?;
+    let last_file = files.last().cloned();
     let mut dims = None;
     let loaded = files.iter().map(|p| {
         let s = Snapshot::read(p)?;
@@ -325,6 +326,16 @@ pub fn filter_run(
     let acc = accumulate(loaded, settings)?;
     let rep = report::build(&acc)?;
     let out = out.map(Path::to_path_buf).unwrap_or_else(|| dir.join("filter"));
-    let files = report::write(&rep, &acc, &out)?;
+    let mut files = report::write(&rep, &acc, &out)?;
+    // a picture of the last state, to see the clusters the statistics describe
+    if let Some(last) = last_file {
+        let s = Snapshot::read(&last)?;
+        let g = nalgebra::Vector3::from(s.gravity).norm();
+        let title =
+            format!("last snapshot: t* = {:.2}, {} particles", s.time * g / s.terminal_velocity, s.position.len());
+        let p = out.join("clusters.png");
+        plot::snapshot_picture(&s, &p, &title)?;
+        files.push(p);
+    }
     Ok((rep, files))
 }

@@ -161,3 +161,116 @@ impl Plot {
         Ok(())
     }
 }
+
+/// A picture of one snapshot: the solid fraction 1 - eps averaged over z as a colour map of
+/// the x-y plane (gravity down the page), beside the particles of a slab one cell thick in
+/// z as dots. Writes `path` (PNG) and the same with .svg.
+pub fn snapshot_picture(s: &crate::io::snapshot::Snapshot, path: &Path, title: &str) -> Result<(), String> {
+    register_font();
+    let [nx, ny, nz] = s.dims;
+    let (lx, ly) = (s.cell[0] * nx as f64, s.cell[1] * ny as f64);
+    let mut phi = vec![0.0; nx * ny];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                phi[i + nx * j] += (1.0 - s.void_fraction[i + nx * (j + ny * k)]) / nz as f64;
+            }
+        }
+    }
+    let phi_max = phi.iter().fold(0.0f64, |m, &v| m.max(v)).max(1e-6);
+    let zc = 0.5 * s.cell[2] * nz as f64;
+    let slab: Vec<(f64, f64)> = s
+        .position
+        .iter()
+        .filter(|p| (p.z.rem_euclid(s.cell[2] * nz as f64) - zc).abs() < 0.5 * s.cell[2])
+        .map(|p| (p.x.rem_euclid(lx), p.y.rem_euclid(ly)))
+        .collect();
+    let height = 900u32;
+    let panel = ((height as f64 - 80.0) * lx / ly).max(60.0) as u32 + 90;
+    let width = 2 * panel + 40;
+    fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, p: &Picture) -> Result<(), String>
+    where
+        DB::ErrorType: 'static,
+    {
+        let Picture { s, title, phi, phi_max, slab, panel, nx, ny, lx, ly } = p;
+        let (nx, ny, lx, ly, phi_max, panel) = (*nx, *ny, *lx, *ly, *phi_max, *panel);
+        let err = |e: String| format!("picture: {e}");
+        root.fill(&WHITE).map_err(|e| err(format!("{e:?}")))?;
+        let root = root.titled(title, ("sans-serif", 18)).map_err(|e| err(format!("{e:?}")))?;
+        let (left, right) = root.split_horizontally(panel);
+        let mut c = ChartBuilder::on(&left)
+            .caption(format!("solid fraction, z-averaged (max {phi_max:.3})"), ("sans-serif", 14))
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..lx * 1e3, 0.0..ly * 1e3)
+            .map_err(|e| err(format!("{e:?}")))?;
+        c.configure_mesh()
+            .x_desc("x (mm)")
+            .y_desc("y (mm)")
+            .disable_mesh()
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(|e| err(format!("{e:?}")))?;
+        let (hx, hy) = (s.cell[0] * 1e3, s.cell[1] * 1e3);
+        c.draw_series((0..nx * ny).map(|q| {
+            let (i, j) = (q % nx, q / nx);
+            Rectangle::new(
+                [(i as f64 * hx, j as f64 * hy), ((i + 1) as f64 * hx, (j + 1) as f64 * hy)],
+                colour(phi[q], phi_max).filled(),
+            )
+        }))
+        .map_err(|e| err(format!("{e:?}")))?;
+        let mut c = ChartBuilder::on(&right)
+            .caption(format!("particles in a slab of one cell ({})", slab.len()), ("sans-serif", 14))
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..lx * 1e3, 0.0..ly * 1e3)
+            .map_err(|e| err(format!("{e:?}")))?;
+        c.configure_mesh()
+            .x_desc("x (mm)")
+            .disable_mesh()
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(|e| err(format!("{e:?}")))?;
+        c.draw_series(slab.iter().map(|&(x, y)| Circle::new((x * 1e3, y * 1e3), 1, RGBColor(20, 20, 20).filled())))
+            .map_err(|e| err(format!("{e:?}")))?;
+        root.present().map_err(|e| err(format!("{e:?}")))?;
+        Ok(())
+    }
+    let p = Picture { s, title, phi: &phi, phi_max, slab: &slab, panel, nx, ny, lx, ly };
+    let tmp = path.with_extension("tmp.png");
+    draw(BitMapBackend::new(&tmp, (width, height)).into_drawing_area(), &p)?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut text = String::new();
+    draw(SVGBackend::with_string(&mut text, (width, height)).into_drawing_area(), &p)?;
+    crate::io::atomic::write(&path.with_extension("svg"), text.as_bytes()).map_err(|e| format!("{e}"))?;
+    Ok(())
+}
+
+struct Picture<'a> {
+    s: &'a crate::io::snapshot::Snapshot,
+    title: &'a str,
+    phi: &'a [f64],
+    phi_max: f64,
+    slab: &'a [(f64, f64)],
+    panel: u32,
+    nx: usize,
+    ny: usize,
+    lx: f64,
+    ly: f64,
+}
+
+/// white -> blue -> dark red, by v / max
+fn colour(v: f64, max: f64) -> RGBColor {
+    let t = (v / max).clamp(0.0, 1.0);
+    let (r, g, b) = if t < 0.5 {
+        let u = t / 0.5;
+        (255.0 * (1.0 - u) + 30.0 * u, 255.0 * (1.0 - u) + 90.0 * u, 255.0 * (1.0 - u) + 200.0 * u)
+    } else {
+        let u = (t - 0.5) / 0.5;
+        (30.0 + 150.0 * u, 90.0 * (1.0 - u), 200.0 * (1.0 - u) + 30.0 * u)
+    };
+    RGBColor(r as u8, g as u8, b as u8)
+}

@@ -1245,9 +1245,13 @@ impl Scene {
                     match &c.fluid_solver {
                         FluidChoice::Native => "native finite volume".to_string(),
                         FluidChoice::OpenFoam { transport, timeout } => format!(
-                            "OpenFOAM foamdemFoam co-simulation ({} exchange, peer timeout {timeout} s, case in {})",
+                            "OpenFOAM foamdemFoam co-simulation ({} exchange, peer timeout {timeout} s, case in {}; {})",
                             transport.name(),
-                            self.output.directory.join("openfoam").display()
+                            self.output.directory.join("openfoam").display(),
+                            match crate::fluid::openfoam::find_installation() {
+                                Ok(i) => format!("solver {}", i.solver.display()),
+                                Err(e) => format!("NOT READY: {e}"),
+                            }
                         ),
                     },
                     c.cells[0], c.cells[1], c.cells[2], l.x / c.cells[0] as f64 / d, c.fluid.outer_correctors, c.fluid.pressure_correctors,

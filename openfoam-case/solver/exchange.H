@@ -21,8 +21,8 @@
   temporary name and renamed; the reader removes the file it consumed) and "shm"
   (one memory-mapped file with two slots, each a sequence counter on its own
   cache line followed by a message; the writer publishes by storing the counter
-  with release ordering after the message). Waits spin briefly, then sleep
-  50 us between checks, and watch that the parent foamdem is alive.
+  with release ordering after the message). Waits spin (yielding) up to 2 ms, then
+  sleep 50 us between checks, and watch that the parent foamdem is alive.
 \*---------------------------------------------------------------------------*/
 
 #ifndef foamdemExchange_H
@@ -39,6 +39,7 @@
 #include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
+#include <sched.h>
 
 namespace foamdem
 {
@@ -162,12 +163,26 @@ inline Message decode(const unsigned char* b, size_t n, const std::string& where
     return m;
 }
 
+// Spin (yielding the core) for up to 2 ms, so a fast answer costs no wake-up latency,
+// then sleep 50 us between checks
 inline void pauseBriefly(unsigned long long& waited_ns)
 {
-    if (waited_ns < 50000ULL) { waited_ns += 1000; return; }   // spin ~50 us
+    static thread_local timespec start{0, 0};
+    timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    if (waited_ns == 0) start = now;
+    const unsigned long long elapsed =
+        (now.tv_sec - start.tv_sec)*1000000000ULL + (now.tv_nsec - start.tv_nsec);
+    if (elapsed < 2000000ULL)
+    {
+        sched_yield();
+        waited_ns = elapsed > 0 ? elapsed : 1;
+        return;
+    }
     timespec ts{0, 50000};
     nanosleep(&ts, nullptr);
-    waited_ns += 50000;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    waited_ns = (now.tv_sec - start.tv_sec)*1000000000ULL + (now.tv_nsec - start.tv_nsec);
 }
 
 class Exchange
@@ -228,7 +243,7 @@ public:
     // Blocks until the message with sequence number `seq` (1, 2, ...) arrives.
     Message receive(uint64_t seq)
     {
-        unsigned long long waited = 0;
+        unsigned long long waited = 0, lastCheck = 0;
         if (transport_ == "file")
         {
             const std::string path = dir_ + "/to_fluid.bin";
@@ -246,7 +261,7 @@ public:
                     return decode(b.data(), b.size(), path);
                 }
                 pauseBriefly(waited);
-                if (waited % 10000000ULL < 50000ULL) checkParent(waited, "coupling fields");
+                if (waited - lastCheck > 10000000ULL) { lastCheck = waited; checkParent(waited, "coupling fields"); }
             }
         }
         volatile uint64_t* counter = reinterpret_cast<volatile uint64_t*>(map_ + slotIn_);
@@ -259,7 +274,7 @@ public:
                 return decode(msg, std::min<size_t>(cap, HEADER + get<uint64_t>(msg, 48)), "shared memory");
             }
             pauseBriefly(waited);
-            if (waited % 10000000ULL < 50000ULL) checkParent(waited, "coupling fields");
+            if (waited - lastCheck > 10000000ULL) { lastCheck = waited; checkParent(waited, "coupling fields"); }
         }
     }
 

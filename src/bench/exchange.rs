@@ -42,8 +42,9 @@ pub fn peer(transport: Transport, address: &Path, cells: usize) -> Result<(), St
         }
     };
     let mut state = Message::new(Kind::State, 0, cells, "U3,gradp3,p", vec![0.5; 7 * cells]);
+    let mut m = Message::new(Kind::Stop, 0, 0, "", vec![]);
     loop {
-        let m = x.receive(&mut alive)?;
+        x.receive_into(&mut alive, &mut m)?;
         if m.kind == Kind::Stop {
             return Ok(());
         }
@@ -72,6 +73,7 @@ pub fn run(cells: usize, transport: Transport, round_trips: usize) -> Result<Exc
         .map_err(|e| e.to_string())?;
     let mut m = Message::new(Kind::Step, 0, cells, "eps,K,S3", vec![0.9; 5 * cells]);
     let mut times = Vec::with_capacity(round_trips);
+    let mut r = Message::new(Kind::Stop, 0, 0, "", vec![]);
     let warmup = 20;
     for step in 0..round_trips + warmup {
         m.step = step as u64 + 1;
@@ -81,7 +83,7 @@ pub fn run(cells: usize, transport: Transport, round_trips: usize) -> Result<Exc
             Ok(Some(s)) => Err(format!("echo peer exited ({s})")),
             _ => Ok(()),
         };
-        let r = x.receive(&mut alive)?;
+        x.receive_into(&mut alive, &mut r)?;
         if r.step != m.step {
             return Err(format!("echo of step {} came back as step {}", m.step, r.step));
         }

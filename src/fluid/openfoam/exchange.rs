@@ -2,8 +2,8 @@
 //! a memory-mapped file with sequence counters. Both move the same bytes, so runs over
 //! either are bitwise identical.
 //!
-//! Waiting spins for about 50 us (a fast peer answers within it), then sleeps 50 us between
-//! checks; every 10 ms it asks `alive` whether the peer still runs and gives up after the
+//! Waiting spins (yielding the core) for up to 2 ms, so a fast peer's answer costs no
+//! wake-up latency, then sleeps 50 us between checks; every 10 ms it asks `alive` whether the peer still runs and gives up after the
 //! timeout. Neither side ever sleeps for whole seconds.
 
 use super::wire::{self, Message, HEADER};
@@ -57,7 +57,13 @@ pub trait Exchange: Send {
     fn buffer(&mut self) -> &mut Vec<u8>;
     fn add_busy(&mut self, seconds: f64);
     /// Blocks for the next message; `alive` is polled every 10 ms while waiting.
-    fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String>;
+    fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String> {
+        let mut m = Message::new(wire::Kind::Stop, 0, 0, "", Vec::new());
+        self.receive_into(alive, &mut m)?;
+        Ok(m)
+    }
+    /// As `receive`, into `m` (its buffers reused: no allocation per step).
+    fn receive_into(&mut self, alive: &mut dyn FnMut() -> Result<(), String>, m: &mut Message) -> Result<(), String>;
     /// Seconds spent encoding, writing, reading and decoding (not waiting for the peer).
     fn busy_seconds(&self) -> f64;
     /// What the peer needs to find us: the folder (file) or the mapped file (shm).
@@ -79,8 +85,11 @@ fn wait(
         }
         let now = Instant::now();
         let waited = now - start;
-        if waited < Duration::from_micros(50) {
+        // spin (yielding) for up to 2 ms: a peer that answers within that costs no
+        // wake-up latency; longer waits (the OpenFOAM solve) sleep in 50 us steps
+        if waited < Duration::from_millis(2) {
             std::hint::spin_loop();
+            std::thread::yield_now();
             continue;
         }
         if now - last_alive > Duration::from_millis(10) {
@@ -134,7 +143,7 @@ impl Exchange for FileExchange {
         self.busy += seconds;
     }
 
-    fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String> {
+    fn receive_into(&mut self, alive: &mut dyn FnMut() -> Result<(), String>, out: &mut Message) -> Result<(), String> {
         let path = self.incoming.clone();
         let mut bytes = None;
         let mut t_read = 0.0;
@@ -155,7 +164,7 @@ impl Exchange for FileExchange {
             alive,
         )?;
         let t0 = Instant::now();
-        let m = wire::decode(&bytes.unwrap(), &path.display().to_string());
+        let m = wire::decode_into(&bytes.unwrap(), &path.display().to_string(), out);
         self.busy += t_read + t0.elapsed().as_secs_f64();
         m
     }
@@ -299,7 +308,7 @@ impl Exchange for ShmExchange {
         self.busy += seconds;
     }
 
-    fn receive(&mut self, alive: &mut dyn FnMut() -> Result<(), String>) -> Result<Message, String> {
+    fn receive_into(&mut self, alive: &mut dyn FnMut() -> Result<(), String>, out: &mut Message) -> Result<(), String> {
         let want = self.received + 1;
         let slot = self.incoming;
         {
@@ -312,7 +321,7 @@ impl Exchange for ShmExchange {
         let cap = self.capacity(slot);
         let announced = u64::from_le_bytes(self.map[at + 48..at + 56].try_into().unwrap()) as usize;
         let len = (HEADER + announced).min(cap);
-        let m = wire::decode(&self.map[at..at + len], &format!("shared memory {}", self.path.display()));
+        let m = wire::decode_into(&self.map[at..at + len], "shared memory", out);
         self.busy += t0.elapsed().as_secs_f64();
         m
     }

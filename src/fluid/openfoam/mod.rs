@@ -89,6 +89,8 @@ pub struct OpenFoamSolver {
     steps: u64,
     failure: Option<String>,
     buf: Vec<f64>,
+    /// the last answer (its buffers reused every step)
+    reply: Message,
 }
 
 /// The last lines of the solver's log, for error messages.
@@ -148,6 +150,7 @@ impl OpenFoamSolver {
             steps: 0,
             failure: None,
             buf: Vec::new(),
+            reply: Message::new(Kind::Stop, 0, 0, "", Vec::new()),
         })
     }
 
@@ -167,15 +170,16 @@ impl OpenFoamSolver {
     /// One request and its answer, with the peer watched while waiting (the low-level
     /// path that `advance` uses; public for the failure tests).
     pub fn request(&mut self, m: &Message) -> Result<Message, String> {
-        self.round_trip(m, None)
+        self.round_trip(m, None).map(|()| self.reply.clone())
     }
 
     /// As [`Self::request`] with the bytes on the wire replaced (corruption tests).
     pub fn request_raw(&mut self, m: &Message, bytes: &[u8]) -> Result<Message, String> {
-        self.round_trip(m, Some(bytes))
+        self.round_trip(m, Some(bytes)).map(|()| self.reply.clone())
     }
 
-    fn round_trip(&mut self, m: &Message, raw: Option<&[u8]>) -> Result<Message, String> {
+    /// Send `m` (or `raw` bytes in its place) and receive the answer into `self.reply`.
+    fn round_trip(&mut self, m: &Message, raw: Option<&[u8]>) -> Result<(), String> {
         match raw {
             Some(b) => self.exchange.send_bytes(b)?,
             None => self.exchange.send(m)?,
@@ -190,7 +194,8 @@ impl OpenFoamSolver {
             Ok(None) => Ok(()),
             Err(e) => Err(format!("cannot watch foamdemFoam: {e}")),
         };
-        let reply = self.exchange.receive(&mut alive).map_err(|e| format!("fluid step {step}: {e}"))?;
+        let reply = &mut self.reply;
+        self.exchange.receive_into(&mut alive, reply).map_err(|e| format!("fluid step {step}: {e}"))?;
         if reply.kind == Kind::Error {
             return Err(format!("foamdemFoam failed at fluid step {step}: {}", reply.text));
         }
@@ -200,7 +205,7 @@ impl OpenFoamSolver {
                 reply.kind, reply.step, reply.cells
             ));
         }
-        Ok(reply)
+        Ok(())
     }
 
     fn fail(&mut self, why: String) -> StepReport {
@@ -234,21 +239,16 @@ impl FluidSolver for OpenFoamSolver {
         let mut m = Message::new(Kind::Step, self.steps + 1, n, "eps,K,S3", std::mem::take(&mut self.buf));
         m.time = self.time + dt;
         m.dt = dt;
-        let reply = self.round_trip(&m, None);
+        let result = self.round_trip(&m, None);
         self.buf = m.data;
-        let reply = match reply {
-            Ok(r) => r,
-            Err(e) => return self.fail(e),
-        };
-        if reply.data.len() != 7 * n {
-            return self.fail(format!(
-                "fluid step {}: {} values in the state, expected {}",
-                m.step,
-                reply.data.len(),
-                7 * n
-            ));
+        if let Err(e) = result {
+            return self.fail(e);
         }
-        let d = &reply.data;
+        if self.reply.data.len() != 7 * n {
+            let got = self.reply.data.len();
+            return self.fail(format!("fluid step {}: {got} values in the state, expected {}", m.step, 7 * n));
+        }
+        let d = &self.reply.data;
         for c in 0..n {
             self.state.velocity[c] = Vector3::new(d[3 * c], d[3 * c + 1], d[3 * c + 2]);
             self.state.pressure_gradient[c] =
@@ -260,6 +260,7 @@ impl FluidSolver for OpenFoamSolver {
         self.steps += 1;
         let h = self.grid.cell.x.min(self.grid.cell.y).min(self.grid.cell.z);
         let u_max = self.state.velocity.iter().fold(0.0f64, |a, u| a.max(u.norm()));
+        let stats = self.reply.stats;
         StepReport {
             time: self.time,
             dt,
@@ -267,12 +268,12 @@ impl FluidSolver for OpenFoamSolver {
             outer_iterations: self.settings.outer_correctors,
             // OpenFOAM reports the total over the step's solves: spread it evenly
             pressure_iterations: {
-                let solves = (reply.stats[3] as usize).max(1);
-                vec![(reply.stats[1] / solves as f64).round() as usize; solves]
+                let solves = (stats[3] as usize).max(1);
+                vec![(stats[1] / solves as f64).round() as usize; solves]
             },
-            pressure_residuals: vec![reply.stats[2]],
+            pressure_residuals: vec![stats[2]],
             momentum_iterations: vec![],
-            continuity_error: reply.stats[0],
+            continuity_error: stats[0],
             pressure_rhs_mean: 0.0,
             failure: None,
         }

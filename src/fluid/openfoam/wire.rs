@@ -137,9 +137,7 @@ pub fn encode_to_slice(m: &Message, buf: &mut [u8], checksum: bool) {
     if m.kind == Kind::Error {
         buf[HEADER..].copy_from_slice(m.text.as_bytes());
     } else {
-        for (chunk, v) in buf[HEADER..].chunks_exact_mut(8).zip(&m.data) {
-            chunk.copy_from_slice(&v.to_le_bytes());
-        }
+        put_f64s(&mut buf[HEADER..], &m.data);
     }
     let sum = if checksum { fnv1a(&buf[HEADER..]) } else { 0 };
     buf[56..64].copy_from_slice(&sum.to_le_bytes());
@@ -151,6 +149,36 @@ pub fn encode(m: &Message) -> Vec<u8> {
     b
 }
 
+/// f64s to little-endian bytes: one memcpy on little-endian machines (megabytes per step).
+fn put_f64s(out: &mut [u8], v: &[f64]) {
+    #[cfg(target_endian = "little")]
+    {
+        // SAFETY: f64 has no padding and any byte pattern is a valid u8; the lengths match
+        let bytes = unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, v.len() * 8) };
+        out[..bytes.len()].copy_from_slice(bytes);
+    }
+    #[cfg(not(target_endian = "little"))]
+    for (chunk, x) in out.chunks_exact_mut(8).zip(v) {
+        chunk.copy_from_slice(&x.to_le_bytes());
+    }
+}
+
+/// Little-endian bytes (a multiple of 8) to f64s, into `v` (its capacity reused).
+fn get_f64s_into(b: &[u8], v: &mut Vec<f64>) {
+    let n = b.len() / 8;
+    v.resize(n, 0.0);
+    #[cfg(target_endian = "little")]
+    {
+        // SAFETY: the destination holds exactly n * 8 bytes, and every bit pattern is an f64
+        let dst = unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr() as *mut u8, n * 8) };
+        dst.copy_from_slice(&b[..n * 8]);
+    }
+    #[cfg(not(target_endian = "little"))]
+    for (x, c) in v.iter_mut().zip(b.chunks_exact(8)) {
+        *x = f64::from_le_bytes(c.try_into().unwrap());
+    }
+}
+
 fn u64_at(b: &[u8], at: usize) -> u64 {
     u64::from_le_bytes(b[at..at + 8].try_into().unwrap())
 }
@@ -160,6 +188,13 @@ fn f64_at(b: &[u8], at: usize) -> f64 {
 
 /// Decode and validate (magic, version, length, checksum); errors name `where` and the cause.
 pub fn decode(b: &[u8], place: &str) -> Result<Message, String> {
+    let mut m = Message::new(Kind::Stop, 0, 0, "", Vec::new());
+    decode_into(b, place, &mut m)?;
+    Ok(m)
+}
+
+/// As [`decode`], reusing `m`'s buffers (no allocation per step once warm).
+pub fn decode_into(b: &[u8], place: &str, m: &mut Message) -> Result<(), String> {
     if b.len() < HEADER {
         return Err(format!("{place}: truncated message ({} bytes; the header alone is {HEADER})", b.len()));
     }
@@ -184,25 +219,19 @@ pub fn decode(b: &[u8], place: &str) -> Result<Message, String> {
     if sum != 0 && fnv1a(body) != sum {
         return Err(format!("{place}: corrupted message (payload checksum mismatch)"));
     }
-    let layout = String::from_utf8_lossy(&b[64..96]).trim_end_matches('\0').to_string();
-    let stats = [f64_at(b, 96), f64_at(b, 104), f64_at(b, 112), f64_at(b, 120)];
-    let (data, text) = if kind == Kind::Error {
-        (vec![], String::from_utf8_lossy(body).to_string())
+    if kind != Kind::Error && payload % 8 != 0 {
+        return Err(format!("{place}: payload of {payload} bytes is not a whole number of f64"));
+    }
+    m.layout.clear();
+    m.layout.push_str(String::from_utf8_lossy(&b[64..96]).trim_end_matches('\0'));
+    m.stats = [f64_at(b, 96), f64_at(b, 104), f64_at(b, 112), f64_at(b, 120)];
+    m.text.clear();
+    if kind == Kind::Error {
+        m.data.clear();
+        m.text.push_str(&String::from_utf8_lossy(body));
     } else {
-        if payload % 8 != 0 {
-            return Err(format!("{place}: payload of {payload} bytes is not a whole number of f64"));
-        }
-        (body.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(), String::new())
-    };
-    Ok(Message {
-        kind,
-        step: u64_at(b, 16),
-        time: f64_at(b, 24),
-        dt: f64_at(b, 32),
-        cells: u64_at(b, 40),
-        layout,
-        stats,
-        data,
-        text,
-    })
+        get_f64s_into(body, &mut m.data);
+    }
+    (m.kind, m.step, m.time, m.dt, m.cells) = (kind, u64_at(b, 16), f64_at(b, 24), f64_at(b, 32), u64_at(b, 40));
+    Ok(())
 }

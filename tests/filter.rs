@@ -430,3 +430,52 @@ fn scene_filtered_correction_is_the_published_closure() {
     let e = scene::from_str(&text, &scene_path, &missing).unwrap_err().to_string();
     assert!(e.contains("fluid.filtered_coefficients") && e.contains("nope.json"), "{e}");
 }
+
+/// The `[filter]` scene table accumulates during the run what `foamdem filter` computes
+/// afterwards from snapshots written at the same times (identical report), and a run
+/// stopped and resumed gives the same in-run report as an uninterrupted one.
+#[test]
+fn in_run_accumulation_equals_post_processing_and_survives_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let exe = env!("CARGO_BIN_EXE_foamdem");
+    let run = |out: &std::path::Path, stop_after: Option<u64>, resume: bool| {
+        let mut c = std::process::Command::new(exe);
+        if resume {
+            c.args(["run", "--quiet", "--resume"]).arg(out);
+        } else {
+            c.args(["run", "--quiet", "--set", "time.duration_tstar=0.12", "--set", "output.snapshot_interval=0.0006"])
+                .args([
+                    "--set",
+                    "filter.interval=0.0006",
+                    "--set",
+                    "filter.from_tstar=0.0",
+                    "--set",
+                    "filter.min_samples=5",
+                ])
+                .args(["--set", "output.vtk_interval=1.0", "--set", "output.checkpoint_interval=0.0005", "--set"])
+                .arg(format!("output.directory=\"{}\"", out.display()));
+        }
+        if let Some(k) = stop_after {
+            c.env("FOAMDEM_STOP_AFTER", k.to_string());
+        }
+        c.output().unwrap()
+    };
+    let a = dir.path().join("a");
+    assert!(run(&a, None, false).status.success());
+    let in_run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("filter/summary.json")).unwrap()).unwrap();
+    let settings = FilterSettings { from_tstar: 0.0, min_samples: 5, ..Default::default() };
+    post::filter_run(&a, &settings, Some(&dir.path().join("post"))).unwrap();
+    let post: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("post/summary.json")).unwrap()).unwrap();
+    assert!(in_run["snapshots"].as_u64().unwrap() >= 3, "{}", in_run["snapshots"]);
+    assert_eq!(in_run, post, "in-run and post-processed reports differ");
+    // stopped after fluid step 4 (a checkpoint lies between accumulated states), resumed
+    let b = dir.path().join("b");
+    let stopped = run(&b, Some(4), false);
+    assert!(!stopped.status.success());
+    assert!(run(&b, None, true).status.success());
+    let resumed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join("filter/summary.json")).unwrap()).unwrap();
+    assert_eq!(in_run, resumed, "a resumed run's in-run report differs");
+}

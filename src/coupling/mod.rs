@@ -151,6 +151,8 @@ pub struct CoupledRunSummary {
     /// drag, DEM; and the part of the fluid time spent moving bytes through the exchange
     pub timing: crate::coupling::coupled::CoupledTiming,
     pub exchange_seconds: f64,
+    /// the in-run filtered statistics (`[filter]`), if the scene asked for them
+    pub filter_directory: Option<PathBuf>,
     pub output_directory: PathBuf,
 }
 
@@ -186,6 +188,9 @@ impl std::fmt::Display for CoupledRunSummary {
             100.0 * t.fluid / total,
             100.0 * self.exchange_seconds / total
         )?;
+        if let Some(d) = &self.filter_directory {
+            writeln!(f, "  filtered statistics in {} (foamdem filter's tables and plots)", d.display())?;
+        }
         write!(f, "  output in {}", self.output_directory.display())
     }
 }
@@ -390,6 +395,8 @@ fn run_coupled_from(
     let mut wall_before = 0.0;
     let mut snapshots = 0usize;
 
+    let filter_path = out.join("filter-accumulation.bin");
+    let mut filter_acc: Option<crate::post::Accumulated> = None;
     match resume_from {
         Some(ck) => {
             sim.restore(ck.simulation).map_err(|e| anyhow::anyhow!("checkpoint does not fit the scene: {e}"))?;
@@ -406,6 +413,16 @@ fn run_coupled_from(
             wall_before = ck.wall_seconds;
             snapshots = ck.snapshots;
             bar.set_position(sim.dem.step_count);
+            // the in-run filter accumulation is saved before each checkpoint: drop what
+            // came after this one, the resumed run repeats it
+            if scene.filter.is_some() {
+                if let Ok(bytes) = std::fs::read(&filter_path) {
+                    let mut a: crate::post::Accumulated = bincode::deserialize(&bytes)
+                        .map_err(|e| anyhow::anyhow!("{}: unreadable ({e})", filter_path.display()))?;
+                    a.truncate_after(sim.dem.time);
+                    filter_acc = Some(a);
+                }
+            }
         }
         None => {
             if scene.output.vtk_interval.is_some() {
@@ -493,7 +510,19 @@ fn run_coupled_from(
                 snapshots += 1;
             }
         }
+        if let Some((fs, interval)) = &scene.filter {
+            if due(*interval, t_before, s.time) && s.time * g / u_t >= fs.from_tstar {
+                let snap = sim.snapshot(u_t);
+                if filter_acc.is_none() {
+                    filter_acc = Some(crate::post::Accumulated::start(&snap, fs).map_err(anyhow::Error::msg)?);
+                }
+                filter_acc.as_mut().unwrap().add(&snap).map_err(anyhow::Error::msg)?;
+            }
+        }
         if due(scene.output.checkpoint_interval, t_before, s.time) || last {
+            if let Some(a) = &filter_acc {
+                io::atomic::write(&filter_path, &bincode::serialize(a)?)?;
+            }
             let ck = RunCheckpoint {
                 version: CHECKPOINT_VERSION,
                 scene_source: scene.source.clone(),
@@ -524,6 +553,19 @@ fn run_coupled_from(
         }
     }
     bar.finish_and_clear();
+    let filter_directory = match &filter_acc {
+        Some(a) => {
+            let dir = out.join("filter");
+            let rep = crate::post::report::build(a).map_err(anyhow::Error::msg)?;
+            crate::post::report::write(&rep, a, &dir).map_err(anyhow::Error::msg)?;
+            let snap = sim.snapshot(u_t);
+            let title = format!("end of the run: t* = {:.2}, {} particles", sim.dem.time * g / u_t, n);
+            crate::post::plot::snapshot_picture(&snap, &dir.join("clusters.png"), &title)
+                .map_err(anyhow::Error::msg)?;
+            Some(dir)
+        }
+        None => None,
+    };
     // mean over the second half, standard error from 10 blocks
     let half = &slips[slips.len() / 2..];
     let mean = half.iter().sum::<f64>() / half.len().max(1) as f64;
@@ -558,6 +600,7 @@ fn run_coupled_from(
         fluid_solver: fluid_name,
         timing: sim.timing,
         exchange_seconds: sim.fluid.exchange_seconds(),
+        filter_directory,
         output_directory: out.clone(),
     })
 }

@@ -12,14 +12,14 @@ pub mod plot;
 pub mod report;
 pub mod statistics;
 
-use crate::drag::{DragLaw, Fluid};
+use crate::drag::Fluid;
 use crate::io::snapshot::Snapshot;
 use serde::Serialize;
 use statistics::{BinSums, Binned};
 use std::path::{Path, PathBuf};
 
 /// A filter side, as the user gave it.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub enum FilterSize {
     /// multiples of the fluid cell (the cube root of the cell volume)
     Cells(f64),
@@ -50,7 +50,7 @@ impl FilterSize {
     }
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct FilterSettings {
     pub filters: Vec<FilterSize>,
     pub bins: usize,
@@ -83,14 +83,14 @@ impl Default for FilterSettings {
 }
 
 /// Time-accumulated bins of one filter size: the total, and one per snapshot (for blocks).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Accumulator {
     pub width: f64,
     pub per_snapshot: Vec<Binned>,
 }
 
 /// Everything gathered from the snapshots, before the estimators.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Accumulated {
     pub settings: FilterSettings,
     pub law: String,
@@ -123,66 +123,89 @@ pub fn snapshot_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
     Ok(v)
 }
 
-/// Filter, bin and accumulate a sequence of snapshots (loaded one at a time by `load`).
+impl Accumulated {
+    /// An empty accumulation whose scales come from snapshot `s` (the first one used).
+    pub fn start(s: &Snapshot, settings: &FilterSettings) -> Result<Self, String> {
+        let name = settings
+            .law
+            .clone()
+            .or(s.drag_law.clone())
+            .ok_or("the snapshots (format version 1) do not name their drag law: give --law".to_string())?;
+        if crate::drag::law_by_name(&name).is_none() {
+            return Err(format!("drag law `{name}`: not one of {}", crate::drag::LAW_NAMES.join(", ")));
+        }
+        let g = nalgebra::Vector3::from(s.gravity).norm();
+        let d = s.diameter.iter().sum::<f64>() / s.diameter.len().max(1) as f64;
+        let cell = s.cell.iter().product::<f64>().cbrt();
+        let volume = s.cell.iter().product::<f64>() * s.void_fraction.len() as f64;
+        let solid: f64 = s.diameter.iter().map(|d| std::f64::consts::PI / 6.0 * d * d * d).sum();
+        Ok(Self {
+            settings: settings.clone(),
+            law: name,
+            diameter: d,
+            cell,
+            particle_density: s.particle_density,
+            fluid: Fluid { density: s.gas_density, viscosity: s.gas_viscosity },
+            gravity: g,
+            terminal_velocity: s.terminal_velocity,
+            times: vec![],
+            tstars: vec![],
+            domain_slip: vec![],
+            mean_phi: solid / volume,
+            filters: settings
+                .filters
+                .iter()
+                .map(|f| Accumulator { width: f.metres(cell, d), per_snapshot: vec![] })
+                .collect(),
+            skipped_early: 0,
+        })
+    }
+
+    /// Filter and bin one more snapshot.
+    pub fn add(&mut self, s: &Snapshot) -> Result<(), String> {
+        let law = crate::drag::law_by_name(&self.law).expect("checked in start");
+        let widths: Vec<f64> = self.filters.iter().map(|f| f.width).collect();
+        // one filter size at a time keeps the samples of only one in memory
+        for (f, w) in self.filters.iter_mut().zip(widths) {
+            let smp = statistics::filter_snapshot(s, &[w], law.as_ref(), self.settings.brute_force)?;
+            f.per_snapshot.push(statistics::bin_samples(&smp[0], self.settings.bins, self.settings.phi_max));
+        }
+        self.times.push(s.time);
+        self.tstars.push(s.time * self.gravity / self.terminal_velocity);
+        self.domain_slip.push(statistics::domain_slip(s)?);
+        Ok(())
+    }
+
+    /// Forget what was added after time `t` (s): a resumed run repeats those snapshots.
+    pub fn truncate_after(&mut self, t: f64) {
+        let keep = self.times.iter().take_while(|&&x| x <= t).count();
+        self.times.truncate(keep);
+        self.tstars.truncate(keep);
+        self.domain_slip.truncate(keep);
+        for f in &mut self.filters {
+            f.per_snapshot.truncate(keep);
+        }
+    }
+}
+
+/// Filter, bin and accumulate a sequence of snapshots (loaded one at a time).
 pub fn accumulate<I>(snapshots: I, settings: &FilterSettings) -> Result<Accumulated, String>
 where
     I: IntoIterator<Item = Result<Snapshot, String>>,
 {
     let mut acc: Option<Accumulated> = None;
-    let mut law: Option<Box<dyn DragLaw>> = None;
     let mut skipped = 0;
     for snap in snapshots {
         let s = snap?;
         let g = nalgebra::Vector3::from(s.gravity).norm();
-        let tstar = s.time * g / s.terminal_velocity;
-        if tstar < settings.from_tstar {
+        if s.time * g / s.terminal_velocity < settings.from_tstar {
             skipped += 1;
             continue;
         }
         if acc.is_none() {
-            let name = settings
-                .law
-                .clone()
-                .or(s.drag_law.clone())
-                .ok_or("the snapshots (format version 1) do not name their drag law: give --law".to_string())?;
-            law = Some(
-                crate::drag::law_by_name(&name)
-                    .ok_or(format!("drag law `{name}`: not one of {}", crate::drag::LAW_NAMES.join(", ")))?,
-            );
-            let d = s.diameter.iter().sum::<f64>() / s.diameter.len().max(1) as f64;
-            let cell = s.cell.iter().product::<f64>().cbrt();
-            let volume = s.cell.iter().product::<f64>() * s.void_fraction.len() as f64;
-            let solid: f64 = s.diameter.iter().map(|d| std::f64::consts::PI / 6.0 * d * d * d).sum();
-            acc = Some(Accumulated {
-                settings: settings.clone(),
-                law: name,
-                diameter: d,
-                cell,
-                particle_density: s.particle_density,
-                fluid: Fluid { density: s.gas_density, viscosity: s.gas_viscosity },
-                gravity: g,
-                terminal_velocity: s.terminal_velocity,
-                times: vec![],
-                tstars: vec![],
-                domain_slip: vec![],
-                mean_phi: solid / volume,
-                filters: settings
-                    .filters
-                    .iter()
-                    .map(|f| Accumulator { width: f.metres(cell, d), per_snapshot: vec![] })
-                    .collect(),
-                skipped_early: 0,
-            });
+            acc = Some(Accumulated::start(&s, settings)?);
         }
-        let a = acc.as_mut().unwrap();
-        let widths: Vec<f64> = a.filters.iter().map(|f| f.width).collect();
-        let samples = statistics::filter_snapshot(&s, &widths, law.as_deref().unwrap(), settings.brute_force)?;
-        for (f, smp) in a.filters.iter_mut().zip(&samples) {
-            f.per_snapshot.push(statistics::bin_samples(smp, settings.bins, settings.phi_max));
-        }
-        a.times.push(s.time);
-        a.tstars.push(tstar);
-        a.domain_slip.push(statistics::domain_slip(&s)?);
+        acc.as_mut().unwrap().add(&s)?;
     }
     let mut a = acc.ok_or(format!(
         "no snapshot at t* >= {} ({skipped} earlier ones skipped): lower --from-tstar or run longer",

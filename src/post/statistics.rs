@@ -144,7 +144,7 @@ pub fn domain_slip(s: &Snapshot) -> Result<f64, String> {
 }
 
 /// Sums over the samples that fell in one volume-fraction bin.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct BinSums {
     pub count: u64,
     pub phi: f64,
@@ -181,7 +181,7 @@ impl BinSums {
 }
 
 /// Bins of one filter size for one snapshot.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Binned {
     pub bins: Vec<BinSums>,
     /// samples with phi_bar outside [0, phi_max)

@@ -20,6 +20,22 @@ pub struct SceneFile {
     #[serde(default)]
     pub output: OutputFile,
     pub coupling: Option<CouplingFile>,
+    /// filtered statistics accumulated during the run (docs/filtered.md)
+    pub filter: Option<FilterFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterFile {
+    /// "3" (cells) or "10d" (particle diameters)
+    pub filters: Option<Vec<String>>,
+    /// s between accumulated states (default: 0.5 t*)
+    pub interval: Option<f64>,
+    pub from_tstar: Option<f64>,
+    pub bins: Option<i64>,
+    pub phi_max: Option<f64>,
+    pub blocks: Option<i64>,
+    pub min_samples: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]

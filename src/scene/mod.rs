@@ -172,6 +172,8 @@ pub struct Scene {
     pub warnings: Vec<String>,
     /// None: a dry granular scene (no fluid grid, no mapping)
     pub coupling: Option<CouplingSpec>,
+    /// filtered statistics accumulated during a coupled run, and the interval (s)
+    pub filter: Option<(crate::post::FilterSettings, f64)>,
     /// the scene text with the overrides applied (what a checkpoint stores)
     pub text: String,
 }
@@ -873,8 +875,59 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         }
     };
 
+    // --- in-run filtered statistics ---------------------------------------------------
+    let filter = match &raw.filter {
+        None => None,
+        Some(f) => {
+            if coupling.is_none() {
+                return Err(src.error_key("filter", "filtered statistics need a coupled scene ([coupling])"));
+            }
+            let mut st = crate::post::FilterSettings::default();
+            if let Some(list) = &f.filters {
+                if list.is_empty() {
+                    return Err(src.error_key("filter.filters", "give at least one filter size"));
+                }
+                st.filters = list
+                    .iter()
+                    .map(|x| {
+                        crate::post::FilterSize::parse(x).map_err(|m| src.error("filter.filters", format!("{x:?}"), m))
+                    })
+                    .collect::<Result<_, _>>()?;
+            }
+            let count = |key: &str, v: Option<i64>, default: usize| -> Result<usize, SceneError> {
+                match v {
+                    None => Ok(default),
+                    Some(n) if n >= 1 => Ok(n as usize),
+                    Some(n) => Err(src.error(key, n, "must be at least 1")),
+                }
+            };
+            st.bins = count("filter.bins", f.bins, 100)?;
+            st.blocks = count("filter.blocks", f.blocks, 5)?;
+            st.min_samples = count("filter.min_samples", f.min_samples, 100)? as u64;
+            if let Some(p) = f.phi_max {
+                if !(p > 0.0 && p <= 1.0) {
+                    return Err(src.error("filter.phi_max", p, "must be in (0, 1]"));
+                }
+                st.phi_max = p;
+            }
+            if let Some(t) = f.from_tstar {
+                if !(t >= 0.0 && t.is_finite()) {
+                    return Err(src.error("filter.from_tstar", t, "must be >= 0"));
+                }
+                st.from_tstar = t;
+            }
+            let u_t = fluid.as_ref().map(|f| f.terminal_velocity).unwrap_or(f64::NAN);
+            let interval = match f.interval {
+                Some(v) => positive(src, "filter.interval", v)?,
+                None => 0.5 * u_t / gravity.norm(),
+            };
+            Some((st, interval))
+        }
+    };
+
     Ok(Scene {
         text: src.text.clone(),
+        filter,
         coupling,
         source: src.file.clone(),
         domain,

@@ -156,6 +156,16 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// (internal) random particle positions for scripts/bench-dpmfoam.sh
+    #[command(hide = true)]
+    DpmfoamPositions {
+        #[arg(long, default_value_t = 48_668)]
+        particles: usize,
+        #[arg(long, default_value = "16x64x16", value_parser = parse_cells)]
+        cells: [usize; 3],
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// (internal) the echo peer of `bench exchange`
     #[command(hide = true)]
     ExchangePeer {
@@ -351,6 +361,17 @@ fn main() -> ExitCode {
                     }
                 }
                 ExitCode::SUCCESS
+            }
+            BenchCommand::DpmfoamPositions { particles, cells, out } => {
+                match bench::coupled::openfoam_positions(particles, cells)
+                    .and_then(|t| foamdem::io::atomic::write(&out, t.as_bytes()).map_err(|e| e.to_string()))
+                {
+                    Ok(()) => ExitCode::SUCCESS,
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        ExitCode::FAILURE
+                    }
+                }
             }
             BenchCommand::ExchangePeer { transport, cells, address } => {
                 let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).unwrap();

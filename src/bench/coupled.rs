@@ -73,3 +73,24 @@ pub fn run(scene_text: &str, cells: [usize; 3], steps: usize, threads: usize) ->
         })
     })
 }
+
+/// OpenFOAM `kinematicCloudPositions` for scripts/bench-dpmfoam.sh: `particles` random,
+/// non-overlapping 75 um spheres (foamdem's random insertion, seed 1) in the periodic box
+/// of `cells` cells 3.33 d wide.
+pub fn openfoam_positions(particles: usize, cells: [usize; 3]) -> Result<String, String> {
+    use std::fmt::Write;
+    let d = 75e-6;
+    let h = 3.33 * d;
+    let length = nalgebra::Vector3::new(cells[0] as f64 * h, cells[1] as f64 * h, cells[2] as f64 * h);
+    let domain = crate::dem::Domain::new(length, [true; 3]);
+    let pos =
+        crate::dem::insertion::random_positions(&domain, &vec![d / 2.0; particles], 1).map_err(|e| e.to_string())?;
+    let mut s = String::from(
+        "FoamFile\n{\n    version 2.0;\n    format ascii;\n    class vectorField;\n    object kinematicCloudPositions;\n}\n\n(\n",
+    );
+    for x in &pos {
+        let _ = writeln!(s, "({:.9e} {:.9e} {:.9e})", x.x, x.y, x.z);
+    }
+    s.push_str(")\n");
+    Ok(s)
+}

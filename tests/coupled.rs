@@ -340,3 +340,26 @@ fn fixed_bed_superficial_velocity() {
         assert!((superficial - eps * u).abs() < 0.02 * eps * u);
     }
 }
+
+/// A NaN anywhere stops the run at once, naming the fluid step, the particle (or cell) and
+/// the quantity, and the last checkpoint is one written before the failure.
+#[test]
+fn a_nan_stops_the_run_naming_where_and_what() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
+        .args(["run", "--quiet", "--set", "time.duration_tstar=0.1", "--set", "output.vtk_interval=1.0"])
+        .args(["--set", "output.checkpoint_interval=0.0003", "--set"])
+        .arg(format!("output.directory=\"{}\"", out.display()))
+        .env("FOAMDEM_POISON_AFTER", "3")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    println!("{err}");
+    assert!(!o.status.success());
+    assert!(err.contains("non-finite value after fluid step 3") && err.contains("velocity = [NaN"), "{err}");
+    assert!(err.contains("particle ") && err.contains("(slot 0)"), "{err}");
+    let ck: foamdem::coupling::RunCheckpoint =
+        bincode::deserialize(&std::fs::read(out.join("checkpoint.bin")).unwrap()).unwrap();
+    assert!(ck.completed_fluid_steps < 3, "checkpoint of step {}", ck.completed_fluid_steps);
+}

@@ -164,6 +164,42 @@ impl CoupledSimulation {
         &self.void_fraction
     }
 
+    /// The first NaN or infinity in the state, named: which particle (slot and id) or cell
+    /// (i, j, k), which quantity, its value. `None` when everything is finite.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let p = &self.dem.particles;
+        let vec_bad = |v: &Vector3<f64>| !v.iter().all(|x| x.is_finite());
+        for (what, field) in
+            [("position", &p.position), ("velocity", &p.velocity), ("angular velocity", &p.angular_velocity)]
+        {
+            if let Some(i) = field.iter().position(vec_bad) {
+                return Some(format!("particle {} (slot {i}): {what} = {:?}", p.id[i], field[i].as_slice()));
+            }
+        }
+        if let Some(i) = self.beta.iter().position(|b| !b.is_finite()) {
+            return Some(format!("particle {} (slot {i}): beta = {}", p.id[i], self.beta[i]));
+        }
+        let grid = self.fluid.grid();
+        let cell = |c: usize| {
+            let [nx, ny, _] = grid.dims;
+            (c % nx, (c / nx) % ny, c / (nx * ny))
+        };
+        if let Some(c) = self.void_fraction.iter().position(|e| !e.is_finite()) {
+            return Some(format!("cell {:?}: void fraction = {}", cell(c), self.void_fraction[c]));
+        }
+        for (what, field) in
+            [("gas velocity", &self.state.velocity), ("pressure gradient", &self.state.pressure_gradient)]
+        {
+            if let Some(c) = field.iter().position(vec_bad) {
+                return Some(format!("cell {:?}: {what} = {:?}", cell(c), field[c].as_slice()));
+            }
+        }
+        if let Some(c) = self.state.pressure.iter().position(|x| !x.is_finite()) {
+            return Some(format!("cell {:?}: p_dyn = {}", cell(c), self.state.pressure[c]));
+        }
+        None
+    }
+
     pub fn total_momentum(&self) -> Vector3<f64> {
         self.dem.momentum() + self.fluid.momentum()
     }

@@ -462,7 +462,13 @@ fn run_coupled_from(
         p_iters += s.fluid.pressure_iterations.iter().sum::<usize>();
         p_solves += s.fluid.pressure_iterations.len();
         last_var = s.void_fraction_variance;
-        let bad = !(s.slip.iter().all(|v| v.is_finite()) && s.void_fraction_variance.is_finite());
+        // test hook: poison one particle's velocity after this fluid step
+        if std::env::var("FOAMDEM_POISON_AFTER").ok().and_then(|v| v.parse::<u64>().ok()) == Some(step) {
+            sim.dem.particles.velocity[0].x = f64::NAN;
+        }
+        let non_finite = sim.first_non_finite();
+        let bad =
+            non_finite.is_some() || !(s.slip.iter().all(|v| v.is_finite()) && s.void_fraction_variance.is_finite());
         if due(scene.output.series_interval, t_before, s.time) || last || bad {
             series.row(&[
                 s.time,
@@ -483,8 +489,9 @@ fn run_coupled_from(
         }
         if bad {
             anyhow::bail!(
-                "non-finite slip or void fraction at fluid step {step} (t = {:.6e} s): stopping; the last checkpoint and outputs are intact",
-                s.time
+                "non-finite value after fluid step {step} (t = {:.6e} s): {}; stopping; the last checkpoint and outputs are intact",
+                s.time,
+                non_finite.unwrap_or_else(|| "domain-averaged slip or void-fraction variance".into())
             );
         }
         // refuse to go on silently once the gas outruns the fluid step (a fixed step, or a

@@ -14,15 +14,20 @@ pub struct BinFit {
     /// root-mean-square residual in H over the filters used
     pub rms_residual: f64,
     pub filters_used: usize,
-    /// a ended at 0 or at A_MAX: the filters do not determine it (left out of the table)
+    /// a ended at 0 or at A_MAX, or h at its bound H_MAX: the filters do not determine the
+    /// pair (left out of the table)
     pub at_bound: bool,
 }
+
+/// h(phi) is the limit of H for a filter much wider than the clusters; H <= 1 means a
+/// non-negative filtered drag, so the fit keeps h <= 1.
+pub const H_MAX: f64 = 1.0;
 
 /// The largest a(phi) the fit considers (the published values stay below 22).
 pub const A_MAX: f64 = 200.0;
 
-/// For fixed a the best h is linear least squares; a is found by a scan and golden-section
-/// refinement on [0, a_max]. Points are (x = L_c / Delta, H).
+/// For fixed a the best h is linear least squares (kept <= H_MAX); a is found by a scan and
+/// golden-section refinement on [0, A_MAX]. Points are (x = L_c / Delta, H).
 pub fn fit_bin(points: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
     if points.len() < 2 || points.iter().any(|p| !p.0.is_finite() || !p.1.is_finite()) {
         return None;
@@ -34,7 +39,7 @@ pub fn fit_bin(points: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
             num += h * g;
             den += g * g;
         }
-        num / den
+        (num / den).min(H_MAX)
     };
     let cost = |a: f64| {
         let h = best_h(a);

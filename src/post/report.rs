@@ -56,12 +56,13 @@ pub fn build(acc: &Accumulated) -> Result<FilterReport, String> {
         if pts.len() >= 2 {
             if let Some((h, a, rms)) = fit::fit_bin(&pts) {
                 let phi = used.iter().map(|f| f.bins[k].phi_mean).sum::<f64>() / used.len() as f64;
-                let at_bound = a <= 0.0 || a >= fit::A_MAX * 0.999;
+                let at_bound = a <= 0.0 || a >= fit::A_MAX * 0.999 || h >= fit::H_MAX;
                 fits.push(BinFit { phi, h, a, rms_residual: rms, filters_used: pts.len(), at_bound });
             }
         }
     }
-    let reliable: Vec<BinFit> = fits.iter().filter(|f| !f.at_bound).cloned().collect();
+    // the table takes bins fitted from at least three filter sizes, away from the bounds
+    let reliable: Vec<BinFit> = fits.iter().filter(|f| !f.at_bound && f.filters_used >= 3).cloned().collect();
     let fitted = fit::coefficients(
         &reliable,
         format!(
@@ -281,10 +282,13 @@ pub fn text(report: &FilterReport) -> String {
             f.width_diameters, f.width_cells, n, pop.len(), lo, hi, num / den, f.out_of_range, f.undefined
         );
     }
-    let _ = writeln!(s, "fit          {} bins fitted to h/(1 + a L_c/Delta) ({} with a at its bound 0 or {}, left out of the table), L_c = {:.3e} m",
+    let _ = writeln!(s, "fit          {} bins fitted to h/(1 + a L_c/Delta): {} in the table; left out: {} at a bound (a = 0 or {}, h = {}), {} from two filters only; L_c = {:.3e} m",
         report.fit.len(),
+        report.fit.iter().filter(|f| !f.at_bound && f.filters_used >= 3).count(),
         report.fit.iter().filter(|f| f.at_bound).count(),
         fit::A_MAX,
+        fit::H_MAX,
+        report.fit.iter().filter(|f| !f.at_bound && f.filters_used < 3).count(),
         report.length_scale
     );
     s

@@ -263,6 +263,19 @@ fn report(result: anyhow::Result<coupling::RunReport>, json: bool) -> ExitCode {
     }
 }
 
+/// Print a benchmark's result (JSON or debug text), or its error with exit code 2.
+fn print_result<T: serde::Serialize + std::fmt::Debug>(r: Result<T, String>, json: bool) -> ExitCode {
+    match r {
+        Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
+        Ok(r) => println!("{r:#?}"),
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    }
+    ExitCode::SUCCESS
+}
+
 fn parse_cells(s: &str) -> Result<[usize; 3], String> {
     let v: Vec<usize> =
         s.split('x').map(|p| p.trim().parse::<usize>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
@@ -352,15 +365,7 @@ fn main() -> ExitCode {
             }
             BenchCommand::Exchange { cells, transport, round_trips, json } => {
                 let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).unwrap();
-                match bench::exchange::run(cells, t, round_trips) {
-                    Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
-                    Ok(r) => println!("{r:#?}"),
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        return ExitCode::FAILURE;
-                    }
-                }
-                ExitCode::SUCCESS
+                print_result(bench::exchange::run(cells, t, round_trips), json)
             }
             BenchCommand::DpmfoamPositions { particles, cells, out } => {
                 match bench::coupled::openfoam_positions(particles, cells)
@@ -384,15 +389,7 @@ fn main() -> ExitCode {
                 }
             }
             BenchCommand::Filter { particles, cells, filters, threads, repeats, json } => {
-                match bench::filter::run(particles, cells, filters, threads, repeats) {
-                    Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
-                    Ok(r) => println!("{r:#?}"),
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        return ExitCode::from(2);
-                    }
-                }
-                ExitCode::SUCCESS
+                print_result(bench::filter::run(particles, cells, filters, threads, repeats), json)
             }
             BenchCommand::Fluid { cells, steps, threads, json } => {
                 let r = bench::fluid::run(cells, steps, threads);
@@ -403,23 +400,10 @@ fn main() -> ExitCode {
                 }
                 ExitCode::SUCCESS
             }
-            BenchCommand::Mapping { particles, cells, kernel, threads, repeats, json } => {
-                match bench::mapping::run(&bench::mapping::MappingBenchConfig {
-                    particles,
-                    cells,
-                    kernel,
-                    threads,
-                    repeats,
-                }) {
-                    Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
-                    Ok(r) => println!("{r:#?}"),
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        return ExitCode::from(2);
-                    }
-                }
-                ExitCode::SUCCESS
-            }
+            BenchCommand::Mapping { particles, cells, kernel, threads, repeats, json } => print_result(
+                bench::mapping::run(&bench::mapping::MappingBenchConfig { particles, cells, kernel, threads, repeats }),
+                json,
+            ),
             BenchCommand::Dem { particles, phi, steps, threads, skin, seed, json, write_liggghts_data } => {
                 let cfg = bench::dem::DemBenchConfig { particles, phi, steps, threads, skin, seed };
                 if let Some(path) = write_liggghts_data {

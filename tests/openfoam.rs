@@ -32,6 +32,11 @@ fn installed() -> Option<foamdem::fluid::openfoam::Installation> {
     }
 }
 
+/// The reference gas without gravity and without a mixture split.
+fn no_gravity() -> NativeSettings {
+    NativeSettings { density: GAS.density, viscosity: GAS.viscosity, gravity: Vector3::zeros(), ..Default::default() }
+}
+
 fn openfoam(grid: &Grid, settings: &NativeSettings, dir: &Path, transport: Transport) -> OpenFoamSolver {
     let o = OpenFoamOptions {
         transport,
@@ -56,12 +61,7 @@ fn cell_order_and_darcy_flow_match_the_native_solver() {
     let h = 3.33 * D;
     let cells = [6usize, 4, 5];
     let grid = Grid::new(Vector3::new(6.0 * h, 4.0 * h, 5.0 * h), cells, [true; 3]);
-    let settings = NativeSettings {
-        density: GAS.density,
-        viscosity: GAS.viscosity,
-        gravity: Vector3::zeros(),
-        ..Default::default()
-    };
+    let settings = no_gravity();
     let n = grid.n_cells();
     let eps = vec![0.8; n];
     let k = vec![2000.0; n];
@@ -118,15 +118,9 @@ fn smooth_variable_void_fraction_flow_matches_the_native_solver() {
     let mut errors = vec![];
     for (level, m) in [(0, 1usize), (1, 2)] {
         let cells = [6 * m, 12 * m, 6 * m];
-        let h = 3.33 * D / m as f64;
         let length = Vector3::new(6.0 * 3.33 * D, 12.0 * 3.33 * D, 6.0 * 3.33 * D);
         let grid = Grid::new(length, cells, [true; 3]);
-        let settings = NativeSettings {
-            density: GAS.density,
-            viscosity: GAS.viscosity,
-            gravity: Vector3::zeros(),
-            ..Default::default()
-        };
+        let settings = no_gravity();
         let n = grid.n_cells();
         let (mut eps, mut k, mut s) = (vec![0.0; n], vec![0.0; n], vec![Vector3::zeros(); n]);
         let tau = 2.0 * PI;
@@ -142,7 +136,6 @@ fn smooth_variable_void_fraction_flow_matches_the_native_solver() {
                 }
             }
         }
-        let _ = h;
         let mut native = NativeSolver::new(grid.clone(), settings.clone());
         let mut of = openfoam(&grid, &settings, &dir.path().join(format!("case{level}")), Transport::Shm);
         native.initialize_void_fraction(&eps);

@@ -343,8 +343,8 @@ fn file_and_shm_transports_give_identical_runs() {
 
 /// Killing foamdemFoam mid-run makes `foamdem run` exit non-zero within 10 s with a message
 /// that names the cause, and leaves the last checkpoint intact: it reads back and holds a
-/// step before the failed one. (The death is noticed at the next exchange, so within one
-/// fluid step's DEM work: about 3 s here on one thread.)
+/// step before the failed one. (A watcher thread notices the death while foamdem runs the
+/// DEM substeps: 0.09 s here.)
 #[test]
 fn killed_openfoam_is_detected_within_seconds() {
     let Some(_) = installed() else { return };

@@ -399,7 +399,15 @@ impl CoupledSimulation {
         if self.hydrodynamic_torque {
             self.vorticity = vorticity(&grid, &self.state.velocity);
         }
-        for _ in 0..self.substeps {
+        let mut report = report;
+        for k in 0..self.substeps {
+            // a co-simulation peer that died meanwhile ends the step now, not at the next exchange
+            if k % 64 == 0 {
+                if let Some(why) = self.fluid.peer_failure() {
+                    report.failure = Some(why);
+                    break;
+                }
+            }
             let t2 = std::time::Instant::now();
             self.dem.update_neighbors();
             let t3 = std::time::Instant::now();

@@ -71,4 +71,9 @@ pub trait FluidSolver {
     fn exchange_seconds(&self) -> f64 {
         0.0
     }
+    /// A co-simulation peer that has died since the last step, noticed between exchanges
+    /// (the coupled loop asks during the DEM substeps): `None` in-process.
+    fn peer_failure(&self) -> Option<String> {
+        None
+    }
 }

@@ -20,6 +20,8 @@ use exchange::{Exchange, FileExchange, ShmExchange, Side, Transport};
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use wire::{Kind, Message};
 
@@ -80,7 +82,15 @@ pub struct OpenFoamOptions {
 pub struct OpenFoamSolver {
     grid: Grid,
     settings: NativeSettings,
-    child: Child,
+    /// shared with the watcher thread, which notices a dead solver while foamdem is busy
+    /// with the DEM substeps (between exchanges)
+    child: Arc<Mutex<Child>>,
+    watcher: Option<std::thread::JoinHandle<()>>,
+    stop_watching: Arc<AtomicBool>,
+    /// set by the watcher: how the solver ended, if it did
+    died: Arc<Mutex<Option<String>>>,
+    /// the fluid step in progress, for the watcher's message
+    current_step: Arc<AtomicU64>,
     exchange: Box<dyn Exchange>,
     log: PathBuf,
     state: FluidState,
@@ -134,10 +144,36 @@ impl OpenFoamSolver {
             .spawn()
             .map_err(|e| format!("cannot start {}: {e}", o.installation.solver.display()))?;
         let n = grid.n_cells();
+        let child = Arc::new(Mutex::new(child));
+        let stop_watching = Arc::new(AtomicBool::new(false));
+        let died = Arc::new(Mutex::new(None));
+        let current_step = Arc::new(AtomicU64::new(0));
+        let watcher = {
+            let (child, stop, died, step, log) =
+                (child.clone(), stop_watching.clone(), died.clone(), current_step.clone(), log.clone());
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok(Some(status)) = child.lock().unwrap().try_wait() {
+                        *died.lock().unwrap() = Some(format!(
+                            "foamdemFoam exited ({status}) during fluid step {}; its log {}: {}",
+                            step.load(Ordering::Relaxed),
+                            log.display(),
+                            log_tail(&log)
+                        ));
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            })
+        };
         Ok(Self {
             grid,
             settings,
             child,
+            watcher: Some(watcher),
+            stop_watching,
+            died,
+            current_step,
             exchange,
             log,
             state: FluidState {
@@ -164,7 +200,7 @@ impl OpenFoamSolver {
     }
 
     pub fn child_id(&self) -> u32 {
-        self.child.id()
+        self.child.lock().unwrap().id()
     }
 
     /// One request and its answer, with the peer watched while waiting (the low-level
@@ -184,8 +220,9 @@ impl OpenFoamSolver {
             Some(b) => self.exchange.send_bytes(b)?,
             None => self.exchange.send(m)?,
         }
-        let (child, log, step) = (&mut self.child, &self.log, m.step);
-        let mut alive = || match child.try_wait() {
+        self.current_step.store(m.step, Ordering::Relaxed);
+        let (child, log, step) = (&self.child, &self.log, m.step);
+        let mut alive = || match child.lock().unwrap().try_wait() {
             Ok(Some(status)) => Err(format!(
                 "foamdemFoam exited ({status}) during fluid step {step}; its log {}: {}",
                 log.display(),
@@ -315,22 +352,31 @@ impl FluidSolver for OpenFoamSolver {
     fn exchange_seconds(&self) -> f64 {
         self.exchange.busy_seconds()
     }
+
+    fn peer_failure(&self) -> Option<String> {
+        self.died.lock().unwrap().clone()
+    }
 }
 
 impl Drop for OpenFoamSolver {
     fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
+        self.stop_watching.store(true, Ordering::Relaxed);
+        if let Some(w) = self.watcher.take() {
+            let _ = w.join();
+        }
+        let mut child = self.child.lock().unwrap();
+        if child.try_wait().ok().flatten().is_none() {
             let stop = Message::new(Kind::Stop, self.steps + 1, self.grid.n_cells(), "", vec![]);
             let _ = self.exchange.send(&stop);
             let t0 = std::time::Instant::now();
             while t0.elapsed() < Duration::from_secs(5) {
-                if self.child.try_wait().ok().flatten().is_some() {
+                if child.try_wait().ok().flatten().is_some() {
                     return;
                 }
                 std::thread::sleep(Duration::from_millis(5));
             }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
+            let _ = child.kill();
+            let _ = child.wait();
         }
     }
 }

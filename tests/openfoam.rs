@@ -20,6 +20,12 @@ const GAS: Fluid = Fluid { density: 1.3, viscosity: 1.8e-5 };
 const D: f64 = 75e-6;
 const RHO_P: f64 = 1500.0;
 
+/// Send a signal with the shell's built-in kill (no procps needed).
+fn signal(pid: i32, name: &str) {
+    let st = std::process::Command::new("sh").args(["-c", &format!("kill -{name} {pid}")]).status().unwrap();
+    assert!(st.success(), "kill -{name} {pid}");
+}
+
 /// The installation, or None (test skipped) unless FOAMDEM_REQUIRE_OPENFOAM is set.
 fn installed() -> Option<foamdem::fluid::openfoam::Installation> {
     match find_installation() {
@@ -374,7 +380,7 @@ fn killed_openfoam_is_detected_within_seconds() {
         .expect("foamdemFoam is a child of foamdem");
     std::thread::sleep(Duration::from_millis(200));
     let killed = std::time::Instant::now();
-    std::process::Command::new("kill").args(["-9", &solver.to_string()]).status().unwrap();
+    signal(solver, "KILL");
     let status = child.wait().unwrap();
     let took = killed.elapsed().as_secs_f64();
     let mut err = String::new();
@@ -501,11 +507,12 @@ fn stalled_peer_and_dead_parent_are_detected() {
     // a stalled peer
     let mut child = start(&dir.path().join("stall"), "2.0");
     let solver = wait_for_solver(&child);
-    std::process::Command::new("kill").args(["-STOP", &solver.to_string()]).status().unwrap();
+    signal(solver, "STOP");
     let t0 = std::time::Instant::now();
     let status = child.wait().unwrap();
     let took = t0.elapsed().as_secs_f64();
-    std::process::Command::new("kill").args(["-9", &solver.to_string()]).status().unwrap();
+    // foamdem kills and reaps a stalled child when it gives up; make sure anyway
+    let _ = std::process::Command::new("sh").args(["-c", &format!("kill -KILL {solver} 2>/dev/null")]).status();
     let mut err = String::new();
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
     println!("stalled peer: exit {status} after {took:.2} s: {}", err.lines().next().unwrap_or(""));

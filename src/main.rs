@@ -263,6 +263,17 @@ fn report(result: anyhow::Result<coupling::RunReport>, json: bool) -> ExitCode {
     }
 }
 
+/// `--threads N`: the size of rayon's global pool (default: all cores).
+fn set_threads(threads: Option<usize>) -> Result<(), ExitCode> {
+    if let Some(t) = threads {
+        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
+            eprintln!("error: --threads {t}: {e}");
+            return Err(ExitCode::from(2));
+        }
+    }
+    Ok(())
+}
+
 /// Print a benchmark's result (JSON or debug text), or its error with exit code 2.
 fn print_result<T: serde::Serialize + std::fmt::Debug>(r: Result<T, String>, json: bool) -> ExitCode {
     match r {
@@ -325,11 +336,8 @@ fn main() -> ExitCode {
             if let Some(x) = exchange {
                 set.push(format!("coupling.exchange=\"{x}\""));
             }
-            if let Some(t) = threads {
-                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
-                    eprintln!("error: --threads {t}: {e}");
-                    return ExitCode::from(2);
-                }
+            if let Err(code) = set_threads(threads) {
+                return code;
             }
             if let Some(dir) = resume {
                 return report(coupling::resume(&dir, &set, !quiet && !json), json);
@@ -425,11 +433,8 @@ fn main() -> ExitCode {
             }
         },
         Command::Compare { scene, mut set, exchange, snapshot_interval, threads, quiet, json } => {
-            if let Some(t) = threads {
-                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
-                    eprintln!("error: --threads {t}: {e}");
-                    return ExitCode::from(2);
-                }
+            if let Err(code) = set_threads(threads) {
+                return code;
             }
             set.push("coupling.fluid_solver=\"openfoam\"".into());
             set.push(format!("coupling.exchange=\"{exchange}\""));
@@ -469,11 +474,8 @@ fn main() -> ExitCode {
             threads,
             json,
         } => {
-            if let Some(t) = threads {
-                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
-                    eprintln!("error: --threads {t}: {e}");
-                    return ExitCode::from(2);
-                }
+            if let Err(code) = set_threads(threads) {
+                return code;
             }
             let filters = match filters.iter().map(|f| post::FilterSize::parse(f)).collect::<Result<Vec<_>, _>>() {
                 Ok(f) => f,

@@ -194,24 +194,29 @@ pub fn snapshot_picture(s: &crate::io::snapshot::Snapshot, path: &Path, title: &
     {
         let Picture { s, title, phi, phi_max, slab, panel, nx, ny, lx, ly } = p;
         let (nx, ny, lx, ly, phi_max, panel) = (*nx, *ny, *lx, *ly, *phi_max, *panel);
-        let err = |e: String| format!("picture: {e}");
-        root.fill(&WHITE).map_err(|e| err(format!("{e:?}")))?;
-        let root = root.titled(title, ("sans-serif", 18)).map_err(|e| err(format!("{e:?}")))?;
+        let fail = |e: &dyn std::fmt::Debug| format!("picture: {e:?}");
+        root.fill(&WHITE).map_err(|e| fail(&e))?;
+        let root = root.titled(title, ("sans-serif", 18)).map_err(|e| fail(&e))?;
         let (left, right) = root.split_horizontally(panel);
-        let mut c = ChartBuilder::on(&left)
-            .caption(format!("solid fraction, z-averaged (max {phi_max:.3})"), ("sans-serif", 14))
-            .margin(8)
-            .x_label_area_size(30)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0.0..lx * 1e3, 0.0..ly * 1e3)
-            .map_err(|e| err(format!("{e:?}")))?;
-        c.configure_mesh()
-            .x_desc("x (mm)")
-            .y_desc("y (mm)")
-            .disable_mesh()
-            .label_style(("sans-serif", 12))
-            .draw()
-            .map_err(|e| err(format!("{e:?}")))?;
+        // both panels: the x-y plane in mm, gravity down the page
+        let panel_chart = |area, caption: String, y_desc: &str| {
+            let mut c = ChartBuilder::on(area)
+                .caption(caption, ("sans-serif", 14))
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(55)
+                .build_cartesian_2d(0.0..lx * 1e3, 0.0..ly * 1e3)
+                .map_err(|e| fail(&e))?;
+            c.configure_mesh()
+                .x_desc("x (mm)")
+                .y_desc(y_desc)
+                .disable_mesh()
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(|e| fail(&e))?;
+            Ok::<_, String>(c)
+        };
+        let mut c = panel_chart(&left, format!("solid fraction, z-averaged (max {phi_max:.3})"), "y (mm)")?;
         let (hx, hy) = (s.cell[0] * 1e3, s.cell[1] * 1e3);
         c.draw_series((0..nx * ny).map(|q| {
             let (i, j) = (q % nx, q / nx);
@@ -220,23 +225,11 @@ pub fn snapshot_picture(s: &crate::io::snapshot::Snapshot, path: &Path, title: &
                 colour(phi[q], phi_max).filled(),
             )
         }))
-        .map_err(|e| err(format!("{e:?}")))?;
-        let mut c = ChartBuilder::on(&right)
-            .caption(format!("particles in a slab of one cell ({})", slab.len()), ("sans-serif", 14))
-            .margin(8)
-            .x_label_area_size(30)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0.0..lx * 1e3, 0.0..ly * 1e3)
-            .map_err(|e| err(format!("{e:?}")))?;
-        c.configure_mesh()
-            .x_desc("x (mm)")
-            .disable_mesh()
-            .label_style(("sans-serif", 12))
-            .draw()
-            .map_err(|e| err(format!("{e:?}")))?;
+        .map_err(|e| fail(&e))?;
+        let mut c = panel_chart(&right, format!("particles in a slab of one cell ({})", slab.len()), "")?;
         c.draw_series(slab.iter().map(|&(x, y)| Circle::new((x * 1e3, y * 1e3), 1, RGBColor(20, 20, 20).filled())))
-            .map_err(|e| err(format!("{e:?}")))?;
-        root.present().map_err(|e| err(format!("{e:?}")))?;
+            .map_err(|e| fail(&e))?;
+        root.present().map_err(|e| fail(&e))?;
         Ok(())
     }
     let p = Picture { s, title, phi: &phi, phi_max, slab: &slab, panel, nx, ny, lx, ly };

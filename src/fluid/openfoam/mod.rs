@@ -190,11 +190,6 @@ impl OpenFoamSolver {
         })
     }
 
-    /// Seconds spent moving bytes (encode, write, read, decode), not waiting for OpenFOAM.
-    pub fn exchange_seconds(&self) -> f64 {
-        self.exchange.busy_seconds()
-    }
-
     pub fn log_path(&self) -> &Path {
         &self.log
     }

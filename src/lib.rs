@@ -12,4 +12,5 @@ pub mod io;
 pub mod mapping;
 pub mod post;
 pub mod scene;
+pub mod study;
 pub mod util;

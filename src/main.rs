@@ -1,7 +1,7 @@
 //! The `foamdem` command line: parses arguments and calls the library.
 
 use clap::{Parser, Subcommand};
-use foamdem::{bench, coupling, drag, post, scene};
+use foamdem::{bench, coupling, drag, post, scene, study};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -67,6 +67,34 @@ enum Command {
         /// s between the snapshots whose fields are compared (default: 5 per run)
         #[arg(long)]
         snapshot_interval: Option<f64>,
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long)]
+        quiet: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run a coupled scene over a grid of parameter values and report each run's wall time
+    /// and the error of its slip and void-fraction variance against a reference; CSV, JSON
+    /// and a plot of error against wall time with the Pareto front.
+    Study {
+        scene: Option<PathBuf>,
+        /// key.path=V1,V2,... (repeatable; list values coarse to fine; all combinations run)
+        #[arg(long = "vary", value_name = "KEY.PATH=V1,V2,...", required = true)]
+        vary: Vec<String>,
+        /// Override a scene key for every run (repeatable)
+        #[arg(long = "set", value_name = "KEY.PATH=VALUE")]
+        set: Vec<String>,
+        /// analytic (homogeneous-suspension force balance), finest (the run with the last
+        /// value of every --vary list) or a JSON file of reference values
+        #[arg(long, default_value = "finest")]
+        reference: String,
+        /// the observable that ranks the runs: slip or variance
+        #[arg(long, default_value = "slip")]
+        observable: String,
+        /// study folder (default: the scene's output directory with -study appended)
+        #[arg(long)]
+        out: Option<PathBuf>,
         #[arg(long)]
         threads: Option<usize>,
         #[arg(long)]
@@ -453,6 +481,63 @@ fn main() -> ExitCode {
                 }
                 Ok(r) => {
                     println!("{r}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Study { scene, vary, set, reference, observable, out, threads, quiet, json } => {
+            if let Err(code) = set_threads(threads) {
+                return code;
+            }
+            let variations: Result<Vec<_>, String> = vary.iter().map(|v| study::Variation::parse(v)).collect();
+            let plan = variations
+                .and_then(|v| Ok((v, study::Observable::parse(&observable)?)))
+                .map_err(anyhow::Error::msg)
+                .and_then(|(variations, observable)| {
+                    let (text, path) = match &scene {
+                        Some(p) => (
+                            std::fs::read_to_string(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+                            p.clone(),
+                        ),
+                        None => (DEFAULT_SCENE.to_string(), PathBuf::from(DEFAULT_SCENE_NAME)),
+                    };
+                    study::plan(&text, &path, &set, variations, study::Reference::parse(&reference), observable, out)
+                });
+            let plan = match plan {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    return ExitCode::from(2);
+                }
+            };
+            if !json {
+                println!("study of {}: {} runs into {}", plan.scene_name, plan.runs.len(), plan.out.display());
+            }
+            let total = plan.runs.len();
+            let result = study::run(&plan, !quiet && !json, |r, reused| {
+                if !json {
+                    println!(
+                        "  run {}/{total} ({}){}: {:.1} s, slip {:.4} +- {:.4} u_t",
+                        r.index + 1,
+                        study::describe(&r.settings),
+                        if reused { " (from an earlier attempt)" } else { "" },
+                        r.wall_seconds,
+                        r.slip,
+                        r.slip_standard_error
+                    );
+                }
+            });
+            match result {
+                Ok(r) if json => {
+                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
+                    ExitCode::SUCCESS
+                }
+                Ok(r) => {
+                    println!("{}", study::report::text(&r));
                     ExitCode::SUCCESS
                 }
                 Err(e) => {

@@ -19,6 +19,23 @@ pub fn counting_sort(bucket_of: &[u32], buckets: usize) -> (Vec<u32>, Vec<u32>) 
     (start, order)
 }
 
+/// Mean of the second half of a per-step series and its standard error from `blocks`
+/// contiguous blocks (NaN error with fewer than two blocks): the usual estimate for a
+/// time series whose first half is development.
+pub fn second_half_mean(series: &[f64], blocks: usize) -> (f64, f64) {
+    let half = &series[series.len() / 2..];
+    let mean = half.iter().sum::<f64>() / half.len().max(1) as f64;
+    let blocks = blocks.min(half.len()).max(1);
+    let len = half.len() / blocks;
+    if len == 0 || blocks < 2 {
+        return (mean, f64::NAN);
+    }
+    let means: Vec<f64> = (0..blocks).map(|b| half[b * len..(b + 1) * len].iter().sum::<f64>() / len as f64).collect();
+    let m = means.iter().sum::<f64>() / blocks as f64;
+    let var = means.iter().map(|x| (x - m).powi(2)).sum::<f64>() / ((blocks - 1) * blocks) as f64;
+    (mean, var.sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -26,5 +43,14 @@ mod tests {
         let (start, order) = super::counting_sort(&[2, 0, 2, 1, 0], 3);
         assert_eq!(start, vec![0, 2, 3, 5]);
         assert_eq!(order, vec![1, 4, 3, 0, 2]);
+    }
+
+    #[test]
+    fn second_half_mean_and_block_error() {
+        // second half [1, 2, 3, 4]: mean 2.5; blocks [1, 2] and [3, 4] have means 1.5 and
+        // 3.5, so the standard error is sqrt(((1)^2 + (1)^2) / (1 * 2)) = 1
+        let (m, se) = super::second_half_mean(&[9.0, 9.0, 9.0, 9.0, 1.0, 2.0, 3.0, 4.0], 2);
+        assert!((m - 2.5).abs() < 1e-15 && (se - 1.0).abs() < 1e-15, "{m} {se}");
+        assert!(super::second_half_mean(&[1.0, 2.0], 10).1.is_nan());
     }
 }

@@ -363,3 +363,48 @@ fn a_nan_stops_the_run_naming_where_and_what() {
         bincode::deserialize(&std::fs::read(out.join("checkpoint.bin")).unwrap()).unwrap();
     assert!(ck.completed_fluid_steps < 3, "checkpoint of step {}", ck.completed_fluid_steps);
 }
+
+/// A randomly filled box at <phi> = 0.05 from rest, four-way, with long fluid steps (600
+/// DEM substeps): the splitting of the explicit coupling part makes gas plus particle
+/// momentum drift step after step; returning each step's imbalance to the gas (the
+/// default) keeps the drift at one step's worth. Both are run, so the test shows that the
+/// uncorrected drift is real (it must exceed the corrected one tenfold) and that the
+/// corrected one stays below 1e-3 of M_p u_t.
+#[test]
+fn momentum_correction_bounds_the_long_run_drift() {
+    let h = 3.33 * D;
+    let cells = [6usize, 24, 6];
+    let length = Vector3::new(6.0 * h, 24.0 * h, 6.0 * h);
+    let domain = Domain::new(length, [true; 3]);
+    let n = (0.05 * domain.volume() / (PI / 6.0 * D.powi(3))) as usize;
+    let pos = insertion::random_positions(&domain, &vec![D / 2.0; n], 11).unwrap();
+    let mut drifts = Vec::new();
+    for correct in [false, true] {
+        let mut sim = simulation(pos.clone(), cells, h, "beetstra", CouplingMode::FourWay, 3.3e-7, Vector3::zeros());
+        sim.substeps = 600;
+        sim.momentum_correction = correct;
+        let mut history: Vec<f64> = Vec::new();
+        for step in 0..60 {
+            let s = sim.step();
+            if step % 10 == 9 {
+                history.push(s.momentum_drift);
+            }
+            if step == 59 {
+                println!(
+                    "correction {correct}: n = {n}, drift every 10 steps {}, returned {:.3e}, slip {:.4} m/s",
+                    history.iter().map(|d| format!("{d:.2e}")).collect::<Vec<_>>().join(" "),
+                    s.momentum_correction,
+                    s.slip.y
+                );
+                drifts.push((s.momentum_drift, history.iter().cloned().fold(0.0, f64::max), s.momentum_correction));
+            }
+        }
+    }
+    let (uncorrected, _, _) = drifts[0];
+    let (corrected_end, corrected_max, returned) = drifts[1];
+    assert!(corrected_max < 1e-3, "corrected drift {corrected_max}");
+    assert!(uncorrected > 10.0 * corrected_end.max(1e-6), "uncorrected {uncorrected} vs corrected {corrected_end}");
+    // what was returned is about what the uncorrected run lost (same physics, to the
+    // first order of the small correction)
+    assert!((returned - uncorrected).abs() < 0.3 * uncorrected, "returned {returned} vs drift {uncorrected}");
+}

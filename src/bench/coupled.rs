@@ -69,6 +69,7 @@ pub fn run(scene_text: &str, cells: [usize; 3], steps: usize, threads: usize) ->
                 fluid: per(t.fluid),
                 interpolation_and_drag: per(t.interpolation_and_drag),
                 dem: per(t.dem),
+                optional_forces: per(t.optional_forces),
             },
         })
     })

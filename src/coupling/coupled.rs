@@ -40,6 +40,9 @@ pub struct CoupledSample {
     pub void_fraction_variance: f64,
     /// gas + particle momentum change over the particle momentum scale M_p u_t
     pub momentum_drift: f64,
+    /// |sum of the momentum corrections returned to the gas so far| over M_p u_t: about
+    /// the drift the run would show without them (0 when the correction is off)
+    pub momentum_correction: f64,
     pub fluid: StepReport,
 }
 
@@ -64,6 +67,25 @@ pub struct CoupledSimulation {
     total_mass_gravity: Vector3<f64>,
     /// optional: hydrodynamic torque from the gas vorticity (off by default)
     pub hydrodynamic_torque: bool,
+    /// Return each step's momentum imbalance to the gas (fully periodic, two/four-way;
+    /// on by default). The gas sees K (v - u) with the particle velocities at the start of
+    /// the fluid step, while the particles feel the drag at every substep with their
+    /// current velocity and beta, and the pressure force through trilinear weights while
+    /// eps comes from the deposition kernel: the two sides differ by a small amount every
+    /// step, and in a periodic box nothing else takes it away. The difference (the change
+    /// of gas plus particle momentum) is added to the next step's explicit source S,
+    /// weighted by K so that it acts where the particles are. Only where nothing outside
+    /// holds the box (not with walls or a frozen bed; a caller imposing an extra mean
+    /// pressure gradient on the gas must switch it off).
+    pub momentum_correction: bool,
+    /// the corrections returned so far (kg m/s)
+    correction_impulse: Vector3<f64>,
+    /// The run stops (naming the cell) when the mapped void fraction of a cell falls below
+    /// this: the volume-averaged equations and the drag laws lose their meaning as eps
+    /// goes to zero (the particles overlap there, or are larger than the cells), and a floor
+    /// would break the volume balance silently. Default 0.2, below any packing of spheres
+    /// averaged over a cell of at least a diameter.
+    pub min_void_fraction: f64,
     /// optional: Ornstein-Uhlenbeck fluctuating drag (off by default)
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
     /// fluctuating force per slot (N), and its state per particle id
@@ -87,6 +109,8 @@ pub struct CoupledTiming {
     pub interpolation_and_drag: f64,
     /// contacts, implicit drag update and drift (the DEM stage)
     pub dem: f64,
+    /// the optional hydrodynamic torque and fluctuating drag (0 when both are off)
+    pub optional_forces: f64,
 }
 
 impl CoupledSimulation {
@@ -127,9 +151,13 @@ impl CoupledSimulation {
             momentum_scale: particle_mass * velocity_scale,
             total_mass_gravity: dem.gravity * (particle_mass + gas_mass),
             hydrodynamic_torque: false,
+            momentum_correction: true,
+            correction_impulse: Vector3::zeros(),
+            min_void_fraction: 0.2,
             fluctuating_drag: None,
-            fluctuation: vec![Vector3::zeros(); n],
-            fluctuation_by_id: vec![Vector3::zeros(); n],
+            // allocated on first use, only when the fluctuating drag is on
+            fluctuation: Vec::new(),
+            fluctuation_by_id: Vec::new(),
             torque: Vec::new(),
             vorticity: Vec::new(),
             substep_count: 0,
@@ -148,6 +176,18 @@ impl CoupledSimulation {
             sim.fluid.initialize_void_fraction(&fields.void_fraction);
         }
         sim.void_fraction = fields.void_fraction;
+        // the first half kick of the leapfrog with the drag in it, at x^0 and v^0
+        sim.dem.rewind_to_start();
+        sim.gas_at_particles();
+        let forces = FluidForces {
+            fluid_velocity: &sim.fluid_velocity,
+            pressure_gradient: &sim.pressure_gradient,
+            beta: &sim.beta,
+            extra_force: None,
+            torque: None,
+        };
+        sim.dem.restart_leapfrog(&forces);
+        sim.gas_at_particles();
         sim.momentum0 = sim.total_momentum();
         sim
     }
@@ -253,6 +293,7 @@ impl CoupledSimulation {
             fluctuation_by_id: self.fluctuation_by_id.clone(),
             substep_count: self.substep_count,
             momentum0: self.momentum0,
+            correction_impulse: self.correction_impulse,
         }
     }
 
@@ -275,6 +316,7 @@ impl CoupledSimulation {
         self.fluctuation_by_id = c.fluctuation_by_id;
         self.substep_count = c.substep_count;
         self.momentum0 = c.momentum0;
+        self.correction_impulse = c.correction_impulse;
         Ok(())
     }
 
@@ -375,10 +417,37 @@ impl CoupledSimulation {
         );
         self.void_fraction = fields.void_fraction.clone();
         let cells = grid.n_cells();
+        if let Some((c, e)) = fields
+            .void_fraction
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.is_nan() || **e < self.min_void_fraction)
+            .min_by(|a, b| a.1.total_cmp(b.1))
+        {
+            let [nx, ny, _] = grid.dims;
+            let report = StepReport {
+                failure: Some(format!(
+                    "cell ({}, {}, {}): mapped void fraction {e:.4} is below coupling.min_void_fraction = {} \
+                     (particles overlap there or are larger than the cells; use larger cells, a wider kernel or a \
+                     softer packing)",
+                    c % nx,
+                    (c / nx) % ny,
+                    c / (nx * ny),
+                    self.min_void_fraction
+                )),
+                ..Default::default()
+            };
+            return self.sample(report);
+        }
         let t1 = std::time::Instant::now();
         self.timing.mapping += (t1 - t0).as_secs_f64();
         let report = if self.mode.feeds_back() {
-            let source = fields.explicit_source(&self.state.velocity);
+            let mut source = fields.explicit_source(&self.state.velocity);
+            if self.momentum_correction && !self.dem.frozen && grid.periodic.iter().all(|&p| p) {
+                let owed = self.momentum0 - self.total_momentum();
+                add_distributed_force(&mut source, &fields.implicit, owed / (grid.cell_volume() * dt_f));
+                self.correction_impulse += owed;
+            }
             self.fluid.advance(
                 &FluidInput { void_fraction: &fields.void_fraction, implicit: &fields.implicit, explicit: &source },
                 dt_f,
@@ -412,9 +481,14 @@ impl CoupledSimulation {
             self.dem.update_neighbors();
             let t3 = std::time::Instant::now();
             self.gas_at_particles();
-            self.optional_forces();
+            self.timing.interpolation_and_drag += t3.elapsed().as_secs_f64();
+            // a stage that is off is not entered, so it leaves no time in the breakdown
+            if self.hydrodynamic_torque || self.fluctuating_drag.is_some() {
+                let t = std::time::Instant::now();
+                self.optional_forces();
+                self.timing.optional_forces += t.elapsed().as_secs_f64();
+            }
             let t4 = std::time::Instant::now();
-            self.timing.interpolation_and_drag += (t4 - t3).as_secs_f64();
             self.timing.dem += (t3 - t2).as_secs_f64();
             let forces = FluidForces {
                 fluid_velocity: &self.fluid_velocity,
@@ -455,6 +529,7 @@ impl CoupledSimulation {
             gas_velocity: ug,
             void_fraction_variance: var,
             momentum_drift: drift,
+            momentum_correction: self.correction_impulse.norm() / self.momentum_scale.max(f64::MIN_POSITIVE),
             fluid,
         }
     }
@@ -473,6 +548,24 @@ pub struct CoupledCheckpoint {
     pub fluctuation_by_id: Vec<Vector3<f64>>,
     pub substep_count: u64,
     pub momentum0: Vector3<f64>,
+    pub correction_impulse: Vector3<f64>,
+}
+
+/// Add a total force density `total` (N/m^3 summed over the cells, i.e. the force over
+/// the cell volume) to `source`, shared in proportion to K (uniformly where K is zero
+/// everywhere), so that the cell sum of what is added is exactly `total` up to round-off.
+pub fn add_distributed_force(source: &mut [Vector3<f64>], implicit: &[f64], total: Vector3<f64>) {
+    let k_sum: f64 = implicit.iter().sum();
+    if k_sum > 0.0 {
+        for (s, k) in source.iter_mut().zip(implicit) {
+            *s += total * (k / k_sum);
+        }
+    } else {
+        let share = total / source.len().max(1) as f64;
+        for s in source.iter_mut() {
+            *s += share;
+        }
+    }
 }
 
 /// rho_mix = (rho_f V_gas + sum m_p) / V_box.

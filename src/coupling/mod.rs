@@ -142,7 +142,13 @@ pub struct CoupledRunSummary {
     /// the force-balance slip of a homogeneous suspension at the mean phi, over u_t
     pub homogeneous_slip_over_terminal: f64,
     pub void_fraction_variance_end: f64,
+    /// void-fraction variance averaged over the second half of the run, with its standard
+    /// error from 10 blocks
+    pub mean_void_fraction_variance: f64,
+    pub void_fraction_variance_standard_error: f64,
     pub max_momentum_drift: f64,
+    /// |sum of the momentum corrections returned to the gas| over M_p u_t at the end
+    pub momentum_correction: f64,
     pub max_continuity_error: f64,
     pub mean_pressure_iterations: f64,
     /// "native" or "openfoam/file", "openfoam/shm"
@@ -174,8 +180,8 @@ impl std::fmt::Display for CoupledRunSummary {
         )?;
         writeln!(f, "  domain-averaged slip (second half) {:.4} +- {:.4} u_t; homogeneous-suspension value {:.4} u_t (u_t = {:.4} m/s)",
             self.mean_slip_over_terminal, self.mean_slip_standard_error, self.homogeneous_slip_over_terminal, self.terminal_velocity)?;
-        writeln!(f, "  void-fraction variance {:.3e} at the end; momentum drift <= {:.3e} of M_p u_t; continuity error <= {:.2e}; {:.2} pressure iterations per solve",
-            self.void_fraction_variance_end, self.max_momentum_drift, self.max_continuity_error, self.mean_pressure_iterations)?;
+        writeln!(f, "  void-fraction variance {:.3e} at the end; momentum drift <= {:.3e} of M_p u_t (after returning {:.3e} of M_p u_t of splitting imbalance to the gas); continuity error <= {:.2e}; {:.2} pressure iterations per solve",
+            self.void_fraction_variance_end, self.max_momentum_drift, self.momentum_correction, self.max_continuity_error, self.mean_pressure_iterations)?;
         let t = &self.timing;
         let total = (t.mapping + t.fluid + t.interpolation_and_drag + t.dem).max(1e-12);
         writeln!(
@@ -210,6 +216,7 @@ pub const COUPLED_SERIES_COLUMNS: &[&str] = &[
     "pressure_iterations",
     "continuity_error",
     "coordination_number",
+    "momentum_correction",
 ];
 
 /// The state of a coupled run at a fluid-step boundary (written atomically to
@@ -222,6 +229,8 @@ pub struct RunCheckpoint {
     pub completed_fluid_steps: u64,
     pub simulation: crate::coupling::coupled::CoupledCheckpoint,
     pub slips: Vec<f64>,
+    /// void-fraction variance per fluid step
+    pub variances: Vec<f64>,
     pub max_drift: f64,
     pub max_continuity: f64,
     pub pressure_iterations: usize,
@@ -234,7 +243,8 @@ pub struct RunCheckpoint {
     pub wall_seconds: f64,
 }
 
-const CHECKPOINT_VERSION: u32 = 1;
+/// 2: the momentum correction's running sum joined the simulation state.
+const CHECKPOINT_VERSION: u32 = 2;
 
 /// Scene keys that `foamdem run --resume DIR --set ...` may change: outputs and the run
 /// length, which leave the trajectory so far (and its bitwise continuation) untouched.
@@ -257,15 +267,19 @@ pub fn resume(dir: &std::path::Path, overrides: &[String], progress: bool) -> an
     let path = dir.join("checkpoint.bin");
     let bytes =
         std::fs::read(&path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
-    let ck: RunCheckpoint = bincode::deserialize(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
-    if ck.version != CHECKPOINT_VERSION {
+    // the version leads the file (bincode writes the first u32 field as 4 little-endian
+    // bytes): check it before the layout it announces
+    let version = bytes.get(..4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+    if version != Some(CHECKPOINT_VERSION) {
         anyhow::bail!(
-            "{}: checkpoint version {} (this foamdem reads {CHECKPOINT_VERSION})",
+            "{}: checkpoint version {} (this foamdem reads {CHECKPOINT_VERSION}); continue it with the foamdem \
+             that wrote it",
             path.display(),
-            ck.version
+            version.map(|v| v.to_string()).unwrap_or_else(|| "unreadable".into())
         );
     }
+    let ck: RunCheckpoint = bincode::deserialize(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
     let scene = crate::scene::from_str(&ck.scene_text, &ck.scene_source, overrides)?;
     let spec = scene
         .coupling
@@ -349,6 +363,8 @@ fn run_coupled_from(
     );
     sim.hydrodynamic_torque = spec.hydrodynamic_torque;
     sim.fluctuating_drag = spec.fluctuating_drag;
+    sim.momentum_correction = spec.momentum_correction;
+    sim.min_void_fraction = spec.min_void_fraction;
     let series_path = out.join("series.csv");
     let mut series = match &resume_from {
         Some(ck) => Series::resume(&series_path, ck.series_bytes, COUPLED_SERIES_COLUMNS.len())?,
@@ -389,8 +405,10 @@ fn run_coupled_from(
     );
     let start = Instant::now();
     let mut slips = Vec::with_capacity(fluid_steps as usize);
+    let mut variances = Vec::with_capacity(fluid_steps as usize);
     let (mut max_drift, mut max_cont, mut p_iters, mut p_solves) = (0.0f64, 0.0f64, 0usize, 0usize);
     let mut last_var = 0.0;
+    let mut last_correction = 0.0;
     let mut first_step = 1;
     let mut wall_before = 0.0;
     let mut snapshots = 0usize;
@@ -400,6 +418,7 @@ fn run_coupled_from(
     match resume_from {
         Some(ck) => {
             sim.restore(ck.simulation).map_err(|e| anyhow::anyhow!("checkpoint does not fit the scene: {e}"))?;
+            variances = ck.variances;
             (slips, max_drift, max_cont, p_iters, p_solves, last_var) = (
                 ck.slips,
                 ck.max_drift,
@@ -457,7 +476,9 @@ fn run_coupled_from(
         let last = sim.dem.step_count >= scene.steps;
         let slip_g = -s.slip.dot(&g_dir) / u_t; // positive: gas moving against gravity relative to particles
         slips.push(slip_g);
+        variances.push(s.void_fraction_variance);
         max_drift = max_drift.max(s.momentum_drift);
+        last_correction = s.momentum_correction;
         max_cont = max_cont.max(s.fluid.continuity_error);
         p_iters += s.fluid.pressure_iterations.iter().sum::<usize>();
         p_solves += s.fluid.pressure_iterations.len();
@@ -485,6 +506,7 @@ fn run_coupled_from(
                 s.fluid.pressure_iterations.iter().sum::<usize>() as f64,
                 s.fluid.continuity_error,
                 sim.dem.stats.coordination_number(n),
+                s.momentum_correction,
             ])?;
         }
         if bad {
@@ -537,6 +559,7 @@ fn run_coupled_from(
                 completed_fluid_steps: step,
                 simulation: sim.checkpoint(),
                 slips: slips.clone(),
+                variances: variances.clone(),
                 max_drift,
                 max_continuity: max_cont,
                 pressure_iterations: p_iters,
@@ -573,21 +596,8 @@ fn run_coupled_from(
         }
         None => None,
     };
-    // mean over the second half, standard error from 10 blocks
-    let half = &slips[slips.len() / 2..];
-    let mean = half.iter().sum::<f64>() / half.len().max(1) as f64;
-    let blocks = 10.min(half.len().max(1));
-    let bl = half.len() / blocks.max(1);
-    let block_means: Vec<f64> =
-        (0..blocks).filter(|_| bl > 0).map(|b| half[b * bl..(b + 1) * bl].iter().sum::<f64>() / bl as f64).collect();
-    let se = if block_means.len() > 1 {
-        let m = block_means.iter().sum::<f64>() / block_means.len() as f64;
-        (block_means.iter().map(|x| (x - m).powi(2)).sum::<f64>()
-            / ((block_means.len() - 1) * block_means.len()) as f64)
-            .sqrt()
-    } else {
-        f64::NAN
-    };
+    let (mean, se) = crate::util::second_half_mean(&slips, 10);
+    let (variance_mean, variance_se) = crate::util::second_half_mean(&variances, 10);
     Ok(CoupledRunSummary {
         particles: n,
         cells: spec.cells,
@@ -601,7 +611,10 @@ fn run_coupled_from(
         mean_slip_standard_error: se,
         homogeneous_slip_over_terminal: w_hom / u_t,
         void_fraction_variance_end: last_var,
+        mean_void_fraction_variance: variance_mean,
+        void_fraction_variance_standard_error: variance_se,
         max_momentum_drift: max_drift,
+        momentum_correction: last_correction,
         max_continuity_error: max_cont,
         mean_pressure_iterations: p_iters as f64 / p_solves.max(1) as f64,
         fluid_solver: fluid_name,

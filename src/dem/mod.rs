@@ -137,10 +137,16 @@ impl Dem {
         }
         p.position_next.clone_from(&p.position);
         dem.neighbors.rebuild(&mut dem.particles, &dem.domain);
-        // Start the leapfrog: v^(1/2) = v^0 + dt/2 a^0 (springs not advanced), and
-        // v^(-1/2) = 2 v^0 - v^(1/2) so that the synchronized velocity at t = 0 is v^0.
-        dem.force_kick(0.5 * dt, 0.0, None);
-        let p = &mut dem.particles;
+        dem.start_leapfrog(None);
+        dem
+    }
+
+    /// Start the leapfrog from x^0 (in `position_next`) and v^0 (in `velocity`):
+    /// v^(1/2) = v^0 + dt/2 a^0 (springs not advanced), and v^(-1/2) = 2 v^0 - v^(1/2) so
+    /// that the synchronized velocity at t = 0 is v^0.
+    fn start_leapfrog(&mut self, fluid: Option<&FluidForces>) {
+        self.force_kick(0.5 * self.dt, 0.0, fluid);
+        let p = &mut self.particles;
         for i in 0..p.len() {
             let (v_half, w_half) = (p.velocity_prev[i], p.angular_velocity_prev[i]);
             p.velocity_prev[i] = p.velocity[i] * 2.0 - v_half;
@@ -148,8 +154,27 @@ impl Dem {
             p.velocity[i] = v_half;
             p.angular_velocity[i] = w_half;
         }
-        std::mem::swap(&mut p.position, &mut p.position_next);
-        dem
+        std::mem::swap(&mut self.particles.position, &mut self.particles.position_next);
+    }
+
+    /// Before the first step only: put x^0 into `position_next` and v^0 into `velocity`,
+    /// where the gas forces of the first half kick are evaluated ([`Self::restart_leapfrog`]).
+    pub fn rewind_to_start(&mut self) {
+        assert_eq!(self.step_count, 0, "only a simulation that has not stepped can be rewound");
+        let p = &mut self.particles;
+        for i in 0..p.len() {
+            p.velocity[i] = (p.velocity[i] + p.velocity_prev[i]) * 0.5;
+            p.angular_velocity[i] = (p.angular_velocity[i] + p.angular_velocity_prev[i]) * 0.5;
+        }
+        p.position_next.clone_from(&p.position);
+    }
+
+    /// Redo the first half kick with the gas forces (after [`Self::rewind_to_start`]): without
+    /// the drag in it, particles whose drag relaxation time is far shorter than the step
+    /// would start at the free-fall speed of half a step, many times their terminal velocity.
+    pub fn restart_leapfrog(&mut self, fluid: &FluidForces) {
+        assert_eq!(self.step_count, 0, "only a simulation that has not stepped can be restarted");
+        self.start_leapfrog(Some(fluid));
     }
 
     /// Forces at `position_next`, kicked into the `_prev` velocity buffers with step

@@ -61,6 +61,11 @@ pub struct CouplingFile {
     pub void_fraction_time_derivative: Option<bool>,
     /// torque of the gas on spinning particles (off by default)
     pub hydrodynamic_torque: Option<bool>,
+    /// return each coupling step's momentum imbalance to the gas at the next step
+    /// (fully periodic boxes; on by default)
+    pub momentum_correction: Option<bool>,
+    /// the run stops when a cell's mapped void fraction falls below this (default 0.2)
+    pub min_void_fraction: Option<f64>,
     /// stochastic fluctuating drag (off by default)
     pub fluctuating_drag: Option<FluctuatingDragFile>,
     /// "native" (default) or "openfoam" (the foamdemFoam co-simulation)

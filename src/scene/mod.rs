@@ -105,7 +105,44 @@ pub struct CouplingSpec {
     pub hydrodynamic_torque: bool,
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
     pub fluid_solver: FluidChoice,
+    /// feed each step's momentum imbalance back to the gas (fully periodic, two/four-way)
+    pub momentum_correction: bool,
+    /// stop when a cell's mapped eps falls below this
+    pub min_void_fraction: f64,
 }
+
+/// Heap per stage (bytes), from [`Scene::memory_estimate`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct MemoryEstimate {
+    pub dem: f64,
+    pub fluid: f64,
+    pub coupling: f64,
+    pub filter: f64,
+    /// transient, while an output file is written
+    pub output: f64,
+}
+
+impl MemoryEstimate {
+    pub fn total(&self) -> f64 {
+        self.dem + self.fluid + self.coupling + self.filter + self.output
+    }
+}
+
+/// Writing a VTK file or a snapshot (measured, tests/stages.rs). The peaks of writing and of
+/// a coupling step do not coincide, so the per-particle coupling constant is what the
+/// measured coupled peak adds beyond the DEM state and the output buffers.
+const OUTPUT_BYTES_PER_PARTICLE: f64 = 500.0;
+const OUTPUT_BYTES_PER_CELL: f64 = 150.0;
+
+/// Native solver: face velocities at three time levels, eps at three, p, neighbour tables,
+/// the multigrid hierarchy and the PIMPLE work arrays (measured, tests/stages.rs).
+const NATIVE_FLUID_BYTES_PER_CELL: f64 = 350.0;
+/// foamdem's side of an OpenFOAM co-simulation: the fields it keeps and the messages.
+const OPENFOAM_SIDE_BYTES_PER_CELL: f64 = 200.0;
+/// Gas at the particles (u, grad p, beta), the slip and deposition buffers.
+const COUPLING_BYTES_PER_PARTICLE: f64 = 50.0;
+/// eps, K, S, the gas state handed to the particles, deposition slabs.
+const COUPLING_BYTES_PER_CELL: f64 = 100.0;
 
 /// Which gas solver a coupled scene runs.
 #[derive(Clone, Debug, PartialEq)]
@@ -871,6 +908,18 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                 fluid: settings,
                 hydrodynamic_torque: c.hydrodynamic_torque.unwrap_or(false),
                 fluctuating_drag,
+                momentum_correction: c.momentum_correction.unwrap_or(true),
+                min_void_fraction: match c.min_void_fraction {
+                    Some(v) if (0.0..1.0).contains(&v) => v,
+                    Some(v) => {
+                        return Err(src.error(
+                            "coupling.min_void_fraction",
+                            format!("{v}"),
+                            "a void fraction in [0, 1) (the run stops when a cell's eps falls below it)",
+                        ))
+                    }
+                    None => 0.2,
+                },
             })
         }
     };
@@ -1185,6 +1234,43 @@ impl Scene {
         n * (140.0 + 4.0 + 8.0 * entries + 0.6 * 48.0) + 4.0 * cells
     }
 
+    /// Heap the run will take, per stage (bytes). Per-particle and per-cell constants are
+    /// measured (tests/stages.rs counts the real heap of runs against this estimate);
+    /// the OpenFOAM solver's own memory is in its process and not counted.
+    pub fn memory_estimate(&self) -> MemoryEstimate {
+        let dem = self.estimated_dem_bytes();
+        let n = self.particle_count() as f64;
+        let cells = self.coupling.as_ref().map(|c| (c.cells[0] * c.cells[1] * c.cells[2]) as f64).unwrap_or(0.0);
+        // while a VTK or snapshot file is written: a synchronized copy of the particles and
+        // the encoded file
+        let output = if self.output.vtk_interval.is_some() || self.output.snapshot_interval.is_some() {
+            OUTPUT_BYTES_PER_PARTICLE * n + OUTPUT_BYTES_PER_CELL * cells
+        } else {
+            0.0
+        };
+        let Some(c) = &self.coupling else {
+            return MemoryEstimate { dem, output, ..Default::default() };
+        };
+        let fluid = match c.fluid_solver {
+            FluidChoice::Native => NATIVE_FLUID_BYTES_PER_CELL * cells,
+            // the fields foamdem keeps of the peer and the exchange buffers
+            FluidChoice::OpenFoam { .. } => OPENFOAM_SIDE_BYTES_PER_CELL * cells,
+        };
+        let mut coupling = COUPLING_BYTES_PER_PARTICLE * n + COUPLING_BYTES_PER_CELL * cells;
+        if c.fluctuating_drag.is_some() {
+            coupling += 48.0 * n;
+        }
+        if c.hydrodynamic_torque {
+            coupling += 48.0 * n + 24.0 * cells;
+        }
+        let filter = match &self.filter {
+            // summed-volume tables of the filtered fields and the per-particle samples
+            Some((f, _)) => 200.0 * cells + 100.0 * n + 64.0 * (f.bins * f.filters.len()) as f64,
+            None => 0.0,
+        };
+        MemoryEstimate { dem, fluid, coupling, filter, output }
+    }
+
     /// What the run will contain, for `foamdem check` and the top of `foamdem run`.
     pub fn summary(&self) -> String {
         use std::fmt::Write;
@@ -1360,12 +1446,29 @@ impl Scene {
             self.output.series_interval,
             self.output.vtk_interval.map(|v| format!(", VTK every {v:.3e} s")).unwrap_or_else(|| ", no VTK".into())
         );
-        let _ = writeln!(
-            s,
-            "memory       about {:.1} MB for the DEM stage ({:.0} bytes/particle)",
-            self.estimated_dem_bytes() / 1e6,
-            self.estimated_dem_bytes() / n as f64
-        );
+        let m = self.memory_estimate();
+        let mut parts = vec![format!("DEM {:.1} MB ({:.0} bytes/particle)", m.dem / 1e6, m.dem / n.max(1) as f64)];
+        if let Some(c) = &self.coupling {
+            let cells = (c.cells[0] * c.cells[1] * c.cells[2]) as f64;
+            parts.push(format!(
+                "gas {:.1} MB ({:.0} bytes/cell{})",
+                m.fluid / 1e6,
+                m.fluid / cells,
+                if matches!(c.fluid_solver, FluidChoice::OpenFoam { .. }) {
+                    "; OpenFOAM's own process not counted"
+                } else {
+                    ""
+                }
+            ));
+            parts.push(format!("coupling {:.1} MB", m.coupling / 1e6));
+        }
+        if self.filter.is_some() {
+            parts.push(format!("filter {:.1} MB", m.filter / 1e6));
+        }
+        if m.output > 0.0 {
+            parts.push(format!("output buffers {:.1} MB while writing", m.output / 1e6));
+        }
+        let _ = writeln!(s, "memory       about {:.1} MB: {}", m.total() / 1e6, parts.join(", "));
         for w in &self.warnings {
             let _ = writeln!(s, "warning      {w}");
         }

@@ -1,0 +1,147 @@
+//! The study's outputs: study.csv, study.json, study.png/.svg (error against wall time on
+//! log-log axes, the Pareto front joined) and a text table.
+
+use super::{describe, Observable, StudyReport, StudyRun};
+use crate::post::plot::{Plot, Series, Style};
+use std::fmt::Write as _;
+
+fn opt(x: Option<f64>) -> String {
+    x.map(|v| format!("{v:.6e}")).unwrap_or_default()
+}
+
+pub fn csv(r: &StudyReport) -> String {
+    let mut s = String::new();
+    let keys: Vec<&str> = r.variations.iter().map(|v| v.key.as_str()).collect();
+    let _ = writeln!(
+        s,
+        "run,{},wall_seconds,simulated_tstar,particles,cells,slip_over_terminal,slip_standard_error,\
+         homogeneous_slip_over_terminal,void_fraction_variance,void_fraction_variance_standard_error,\
+         slip_error,slip_error_uncertainty,variance_error,variance_error_uncertainty,max_momentum_drift,\
+         max_continuity_error,pareto",
+        keys.join(",")
+    );
+    for run in &r.runs {
+        let values: Vec<String> = run.settings.iter().map(|(_, v)| format!("\"{}\"", v.replace('"', "\"\""))).collect();
+        let _ = writeln!(
+            s,
+            "{},{},{:.3},{:.4},{},{}x{}x{},{:.6e},{:.3e},{:.6e},{:.6e},{:.3e},{},{},{},{},{:.3e},{:.3e},{}",
+            run.index,
+            values.join(","),
+            run.wall_seconds,
+            run.simulated_tstar,
+            run.particles,
+            run.cells[0],
+            run.cells[1],
+            run.cells[2],
+            run.slip,
+            run.slip_standard_error,
+            run.homogeneous_slip,
+            run.void_fraction_variance,
+            run.void_fraction_variance_standard_error,
+            opt(run.slip_error),
+            opt(run.slip_error_uncertainty),
+            opt(run.variance_error),
+            opt(run.variance_error_uncertainty),
+            run.max_momentum_drift,
+            run.max_continuity_error,
+            run.pareto
+        );
+    }
+    s
+}
+
+/// log10 error against log10 wall time for the ranking observable; runs with zero error
+/// (the finest run measured against itself) cannot sit on a log axis and are left out.
+pub fn plot(r: &StudyReport) -> Plot {
+    let o = r.observable;
+    let point = |run: &StudyRun| -> Option<(f64, f64, f64)> {
+        let e = run.error(o)?;
+        (e > 0.0 && run.wall_seconds > 0.0).then(|| (run.wall_seconds.log10(), e.log10(), f64::NAN))
+    };
+    let all: Vec<_> = r.runs.iter().filter_map(point).collect();
+    let mut front: Vec<(f64, f64, f64)> = r.runs.iter().filter(|x| x.pareto).filter_map(point).collect();
+    front.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let name = match o {
+        Observable::Slip => "slip",
+        Observable::VoidFractionVariance => "void-fraction variance",
+    };
+    Plot {
+        title: format!("{}: error of the {name} against wall time", r.scene),
+        x_label: "log10 wall time (s)".into(),
+        y_label: format!("log10 relative error of the {name}"),
+        series: vec![
+            Series { label: "runs".into(), points: all, style: Style::Hollow, colour: 0 },
+            Series { label: "Pareto front".into(), points: front.clone(), style: Style::Line, colour: 1 },
+            Series { label: String::new(), points: front, style: Style::Points, colour: 1 },
+        ],
+        y_range: None,
+    }
+}
+
+pub fn text(r: &StudyReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "study of {} against {}", r.scene, r.reference);
+    let _ = writeln!(
+        s,
+        "{:>4}  {:<50} {:>10} {:>16} {:>18} {:>20} {:>6}",
+        "run", "settings", "wall (s)", "slip / u_t", "relative error", "eps variance", "front"
+    );
+    for run in &r.runs {
+        let err = match (run.slip_error, run.slip_error_uncertainty) {
+            (Some(e), Some(u)) => format!("{e:.2e} +- {u:.1e}"),
+            (Some(e), None) => format!("{e:.2e}"),
+            _ => "-".into(),
+        };
+        let _ = writeln!(
+            s,
+            "{:>4}  {:<50} {:>10.2} {:>9.4} +- {:<5.4} {:>18} {:>11.3e} +- {:.1e} {:>6}",
+            run.index,
+            describe(&run.settings),
+            run.wall_seconds,
+            run.slip,
+            run.slip_standard_error,
+            err,
+            run.void_fraction_variance,
+            run.void_fraction_variance_standard_error,
+            if run.pareto { "*" } else { "" }
+        );
+    }
+    if let Some(a) = advice(r) {
+        let _ = writeln!(s, "{a}");
+    }
+    let _ = write!(s, "tables and plot in {}", r.output_directory.display());
+    s
+}
+
+/// For each front run: below what error it is the cheapest choice.
+pub fn advice(r: &StudyReport) -> Option<String> {
+    let mut front: Vec<&StudyRun> = r.runs.iter().filter(|x| x.pareto).collect();
+    front.sort_by(|a, b| a.wall_seconds.total_cmp(&b.wall_seconds));
+    if front.is_empty() {
+        return None;
+    }
+    let mut s = String::from("cheapest setting for a budget (Pareto front, ranking by the error of the ");
+    s += match r.observable {
+        Observable::Slip => "slip):",
+        Observable::VoidFractionVariance => "void-fraction variance):",
+    };
+    for f in front {
+        let _ = write!(
+            s,
+            "\n  up to {:.1} s: {} (error {})",
+            f.wall_seconds,
+            describe(&f.settings),
+            f.error(r.observable).map(|e| format!("{e:.2e}")).unwrap_or_else(|| "-".into())
+        );
+    }
+    Some(s)
+}
+
+pub fn write(r: &StudyReport) -> Result<(), String> {
+    let dir = &r.output_directory;
+    let io = |e: std::io::Error| format!("{}: {e}", dir.display());
+    crate::io::atomic::write(&dir.join("study.csv"), csv(r).as_bytes()).map_err(io)?;
+    let json = serde_json::to_string_pretty(r).map_err(|e| e.to_string())?;
+    crate::io::atomic::write(&dir.join("study.json"), json.as_bytes()).map_err(io)?;
+    plot(r).write(&dir.join("study"))
+}

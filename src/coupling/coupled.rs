@@ -398,22 +398,26 @@ impl CoupledSimulation {
         let t0 = std::time::Instant::now();
         let p = &self.dem.particles;
         // the gas receives the reaction of the fluctuating drag too: V beta slip' = V beta (v - u) - F'
-        let slip: Vec<Vector3<f64>> = (0..n)
+        let slip: Vec<Vector3<f64>> = (0..if self.mode.feeds_back() { n } else { 0 })
             .map(|i| {
                 let base = p.velocity[i] - self.fluid_velocity[i];
                 if self.fluctuating_drag.is_some() && self.beta[i] > 0.0 {
                     let v = 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
-                    base - self.fluctuation[i] / (v * self.beta[i])
+                    // no fluctuation yet before the first substep
+                    base - self.fluctuation.get(i).copied().unwrap_or_else(Vector3::zeros) / (v * self.beta[i])
                 } else {
                     base
                 }
             })
             .collect();
         let grid = self.fluid.grid().clone();
+        // one-way: the gas gets no feedback, so only eps is mapped (the drag law needs phi)
+        let (beta, slip): (&[f64], &[Vector3<f64>]) =
+            if self.mode.feeds_back() { (&self.beta, &slip) } else { (&[], &[]) };
         let fields = mapping::deposit(
             &grid,
             self.kernel.as_ref(),
-            &ParticleSample { position: &p.position_next, radius: &p.radius, beta: &self.beta, slip: &slip },
+            &ParticleSample { position: &p.position_next, radius: &p.radius, beta, slip },
         );
         self.void_fraction = fields.void_fraction.clone();
         let cells = grid.n_cells();

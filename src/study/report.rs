@@ -61,6 +61,17 @@ pub fn plot(r: &StudyReport) -> Plot {
     let all: Vec<_> = r.runs.iter().filter_map(point).collect();
     let mut front: Vec<(f64, f64, f64)> = r.runs.iter().filter(|x| x.pareto).filter_map(point).collect();
     front.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // the front as a staircase: an error holds until a slower run improves on it
+    let mut stairs = Vec::with_capacity(2 * front.len());
+    for (k, p) in front.iter().enumerate() {
+        if k > 0 {
+            stairs.push((p.0, front[k - 1].1, f64::NAN));
+        }
+        stairs.push(*p);
+    }
+    // room above the points for the legend (log10 units)
+    let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    let y_range = (lo.is_finite() && hi.is_finite()).then(|| (lo - 0.1 * (hi - lo) - 0.2, hi + 0.3 * (hi - lo) + 0.5));
     let name = match o {
         Observable::Slip => "slip",
         Observable::VoidFractionVariance => "void-fraction variance",
@@ -71,10 +82,10 @@ pub fn plot(r: &StudyReport) -> Plot {
         y_label: format!("log10 relative error of the {name}"),
         series: vec![
             Series { label: "runs".into(), points: all, style: Style::Hollow, colour: 0 },
-            Series { label: "Pareto front".into(), points: front.clone(), style: Style::Line, colour: 1 },
+            Series { label: "Pareto front".into(), points: stairs, style: Style::Line, colour: 1 },
             Series { label: String::new(), points: front, style: Style::Points, colour: 1 },
         ],
-        y_range: None,
+        y_range,
     }
 }
 

@@ -71,7 +71,8 @@ pub fn plot(r: &StudyReport) -> Plot {
     }
     // room above the points for the legend (log10 units)
     let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
-    let y_range = (lo.is_finite() && hi.is_finite()).then(|| (lo - 0.1 * (hi - lo) - 0.2, hi + 0.3 * (hi - lo) + 0.5));
+    let y_range =
+        (lo.is_finite() && hi.is_finite()).then_some((lo - 0.1 * (hi - lo) - 0.2, hi + 0.3 * (hi - lo) + 0.5));
     let name = match o {
         Observable::Slip => "slip",
         Observable::VoidFractionVariance => "void-fraction variance",

@@ -135,6 +135,20 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Time averages of a coupled run's series.csv over t* >= FROM with block standard
+    /// errors (default: the slip along gravity over u_t and the void-fraction variance).
+    Average {
+        run_dir: PathBuf,
+        #[arg(long, default_value_t = 15.0)]
+        from_tstar: f64,
+        #[arg(long, default_value_t = 10)]
+        blocks: usize,
+        /// comma-separated series columns
+        #[arg(long, value_delimiter = ',', default_values_t = vec!["slip_along_gravity_over_terminal".to_string(), "void_fraction_variance".into()])]
+        columns: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
     /// A PNG (and SVG) picture of a snapshot: the z-averaged solid fraction and the particles
     /// of a one-cell slab, to see clusters.
     Picture {
@@ -594,6 +608,28 @@ fn main() -> ExitCode {
                 Err(e) => {
                     eprintln!("error: {e}");
                     ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Average { run_dir, from_tstar, blocks, columns, json } => {
+            let cols: Vec<&str> = columns.iter().map(String::as_str).collect();
+            match post::series::window_average(&run_dir, &cols, from_tstar, blocks) {
+                Ok(a) if json => {
+                    println!("{}", serde_json::to_string_pretty(&a).unwrap());
+                    ExitCode::SUCCESS
+                }
+                Ok(a) => {
+                    for w in a {
+                        println!(
+                            "{}: {:.6e} +- {:.2e} over t* {:.2}..{:.2} ({} rows, {} blocks)",
+                            w.column, w.mean, w.standard_error, w.from_tstar, w.to_tstar, w.rows, w.blocks
+                        );
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(2)
                 }
             }
         }

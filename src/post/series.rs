@@ -1,0 +1,107 @@
+//! Time averages of a coupled run's `series.csv` over a window of t*, with standard errors
+//! from contiguous time blocks: `foamdem average RUN_DIR --from-tstar T`. This is how the
+//! domain-averaged slip of a run in progress (or of one whose development time differs
+//! from the second-half default of the run summary) is reported.
+
+use std::path::Path;
+
+/// Mean and block standard error of one column over the rows with t* >= from.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct WindowAverage {
+    pub column: String,
+    pub from_tstar: f64,
+    pub to_tstar: f64,
+    pub rows: usize,
+    pub blocks: usize,
+    pub mean: f64,
+    /// NaN with fewer than two blocks
+    pub standard_error: f64,
+}
+
+/// Average `columns` of `dir/series.csv` over t* >= `from_tstar` in `blocks` blocks.
+pub fn window_average(
+    dir: &Path,
+    columns: &[&str],
+    from_tstar: f64,
+    blocks: usize,
+) -> Result<Vec<WindowAverage>, String> {
+    let path = dir.join("series.csv");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or_else(|| format!("{}: empty", path.display()))?.split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| format!("{}: no column `{name}` (columns: {})", path.display(), header.join(", ")))
+    };
+    let t_col = col("tstar")?;
+    let wanted: Vec<usize> = columns.iter().map(|c| col(c)).collect::<Result<_, _>>()?;
+    let mut t = Vec::new();
+    let mut values: Vec<Vec<f64>> = vec![Vec::new(); wanted.len()];
+    for (k, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let parse = |i: usize| {
+            f.get(i)
+                .and_then(|s| s.trim().parse::<f64>().ok())
+                .ok_or_else(|| format!("{}: line {}: column {} is not a number", path.display(), k + 2, i + 1))
+        };
+        let tk = parse(t_col)?;
+        if tk < from_tstar {
+            continue;
+        }
+        t.push(tk);
+        for (v, &c) in values.iter_mut().zip(&wanted) {
+            v.push(parse(c)?);
+        }
+    }
+    if t.is_empty() {
+        return Err(format!("{}: no rows at t* >= {from_tstar}", path.display()));
+    }
+    let blocks = blocks.clamp(1, t.len());
+    let len = t.len() / blocks;
+    Ok(columns
+        .iter()
+        .zip(&values)
+        .map(|(name, v)| {
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let means: Vec<f64> =
+                (0..blocks).map(|b| v[b * len..(b + 1) * len].iter().sum::<f64>() / len as f64).collect();
+            let m = means.iter().sum::<f64>() / blocks as f64;
+            let se = if blocks > 1 {
+                (means.iter().map(|x| (x - m).powi(2)).sum::<f64>() / ((blocks - 1) * blocks) as f64).sqrt()
+            } else {
+                f64::NAN
+            };
+            WindowAverage {
+                column: name.to_string(),
+                from_tstar,
+                to_tstar: t[t.len() - 1],
+                rows: v.len(),
+                blocks,
+                mean,
+                standard_error: se,
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn window_average_by_hand() {
+        let dir = tempfile::tempdir().unwrap();
+        // t* 0..7, values 10 x t*: the window t* >= 4 holds 40, 50, 60, 70 -> mean 55;
+        // two blocks (45, 65): standard error sqrt((10^2 + 10^2) / 2) = 10
+        let mut s = String::from("time,tstar,x\n");
+        for k in 0..8 {
+            s += &format!("{},{},{}\n", k as f64 * 0.1, k as f64, 10.0 * k as f64);
+        }
+        std::fs::write(dir.path().join("series.csv"), s).unwrap();
+        let a = super::window_average(dir.path(), &["x"], 4.0, 2).unwrap();
+        assert_eq!(a[0].rows, 4);
+        assert!((a[0].mean - 55.0).abs() < 1e-12 && (a[0].standard_error - 10.0).abs() < 1e-12, "{a:?}");
+        assert!(super::window_average(dir.path(), &["y"], 0.0, 2).unwrap_err().contains("no column `y`"));
+        assert!(super::window_average(dir.path(), &["x"], 9.0, 2).unwrap_err().contains("no rows"));
+    }
+}

@@ -118,16 +118,26 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
     }
 
     // --- a stage turned off leaves no time in the breakdown ---------------------------
-    let timing = |set: &[&str]| {
+    let summary = |set: &[&str]| {
         let s = scene_with(set, &dir.path().join("timing"));
         match foamdem::coupling::run(&s, false).unwrap() {
-            foamdem::coupling::RunReport::Coupled(c) => c.timing,
+            foamdem::coupling::RunReport::Coupled(c) => c,
             _ => unreachable!(),
         }
     };
-    let off = timing(&["time.duration_tstar=0.01"]);
-    let on = timing(&["time.duration_tstar=0.01", "coupling.hydrodynamic_torque=true"]);
-    println!("optional forces: off {:.3e} s, on {:.3e} s", off.optional_forces, on.optional_forces);
-    assert_eq!(off.optional_forces, 0.0, "torque off must not run");
-    assert!(on.optional_forces > 0.0);
+    let off = summary(&["time.duration_tstar=0.01"]);
+    let on = summary(&["time.duration_tstar=0.01", "coupling.hydrodynamic_torque=true"]);
+    println!("optional forces: off {:.3e} s, on {:.3e} s", off.timing.optional_forces, on.timing.optional_forces);
+    assert_eq!(off.timing.optional_forces, 0.0, "torque off must not run");
+    assert!(on.timing.optional_forces > 0.0);
+    // in-run filtered statistics: no [filter], no time; with one, its time is reported
+    let filtered = summary(&[
+        "time.duration_tstar=0.01",
+        "filter.from_tstar=0.0",
+        "filter.interval=1e-4",
+        "filter.filters=[\"3\"]",
+    ]);
+    println!("filter stage: off {:.3e} s, on {:.3e} s", off.filter_seconds, filtered.filter_seconds);
+    assert_eq!(off.filter_seconds, 0.0);
+    assert!(filtered.filter_seconds > 0.0 && filtered.filter_directory.is_some());
 }

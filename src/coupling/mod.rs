@@ -157,6 +157,9 @@ pub struct CoupledRunSummary {
     /// drag, DEM; and the part of the fluid time spent moving bytes through the exchange
     pub timing: crate::coupling::coupled::CoupledTiming,
     pub exchange_seconds: f64,
+    /// wall time of the in-run filtered statistics in this session of the run (0 without
+    /// a `[filter]` table)
+    pub filter_seconds: f64,
     /// the in-run filtered statistics (`[filter]`), if the scene asked for them
     pub filter_directory: Option<PathBuf>,
     pub output_directory: PathBuf,
@@ -409,6 +412,8 @@ fn run_coupled_from(
     let (mut max_drift, mut max_cont, mut p_iters, mut p_solves) = (0.0f64, 0.0f64, 0usize, 0usize);
     let mut last_var = 0.0;
     let mut last_correction = 0.0;
+    // wall time of the in-run filtered statistics (0 when the scene has no [filter])
+    let mut filter_seconds = 0.0;
     let mut first_step = 1;
     let mut wall_before = 0.0;
     let mut snapshots = 0usize;
@@ -541,11 +546,13 @@ fn run_coupled_from(
         }
         if let Some((fs, interval)) = &scene.filter {
             if due(*interval, t_before, s.time) && s.time * g / u_t >= fs.from_tstar {
+                let t_filter = Instant::now();
                 let snap = sim.snapshot(u_t);
                 if filter_acc.is_none() {
                     filter_acc = Some(crate::post::Accumulated::start(&snap, fs).map_err(anyhow::Error::msg)?);
                 }
                 filter_acc.as_mut().unwrap().add(&snap).map_err(anyhow::Error::msg)?;
+                filter_seconds += t_filter.elapsed().as_secs_f64();
             }
         }
         if due(scene.output.checkpoint_interval, t_before, s.time) || last {
@@ -620,6 +627,7 @@ fn run_coupled_from(
         fluid_solver: fluid_name,
         timing: sim.timing,
         exchange_seconds: sim.fluid.exchange_seconds(),
+        filter_seconds,
         filter_directory,
         output_directory: out.clone(),
     })

@@ -140,4 +140,29 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
     println!("filter stage: off {:.3e} s, on {:.3e} s", off.filter_seconds, filtered.filter_seconds);
     assert_eq!(off.filter_seconds, 0.0);
     assert!(filtered.filter_seconds > 0.0 && filtered.filter_directory.is_some());
+
+    // --- frictionless particles keep no tangential history ----------------------------
+    for friction in [0.0, 0.3] {
+        let s = scene::from_str(
+            include_str!("../scenes/granular_gas.toml"),
+            Path::new("granular_gas.toml"),
+            &[
+                "particles.volume_fraction=0.3".to_string(),
+                format!("contact.friction={friction}"),
+                "output.directory=\"out/unused\"".into(),
+            ],
+        )
+        .unwrap();
+        let mut dem = s.build_dem().unwrap();
+        dem.run_steps(300);
+        let (contacts, histories) = (dem.stats.pair_contacts, dem.neighbors.contact_count());
+        println!("friction {friction}: {contacts} contacts, {histories} stored tangential springs");
+        assert!(contacts > 0);
+        if friction == 0.0 {
+            assert_eq!(histories, 0, "frictionless contacts must not store springs");
+            assert!(s.summary().contains("frictionless: no tangential history"));
+        } else {
+            assert_eq!(histories, 2 * contacts, "one spring per contact side");
+        }
+    }
 }

@@ -354,3 +354,21 @@ fn fluid_step_adapts_to_the_courant_limit() {
     assert!(steps > fixed_steps, "the step must have shrunk");
     assert!(max_co < 0.45, "Courant {max_co}");
 }
+
+/// A lattice that the particle count cannot fill is announced: 4,001 particles in the box of
+/// scenes/homogeneous_suspension.toml need 10 x 41 x 10 = 4,100 sites, leaving 99 empty (a
+/// non-uniform packing); 4,000 fill 10 x 40 x 10 exactly and raise no warning.
+#[test]
+fn a_partly_filled_lattice_is_announced() {
+    let text = include_str!("../scenes/homogeneous_suspension.toml");
+    let path = std::path::Path::new("homogeneous_suspension.toml");
+    let full = foamdem::scene::from_str(text, path, &[]).unwrap();
+    assert!(full.warnings.iter().all(|w| !w.contains("lattice")), "{:?}", full.warnings);
+    let partial = foamdem::scene::from_str(text, path, &["particles.count=4001".into()]).unwrap();
+    let w = partial.warnings.iter().find(|w| w.contains("lattice")).expect("a warning");
+    println!("{w}");
+    assert!(
+        w.contains("4100 sites for 4001 particles") && w.contains("99 sites stay empty") && w.contains("4000"),
+        "{w}"
+    );
+}

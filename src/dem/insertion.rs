@@ -112,21 +112,27 @@ pub fn random_positions(domain: &Domain, radii: &[f64], seed: u64) -> Result<Vec
 
 /// A near-cubic simple lattice filling the box: n_x : n_y : n_z follow the box's
 /// aspect ratio, and the first `n` sites (x fastest) are used. Sites sit at cell centres.
-pub fn lattice_positions(domain: &Domain, n: usize, max_radius: f64) -> Result<Vec<Vector3<f64>>, InsertionError> {
+/// Sites per axis of the simple cubic lattice `lattice_positions` fills with `n`
+/// particles: when their product exceeds n, the last sites (in x-fastest order) stay empty.
+pub fn lattice_sites(domain: &Domain, n: usize) -> [usize; 3] {
     let l = domain.length;
-    let spacing0 = (domain.volume() / n as f64).cbrt();
     let mut counts = [0usize; 3];
-    // grow the spacing guess down until the lattice holds n sites
-    let mut s = spacing0;
+    // shrink the spacing guess until the lattice holds n sites
+    let mut s = (domain.volume() / n.max(1) as f64).cbrt();
     loop {
         for k in 0..3 {
             counts[k] = ((l[k] / s).floor() as usize).max(1);
         }
         if counts[0] * counts[1] * counts[2] >= n {
-            break;
+            return counts;
         }
         s *= 0.999;
     }
+}
+
+pub fn lattice_positions(domain: &Domain, n: usize, max_radius: f64) -> Result<Vec<Vector3<f64>>, InsertionError> {
+    let l = domain.length;
+    let counts = lattice_sites(domain, n);
     let spacing = (0..3).map(|k| l[k] / counts[k] as f64).fold(f64::INFINITY, f64::min);
     if spacing < 2.0 * max_radius {
         return Err(InsertionError::LatticeTooTight { wanted: n, diameter: 2.0 * max_radius, spacing });

@@ -626,6 +626,28 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             }
             insertion::lattice_positions(&domain, diameters.len(), d_max / 2.0)
                 .map_err(|e| src.error("particles.placement", "\"lattice\"", e.to_string()))?;
+            let sites = insertion::lattice_sites(&domain, diameters.len());
+            let total = sites[0] * sites[1] * sites[2];
+            if total != diameters.len() {
+                warnings.push(format!(
+                    "placement \"lattice\": {} x {} x {} = {total} sites for {} particles, so {} sites stay empty \
+                     and the packing is not uniform; a particles.count of {} fills this box",
+                    sites[0],
+                    sites[1],
+                    sites[2],
+                    diameters.len(),
+                    total - diameters.len(),
+                    {
+                        // the nearest full lattice below n for the box's aspect ratio
+                        let mut below = insertion::lattice_sites(&domain, diameters.len());
+                        while below.iter().product::<usize>() > diameters.len() && below.iter().all(|&c| c > 1) {
+                            let k = (0..3).max_by(|&a, &b| below[a].cmp(&below[b])).unwrap_or(0);
+                            below[k] -= 1;
+                        }
+                        below.iter().product::<usize>()
+                    }
+                ));
+            }
             Placement::Lattice
         }
         "file" => Placement::File(PathBuf::from(p.placement_file.clone().unwrap_or_default())),

@@ -288,7 +288,8 @@ enum BenchCommand {
 }
 
 /// Print a run's summary (text or JSON), or its error.
-fn report(result: anyhow::Result<coupling::RunReport>, json: bool) -> ExitCode {
+/// A result as pretty JSON or as its text; an error on stderr with a failure exit.
+fn report<T: serde::Serialize + std::fmt::Display>(result: anyhow::Result<T>, json: bool) -> ExitCode {
     match result {
         Ok(summary) if json => {
             println!("{}", serde_json::to_string_pretty(&summary).unwrap());
@@ -488,20 +489,7 @@ fn main() -> ExitCode {
                 }
             };
             let interval = snapshot_interval.unwrap_or(s.steps as f64 * s.dem_step / 5.0);
-            match coupling::compare::compare(&s, interval, !quiet && !json) {
-                Ok(r) if json => {
-                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
-                    ExitCode::SUCCESS
-                }
-                Ok(r) => {
-                    println!("{r}");
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e:#}");
-                    ExitCode::FAILURE
-                }
-            }
+            report(coupling::compare::compare(&s, interval, !quiet && !json), json)
         }
         Command::Study { scene, vary, set, reference, observable, out, threads, quiet, json } => {
             if let Err(code) = set_threads(threads) {
@@ -545,20 +533,7 @@ fn main() -> ExitCode {
                     );
                 }
             });
-            match result {
-                Ok(r) if json => {
-                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
-                    ExitCode::SUCCESS
-                }
-                Ok(r) => {
-                    println!("{}", study::report::text(&r));
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e:#}");
-                    ExitCode::FAILURE
-                }
-            }
+            report(result, json)
         }
         Command::Filter {
             run_dir,

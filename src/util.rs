@@ -19,21 +19,26 @@ pub fn counting_sort(bucket_of: &[u32], buckets: usize) -> (Vec<u32>, Vec<u32>) 
     (start, order)
 }
 
-/// Mean of the second half of a per-step series and its standard error from `blocks`
-/// contiguous blocks (NaN error with fewer than two blocks): the usual estimate for a
-/// time series whose first half is development.
-pub fn second_half_mean(series: &[f64], blocks: usize) -> (f64, f64) {
-    let half = &series[series.len() / 2..];
-    let mean = half.iter().sum::<f64>() / half.len().max(1) as f64;
-    let blocks = blocks.min(half.len()).max(1);
-    let len = half.len() / blocks;
+/// Mean of a series and the standard error of that mean from `blocks` contiguous blocks
+/// (clamped to the series length; NaN error with fewer than two blocks).
+pub fn block_mean(series: &[f64], blocks: usize) -> (f64, f64) {
+    let mean = series.iter().sum::<f64>() / series.len().max(1) as f64;
+    let blocks = blocks.min(series.len()).max(1);
+    let len = series.len() / blocks;
     if len == 0 || blocks < 2 {
         return (mean, f64::NAN);
     }
-    let means: Vec<f64> = (0..blocks).map(|b| half[b * len..(b + 1) * len].iter().sum::<f64>() / len as f64).collect();
+    let means: Vec<f64> =
+        (0..blocks).map(|b| series[b * len..(b + 1) * len].iter().sum::<f64>() / len as f64).collect();
     let m = means.iter().sum::<f64>() / blocks as f64;
     let var = means.iter().map(|x| (x - m).powi(2)).sum::<f64>() / ((blocks - 1) * blocks) as f64;
     (mean, var.sqrt())
+}
+
+/// [`block_mean`] of the second half of a per-step series: the usual estimate for a time
+/// series whose first half is development.
+pub fn second_half_mean(series: &[f64], blocks: usize) -> (f64, f64) {
+    block_mean(&series[series.len() / 2..], blocks)
 }
 
 #[cfg(test)]

@@ -51,6 +51,15 @@ fn simulation(
     CoupledSimulation::new(dem, fluid, Box::new(Quartic), drag::law_by_name(law).unwrap(), GAS, mode, 1, rho_mix, u_t)
 }
 
+/// Random non-overlapping particles filling a periodic box of `cells` cells of size `h` to
+/// volume fraction `phi`.
+fn random_fill(cells: [usize; 3], h: f64, phi: f64, seed: u64) -> Vec<Vector3<f64>> {
+    let length = Vector3::new(cells[0] as f64 * h, cells[1] as f64 * h, cells[2] as f64 * h);
+    let domain = Domain::new(length, [true; 3]);
+    let n = (phi * domain.volume() / (PI / 6.0 * D.powi(3))) as usize;
+    insertion::random_positions(&domain, &vec![D / 2.0; n], seed).unwrap()
+}
+
 /// One particle in the middle of an 8 x 16 x 8 box of 3.33 d cells, one-way coupled with
 /// Schiller-Naumann drag.
 fn lone_particle(dt: f64) -> CoupledSimulation {
@@ -150,12 +159,9 @@ fn homogeneous_suspension_matches_force_balance() {
 /// particle volume.
 #[test]
 fn four_way_momentum_conservation_and_volume() {
-    let h = 3.33 * D;
-    let cells = [6usize, 12, 6];
-    let length = Vector3::new(6.0 * h, 12.0 * h, 6.0 * h);
-    let domain = Domain::new(length, [true; 3]);
-    let n = (0.15 * domain.volume() / (PI / 6.0 * D.powi(3))) as usize;
-    let pos = insertion::random_positions(&domain, &vec![D / 2.0; n], 5).unwrap();
+    let (h, cells) = (3.33 * D, [6usize, 12, 6]);
+    let pos = random_fill(cells, h, 0.15, 5);
+    let n = pos.len();
     // DEM step t_c/50 for k_n = 6 N/m: 3.3e-7 s; 20 substeps per fluid step
     let mut sim = simulation(pos, cells, h, "beetstra", CouplingMode::FourWay, 3.3e-7, Vector3::zeros());
     sim.substeps = 20;
@@ -372,12 +378,9 @@ fn a_nan_stops_the_run_naming_where_and_what() {
 /// corrected one stays below 1e-3 of M_p u_t.
 #[test]
 fn momentum_correction_bounds_the_long_run_drift() {
-    let h = 3.33 * D;
-    let cells = [6usize, 24, 6];
-    let length = Vector3::new(6.0 * h, 24.0 * h, 6.0 * h);
-    let domain = Domain::new(length, [true; 3]);
-    let n = (0.05 * domain.volume() / (PI / 6.0 * D.powi(3))) as usize;
-    let pos = insertion::random_positions(&domain, &vec![D / 2.0; n], 11).unwrap();
+    let (h, cells) = (3.33 * D, [6usize, 24, 6]);
+    let pos = random_fill(cells, h, 0.05, 11);
+    let n = pos.len();
     let mut drifts = Vec::new();
     for correct in [false, true] {
         let mut sim = simulation(pos.clone(), cells, h, "beetstra", CouplingMode::FourWay, 3.3e-7, Vector3::zeros());

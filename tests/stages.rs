@@ -94,8 +94,8 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
         100.0 * (peak as f64 / est.total() - 1.0)
     );
     assert!((peak as f64 - est.total()).abs() < 0.25 * est.total(), "dry peak {peak} vs {}", est.total());
-    let json = serde_json::to_value(&report).unwrap();
-    assert!(json.get("timing").map(|t| t.get("fluid").is_none() && t.get("mapping").is_none()).unwrap_or(true));
+    // the dry loop ran (DEM only), not the coupled one with its fluid and mapping stages
+    assert!(matches!(report, foamdem::coupling::RunReport::Dry(_)), "a dry scene must run the DEM-only loop");
 
     // --- coupled: the default box and the same particles on a finer grid -------------
     for (label, set) in [

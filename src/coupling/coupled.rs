@@ -83,8 +83,9 @@ pub struct CoupledSimulation {
     /// The run stops (naming the cell) when the mapped void fraction of a cell falls below
     /// this: the volume-averaged equations and the drag laws lose their meaning as eps
     /// goes to zero (the particles overlap there, or are larger than the cells), and a floor
-    /// would break the volume balance silently. Default 0.2, below any packing of spheres
-    /// averaged over a cell of at least a diameter.
+    /// would break the volume balance silently. Default 0.2, below the void fraction of the
+    /// densest packing of equal spheres (1 - 0.74 = 0.26): a cell under it holds overlapping
+    /// particles or more particle volume than the kernel should put there.
     pub min_void_fraction: f64,
     /// optional: Ornstein-Uhlenbeck fluctuating drag (off by default)
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
@@ -398,26 +399,29 @@ impl CoupledSimulation {
         let t0 = std::time::Instant::now();
         let p = &self.dem.particles;
         // the gas receives the reaction of the fluctuating drag too: V beta slip' = V beta (v - u) - F'
-        let slip: Vec<Vector3<f64>> = (0..if self.mode.feeds_back() { n } else { 0 })
-            .map(|i| {
-                let base = p.velocity[i] - self.fluid_velocity[i];
-                if self.fluctuating_drag.is_some() && self.beta[i] > 0.0 {
-                    let v = 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
-                    // no fluctuation yet before the first substep
-                    base - self.fluctuation.get(i).copied().unwrap_or_else(Vector3::zeros) / (v * self.beta[i])
-                } else {
-                    base
-                }
-            })
-            .collect();
-        let grid = self.fluid.grid().clone();
         // one-way: the gas gets no feedback, so only eps is mapped (the drag law needs phi)
-        let (beta, slip): (&[f64], &[Vector3<f64>]) =
-            if self.mode.feeds_back() { (&self.beta, &slip) } else { (&[], &[]) };
+        let slip: Vec<Vector3<f64>> = if self.mode.feeds_back() {
+            (0..n)
+                .map(|i| {
+                    let base = p.velocity[i] - self.fluid_velocity[i];
+                    if self.fluctuating_drag.is_some() && self.beta[i] > 0.0 {
+                        let v = 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
+                        // no fluctuation yet before the first substep
+                        base - self.fluctuation.get(i).copied().unwrap_or_else(Vector3::zeros) / (v * self.beta[i])
+                    } else {
+                        base
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let grid = self.fluid.grid().clone();
+        let beta: &[f64] = if self.mode.feeds_back() { &self.beta } else { &[] };
         let fields = mapping::deposit(
             &grid,
             self.kernel.as_ref(),
-            &ParticleSample { position: &p.position_next, radius: &p.radius, beta, slip },
+            &ParticleSample { position: &p.position_next, radius: &p.radius, beta, slip: &slip },
         );
         self.void_fraction = fields.void_fraction.clone();
         let cells = grid.n_cells();

@@ -59,20 +59,11 @@ pub fn window_average(
         return Err(format!("{}: no rows at t* >= {from_tstar}", path.display()));
     }
     let blocks = blocks.clamp(1, t.len());
-    let len = t.len() / blocks;
     Ok(columns
         .iter()
         .zip(&values)
         .map(|(name, v)| {
-            let mean = v.iter().sum::<f64>() / v.len() as f64;
-            let means: Vec<f64> =
-                (0..blocks).map(|b| v[b * len..(b + 1) * len].iter().sum::<f64>() / len as f64).collect();
-            let m = means.iter().sum::<f64>() / blocks as f64;
-            let se = if blocks > 1 {
-                (means.iter().map(|x| (x - m).powi(2)).sum::<f64>() / ((blocks - 1) * blocks) as f64).sqrt()
-            } else {
-                f64::NAN
-            };
+            let (mean, standard_error) = crate::util::block_mean(v, blocks);
             WindowAverage {
                 column: name.to_string(),
                 from_tstar,
@@ -80,7 +71,7 @@ pub fn window_average(
                 rows: v.len(),
                 blocks,
                 mean,
-                standard_error: se,
+                standard_error,
             }
         })
         .collect())

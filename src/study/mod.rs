@@ -415,47 +415,41 @@ pub fn run(plan: &Plan, progress: bool, mut on_run: impl FnMut(&StudyRun, bool))
     std::fs::create_dir_all(&plan.out)
         .map_err(|e| anyhow::anyhow!("{}: cannot create the study folder: {e}", plan.out.display()))?;
     let finest = plan.runs.len() - 1;
-    let mut done: Vec<StudyRun> = Vec::new();
+    let mut report = StudyReport {
+        scene: plan.scene_name.clone(),
+        variations: plan.variations.clone(),
+        reference: plan.reference.describe(),
+        observable: plan.observable,
+        runs: Vec::with_capacity(plan.runs.len()),
+        output_directory: plan.out.clone(),
+    };
     for (index, p) in plan.runs.iter().enumerate() {
-        let dir = p.scene.output.directory.clone();
-        let previous: Option<StudyRun> = std::fs::read(record_path(&dir))
+        let dir = &p.scene.output.directory;
+        let hash = scene_hash(&p.scene);
+        let previous: Option<StudyRun> = std::fs::read(record_path(dir))
             .ok()
             .and_then(|b| serde_json::from_slice::<StudyRun>(&b).ok())
-            .filter(|r| r.settings == p.settings && r.index == index && r.scene_hash == scene_hash(&p.scene));
-        let (r, reused) = match previous {
-            Some(r) => (r, true),
+            .filter(|r| r.settings == p.settings && r.scene_hash == hash);
+        let reused = previous.is_some();
+        let r = match previous {
+            Some(r) => r,
             None => {
                 let summary = match crate::coupling::run(&p.scene, progress)? {
                     RunReport::Coupled(s) => s,
                     RunReport::Dry(_) => unreachable!("the plan holds coupled scenes only"),
                 };
                 let mut r = StudyRun::from_summary(index, p.settings.clone(), &summary);
-                r.scene_hash = scene_hash(&p.scene);
-                crate::io::atomic::write(&record_path(&dir), serde_json::to_string_pretty(&r)?.as_bytes())?;
-                (r, false)
+                r.scene_hash = hash;
+                crate::io::atomic::write(&record_path(dir), serde_json::to_string_pretty(&r)?.as_bytes())?;
+                r
             }
         };
-        done.push(r);
-        evaluate(&mut done, &plan.reference, plan.reference_values.as_ref(), plan.observable, finest);
-        let report = StudyReport {
-            scene: plan.scene_name.clone(),
-            variations: plan.variations.clone(),
-            reference: plan.reference.describe(),
-            observable: plan.observable,
-            runs: done.clone(),
-            output_directory: plan.out.clone(),
-        };
+        report.runs.push(r);
+        evaluate(&mut report.runs, &plan.reference, plan.reference_values.as_ref(), plan.observable, finest);
         report::write(&report).map_err(anyhow::Error::msg)?;
-        on_run(done.last().expect("just pushed"), reused);
+        on_run(report.runs.last().expect("just pushed"), reused);
     }
-    Ok(StudyReport {
-        scene: plan.scene_name.clone(),
-        variations: plan.variations.clone(),
-        reference: plan.reference.describe(),
-        observable: plan.observable,
-        runs: done,
-        output_directory: plan.out.clone(),
-    })
+    Ok(report)
 }
 
 #[cfg(test)]

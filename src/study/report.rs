@@ -149,6 +149,12 @@ pub fn advice(r: &StudyReport) -> Option<String> {
     Some(s)
 }
 
+impl std::fmt::Display for StudyReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&text(self))
+    }
+}
+
 pub fn write(r: &StudyReport) -> Result<(), String> {
     let dir = &r.output_directory;
     let io = |e: std::io::Error| format!("{}: {e}", dir.display());

@@ -104,6 +104,11 @@ pub struct OpenFoamSolver {
 }
 
 /// The last lines of the solver's log, for error messages.
+/// How a dead solver is reported, by the watcher thread and by a waiting exchange alike.
+fn exit_message(status: std::process::ExitStatus, step: u64, log: &Path) -> String {
+    format!("foamdemFoam exited ({status}) during fluid step {step}; its log {}: {}", log.display(), log_tail(log))
+}
+
 fn log_tail(path: &Path) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
@@ -154,12 +159,7 @@ impl OpenFoamSolver {
             std::thread::spawn(move || {
                 while !stop.load(Ordering::Relaxed) {
                     if let Ok(Some(status)) = child.lock().unwrap().try_wait() {
-                        *died.lock().unwrap() = Some(format!(
-                            "foamdemFoam exited ({status}) during fluid step {}; its log {}: {}",
-                            step.load(Ordering::Relaxed),
-                            log.display(),
-                            log_tail(&log)
-                        ));
+                        *died.lock().unwrap() = Some(exit_message(status, step.load(Ordering::Relaxed), &log));
                         return;
                     }
                     std::thread::sleep(Duration::from_millis(50));
@@ -218,11 +218,7 @@ impl OpenFoamSolver {
         self.current_step.store(m.step, Ordering::Relaxed);
         let (child, log, step) = (&self.child, &self.log, m.step);
         let mut alive = || match child.lock().unwrap().try_wait() {
-            Ok(Some(status)) => Err(format!(
-                "foamdemFoam exited ({status}) during fluid step {step}; its log {}: {}",
-                log.display(),
-                log_tail(log)
-            )),
+            Ok(Some(status)) => Err(exit_message(status, step, log)),
             Ok(None) => Ok(()),
             Err(e) => Err(format!("cannot watch foamdemFoam: {e}")),
         };

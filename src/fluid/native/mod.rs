@@ -1,5 +1,6 @@
 //! The native finite-volume solver for the volume-averaged gas equations (physics.md
-//! section 4, model A) on a uniform, fully periodic Cartesian grid.
+//! section 4, model A) on a uniform Cartesian grid, periodic or bounded by no-slip walls
+//! on each axis.
 //!
 //! Staggered (MAC) grid: pressure, eps, K and S at cell centres, each velocity component
 //! on the faces normal to it. On a uniform Cartesian grid this gives the exact discrete
@@ -16,6 +17,14 @@
 //! carries eps_f^2 / (a_P + K)_f and the d(eps)/dt term (switchable).
 //! Viscous term: div(eps mu grad u) (the div(eps mu grad u^T) part is neglected, as is usual
 //! in CFD-DEM codes).
+//!
+//! Walls: on a walled axis a the low face of the first cell is the wall (the high face of
+//! the last cell is the same stored face, as on a periodic axis, so the storage does not
+//! change): its normal velocity is held at 0, the pressure equation has no coefficient
+//! there (a zero-flux, Neumann boundary, so the constant null space remains), and the
+//! tangential components, whose nodes lie half a cell from the wall, see the no-slip
+//! condition as the viscous flux mu eps (0 - u) / (h/2) (a mirrored ghost node). Convective
+//! fluxes through a wall vanish because they are carried by the wall-normal velocity.
 
 pub mod par;
 pub mod pressure;
@@ -101,6 +110,9 @@ pub struct NativeSolver {
     pub p: Vec<f64>,
     plus: [Vec<u32>; 3],
     minus: [Vec<u32>; 3],
+    /// per cell: bit a set when the cell touches the low wall of walled axis a, bit 3 + a
+    /// when it touches the high wall (0 everywhere in a periodic box)
+    boundary: Vec<u8>,
     time: f64,
     dt_old: f64,
     steps: u64,
@@ -125,16 +137,26 @@ fn shifted(grid: &Grid, a: usize, s: i64) -> Vec<u32> {
 
 impl NativeSolver {
     pub fn new(grid: Grid, settings: NativeSettings) -> Self {
-        assert!(
-            grid.periodic.iter().all(|&p| p),
-            "the native solver handles fully periodic boxes only (walls: not yet)"
-        );
         let n = grid.n_cells();
         let h = [grid.cell.x, grid.cell.y, grid.cell.z];
+        let [nx, ny, _] = grid.dims;
+        let boundary = (0..n)
+            .map(|c| {
+                let ijk = [c % nx, (c / nx) % ny, c / (nx * ny)];
+                (0..3).fold(0u8, |m, a| {
+                    if grid.periodic[a] {
+                        m
+                    } else {
+                        m | (u8::from(ijk[a] == 0) << a) | (u8::from(ijk[a] + 1 == grid.dims[a]) << (3 + a))
+                    }
+                })
+            })
+            .collect();
         Self {
             plus: std::array::from_fn(|a| shifted(&grid, a, 1)),
             minus: std::array::from_fn(|a| shifted(&grid, a, -1)),
-            pressure: PressureSolver::new(grid.dims, h),
+            boundary,
+            pressure: PressureSolver::with_walls(grid.dims, h, grid.periodic),
             u: std::array::from_fn(|_| vec![0.0; n]),
             u_old: std::array::from_fn(|_| vec![0.0; n]),
             u_old2: std::array::from_fn(|_| vec![0.0; n]),
@@ -188,6 +210,19 @@ impl NativeSolver {
         Vector3::from_fn(|d, _| {
             (0..self.grid.n_cells()).map(|c| self.face_eps(&self.eps, d, c) * self.u[d][c]).sum::<f64>() * v
         })
+    }
+
+    /// The low face of cell c along a is a wall (its normal velocity is 0).
+    #[inline(always)]
+    fn is_wall_face(&self, a: usize, c: usize) -> bool {
+        self.boundary[c] & (1 << a) != 0
+    }
+
+    /// The link between face node (d, c) and (d, c + e_a) crosses the wall of axis a (c
+    /// touches the high wall, c + e_a the low one: the wrap of a periodic axis).
+    #[inline(always)]
+    fn link_crosses_wall(&self, a: usize, c: usize) -> bool {
+        self.boundary[c] & (1 << (3 + a)) != 0
     }
 
     #[inline(always)]
@@ -358,6 +393,39 @@ impl FluidSolver for NativeSolver {
                 }
             }
         }
+        // viscous diagonal per face row; with walls the off-diagonal couplings to wall
+        // nodes (d == a) and across walls (d != a) are removed: a wall-normal wall node is a
+        // Dirichlet 0 at distance h (its coefficient stays on the diagonal), a tangential
+        // node sees the wall at h/2 (coefficient 2 mu eps / h^2 on the diagonal)
+        let mut visc_diag: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        for d in 0..3 {
+            for c in 0..n {
+                visc_diag[d][c] = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
+            }
+        }
+        if self.boundary.iter().any(|&b| b != 0) {
+            for d in 0..3 {
+                for a in (0..3).filter(|&a| !self.grid.periodic[a]) {
+                    for c in 0..n {
+                        if !self.link_crosses_wall(a, c) {
+                            continue;
+                        }
+                        let cp = self.plus[a][c] as usize;
+                        if d != a {
+                            for row in [c, cp] {
+                                let wall = 2.0 * s.viscosity * self.face_eps(&self.eps, d, row) / (self.h[a] * self.h[a]);
+                                visc_diag[d][row] += wall - visc[d][a][c];
+                            }
+                        }
+                        visc[d][a][c] = 0.0;
+                        if d == a {
+                            // the wall face cp: no link to its interior neighbour either
+                            visc[d][a][cp] = 0.0;
+                        }
+                    }
+                }
+            }
+        }
         let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
         let mut a_p: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
         let mut b: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
@@ -380,8 +448,12 @@ impl FluidSolver for NativeSolver {
                     let mut b_d = vec![0.0; n];
                     let mut rhs = vec![0.0; n];
                     for c in 0..n {
-                        let nb: f64 = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
-                        let ap = rho * a0 * eps_f[d][c] + k_f[d][c] + nb;
+                        if self.is_wall_face(d, c) {
+                            // an identity row: u = 0 on the wall
+                            ap_d[c] = 1.0;
+                            continue;
+                        }
+                        let ap = rho * a0 * eps_f[d][c] + k_f[d][c] + visc_diag[d][c];
                         ap_d[c] = ap / alpha_u;
                         b_d[c] = time_rhs[d][c] - rho * conv[c]
                             + src_f[d][c]
@@ -390,6 +462,9 @@ impl FluidSolver for NativeSolver {
                         rhs[c] = b_d[c] - eps_f[d][c] * grad_p;
                     }
                     let mut x = self.u[d].clone();
+                    for c in (0..n).filter(|&c| self.is_wall_face(d, c)) {
+                        x[c] = 0.0;
+                    }
                     let it = self.solve_momentum(&ap_d, &visc[d], &rhs, &mut x);
                     (x, ap_d, b_d, it)
                 })
@@ -403,7 +478,7 @@ impl FluidSolver for NativeSolver {
             // pressure correctors
             for d in 0..3 {
                 for c in 0..n {
-                    coef[d][c] = eps_f[d][c] * eps_f[d][c] / a_p[d][c];
+                    coef[d][c] = if self.is_wall_face(d, c) { 0.0 } else { eps_f[d][c] * eps_f[d][c] / a_p[d][c] };
                 }
             }
             self.pressure.set_coefficients([&coef[0], &coef[1], &coef[2]]);
@@ -416,7 +491,7 @@ impl FluidSolver for NativeSolver {
                             let (pp, m) = (self.plus[a][c] as usize, self.minus[a][c] as usize);
                             off += visc[d][a][c] * self.u[d][pp] + visc[d][a][m] * self.u[d][m];
                         }
-                        hbya[d][c] = (b[d][c] + off) / a_p[d][c];
+                        hbya[d][c] = if self.is_wall_face(d, c) { 0.0 } else { (b[d][c] + off) / a_p[d][c] };
                     }
                 }
                 // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad)
@@ -442,7 +517,11 @@ impl FluidSolver for NativeSolver {
                 for d in 0..3 {
                     for c in 0..n {
                         let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
-                        self.u[d][c] = hbya[d][c] - eps_f[d][c] / a_p[d][c] * grad_p;
+                        self.u[d][c] = if self.is_wall_face(d, c) {
+                            0.0
+                        } else {
+                            hbya[d][c] - eps_f[d][c] / a_p[d][c] * grad_p
+                        };
                     }
                 }
             }
@@ -502,7 +581,15 @@ impl FluidSolver for NativeSolver {
             for d in 0..3 {
                 let (cp, cm) = (self.plus[d][c] as usize, self.minus[d][c] as usize);
                 st.velocity[c][d] = 0.5 * (self.u[d][c] + self.u[d][cp]);
-                st.pressure_gradient[c][d] = (self.p[cp] - self.p[cm]) / (2.0 * self.h[d]) + rho_mix_g[d];
+                // next to a wall the one-sided difference of the interior face
+                let (hi, lo, span) = if self.is_wall_face(d, c) {
+                    (cp, c, 1.0)
+                } else if self.link_crosses_wall(d, c) {
+                    (c, cm, 1.0)
+                } else {
+                    (cp, cm, 2.0)
+                };
+                st.pressure_gradient[c][d] = (self.p[hi] - self.p[lo]) / (span * self.h[d]) + rho_mix_g[d];
             }
         }
         st

@@ -1,9 +1,11 @@
-//! The pressure equation -div(c grad p) = rhs on a periodic uniform grid, with c the
+//! The pressure equation -div(c grad p) = rhs on a uniform grid, with c the
 //! face coefficient eps_f^2 / (a_P + K)_f: conjugate gradients preconditioned by one
 //! geometric-multigrid V-cycle (red-black Gauss-Seidel, forward before and backward after
 //! the coarse correction, so the preconditioner is symmetric), coarse levels re-discretised
 //! with face-averaged coefficients. The constant null space of the periodic problem is
-//! removed from the right-hand side and every preconditioned residual.
+//! removed from the right-hand side and every preconditioned residual. Walls are zero
+//! face coefficients on the wall faces (a Neumann boundary; the same constant null space),
+//! and coarse wall faces average only fine wall faces, so every level keeps them.
 
 use rayon::prelude::*;
 
@@ -16,6 +18,7 @@ struct Level {
     diag: Vec<f64>,
     /// coarsening factor to the next level per axis (1 or 2)
     factor: [usize; 3],
+    periodic: [bool; 3],
     // work vectors
     x: Vec<f64>,
     b: Vec<f64>,
@@ -132,8 +135,9 @@ impl Level {
                     }
                 }
             };
-            // red-black independence needs even extents on periodic axes
-            if lv.n() >= PARALLEL_CELLS && d.iter().all(|n| n % 2 == 0) {
+            // red-black independence needs even extents on periodic axes (a walled axis has
+            // no coupling across its wrap)
+            if lv.n() >= PARALLEL_CELLS && (0..3).all(|a| d[a] % 2 == 0 || !lv.periodic[a]) {
                 (0..d[2]).into_par_iter().for_each(body);
             } else {
                 (0..d[2]).for_each(body);
@@ -188,6 +192,12 @@ pub struct PressureSolver {
 impl PressureSolver {
     /// A solver for a periodic grid of `dims` cells of size `h` (m).
     pub fn new(dims: [usize; 3], h: [f64; 3]) -> Self {
+        Self::with_walls(dims, h, [true; 3])
+    }
+
+    /// As `new`, with walls on the axes that are not periodic: the caller gives those wall
+    /// faces (the low face of the first cell) a zero coefficient.
+    pub fn with_walls(dims: [usize; 3], h: [f64; 3], periodic: [bool; 3]) -> Self {
         let mut levels = Vec::new();
         let (mut d, mut hh) = (dims, h);
         loop {
@@ -199,6 +209,7 @@ impl PressureSolver {
                 coef: std::array::from_fn(|_| vec![1.0; n]),
                 diag: vec![0.0; n],
                 factor,
+                periodic,
                 x: vec![0.0; n],
                 b: vec![0.0; n],
                 r: vec![0.0; n],

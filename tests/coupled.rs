@@ -23,8 +23,23 @@ fn simulation(
     dt: f64,
     velocity: Vector3<f64>,
 ) -> CoupledSimulation {
+    simulation_in([true; 3], positions, cells, h, law, mode, dt, velocity)
+}
+
+/// As `simulation`, periodic or walled per axis.
+#[allow(clippy::too_many_arguments)]
+fn simulation_in(
+    periodic: [bool; 3],
+    positions: Vec<Vector3<f64>>,
+    cells: [usize; 3],
+    h: f64,
+    law: &str,
+    mode: CouplingMode,
+    dt: f64,
+    velocity: Vector3<f64>,
+) -> CoupledSimulation {
     let length = Vector3::new(cells[0] as f64 * h, cells[1] as f64 * h, cells[2] as f64 * h);
-    let domain = Domain::new(length, [true; 3]);
+    let domain = Domain::new(length, periodic);
     let n = positions.len();
     let mut p = Particles::new(positions, vec![D / 2.0; n], RHO_P);
     p.velocity = vec![velocity; n];
@@ -38,7 +53,7 @@ fn simulation(
         0.1 * D,
     );
     let rho_mix = if mode.feeds_back() { mixture_density(&dem, &GAS, domain.volume()) } else { GAS.density };
-    let grid = Grid::new(length, cells, [true; 3]);
+    let grid = Grid::new(length, cells, periodic);
     let settings = NativeSettings {
         density: GAS.density,
         viscosity: GAS.viscosity,
@@ -152,6 +167,92 @@ fn homogeneous_suspension_matches_force_balance() {
             assert!(s.momentum_drift < 0.01);
         }
     }
+}
+
+/// Hindered settling in a closed column (walls below and above, periodic sideways, four-way
+/// so that the particles meet the walls), against the same random suspension in a fully
+/// periodic box. In the column nothing crosses a horizontal plane on balance, so the gas
+/// volume flux sum eps_c u_c V_c must cancel the particle volume flux sum V_p v_p over the
+/// middle half (away from the clear gas opening under the top wall and the sediment on the
+/// bottom one): the gas returns upwards. The slip u_g - v_p there must equal the slip of the
+/// periodic box (an independent code path: no walls, the mixture-weight split holds the
+/// weight) within 4%: measured 1.020 w against 1.047 w, the random suspension's slip rising
+/// above w from the start (as in the reference box), a little faster where no wall bounds
+/// its structures; the volume fluxes cancel to 0.1%. Both start at v_p = -(1 - phi) w under a gas at rest, w the homogeneous
+/// slip of the drag library; measured while the particles fall 0.9 mm (12 d).
+#[test]
+fn hindered_settling_in_a_closed_column() {
+    let phi = 0.05;
+    let h = 3.33 * D;
+    let cells = [6usize, 60, 6];
+    let length = Vector3::new(6.0 * h, 60.0 * h, 6.0 * h);
+    let walled = Domain::new(length, [true, false, true]);
+    let count = (phi * walled.volume() / (PI / 6.0 * D.powi(3))) as usize;
+    let pos = insertion::random_positions(&walled, &vec![D / 2.0; count], 7).unwrap();
+    let w = drag::homogeneous_slip(&drag::laws::Beetstra, phi, D, RHO_P, &GAS, G).unwrap();
+    let n = pos.len();
+    let (lo, hi) = (15.0 * h, 45.0 * h);
+    let vol_p = PI / 6.0 * D.powi(3);
+    let mut results = Vec::new();
+    for periodic in [[true, false, true], [true; 3]] {
+        // DEM step t_c/10 for k_n = 6 N/m, 125 substeps: fluid step 2.06e-4 s
+        let mut sim = simulation_in(
+            periodic,
+            pos.clone(),
+            cells,
+            h,
+            "beetstra",
+            CouplingMode::FourWay,
+            1.65e-6,
+            Vector3::new(0.0, -(1.0 - phi) * w, 0.0),
+        );
+        sim.substeps = 125;
+        let steps = 65;
+        let (mut slip_sum, mut gas_flux, mut particle_flux, mut samples) = (0.0, 0.0, 0.0, 0usize);
+        for step in 1..=steps {
+            let r = sim.step();
+            assert!(r.fluid.continuity_error < 1e-8, "step {step}: continuity {}", r.fluid.continuity_error);
+            if step <= steps / 2 {
+                continue;
+            }
+            let inside: Vec<usize> = (0..n).filter(|&i| (lo..hi).contains(&sim.dem.particles.position[i].y)).collect();
+            let vp = inside.iter().map(|&i| sim.dem.synchronized_velocity(i).y).sum::<f64>();
+            let st = sim.fluid.state();
+            let eps = sim.void_fraction();
+            let band: Vec<usize> =
+                (0..st.velocity.len()).filter(|&c| (lo..hi).contains(&((c / 6 % 60) as f64 * h + 0.5 * h))).collect();
+            let eps_u = band.iter().map(|&c| eps[c] * st.velocity[c].y).sum::<f64>();
+            let eps_sum = band.iter().map(|&c| eps[c]).sum::<f64>();
+            slip_sum += eps_u / eps_sum - vp / inside.len() as f64;
+            gas_flux += eps_u * sim.grid().cell_volume();
+            particle_flux += vp * vol_p;
+            samples += 1;
+        }
+        let outside = sim.dem.particles.position.iter().filter(|x| x.y < 0.0 || x.y > length.y).count();
+        let slip = slip_sum / samples as f64;
+        println!(
+            "periodic {periodic:?}: slip {slip:.5} m/s = {:.4} w, gas volume flux {:.4e} vs particle {:.4e} m^4/s, {outside} particles outside",
+            slip / w,
+            gas_flux / samples as f64,
+            particle_flux / samples as f64
+        );
+        results.push((slip, gas_flux, particle_flux));
+        if periodic[1] {
+            continue;
+        }
+        assert_eq!(outside, 0, "particles left the column through a wall");
+        assert!(
+            (gas_flux + particle_flux).abs() < 0.03 * particle_flux.abs(),
+            "net volume flux {:.3e} of the particle flux {:.3e}",
+            gas_flux + particle_flux,
+            particle_flux
+        );
+    }
+    let (walled_slip, periodic_slip) = (results[0].0, results[1].0);
+    assert!(
+        (walled_slip - periodic_slip).abs() < 0.04 * periodic_slip,
+        "slip in the column {walled_slip:.5} vs the periodic box {periodic_slip:.5}"
+    );
 }
 
 /// A dense frictional suspension with collisions (four-way): gas plus particle momentum

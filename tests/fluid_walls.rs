@@ -66,7 +66,11 @@ fn plane_poiseuille_is_the_parabola_plus_the_known_wall_error() {
             let m = s.u[d].iter().fold(0.0f64, |m, v| m.max(v.abs()));
             assert!(m < 1e-12 * peak, "component {d}: {m}");
         }
-        println!("n = {n}: max error {max_err:.4e} = {:.4e} of the peak (expected (1/n)^2 = {:.4e})", max_err / peak, h * h);
+        println!(
+            "n = {n}: max error {max_err:.4e} = {:.4e} of the peak (expected (1/n)^2 = {:.4e})",
+            max_err / peak,
+            h * h
+        );
         errors.push(max_err);
     }
     for w in errors.windows(2) {
@@ -87,11 +91,8 @@ fn brinkman_flow_between_walls_converges_at_second_order() {
     for n in [32usize, 64, 128] {
         let (_, profile) = steady_channel(n, nu, g, k);
         let h = 1.0 / n as f64;
-        let err = profile
-            .iter()
-            .enumerate()
-            .map(|(i, u)| (u - exact((i as f64 + 0.5) * h)).abs())
-            .fold(0.0f64, f64::max);
+        let err =
+            profile.iter().enumerate().map(|(i, u)| (u - exact((i as f64 + 0.5) * h)).abs()).fold(0.0f64, f64::max);
         println!("n = {n}: max error {err:.4e} of the core velocity g/K = {:.4e}", g / k);
         errors.push(err / (g / k));
     }
@@ -114,7 +115,13 @@ fn gas_at_rest_under_gravity_between_walls() {
         let n = grid.n_cells();
         let mut s = NativeSolver::new(
             grid.clone(),
-            NativeSettings { density: 1.3, viscosity: 1.8e-5, gravity: g, mixture_density: mixture, ..Default::default() },
+            NativeSettings {
+                density: 1.3,
+                viscosity: 1.8e-5,
+                gravity: g,
+                mixture_density: mixture,
+                ..Default::default()
+            },
         );
         let mut eps = vec![0.0; n];
         let mut kk = vec![0.0; n];
@@ -130,13 +137,18 @@ fn gas_at_rest_under_gravity_between_walls() {
         s.set_void_fraction(&eps);
         let src = vec![Vector3::zeros(); n];
         for _ in 0..5 {
-            s.advance(&FluidInput { void_fraction: &eps, implicit: &kk, explicit: &src }, 1e-3);
+            let r = s.advance(&FluidInput { void_fraction: &eps, implicit: &kk, explicit: &src }, 1e-3);
+            // the flux scale here is the body-force flux the predictor gave before the projection
+            assert!(r.continuity_error < 1e-8, "continuity {}", r.continuity_error);
         }
         let umax = (0..3).map(|d| s.u[d].iter().fold(0.0f64, |m, v| m.max(v.abs()))).fold(0.0, f64::max);
         // the scale: the speed the unbalanced body force (rho - rho_mix) g would give in one
         // step; the pressure solve removes it to its tolerance
         let scale = (1.3 - mixture.unwrap_or(0.0)).abs() / 1.3 * 9.81 * 1e-3;
-        println!("rho_mix {mixture:?}: largest gas speed {umax:.3e} m/s = {:.3e} of the free-fall speed of a step", umax / scale);
+        println!(
+            "rho_mix {mixture:?}: largest gas speed {umax:.3e} m/s = {:.3e} of the free-fall speed of a step",
+            umax / scale
+        );
         assert!(umax < 1e-7 * scale, "gas moved: {umax:.3e} m/s ({mixture:?})");
         // p_dyn carries (rho - rho_mix) g: its solve tolerance is relative to that
         let p_dyn_gradient = 9.81 * (1.3 - mixture.unwrap_or(0.0)).abs().max(1.3);

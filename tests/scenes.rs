@@ -372,3 +372,20 @@ fn a_partly_filled_lattice_is_announced() {
         "{w}"
     );
 }
+
+/// A coupled box with walls runs with the native gas solver (scenes/settling_column.toml);
+/// what cannot work with walls is refused before any step, naming the key.
+#[test]
+fn walled_coupled_scenes() {
+    let column = root().join("scenes/settling_column.toml");
+    let s = scene::load(&column, &[]).unwrap_or_else(|e| panic!("{e}"));
+    assert!(s.summary().contains("y walls"));
+    for (set, key, words) in [
+        ("coupling.mode=\"two-way\"", "coupling.mode", "particles would leave through the walls"),
+        ("coupling.fluid_solver=\"openfoam\"", "coupling.fluid_solver", "fully periodic"),
+        ("filter.bins=50", "domain.periodic", "every axis must be periodic"),
+    ] {
+        let err = scene::load(&column, &[set.to_string()]).expect_err(set).to_string();
+        assert!(err.contains(key) && err.contains(words), "{set}: {err}");
+    }
+}

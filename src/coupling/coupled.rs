@@ -64,7 +64,6 @@ pub struct CoupledSimulation {
     void_fraction: Vec<f64>,
     momentum0: Vector3<f64>,
     momentum_scale: f64,
-    total_mass_gravity: Vector3<f64>,
     /// optional: hydrodynamic torque from the gas vorticity (off by default)
     pub hydrodynamic_torque: bool,
     /// Return each step's momentum imbalance to the gas (fully periodic, two/four-way;
@@ -133,8 +132,6 @@ impl CoupledSimulation {
         let mut dem = dem;
         dem.collisions = mode.collisions();
         let particle_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
-        let grid_volume = fluid.grid().length().x * fluid.grid().length().y * fluid.grid().length().z;
-        let gas_mass = gas.density * (grid_volume - dem.particles.solid_volume());
         let mut sim = Self {
             state: fluid.state(),
             fluid,
@@ -150,7 +147,6 @@ impl CoupledSimulation {
             void_fraction: vec![1.0; cells],
             momentum0: Vector3::zeros(),
             momentum_scale: particle_mass * velocity_scale,
-            total_mass_gravity: dem.gravity * (particle_mass + gas_mass),
             hydrodynamic_torque: false,
             momentum_correction: true,
             correction_impulse: Vector3::zeros(),
@@ -522,14 +518,13 @@ impl CoupledSimulation {
         let mean_eps = eps_sum / self.void_fraction.len() as f64;
         let var =
             self.void_fraction.iter().map(|e| (e - mean_eps).powi(2)).sum::<f64>() / self.void_fraction.len() as f64;
-        // periodic box: the mixture split makes the net external force zero
-        let external = if self.fluid.grid().periodic.iter().all(|&p| p) {
-            Vector3::zeros()
+        // periodic box: the mixture split makes the net external force zero; with walls the
+        // walls hold the weight and take momentum, so there is no balance to report (NaN)
+        let drift = if self.fluid.grid().periodic.iter().all(|&p| p) {
+            (self.total_momentum() - self.momentum0).norm() / self.momentum_scale.max(f64::MIN_POSITIVE)
         } else {
-            self.total_mass_gravity * self.dem.time
+            f64::NAN
         };
-        let drift =
-            (self.total_momentum() - self.momentum0 - external).norm() / self.momentum_scale.max(f64::MIN_POSITIVE);
         CoupledSample {
             time: self.dem.time,
             slip: ug - vp,

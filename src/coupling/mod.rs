@@ -183,8 +183,16 @@ impl std::fmt::Display for CoupledRunSummary {
         )?;
         writeln!(f, "  domain-averaged slip (second half) {:.4} +- {:.4} u_t; homogeneous-suspension value {:.4} u_t (u_t = {:.4} m/s)",
             self.mean_slip_over_terminal, self.mean_slip_standard_error, self.homogeneous_slip_over_terminal, self.terminal_velocity)?;
-        writeln!(f, "  void-fraction variance {:.3e} at the end; momentum drift <= {:.3e} of M_p u_t (after returning {:.3e} of M_p u_t of splitting imbalance to the gas); continuity error <= {:.2e}; {:.2} pressure iterations per solve",
-            self.void_fraction_variance_end, self.max_momentum_drift, self.momentum_correction, self.max_continuity_error, self.mean_pressure_iterations)?;
+        let momentum = if self.max_momentum_drift.is_nan() {
+            "momentum not balanced (walls take momentum)".to_string()
+        } else {
+            format!(
+                "momentum drift <= {:.3e} of M_p u_t (after returning {:.3e} of M_p u_t of splitting imbalance to the gas)",
+                self.max_momentum_drift, self.momentum_correction
+            )
+        };
+        writeln!(f, "  void-fraction variance {:.3e} at the end; {momentum}; continuity error <= {:.2e}; {:.2} pressure iterations per solve",
+            self.void_fraction_variance_end, self.max_continuity_error, self.mean_pressure_iterations)?;
         let t = &self.timing;
         let total = (t.mapping + t.fluid + t.interpolation_and_drag + t.dem).max(1e-12);
         writeln!(
@@ -482,7 +490,8 @@ fn run_coupled_from(
         let slip_g = -s.slip.dot(&g_dir) / u_t; // positive: gas moving against gravity relative to particles
         slips.push(slip_g);
         variances.push(s.void_fraction_variance);
-        max_drift = max_drift.max(s.momentum_drift);
+        // NaN (walls: no momentum balance) stays NaN
+        max_drift = if s.momentum_drift.is_nan() { f64::NAN } else { max_drift.max(s.momentum_drift) };
         last_correction = s.momentum_correction;
         max_cont = max_cont.max(s.fluid.continuity_error);
         p_iters += s.fluid.pressure_iterations.iter().sum::<usize>();

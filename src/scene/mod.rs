@@ -773,6 +773,17 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     ))
                 }
             };
+            if !mode.collisions() && domain.periodic.iter().any(|p| !p) {
+                return Err(src.error(
+                    "coupling.mode",
+                    format!("{:?}", c.mode),
+                    format!(
+                        "\"four-way\" in a box with walls (domain.periodic = {:?}): one- and two-way coupling \
+                         switch contacts off, wall contacts included, so particles would leave through the walls",
+                        domain.periodic
+                    ),
+                ));
+            }
             let f = fluid.as_ref().ok_or_else(|| {
                 src.error_key("coupling", "a coupled scene needs a [fluid] table (density, viscosity, drag_law)")
             })?;
@@ -780,13 +791,6 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                 return Err(
                     src.error_key("coupling", "a coupled scene needs gravity (the fluid step and t* scale with u_t)")
                 );
-            }
-            if domain.periodic.iter().any(|p| !p) {
-                return Err(src.error(
-                    "domain.periodic",
-                    format!("{:?}", domain.periodic),
-                    "the native fluid solver handles fully periodic boxes only (walls are not implemented yet)",
-                ));
             }
             let cells: [usize; 3] = match (c.cells, c.cell_size_in_diameters) {
                 (Some(_), Some(_)) => {
@@ -952,6 +956,13 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         Some(f) => {
             if coupling.is_none() {
                 return Err(src.error_key("filter", "filtered statistics need a coupled scene ([coupling])"));
+            }
+            if domain.periodic.iter().any(|p| !p) {
+                return Err(src.error(
+                    "domain.periodic",
+                    format!("{:?}", domain.periodic),
+                    "filtered statistics ([filter]) wrap their boxes periodically: every axis must be periodic",
+                ));
             }
             let mut st = crate::post::FilterSettings::default();
             if let Some(list) = &f.filters {

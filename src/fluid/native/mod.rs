@@ -306,23 +306,32 @@ impl NativeSolver {
         it
     }
 
-    /// Relative continuity error: sum |div(eps u) + d eps/dt| V / sum |eps_f u_f| A.
-    fn continuity_error(&self, deps_dt: &[f64]) -> f64 {
+    /// Relative continuity error: sum |div(eps u) + d eps/dt| V over the flux scale, the
+    /// largest of sum |eps_f u_f| A after the step, sum |eps_f HbyA_f| A (the flux the
+    /// momentum predictor gave before the last projection: what the pressure had to
+    /// correct) and sum |d eps/dt| V. The second matters in a walled box whose gas is at
+    /// rest between eps changes: the pressure then holds a body force, the flux after the
+    /// step is solver noise (~1e-13), and a ratio to it alone says nothing.
+    fn continuity_error(&self, deps_dt: &[f64], predicted: &[Vec<f64>; 3]) -> f64 {
         let n = self.grid.n_cells();
         let mut err = 0.0;
-        let mut scale = 0.0;
+        let (mut flux, mut flux_predicted, mut deps_sum) = (0.0, 0.0, 0.0);
         let vol = self.grid.cell_volume();
         for c in 0..n {
             let mut div = deps_dt[c];
             for d in 0..3 {
                 let cp = self.plus[d][c] as usize;
-                let f_lo = self.face_eps(&self.eps, d, c) * self.u[d][c];
+                let e_lo = self.face_eps(&self.eps, d, c);
+                let f_lo = e_lo * self.u[d][c];
                 let f_hi = self.face_eps(&self.eps, d, cp) * self.u[d][cp];
                 div += (f_hi - f_lo) / self.h[d];
-                scale += f_lo.abs() * vol / self.h[d];
+                flux += f_lo.abs() * vol / self.h[d];
+                flux_predicted += (e_lo * predicted[d][c]).abs() * vol / self.h[d];
             }
+            deps_sum += deps_dt[c].abs() * vol;
             err += div.abs() * vol;
         }
+        let scale = flux.max(flux_predicted).max(deps_sum);
         if scale > 0.0 {
             err / scale
         } else {
@@ -413,7 +422,8 @@ impl FluidSolver for NativeSolver {
                         let cp = self.plus[a][c] as usize;
                         if d != a {
                             for row in [c, cp] {
-                                let wall = 2.0 * s.viscosity * self.face_eps(&self.eps, d, row) / (self.h[a] * self.h[a]);
+                                let wall =
+                                    2.0 * s.viscosity * self.face_eps(&self.eps, d, row) / (self.h[a] * self.h[a]);
                                 visc_diag[d][row] += wall - visc[d][a][c];
                             }
                         }
@@ -517,17 +527,14 @@ impl FluidSolver for NativeSolver {
                 for d in 0..3 {
                     for c in 0..n {
                         let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
-                        self.u[d][c] = if self.is_wall_face(d, c) {
-                            0.0
-                        } else {
-                            hbya[d][c] - eps_f[d][c] / a_p[d][c] * grad_p
-                        };
+                        self.u[d][c] =
+                            if self.is_wall_face(d, c) { 0.0 } else { hbya[d][c] - eps_f[d][c] / a_p[d][c] * grad_p };
                     }
                 }
             }
             report.outer_iterations += 1;
         }
-        report.continuity_error = self.continuity_error(&deps_dt);
+        report.continuity_error = self.continuity_error(&deps_dt, &hbya);
         self.time += dt;
         self.dt_old = dt;
         self.steps += 1;

@@ -212,3 +212,39 @@ fn moving_void_fraction_drives_the_flux_continuity_asks_for() {
         (e2, e1) = (e1, e0);
     }
 }
+
+/// The solver's parallel stencils, sums and smoother give bitwise the same state for any
+/// thread count, with and without walls, on a grid large enough (16 x 32 x 16) for every
+/// parallel path to be taken; non-uniform eps, K and S.
+#[test]
+fn identical_for_any_thread_count() {
+    for periodic in [[true; 3], [true, false, true]] {
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
+                let grid = Grid::new(Vector3::new(4e-3, 8e-3, 4e-3), [16, 32, 16], periodic);
+                let n = grid.n_cells();
+                let mut s = NativeSolver::new(
+                    grid.clone(),
+                    NativeSettings { mixture_density: Some(20.0), ..NativeSettings::default() },
+                );
+                s.set_face_velocity(|d, x| if d == 0 { 0.05 * (2000.0 * x.y).sin() } else { 0.0 });
+                let eps: Vec<f64> = (0..n).map(|c| 0.8 + 0.15 * ((c as f64) * 0.37).sin()).collect();
+                let k: Vec<f64> = (0..n).map(|c| 1e3 * (1.0 + ((c as f64) * 0.11).cos())).collect();
+                let src: Vec<Vector3<f64>> =
+                    (0..n).map(|c| Vector3::new(0.0, 50.0 * ((c as f64) * 0.05).sin(), 0.0)).collect();
+                s.set_void_fraction(&eps);
+                for _ in 0..3 {
+                    s.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &src }, 5e-4);
+                }
+                (s.u.clone(), s.p.clone())
+            })
+        };
+        let (u1, p1) = run(1);
+        let (u3, p3) = run(3);
+        for d in 0..3 {
+            assert!(u1[d].iter().zip(&u3[d]).all(|(a, b)| a.to_bits() == b.to_bits()), "{periodic:?}: u[{d}] differs");
+        }
+        assert!(p1.iter().zip(&p3).all(|(a, b)| a.to_bits() == b.to_bits()), "{periodic:?}: p differs");
+        assert!(u1[0].iter().any(|v| v.abs() > 1e-6), "the test must move the gas");
+    }
+}

@@ -514,6 +514,10 @@ fn force_kick(
                 tally.max_speed2 = tally.max_speed2.max(v.norm_squared());
             }
             std::mem::swap(history, history_next);
+            // the buffer for the next pass: push growth doubles, so keep what the contacts
+            // need plus a margin rather than the largest count ever seen (memory per
+            // particle, docs/benchmarks.md)
+            neighbor::trim(history_next, history.len());
             tally
         })
         .collect();

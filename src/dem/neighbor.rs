@@ -47,6 +47,19 @@ impl Chunk {
     }
 }
 
+/// Give back the capacity of `v` beyond what `need` elements and a margin of 1/8 (at least
+/// 8) take, when it holds more than 1/4 beyond: a vector refilled every step or rebuild keeps
+/// the largest size it ever reached otherwise, up to twice that after push growth. The
+/// margins keep a contact count that wanders by a few from reallocating every step.
+pub fn trim<T>(v: &mut Vec<T>, need: usize) {
+    let keep = need + need / 8 + 8;
+    if v.capacity() > need + need / 4 + 16 {
+        v.shrink_to(keep);
+    } else if v.capacity() < need {
+        v.reserve(keep - v.len().min(keep));
+    }
+}
+
 /// Uniform grid of cells no smaller than the interaction cutoff.
 #[derive(Clone, Debug, Default)]
 pub struct CellGrid {
@@ -302,6 +315,7 @@ impl NeighborList {
             let end = (start + CHUNK).min(n);
             chunk.start = start;
             chunk.offsets.clear();
+            chunk.offsets.reserve_exact(end - start + 1);
             chunk.offsets.push(0);
             let mut total = 0u32;
             for c in &mut cursor[start..end] {
@@ -312,8 +326,10 @@ impl NeighborList {
             }
             chunk.neighbors.clear();
             chunk.neighbors.resize(total as usize, 0);
+            trim(&mut chunk.neighbors, total as usize);
             chunk.history_slot.clear();
             chunk.history_slot.resize(total as usize, NO_HISTORY);
+            trim(&mut chunk.history_slot, total as usize);
             chunk.history.clear();
             chunk.history_next.clear();
         }
@@ -366,6 +382,11 @@ impl NeighborList {
                 }
             }
         });
+        for chunk in &mut self.chunks {
+            let n = chunk.history.len();
+            trim(&mut chunk.history, n);
+            trim(&mut chunk.history_next, n);
+        }
         // the cells are only needed while building: do not hold their memory between builds
         self.grid.cell_start = Vec::new();
         self.drift = 0.0;

@@ -388,18 +388,25 @@ impl FluidSolver for NativeSolver {
         let mut src_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
         let mut time_rhs: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
         let mut visc: [[Vec<f64>; 3]; 3] = std::array::from_fn(|_| std::array::from_fn(|_| vec![0.0; n]));
+        // one parallel region per component and array: each is ~10^5 operations on a
+        // 16 x 64 x 16 grid, enough to pay for waking the pool (the CG vector updates,
+        // ~10^4, are not: docs/benchmarks.md)
         for d in 0..3 {
-            for c in 0..n {
-                let m = self.minus[d][c] as usize;
-                eps_f[d][c] = 0.5 * (self.eps[c] + self.eps[m]);
-                k_f[d][c] = 0.5 * (input.implicit[c] + input.implicit[m]);
-                src_f[d][c] = 0.5 * (input.explicit[c][d] + input.explicit[m][d]) + eps_f[d][c] * body[d];
+            let minus = &self.minus[d];
+            par::fill(&mut eps_f[d], |c| 0.5 * (self.eps[c] + self.eps[minus[c] as usize]));
+            par::fill(&mut k_f[d], |c| 0.5 * (input.implicit[c] + input.implicit[minus[c] as usize]));
+            let e = &eps_f[d];
+            par::fill(&mut src_f[d], |c| {
+                0.5 * (input.explicit[c][d] + input.explicit[minus[c] as usize][d]) + e[c] * body[d]
+            });
+            par::fill(&mut time_rhs[d], |c| {
+                let m = minus[c] as usize;
                 let e1 = 0.5 * (self.eps_old[c] + self.eps_old[m]);
                 let e2 = 0.5 * (self.eps_old2[c] + self.eps_old2[m]);
-                time_rhs[d][c] = -rho * (a1 * e1 * self.u_old[d][c] + a2 * e2 * self.u_old2[d][c]);
-                for a in 0..3 {
-                    visc[d][a][c] = s.viscosity * self.eps_between(d, a, c) / (self.h[a] * self.h[a]);
-                }
+                -rho * (a1 * e1 * self.u_old[d][c] + a2 * e2 * self.u_old2[d][c])
+            });
+            for a in 0..3 {
+                par::fill(&mut visc[d][a], |c| s.viscosity * self.eps_between(d, a, c) / (self.h[a] * self.h[a]));
             }
         }
         // viscous diagonal per face row; with walls the off-diagonal couplings to wall
@@ -495,24 +502,28 @@ impl FluidSolver for NativeSolver {
             for corrector in 0..s.pressure_correctors {
                 let final_solve = last && corrector + 1 == s.pressure_correctors;
                 for d in 0..3 {
-                    for c in 0..n {
+                    let (v, u, bd, ap) = (&visc[d], &self.u[d], &b[d], &a_p[d]);
+                    par::fill(&mut hbya[d], |c| {
+                        if self.is_wall_face(d, c) {
+                            return 0.0;
+                        }
                         let mut off = 0.0;
                         for a in 0..3 {
                             let (pp, m) = (self.plus[a][c] as usize, self.minus[a][c] as usize);
-                            off += visc[d][a][c] * self.u[d][pp] + visc[d][a][m] * self.u[d][m];
+                            off += v[a][c] * u[pp] + v[a][m] * u[m];
                         }
-                        hbya[d][c] = if self.is_wall_face(d, c) { 0.0 } else { (b[d][c] + off) / a_p[d][c] };
-                    }
+                        (bd[c] + off) / ap[c]
+                    });
                 }
                 // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad)
-                for c in 0..n {
+                par::fill(&mut p_rhs, |c| {
                     let mut div = deps_dt[c];
                     for d in 0..3 {
                         let cp = self.plus[d][c] as usize;
                         div += (eps_f[d][cp] * hbya[d][cp] - eps_f[d][c] * hbya[d][c]) / self.h[d];
                     }
-                    p_rhs[c] = -div;
-                }
+                    -div
+                });
                 self.pressure.relative_tolerance = s.pressure_tolerance;
                 let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
                 let (it, res, mean) = self.pressure.solve_with(&p_rhs, &mut self.p, rel);
@@ -525,11 +536,15 @@ impl FluidSolver for NativeSolver {
                     }
                 }
                 for d in 0..3 {
-                    for c in 0..n {
-                        let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
-                        self.u[d][c] =
-                            if self.is_wall_face(d, c) { 0.0 } else { hbya[d][c] - eps_f[d][c] / a_p[d][c] * grad_p };
-                    }
+                    let (p, minus, boundary, h) = (&self.p, &self.minus[d], &self.boundary, self.h[d]);
+                    let (hb, e, ap) = (&hbya[d], &eps_f[d], &a_p[d]);
+                    par::fill(&mut self.u[d], |c| {
+                        if boundary[c] & (1 << d) != 0 {
+                            0.0
+                        } else {
+                            hb[c] - e[c] / ap[c] * ((p[c] - p[minus[c] as usize]) / h)
+                        }
+                    });
                 }
             }
             report.outer_iterations += 1;

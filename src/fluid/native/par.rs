@@ -1,9 +1,11 @@
 //! Data-parallel helpers with fixed chunking: results never depend on the thread count.
+//! Chunks are large (8192 cells: two tasks on a 16 x 64 x 16 grid), because waking the
+//! pool costs ~10 us; only loops with ~10 operations per cell or more are worth it.
 
 use rayon::prelude::*;
 
 /// Elements per parallel task.
-pub const CHUNK: usize = 2048;
+pub const CHUNK: usize = 8192;
 
 /// out[c] = f(c) for every c.
 #[inline]

@@ -138,7 +138,9 @@ enum Command {
     /// Time averages of a coupled run's series.csv over t* >= FROM with block standard
     /// errors (default: the slip along gravity over u_t and the void-fraction variance).
     Average {
-        run_dir: PathBuf,
+        /// one or several run folders
+        #[arg(required = true)]
+        run_dirs: Vec<PathBuf>,
         #[arg(long, default_value_t = 15.0)]
         from_tstar: f64,
         #[arg(long, default_value_t = 10)]
@@ -148,6 +150,10 @@ enum Command {
         columns: Vec<String>,
         #[arg(long)]
         json: bool,
+        /// write STEM.png and STEM.svg: the first column against t* for every run, with
+        /// its window mean
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// A PNG (and SVG) picture of a snapshot: the z-averaged solid fraction and the particles
     /// of a one-cell slab, to see clusters.
@@ -586,27 +592,47 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Command::Average { run_dir, from_tstar, blocks, columns, json } => {
+        Command::Average { run_dirs, from_tstar, blocks, columns, json, plot } => {
             let cols: Vec<&str> = columns.iter().map(String::as_str).collect();
-            match post::series::window_average(&run_dir, &cols, from_tstar, blocks) {
-                Ok(a) if json => {
-                    println!("{}", serde_json::to_string_pretty(&a).unwrap());
-                    ExitCode::SUCCESS
+            let mut all = Vec::new();
+            for dir in &run_dirs {
+                match post::series::window_average(dir, &cols, from_tstar, blocks) {
+                    Ok(a) => all.push(a),
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return ExitCode::from(2);
+                    }
                 }
-                Ok(a) => {
+            }
+            if json {
+                let out: Vec<_> = run_dirs
+                    .iter()
+                    .zip(&all)
+                    .map(|(d, a)| serde_json::json!({ "run": d.display().to_string(), "averages": a }))
+                    .collect();
+                println!("{}", serde_json::to_string_pretty(&out).unwrap());
+            } else {
+                for (dir, a) in run_dirs.iter().zip(&all) {
                     for w in a {
+                        let run = if run_dirs.len() > 1 { format!("{}: ", dir.display()) } else { String::new() };
                         println!(
-                            "{}: {:.6e} +- {:.2e} over t* {:.2}..{:.2} ({} rows, {} blocks)",
+                            "{run}{}: {:.6e} +- {:.2e} over t* {:.2}..{:.2} ({} rows, {} blocks)",
                             w.column, w.mean, w.standard_error, w.from_tstar, w.to_tstar, w.rows, w.blocks
                         );
                     }
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::from(2)
                 }
             }
+            if let Some(stem) = plot {
+                let runs: Vec<_> = run_dirs.iter().map(PathBuf::as_path).zip(all.iter().map(|a| &a[0])).collect();
+                if let Err(e) = post::series::plot_runs(&runs, &stem) {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+                if !json {
+                    println!("wrote {}.png and .svg", stem.display());
+                }
+            }
+            ExitCode::SUCCESS
         }
         Command::Picture { snapshot, out } => {
             let s = match foamdem::io::snapshot::Snapshot::read(&snapshot) {

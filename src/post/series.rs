@@ -1,7 +1,8 @@
 //! Time averages of a coupled run's `series.csv` over a window of t*, with standard errors
 //! from contiguous time blocks: `foamdem average RUN_DIR --from-tstar T`. This is how the
 //! domain-averaged slip of a run in progress (or of one whose development time differs
-//! from the second-half default of the run summary) is reported.
+//! from the second-half default of the run summary) is reported. `--plot STEM` draws the
+//! column against t* for one or several runs, each with its window mean.
 
 use std::path::Path;
 
@@ -77,6 +78,63 @@ pub fn window_average(
         .collect())
 }
 
+/// (t*, value) of every row of `column` in `dir/series.csv`.
+pub fn column_history(dir: &Path, column: &str) -> Result<Vec<(f64, f64)>, String> {
+    let path = dir.join("series.csv");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or_else(|| format!("{}: empty", path.display()))?.split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| format!("{}: no column `{name}` (columns: {})", path.display(), header.join(", ")))
+    };
+    let (t_col, v_col) = (col("tstar")?, col(column)?);
+    lines
+        .enumerate()
+        .map(|(k, line)| {
+            let f: Vec<&str> = line.split(',').collect();
+            let parse = |i: usize| {
+                f.get(i)
+                    .and_then(|s| s.trim().parse::<f64>().ok())
+                    .ok_or_else(|| format!("{}: line {}: column {} is not a number", path.display(), k + 2, i + 1))
+            };
+            Ok((parse(t_col)?, parse(v_col)?))
+        })
+        .collect()
+}
+
+/// `column` against t* for each run (a line each, labelled by the run folder), and each
+/// run's window mean as a dashed line over its window; writes STEM.png and STEM.svg.
+pub fn plot_runs(runs: &[(&Path, &WindowAverage)], stem: &Path) -> Result<(), String> {
+    use super::plot::{Plot, Series, Style};
+    let column = runs.first().map(|r| r.1.column.clone()).unwrap_or_default();
+    let mut plot = Plot {
+        title: format!("{column} against t*: each run and its window mean +- block error"),
+        x_label: "t* = t g / u_t".into(),
+        y_label: column.clone(),
+        series: Vec::new(),
+        y_range: None,
+    };
+    for (k, (dir, avg)) in runs.iter().enumerate() {
+        let name =
+            dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| dir.display().to_string());
+        let points = column_history(dir, &column)?.into_iter().map(|(t, v)| (t, v, f64::NAN)).collect();
+        plot.series.push(Series { label: name.clone(), points, style: Style::Line, colour: k });
+        plot.series.push(Series {
+            label: format!(
+                "{name}: {:.3} +- {:.3} (t* {:.1}-{:.1})",
+                avg.mean, avg.standard_error, avg.from_tstar, avg.to_tstar
+            ),
+            points: vec![(avg.from_tstar, avg.mean, f64::NAN), (avg.to_tstar, avg.mean, f64::NAN)],
+            style: Style::Dashed,
+            colour: k,
+        });
+    }
+    plot.write(stem)
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -94,5 +152,11 @@ mod tests {
         assert!((a[0].mean - 55.0).abs() < 1e-12 && (a[0].standard_error - 10.0).abs() < 1e-12, "{a:?}");
         assert!(super::window_average(dir.path(), &["y"], 0.0, 2).unwrap_err().contains("no column `y`"));
         assert!(super::window_average(dir.path(), &["x"], 9.0, 2).unwrap_err().contains("no rows"));
+        let h = super::column_history(dir.path(), "x").unwrap();
+        assert_eq!(h.len(), 8);
+        assert_eq!(h[3], (3.0, 30.0));
+        let stem = dir.path().join("plot");
+        super::plot_runs(&[(dir.path(), &a[0])], &stem).unwrap();
+        assert!(stem.with_extension("png").metadata().unwrap().len() > 1000);
     }
 }

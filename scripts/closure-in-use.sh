@@ -7,12 +7,14 @@
 # t_c/50 value within its statistical error), checkpointed every 0.01 s; re-running the
 # script resumes what a killed run left. Hours on 2 cores.
 #
-#   scripts/closure-in-use.sh [DURATION_TSTAR] [FROM_TSTAR]     # defaults 30 and 10
+#   scripts/closure-in-use.sh [DURATION_TSTAR] [FIT_FROM_TSTAR] [AVERAGE_FROM_TSTAR]
+#                                                               # defaults 30, 15 and 8
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 duration="${1:-30}"
-from="${2:-10}"
+fit_from="${2:-15}"
+from="${3:-8}"
 cargo build --release --locked -q
 bin="$root/target/release/foamdem"
 common=(--quiet --set time.dem_step_fraction=0.1 --set "time.duration_tstar=$duration"
@@ -29,7 +31,7 @@ run() { # DIR THREADS ARGS...: resume when a checkpoint is there
 }
 
 run out/reference_box 2 scenes/reference_box.toml "${common[@]}" --set output.snapshot_interval=0.0118
-"$bin" filter out/reference_box --from-tstar "$from"
+"$bin" filter out/reference_box --from-tstar "$fit_from"
 fit="$root/out/reference_box/filter/fitted_radl_sundaresan.json"
 run out/coarse_box 1 scenes/coarse_box.toml "${common[@]}" &
 run out/coarse_box_rs 1 scenes/coarse_box.toml "${common[@]}" \
@@ -38,7 +40,5 @@ wait
 run out/coarse_box_fit 2 scenes/coarse_box.toml "${common[@]}" \
     --set fluid.filtered_correction='"radl-sundaresan"' --set "fluid.filtered_coefficients=\"$fit\"" \
     --set output.directory='"out/coarse_box_fit"'
-for d in reference_box coarse_box coarse_box_rs coarse_box_fit; do
-    echo "== out/$d"
-    "$bin" average "out/$d" --from-tstar "$from" --blocks 5 --columns slip_along_gravity_over_terminal
-done
+"$bin" average out/reference_box out/coarse_box out/coarse_box_rs out/coarse_box_fit \
+    --from-tstar "$from" --blocks 5 --columns slip_along_gravity_over_terminal --plot out/closure_in_use

@@ -20,13 +20,14 @@ bin="$root/target/release/foamdem"
 common=(--quiet --set time.dem_step_fraction=0.1 --set "time.duration_tstar=$duration"
     --set output.checkpoint_interval=0.01)
 
-run() { # DIR THREADS ARGS...: resume when a checkpoint is there
+run() { # DIR THREADS ARGS...: resume when a checkpoint is there (a finished run resumes
+         # to its summary at once); a failed run stops the script
     local dir="$1" threads="$2"
     shift 2
     if [ -f "$dir/checkpoint.bin" ]; then
-        "$bin" run --resume "$dir" --quiet --threads "$threads" || true
+        "$bin" run --resume "$dir" --quiet --threads "$threads"
     else
-        "$bin" run "$@" --threads "$threads" || true
+        "$bin" run "$@" --threads "$threads"
     fi
 }
 
@@ -34,9 +35,12 @@ run out/reference_box 2 scenes/reference_box.toml "${common[@]}" --set output.sn
 "$bin" filter out/reference_box --from-tstar "$fit_from"
 fit="$root/out/reference_box/filter/fitted_radl_sundaresan.json"
 run out/coarse_box 1 scenes/coarse_box.toml "${common[@]}" &
+micro=$!
 run out/coarse_box_rs 1 scenes/coarse_box.toml "${common[@]}" \
     --set fluid.filtered_correction='"radl-sundaresan"' --set output.directory='"out/coarse_box_rs"' &
-wait
+published=$!
+wait "$micro"
+wait "$published"
 run out/coarse_box_fit 2 scenes/coarse_box.toml "${common[@]}" \
     --set fluid.filtered_correction='"radl-sundaresan"' --set "fluid.filtered_coefficients=\"$fit\"" \
     --set output.directory='"out/coarse_box_fit"'

@@ -613,8 +613,8 @@ fn main() -> ExitCode {
                 println!("{}", serde_json::to_string_pretty(&out).unwrap());
             } else {
                 for (dir, a) in run_dirs.iter().zip(&all) {
+                    let run = if run_dirs.len() > 1 { format!("{}: ", dir.display()) } else { String::new() };
                     for w in a {
-                        let run = if run_dirs.len() > 1 { format!("{}: ", dir.display()) } else { String::new() };
                         println!(
                             "{run}{}: {:.6e} +- {:.2e} over t* {:.2}..{:.2} ({} rows, {} blocks)",
                             w.column, w.mean, w.standard_error, w.from_tstar, w.to_tstar, w.rows, w.blocks

@@ -237,6 +237,11 @@ impl CoupledSimulation {
         None
     }
 
+    /// What the momentum correction has returned to the gas so far, over M_p u_t.
+    pub fn momentum_returned(&self) -> f64 {
+        self.correction_impulse.norm() / self.momentum_scale.max(f64::MIN_POSITIVE)
+    }
+
     pub fn total_momentum(&self) -> Vector3<f64> {
         self.dem.momentum() + self.fluid.momentum()
     }
@@ -532,7 +537,7 @@ impl CoupledSimulation {
             gas_velocity: ug,
             void_fraction_variance: var,
             momentum_drift: drift,
-            momentum_correction: self.correction_impulse.norm() / self.momentum_scale.max(f64::MIN_POSITIVE),
+            momentum_correction: self.momentum_returned(),
             fluid,
         }
     }

@@ -431,6 +431,8 @@ fn run_coupled_from(
     match resume_from {
         Some(ck) => {
             sim.restore(ck.simulation).map_err(|e| anyhow::anyhow!("checkpoint does not fit the scene: {e}"))?;
+            // a resumed run that has no step left still reports what was returned before
+            last_correction = sim.momentum_returned();
             variances = ck.variances;
             (slips, max_drift, max_cont, p_iters, p_solves, last_var) = (
                 ck.slips,

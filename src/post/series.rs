@@ -19,13 +19,8 @@ pub struct WindowAverage {
     pub standard_error: f64,
 }
 
-/// Average `columns` of `dir/series.csv` over t* >= `from_tstar` in `blocks` blocks.
-pub fn window_average(
-    dir: &Path,
-    columns: &[&str],
-    from_tstar: f64,
-    blocks: usize,
-) -> Result<Vec<WindowAverage>, String> {
+/// The t* column and `columns` of `dir/series.csv`, for the rows with t* >= `from_tstar`.
+fn read_columns(dir: &Path, columns: &[&str], from_tstar: f64) -> Result<(Vec<f64>, Vec<Vec<f64>>), String> {
     let path = dir.join("series.csv");
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut lines = text.lines();
@@ -56,8 +51,19 @@ pub fn window_average(
             v.push(parse(c)?);
         }
     }
+    Ok((t, values))
+}
+
+/// Average `columns` of `dir/series.csv` over t* >= `from_tstar` in `blocks` blocks.
+pub fn window_average(
+    dir: &Path,
+    columns: &[&str],
+    from_tstar: f64,
+    blocks: usize,
+) -> Result<Vec<WindowAverage>, String> {
+    let (t, values) = read_columns(dir, columns, from_tstar)?;
     if t.is_empty() {
-        return Err(format!("{}: no rows at t* >= {from_tstar}", path.display()));
+        return Err(format!("{}: no rows at t* >= {from_tstar}", dir.join("series.csv").display()));
     }
     let blocks = blocks.clamp(1, t.len());
     Ok(columns
@@ -80,29 +86,8 @@ pub fn window_average(
 
 /// (t*, value) of every row of `column` in `dir/series.csv`.
 pub fn column_history(dir: &Path, column: &str) -> Result<Vec<(f64, f64)>, String> {
-    let path = dir.join("series.csv");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or_else(|| format!("{}: empty", path.display()))?.split(',').collect();
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| format!("{}: no column `{name}` (columns: {})", path.display(), header.join(", ")))
-    };
-    let (t_col, v_col) = (col("tstar")?, col(column)?);
-    lines
-        .enumerate()
-        .map(|(k, line)| {
-            let f: Vec<&str> = line.split(',').collect();
-            let parse = |i: usize| {
-                f.get(i)
-                    .and_then(|s| s.trim().parse::<f64>().ok())
-                    .ok_or_else(|| format!("{}: line {}: column {} is not a number", path.display(), k + 2, i + 1))
-            };
-            Ok((parse(t_col)?, parse(v_col)?))
-        })
-        .collect()
+    let (t, mut values) = read_columns(dir, &[column], f64::NEG_INFINITY)?;
+    Ok(t.into_iter().zip(values.remove(0)).collect())
 }
 
 /// `column` against t* for each run (a line each, labelled by the run folder), and each

@@ -419,7 +419,7 @@ impl FluidSolver for NativeSolver {
                 visc_diag[d][c] = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
             }
         }
-        if self.boundary.iter().any(|&b| b != 0) {
+        if self.grid.periodic.iter().any(|p| !p) {
             for d in 0..3 {
                 for a in (0..3).filter(|&a| !self.grid.periodic[a]) {
                     for c in 0..n {
@@ -539,6 +539,7 @@ impl FluidSolver for NativeSolver {
                     let (p, minus, boundary, h) = (&self.p, &self.minus[d], &self.boundary, self.h[d]);
                     let (hb, e, ap) = (&hbya[d], &eps_f[d], &a_p[d]);
                     par::fill(&mut self.u[d], |c| {
+                        // is_wall_face, spelt out: the closure cannot borrow self while self.u is written
                         if boundary[c] & (1 << d) != 0 {
                             0.0
                         } else {

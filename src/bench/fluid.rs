@@ -24,6 +24,8 @@ pub struct FluidBenchResult {
     pub seconds_per_step: f64,
     pub microseconds_per_cell_step: f64,
     pub mean_pressure_iterations: f64,
+    /// CG iterations per momentum component and outer corrector
+    pub mean_momentum_iterations: f64,
     pub max_continuity_error: f64,
     pub kinetic_energy_ratio: f64,
 }
@@ -51,12 +53,15 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
         let dt = 0.3 * CELL / AMPLITUDE;
         let mut iterations = 0usize;
         let mut solves = 0usize;
+        let (mut m_iterations, mut m_solves) = (0usize, 0usize);
         let mut cont: f64 = 0.0;
         let t0 = Instant::now();
         for _ in 0..steps {
             let r = s.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &src }, dt);
             iterations += r.pressure_iterations.iter().sum::<usize>();
             solves += r.pressure_iterations.len();
+            m_iterations += r.momentum_iterations.iter().sum::<usize>();
+            m_solves += r.momentum_iterations.len();
             cont = cont.max(r.continuity_error);
         }
         let wall = t0.elapsed().as_secs_f64();
@@ -70,6 +75,7 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
             seconds_per_step: wall / steps as f64,
             microseconds_per_cell_step: wall * 1e6 / (steps * n) as f64,
             mean_pressure_iterations: iterations as f64 / solves.max(1) as f64,
+            mean_momentum_iterations: m_iterations as f64 / m_solves.max(1) as f64,
             max_continuity_error: cont,
             kinetic_energy_ratio: ke / ke0,
         }

@@ -28,6 +28,7 @@
 
 pub mod par;
 pub mod pressure;
+pub mod stencil;
 
 use super::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::Grid;
@@ -118,6 +119,65 @@ pub struct NativeSolver {
     steps: u64,
     pressure: PressureSolver,
     h: [f64; 3],
+    work: Workspace,
+}
+
+/// Work arrays of a step, kept between steps (not state: never checkpointed), so a step
+/// allocates nothing.
+#[derive(Default)]
+struct Workspace {
+    deps_dt: Vec<f64>,
+    eps_f: [Vec<f64>; 3],
+    k_f: [Vec<f64>; 3],
+    src_f: [Vec<f64>; 3],
+    time_rhs: [Vec<f64>; 3],
+    /// eps between face (d, c) and face (d, c + e_a), per [d][a]
+    eps_link: [[Vec<f64>; 3]; 3],
+    visc: [[Vec<f64>; 3]; 3],
+    visc_diag: [Vec<f64>; 3],
+    a_p: [Vec<f64>; 3],
+    inv_ap: [Vec<f64>; 3],
+    b: [Vec<f64>; 3],
+    coef: [Vec<f64>; 3],
+    e_over_ap: [Vec<f64>; 3],
+    hbya: [Vec<f64>; 3],
+    p_rhs: Vec<f64>,
+    p_prev: Vec<f64>,
+    conv: [Vec<f64>; 3],
+    flux: Vec<f64>,
+    rhs: [Vec<f64>; 3],
+    cg: Vec<stencil::CgWork>,
+    groups: Vec<std::ops::Range<usize>>,
+}
+
+impl Workspace {
+    fn resize(&mut self, n: usize) {
+        let mut all: Vec<&mut Vec<f64>> = vec![&mut self.deps_dt, &mut self.p_rhs, &mut self.p_prev, &mut self.flux];
+        for arr in [
+            &mut self.eps_f,
+            &mut self.k_f,
+            &mut self.src_f,
+            &mut self.time_rhs,
+            &mut self.visc_diag,
+            &mut self.a_p,
+            &mut self.inv_ap,
+            &mut self.b,
+            &mut self.coef,
+            &mut self.e_over_ap,
+            &mut self.hbya,
+            &mut self.conv,
+            &mut self.rhs,
+        ] {
+            all.extend(arr.iter_mut());
+        }
+        for arr in self.eps_link.iter_mut().chain(self.visc.iter_mut()) {
+            all.extend(arr.iter_mut());
+        }
+        for v in all {
+            v.resize(n, 0.0);
+        }
+        self.cg.resize(3, stencil::CgWork::default());
+    }
 }
 
 fn shifted(grid: &Grid, a: usize, s: i64) -> Vec<u32> {
@@ -152,6 +212,7 @@ impl NativeSolver {
                 })
             })
             .collect();
+        let groups = stencil::plane_groups(grid.dims, par::CHUNK);
         Self {
             plus: std::array::from_fn(|a| shifted(&grid, a, 1)),
             minus: std::array::from_fn(|a| shifted(&grid, a, -1)),
@@ -170,6 +231,7 @@ impl NativeSolver {
             dt_old: 0.0,
             steps: 0,
             h,
+            work: Workspace { groups, ..Default::default() },
         }
     }
 
@@ -243,67 +305,33 @@ impl NativeSolver {
         }
     }
 
-    /// div(eps u u_d) at every face of component d, from the current iterate.
-    fn convection(&self, d: usize, out: &mut [f64]) {
+    /// div(eps u u_d) at every face of component d, from the current iterate; `eps_link`
+    /// holds eps between the face and its neighbour along each axis, `flux` is scratch.
+    fn convection(&self, d: usize, eps_link: &[Vec<f64>; 3], flux: &mut [f64], out: &mut [f64]) {
         let u = &self.u;
-        // G_a(c): flux through the +a side of the control volume of face (d, c)
-        let g = |a: usize, c: usize| -> f64 {
-            let cp = self.plus[a][c] as usize;
-            let transport = if a == d {
-                0.5 * (u[d][c] + u[d][cp])
-            } else {
-                let cpm = self.minus[d][cp] as usize;
-                0.5 * (u[a][cp] + u[a][cpm])
-            };
-            self.eps_between(d, a, c) * transport * 0.5 * (u[d][c] + u[d][cp])
-        };
-        par::fill(out, |c| (0..3).map(|a| (g(a, c) - g(a, self.minus[a][c] as usize)) / self.h[a]).sum());
-    }
-
-    /// Solve diag u - sum_a (cp_a[c] u[c + e_a] + cp_a[c - e_a] u[c - e_a]) = rhs by
-    /// Jacobi-preconditioned conjugate gradients (the matrix is symmetric positive definite).
-    fn solve_momentum(&self, diag: &[f64], cp: &[Vec<f64>; 3], rhs: &[f64], x: &mut [f64]) -> usize {
-        let n = rhs.len();
-        let (plus, minus) = (&self.plus, &self.minus);
-        let apply = |v: &[f64], y: &mut [f64]| {
-            for c in 0..n {
-                let mut s = diag[c] * v[c];
-                for a in 0..3 {
-                    let (p, m) = (plus[a][c] as usize, minus[a][c] as usize);
-                    s -= cp[a][c] * v[p] + cp[a][m] * v[m];
+        for a in 0..3 {
+            // G_a(c): flux through the +a side of the control volume of face (d, c), once per
+            // side (each side is shared by two control volumes)
+            let (el, plus_a, minus_d) = (&eps_link[a], &self.plus[a], &self.minus[d]);
+            par::fill(flux, |c| {
+                let cp = plus_a[c] as usize;
+                let transport = if a == d {
+                    0.5 * (u[d][c] + u[d][cp])
+                } else {
+                    let cpm = minus_d[cp] as usize;
+                    0.5 * (u[a][cp] + u[a][cpm])
+                };
+                el[c] * transport * 0.5 * (u[d][c] + u[d][cp])
+            });
+            let (minus_a, inv_h, g) = (&self.minus[a], 1.0 / self.h[a], &*flux);
+            out.par_chunks_mut(par::CHUNK).enumerate().for_each(|(k, part)| {
+                for (o, v) in part.iter_mut().enumerate() {
+                    let c = k * par::CHUNK + o;
+                    let div = (g[c] - g[minus_a[c] as usize]) * inv_h;
+                    *v = if a == 0 { div } else { *v + div };
                 }
-                y[c] = s;
-            }
-        };
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-        let mut r = vec![0.0; n];
-        apply(x, &mut r);
-        for c in 0..n {
-            r[c] = rhs[c] - r[c];
+            });
         }
-        let b_norm = dot(rhs, rhs).sqrt().max(f64::MIN_POSITIVE);
-        let mut z: Vec<f64> = (0..n).map(|c| r[c] / diag[c]).collect();
-        let mut d = z.clone();
-        let mut rz = dot(&r, &z);
-        let mut ad = vec![0.0; n];
-        let mut it = 0;
-        while it < 500 && dot(&r, &r).sqrt() / b_norm > self.settings.momentum_tolerance {
-            apply(&d, &mut ad);
-            let alpha = rz / dot(&d, &ad);
-            for c in 0..n {
-                x[c] += alpha * d[c];
-                r[c] -= alpha * ad[c];
-                z[c] = r[c] / diag[c];
-            }
-            let rz_new = dot(&r, &z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            for c in 0..n {
-                d[c] = z[c] + beta * d[c];
-            }
-            it += 1;
-        }
-        it
     }
 
     /// Relative continuity error: sum |div(eps u) + d eps/dt| V over the flux scale, the
@@ -358,6 +386,9 @@ impl FluidSolver for NativeSolver {
         let n = self.grid.n_cells();
         let s = self.settings.clone();
         let rho = s.density;
+        let inv_h = self.h.map(|h| 1.0 / h);
+        let mut w = std::mem::take(&mut self.work);
+        w.resize(n);
         // rotate time levels
         std::mem::swap(&mut self.eps_old2, &mut self.eps_old);
         std::mem::swap(&mut self.eps_old, &mut self.eps);
@@ -373,51 +404,45 @@ impl FluidSolver for NativeSolver {
         } else {
             (1.0 / dt, -1.0 / dt, 0.0)
         };
-        let deps_dt: Vec<f64> = if s.void_fraction_time_derivative {
-            (0..n).map(|c| a0 * self.eps[c] + a1 * self.eps_old[c] + a2 * self.eps_old2[c]).collect()
+        if s.void_fraction_time_derivative {
+            let (e0, e1, e2) = (&self.eps, &self.eps_old, &self.eps_old2);
+            par::fill(&mut w.deps_dt, |c| a0 * e0[c] + a1 * e1[c] + a2 * e2[c]);
         } else {
-            vec![0.0; n]
-        };
+            w.deps_dt.iter_mut().for_each(|v| *v = 0.0);
+        }
         let body = match s.mixture_density {
             Some(rho_mix) => s.gravity * (rho - rho_mix),
             None => s.gravity * rho,
         } - s.mean_pressure_gradient;
-        // face data per component
-        let mut eps_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut k_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut src_f: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut time_rhs: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut visc: [[Vec<f64>; 3]; 3] = std::array::from_fn(|_| std::array::from_fn(|_| vec![0.0; n]));
-        // one parallel region per component and array: each is ~10^5 operations on a
-        // 16 x 64 x 16 grid, enough to pay for waking the pool (the CG vector updates,
-        // ~10^4, are not: docs/benchmarks.md)
+        // face data per component: one parallel region per component and array, each
+        // ~10^5 operations on a 16 x 64 x 16 grid, enough to pay for waking the pool
         for d in 0..3 {
             let minus = &self.minus[d];
-            par::fill(&mut eps_f[d], |c| 0.5 * (self.eps[c] + self.eps[minus[c] as usize]));
-            par::fill(&mut k_f[d], |c| 0.5 * (input.implicit[c] + input.implicit[minus[c] as usize]));
-            let e = &eps_f[d];
-            par::fill(&mut src_f[d], |c| {
+            par::fill(&mut w.eps_f[d], |c| 0.5 * (self.eps[c] + self.eps[minus[c] as usize]));
+            par::fill(&mut w.k_f[d], |c| 0.5 * (input.implicit[c] + input.implicit[minus[c] as usize]));
+            let e = &w.eps_f[d];
+            par::fill(&mut w.src_f[d], |c| {
                 0.5 * (input.explicit[c][d] + input.explicit[minus[c] as usize][d]) + e[c] * body[d]
             });
-            par::fill(&mut time_rhs[d], |c| {
+            par::fill(&mut w.time_rhs[d], |c| {
                 let m = minus[c] as usize;
                 let e1 = 0.5 * (self.eps_old[c] + self.eps_old[m]);
                 let e2 = 0.5 * (self.eps_old2[c] + self.eps_old2[m]);
                 -rho * (a1 * e1 * self.u_old[d][c] + a2 * e2 * self.u_old2[d][c])
             });
             for a in 0..3 {
-                par::fill(&mut visc[d][a], |c| s.viscosity * self.eps_between(d, a, c) / (self.h[a] * self.h[a]));
+                par::fill(&mut w.eps_link[d][a], |c| self.eps_between(d, a, c));
+                let (el, scale) = (&w.eps_link[d][a], s.viscosity / (self.h[a] * self.h[a]));
+                par::fill(&mut w.visc[d][a], |c| scale * el[c]);
             }
         }
         // viscous diagonal per face row; with walls the off-diagonal couplings to wall
         // nodes (d == a) and across walls (d != a) are removed: a wall-normal wall node is a
         // Dirichlet 0 at distance h (its coefficient stays on the diagonal), a tangential
         // node sees the wall at h/2 (coefficient 2 mu eps / h^2 on the diagonal)
-        let mut visc_diag: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
         for d in 0..3 {
-            for c in 0..n {
-                visc_diag[d][c] = (0..3).map(|a| visc[d][a][c] + visc[d][a][self.minus[a][c] as usize]).sum();
-            }
+            let (visc, minus) = (&w.visc[d], &self.minus);
+            par::fill(&mut w.visc_diag[d], |c| (0..3).map(|a| visc[a][c] + visc[a][minus[a][c] as usize]).sum());
         }
         if self.grid.periodic.iter().any(|p| !p) {
             for d in 0..3 {
@@ -431,126 +456,143 @@ impl FluidSolver for NativeSolver {
                             for row in [c, cp] {
                                 let wall =
                                     2.0 * s.viscosity * self.face_eps(&self.eps, d, row) / (self.h[a] * self.h[a]);
-                                visc_diag[d][row] += wall - visc[d][a][c];
+                                w.visc_diag[d][row] += wall - w.visc[d][a][c];
                             }
                         }
-                        visc[d][a][c] = 0.0;
+                        w.visc[d][a][c] = 0.0;
                         if d == a {
                             // the wall face cp: no link to its interior neighbour either
-                            visc[d][a][cp] = 0.0;
+                            w.visc[d][a][cp] = 0.0;
                         }
                     }
                 }
             }
         }
         let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
-        let mut a_p: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut b: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut p_rhs = vec![0.0; n];
-        let mut coef: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
-        let mut hbya: [Vec<f64>; 3] = std::array::from_fn(|_| vec![0.0; n]);
+        let dims = self.grid.dims;
         for outer in 0..s.outer_correctors {
             let last = outer + 1 == s.outer_correctors;
             let alpha_u = if last { 1.0 } else { s.velocity_relaxation };
-            let p_prev = self.p.clone();
-            // momentum predictor: the three components are independent, solved in parallel
-            // per component: (new velocities, a_P, b, CG iterations)
-            type Predicted = (Vec<f64>, Vec<f64>, Vec<f64>, usize);
-            let predicted: Vec<Predicted> = (0..3)
-                .into_par_iter()
-                .map(|d| {
-                    let mut conv = vec![0.0; n];
-                    self.convection(d, &mut conv);
-                    let mut ap_d = vec![0.0; n];
-                    let mut b_d = vec![0.0; n];
-                    let mut rhs = vec![0.0; n];
-                    for c in 0..n {
-                        if self.is_wall_face(d, c) {
-                            // an identity row: u = 0 on the wall
-                            ap_d[c] = 1.0;
-                            continue;
-                        }
-                        let ap = rho * a0 * eps_f[d][c] + k_f[d][c] + visc_diag[d][c];
-                        ap_d[c] = ap / alpha_u;
-                        b_d[c] = time_rhs[d][c] - rho * conv[c]
-                            + src_f[d][c]
-                            + (1.0 - alpha_u) / alpha_u * ap * self.u[d][c];
-                        let grad_p = (self.p[c] - self.p[self.minus[d][c] as usize]) / self.h[d];
-                        rhs[c] = b_d[c] - eps_f[d][c] * grad_p;
-                    }
-                    let mut x = self.u[d].clone();
-                    for c in (0..n).filter(|&c| self.is_wall_face(d, c)) {
-                        x[c] = 0.0;
-                    }
-                    let it = self.solve_momentum(&ap_d, &visc[d], &rhs, &mut x);
-                    (x, ap_d, b_d, it)
-                })
-                .collect();
-            for (d, (x, ap_d, b_d, it)) in predicted.into_iter().enumerate() {
-                self.u[d] = x;
-                a_p[d] = ap_d;
-                b[d] = b_d;
-                report.momentum_iterations.push(it);
-            }
-            // pressure correctors
+            w.p_prev.copy_from_slice(&self.p);
+            // momentum predictor: the three components are independent; their CG runs as
+            // one stacked solve so that the work balances over any number of threads
             for d in 0..3 {
-                for c in 0..n {
-                    coef[d][c] = if self.is_wall_face(d, c) { 0.0 } else { eps_f[d][c] * eps_f[d][c] / a_p[d][c] };
+                self.convection(d, &w.eps_link[d], &mut w.flux, &mut w.conv[d]);
+            }
+            for d in 0..3 {
+                let (conv, rhs) = (&w.conv[d], &mut w.rhs[d]);
+                let (u, p, minus, boundary) = (&self.u[d], &self.p, &self.minus[d], &self.boundary);
+                let (e, k, vd, tr, sf) = (&w.eps_f[d], &w.k_f[d], &w.visc_diag[d], &w.time_rhs[d], &w.src_f[d]);
+                let ih = inv_h[d];
+                (
+                    w.a_p[d].par_chunks_mut(par::CHUNK),
+                    w.b[d].par_chunks_mut(par::CHUNK),
+                    rhs.par_chunks_mut(par::CHUNK),
+                    w.inv_ap[d].par_chunks_mut(par::CHUNK),
+                )
+                    .into_par_iter()
+                    .enumerate()
+                    .for_each(|(chunk, (ap_d, b_d, rhs, inv_ap))| {
+                        for o in 0..ap_d.len() {
+                            let c = chunk * par::CHUNK + o;
+                            if boundary[c] & (1 << d) != 0 {
+                                // an identity row: u = 0 on the wall
+                                (ap_d[o], b_d[o], rhs[o], inv_ap[o]) = (1.0, 0.0, 0.0, 1.0);
+                                continue;
+                            }
+                            let ap = rho * a0 * e[c] + k[c] + vd[c];
+                            ap_d[o] = ap / alpha_u;
+                            inv_ap[o] = alpha_u / ap;
+                            b_d[o] = tr[c] - rho * conv[c] + sf[c] + (1.0 - alpha_u) / alpha_u * ap * u[c];
+                            let grad_p = (p[c] - p[minus[c] as usize]) * ih;
+                            rhs[o] = b_d[o] - e[c] * grad_p;
+                        }
+                    });
+                for c in (0..n).filter(|&c| self.boundary[c] & (1 << d) != 0) {
+                    self.u[d][c] = 0.0;
                 }
             }
-            self.pressure.set_coefficients([&coef[0], &coef[1], &coef[2]]);
+            {
+                let ops: Vec<stencil::LowLinks> = (0..3)
+                    .map(|d| stencil::LowLinks {
+                        dims,
+                        diag: &w.a_p[d],
+                        link: [&w.visc[d][0], &w.visc[d][1], &w.visc[d][2]],
+                    })
+                    .collect();
+                let rhs: Vec<&[f64]> = w.rhs.iter().map(|v| v.as_slice()).collect();
+                let [u0, u1, u2] = &mut self.u;
+                let its = stencil::solve_jacobi_cg(&ops, &rhs, &mut [u0, u1, u2], &mut w.cg, s.momentum_tolerance, 500);
+                report.momentum_iterations.extend(its);
+            }
+            // pressure correctors: coefficient eps_f^2 / a_P, and eps_f / a_P for the correction
+            for d in 0..3 {
+                let (e, inv_ap, boundary) = (&w.eps_f[d], &w.inv_ap[d], &self.boundary);
+                par::fill(&mut w.coef[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * e[c] * inv_ap[c] });
+                par::fill(&mut w.e_over_ap[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * inv_ap[c] });
+            }
+            self.pressure.set_coefficients([&w.coef[0], &w.coef[1], &w.coef[2]]);
             for corrector in 0..s.pressure_correctors {
                 let final_solve = last && corrector + 1 == s.pressure_correctors;
                 for d in 0..3 {
-                    let (v, u, bd, ap) = (&visc[d], &self.u[d], &b[d], &a_p[d]);
-                    par::fill(&mut hbya[d], |c| {
-                        if self.is_wall_face(d, c) {
-                            return 0.0;
-                        }
-                        let mut off = 0.0;
-                        for a in 0..3 {
-                            let (pp, m) = (self.plus[a][c] as usize, self.minus[a][c] as usize);
-                            off += v[a][c] * u[pp] + v[a][m] * u[m];
-                        }
-                        (bd[c] + off) / ap[c]
+                    let op = stencil::LowLinks {
+                        dims,
+                        diag: &w.a_p[d],
+                        link: [&w.visc[d][0], &w.visc[d][1], &w.visc[d][2]],
+                    };
+                    // HbyA = (b + sum of links x neighbours) / a_P; 0 on a wall face (b = 0 there
+                    // and its links are removed)
+                    let (u, bd, inv_ap) = (&self.u[d], &w.b[d], &w.inv_ap[d]);
+                    let groups = &w.groups;
+                    let mut parts = Vec::with_capacity(groups.len());
+                    let mut rest = w.hbya[d].as_mut_slice();
+                    for g in groups {
+                        let (head, tail) = rest.split_at_mut(g.len());
+                        parts.push((g.clone(), head));
+                        rest = tail;
+                    }
+                    parts.into_par_iter().for_each(|(g, out)| {
+                        op.map_range(u, g, out, |c, _, links| (bd[c] + links) * inv_ap[c]);
                     });
                 }
                 // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad)
-                par::fill(&mut p_rhs, |c| {
-                    let mut div = deps_dt[c];
-                    for d in 0..3 {
-                        let cp = self.plus[d][c] as usize;
-                        div += (eps_f[d][cp] * hbya[d][cp] - eps_f[d][c] * hbya[d][c]) / self.h[d];
-                    }
-                    -div
-                });
+                {
+                    let (eps_f, hbya, plus, deps_dt) = (&w.eps_f, &w.hbya, &self.plus, &w.deps_dt);
+                    par::fill(&mut w.p_rhs, |c| {
+                        let mut div = deps_dt[c];
+                        for d in 0..3 {
+                            let cp = plus[d][c] as usize;
+                            div += (eps_f[d][cp] * hbya[d][cp] - eps_f[d][c] * hbya[d][c]) * inv_h[d];
+                        }
+                        -div
+                    });
+                }
                 self.pressure.relative_tolerance = s.pressure_tolerance;
                 let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
-                let (it, res, mean) = self.pressure.solve_with(&p_rhs, &mut self.p, rel);
+                let (it, res, mean) = self.pressure.solve_with(&w.p_rhs, &mut self.p, rel);
                 report.pressure_iterations.push(it);
                 report.pressure_residuals.push(res);
                 report.pressure_rhs_mean = report.pressure_rhs_mean.max(mean.abs());
                 if !last {
-                    for c in 0..n {
-                        self.p[c] = p_prev[c] + s.pressure_relaxation * (self.p[c] - p_prev[c]);
-                    }
-                }
-                for d in 0..3 {
-                    let (p, minus, boundary, h) = (&self.p, &self.minus[d], &self.boundary, self.h[d]);
-                    let (hb, e, ap) = (&hbya[d], &eps_f[d], &a_p[d]);
-                    par::fill(&mut self.u[d], |c| {
-                        // is_wall_face, spelt out: the closure cannot borrow self while self.u is written
-                        if boundary[c] & (1 << d) != 0 {
-                            0.0
-                        } else {
-                            hb[c] - e[c] / ap[c] * ((p[c] - p[minus[c] as usize]) / h)
+                    let (p_prev, alpha_p) = (&w.p_prev, s.pressure_relaxation);
+                    self.p.par_chunks_mut(par::CHUNK).enumerate().for_each(|(k, part)| {
+                        for (o, p) in part.iter_mut().enumerate() {
+                            let pp = p_prev[k * par::CHUNK + o];
+                            *p = pp + alpha_p * (*p - pp);
                         }
                     });
+                }
+                for d in 0..3 {
+                    let (p, minus, ih) = (&self.p, &self.minus[d], inv_h[d]);
+                    let (hb, eap) = (&w.hbya[d], &w.e_over_ap[d]);
+                    // e_over_ap and hbya are 0 on wall faces
+                    par::fill(&mut self.u[d], |c| hb[c] - eap[c] * ((p[c] - p[minus[c] as usize]) * ih));
                 }
             }
             report.outer_iterations += 1;
         }
-        report.continuity_error = self.continuity_error(&deps_dt, &hbya);
+        report.continuity_error = self.continuity_error(&w.deps_dt, &w.hbya);
+        self.work = w;
         self.time += dt;
         self.dt_old = dt;
         self.steps += 1;

@@ -7,18 +7,27 @@
 //! face coefficients on the wall faces (a Neumann boundary; the same constant null space),
 //! and coarse wall faces average only fine wall faces, so every level keeps them.
 
+use super::stencil::{self, LowLinks};
 use rayon::prelude::*;
 
-/// Operator on one level: face coefficients c_d[cell] for the face between cell - e_d and cell.
+/// Operator on one level: face coefficients c_d[cell] for the face between cell - e_d and
+/// cell (what the caller gives and what coarsening averages), and the same operator as
+/// links stored at the lower cell and scaled by 1/h^2 (what the stencils read).
 #[derive(Clone, Debug)]
 struct Level {
     dims: [usize; 3],
     inv_h2: [f64; 3],
     coef: [Vec<f64>; 3],
+    /// link[a][c]: coupling of cell c and c + e_a, coef[a][c + e_a] / h_a^2
+    link: [Vec<f64>; 3],
     diag: Vec<f64>,
+    /// 1 / diag (0 where a cell has no coupling at all)
+    inv_diag: Vec<f64>,
     /// coarsening factor to the next level per axis (1 or 2)
     factor: [usize; 3],
     periodic: [bool; 3],
+    /// fixed groups of z-planes for parallel passes
+    groups: Vec<std::ops::Range<usize>>,
     // work vectors
     x: Vec<f64>,
     b: Vec<f64>,
@@ -35,78 +44,62 @@ impl Level {
         self.dims[0] * self.dims[1] * self.dims[2]
     }
 
-    fn build_diag(&mut self) {
+    fn operator(&self) -> LowLinks<'_> {
+        LowLinks { dims: self.dims, diag: &self.diag, link: [&self.link[0], &self.link[1], &self.link[2]] }
+    }
+
+    fn build_links(&mut self) {
         let d = self.dims;
-        self.diag = vec![0.0; self.n()];
+        let n = self.n();
+        for a in 0..3 {
+            self.link[a].resize(n, 0.0);
+        }
+        self.diag.resize(n, 0.0);
+        self.inv_diag.resize(n, 0.0);
         for k in 0..d[2] {
             for j in 0..d[1] {
                 for i in 0..d[0] {
                     let c = idx(&d, i, j, k);
                     let up =
                         [idx(&d, (i + 1) % d[0], j, k), idx(&d, i, (j + 1) % d[1], k), idx(&d, i, j, (k + 1) % d[2])];
-                    let mut s = 0.0;
                     for a in 0..3 {
-                        s += (self.coef[a][c] + self.coef[a][up[a]]) * self.inv_h2[a];
+                        self.link[a][c] = self.coef[a][up[a]] * self.inv_h2[a];
                     }
-                    self.diag[c] = s;
                 }
             }
         }
-    }
-
-    /// (sum of coefficient-weighted neighbours, diagonal) at cell (i, j, k) of x
-    #[inline(always)]
-    fn row_terms(&self, x: &[f64], j: usize, k: usize, i: usize, row: &RowIdx) -> f64 {
-        let d = self.dims;
-        let c = row.base + i;
-        let (im, ip) = if i == 0 {
-            (d[0] - 1, 1 % d[0])
-        } else if i + 1 == d[0] {
-            (i - 1, 0)
-        } else {
-            (i - 1, i + 1)
-        };
-        let _ = (j, k);
-        let (cxm, cxp) = (row.base + im, row.base + ip);
-        let (cym, cyp) = (row.ym + i, row.yp + i);
-        let (czm, czp) = (row.zm + i, row.zp + i);
-        (self.coef[0][c] * x[cxm] + self.coef[0][cxp] * x[cxp]) * self.inv_h2[0]
-            + (self.coef[1][c] * x[cym] + self.coef[1][cyp] * x[cyp]) * self.inv_h2[1]
-            + (self.coef[2][c] * x[czm] + self.coef[2][czp] * x[czp]) * self.inv_h2[2]
-    }
-
-    fn row_idx(&self, j: usize, k: usize) -> RowIdx {
-        let d = self.dims;
-        let (jm, jp) = ((j + d[1] - 1) % d[1], (j + 1) % d[1]);
-        let (km, kp) = ((k + d[2] - 1) % d[2], (k + 1) % d[2]);
-        RowIdx {
-            base: idx(&d, 0, j, k),
-            ym: idx(&d, 0, jm, k),
-            yp: idx(&d, 0, jp, k),
-            zm: idx(&d, 0, j, km),
-            zp: idx(&d, 0, j, kp),
-        }
-    }
-
-    /// y = A x, in parallel over z-planes on large levels
-    fn apply(&self, x: &[f64], y: &mut [f64]) {
-        let d = self.dims;
-        let plane = d[0] * d[1];
-        let body = |k: usize, out: &mut [f64]| {
+        for k in 0..d[2] {
             for j in 0..d[1] {
-                let row = self.row_idx(j, k);
                 for i in 0..d[0] {
-                    let c = row.base + i;
-                    out[c - k * plane] = self.diag[c] * x[c] - self.row_terms(x, j, k, i, &row);
+                    let c = idx(&d, i, j, k);
+                    let down = [
+                        idx(&d, (i + d[0] - 1) % d[0], j, k),
+                        idx(&d, i, (j + d[1] - 1) % d[1], k),
+                        idx(&d, i, j, (k + d[2] - 1) % d[2]),
+                    ];
+                    let s: f64 = (0..3).map(|a| self.link[a][c] + self.link[a][down[a]]).sum();
+                    self.diag[c] = s;
+                    self.inv_diag[c] = if s > 0.0 { 1.0 / s } else { 0.0 };
                 }
             }
-        };
+        }
+    }
+
+    /// y = A x, in parallel over groups of z-planes on large levels
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let op = self.operator();
         if self.n() >= PARALLEL_CELLS {
-            y.par_chunks_mut(plane).enumerate().for_each(|(k, out)| body(k, out));
-        } else {
-            for (k, out) in y.chunks_mut(plane).enumerate() {
-                body(k, out);
+            let mut parts = Vec::with_capacity(self.groups.len());
+            let mut rest = y;
+            for g in &self.groups {
+                let (head, tail) = rest.split_at_mut(g.len());
+                parts.push((g.clone(), head));
+                rest = tail;
             }
+            parts.into_par_iter().for_each(|(g, out)| op.apply_range(x, g, out));
+        } else {
+            let n = self.n();
+            op.apply_range(x, 0..n, y);
         }
     }
 
@@ -116,22 +109,54 @@ impl Level {
     fn smooth(x: &mut [f64], b: &[f64], lv: &Level, reverse: bool) {
         let d = lv.dims;
         let colors = if reverse { [1, 0] } else { [0, 1] };
-        let plane = d[0] * d[1];
+        let nx = d[0];
+        let [lx, ly, lz] = [&lv.link[0], &lv.link[1], &lv.link[2]];
+        let inv = &lv.inv_diag;
         for color in colors {
+            assert_eq!(x.len(), lv.n());
+            assert_eq!(b.len(), lv.n());
             let ptr = SharedMut(x.as_mut_ptr());
-            let len = x.len();
             let body = |k: usize| {
-                // SAFETY: this pass writes only cells of `color` and reads only cells of the
-                // other colour (and its own), so no cell is written while another thread reads it;
-                // each plane k is written by one task.
-                let x: &mut [f64] = unsafe { std::slice::from_raw_parts_mut(ptr.get(), len) };
                 for j in 0..d[1] {
-                    let row = lv.row_idx(j, k);
-                    let mut i = (color + j + k) % 2;
-                    while i < d[0] {
-                        let c = row.base + i;
-                        x[c] = (b[c] + lv.row_terms(x, j, k, i, &row)) / lv.diag[c];
-                        i += 2;
+                    let r = stencil::row(d, j, k);
+                    // SAFETY: every index below is a cell of the level (row starts from
+                    // `stencil::row`, 0 <= i < nx). This pass writes only cells of `color`
+                    // and reads only cells of the other colour (and the written cell itself),
+                    // so no cell is written while another task reads it; each plane k is
+                    // written by one task. Raw pointers because the neighbour rows and the
+                    // written row are parts of the same vector (and the same row when an
+                    // extent is 1).
+                    unsafe {
+                        let xp = ptr.get();
+                        let (x0, xym, xyp, xzm, xzp) =
+                            (xp.add(r.base), xp.add(r.ym), xp.add(r.yp), xp.add(r.zm), xp.add(r.zp));
+                        let (lx0, ly0, lym) = (lx.as_ptr().add(r.base), ly.as_ptr().add(r.base), ly.as_ptr().add(r.ym));
+                        let (lz0, lzm) = (lz.as_ptr().add(r.base), lz.as_ptr().add(r.zm));
+                        let (b0, inv0) = (b.as_ptr().add(r.base), inv.as_ptr().add(r.base));
+                        let update = |i: usize, im: usize, ip: usize| {
+                            let links = (*lx0.add(i) * *x0.add(ip) + *lx0.add(im) * *x0.add(im))
+                                + (*ly0.add(i) * *xyp.add(i) + *lym.add(i) * *xym.add(i))
+                                + (*lz0.add(i) * *xzp.add(i) + *lzm.add(i) * *xzm.add(i));
+                            *x0.add(i) = (*b0.add(i) + links) * *inv0.add(i);
+                        };
+                        let first = (color + j + k) % 2;
+                        if nx == 1 {
+                            if first == 0 {
+                                update(0, 0, 0);
+                            }
+                            continue;
+                        }
+                        if first == 0 {
+                            update(0, nx - 1, 1);
+                        }
+                        let mut i = if first == 0 { 2 } else { 1 };
+                        while i + 1 < nx {
+                            update(i, i - 1, i + 1);
+                            i += 2;
+                        }
+                        if i == nx - 1 {
+                            update(i, i - 1, 0);
+                        }
                     }
                 }
             };
@@ -142,18 +167,8 @@ impl Level {
             } else {
                 (0..d[2]).for_each(body);
             }
-            let _ = plane;
         }
     }
-}
-
-/// Start offsets of the rows around (j, k).
-struct RowIdx {
-    base: usize,
-    ym: usize,
-    yp: usize,
-    zm: usize,
-    zp: usize,
 }
 
 /// Levels at least this large run their sweeps in parallel.
@@ -207,7 +222,10 @@ impl PressureSolver {
                 dims: d,
                 inv_h2: std::array::from_fn(|a| 1.0 / (hh[a] * hh[a])),
                 coef: std::array::from_fn(|_| vec![1.0; n]),
+                link: std::array::from_fn(|_| vec![0.0; n]),
                 diag: vec![0.0; n],
+                inv_diag: vec![0.0; n],
+                groups: stencil::plane_groups(d, super::par::CHUNK),
                 factor,
                 periodic,
                 x: vec![0.0; n],
@@ -273,7 +291,7 @@ impl PressureSolver {
             }
         }
         for lv in &mut self.levels {
-            lv.build_diag();
+            lv.build_links();
         }
     }
 

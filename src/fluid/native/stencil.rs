@@ -1,0 +1,349 @@
+//! Seven-point stencils on the structured grid, addressed by rows: for a row (j, k) the
+//! start of that row and of its four neighbour rows (wrapped), so the inner loop over i
+//! runs over contiguous memory with no index arrays (the wrap along x is handled at the
+//! two ends of a row). Parallel work is split into fixed groups of whole z-planes, and
+//! partial sums are added in group order, so results never depend on the thread count.
+
+use rayon::prelude::*;
+
+/// The `nx` values of a row starting at `start`.
+#[inline(always)]
+fn rs(v: &[f64], start: usize, nx: usize) -> &[f64] {
+    &v[start..start + nx]
+}
+
+/// Start offsets of row (j, k) and of the rows at j -/+ 1 and k -/+ 1 (periodic wrap;
+/// walls are zero coefficients, so the wrapped link carries nothing there).
+#[derive(Clone, Copy, Debug)]
+pub struct Row {
+    pub base: usize,
+    pub ym: usize,
+    pub yp: usize,
+    pub zm: usize,
+    pub zp: usize,
+}
+
+#[inline(always)]
+pub fn row(dims: [usize; 3], j: usize, k: usize) -> Row {
+    let (nx, ny, nz) = (dims[0], dims[1], dims[2]);
+    let at = |j: usize, k: usize| nx * (j + ny * k);
+    let (jm, jp) = (if j == 0 { ny - 1 } else { j - 1 }, if j + 1 == ny { 0 } else { j + 1 });
+    let (km, kp) = (if k == 0 { nz - 1 } else { k - 1 }, if k + 1 == nz { 0 } else { k + 1 });
+    Row { base: at(j, k), ym: at(jm, k), yp: at(jp, k), zm: at(j, km), zp: at(j, kp) }
+}
+
+/// Fixed partition of the cells into groups of whole z-planes of about `target` cells.
+pub fn plane_groups(dims: [usize; 3], target: usize) -> Vec<std::ops::Range<usize>> {
+    let plane = dims[0] * dims[1];
+    let per = (target / plane).max(1);
+    (0..dims[2]).step_by(per).map(|k0| k0 * plane..(k0 + per).min(dims[2]) * plane).collect()
+}
+
+/// A symmetric seven-point operator with its off-diagonal links stored at the lower cell:
+/// (A v)_c = diag_c v_c - sum_a (link_a[c] v[c + e_a] + link_a[c - e_a] v[c - e_a]).
+pub struct LowLinks<'a> {
+    pub dims: [usize; 3],
+    pub diag: &'a [f64],
+    pub link: [&'a [f64]; 3],
+}
+
+impl LowLinks<'_> {
+    /// (A v) on the cells `range` (whole planes) into `out` (the same length).
+    #[inline]
+    pub fn apply_range(&self, v: &[f64], range: std::ops::Range<usize>, out: &mut [f64]) {
+        let diag = self.diag;
+        self.map_range(v, range, out, |c, vc, links| diag[c] * vc - links);
+    }
+
+    /// out[c] = f(c, v[c], sum_a (link_a[c] v[c + e_a] + link_a[c - e_a] v[c - e_a])) on the
+    /// cells `range` (whole planes); `out` has the length of the range.
+    #[inline(always)]
+    pub fn map_range(
+        &self,
+        v: &[f64],
+        range: std::ops::Range<usize>,
+        out: &mut [f64],
+        f: impl Fn(usize, f64, f64) -> f64,
+    ) {
+        let d = self.dims;
+        let nx = d[0];
+        let plane = nx * d[1];
+        let (k0, k1) = (range.start / plane, range.end / plane);
+        let [lx, ly, lz] = self.link;
+        for k in k0..k1 {
+            for j in 0..d[1] {
+                let r = row(d, j, k);
+                let o = &mut out[r.base - range.start..r.base - range.start + nx];
+                let (v0, vym, vyp, vzm, vzp) =
+                    (rs(v, r.base, nx), rs(v, r.ym, nx), rs(v, r.yp, nx), rs(v, r.zm, nx), rs(v, r.zp, nx));
+                let (lx0, ly0, lym, lz0, lzm) =
+                    (rs(lx, r.base, nx), rs(ly, r.base, nx), rs(ly, r.ym, nx), rs(lz, r.base, nx), rs(lz, r.zm, nx));
+                // y and z links of cell i, the same at the row ends
+                let yz = |i: usize| (ly0[i] * vyp[i] + lym[i] * vym[i]) + (lz0[i] * vzp[i] + lzm[i] * vzm[i]);
+                let b = r.base;
+                if nx == 1 {
+                    o[0] = f(b, v0[0], 2.0 * lx0[0] * v0[0] + yz(0));
+                    continue;
+                }
+                o[0] = f(b, v0[0], (lx0[0] * v0[1] + lx0[nx - 1] * v0[nx - 1]) + yz(0));
+                for i in 1..nx - 1 {
+                    let links = (lx0[i] * v0[i + 1] + lx0[i - 1] * v0[i - 1])
+                        + ((ly0[i] * vyp[i] + lym[i] * vym[i]) + (lz0[i] * vzp[i] + lzm[i] * vzm[i]));
+                    o[i] = f(b + i, v0[i], links);
+                }
+                o[nx - 1] = f(b + nx - 1, v0[nx - 1], (lx0[nx - 1] * v0[0] + lx0[nx - 2] * v0[nx - 2]) + yz(nx - 1));
+            }
+        }
+    }
+}
+
+/// Work vectors of `solve_jacobi_cg`, kept between calls (no allocation per solve).
+#[derive(Default, Clone)]
+pub struct CgWork {
+    r: Vec<f64>,
+    z: Vec<f64>,
+    w: Vec<f64>,
+    p: Vec<f64>,
+    s: Vec<f64>,
+    inv_diag: Vec<f64>,
+}
+
+/// Solve A_m x_m = b_m for several independent systems at once (the velocity components)
+/// by Jacobi-preconditioned conjugate gradients in the single-reduction form of
+/// Chronopoulos and Gear (J. Comput. Appl. Math. 25 (1989) 153): one operator
+/// application and one pass of vector updates per iteration, with both inner products
+/// taken in the operator pass, so an iteration has two parallel regions instead of five.
+/// The systems are cut into the same plane groups and all (system, group) pieces share
+/// one parallel region, which balances three components over any number of threads.
+/// Each system stops on its own at |r| <= tolerance |b|. Returns the iterations per system.
+pub fn solve_jacobi_cg(
+    ops: &[LowLinks],
+    b: &[&[f64]],
+    x: &mut [&mut [f64]],
+    work: &mut [CgWork],
+    tolerance: f64,
+    max_iterations: usize,
+) -> Vec<usize> {
+    let m = ops.len();
+    let n = b[0].len();
+    let groups = plane_groups(ops[0].dims, super::par::CHUNK);
+    for wk in work.iter_mut() {
+        for v in [&mut wk.r, &mut wk.z, &mut wk.w, &mut wk.p, &mut wk.s, &mut wk.inv_diag] {
+            v.resize(n, 0.0);
+        }
+    }
+    // r = b - A x, z = r / diag, |r|^2 and |b|^2 per piece
+    let pieces: Vec<(usize, f64, f64)> = {
+        let mut tasks = Vec::new();
+        for (sys, wk) in work.iter_mut().enumerate() {
+            let mut r = wk.r.as_mut_slice();
+            let mut z = wk.z.as_mut_slice();
+            let mut inv = wk.inv_diag.as_mut_slice();
+            for g in &groups {
+                let (r0, r1) = r.split_at_mut(g.len());
+                let (z0, z1) = z.split_at_mut(g.len());
+                let (i0, i1) = inv.split_at_mut(g.len());
+                tasks.push((sys, g.clone(), r0, z0, i0));
+                (r, z, inv) = (r1, z1, i1);
+            }
+        }
+        let xs: Vec<&[f64]> = x.iter().map(|v| &**v).collect();
+        tasks
+            .into_par_iter()
+            .map(|(sys, g, r, z, inv)| {
+                let op = &ops[sys];
+                op.apply_range(xs[sys], g.clone(), r);
+                let (mut rr, mut bb) = (0.0, 0.0);
+                for (o, c) in g.enumerate() {
+                    let bc = b[sys][c];
+                    r[o] = bc - r[o];
+                    inv[o] = 1.0 / op.diag[c];
+                    z[o] = r[o] * inv[o];
+                    rr += r[o] * r[o];
+                    bb += bc * bc;
+                }
+                (sys, rr, bb)
+            })
+            .collect()
+    };
+    let mut rr = vec![0.0; m];
+    let mut bb = vec![0.0; m];
+    for (sys, a, c) in pieces {
+        rr[sys] += a;
+        bb[sys] += c;
+    }
+    let b_norm: Vec<f64> = bb.iter().map(|v| v.sqrt().max(f64::MIN_POSITIVE)).collect();
+    let mut active: Vec<bool> = (0..m).map(|s| rr[s].sqrt() / b_norm[s] > tolerance).collect();
+    let mut iterations = vec![0usize; m];
+    let mut gamma_old = vec![0.0; m];
+    let mut alpha_old = vec![0.0; m];
+    while active.iter().any(|&a| a) {
+        // w = A z, gamma = (r, z), delta = (w, z)
+        let dots: Vec<(usize, f64, f64)> = {
+            let mut tasks = Vec::new();
+            for (sys, wk) in work.iter_mut().enumerate() {
+                let mut w = wk.w.as_mut_slice();
+                for g in &groups {
+                    let (w0, w1) = w.split_at_mut(g.len());
+                    if active[sys] {
+                        tasks.push((sys, g.clone(), w0, &wk.r[g.clone()], &wk.z));
+                    }
+                    w = w1;
+                }
+            }
+            tasks
+                .into_par_iter()
+                .map(|(sys, g, w, r, z)| {
+                    ops[sys].apply_range(z, g.clone(), w);
+                    let zg = &z[g];
+                    let (mut gamma, mut delta) = (0.0, 0.0);
+                    for o in 0..w.len() {
+                        gamma += r[o] * zg[o];
+                        delta += w[o] * zg[o];
+                    }
+                    (sys, gamma, delta)
+                })
+                .collect()
+        };
+        let mut gamma = vec![0.0; m];
+        let mut delta = vec![0.0; m];
+        for (sys, g, d) in dots {
+            gamma[sys] += g;
+            delta[sys] += d;
+        }
+        let mut alpha = vec![0.0; m];
+        let mut beta = vec![0.0; m];
+        for sys in (0..m).filter(|&s| active[s]) {
+            if iterations[sys] == 0 {
+                beta[sys] = 0.0;
+                alpha[sys] = gamma[sys] / delta[sys];
+            } else {
+                beta[sys] = gamma[sys] / gamma_old[sys];
+                alpha[sys] = gamma[sys] / (delta[sys] - beta[sys] * gamma[sys] / alpha_old[sys]);
+            }
+        }
+        // p = z + beta p, s = w + beta s, x += alpha p, r -= alpha s, z = r / diag
+        let norms: Vec<(usize, f64)> = {
+            let mut tasks = Vec::new();
+            for (sys, (wk, xs)) in work.iter_mut().zip(x.iter_mut()).enumerate() {
+                let CgWork { r, z, w, p, s, inv_diag } = wk;
+                let (mut r, mut z, mut p, mut s, mut xv) =
+                    (r.as_mut_slice(), z.as_mut_slice(), p.as_mut_slice(), s.as_mut_slice(), &mut **xs);
+                let (mut w, mut inv) = (w.as_slice(), inv_diag.as_slice());
+                for g in &groups {
+                    let l = g.len();
+                    let (r0, r1) = r.split_at_mut(l);
+                    let (z0, z1) = z.split_at_mut(l);
+                    let (p0, p1) = p.split_at_mut(l);
+                    let (s0, s1) = s.split_at_mut(l);
+                    let (x0, x1) = xv.split_at_mut(l);
+                    let (w0, w1) = w.split_at(l);
+                    let (i0, i1) = inv.split_at(l);
+                    if active[sys] {
+                        tasks.push((sys, r0, z0, p0, s0, x0, w0, i0));
+                    }
+                    (r, z, p, s, xv, w, inv) = (r1, z1, p1, s1, x1, w1, i1);
+                }
+            }
+            tasks
+                .into_par_iter()
+                .map(|(sys, r, z, p, s, x, w, inv)| {
+                    let (a, be) = (alpha[sys], beta[sys]);
+                    let mut rr = 0.0;
+                    for o in 0..r.len() {
+                        p[o] = z[o] + be * p[o];
+                        s[o] = w[o] + be * s[o];
+                        x[o] += a * p[o];
+                        r[o] -= a * s[o];
+                        z[o] = r[o] * inv[o];
+                        rr += r[o] * r[o];
+                    }
+                    (sys, rr)
+                })
+                .collect()
+        };
+        let mut rr = vec![0.0; m];
+        for (sys, v) in norms {
+            rr[sys] += v;
+        }
+        for sys in 0..m {
+            if !active[sys] {
+                continue;
+            }
+            iterations[sys] += 1;
+            gamma_old[sys] = gamma[sys];
+            alpha_old[sys] = alpha[sys];
+            if rr[sys].sqrt() / b_norm[sys] <= tolerance || iterations[sys] >= max_iterations {
+                active[sys] = false;
+            }
+        }
+    }
+    iterations
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A random diagonally dominant operator on a 5 x 4 x 3 grid (odd and even extents,
+    /// wrap on every axis): the stencil against a dense product with the same links, and
+    /// the CG solution against the known x (A x computed densely).
+    #[test]
+    fn stencil_and_cg_against_dense_arithmetic() {
+        let dims = [5, 4, 3];
+        let n = 60;
+        let mut seed = 12345u64;
+        let mut rnd = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let links: [Vec<f64>; 3] = std::array::from_fn(|_| (0..n).map(|_| rnd()).collect());
+        let idx = |i: usize, j: usize, k: usize| i % 5 + 5 * (j % 4 + 4 * (k % 3));
+        let mut dense = vec![vec![0.0; n]; n];
+        let mut diag = vec![0.0; n];
+        for k in 0..3 {
+            for j in 0..4 {
+                for i in 0..5 {
+                    let c = idx(i, j, k);
+                    let up = [idx(i + 1, j, k), idx(i, j + 1, k), idx(i, j, k + 1)];
+                    for a in 0..3 {
+                        dense[c][up[a]] -= links[a][c];
+                        dense[up[a]][c] -= links[a][c];
+                        diag[c] += links[a][c];
+                        diag[up[a]] += links[a][c];
+                    }
+                }
+            }
+        }
+        for c in 0..n {
+            diag[c] += 1.0 + rnd();
+            dense[c][c] += diag[c];
+        }
+        let op = LowLinks { dims, diag: &diag, link: [&links[0], &links[1], &links[2]] };
+        let truth: Vec<f64> = (0..n).map(|_| rnd() - 0.5).collect();
+        let b: Vec<f64> = (0..n).map(|r| (0..n).map(|c| dense[r][c] * truth[c]).sum()).collect();
+        let mut ax = vec![0.0; n];
+        op.apply_range(&truth, 0..n, &mut ax);
+        for c in 0..n {
+            assert!((ax[c] - b[c]).abs() < 1e-13 * b[c].abs().max(1.0), "row {c}: {} vs {}", ax[c], b[c]);
+        }
+        let mut x1 = vec![0.0; n];
+        let mut x2: Vec<f64> = truth.iter().map(|v| v + 1e-3).collect();
+        let mut work = vec![CgWork::default(), CgWork::default()];
+        let b2: Vec<f64> = b.clone();
+        let its = solve_jacobi_cg(
+            &[op, LowLinks { dims, diag: &diag, link: [&links[0], &links[1], &links[2]] }],
+            &[&b, &b2],
+            &mut [&mut x1, &mut x2],
+            &mut work,
+            1e-12,
+            200,
+        );
+        for c in 0..n {
+            assert!((x1[c] - truth[c]).abs() < 1e-10, "x1[{c}] {} vs {}", x1[c], truth[c]);
+            assert!((x2[c] - truth[c]).abs() < 1e-10, "x2[{c}] {} vs {}", x2[c], truth[c]);
+        }
+        // a good start needs fewer iterations: each system stopped on its own
+        assert!(its[1] < its[0], "iterations {its:?}");
+    }
+}

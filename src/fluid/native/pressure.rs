@@ -7,7 +7,7 @@
 //! face coefficients on the wall faces (a Neumann boundary; the same constant null space),
 //! and coarse wall faces average only fine wall faces, so every level keeps them.
 
-use super::stencil::{self, LowLinks};
+use super::stencil::{self, sum4, LowLinks};
 use rayon::prelude::*;
 
 /// Operator on one level: face coefficients c_d[cell] for the face between cell - e_d and
@@ -185,13 +185,19 @@ impl SharedMut {
 }
 
 fn remove_mean(v: &mut [f64]) -> f64 {
-    let m = v.iter().sum::<f64>() / v.len() as f64;
+    let m = sum4(v.len(), |i| v[i]) / v.len() as f64;
     v.iter_mut().for_each(|x| *x -= m);
     m
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+/// Work vectors of the outer CG, kept between solves.
+#[derive(Clone, Debug, Default)]
+struct PressureCg {
+    b: Vec<f64>,
+    r: Vec<f64>,
+    z: Vec<f64>,
+    d: Vec<f64>,
+    ad: Vec<f64>,
 }
 
 #[derive(Clone, Debug)]
@@ -202,6 +208,7 @@ pub struct PressureSolver {
     pub max_iterations: usize,
     pub smoothing_sweeps: usize,
     pub coarse_sweeps: usize,
+    cg: PressureCg,
 }
 
 impl PressureSolver {
@@ -246,6 +253,7 @@ impl PressureSolver {
             max_iterations: 200,
             smoothing_sweeps: 2,
             coarse_sweeps: 30,
+            cg: PressureCg::default(),
         }
     }
 
@@ -370,13 +378,17 @@ impl PressureSolver {
         lv.b = b;
     }
 
-    /// z = M^-1 r (one V-cycle from zero)
-    fn precondition(&mut self, r: &[f64], z: &mut [f64]) {
+    /// z = M^-1 r (one V-cycle from zero, mean removed); returns (r, z)
+    fn precondition(&mut self, r: &[f64], z: &mut [f64]) -> f64 {
         self.levels[0].b.copy_from_slice(r);
         self.levels[0].x.iter_mut().for_each(|x| *x = 0.0);
         self.vcycle(0);
-        z.copy_from_slice(&self.levels[0].x);
-        remove_mean(z);
+        let x = &self.levels[0].x;
+        let mean = sum4(x.len(), |i| x[i]) / x.len() as f64;
+        sum4(x.len(), |i| {
+            z[i] = x[i] - mean;
+            r[i] * z[i]
+        })
     }
 
     /// Solve A p = rhs (A = -div(c grad)); `p` holds the initial guess and the result.
@@ -390,41 +402,50 @@ impl PressureSolver {
     /// relTol, used on non-final PIMPLE correctors).
     pub fn solve_with(&mut self, rhs: &[f64], p: &mut [f64], relative_to_initial: f64) -> (usize, f64, f64) {
         let n = rhs.len();
-        let mut b = rhs.to_vec();
-        let mean = remove_mean(&mut b);
-        let b_norm = dot(&b, &b).sqrt();
+        let mut cg = std::mem::take(&mut self.cg);
+        for v in [&mut cg.b, &mut cg.r, &mut cg.z, &mut cg.d, &mut cg.ad] {
+            v.resize(n, 0.0);
+        }
+        let PressureCg { b, r, z, d, ad } = &mut cg;
+        let mean = sum4(n, |i| rhs[i]) / n as f64;
+        let bb = sum4(n, |i| {
+            b[i] = rhs[i] - mean;
+            b[i] * b[i]
+        });
+        let b_norm = bb.sqrt();
         if b_norm == 0.0 {
             remove_mean(p);
+            self.cg = cg;
             return (0, 0.0, mean);
         }
-        let mut r = vec![0.0; n];
-        self.levels[0].apply(p, &mut r);
-        for (r, b) in r.iter_mut().zip(&b) {
-            *r = b - *r;
-        }
-        remove_mean(&mut r);
-        let mut z = vec![0.0; n];
-        self.precondition(&r, &mut z);
-        let mut d = z.clone();
-        let mut rz = dot(&r, &z);
-        let mut ad = vec![0.0; n];
+        self.levels[0].apply(p, r);
+        let r_mean = sum4(n, |i| {
+            r[i] = b[i] - r[i];
+            r[i]
+        }) / n as f64;
+        let rr = sum4(n, |i| {
+            r[i] -= r_mean;
+            r[i] * r[i]
+        });
+        let mut rz = self.precondition(r, z);
+        d.copy_from_slice(z);
         let mut iterations = 0;
-        let mut res = dot(&r, &r).sqrt() / b_norm;
+        let mut res = rr.sqrt() / b_norm;
         let target = self.relative_tolerance.max(relative_to_initial * res);
         while iterations < self.max_iterations && res > target && res * b_norm > self.absolute_tolerance {
-            self.levels[0].apply(&d, &mut ad);
-            let alpha = rz / dot(&d, &ad);
-            for i in 0..n {
+            self.levels[0].apply(d, ad);
+            let alpha = rz / sum4(n, |i| d[i] * ad[i]);
+            let rr = sum4(n, |i| {
                 p[i] += alpha * d[i];
                 r[i] -= alpha * ad[i];
-            }
+                r[i] * r[i]
+            });
             iterations += 1;
-            res = dot(&r, &r).sqrt() / b_norm;
+            res = rr.sqrt() / b_norm;
             if res <= target {
                 break;
             }
-            self.precondition(&r, &mut z);
-            let rz_new = dot(&r, &z);
+            let rz_new = self.precondition(r, z);
             let beta = rz_new / rz;
             rz = rz_new;
             for i in 0..n {
@@ -432,6 +453,7 @@ impl PressureSolver {
             }
         }
         remove_mean(p);
+        self.cg = cg;
         (iterations, res, mean)
     }
 

@@ -32,6 +32,51 @@ pub fn row(dims: [usize; 3], j: usize, k: usize) -> Row {
     Row { base: at(j, k), ym: at(jm, k), yp: at(jp, k), zm: at(j, km), zp: at(j, kp) }
 }
 
+/// Sum of f(i) over 0..n in four interleaved partial sums: a single running sum waits on
+/// each addition's latency. The order is fixed, so the result is too. `f` may update
+/// element i as it goes (fused vector updates and inner products).
+#[inline(always)]
+pub fn sum4(n: usize, mut f: impl FnMut(usize) -> f64) -> f64 {
+    let mut acc = [0.0; 4];
+    let full = n / 4 * 4;
+    let mut i = 0;
+    while i < full {
+        for (l, a) in acc.iter_mut().enumerate() {
+            *a += f(i + l);
+        }
+        i += 4;
+    }
+    let mut tail = 0.0;
+    for i in full..n {
+        tail += f(i);
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// Two sums at once, as `sum4`.
+#[inline(always)]
+pub fn sum4x2(n: usize, mut f: impl FnMut(usize) -> (f64, f64)) -> (f64, f64) {
+    let mut acc = [[0.0; 2]; 4];
+    let full = n / 4 * 4;
+    let mut i = 0;
+    while i < full {
+        for (l, a) in acc.iter_mut().enumerate() {
+            let (x, y) = f(i + l);
+            a[0] += x;
+            a[1] += y;
+        }
+        i += 4;
+    }
+    let mut tail = [0.0; 2];
+    for i in full..n {
+        let (x, y) = f(i);
+        tail[0] += x;
+        tail[1] += y;
+    }
+    let total = |m: usize| (acc[0][m] + acc[1][m]) + (acc[2][m] + acc[3][m]) + tail[m];
+    (total(0), total(1))
+}
+
 /// Fixed partition of the cells into groups of whole z-planes of about `target` cells.
 pub fn plane_groups(dims: [usize; 3], target: usize) -> Vec<std::ops::Range<usize>> {
     let plane = dims[0] * dims[1];
@@ -153,15 +198,13 @@ pub fn solve_jacobi_cg(
             .map(|(sys, g, r, z, inv)| {
                 let op = &ops[sys];
                 op.apply_range(xs[sys], g.clone(), r);
-                let (mut rr, mut bb) = (0.0, 0.0);
-                for (o, c) in g.enumerate() {
-                    let bc = b[sys][c];
-                    r[o] = bc - r[o];
-                    inv[o] = 1.0 / op.diag[c];
+                let (bg, dg) = (&b[sys][g.clone()], &op.diag[g]);
+                let (rr, bb) = sum4x2(r.len(), |o| {
+                    r[o] = bg[o] - r[o];
+                    inv[o] = 1.0 / dg[o];
                     z[o] = r[o] * inv[o];
-                    rr += r[o] * r[o];
-                    bb += bc * bc;
-                }
+                    (r[o] * r[o], bg[o] * bg[o])
+                });
                 (sys, rr, bb)
             })
             .collect()
@@ -196,11 +239,7 @@ pub fn solve_jacobi_cg(
                 .map(|(sys, g, w, r, z)| {
                     ops[sys].apply_range(z, g.clone(), w);
                     let zg = &z[g];
-                    let (mut gamma, mut delta) = (0.0, 0.0);
-                    for o in 0..w.len() {
-                        gamma += r[o] * zg[o];
-                        delta += w[o] * zg[o];
-                    }
+                    let (gamma, delta) = sum4x2(w.len(), |o| (r[o] * zg[o], w[o] * zg[o]));
                     (sys, gamma, delta)
                 })
                 .collect()
@@ -249,15 +288,14 @@ pub fn solve_jacobi_cg(
                 .into_par_iter()
                 .map(|(sys, r, z, p, s, x, w, inv)| {
                     let (a, be) = (alpha[sys], beta[sys]);
-                    let mut rr = 0.0;
-                    for o in 0..r.len() {
+                    let rr = sum4(r.len(), |o| {
                         p[o] = z[o] + be * p[o];
                         s[o] = w[o] + be * s[o];
                         x[o] += a * p[o];
                         r[o] -= a * s[o];
                         z[o] = r[o] * inv[o];
-                        rr += r[o] * r[o];
-                    }
+                        r[o] * r[o]
+                    });
                     (sys, rr)
                 })
                 .collect()

@@ -28,6 +28,8 @@ pub struct FluidBenchResult {
     pub mean_momentum_iterations: f64,
     pub max_continuity_error: f64,
     pub kinetic_energy_ratio: f64,
+    /// seconds per step in each part of the solver
+    pub timing: crate::fluid::native::NativeTiming,
 }
 
 /// The initial field, also written by the pimpleFoam script: u = A sin(2 pi y/Ly) cos(2 pi z/Lz),
@@ -78,6 +80,17 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
             mean_momentum_iterations: m_iterations as f64 / m_solves.max(1) as f64,
             max_continuity_error: cont,
             kinetic_energy_ratio: ke / ke0,
+            timing: {
+                let t = s.timing;
+                let per = |v: f64| v / steps as f64;
+                crate::fluid::native::NativeTiming {
+                    setup: per(t.setup),
+                    momentum_assembly: per(t.momentum_assembly),
+                    momentum_solve: per(t.momentum_solve),
+                    pressure_assembly: per(t.pressure_assembly),
+                    pressure_solve: per(t.pressure_solve),
+                }
+            },
         }
     })
 }

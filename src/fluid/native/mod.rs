@@ -29,6 +29,7 @@
 pub mod par;
 pub mod pressure;
 pub mod stencil;
+pub mod team;
 
 use super::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::Grid;
@@ -120,6 +121,23 @@ pub struct NativeSolver {
     pressure: PressureSolver,
     h: [f64; 3],
     work: Workspace,
+    /// wall-clock seconds spent per part of the step, summed over steps
+    pub timing: NativeTiming,
+}
+
+/// Where a step's time goes (s, summed over steps; `foamdem bench fluid` reports it).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct NativeTiming {
+    /// face eps, K, sources, time terms and viscous links (once per step)
+    pub setup: f64,
+    /// convection and the momentum matrix and right-hand side
+    pub momentum_assembly: f64,
+    /// the stacked momentum CG
+    pub momentum_solve: f64,
+    /// pressure coefficients, multigrid levels, HbyA, the right-hand side, the correction
+    pub pressure_assembly: f64,
+    /// the multigrid-preconditioned CG
+    pub pressure_solve: f64,
 }
 
 /// Work arrays of a step, kept between steps (not state: never checkpointed), so a step
@@ -232,6 +250,7 @@ impl NativeSolver {
             steps: 0,
             h,
             work: Workspace { groups, ..Default::default() },
+            timing: NativeTiming::default(),
         }
     }
 
@@ -387,6 +406,7 @@ impl FluidSolver for NativeSolver {
         let s = self.settings.clone();
         let rho = s.density;
         let inv_h = self.h.map(|h| 1.0 / h);
+        let mut clock = std::time::Instant::now();
         let mut w = std::mem::take(&mut self.work);
         w.resize(n);
         // rotate time levels
@@ -470,6 +490,13 @@ impl FluidSolver for NativeSolver {
         }
         let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
         let dims = self.grid.dims;
+        let mut lap = |slot: &mut f64| {
+            let now = std::time::Instant::now();
+            *slot += (now - clock).as_secs_f64();
+            clock = now;
+        };
+        let mut timing = self.timing;
+        lap(&mut timing.setup);
         for outer in 0..s.outer_correctors {
             let last = outer + 1 == s.outer_correctors;
             let alpha_u = if last { 1.0 } else { s.velocity_relaxation };
@@ -512,6 +539,7 @@ impl FluidSolver for NativeSolver {
                     self.u[d][c] = 0.0;
                 }
             }
+            lap(&mut timing.momentum_assembly);
             {
                 let ops: Vec<stencil::LowLinks> = (0..3)
                     .map(|d| stencil::LowLinks {
@@ -525,6 +553,7 @@ impl FluidSolver for NativeSolver {
                 let its = stencil::solve_jacobi_cg(&ops, &rhs, &mut [u0, u1, u2], &mut w.cg, s.momentum_tolerance, 500);
                 report.momentum_iterations.extend(its);
             }
+            lap(&mut timing.momentum_solve);
             // pressure correctors: coefficient eps_f^2 / a_P, and eps_f / a_P for the correction
             for d in 0..3 {
                 let (e, inv_ap, boundary) = (&w.eps_f[d], &w.inv_ap[d], &self.boundary);
@@ -569,7 +598,9 @@ impl FluidSolver for NativeSolver {
                 }
                 self.pressure.relative_tolerance = s.pressure_tolerance;
                 let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
+                lap(&mut timing.pressure_assembly);
                 let (it, res, mean) = self.pressure.solve_with(&w.p_rhs, &mut self.p, rel);
+                lap(&mut timing.pressure_solve);
                 report.pressure_iterations.push(it);
                 report.pressure_residuals.push(res);
                 report.pressure_rhs_mean = report.pressure_rhs_mean.max(mean.abs());
@@ -590,7 +621,9 @@ impl FluidSolver for NativeSolver {
                 }
             }
             report.outer_iterations += 1;
+            lap(&mut timing.pressure_assembly);
         }
+        self.timing = timing;
         report.continuity_error = self.continuity_error(&w.deps_dt, &w.hbya);
         self.work = w;
         self.time += dt;

@@ -7,8 +7,9 @@
 //! face coefficients on the wall faces (a Neumann boundary; the same constant null space),
 //! and coarse wall faces average only fine wall faces, so every level keeps them.
 
-use super::stencil::{self, sum4, LowLinks};
-use rayon::prelude::*;
+use super::stencil::{self, sum4, sum4x2, LowLinks};
+use super::team::{self, Shared, Team};
+use std::ops::Range;
 
 /// Operator on one level: face coefficients c_d[cell] for the face between cell - e_d and
 /// cell (what the caller gives and what coarsening averages), and the same operator as
@@ -26,8 +27,6 @@ struct Level {
     /// coarsening factor to the next level per axis (1 or 2)
     factor: [usize; 3],
     periodic: [bool; 3],
-    /// fixed groups of z-planes for parallel passes
-    groups: Vec<std::ops::Range<usize>>,
     // work vectors
     x: Vec<f64>,
     b: Vec<f64>,
@@ -84,105 +83,208 @@ impl Level {
             }
         }
     }
+}
 
-    /// y = A x, in parallel over groups of z-planes on large levels
-    fn apply(&self, x: &[f64], y: &mut [f64]) {
-        let op = self.operator();
-        if self.n() >= PARALLEL_CELLS {
-            let mut parts = Vec::with_capacity(self.groups.len());
-            let mut rest = y;
-            for g in &self.groups {
-                let (head, tail) = rest.split_at_mut(g.len());
-                parts.push((g.clone(), head));
-                rest = tail;
+/// One level's operator and work vectors, as the team's threads see them during a solve.
+struct LevelView<'a> {
+    dims: [usize; 3],
+    op: LowLinks<'a>,
+    inv_diag: &'a [f64],
+    factor: [usize; 3],
+    /// red-black colours are independent across every wrap (even extents on periodic axes)
+    red_black: bool,
+    x: Shared<'a>,
+    b: Shared<'a>,
+    r: Shared<'a>,
+}
+
+impl LevelView<'_> {
+    fn n(&self) -> usize {
+        self.dims[0] * self.dims[1] * self.dims[2]
+    }
+
+    fn plane(&self) -> usize {
+        self.dims[0] * self.dims[1]
+    }
+
+    fn cells(&self, planes: &Range<usize>) -> Range<usize> {
+        planes.start * self.plane()..planes.end * self.plane()
+    }
+
+    /// One colour of a red-black Gauss-Seidel sweep on the z-planes `planes`.
+    /// # Safety
+    /// Team discipline: between barriers, this call is the only writer of the `color`
+    /// cells of these planes, nobody writes the other colour, and b is not written.
+    unsafe fn smooth_color(&self, color: usize, planes: Range<usize>) {
+        let d = self.dims;
+        let nx = d[0];
+        let [lx, ly, lz] = self.op.link;
+        let (inv, b) = (self.inv_diag, self.b.read());
+        let xp = self.x.ptr();
+        for k in planes {
+            for j in 0..d[1] {
+                let r = stencil::row(d, j, k);
+                // Raw pointers: the neighbour rows and the written row are parts of the same
+                // vector (the same row when an extent is 1). The written cells are of
+                // `color`, every cell read is of the other colour or the written one.
+                let (x0, xym, xyp, xzm, xzp) = (xp.add(r.base), xp.add(r.ym), xp.add(r.yp), xp.add(r.zm), xp.add(r.zp));
+                let (lx0, ly0, lym) = (lx.as_ptr().add(r.base), ly.as_ptr().add(r.base), ly.as_ptr().add(r.ym));
+                let (lz0, lzm) = (lz.as_ptr().add(r.base), lz.as_ptr().add(r.zm));
+                let (b0, inv0) = (b.as_ptr().add(r.base), inv.as_ptr().add(r.base));
+                let update = |i: usize, im: usize, ip: usize| {
+                    let links = (*lx0.add(i) * *x0.add(ip) + *lx0.add(im) * *x0.add(im))
+                        + (*ly0.add(i) * *xyp.add(i) + *lym.add(i) * *xym.add(i))
+                        + (*lz0.add(i) * *xzp.add(i) + *lzm.add(i) * *xzm.add(i));
+                    *x0.add(i) = (*b0.add(i) + links) * *inv0.add(i);
+                };
+                let first = (color + j + k) % 2;
+                if nx == 1 {
+                    if first == 0 {
+                        update(0, 0, 0);
+                    }
+                    continue;
+                }
+                if first == 0 {
+                    update(0, nx - 1, 1);
+                }
+                let mut i = if first == 0 { 2 } else { 1 };
+                while i + 1 < nx {
+                    update(i, i - 1, i + 1);
+                    i += 2;
+                }
+                if i == nx - 1 {
+                    update(i, i - 1, 0);
+                }
             }
-            parts.into_par_iter().for_each(|(g, out)| op.apply_range(x, g, out));
+        }
+    }
+}
+
+/// How a V-cycle level runs: by the whole team over its blocks of planes, or by one thread
+/// over all of them (`solo`), the others waiting at the next barrier.
+#[derive(Clone, Copy)]
+struct Ctx<'t, 'a> {
+    team: &'t Team<'a>,
+    solo: bool,
+}
+
+impl Ctx<'_, '_> {
+    fn planes(&self, nz: usize) -> Range<usize> {
+        if self.solo {
+            0..nz
         } else {
-            let n = self.n();
-            op.apply_range(x, 0..n, y);
+            self.team.block(nz)
         }
     }
 
-    /// One red-black Gauss-Seidel sweep on (x, b); `reverse` runs black before red.
-    /// Cells of one colour depend only on the other colour, so each colour is updated in
-    /// parallel over planes, and the result is the same for any thread count.
-    fn smooth(x: &mut [f64], b: &[f64], lv: &Level, reverse: bool) {
-        let d = lv.dims;
-        let colors = if reverse { [1, 0] } else { [0, 1] };
-        let nx = d[0];
-        let [lx, ly, lz] = [&lv.link[0], &lv.link[1], &lv.link[2]];
-        let inv = &lv.inv_diag;
-        for color in colors {
-            assert_eq!(x.len(), lv.n());
-            assert_eq!(b.len(), lv.n());
-            let ptr = SharedMut(x.as_mut_ptr());
-            let body = |k: usize| {
-                for j in 0..d[1] {
-                    let r = stencil::row(d, j, k);
-                    // SAFETY: every index below is a cell of the level (row starts from
-                    // `stencil::row`, 0 <= i < nx). This pass writes only cells of `color`
-                    // and reads only cells of the other colour (and the written cell itself),
-                    // so no cell is written while another task reads it; each plane k is
-                    // written by one task. Raw pointers because the neighbour rows and the
-                    // written row are parts of the same vector (and the same row when an
-                    // extent is 1).
-                    unsafe {
-                        let xp = ptr.get();
-                        let (x0, xym, xyp, xzm, xzp) =
-                            (xp.add(r.base), xp.add(r.ym), xp.add(r.yp), xp.add(r.zm), xp.add(r.zp));
-                        let (lx0, ly0, lym) = (lx.as_ptr().add(r.base), ly.as_ptr().add(r.base), ly.as_ptr().add(r.ym));
-                        let (lz0, lzm) = (lz.as_ptr().add(r.base), lz.as_ptr().add(r.zm));
-                        let (b0, inv0) = (b.as_ptr().add(r.base), inv.as_ptr().add(r.base));
-                        let update = |i: usize, im: usize, ip: usize| {
-                            let links = (*lx0.add(i) * *x0.add(ip) + *lx0.add(im) * *x0.add(im))
-                                + (*ly0.add(i) * *xyp.add(i) + *lym.add(i) * *xym.add(i))
-                                + (*lz0.add(i) * *xzp.add(i) + *lzm.add(i) * *xzm.add(i));
-                            *x0.add(i) = (*b0.add(i) + links) * *inv0.add(i);
-                        };
-                        let first = (color + j + k) % 2;
-                        if nx == 1 {
-                            if first == 0 {
-                                update(0, 0, 0);
+    fn sync(&self) {
+        if !self.solo {
+            self.team.barrier();
+        }
+    }
+}
+
+/// One V-cycle from level l down (x of level l holds the start, b the right-hand side).
+/// Levels too small to share, or whose colours are not independent, run on thread 0.
+fn vcycle(levels: &[LevelView], l: usize, sweeps: usize, coarse_sweeps: usize, ctx: Ctx) {
+    let lv = &levels[l];
+    let last = levels.len() - 1;
+    if !ctx.solo && (ctx.team.size == 1 || lv.n() < PARALLEL_CELLS || !lv.red_black || l == last) {
+        if ctx.team.index == 0 {
+            vcycle(levels, l, sweeps, coarse_sweeps, Ctx { solo: true, ..ctx });
+        }
+        ctx.team.barrier();
+        return;
+    }
+    let nz = lv.dims[2];
+    let planes = ctx.planes(nz);
+    // SAFETY (every unsafe block below): each phase writes only this thread's planes of one
+    // vector (or one colour of them), reads other planes only of vectors that no thread
+    // writes in that phase, and phases are separated by `ctx.sync()`.
+    if l == last {
+        // solo here
+        for _ in 0..coarse_sweeps {
+            unsafe {
+                lv.smooth_color(0, planes.clone());
+                lv.smooth_color(1, planes.clone());
+                lv.smooth_color(1, planes.clone());
+                lv.smooth_color(0, planes.clone());
+            }
+        }
+        let x = unsafe { lv.x.write(0..lv.n()) };
+        remove_mean(x);
+        return;
+    }
+    for _ in 0..sweeps {
+        for color in [0, 1] {
+            unsafe { lv.smooth_color(color, planes.clone()) };
+            ctx.sync();
+        }
+    }
+    {
+        let cells = lv.cells(&planes);
+        let r = unsafe { lv.r.write(cells.clone()) };
+        let (x, b) = unsafe { (lv.x.read(), lv.b.read()) };
+        lv.op.apply_range(x, cells.clone(), r);
+        let b = &b[cells];
+        for (r, b) in r.iter_mut().zip(b) {
+            *r = b - *r;
+        }
+    }
+    ctx.sync();
+    // restrict: mean of the children
+    let cv = &levels[l + 1];
+    let (fd, cd, fac) = (lv.dims, cv.dims, lv.factor);
+    let coarse_planes = ctx.planes(cd[2]);
+    {
+        let w = 1.0 / (fac[0] * fac[1] * fac[2]) as f64;
+        let fr = unsafe { lv.r.read() };
+        let cells = cv.cells(&coarse_planes);
+        let (cb, cx) = unsafe { (cv.b.write(cells.clone()), cv.x.write(cells.clone())) };
+        for k in coarse_planes.clone() {
+            for j in 0..cd[1] {
+                for i in 0..cd[0] {
+                    let mut s = 0.0;
+                    for dk in 0..fac[2] {
+                        for dj in 0..fac[1] {
+                            for di in 0..fac[0] {
+                                s += fr[idx(&fd, i * fac[0] + di, j * fac[1] + dj, k * fac[2] + dk)];
                             }
-                            continue;
-                        }
-                        if first == 0 {
-                            update(0, nx - 1, 1);
-                        }
-                        let mut i = if first == 0 { 2 } else { 1 };
-                        while i + 1 < nx {
-                            update(i, i - 1, i + 1);
-                            i += 2;
-                        }
-                        if i == nx - 1 {
-                            update(i, i - 1, 0);
                         }
                     }
+                    cb[idx(&cd, i, j, k) - cells.start] = s * w;
                 }
-            };
-            // red-black independence needs even extents on periodic axes (a walled axis has
-            // no coupling across its wrap)
-            if lv.n() >= PARALLEL_CELLS && (0..3).all(|a| d[a] % 2 == 0 || !lv.periodic[a]) {
-                (0..d[2]).into_par_iter().for_each(body);
-            } else {
-                (0..d[2]).for_each(body);
             }
+        }
+        cx.iter_mut().for_each(|x| *x = 0.0);
+    }
+    ctx.sync();
+    vcycle(levels, l + 1, sweeps, coarse_sweeps, ctx);
+    // prolong (piecewise constant), then post-smooth in reverse order
+    {
+        let cells = lv.cells(&planes);
+        let fx = unsafe { lv.x.write(cells.clone()) };
+        let cx = unsafe { cv.x.read() };
+        for k in planes.clone() {
+            for j in 0..fd[1] {
+                let (base, cbase) = (idx(&fd, 0, j, k) - cells.start, idx(&cd, 0, j / fac[1], k / fac[2]));
+                for i in 0..fd[0] {
+                    fx[base + i] += cx[cbase + i / fac[0]];
+                }
+            }
+        }
+    }
+    ctx.sync();
+    for _ in 0..sweeps {
+        for color in [1, 0] {
+            unsafe { lv.smooth_color(color, planes.clone()) };
+            ctx.sync();
         }
     }
 }
 
 /// Levels at least this large run their sweeps in parallel.
-const PARALLEL_CELLS: usize = 4096;
-
-#[derive(Clone, Copy)]
-struct SharedMut(*mut f64);
-unsafe impl Send for SharedMut {}
-unsafe impl Sync for SharedMut {}
-impl SharedMut {
-    fn get(self) -> *mut f64 {
-        self.0
-    }
-}
+const PARALLEL_CELLS: usize = 1024;
 
 fn remove_mean(v: &mut [f64]) -> f64 {
     let m = sum4(v.len(), |i| v[i]) / v.len() as f64;
@@ -232,7 +334,6 @@ impl PressureSolver {
                 link: std::array::from_fn(|_| vec![0.0; n]),
                 diag: vec![0.0; n],
                 inv_diag: vec![0.0; n],
-                groups: stencil::plane_groups(d, super::par::CHUNK),
                 factor,
                 periodic,
                 x: vec![0.0; n],
@@ -303,94 +404,6 @@ impl PressureSolver {
         }
     }
 
-    fn vcycle(&mut self, l: usize) {
-        let last = self.levels.len() - 1;
-        if l == last {
-            let lv = &mut self.levels[l];
-            let (mut x, b) = (std::mem::take(&mut lv.x), std::mem::take(&mut lv.b));
-            for _ in 0..self.coarse_sweeps {
-                Level::smooth(&mut x, &b, lv, false);
-                Level::smooth(&mut x, &b, lv, true);
-            }
-            remove_mean(&mut x);
-            lv.x = x;
-            lv.b = b;
-            return;
-        }
-        {
-            let lv = &mut self.levels[l];
-            let (mut x, b) = (std::mem::take(&mut lv.x), std::mem::take(&mut lv.b));
-            for _ in 0..self.smoothing_sweeps {
-                Level::smooth(&mut x, &b, lv, false);
-            }
-            let mut r = std::mem::take(&mut lv.r);
-            lv.apply(&x, &mut r);
-            for (r, b) in r.iter_mut().zip(&b) {
-                *r = b - *r;
-            }
-            lv.x = x;
-            lv.b = b;
-            lv.r = r;
-        }
-        // restrict: mean of the children
-        {
-            let (fine, coarse) = self.levels.split_at_mut(l + 1);
-            let (f, c) = (&fine[l], &mut coarse[0]);
-            let (fd, cd, fac) = (f.dims, c.dims, f.factor);
-            let w = 1.0 / (fac[0] * fac[1] * fac[2]) as f64;
-            for k in 0..cd[2] {
-                for j in 0..cd[1] {
-                    for i in 0..cd[0] {
-                        let mut s = 0.0;
-                        for dk in 0..fac[2] {
-                            for dj in 0..fac[1] {
-                                for di in 0..fac[0] {
-                                    s += f.r[idx(&fd, i * fac[0] + di, j * fac[1] + dj, k * fac[2] + dk)];
-                                }
-                            }
-                        }
-                        c.b[idx(&cd, i, j, k)] = s * w;
-                    }
-                }
-            }
-            c.x.iter_mut().for_each(|x| *x = 0.0);
-        }
-        self.vcycle(l + 1);
-        // prolong (piecewise constant) and post-smooth in reverse order
-        {
-            let (fine, coarse) = self.levels.split_at_mut(l + 1);
-            let (f, c) = (&mut fine[l], &coarse[0]);
-            let (fd, cd, fac) = (f.dims, c.dims, f.factor);
-            for k in 0..fd[2] {
-                for j in 0..fd[1] {
-                    for i in 0..fd[0] {
-                        f.x[idx(&fd, i, j, k)] += c.x[idx(&cd, i / fac[0], j / fac[1], k / fac[2])];
-                    }
-                }
-            }
-        }
-        let lv = &mut self.levels[l];
-        let (mut x, b) = (std::mem::take(&mut lv.x), std::mem::take(&mut lv.b));
-        for _ in 0..self.smoothing_sweeps {
-            Level::smooth(&mut x, &b, lv, true);
-        }
-        lv.x = x;
-        lv.b = b;
-    }
-
-    /// z = M^-1 r (one V-cycle from zero, mean removed); returns (r, z)
-    fn precondition(&mut self, r: &[f64], z: &mut [f64]) -> f64 {
-        self.levels[0].b.copy_from_slice(r);
-        self.levels[0].x.iter_mut().for_each(|x| *x = 0.0);
-        self.vcycle(0);
-        let x = &self.levels[0].x;
-        let mean = sum4(x.len(), |i| x[i]) / x.len() as f64;
-        sum4(x.len(), |i| {
-            z[i] = x[i] - mean;
-            r[i] * z[i]
-        })
-    }
-
     /// Solve A p = rhs (A = -div(c grad)); `p` holds the initial guess and the result.
     /// Stops at |r| <= max(relative_tolerance |b|, relative_to_initial |r0|).
     /// Returns (iterations, final residual / initial right-hand-side norm, removed rhs mean).
@@ -399,66 +412,161 @@ impl PressureSolver {
     }
 
     /// As `solve`, also stopping once the residual fell by `relative_to_initial` (OpenFOAM's
-    /// relTol, used on non-final PIMPLE correctors).
+    /// relTol, used on non-final PIMPLE correctors). Runs as one team region (`team`).
     pub fn solve_with(&mut self, rhs: &[f64], p: &mut [f64], relative_to_initial: f64) -> (usize, f64, f64) {
         let n = rhs.len();
+        assert_eq!(p.len(), n);
         let mut cg = std::mem::take(&mut self.cg);
         for v in [&mut cg.b, &mut cg.r, &mut cg.z, &mut cg.d, &mut cg.ad] {
             v.resize(n, 0.0);
         }
+        let (sweeps, coarse_sweeps, max_iterations) = (self.smoothing_sweeps, self.coarse_sweeps, self.max_iterations);
+        let (relative_tolerance, absolute_tolerance) = (self.relative_tolerance, self.absolute_tolerance);
+        let views: Vec<LevelView> = self
+            .levels
+            .iter_mut()
+            .map(|lv| {
+                let Level { dims, link, diag, inv_diag, factor, periodic, x, b, r, .. } = lv;
+                let dims = *dims;
+                LevelView {
+                    dims,
+                    op: LowLinks { dims, diag, link: [&link[0], &link[1], &link[2]] },
+                    inv_diag,
+                    factor: *factor,
+                    red_black: (0..3).all(|a| dims[a] % 2 == 0 || !periodic[a]),
+                    x: Shared::new(x),
+                    b: Shared::new(b),
+                    r: Shared::new(r),
+                }
+            })
+            .collect();
         let PressureCg { b, r, z, d, ad } = &mut cg;
-        let mean = sum4(n, |i| rhs[i]) / n as f64;
-        let bb = sum4(n, |i| {
-            b[i] = rhs[i] - mean;
-            b[i] * b[i]
-        });
-        let b_norm = bb.sqrt();
-        if b_norm == 0.0 {
-            remove_mean(p);
-            self.cg = cg;
-            return (0, 0.0, mean);
-        }
-        self.levels[0].apply(p, r);
-        let r_mean = sum4(n, |i| {
-            r[i] = b[i] - r[i];
-            r[i]
-        }) / n as f64;
-        let rr = sum4(n, |i| {
-            r[i] -= r_mean;
-            r[i] * r[i]
-        });
-        let mut rz = self.precondition(r, z);
-        d.copy_from_slice(z);
-        let mut iterations = 0;
-        let mut res = rr.sqrt() / b_norm;
-        let target = self.relative_tolerance.max(relative_to_initial * res);
-        while iterations < self.max_iterations && res > target && res * b_norm > self.absolute_tolerance {
-            self.levels[0].apply(d, ad);
-            let alpha = rz / sum4(n, |i| d[i] * ad[i]);
-            let rr = sum4(n, |i| {
-                p[i] += alpha * d[i];
-                r[i] -= alpha * ad[i];
-                r[i] * r[i]
+        let (b, r, z, d, ad, ps) =
+            (Shared::new(b), Shared::new(r), Shared::new(z), Shared::new(d), Shared::new(ad), Shared::new(p));
+        let fine = &views[0];
+        let (plane, nz) = (fine.plane(), fine.dims[2]);
+        let result = std::sync::Mutex::new((0usize, 0.0f64, 0.0f64));
+        team::run(nz, |team| {
+            let ctx = Ctx { team, solo: false };
+            let planes = |k: usize| k * plane..(k + 1) * plane;
+            let mine = fine.cells(&team.block(nz));
+            // SAFETY (every unsafe block below): inside a `sum_planes` closure a thread writes
+            // only plane k of its own block; outside, only its own cells `mine`; reads of
+            // other cells are of vectors last written before a barrier (each `sum_planes`
+            // ends with one) and not written until the next.
+            let p_mean_removed = || {
+                let [s] = team.sum_planes(nz, |k| [unsafe { sum4(plane, |i| ps.read()[k * plane + i]) }]);
+                let mean = s / n as f64;
+                unsafe { ps.write(mine.clone()) }.iter_mut().for_each(|v| *v -= mean);
+                team.barrier();
+            };
+            let [rhs_sum] = team.sum_planes(nz, |k| [sum4(plane, |i| rhs[k * plane + i])]);
+            let mean = rhs_sum / n as f64;
+            let [bb] = team.sum_planes(nz, |k| {
+                let bk = unsafe { b.write(planes(k)) };
+                let rk = &rhs[planes(k)];
+                [sum4(plane, |i| {
+                    bk[i] = rk[i] - mean;
+                    bk[i] * bk[i]
+                })]
             });
-            iterations += 1;
-            res = rr.sqrt() / b_norm;
-            if res <= target {
-                break;
+            let b_norm = bb.sqrt();
+            if b_norm == 0.0 {
+                p_mean_removed();
+                if team.index == 0 {
+                    *result.lock().unwrap() = (0, 0.0, mean);
+                }
+                return;
             }
-            let rz_new = self.precondition(r, z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            for i in 0..n {
-                d[i] = z[i] + beta * d[i];
+            let [r_sum] = team.sum_planes(nz, |k| {
+                let rk = unsafe { r.write(planes(k)) };
+                fine.op.apply_range(unsafe { ps.read() }, planes(k), rk);
+                let bk = unsafe { &b.read()[planes(k)] };
+                [sum4(plane, |i| {
+                    rk[i] = bk[i] - rk[i];
+                    rk[i]
+                })]
+            });
+            let r_mean = r_sum / n as f64;
+            let [rr] = team.sum_planes(nz, |k| {
+                let rk = unsafe { r.write(planes(k)) };
+                [sum4(plane, |i| {
+                    rk[i] -= r_mean;
+                    rk[i] * rk[i]
+                })]
+            });
+            // z = M^-1 r (one V-cycle from zero, mean removed); returns (r, z)
+            let precondition = || -> f64 {
+                unsafe {
+                    fine.b.write(mine.clone()).copy_from_slice(&r.read()[mine.clone()]);
+                    fine.x.write(mine.clone()).iter_mut().for_each(|x| *x = 0.0);
+                }
+                team.barrier();
+                vcycle(&views, 0, sweeps, coarse_sweeps, ctx);
+                let [xs, rx, rs] = team.sum_planes(nz, |k| {
+                    let (xk, rk) = unsafe { (&fine.x.read()[planes(k)], &r.read()[planes(k)]) };
+                    let (xs, rx) = sum4x2(plane, |i| (xk[i], rk[i] * xk[i]));
+                    [xs, rx, sum4(plane, |i| rk[i])]
+                });
+                let x_mean = xs / n as f64;
+                let (zm, xm) = unsafe { (z.write(mine.clone()), &fine.x.read()[mine.clone()]) };
+                for (z, x) in zm.iter_mut().zip(xm) {
+                    *z = x - x_mean;
+                }
+                rx - x_mean * rs
+            };
+            let mut rz = precondition();
+            unsafe { d.write(mine.clone()).copy_from_slice(&z.read()[mine.clone()]) };
+            team.barrier();
+            let mut iterations = 0;
+            let mut res = rr.sqrt() / b_norm;
+            let target = relative_tolerance.max(relative_to_initial * res);
+            while iterations < max_iterations && res > target && res * b_norm > absolute_tolerance {
+                let [dad] = team.sum_planes(nz, |k| {
+                    let adk = unsafe { ad.write(planes(k)) };
+                    let dv = unsafe { d.read() };
+                    fine.op.apply_range(dv, planes(k), adk);
+                    let dk = &dv[planes(k)];
+                    [sum4(plane, |i| dk[i] * adk[i])]
+                });
+                let alpha = rz / dad;
+                let [rr] = team.sum_planes(nz, |k| {
+                    let (pk, rk) = unsafe { (ps.write(planes(k)), r.write(planes(k))) };
+                    let (dk, adk) = unsafe { (&d.read()[planes(k)], &ad.read()[planes(k)]) };
+                    [sum4(plane, |i| {
+                        pk[i] += alpha * dk[i];
+                        rk[i] -= alpha * adk[i];
+                        rk[i] * rk[i]
+                    })]
+                });
+                iterations += 1;
+                res = rr.sqrt() / b_norm;
+                if res <= target {
+                    break;
+                }
+                let rz_new = precondition();
+                let beta = rz_new / rz;
+                rz = rz_new;
+                {
+                    let (dm, zm) = unsafe { (d.write(mine.clone()), &z.read()[mine.clone()]) };
+                    for (d, z) in dm.iter_mut().zip(zm) {
+                        *d = z + beta * *d;
+                    }
+                }
+                team.barrier();
             }
-        }
-        remove_mean(p);
+            p_mean_removed();
+            if team.index == 0 {
+                *result.lock().unwrap() = (iterations, res, mean);
+            }
+        });
         self.cg = cg;
-        (iterations, res, mean)
+        result.into_inner().unwrap()
     }
 
     /// y = A x on the fine level (for residual checks).
     pub fn apply(&self, x: &[f64], y: &mut [f64]) {
-        self.levels[0].apply(x, y);
+        let n = self.levels[0].n();
+        self.levels[0].operator().apply_range(x, 0..n, y);
     }
 }

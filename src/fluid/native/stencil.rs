@@ -4,7 +4,7 @@
 //! two ends of a row). Parallel work is split into fixed groups of whole z-planes, and
 //! partial sums are added in group order, so results never depend on the thread count.
 
-use rayon::prelude::*;
+use super::team::{self, Shared};
 
 /// The `nx` values of a row starting at `start`.
 #[inline(always)]
@@ -153,13 +153,16 @@ pub struct CgWork {
     inv_diag: Vec<f64>,
 }
 
+/// Most systems `solve_jacobi_cg` takes at once (two inner products each per reduction).
+pub const MAX_SYSTEMS: usize = team::MAX_SUMS / 2;
+
 /// Solve A_m x_m = b_m for several independent systems at once (the velocity components)
 /// by Jacobi-preconditioned conjugate gradients in the single-reduction form of
 /// Chronopoulos and Gear (J. Comput. Appl. Math. 25 (1989) 153): one operator
 /// application and one pass of vector updates per iteration, with both inner products
-/// taken in the operator pass, so an iteration has two parallel regions instead of five.
-/// The systems are cut into the same plane groups and all (system, group) pieces share
-/// one parallel region, which balances three components over any number of threads.
+/// taken in the operator pass, so an iteration has two reductions instead of three.
+/// It runs as one team region (`team`): each thread owns a block of z-planes of all the
+/// systems, which balances three components over any number of threads.
 /// Each system stops on its own at |r| <= tolerance |b|. Returns the iterations per system.
 pub fn solve_jacobi_cg(
     ops: &[LowLinks],
@@ -170,125 +173,110 @@ pub fn solve_jacobi_cg(
     max_iterations: usize,
 ) -> Vec<usize> {
     let m = ops.len();
+    assert!(m <= MAX_SYSTEMS && b.len() == m && x.len() == m && work.len() >= m);
     let n = b[0].len();
-    let groups = plane_groups(ops[0].dims, super::par::CHUNK);
+    let dims = ops[0].dims;
+    let (plane, nz) = (dims[0] * dims[1], dims[2]);
+    assert_eq!(plane * nz, n);
     for wk in work.iter_mut() {
         for v in [&mut wk.r, &mut wk.z, &mut wk.w, &mut wk.p, &mut wk.s, &mut wk.inv_diag] {
             v.resize(n, 0.0);
         }
     }
-    // r = b - A x, z = r / diag, |r|^2 and |b|^2 per piece
-    let pieces: Vec<(usize, f64, f64)> = {
-        let mut tasks = Vec::new();
-        for (sys, wk) in work.iter_mut().enumerate() {
-            let mut r = wk.r.as_mut_slice();
-            let mut z = wk.z.as_mut_slice();
-            let mut inv = wk.inv_diag.as_mut_slice();
-            for g in &groups {
-                let (r0, r1) = r.split_at_mut(g.len());
-                let (z0, z1) = z.split_at_mut(g.len());
-                let (i0, i1) = inv.split_at_mut(g.len());
-                tasks.push((sys, g.clone(), r0, z0, i0));
-                (r, z, inv) = (r1, z1, i1);
-            }
-        }
-        let xs: Vec<&[f64]> = x.iter().map(|v| &**v).collect();
-        tasks
-            .into_par_iter()
-            .map(|(sys, g, r, z, inv)| {
-                let op = &ops[sys];
-                op.apply_range(xs[sys], g.clone(), r);
-                let (bg, dg) = (&b[sys][g.clone()], &op.diag[g]);
+    struct Views<'a> {
+        x: Shared<'a>,
+        r: Shared<'a>,
+        z: Shared<'a>,
+        w: Shared<'a>,
+        p: Shared<'a>,
+        s: Shared<'a>,
+        inv: Shared<'a>,
+    }
+    let views: Vec<Views> = work
+        .iter_mut()
+        .zip(x.iter_mut())
+        .map(|(wk, x)| Views {
+            x: Shared::new(x),
+            r: Shared::new(&mut wk.r),
+            z: Shared::new(&mut wk.z),
+            w: Shared::new(&mut wk.w),
+            p: Shared::new(&mut wk.p),
+            s: Shared::new(&mut wk.s),
+            inv: Shared::new(&mut wk.inv_diag),
+        })
+        .collect();
+    let result = std::sync::Mutex::new(vec![0usize; m]);
+    team::run(nz, |team| {
+        let planes = |k: usize| k * plane..(k + 1) * plane;
+        // r = b - A x, z = r / diag, |r|^2 and |b|^2 per system. SAFETY (all blocks below):
+        // a thread writes only the planes of its own block; what it reads of other planes
+        // was written before the barrier that ends the previous `sum_planes`.
+        let sums = team.sum_planes::<{ team::MAX_SUMS }>(nz, |k| {
+            let mut out = [0.0; team::MAX_SUMS];
+            for (sys, v) in views.iter().enumerate() {
+                let g = planes(k);
+                let (r, z, inv) = unsafe { (v.r.write(g.clone()), v.z.write(g.clone()), v.inv.write(g.clone())) };
+                ops[sys].apply_range(unsafe { v.x.read() }, g.clone(), r);
+                let (bg, dg) = (&b[sys][g.clone()], &ops[sys].diag[g]);
                 let (rr, bb) = sum4x2(r.len(), |o| {
                     r[o] = bg[o] - r[o];
                     inv[o] = 1.0 / dg[o];
                     z[o] = r[o] * inv[o];
                     (r[o] * r[o], bg[o] * bg[o])
                 });
-                (sys, rr, bb)
-            })
-            .collect()
-    };
-    let mut rr = vec![0.0; m];
-    let mut bb = vec![0.0; m];
-    for (sys, a, c) in pieces {
-        rr[sys] += a;
-        bb[sys] += c;
-    }
-    let b_norm: Vec<f64> = bb.iter().map(|v| v.sqrt().max(f64::MIN_POSITIVE)).collect();
-    let mut active: Vec<bool> = (0..m).map(|s| rr[s].sqrt() / b_norm[s] > tolerance).collect();
-    let mut iterations = vec![0usize; m];
-    let mut gamma_old = vec![0.0; m];
-    let mut alpha_old = vec![0.0; m];
-    while active.iter().any(|&a| a) {
-        // w = A z, gamma = (r, z), delta = (w, z)
-        let dots: Vec<(usize, f64, f64)> = {
-            let mut tasks = Vec::new();
-            for (sys, wk) in work.iter_mut().enumerate() {
-                let mut w = wk.w.as_mut_slice();
-                for g in &groups {
-                    let (w0, w1) = w.split_at_mut(g.len());
-                    if active[sys] {
-                        tasks.push((sys, g.clone(), w0, &wk.r[g.clone()], &wk.z));
-                    }
-                    w = w1;
-                }
+                (out[2 * sys], out[2 * sys + 1]) = (rr, bb);
             }
-            tasks
-                .into_par_iter()
-                .map(|(sys, g, w, r, z)| {
+            out
+        });
+        let b_norm: Vec<f64> = (0..m).map(|s| sums[2 * s + 1].sqrt().max(f64::MIN_POSITIVE)).collect();
+        let mut active: Vec<bool> = (0..m).map(|s| sums[2 * s].sqrt() / b_norm[s] > tolerance).collect();
+        let mut iterations = vec![0usize; m];
+        let (mut gamma_old, mut alpha_old) = (vec![0.0; m], vec![0.0; m]);
+        let (mut alpha, mut beta) = (vec![0.0; m], vec![0.0; m]);
+        while active.iter().any(|&a| a) {
+            // w = A z, gamma = (r, z), delta = (w, z)
+            let sums = team.sum_planes::<{ team::MAX_SUMS }>(nz, |k| {
+                let mut out = [0.0; team::MAX_SUMS];
+                for (sys, v) in views.iter().enumerate().filter(|(s, _)| active[*s]) {
+                    let g = planes(k);
+                    let w = unsafe { v.w.write(g.clone()) };
+                    let z = unsafe { v.z.read() };
                     ops[sys].apply_range(z, g.clone(), w);
-                    let zg = &z[g];
-                    let (gamma, delta) = sum4x2(w.len(), |o| (r[o] * zg[o], w[o] * zg[o]));
-                    (sys, gamma, delta)
-                })
-                .collect()
-        };
-        let mut gamma = vec![0.0; m];
-        let mut delta = vec![0.0; m];
-        for (sys, g, d) in dots {
-            gamma[sys] += g;
-            delta[sys] += d;
-        }
-        let mut alpha = vec![0.0; m];
-        let mut beta = vec![0.0; m];
-        for sys in (0..m).filter(|&s| active[s]) {
-            if iterations[sys] == 0 {
-                beta[sys] = 0.0;
-                alpha[sys] = gamma[sys] / delta[sys];
-            } else {
-                beta[sys] = gamma[sys] / gamma_old[sys];
-                alpha[sys] = gamma[sys] / (delta[sys] - beta[sys] * gamma[sys] / alpha_old[sys]);
-            }
-        }
-        // p = z + beta p, s = w + beta s, x += alpha p, r -= alpha s, z = r / diag
-        let norms: Vec<(usize, f64)> = {
-            let mut tasks = Vec::new();
-            for (sys, (wk, xs)) in work.iter_mut().zip(x.iter_mut()).enumerate() {
-                let CgWork { r, z, w, p, s, inv_diag } = wk;
-                let (mut r, mut z, mut p, mut s, mut xv) =
-                    (r.as_mut_slice(), z.as_mut_slice(), p.as_mut_slice(), s.as_mut_slice(), &mut **xs);
-                let (mut w, mut inv) = (w.as_slice(), inv_diag.as_slice());
-                for g in &groups {
-                    let l = g.len();
-                    let (r0, r1) = r.split_at_mut(l);
-                    let (z0, z1) = z.split_at_mut(l);
-                    let (p0, p1) = p.split_at_mut(l);
-                    let (s0, s1) = s.split_at_mut(l);
-                    let (x0, x1) = xv.split_at_mut(l);
-                    let (w0, w1) = w.split_at(l);
-                    let (i0, i1) = inv.split_at(l);
-                    if active[sys] {
-                        tasks.push((sys, r0, z0, p0, s0, x0, w0, i0));
-                    }
-                    (r, z, p, s, xv, w, inv) = (r1, z1, p1, s1, x1, w1, i1);
+                    let (rg, zg) = (unsafe { &v.r.read()[g.clone()] }, &z[g]);
+                    let (gamma, delta) = sum4x2(w.len(), |o| (rg[o] * zg[o], w[o] * zg[o]));
+                    (out[2 * sys], out[2 * sys + 1]) = (gamma, delta);
                 }
+                out
+            });
+            for sys in (0..m).filter(|&s| active[s]) {
+                let (gamma, delta) = (sums[2 * sys], sums[2 * sys + 1]);
+                if iterations[sys] == 0 {
+                    beta[sys] = 0.0;
+                    alpha[sys] = gamma / delta;
+                } else {
+                    beta[sys] = gamma / gamma_old[sys];
+                    alpha[sys] = gamma / (delta - beta[sys] * gamma / alpha_old[sys]);
+                }
+                gamma_old[sys] = gamma;
+                alpha_old[sys] = alpha[sys];
             }
-            tasks
-                .into_par_iter()
-                .map(|(sys, r, z, p, s, x, w, inv)| {
+            // p = z + beta p, s = w + beta s, x += alpha p, r -= alpha s, z = r / diag
+            let sums = team.sum_planes::<{ team::MAX_SUMS }>(nz, |k| {
+                let mut out = [0.0; team::MAX_SUMS];
+                for (sys, v) in views.iter().enumerate().filter(|(s, _)| active[*s]) {
+                    let g = planes(k);
+                    let (r, z, p, s, x) = unsafe {
+                        (
+                            v.r.write(g.clone()),
+                            v.z.write(g.clone()),
+                            v.p.write(g.clone()),
+                            v.s.write(g.clone()),
+                            v.x.write(g.clone()),
+                        )
+                    };
+                    let (w, inv) = unsafe { (&v.w.read()[g.clone()], &v.inv.read()[g]) };
                     let (a, be) = (alpha[sys], beta[sys]);
-                    let rr = sum4(r.len(), |o| {
+                    out[2 * sys] = sum4(r.len(), |o| {
                         p[o] = z[o] + be * p[o];
                         s[o] = w[o] + be * s[o];
                         x[o] += a * p[o];
@@ -296,27 +284,24 @@ pub fn solve_jacobi_cg(
                         z[o] = r[o] * inv[o];
                         r[o] * r[o]
                     });
-                    (sys, rr)
-                })
-                .collect()
-        };
-        let mut rr = vec![0.0; m];
-        for (sys, v) in norms {
-            rr[sys] += v;
-        }
-        for sys in 0..m {
-            if !active[sys] {
-                continue;
-            }
-            iterations[sys] += 1;
-            gamma_old[sys] = gamma[sys];
-            alpha_old[sys] = alpha[sys];
-            if rr[sys].sqrt() / b_norm[sys] <= tolerance || iterations[sys] >= max_iterations {
-                active[sys] = false;
+                }
+                out
+            });
+            for sys in 0..m {
+                if !active[sys] {
+                    continue;
+                }
+                iterations[sys] += 1;
+                if sums[2 * sys].sqrt() / b_norm[sys] <= tolerance || iterations[sys] >= max_iterations {
+                    active[sys] = false;
+                }
             }
         }
-    }
-    iterations
+        if team.index == 0 {
+            *result.lock().unwrap() = iterations;
+        }
+    });
+    result.into_inner().unwrap()
 }
 
 #[cfg(test)]

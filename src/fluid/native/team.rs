@@ -1,0 +1,219 @@
+//! SPMD execution of the linear solvers: every thread of the current rayon pool runs the
+//! same closure once (`rayon::broadcast`), owns a fixed block of z-planes, and meets the
+//! others at a spinning barrier.
+//!
+//! Why not one rayon region per vector operation: a solve on 16 x 64 x 16 cells is a few
+//! hundred operations of 10-50 us each. Per region, rayon wakes a sleeping worker and
+//! hands the chunks to whichever thread steals them, so a vector's cache lines move
+//! between the two cores' L2 caches from one operation to the next. Measured here (2
+//! cores, a 64k-element pass followed by a serial quarter pass): rayon regions 63.8 us
+//! against 72.5 us serial, the team 44.0 us against an ideal 43.5 us. With a fixed block
+//! per thread each vector stays where it is used, and a barrier costs well under a
+//! microsecond.
+//!
+//! Results never depend on the thread count: inner products are summed per plane (in a
+//! fixed order within the plane) and the plane sums added in plane order by every thread.
+
+use std::cell::{Cell, UnsafeCell};
+use std::marker::PhantomData;
+use std::ops::Range;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// A sense-reversing barrier that spins (yielding after a while, in case the machine has
+/// fewer cores than the pool has threads).
+struct SpinBarrier {
+    arrived: AtomicUsize,
+    generation: AtomicUsize,
+    size: usize,
+}
+
+impl SpinBarrier {
+    fn wait(&self) {
+        if self.size == 1 {
+            return;
+        }
+        let g = self.generation.load(Ordering::Acquire);
+        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.size {
+            self.arrived.store(0, Ordering::Relaxed);
+            self.generation.store(g.wrapping_add(1), Ordering::Release);
+        } else {
+            let mut spins = 0u32;
+            while self.generation.load(Ordering::Acquire) == g {
+                if spins < 1 << 11 {
+                    std::hint::spin_loop();
+                    spins += 1;
+                } else {
+                    std::thread::yield_now();
+                }
+            }
+        }
+    }
+}
+
+/// Most values one reduction carries per plane.
+pub const MAX_SUMS: usize = 8;
+
+struct Partials(Vec<UnsafeCell<[f64; MAX_SUMS]>>);
+// SAFETY: each slot is written by the one thread that owns its plane, between barriers
+// (`Team::sum_planes`), and read by all only after the barrier that follows.
+unsafe impl Sync for Partials {}
+
+/// One thread's handle inside `run`.
+pub struct Team<'a> {
+    pub index: usize,
+    pub size: usize,
+    barrier: &'a SpinBarrier,
+    /// two buffers, used alternately: a thread can be at most one reduction ahead
+    partials: &'a [Partials; 2],
+    round: Cell<usize>,
+}
+
+impl Team<'_> {
+    pub fn barrier(&self) {
+        self.barrier.wait();
+    }
+
+    /// This thread's contiguous block of 0..count.
+    pub fn block(&self, count: usize) -> Range<usize> {
+        count * self.index / self.size..count * (self.index + 1) / self.size
+    }
+
+    /// Sums over the planes 0..planes of K values per plane: `mine(k)` gives plane k's
+    /// values for this thread's block of planes; every thread returns the same totals,
+    /// added in plane order. Ends with a barrier, so whatever `mine` wrote is visible.
+    pub fn sum_planes<const K: usize>(&self, planes: usize, mut mine: impl FnMut(usize) -> [f64; K]) -> [f64; K] {
+        assert!(K <= MAX_SUMS);
+        let round = self.round.get();
+        self.round.set(round + 1);
+        let buf = &self.partials[round % 2].0;
+        assert!(planes <= buf.len());
+        for k in self.block(planes) {
+            let v = mine(k);
+            // SAFETY: plane k belongs to this thread's block: no other thread writes this
+            // slot, and nobody reads it before the barrier below
+            let slot = unsafe { &mut *buf[k].get() };
+            slot[..K].copy_from_slice(&v);
+        }
+        self.barrier();
+        let mut total = [0.0; K];
+        for cell in &buf[..planes] {
+            // SAFETY: all writes of this round happened before the barrier; the next writes
+            // to this buffer come two rounds later, after another barrier that this thread
+            // must reach first
+            let slot = unsafe { &*cell.get() };
+            for (t, v) in total.iter_mut().zip(slot) {
+                *t += v;
+            }
+        }
+        total
+    }
+}
+
+/// Run `f` on every thread of the current rayon pool at once, each with its `Team`
+/// handle; `planes` bounds the planes any reduction inside sums over.
+pub fn run(planes: usize, f: impl Fn(&Team) + Sync) {
+    let size = rayon::current_num_threads().max(1);
+    let barrier = SpinBarrier { arrived: AtomicUsize::new(0), generation: AtomicUsize::new(0), size };
+    let partials = [
+        Partials((0..planes).map(|_| UnsafeCell::new([0.0; MAX_SUMS])).collect()),
+        Partials((0..planes).map(|_| UnsafeCell::new([0.0; MAX_SUMS])).collect()),
+    ];
+    let handle = |index: usize| Team { index, size, barrier: &barrier, partials: &partials, round: Cell::new(0) };
+    if size == 1 {
+        f(&handle(0));
+    } else {
+        rayon::broadcast(|ctx| {
+            debug_assert_eq!(ctx.num_threads(), size);
+            f(&handle(ctx.index()))
+        });
+    }
+}
+
+/// A vector that the team's threads read and write in parts. Creating one borrows the
+/// vector mutably for the region; the accessors are unsafe because the caller must keep
+/// to the team discipline: between two barriers an element is either written by one
+/// thread and read by no other, or only read.
+#[derive(Clone, Copy)]
+pub struct Shared<'a> {
+    ptr: *mut f64,
+    len: usize,
+    _borrow: PhantomData<&'a mut [f64]>,
+}
+
+// SAFETY: access goes through the unsafe accessors, whose contract rules out data races
+unsafe impl Send for Shared<'_> {}
+unsafe impl Sync for Shared<'_> {}
+
+impl<'a> Shared<'a> {
+    pub fn new(v: &'a mut [f64]) -> Self {
+        Self { ptr: v.as_mut_ptr(), len: v.len(), _borrow: PhantomData }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// # Safety
+    /// No thread writes any element while the returned slice is in use.
+    pub unsafe fn read(&self) -> &'a [f64] {
+        std::slice::from_raw_parts(self.ptr, self.len)
+    }
+
+    /// # Safety
+    /// No other thread reads or writes `range` while the returned slice is in use.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn write(&self, range: Range<usize>) -> &'a mut [f64] {
+        assert!(range.start <= range.end && range.end <= self.len);
+        std::slice::from_raw_parts_mut(self.ptr.add(range.start), range.end - range.start)
+    }
+
+    /// The raw base pointer, for kernels (the red-black smoother) whose reads and writes
+    /// interleave within one vector.
+    pub fn ptr(&self) -> *mut f64 {
+        self.ptr
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Plane sums over 37 planes of known values on 1, 2 and 3 threads: the same bits, and
+    /// the exact total (integers below 2^53 add exactly).
+    #[test]
+    fn plane_sums_do_not_depend_on_the_thread_count() {
+        let planes = 37;
+        let mut results = Vec::new();
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let out = std::sync::Mutex::new(Vec::new());
+            pool.install(|| {
+                run(planes, |team| {
+                    let mut seen = Vec::new();
+                    for round in 0..5 {
+                        let [a, b] = team.sum_planes(planes, |k| [(k * k + round) as f64, 0.1 * k as f64]);
+                        seen.push((a, b));
+                    }
+                    if team.index == 0 {
+                        *out.lock().unwrap() = seen;
+                    }
+                })
+            });
+            results.push(out.into_inner().unwrap());
+        }
+        // sum of k^2 for k < 37 = 36 * 37 * 73 / 6 = 16206
+        for (round, &(a, _)) in results[0].iter().enumerate() {
+            assert_eq!(a, 16206.0 + (37 * round) as f64);
+        }
+        for r in &results[1..] {
+            for (x, y) in r.iter().zip(&results[0]) {
+                assert_eq!(x.0.to_bits(), y.0.to_bits());
+                assert_eq!(x.1.to_bits(), y.1.to_bits());
+            }
+        }
+    }
+}

@@ -255,22 +255,27 @@ impl NeighborList {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
 
-        // 1. active contacts keyed by (id_i, id_j or wall)
-        let mut carried: Vec<(u64, Vector3<f64>)> = Vec::with_capacity(self.contact_count());
-        for chunk in &self.chunks {
-            for local in 0..chunk.offsets.len().saturating_sub(1) {
-                let id_i = particles.id[chunk.start + local] as u64;
-                for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
-                    let slot = chunk.history_slot[e];
-                    if slot != NO_HISTORY {
-                        let j = chunk.neighbors[e];
-                        let id_j = if j >= WALL_BASE { j } else { particles.id[j as usize] };
-                        carried.push(((id_i << 32) | id_j as u64, chunk.history[slot as usize]));
-                    }
-                }
-            }
-        }
-        carried.sort_unstable_by_key(|c| c.0);
+        // 1. active contacts keyed by (id_i, id_j or wall); keys are unique, so the unstable
+        //    parallel sort gives one order
+        let ids = &particles.id;
+        let mut carried: Vec<(u64, Vector3<f64>)> = self
+            .chunks
+            .par_iter()
+            .flat_map_iter(|chunk| {
+                (0..chunk.offsets.len().saturating_sub(1)).flat_map(move |local| {
+                    let id_i = ids[chunk.start + local] as u64;
+                    (chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize).filter_map(move |e| {
+                        let slot = chunk.history_slot[e];
+                        (slot != NO_HISTORY).then(|| {
+                            let j = chunk.neighbors[e];
+                            let id_j = if j >= WALL_BASE { j } else { ids[j as usize] };
+                            ((id_i << 32) | id_j as u64, chunk.history[slot as usize])
+                        })
+                    })
+                })
+            })
+            .collect();
+        carried.par_sort_unstable_by_key(|c| c.0);
 
         // 2. counting sort by cell (stable, so the order is reproducible)
         let grid = &mut self.grid;
@@ -293,33 +298,56 @@ impl NeighborList {
             .map(|ci| half_list(ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin))
             .collect();
 
-        // 4. full lists: degrees, exact-size chunk arrays, then a sequential fill
-        //    (each half pair written under both particles, in a fixed order)
-        let mut degree = vec![0u32; n];
-        for (ci, h) in halves.iter().enumerate() {
-            for local in 0..h.offsets.len() - 1 {
-                let i = ci * CHUNK + local;
-                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
-                    degree[i] += 1;
-                    if j < WALL_BASE {
-                        degree[j as usize] += 1;
+        // 4. full lists, chunk by chunk in parallel. The list of particle x is, in this
+        //    order, the particles i < x whose half lists hold x (ascending i), then x's own
+        //    half list: the order a sequential pass over the half lists writing each pair
+        //    under both particles gives. Each source chunk first sorts its (target, source)
+        //    pairs stably by target chunk, so a target chunk finds its incoming pairs, in
+        //    source order, as one run per source chunk.
+        let incoming: Vec<Vec<(u32, u32)>> = halves
+            .par_iter()
+            .enumerate()
+            .map(|(ci, h)| {
+                let mut pairs = Vec::with_capacity(h.neighbors.len());
+                for local in 0..h.offsets.len() - 1 {
+                    let i = (ci * CHUNK + local) as u32;
+                    for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
+                        if j < WALL_BASE {
+                            pairs.push((j, i));
+                        }
                     }
                 }
-            }
-        }
+                pairs.sort_by_key(|&(j, _)| j as usize / CHUNK);
+                pairs
+            })
+            .collect();
         self.chunks.resize_with(n_chunks, Chunk::default);
         self.chunks.truncate(n_chunks);
-        let mut cursor = degree; // becomes the write position of each particle
-        for (ci, chunk) in self.chunks.iter_mut().enumerate() {
+        self.chunks.par_iter_mut().enumerate().for_each(|(ci, chunk)| {
             let start = ci * CHUNK;
             let end = (start + CHUNK).min(n);
+            let runs: Vec<&[(u32, u32)]> = incoming
+                .iter()
+                .map(|pairs| {
+                    let lo = pairs.partition_point(|&(j, _)| (j as usize) < start);
+                    let hi = pairs.partition_point(|&(j, _)| (j as usize) < end);
+                    &pairs[lo..hi]
+                })
+                .collect();
+            let h = &halves[ci];
+            let mut cursor = vec![0u32; end - start];
+            for run in &runs {
+                for &(j, _) in *run {
+                    cursor[j as usize - start] += 1;
+                }
+            }
             chunk.start = start;
             chunk.offsets.clear();
             chunk.offsets.reserve_exact(end - start + 1);
             chunk.offsets.push(0);
             let mut total = 0u32;
-            for c in &mut cursor[start..end] {
-                let d = *c;
+            for (local, c) in cursor.iter_mut().enumerate() {
+                let d = *c + h.offsets[local + 1] - h.offsets[local];
                 *c = total;
                 total += d;
                 chunk.offsets.push(total);
@@ -332,24 +360,19 @@ impl NeighborList {
             trim(&mut chunk.history_slot, total as usize);
             chunk.history.clear();
             chunk.history_next.clear();
-        }
-        for (ci, h) in halves.iter().enumerate() {
-            for local in 0..h.offsets.len() - 1 {
-                let i = ci * CHUNK + local;
-                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
-                    let c = &mut cursor[i];
-                    self.chunks[i / CHUNK].neighbors[*c as usize] = j;
+            for run in &runs {
+                for &(j, i) in *run {
+                    let c = &mut cursor[j as usize - start];
+                    chunk.neighbors[*c as usize] = i;
                     *c += 1;
-                    if j < WALL_BASE {
-                        let j = j as usize;
-                        let c = &mut cursor[j];
-                        self.chunks[j / CHUNK].neighbors[*c as usize] = i as u32;
-                        *c += 1;
-                    }
                 }
             }
-        }
-        drop(cursor);
+            for (local, &c) in cursor.iter().enumerate() {
+                let own = &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize];
+                chunk.neighbors[c as usize..c as usize + own.len()].copy_from_slice(own);
+            }
+        });
+        drop(incoming);
         drop(halves);
 
         // 5. carry the springs of pairs in contact now (by id, so re-sorting is harmless)

@@ -134,9 +134,12 @@ impl MemoryEstimate {
 const OUTPUT_BYTES_PER_PARTICLE: f64 = 500.0;
 const OUTPUT_BYTES_PER_CELL: f64 = 150.0;
 
-/// Native solver: face velocities at three time levels, eps at three, p, neighbour tables,
-/// the multigrid hierarchy and the PIMPLE work arrays (measured, tests/stages.rs).
-const NATIVE_FLUID_BYTES_PER_CELL: f64 = 350.0;
+/// Native solver: face velocities at three time levels, eps at three, p, neighbour tables
+/// (~130 B), the multigrid hierarchy and its CG (~140 B), the step's workspace kept between
+/// steps so that a step allocates nothing (~440 B: face eps, a_P, b, their fixed parts,
+/// viscous links, HbyA, ...) and the momentum CG's vectors (~145 B); measured in
+/// tests/stages.rs.
+const NATIVE_FLUID_BYTES_PER_CELL: f64 = 880.0;
 /// foamdem's side of an OpenFOAM co-simulation: the fields it keeps and the messages.
 const OPENFOAM_SIDE_BYTES_PER_CELL: f64 = 200.0;
 /// Gas at the particles (u, grad p, beta), the slip and deposition buffers.

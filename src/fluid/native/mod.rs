@@ -146,13 +146,11 @@ pub struct NativeTiming {
 struct Workspace {
     deps_dt: Vec<f64>,
     eps_f: [Vec<f64>; 3],
-    k_f: [Vec<f64>; 3],
-    src_f: [Vec<f64>; 3],
-    time_rhs: [Vec<f64>; 3],
-    /// eps between face (d, c) and face (d, c + e_a), per [d][a]
-    eps_link: [[Vec<f64>; 3]; 3],
+    /// the part of a_P that does not change within a step: rho a0 eps_f + K_f + viscous
+    ap_base: [Vec<f64>; 3],
+    /// the part of b that does not change within a step: sources, body force, old time levels
+    b_base: [Vec<f64>; 3],
     visc: [[Vec<f64>; 3]; 3],
-    visc_diag: [Vec<f64>; 3],
     a_p: [Vec<f64>; 3],
     inv_ap: [Vec<f64>; 3],
     b: [Vec<f64>; 3],
@@ -173,10 +171,8 @@ impl Workspace {
         let mut all: Vec<&mut Vec<f64>> = vec![&mut self.deps_dt, &mut self.p_rhs, &mut self.p_prev, &mut self.flux];
         for arr in [
             &mut self.eps_f,
-            &mut self.k_f,
-            &mut self.src_f,
-            &mut self.time_rhs,
-            &mut self.visc_diag,
+            &mut self.ap_base,
+            &mut self.b_base,
             &mut self.a_p,
             &mut self.inv_ap,
             &mut self.b,
@@ -188,7 +184,7 @@ impl Workspace {
         ] {
             all.extend(arr.iter_mut());
         }
-        for arr in self.eps_link.iter_mut().chain(self.visc.iter_mut()) {
+        for arr in self.visc.iter_mut() {
             all.extend(arr.iter_mut());
         }
         for v in all {
@@ -324,14 +320,14 @@ impl NativeSolver {
         }
     }
 
-    /// div(eps u u_d) at every face of component d, from the current iterate; `eps_link`
-    /// holds eps between the face and its neighbour along each axis, `flux` is scratch.
-    fn convection(&self, d: usize, eps_link: &[Vec<f64>; 3], flux: &mut [f64], out: &mut [f64]) {
+    /// div(eps u u_d) at every face of component d, from the current iterate (`flux` is
+    /// scratch).
+    fn convection(&self, d: usize, flux: &mut [f64], out: &mut [f64]) {
         let u = &self.u;
         for a in 0..3 {
             // G_a(c): flux through the +a side of the control volume of face (d, c), once per
             // side (each side is shared by two control volumes)
-            let (el, plus_a, minus_d) = (&eps_link[a], &self.plus[a], &self.minus[d]);
+            let (plus_a, minus_d) = (&self.plus[a], &self.minus[d]);
             par::fill(flux, |c| {
                 let cp = plus_a[c] as usize;
                 let transport = if a == d {
@@ -340,7 +336,7 @@ impl NativeSolver {
                     let cpm = minus_d[cp] as usize;
                     0.5 * (u[a][cp] + u[a][cpm])
                 };
-                el[c] * transport * 0.5 * (u[d][c] + u[d][cp])
+                self.eps_between(d, a, c) * transport * 0.5 * (u[d][c] + u[d][cp])
             });
             let (minus_a, inv_h, g) = (&self.minus[a], 1.0 / self.h[a], &*flux);
             out.par_chunks_mut(par::CHUNK).enumerate().for_each(|(k, part)| {
@@ -439,21 +435,17 @@ impl FluidSolver for NativeSolver {
         for d in 0..3 {
             let minus = &self.minus[d];
             par::fill(&mut w.eps_f[d], |c| 0.5 * (self.eps[c] + self.eps[minus[c] as usize]));
-            par::fill(&mut w.k_f[d], |c| 0.5 * (input.implicit[c] + input.implicit[minus[c] as usize]));
             let e = &w.eps_f[d];
-            par::fill(&mut w.src_f[d], |c| {
-                0.5 * (input.explicit[c][d] + input.explicit[minus[c] as usize][d]) + e[c] * body[d]
-            });
-            par::fill(&mut w.time_rhs[d], |c| {
+            par::fill(&mut w.b_base[d], |c| {
                 let m = minus[c] as usize;
                 let e1 = 0.5 * (self.eps_old[c] + self.eps_old[m]);
                 let e2 = 0.5 * (self.eps_old2[c] + self.eps_old2[m]);
-                -rho * (a1 * e1 * self.u_old[d][c] + a2 * e2 * self.u_old2[d][c])
+                let old_levels = -rho * (a1 * e1 * self.u_old[d][c] + a2 * e2 * self.u_old2[d][c]);
+                old_levels + (0.5 * (input.explicit[c][d] + input.explicit[m][d]) + e[c] * body[d])
             });
             for a in 0..3 {
-                par::fill(&mut w.eps_link[d][a], |c| self.eps_between(d, a, c));
-                let (el, scale) = (&w.eps_link[d][a], s.viscosity / (self.h[a] * self.h[a]));
-                par::fill(&mut w.visc[d][a], |c| scale * el[c]);
+                let scale = s.viscosity / (self.h[a] * self.h[a]);
+                par::fill(&mut w.visc[d][a], |c| scale * self.eps_between(d, a, c));
             }
         }
         // viscous diagonal per face row; with walls the off-diagonal couplings to wall
@@ -461,8 +453,12 @@ impl FluidSolver for NativeSolver {
         // Dirichlet 0 at distance h (its coefficient stays on the diagonal), a tangential
         // node sees the wall at h/2 (coefficient 2 mu eps / h^2 on the diagonal)
         for d in 0..3 {
-            let (visc, minus) = (&w.visc[d], &self.minus);
-            par::fill(&mut w.visc_diag[d], |c| (0..3).map(|a| visc[a][c] + visc[a][minus[a][c] as usize]).sum());
+            let (visc, minus, e, k) = (&w.visc[d], &self.minus, &w.eps_f[d], input.implicit);
+            par::fill(&mut w.ap_base[d], |c| {
+                let k_f = 0.5 * (k[c] + k[minus[d][c] as usize]);
+                let viscous: f64 = (0..3).map(|a| visc[a][c] + visc[a][minus[a][c] as usize]).sum();
+                rho * a0 * e[c] + k_f + viscous
+            });
         }
         if self.grid.periodic.iter().any(|p| !p) {
             for d in 0..3 {
@@ -476,7 +472,7 @@ impl FluidSolver for NativeSolver {
                             for row in [c, cp] {
                                 let wall =
                                     2.0 * s.viscosity * self.face_eps(&self.eps, d, row) / (self.h[a] * self.h[a]);
-                                w.visc_diag[d][row] += wall - w.visc[d][a][c];
+                                w.ap_base[d][row] += wall - w.visc[d][a][c];
                             }
                         }
                         w.visc[d][a][c] = 0.0;
@@ -504,12 +500,12 @@ impl FluidSolver for NativeSolver {
             // momentum predictor: the three components are independent; their CG runs as
             // one stacked solve so that the work balances over any number of threads
             for d in 0..3 {
-                self.convection(d, &w.eps_link[d], &mut w.flux, &mut w.conv[d]);
+                self.convection(d, &mut w.flux, &mut w.conv[d]);
             }
             for d in 0..3 {
                 let (conv, rhs) = (&w.conv[d], &mut w.rhs[d]);
                 let (u, p, minus, boundary) = (&self.u[d], &self.p, &self.minus[d], &self.boundary);
-                let (e, k, vd, tr, sf) = (&w.eps_f[d], &w.k_f[d], &w.visc_diag[d], &w.time_rhs[d], &w.src_f[d]);
+                let (e, ap_base, b_base) = (&w.eps_f[d], &w.ap_base[d], &w.b_base[d]);
                 let ih = inv_h[d];
                 (
                     w.a_p[d].par_chunks_mut(par::CHUNK),
@@ -527,10 +523,10 @@ impl FluidSolver for NativeSolver {
                                 (ap_d[o], b_d[o], rhs[o], inv_ap[o]) = (1.0, 0.0, 0.0, 1.0);
                                 continue;
                             }
-                            let ap = rho * a0 * e[c] + k[c] + vd[c];
+                            let ap = ap_base[c];
                             ap_d[o] = ap / alpha_u;
                             inv_ap[o] = alpha_u / ap;
-                            b_d[o] = tr[c] - rho * conv[c] + sf[c] + (1.0 - alpha_u) / alpha_u * ap * u[c];
+                            b_d[o] = b_base[c] - rho * conv[c] + (1.0 - alpha_u) / alpha_u * ap * u[c];
                             let grad_p = (p[c] - p[minus[c] as usize]) * ih;
                             rhs[o] = b_d[o] - e[c] * grad_p;
                         }

@@ -298,56 +298,33 @@ impl NeighborList {
             .map(|ci| half_list(ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin))
             .collect();
 
-        // 4. full lists, chunk by chunk in parallel. The list of particle x is, in this
-        //    order, the particles i < x whose half lists hold x (ascending i), then x's own
-        //    half list: the order a sequential pass over the half lists writing each pair
-        //    under both particles gives. Each source chunk first sorts its (target, source)
-        //    pairs stably by target chunk, so a target chunk finds its incoming pairs, in
-        //    source order, as one run per source chunk.
-        let incoming: Vec<Vec<(u32, u32)>> = halves
-            .par_iter()
-            .enumerate()
-            .map(|(ci, h)| {
-                let mut pairs = Vec::with_capacity(h.neighbors.len());
-                for local in 0..h.offsets.len() - 1 {
-                    let i = (ci * CHUNK + local) as u32;
-                    for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
-                        if j < WALL_BASE {
-                            pairs.push((j, i));
-                        }
+        // 4. full lists: degrees, exact-size chunk arrays, then a sequential fill
+        //    (each half pair written under both particles, in a fixed order)
+        let mut degree = vec![0u32; n];
+        for (ci, h) in halves.iter().enumerate() {
+            for local in 0..h.offsets.len() - 1 {
+                let i = ci * CHUNK + local;
+                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
+                    degree[i] += 1;
+                    if j < WALL_BASE {
+                        degree[j as usize] += 1;
                     }
                 }
-                pairs.sort_by_key(|&(j, _)| j as usize / CHUNK);
-                pairs
-            })
-            .collect();
+            }
+        }
         self.chunks.resize_with(n_chunks, Chunk::default);
         self.chunks.truncate(n_chunks);
-        self.chunks.par_iter_mut().enumerate().for_each(|(ci, chunk)| {
+        let mut cursor = degree; // becomes the write position of each particle
+        for (ci, chunk) in self.chunks.iter_mut().enumerate() {
             let start = ci * CHUNK;
             let end = (start + CHUNK).min(n);
-            let runs: Vec<&[(u32, u32)]> = incoming
-                .iter()
-                .map(|pairs| {
-                    let lo = pairs.partition_point(|&(j, _)| (j as usize) < start);
-                    let hi = pairs.partition_point(|&(j, _)| (j as usize) < end);
-                    &pairs[lo..hi]
-                })
-                .collect();
-            let h = &halves[ci];
-            let mut cursor = vec![0u32; end - start];
-            for run in &runs {
-                for &(j, _) in *run {
-                    cursor[j as usize - start] += 1;
-                }
-            }
             chunk.start = start;
             chunk.offsets.clear();
             chunk.offsets.reserve_exact(end - start + 1);
             chunk.offsets.push(0);
             let mut total = 0u32;
-            for (local, c) in cursor.iter_mut().enumerate() {
-                let d = *c + h.offsets[local + 1] - h.offsets[local];
+            for c in &mut cursor[start..end] {
+                let d = *c;
                 *c = total;
                 total += d;
                 chunk.offsets.push(total);
@@ -360,19 +337,24 @@ impl NeighborList {
             trim(&mut chunk.history_slot, total as usize);
             chunk.history.clear();
             chunk.history_next.clear();
-            for run in &runs {
-                for &(j, i) in *run {
-                    let c = &mut cursor[j as usize - start];
-                    chunk.neighbors[*c as usize] = i;
+        }
+        for (ci, h) in halves.iter().enumerate() {
+            for local in 0..h.offsets.len() - 1 {
+                let i = ci * CHUNK + local;
+                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
+                    let c = &mut cursor[i];
+                    self.chunks[i / CHUNK].neighbors[*c as usize] = j;
                     *c += 1;
+                    if j < WALL_BASE {
+                        let j = j as usize;
+                        let c = &mut cursor[j];
+                        self.chunks[j / CHUNK].neighbors[*c as usize] = i as u32;
+                        *c += 1;
+                    }
                 }
             }
-            for (local, &c) in cursor.iter().enumerate() {
-                let own = &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize];
-                chunk.neighbors[c as usize..c as usize + own.len()].copy_from_slice(own);
-            }
-        });
-        drop(incoming);
+        }
+        drop(cursor);
         drop(halves);
 
         // 5. carry the springs of pairs in contact now (by id, so re-sorting is harmless)

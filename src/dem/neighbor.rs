@@ -399,6 +399,13 @@ impl NeighborList {
     }
 }
 
+/// Cell c has a neighbour cell on both sides along every axis without wrapping, and every
+/// axis has at least five cells (so two cells are under half the box).
+#[inline(always)]
+fn interior_fast_path(grid: &CellGrid, c: [usize; 3]) -> bool {
+    (0..3).all(|k| grid.dims[k] >= 5 && c[k] >= 1 && c[k] + 2 <= grid.dims[k])
+}
+
 /// Forward neighbours (slot j > i, within the cutoff plus skin) and nearby walls of the
 /// particles start..end, as local CSR.
 struct HalfList {
@@ -417,6 +424,29 @@ fn half_list(start: usize, end: usize, p: &Particles, domain: &Domain, grid: &Ce
         let xi = p.position_next[i];
         let ri = p.radius[i];
         let c = grid.coord(&xi);
+        if interior_fast_path(grid, c) {
+            // an interior cell (the common case): only the five forward rows of the 27-cell
+            // block can hold slots above i (cells are numbered x fastest, and slots follow
+            // cells), visited in the general path's order, so the list is the same; no pair
+            // of the block is farther apart than two cells, under half a box on any axis of
+            // five cells or more, so the minimum image is the plain difference
+            let [nx, ny, _] = grid.dims;
+            let [x, y, z] = c;
+            for (yy, zz) in [(y, z), (y + 1, z), (y - 1, z + 1), (y, z + 1), (y + 1, z + 1)] {
+                let row = nx * (yy + ny * zz);
+                let (a, b) = (grid.cell_start[row + x - 1] as usize, grid.cell_start[row + x + 2] as usize);
+                for j in a.max(i + 1)..b {
+                    let d = xi - p.position_next[j];
+                    let reach = ri + p.radius[j] + skin;
+                    if d.norm_squared() < reach * reach {
+                        out.neighbors.push(j as u32);
+                    }
+                }
+            }
+            // interior cells are at least one cell (the cutoff) away from any wall
+            out.offsets.push(out.neighbors.len() as u32);
+            continue;
+        }
         let n_ranges = if small {
             // tiny periodic grids: explicit, de-duplicated cell list
             grid.stencil(c, &domain.periodic, &mut stencil);

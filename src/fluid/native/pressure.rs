@@ -516,7 +516,7 @@ impl PressureSolver {
                 rx - x_mean * rs
             };
             let mut rz = precondition();
-            unsafe { d.write(mine.clone()).copy_from_slice(&z.read()[mine.clone()]) };
+            unsafe { d.write(mine.clone()).copy_from_slice(z.read_part(mine.clone())) };
             team.barrier();
             let mut iterations = 0;
             let mut res = rr.sqrt() / b_norm;
@@ -548,7 +548,7 @@ impl PressureSolver {
                 let beta = rz_new / rz;
                 rz = rz_new;
                 {
-                    let (dm, zm) = unsafe { (d.write(mine.clone()), &z.read()[mine.clone()]) };
+                    let (dm, zm) = unsafe { (d.write(mine.clone()), z.read_part(mine.clone())) };
                     for (d, z) in dm.iter_mut().zip(zm) {
                         *d = z + beta * *d;
                     }

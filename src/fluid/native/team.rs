@@ -163,6 +163,15 @@ impl<'a> Shared<'a> {
         std::slice::from_raw_parts(self.ptr, self.len)
     }
 
+    /// Part of the vector: what a thread reads of its own block while the others may still
+    /// be writing theirs (`read` would cover elements being written).
+    /// # Safety
+    /// No thread writes any element of `range` while the returned slice is in use.
+    pub unsafe fn read_part(&self, range: Range<usize>) -> &'a [f64] {
+        assert!(range.start <= range.end && range.end <= self.len);
+        std::slice::from_raw_parts(self.ptr.add(range.start), range.end - range.start)
+    }
+
     /// # Safety
     /// No other thread reads or writes `range` while the returned slice is in use.
     #[allow(clippy::mut_from_ref)]

@@ -9,6 +9,7 @@
 
 use super::stencil::{self, sum4, sum4x2, LowLinks};
 use super::team::{self, Shared, Team};
+use rayon::prelude::*;
 use std::ops::Range;
 
 /// Operator on one level: face coefficients c_d[cell] for the face between cell - e_d and
@@ -50,37 +51,68 @@ impl Level {
     fn build_links(&mut self) {
         let d = self.dims;
         let n = self.n();
+        let (nx, plane) = (d[0], d[0] * d[1]);
         for a in 0..3 {
             self.link[a].resize(n, 0.0);
         }
         self.diag.resize(n, 0.0);
         self.inv_diag.resize(n, 0.0);
-        for k in 0..d[2] {
+        // per plane, row by row (the wrap along x at the row ends), in parallel on large
+        // levels: every value is a function of its cell alone, so the split is free
+        let parallel = n >= PARALLEL_CELLS;
+        let (coef, ih2) = (&self.coef, self.inv_h2);
+        let links_of_plane = |k: usize, (lx, (ly, lz)): (&mut [f64], (&mut [f64], &mut [f64]))| {
             for j in 0..d[1] {
-                for i in 0..d[0] {
-                    let c = idx(&d, i, j, k);
-                    let up =
-                        [idx(&d, (i + 1) % d[0], j, k), idx(&d, i, (j + 1) % d[1], k), idx(&d, i, j, (k + 1) % d[2])];
-                    for a in 0..3 {
-                        self.link[a][c] = self.coef[a][up[a]] * self.inv_h2[a];
-                    }
+                let r = stencil::row(d, j, k);
+                let o = r.base - k * plane;
+                for i in 0..nx {
+                    let ip = if i + 1 == nx { 0 } else { i + 1 };
+                    lx[o + i] = coef[0][r.base + ip] * ih2[0];
+                    ly[o + i] = coef[1][r.yp + i] * ih2[1];
+                    lz[o + i] = coef[2][r.zp + i] * ih2[2];
                 }
+            }
+        };
+        {
+            let [lx, ly, lz] = &mut self.link;
+            if parallel {
+                lx.par_chunks_mut(plane)
+                    .zip(ly.par_chunks_mut(plane).zip(lz.par_chunks_mut(plane)))
+                    .enumerate()
+                    .for_each(|(k, parts)| links_of_plane(k, parts));
+            } else {
+                lx.chunks_mut(plane)
+                    .zip(ly.chunks_mut(plane).zip(lz.chunks_mut(plane)))
+                    .enumerate()
+                    .for_each(|(k, parts)| links_of_plane(k, parts));
             }
         }
-        for k in 0..d[2] {
+        let [lx, ly, lz] = [&self.link[0], &self.link[1], &self.link[2]];
+        let diag_of_plane = |k: usize, (diag, inv): (&mut [f64], &mut [f64])| {
             for j in 0..d[1] {
-                for i in 0..d[0] {
-                    let c = idx(&d, i, j, k);
-                    let down = [
-                        idx(&d, (i + d[0] - 1) % d[0], j, k),
-                        idx(&d, i, (j + d[1] - 1) % d[1], k),
-                        idx(&d, i, j, (k + d[2] - 1) % d[2]),
-                    ];
-                    let s: f64 = (0..3).map(|a| self.link[a][c] + self.link[a][down[a]]).sum();
-                    self.diag[c] = s;
-                    self.inv_diag[c] = if s > 0.0 { 1.0 / s } else { 0.0 };
+                let r = stencil::row(d, j, k);
+                let o = r.base - k * plane;
+                for i in 0..nx {
+                    let im = if i == 0 { nx - 1 } else { i - 1 };
+                    let c = r.base + i;
+                    let s = (lx[c] + lx[r.base + im]) + (ly[c] + ly[r.ym + i]) + (lz[c] + lz[r.zm + i]);
+                    diag[o + i] = s;
+                    inv[o + i] = if s > 0.0 { 1.0 / s } else { 0.0 };
                 }
             }
+        };
+        if parallel {
+            self.diag
+                .par_chunks_mut(plane)
+                .zip(self.inv_diag.par_chunks_mut(plane))
+                .enumerate()
+                .for_each(|(k, parts)| diag_of_plane(k, parts));
+        } else {
+            self.diag
+                .chunks_mut(plane)
+                .zip(self.inv_diag.chunks_mut(plane))
+                .enumerate()
+                .for_each(|(k, parts)| diag_of_plane(k, parts));
         }
     }
 }

@@ -19,8 +19,8 @@ use std::marker::PhantomData;
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// A sense-reversing barrier that spins (yielding after a while, in case the machine has
-/// fewer cores than the pool has threads).
+/// A barrier that counts arrivals and generations and spins (yielding after a while, in
+/// case the machine has fewer cores than the pool has threads).
 struct SpinBarrier {
     arrived: AtomicUsize,
     generation: AtomicUsize,

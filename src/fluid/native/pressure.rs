@@ -6,6 +6,9 @@
 //! removed from the right-hand side and every preconditioned residual. Walls are zero
 //! face coefficients on the wall faces (a Neumann boundary; the same constant null space),
 //! and coarse wall faces average only fine wall faces, so every level keeps them.
+//!
+//! A solve, V-cycles included, is one team region (`team`): each thread owns a block of
+//! z-planes of every level large enough to share; smaller levels run on one thread.
 
 use super::stencil::{self, sum4, sum4x2, LowLinks};
 use super::team::{self, Shared, Team};

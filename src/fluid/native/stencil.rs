@@ -1,8 +1,9 @@
 //! Seven-point stencils on the structured grid, addressed by rows: for a row (j, k) the
 //! start of that row and of its four neighbour rows (wrapped), so the inner loop over i
 //! runs over contiguous memory with no index arrays (the wrap along x is handled at the
-//! two ends of a row). Parallel work is split into fixed groups of whole z-planes, and
-//! partial sums are added in group order, so results never depend on the thread count.
+//! two ends of a row). Parallel work is split into whole z-planes (fixed groups for rayon
+//! loops, fixed blocks per thread in a team region), and partial sums are added in plane
+//! order, so results never depend on the thread count. Also the stacked momentum CG.
 
 use super::team::{self, Shared};
 

@@ -80,17 +80,7 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
             mean_momentum_iterations: m_iterations as f64 / m_solves.max(1) as f64,
             max_continuity_error: cont,
             kinetic_energy_ratio: ke / ke0,
-            timing: {
-                let t = s.timing;
-                let per = |v: f64| v / steps as f64;
-                crate::fluid::native::NativeTiming {
-                    setup: per(t.setup),
-                    momentum_assembly: per(t.momentum_assembly),
-                    momentum_solve: per(t.momentum_solve),
-                    pressure_assembly: per(t.pressure_assembly),
-                    pressure_solve: per(t.pressure_solve),
-                }
-            },
+            timing: s.timing.scaled(1.0 / steps as f64),
         }
     })
 }

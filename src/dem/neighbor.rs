@@ -406,6 +406,27 @@ fn interior_fast_path(grid: &CellGrid, c: [usize; 3]) -> bool {
     (0..3).all(|k| grid.dims[k] >= 5 && c[k] >= 1 && c[k] + 2 <= grid.dims[k])
 }
 
+/// Push the slots j of a..b above i within reach of particle i at xi of radius ri
+/// (r_i + r_j + skin), the separation taken through `image`.
+#[inline(always)]
+fn scan_slots(
+    list: &mut Vec<u32>,
+    (i, xi, ri): (usize, Vector3<f64>, f64),
+    a: u32,
+    b: u32,
+    p: &Particles,
+    skin: f64,
+    image: impl Fn(Vector3<f64>) -> Vector3<f64>,
+) {
+    for j in (a as usize).max(i + 1)..b as usize {
+        let d = image(xi - p.position_next[j]);
+        let reach = ri + p.radius[j] + skin;
+        if d.norm_squared() < reach * reach {
+            list.push(j as u32);
+        }
+    }
+}
+
 /// Forward neighbours (slot j > i, within the cutoff plus skin) and nearby walls of the
 /// particles start..end, as local CSR.
 struct HalfList {
@@ -434,14 +455,8 @@ fn half_list(start: usize, end: usize, p: &Particles, domain: &Domain, grid: &Ce
             let [x, y, z] = c;
             for (yy, zz) in [(y, z), (y + 1, z), (y - 1, z + 1), (y, z + 1), (y + 1, z + 1)] {
                 let row = nx * (yy + ny * zz);
-                let (a, b) = (grid.cell_start[row + x - 1] as usize, grid.cell_start[row + x + 2] as usize);
-                for j in a.max(i + 1)..b {
-                    let d = xi - p.position_next[j];
-                    let reach = ri + p.radius[j] + skin;
-                    if d.norm_squared() < reach * reach {
-                        out.neighbors.push(j as u32);
-                    }
-                }
+                let (a, b) = (grid.cell_start[row + x - 1], grid.cell_start[row + x + 2]);
+                scan_slots(&mut out.neighbors, (i, xi, ri), a, b, p, skin, |d| d);
             }
             // interior cells are at least one cell (the cutoff) away from any wall
             out.offsets.push(out.neighbors.len() as u32);
@@ -461,13 +476,7 @@ fn half_list(start: usize, end: usize, p: &Particles, domain: &Domain, grid: &Ce
             m
         };
         for &(a, b) in &ranges[..n_ranges] {
-            for j in (a as usize).max(i + 1)..b as usize {
-                let d = domain.min_image(xi - p.position_next[j]);
-                let reach = ri + p.radius[j] + skin;
-                if d.norm_squared() < reach * reach {
-                    out.neighbors.push(j as u32);
-                }
-            }
+            scan_slots(&mut out.neighbors, (i, xi, ri), a, b, p, skin, |d| domain.min_image(d));
         }
         for k in 0..3 {
             if !domain.periodic[k] {
@@ -483,4 +492,63 @@ fn half_list(start: usize, end: usize, p: &Particles, domain: &Domain, grid: &Ce
         out.offsets.push(out.neighbors.len() as u32);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// Every particle's list equals the brute-force set of partners within r_i + r_j + skin
+    /// (minimum image on periodic axes) and of walls within the skin, for a polydisperse
+    /// random packing whose cell grid has both interior cells (the five-row path) and cells
+    /// on the faces (the general path), fully periodic and with walls on y.
+    #[test]
+    fn lists_equal_brute_force_pairs() {
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+        for periodic in [[true; 3], [true, false, true]] {
+            let domain = Domain::new(Vector3::new(9.0, 11.0, 10.0), periodic);
+            let (skin, max_radius) = (0.15, 0.5);
+            let n = 1500;
+            let x: Vec<Vector3<f64>> =
+                (0..n).map(|_| Vector3::from_fn(|k, _| rng.gen_range(0.0..domain.length[k]))).collect();
+            let r: Vec<f64> = (0..n).map(|_| rng.gen_range(0.3..max_radius)).collect();
+            let mut p = Particles::new(x, r, 1000.0);
+            let mut list = NeighborList::new(&domain, max_radius, skin);
+            list.rebuild(&mut p, &domain);
+            let interior =
+                (0..n).filter(|&i| interior_fast_path(&list.grid, list.grid.coord(&p.position_next[i]))).count();
+            assert!(interior > n / 4 && interior < n, "both paths must be exercised: {interior} of {n} interior");
+            let (mut pairs, mut walls) = (0, 0);
+            for i in 0..n {
+                let chunk = &list.chunks[i / CHUNK];
+                let local = i - chunk.start;
+                let mut got: Vec<u32> =
+                    chunk.neighbors[chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize].to_vec();
+                got.sort_unstable();
+                let (xi, ri) = (p.position_next[i], p.radius[i]);
+                let mut want: Vec<u32> = (0..n)
+                    .filter(|&j| {
+                        let reach = ri + p.radius[j] + skin;
+                        j != i && domain.min_image(xi - p.position_next[j]).norm_squared() < reach * reach
+                    })
+                    .map(|j| j as u32)
+                    .collect();
+                pairs += want.len();
+                for k in (0..3).filter(|&k| !periodic[k]) {
+                    if xi[k] - ri < skin {
+                        want.push(WALL_BASE + 2 * k as u32);
+                    }
+                    if domain.length[k] - xi[k] - ri < skin {
+                        want.push(WALL_BASE + 2 * k as u32 + 1);
+                    }
+                }
+                walls += want.iter().filter(|&&j| j >= WALL_BASE).count();
+                want.sort_unstable();
+                assert_eq!(got, want, "particle {i} at {xi:?}, periodic {periodic:?}");
+            }
+            assert!(pairs > 2 * n, "a dense enough packing: {pairs} pair entries");
+            assert_eq!(walls > 0, !periodic[1], "wall entries only with walls: {walls}");
+        }
+    }
 }

@@ -136,7 +136,7 @@ const OUTPUT_BYTES_PER_CELL: f64 = 150.0;
 
 /// Native solver: face velocities at three time levels, eps at three, p, neighbour tables
 /// (~130 B), the multigrid hierarchy and its CG (~140 B), the step's workspace kept between
-/// steps so that a step allocates nothing (~440 B: face eps, a_P, b, their fixed parts,
+/// steps so that a step allocates no per-cell arrays (~440 B: face eps, a_P, b, their fixed parts,
 /// viscous links, HbyA, ...) and the momentum CG's vectors (~145 B); measured in
 /// tests/stages.rs.
 const NATIVE_FLUID_BYTES_PER_CELL: f64 = 880.0;

@@ -140,8 +140,21 @@ pub struct NativeTiming {
     pub pressure_solve: f64,
 }
 
+impl NativeTiming {
+    /// Every part times `factor` (per step: 1 / steps).
+    pub fn scaled(self, factor: f64) -> Self {
+        Self {
+            setup: self.setup * factor,
+            momentum_assembly: self.momentum_assembly * factor,
+            momentum_solve: self.momentum_solve * factor,
+            pressure_assembly: self.pressure_assembly * factor,
+            pressure_solve: self.pressure_solve * factor,
+        }
+    }
+}
+
 /// Work arrays of a step, kept between steps (not state: never checkpointed), so a step
-/// allocates nothing.
+/// allocates no per-cell arrays.
 #[derive(Default)]
 struct Workspace {
     deps_dt: Vec<f64>,
@@ -565,8 +578,9 @@ impl FluidSolver for NativeSolver {
                         diag: &w.a_p[d],
                         link: [&w.visc[d][0], &w.visc[d][1], &w.visc[d][2]],
                     };
-                    // HbyA = (b + sum of links x neighbours) / a_P; 0 on a wall face (b = 0 there
-                    // and its links are removed)
+                    // HbyA = (b + sum of links x neighbours) / a_P; 0 on a wall face: b = 0 there,
+                    // its links to interior nodes are removed, and the nodes it still links to
+                    // are wall faces too, held at u = 0
                     let (u, bd, inv_ap) = (&self.u[d], &w.b[d], &w.inv_ap[d]);
                     let groups = &w.groups;
                     let mut parts = Vec::with_capacity(groups.len());

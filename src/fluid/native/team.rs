@@ -149,14 +149,6 @@ impl<'a> Shared<'a> {
         Self { ptr: v.as_mut_ptr(), len: v.len(), _borrow: PhantomData }
     }
 
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
     /// # Safety
     /// No thread writes any element while the returned slice is in use.
     pub unsafe fn read(&self) -> &'a [f64] {

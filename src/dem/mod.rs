@@ -1,4 +1,4 @@
-//! The particle phase: soft-sphere DEM with a full Verlet neighbour list, per-contact
+//! The particle phase: soft-sphere DEM with a half Verlet neighbour list, per-contact
 //! tangential history and velocity-Verlet (kick-drift-kick) time integration.
 //!
 //! Public face: [`Dem`] (the stage that owns particles and advances them), [`Particles`],
@@ -17,7 +17,7 @@ pub use particles::Particles;
 
 use contact::PairKinematics;
 use nalgebra::Vector3;
-use neighbor::{Chunk, CHUNK, NO_HISTORY, WALL_BASE};
+use neighbor::{Chunk, Contribution, CHUNK, NO_HISTORY, WALL_BASE};
 use rayon::prelude::*;
 
 /// The gas acting on each particle (slot order), for the implicit drag update of
@@ -289,40 +289,53 @@ impl Dem {
         self.kinetic_energy() + self.rotational_energy() + self.stats.elastic_energy
     }
 
-    /// Contact force and torque on particle slot `i` in the current state (diagnostic:
-    /// re-evaluates its contacts with the stored springs, changing nothing).
+    /// Contact force and torque on particle slot `i` from the other particles in the
+    /// current state (diagnostic: re-evaluates its contacts with the stored springs,
+    /// changing nothing; walls are left out). With a half list the pairs of i sit under
+    /// i and under its lower partners, so every chunk is searched.
     pub fn contact_force(&self, i: usize) -> (Vector3<f64>, Vector3<f64>) {
-        let chunk = &self.neighbors.chunks[i / CHUNK];
-        let local = i - chunk.start;
         let p = &self.particles;
         let mut f = Vector3::zeros();
         let mut t = Vector3::zeros();
-        for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
-            let j = chunk.neighbors[e];
-            if j >= WALL_BASE {
-                continue;
+        for chunk in &self.neighbors.chunks {
+            for local in 0..chunk.len() {
+                let owner = chunk.start + local;
+                for e in chunk.entries(local) {
+                    let j = chunk.neighbors[e];
+                    if j >= WALL_BASE {
+                        continue;
+                    }
+                    let other = if owner == i {
+                        j as usize
+                    } else if j as usize == i {
+                        owner
+                    } else {
+                        continue;
+                    };
+                    let kin = PairKinematics {
+                        separation: self.domain.min_image(p.position[i] - p.position[other]),
+                        radius_i: p.radius[i],
+                        radius_j: p.radius[other],
+                        inv_mass_i: p.inv_mass[i],
+                        inv_mass_j: p.inv_mass[other],
+                        velocity_i: self.synchronized_velocity(i),
+                        velocity_j: self.synchronized_velocity(other),
+                        spin_i: self.synchronized_angular_velocity(i),
+                        spin_j: self.synchronized_angular_velocity(other),
+                    };
+                    let dist = kin.separation.norm();
+                    if dist >= kin.radius_i + kin.radius_j {
+                        continue;
+                    }
+                    let slot = chunk.history_slot[e];
+                    // the stored spring is seen from the owner of the entry
+                    let stored = if slot == NO_HISTORY { Vector3::zeros() } else { chunk.history[slot as usize] };
+                    let mut xi = if owner == i { stored } else { -stored };
+                    let r = self.law.force(&kin, dist, &mut xi, 0.0);
+                    f += r.force_on_i;
+                    t += r.torque_on_i;
+                }
             }
-            let j = j as usize;
-            let kin = PairKinematics {
-                separation: self.domain.min_image(p.position[i] - p.position[j]),
-                radius_i: p.radius[i],
-                radius_j: p.radius[j],
-                inv_mass_i: p.inv_mass[i],
-                inv_mass_j: p.inv_mass[j],
-                velocity_i: self.synchronized_velocity(i),
-                velocity_j: self.synchronized_velocity(j),
-                spin_i: self.synchronized_angular_velocity(i),
-                spin_j: self.synchronized_angular_velocity(j),
-            };
-            let dist = kin.separation.norm();
-            if dist >= kin.radius_i + kin.radius_j {
-                continue;
-            }
-            let slot = chunk.history_slot[e];
-            let mut xi = if slot == NO_HISTORY { Vector3::zeros() } else { chunk.history[slot as usize] };
-            let r = self.law.force(&kin, dist, &mut xi, 0.0);
-            f += r.force_on_i;
-            t += r.torque_on_i;
         }
         (f, t)
     }
@@ -369,10 +382,11 @@ impl Dem {
     }
 }
 
-/// Contact forces and torques for every particle, in parallel over the neighbour-list
-/// chunks, and the kick of each particle's velocity into the `_prev` buffers. A chunk
-/// reads everyone's current velocities and writes only its own particles' new
-/// velocities and histories.
+/// The step's particle update, in two passes over the neighbour-list chunks, each in
+/// parallel: [`contact_pass`] evaluates every contact once (half list) and records the
+/// forces on both particles in the owning chunk; [`integrate_pass`] gathers each
+/// particle's forces, kicks its velocity into the `_prev` buffers and drifts it. Both
+/// passes read everyone's current state and write only their own chunk's data.
 #[allow(clippy::too_many_arguments)]
 fn force_kick(
     particles: &mut Particles,
@@ -398,189 +412,329 @@ fn force_kick(
         inv_mass,
         ..
     } = particles;
-    let (position, velocity, spin, radius, inv_mass) =
-        (&*position, &*velocity, &*angular_velocity, &*radius, &*inv_mass);
-    let per_chunk: Vec<ChunkTally> = velocity_prev
+    let state = State { position, velocity, spin: angular_velocity, radius, inv_mass };
+    let mut t = ChunkTally::default();
+    if collisions {
+        let per_chunk: Vec<ChunkTally> =
+            neighbors.chunks.par_iter_mut().map(|chunk| contact_pass(chunk, &state, domain, law, rolling, dt)).collect();
+        for c in &per_chunk {
+            t.merge(c);
+        }
+    }
+    let chunks = if collisions { &neighbors.chunks[..] } else { &[] };
+    let step = Kick { gravity, kick, drift_dt };
+    let max_speed2 = velocity_prev
         .par_chunks_mut(CHUNK)
         .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
         .zip(x_new_all.par_chunks_mut(CHUNK))
-        .zip(neighbors.chunks.par_iter_mut())
-        .map(|(((v_new, w_new), x_new), chunk)| {
-            let mut tally = ChunkTally::default();
-            let n_local = v_new.len();
-            let start = chunk.start;
-            let own = start..start + n_local;
-            let (pos_c, vel_c, spin_c) = (&position[own.clone()], &velocity[own.clone()], &spin[own.clone()]);
-            let (rad_c, im_c) = (&radius[own.clone()], &inv_mass[own.clone()]);
-            let fluid_c = fluid
-                .map(|f| (&f.fluid_velocity[own.clone()], &f.pressure_gradient[own.clone()], &f.beta[own.clone()]));
-            let extra_c = fluid.and_then(|f| f.extra_force).map(|e| &e[own.clone()]);
-            let torque_c = fluid.and_then(|f| f.torque).map(|t| &t[own]);
-            let Chunk { offsets, neighbors, history_slot, history, history_next, .. } = chunk;
-            history_next.clear();
-            let gravity_kick = gravity * kick;
-            for local in 0..n_local {
-                let (e0, e1) = (offsets[local] as usize, offsets[local + 1] as usize);
-                let (xi, vi, wi) = (pos_c[local], vel_c[local], spin_c[local]);
-                let (ri, mi) = (rad_c[local], im_c[local]);
-                let mut f = Vector3::zeros();
-                let mut t = Vector3::zeros();
-                let mut touching = false;
-                let entries = if collisions { e0..e1 } else { e0..e0 };
-                for (&j, slot) in neighbors[entries.clone()].iter().zip(history_slot[entries].iter_mut()) {
-                    // distance first: most list entries are not in contact, and only
-                    // contacts need the partner's velocity, spin and mass
-                    let wall = j >= WALL_BASE;
-                    let (separation, radius_j) = if !wall {
-                        (domain.min_image(xi - position[j as usize]), radius[j as usize])
-                    } else {
-                        let w = (j - WALL_BASE) as usize;
-                        let axis = w / 2;
-                        let mut sep = Vector3::zeros();
-                        sep[axis] = if w % 2 == 0 { xi[axis] } else { xi[axis] - domain.length[axis] };
-                        (sep, 0.0)
-                    };
-                    let d2 = separation.norm_squared();
-                    let reach = ri + radius_j;
-                    if d2 >= reach * reach {
-                        *slot = NO_HISTORY;
-                        continue;
-                    }
-                    touching = true;
-                    let kin = if wall {
-                        PairKinematics {
-                            separation,
-                            radius_i: ri,
-                            radius_j,
-                            inv_mass_i: mi,
-                            inv_mass_j: 0.0,
-                            velocity_i: vi,
-                            velocity_j: Vector3::zeros(),
-                            spin_i: wi,
-                            spin_j: Vector3::zeros(),
-                        }
-                    } else {
-                        let j = j as usize;
-                        PairKinematics {
-                            separation,
-                            radius_i: ri,
-                            radius_j,
-                            inv_mass_i: mi,
-                            inv_mass_j: inv_mass[j],
-                            velocity_i: vi,
-                            velocity_j: velocity[j],
-                            spin_i: wi,
-                            spin_j: spin[j],
-                        }
-                    };
-                    let dist = d2.sqrt();
-                    let mut xi_t = if *slot == NO_HISTORY { Vector3::zeros() } else { history[*slot as usize] };
-                    let r = law.force(&kin, dist, &mut xi_t, dt);
-                    f += r.force_on_i;
-                    t += r.torque_on_i;
-                    if let Some(roll) = rolling {
-                        let inv_ii = 2.5 * mi / (ri * ri);
-                        let inv_ij = if wall { 0.0 } else { 2.5 * kin.inv_mass_j / (radius_j * radius_j) };
-                        t += roll.torque(ri, radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
-                    }
-                    if law.params.friction > 0.0 {
-                        *slot = history_next.len() as u32;
-                        history_next.push(xi_t);
-                    } else {
-                        *slot = NO_HISTORY;
-                    }
-                    tally.add(wall, r.overlap / ri, r.sliding, law.elastic_energy(r.overlap, &xi_t));
-                }
-                let mut v = if touching {
-                    w_new[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
-                    vi + f * (mi * kick) + gravity_kick
-                } else {
-                    // the common case in a dilute gas: free flight
-                    w_new[local] = wi;
-                    vi + gravity_kick
-                };
-                if let Some((u_c, gp_c, beta_c)) = fluid_c {
-                    // 1/rho_p = V / m: the drag relaxation rate beta/rho_p and the buoyancy
-                    let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
-                    let rate = beta_c[local] * volume_over_mass;
-                    let extra = extra_c.map(|e| e[local] * mi).unwrap_or_else(Vector3::zeros);
-                    v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
-                    if let Some(tq) = torque_c {
-                        w_new[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
-                    }
-                }
-                v_new[local] = v;
-                x_new[local] = domain.wrap(xi + v * drift_dt);
-                tally.max_speed2 = tally.max_speed2.max(v.norm_squared());
-            }
-            std::mem::swap(history, history_next);
-            // the buffer for the next pass: push growth doubles, so keep what the contacts
-            // need plus a margin rather than the largest count ever seen (memory per
-            // particle, docs/benchmarks.md)
-            neighbor::trim(history_next, history.len());
-            tally
+        .enumerate()
+        .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
+            let out = Out { velocity: v_new, spin: w_new, position: x_new };
+            integrate_pass(ci, out, chunks, scratch, &state, domain, &step, fluid)
         })
-        .collect();
+        .reduce(|| 0.0, f64::max);
 
     let mut total = ContactStats::default();
-    let mut t = ChunkTally::default();
-    for c in &per_chunk {
-        t.merge(c);
-    }
-    // pairs were seen from both sides
-    total.pair_contacts = t.pair_sides / 2;
+    total.pair_contacts = t.pairs;
     total.wall_contacts = t.wall;
-    total.sliding_contacts = t.sliding_pair_sides / 2 + t.sliding_wall;
+    total.sliding_contacts = t.sliding_pairs + t.sliding_wall;
     total.max_relative_overlap = t.max_overlap;
-    total.elastic_energy = 0.5 * t.elastic_pair_sides + t.elastic_wall;
+    total.elastic_energy = t.elastic_pairs + t.elastic_wall;
     let contacts = total.pair_contacts + total.wall_contacts;
     total.mean_relative_overlap =
-        if contacts > 0 { (0.5 * t.overlap_pair_sides + t.overlap_wall) / contacts as f64 } else { 0.0 };
-    (total, t.max_speed2.sqrt())
+        if contacts > 0 { (t.overlap_pairs + t.overlap_wall) / contacts as f64 } else { 0.0 };
+    (total, max_speed2.sqrt())
+}
+
+/// Everyone's state at the force evaluation (slot order), read by both passes.
+struct State<'a> {
+    position: &'a [Vector3<f64>],
+    velocity: &'a [Vector3<f64>],
+    spin: &'a [Vector3<f64>],
+    radius: &'a [f64],
+    inv_mass: &'a [f64],
+}
+
+/// What the integrate pass writes: one chunk's new velocities, spins and positions.
+struct Out<'a> {
+    velocity: &'a mut [Vector3<f64>],
+    spin: &'a mut [Vector3<f64>],
+    position: &'a mut [Vector3<f64>],
+}
+
+struct Kick {
+    gravity: Vector3<f64>,
+    /// velocity step (s)
+    kick: f64,
+    /// position step (s)
+    drift_dt: f64,
+}
+
+/// One chunk's summed contact forces and torques while it is integrated; entries are
+/// zero unless `touched`, and reset after use, so the buffer is never cleared whole.
+struct Scratch {
+    force: Vec<Vector3<f64>>,
+    torque: Vec<Vector3<f64>>,
+    touched: Vec<bool>,
+}
+
+impl Scratch {
+    fn new() -> Self {
+        Self { force: vec![Vector3::zeros(); CHUNK], torque: vec![Vector3::zeros(); CHUNK], touched: vec![false; CHUNK] }
+    }
+
+    #[inline(always)]
+    fn add(&mut self, local: usize, c: &Contribution) {
+        self.force[local] += c.force;
+        self.torque[local] += c.torque;
+        self.touched[local] = true;
+    }
+}
+
+/// Every contact of the chunk's entries, evaluated once: the force and torque on each of
+/// its particles (one record per touching particle, after the reactions of the lower
+/// partners in the chunk) and the reactions on the partners, into the chunk's `own` and
+/// `outgoing` records; the springs advance by `dt`.
+#[inline(never)]
+fn contact_pass(
+    chunk: &mut Chunk,
+    s: &State,
+    domain: &Domain,
+    law: &ContactLaw,
+    rolling: Option<&RollingResistance>,
+    dt: f64,
+) -> ChunkTally {
+    let mut tally = ChunkTally::default();
+    let Chunk { start, offsets, neighbors, history_slot, history, history_next, own, outgoing, .. } = chunk;
+    let start = *start;
+    let n_local = offsets.len().saturating_sub(1);
+    let end = start + n_local;
+    own.clear();
+    outgoing.clear();
+    history_next.clear();
+    let friction = law.params.friction > 0.0;
+    for local in 0..n_local {
+        let i = start + local;
+        let (e0, e1) = (offsets[local] as usize, offsets[local + 1] as usize);
+        let (xi, ri) = (s.position[i], s.radius[i]);
+        let mut f = Vector3::zeros();
+        let mut t = Vector3::zeros();
+        let mut touching = false;
+        for (&j, slot) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()) {
+            // distance first: most list entries are not in contact, and only contacts
+            // need the velocities, spins and masses
+            let wall = j >= WALL_BASE;
+            let (separation, radius_j) = if !wall {
+                (domain.min_image(xi - s.position[j as usize]), s.radius[j as usize])
+            } else {
+                let w = (j - WALL_BASE) as usize;
+                let axis = w / 2;
+                let mut sep = Vector3::zeros();
+                sep[axis] = if w % 2 == 0 { xi[axis] } else { xi[axis] - domain.length[axis] };
+                (sep, 0.0)
+            };
+            let d2 = separation.norm_squared();
+            let reach = ri + radius_j;
+            if d2 >= reach * reach {
+                *slot = NO_HISTORY;
+                continue;
+            }
+            touching = true;
+            let (vi, wi, mi) = (s.velocity[i], s.spin[i], s.inv_mass[i]);
+            let kin = if wall {
+                PairKinematics {
+                    separation,
+                    radius_i: ri,
+                    radius_j,
+                    inv_mass_i: mi,
+                    inv_mass_j: 0.0,
+                    velocity_i: vi,
+                    velocity_j: Vector3::zeros(),
+                    spin_i: wi,
+                    spin_j: Vector3::zeros(),
+                }
+            } else {
+                let j = j as usize;
+                PairKinematics {
+                    separation,
+                    radius_i: ri,
+                    radius_j,
+                    inv_mass_i: mi,
+                    inv_mass_j: s.inv_mass[j],
+                    velocity_i: vi,
+                    velocity_j: s.velocity[j],
+                    spin_i: wi,
+                    spin_j: s.spin[j],
+                }
+            };
+            let dist = d2.sqrt();
+            let mut spring = if *slot == NO_HISTORY { Vector3::zeros() } else { history[*slot as usize] };
+            let r = law.force(&kin, dist, &mut spring, dt);
+            f += r.force_on_i;
+            t += r.torque_on_i;
+            let mut torque_j = r.torque_on_j;
+            if let Some(roll) = rolling {
+                let inv_ii = 2.5 * mi / (ri * ri);
+                let inv_ij = if wall { 0.0 } else { 2.5 * kin.inv_mass_j / (radius_j * radius_j) };
+                // a couple opposing the relative spin: equal and opposite on the two
+                let couple = roll.torque(ri, radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
+                t += couple;
+                torque_j -= couple;
+            }
+            if friction {
+                *slot = history_next.len() as u32;
+                history_next.push(spring);
+            } else {
+                *slot = NO_HISTORY;
+            }
+            let elastic = law.elastic_energy(r.overlap, &spring);
+            if wall {
+                tally.add_wall(r.overlap / ri, r.sliding, elastic);
+            } else {
+                tally.add_pair(r.overlap, ri, radius_j, r.sliding, elastic);
+                let c = Contribution { slot: j, force: -r.force_on_i, torque: torque_j };
+                if (j as usize) < end {
+                    own.push(c);
+                } else {
+                    outgoing.push(c);
+                }
+            }
+        }
+        if touching {
+            own.push(Contribution { slot: i as u32, force: f, torque: t });
+        }
+    }
+    std::mem::swap(history, history_next);
+    // the buffers for the next pass: push growth doubles, so keep what the contacts need
+    // plus a margin rather than the largest count ever seen (memory per particle,
+    // docs/benchmarks.md)
+    neighbor::trim(history_next, history.len());
+    let (n_own, n_out) = (own.len(), outgoing.len());
+    neighbor::trim(own, n_own);
+    neighbor::trim(outgoing, n_out);
+    tally
+}
+
+/// Chunk `ci`: gather its particles' contact forces (the reactions sent by its source
+/// chunks in ascending chunk order, then its own records, so the sums do not depend on
+/// the threads), then kick (gravity, contacts, the gas) and drift. Returns the largest
+/// new speed squared.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn integrate_pass(
+    ci: usize,
+    out: Out,
+    chunks: &[Chunk],
+    scratch: &mut Scratch,
+    s: &State,
+    domain: &Domain,
+    step: &Kick,
+    fluid: Option<&FluidForces>,
+) -> f64 {
+    let n_local = out.velocity.len();
+    let start = ci * CHUNK;
+    let own = start..start + n_local;
+    if let Some(chunk) = chunks.get(ci) {
+        debug_assert_eq!(chunk.start, start);
+        for &src in &chunk.sources {
+            for c in &chunks[src as usize].outgoing {
+                if own.contains(&(c.slot as usize)) {
+                    scratch.add(c.slot as usize - start, c);
+                }
+            }
+        }
+        for c in &chunk.own {
+            scratch.add(c.slot as usize - start, c);
+        }
+    }
+    let (pos_c, vel_c, spin_c) = (&s.position[own.clone()], &s.velocity[own.clone()], &s.spin[own.clone()]);
+    let (rad_c, im_c) = (&s.radius[own.clone()], &s.inv_mass[own.clone()]);
+    let fluid_c =
+        fluid.map(|f| (&f.fluid_velocity[own.clone()], &f.pressure_gradient[own.clone()], &f.beta[own.clone()]));
+    let extra_c = fluid.and_then(|f| f.extra_force).map(|e| &e[own.clone()]);
+    let torque_c = fluid.and_then(|f| f.torque).map(|t| &t[own]);
+    let gravity_kick = step.gravity * step.kick;
+    let kick = step.kick;
+    let mut max_speed2 = 0.0f64;
+    for local in 0..n_local {
+        let (xi, vi, wi) = (pos_c[local], vel_c[local], spin_c[local]);
+        let mi = im_c[local];
+        let mut v = if scratch.touched[local] {
+            let (f, t) = (scratch.force[local], scratch.torque[local]);
+            scratch.force[local] = Vector3::zeros();
+            scratch.torque[local] = Vector3::zeros();
+            scratch.touched[local] = false;
+            let ri = rad_c[local];
+            out.spin[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
+            vi + f * (mi * kick) + gravity_kick
+        } else {
+            // the common case in a dilute gas: free flight
+            out.spin[local] = wi;
+            vi + gravity_kick
+        };
+        if let Some((u_c, gp_c, beta_c)) = fluid_c {
+            // 1/rho_p = V / m: the drag relaxation rate beta/rho_p and the buoyancy
+            let ri = rad_c[local];
+            let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
+            let rate = beta_c[local] * volume_over_mass;
+            let extra = extra_c.map(|e| e[local] * mi).unwrap_or_else(Vector3::zeros);
+            v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
+            if let Some(tq) = torque_c {
+                let ri = rad_c[local];
+                out.spin[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
+            }
+        }
+        out.velocity[local] = v;
+        out.position[local] = domain.wrap(xi + v * step.drift_dt);
+        max_speed2 = max_speed2.max(v.norm_squared());
+    }
+    max_speed2
 }
 
 /// Per-chunk sums, merged in chunk order so the totals do not depend on the threads.
 #[derive(Clone, Copy, Debug, Default)]
 struct ChunkTally {
-    pair_sides: usize,
+    pairs: usize,
     wall: usize,
-    sliding_pair_sides: usize,
+    sliding_pairs: usize,
     sliding_wall: usize,
     max_overlap: f64,
-    overlap_pair_sides: f64,
+    /// sum over pairs of the mean of delta/r_i and delta/r_j
+    overlap_pairs: f64,
     overlap_wall: f64,
-    elastic_pair_sides: f64,
+    elastic_pairs: f64,
     elastic_wall: f64,
-    max_speed2: f64,
 }
 
 impl ChunkTally {
     #[inline]
-    fn add(&mut self, wall: bool, relative_overlap: f64, sliding: bool, elastic: f64) {
+    fn add_pair(&mut self, overlap: f64, radius_i: f64, radius_j: f64, sliding: bool, elastic: f64) {
+        let (rel_i, rel_j) = (overlap / radius_i, overlap / radius_j);
+        self.max_overlap = self.max_overlap.max(rel_i.max(rel_j));
+        self.pairs += 1;
+        self.sliding_pairs += sliding as usize;
+        self.overlap_pairs += 0.5 * (rel_i + rel_j);
+        self.elastic_pairs += elastic;
+    }
+
+    #[inline]
+    fn add_wall(&mut self, relative_overlap: f64, sliding: bool, elastic: f64) {
         self.max_overlap = self.max_overlap.max(relative_overlap);
-        if wall {
-            self.wall += 1;
-            self.sliding_wall += sliding as usize;
-            self.overlap_wall += relative_overlap;
-            self.elastic_wall += elastic;
-        } else {
-            self.pair_sides += 1;
-            self.sliding_pair_sides += sliding as usize;
-            self.overlap_pair_sides += relative_overlap;
-            self.elastic_pair_sides += elastic;
-        }
+        self.wall += 1;
+        self.sliding_wall += sliding as usize;
+        self.overlap_wall += relative_overlap;
+        self.elastic_wall += elastic;
     }
 
     fn merge(&mut self, o: &ChunkTally) {
-        self.pair_sides += o.pair_sides;
+        self.pairs += o.pairs;
         self.wall += o.wall;
-        self.sliding_pair_sides += o.sliding_pair_sides;
+        self.sliding_pairs += o.sliding_pairs;
         self.sliding_wall += o.sliding_wall;
         self.max_overlap = self.max_overlap.max(o.max_overlap);
-        self.overlap_pair_sides += o.overlap_pair_sides;
+        self.overlap_pairs += o.overlap_pairs;
         self.overlap_wall += o.overlap_wall;
-        self.elastic_pair_sides += o.elastic_pair_sides;
+        self.elastic_pairs += o.elastic_pairs;
         self.elastic_wall += o.elastic_wall;
-        self.max_speed2 = self.max_speed2.max(o.max_speed2);
     }
 }

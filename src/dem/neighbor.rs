@@ -2,15 +2,21 @@
 //! moved half a skin since the last build, with the particles re-sorted by cell at each
 //! rebuild so that neighbours sit close in memory.
 //!
-//! The list is *full* (pair i-j appears under i and under j) and split into fixed-size
-//! chunks of consecutive particles. A chunk owns its particles' entries, their force
-//! slots and their contact histories, so the force loop runs in parallel over chunks with
-//! no locks and no writes to another chunk's particles. Chunk boundaries do not depend on
-//! the thread count, hence results are bitwise identical for any number of threads.
+//! The list is a *half* list: pair i-j (slots i < j) appears once, under i, so the
+//! distance test of every candidate pair and the contact law of every contact run once.
+//! The list is split into fixed-size chunks of consecutive particles. A chunk owns its
+//! particles' entries and the contact histories of those entries; the reaction on the
+//! partner j is written into the chunk's own force records ([`Contribution`]), which the
+//! partner's chunk gathers in a second pass from the chunks listed in its `sources`. So
+//! both passes run in parallel over chunks with no locks and no write outside the chunk,
+//! and since chunk boundaries do not depend on the thread count, neither does any sum:
+//! results are bitwise identical for any number of threads.
 //!
-//! Contact history (the tangential spring) is stored only for pairs in contact: an entry
-//! carries a slot into its chunk's history array, or `NO_HISTORY`. Across a rebuild the
-//! histories are carried by the permanent particle ids, so they survive re-sorting.
+//! Contact history (the tangential spring, seen from the lower slot i) is stored only
+//! for pairs in contact: an entry carries a slot into its chunk's history array, or
+//! `NO_HISTORY`. Across a rebuild the histories are carried by the permanent particle ids
+//! (oriented from the lower id, negated when the owner changes side), so they survive
+//! re-sorting.
 
 use super::domain::Domain;
 use super::particles::Particles;
@@ -24,26 +30,63 @@ pub const NO_HISTORY: u32 = u32::MAX;
 /// Particles per chunk: fixed, so that the work split never depends on the thread count.
 pub const CHUNK: usize = 512;
 
+/// Force and torque of one contact on one particle, recorded by the chunk that owns the
+/// contact and gathered by the chunk that owns the particle.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Contribution {
+    pub slot: u32,
+    /// N
+    pub force: Vector3<f64>,
+    /// N m
+    pub torque: Vector3<f64>,
+}
+
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct Chunk {
     /// first particle slot of the chunk
     pub start: usize,
     /// local CSR offsets, len = particles in chunk + 1
     pub offsets: Vec<u32>,
+    /// partners j > i (slots) and walls (`WALL_BASE + ..`) of each particle
     pub neighbors: Vec<u32>,
     pub history_slot: Vec<u32>,
-    /// tangential displacement per active contact (m)
+    /// tangential displacement per active contact, seen from the entry's particle (m)
     pub history: Vec<Vector3<f64>>,
     /// the step's new histories; swapped with `history` after each force pass
     pub history_next: Vec<Vector3<f64>>,
+    /// the lower chunks with entries whose partner is in this chunk, ascending
+    pub sources: Vec<u32>,
+    /// the step's forces on this chunk's own particles, in the order they were computed
+    #[serde(skip)]
+    pub own: Vec<Contribution>,
+    /// the step's reactions on particles of higher chunks
+    #[serde(skip)]
+    pub outgoing: Vec<Contribution>,
 }
 
 impl Chunk {
     fn heap_bytes(&self) -> usize {
+        let c = std::mem::size_of::<Contribution>();
         self.offsets.capacity() * 4
             + self.neighbors.capacity() * 4
             + self.history_slot.capacity() * 4
             + (self.history.capacity() + self.history_next.capacity()) * 24
+            + self.sources.capacity() * 4
+            + (self.own.capacity() + self.outgoing.capacity()) * c
+    }
+
+    pub fn len(&self) -> usize {
+        self.offsets.len().saturating_sub(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Entry range of local particle `local`.
+    #[inline(always)]
+    pub fn entries(&self, local: usize) -> std::ops::Range<usize> {
+        self.offsets[local] as usize..self.offsets[local + 1] as usize
     }
 }
 
@@ -255,21 +298,23 @@ impl NeighborList {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
 
-        // 1. active contacts keyed by (id_i, id_j or wall); keys are unique, so the unstable
-        //    parallel sort gives one order
+        // 1. active contacts keyed by (lower id, higher id or wall), the spring seen from
+        //    the lower id; keys are unique, so the unstable parallel sort gives one order
         let ids = &particles.id;
         let mut carried: Vec<(u64, Vector3<f64>)> = self
             .chunks
             .par_iter()
             .flat_map_iter(|chunk| {
-                (0..chunk.offsets.len().saturating_sub(1)).flat_map(move |local| {
-                    let id_i = ids[chunk.start + local] as u64;
-                    (chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize).filter_map(move |e| {
+                (0..chunk.len()).flat_map(move |local| {
+                    let id_i = ids[chunk.start + local];
+                    chunk.entries(local).filter_map(move |e| {
                         let slot = chunk.history_slot[e];
                         (slot != NO_HISTORY).then(|| {
                             let j = chunk.neighbors[e];
                             let id_j = if j >= WALL_BASE { j } else { ids[j as usize] };
-                            ((id_i << 32) | id_j as u64, chunk.history[slot as usize])
+                            let (key, flip) = spring_key(id_i, id_j);
+                            let spring = chunk.history[slot as usize];
+                            (key, if flip { -spring } else { spring })
                         })
                     })
                 })
@@ -287,116 +332,100 @@ impl NeighborList {
         drop(order);
         grid.cell_start = start;
 
-        // 3. forward half lists (j > i only) in parallel: particles are sorted by cell,
-        //    so clamping each candidate range at i + 1 skips half the scan
+        // 3. the half lists (j > i only) in parallel, straight into the chunks: particles
+        //    are sorted by cell, so clamping each candidate range at i + 1 skips half the
+        //    scan
         let n_chunks = n.div_ceil(CHUNK);
+        self.chunks.resize_with(n_chunks, Chunk::default);
+        self.chunks.truncate(n_chunks);
         let grid = &self.grid;
         let skin = self.skin;
         let p = &*particles;
-        let halves: Vec<HalfList> = (0..n_chunks)
-            .into_par_iter()
-            .map(|ci| half_list(ci * CHUNK, ((ci + 1) * CHUNK).min(n), p, domain, grid, skin))
+        let targets: Vec<Vec<u32>> = self
+            .chunks
+            .par_iter_mut()
+            .enumerate()
+            .map(|(ci, chunk)| {
+                let (start, end) = (ci * CHUNK, ((ci + 1) * CHUNK).min(n));
+                half_list(chunk, start, end, p, domain, grid, skin);
+                carry_springs(chunk, p, domain, &carried);
+                // the higher chunks this one sends reactions to
+                let mut t: Vec<u32> = chunk
+                    .neighbors
+                    .iter()
+                    .filter(|&&j| j < WALL_BASE && j as usize >= end)
+                    .map(|&j| (j as usize / CHUNK) as u32)
+                    .collect();
+                t.sort_unstable();
+                t.dedup();
+                t
+            })
             .collect();
 
-        // 4. full lists: degrees, exact-size chunk arrays, then a sequential fill
-        //    (each half pair written under both particles, in a fixed order)
-        let mut degree = vec![0u32; n];
-        for (ci, h) in halves.iter().enumerate() {
-            for local in 0..h.offsets.len() - 1 {
-                let i = ci * CHUNK + local;
-                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
-                    degree[i] += 1;
-                    if j < WALL_BASE {
-                        degree[j as usize] += 1;
-                    }
-                }
-            }
-        }
-        self.chunks.resize_with(n_chunks, Chunk::default);
-        self.chunks.truncate(n_chunks);
-        let mut cursor = degree; // becomes the write position of each particle
-        for (ci, chunk) in self.chunks.iter_mut().enumerate() {
-            let start = ci * CHUNK;
-            let end = (start + CHUNK).min(n);
-            chunk.start = start;
-            chunk.offsets.clear();
-            chunk.offsets.reserve_exact(end - start + 1);
-            chunk.offsets.push(0);
-            let mut total = 0u32;
-            for c in &mut cursor[start..end] {
-                let d = *c;
-                *c = total;
-                total += d;
-                chunk.offsets.push(total);
-            }
-            chunk.neighbors.clear();
-            chunk.neighbors.resize(total as usize, 0);
-            trim(&mut chunk.neighbors, total as usize);
-            chunk.history_slot.clear();
-            chunk.history_slot.resize(total as usize, NO_HISTORY);
-            trim(&mut chunk.history_slot, total as usize);
-            chunk.history.clear();
-            chunk.history_next.clear();
-        }
-        for (ci, h) in halves.iter().enumerate() {
-            for local in 0..h.offsets.len() - 1 {
-                let i = ci * CHUNK + local;
-                for &j in &h.neighbors[h.offsets[local] as usize..h.offsets[local + 1] as usize] {
-                    let c = &mut cursor[i];
-                    self.chunks[i / CHUNK].neighbors[*c as usize] = j;
-                    *c += 1;
-                    if j < WALL_BASE {
-                        let j = j as usize;
-                        let c = &mut cursor[j];
-                        self.chunks[j / CHUNK].neighbors[*c as usize] = i as u32;
-                        *c += 1;
-                    }
-                }
-            }
-        }
-        drop(cursor);
-        drop(halves);
-
-        // 5. carry the springs of pairs in contact now (by id, so re-sorting is harmless)
-        let p = &*particles;
-        self.chunks.par_iter_mut().for_each(|chunk| {
-            for local in 0..chunk.offsets.len() - 1 {
-                let i = chunk.start + local;
-                let (xi, ri) = (p.position_next[i], p.radius[i]);
-                let id_i = (p.id[i] as u64) << 32;
-                for e in chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize {
-                    let j = chunk.neighbors[e];
-                    let (touching, id_j) = if j < WALL_BASE {
-                        let reach = ri + p.radius[j as usize];
-                        (
-                            domain.min_image(xi - p.position_next[j as usize]).norm_squared() < reach * reach,
-                            p.id[j as usize],
-                        )
-                    } else {
-                        let w = j - WALL_BASE;
-                        let k = (w / 2) as usize;
-                        let gap = if w % 2 == 0 { xi[k] - ri } else { domain.length[k] - xi[k] - ri };
-                        (gap < 0.0, j)
-                    };
-                    if touching {
-                        if let Ok(k) = carried.binary_search_by_key(&(id_i | id_j as u64), |c| c.0) {
-                            chunk.history_slot[e] = chunk.history.len() as u32;
-                            chunk.history.push(carried[k].1);
-                        }
-                    }
-                }
-            }
-        });
+        // 4. invert: the sources of each chunk, ascending by construction
         for chunk in &mut self.chunks {
-            let n = chunk.history.len();
-            trim(&mut chunk.history, n);
-            trim(&mut chunk.history_next, n);
+            chunk.sources.clear();
+        }
+        for (ci, t) in targets.iter().enumerate() {
+            for &tc in t {
+                self.chunks[tc as usize].sources.push(ci as u32);
+            }
+        }
+        for chunk in &mut self.chunks {
+            let s = chunk.sources.len();
+            trim(&mut chunk.sources, s);
         }
         // the cells are only needed while building: do not hold their memory between builds
         self.grid.cell_start = Vec::new();
         self.drift = 0.0;
         self.builds += 1;
     }
+}
+
+/// The carried-spring key of entry (i, j): (lower id, higher id or wall; a wall's code
+/// is above every id), and whether i is the higher id, whose view of the spring is the
+/// negated one (the law's spring negates exactly under i <-> j: see `contact`).
+#[inline]
+fn spring_key(id_i: u32, id_j: u32) -> (u64, bool) {
+    if id_i < id_j {
+        (((id_i as u64) << 32) | id_j as u64, false)
+    } else {
+        (((id_j as u64) << 32) | id_i as u64, true)
+    }
+}
+
+/// Give the chunk's entries in contact now their spring from before the rebuild, by id
+/// (so re-sorting is harmless), oriented from the entry's particle.
+fn carry_springs(chunk: &mut Chunk, p: &Particles, domain: &Domain, carried: &[(u64, Vector3<f64>)]) {
+    chunk.history.clear();
+    chunk.history_next.clear();
+    for local in 0..chunk.len() {
+        let i = chunk.start + local;
+        let (xi, ri) = (p.position_next[i], p.radius[i]);
+        for e in chunk.entries(local) {
+            let j = chunk.neighbors[e];
+            let (touching, id_j) = if j < WALL_BASE {
+                let reach = ri + p.radius[j as usize];
+                (domain.min_image(xi - p.position_next[j as usize]).norm_squared() < reach * reach, p.id[j as usize])
+            } else {
+                let w = j - WALL_BASE;
+                let k = (w / 2) as usize;
+                let gap = if w % 2 == 0 { xi[k] - ri } else { domain.length[k] - xi[k] - ri };
+                (gap < 0.0, j)
+            };
+            if touching {
+                let (key, flip) = spring_key(p.id[i], id_j);
+                if let Ok(k) = carried.binary_search_by_key(&key, |c| c.0) {
+                    chunk.history_slot[e] = chunk.history.len() as u32;
+                    let spring = carried[k].1;
+                    chunk.history.push(if flip { -spring } else { spring });
+                }
+            }
+        }
+    }
+    let h = chunk.history.len();
+    trim(&mut chunk.history, h);
+    trim(&mut chunk.history_next, h);
 }
 
 /// Cell c has a neighbour cell on both sides along every axis without wrapping, and every
@@ -427,17 +456,24 @@ fn scan_slots(
     }
 }
 
-/// Forward neighbours (slot j > i, within the cutoff plus skin) and nearby walls of the
-/// particles start..end, as local CSR.
-struct HalfList {
-    offsets: Vec<u32>,
-    neighbors: Vec<u32>,
-}
-
+/// The chunk's lists: forward neighbours (slot j > i, within the cutoff plus skin) and
+/// nearby walls of the particles start..end, as local CSR, with no springs yet.
 #[inline(never)]
-fn half_list(start: usize, end: usize, p: &Particles, domain: &Domain, grid: &CellGrid, skin: f64) -> HalfList {
-    let mut out = HalfList { offsets: Vec::with_capacity(end - start + 1), neighbors: Vec::new() };
+fn half_list(
+    out: &mut Chunk,
+    start: usize,
+    end: usize,
+    p: &Particles,
+    domain: &Domain,
+    grid: &CellGrid,
+    skin: f64,
+) {
+    out.start = start;
+    out.offsets.clear();
+    out.offsets.reserve_exact(end - start + 1);
     out.offsets.push(0);
+    // keep the capacity of the last build: the entry count changes little between builds
+    out.neighbors.clear();
     let mut stencil = Vec::with_capacity(27);
     let mut ranges = [(0u32, 0u32); 27];
     let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
@@ -491,7 +527,11 @@ fn half_list(start: usize, end: usize, p: &Particles, domain: &Domain, grid: &Ce
         }
         out.offsets.push(out.neighbors.len() as u32);
     }
-    out
+    let total = out.neighbors.len();
+    trim(&mut out.neighbors, total);
+    out.history_slot.clear();
+    out.history_slot.resize(total, NO_HISTORY);
+    trim(&mut out.history_slot, total);
 }
 
 #[cfg(test)]

@@ -86,6 +86,9 @@ pub struct PairKinematics {
 pub struct PairResult {
     pub force_on_i: Vector3<f64>,
     pub torque_on_i: Vector3<f64>,
+    /// torque of the tangential force on j (N m; zero for a wall), whose contact point sits
+    /// at +r_j n: (r_j / r_i) torque_on_i
+    pub torque_on_j: Vector3<f64>,
     /// delta (m), positive in contact
     pub overlap: f64,
     /// |F_n| (N), for rolling resistance and statistics
@@ -132,6 +135,7 @@ impl ContactLaw {
 
         let mut force = n * f_n;
         let mut torque = Vector3::zeros();
+        let mut torque_j = Vector3::zeros();
         let mut sliding = false;
 
         if self.params.friction > 0.0 && self.tangential_stiffness > 0.0 {
@@ -158,9 +162,11 @@ impl ContactLaw {
             force += f_t;
             // contact point of i sits at -r_i n from its centre
             torque = (n * (-p.radius_i)).cross(&f_t);
+            // j's contact point at +r_j n, and the force on j is -f_t
+            torque_j = (n * (-p.radius_j)).cross(&f_t);
         }
 
-        PairResult { force_on_i: force, torque_on_i: torque, overlap, normal_force: f_n.abs(), sliding }
+        PairResult { force_on_i: force, torque_on_i: torque, torque_on_j: torque_j, overlap, normal_force: f_n.abs(), sliding }
     }
 
     /// Elastic energy stored in a contact (J): normal and tangential springs.

@@ -23,54 +23,79 @@ impl Domain {
     /// which keeps pair forces exactly antisymmetric.
     #[inline(always)]
     pub fn min_image(&self, d: Vector3<f64>) -> Vector3<f64> {
-        #[inline(always)]
-        fn axis(d: f64, l: f64, periodic: bool) -> f64 {
-            if !periodic {
-                d
-            } else if d > 0.5 * l {
-                d - l
-            } else if d < -0.5 * l {
-                d + l
-            } else {
-                d
-            }
-        }
         Vector3::new(
-            axis(d.x, self.length.x, self.periodic[0]),
-            axis(d.y, self.length.y, self.periodic[1]),
-            axis(d.z, self.length.z, self.periodic[2]),
+            min_image_axis(d.x, self.length.x, self.periodic[0]),
+            min_image_axis(d.y, self.length.y, self.periodic[1]),
+            min_image_axis(d.z, self.length.z, self.periodic[2]),
+        )
+    }
+
+    /// [`Self::min_image`] with the periodic axes known at compile time (`P* ==
+    /// self.periodic[*]`), for the hot loops: no test of the flags per call.
+    #[inline(always)]
+    pub fn min_image_fixed<const PX: bool, const PY: bool, const PZ: bool>(&self, d: Vector3<f64>) -> Vector3<f64> {
+        debug_assert_eq!([PX, PY, PZ], self.periodic);
+        Vector3::new(
+            min_image_axis(d.x, self.length.x, PX),
+            min_image_axis(d.y, self.length.y, PY),
+            min_image_axis(d.z, self.length.z, PZ),
         )
     }
 
     /// Map a position back into the box on periodic axes.
     #[inline(always)]
     pub fn wrap(&self, x: Vector3<f64>) -> Vector3<f64> {
-        #[inline(always)]
-        fn axis(x: f64, l: f64, periodic: bool) -> f64 {
-            if !periodic || (x >= 0.0 && x < l) {
-                return x;
-            }
-            // one box length covers every step (a particle never moves a box per step);
-            // the general formula handles the rest, and the last guard catches x == l
-            // produced by rounding a tiny negative x up
-            let w = if x < 0.0 && x >= -l {
-                x + l
-            } else if x >= l && x < 2.0 * l {
-                x - l
-            } else {
-                x - l * (x / l).floor()
-            };
-            if w >= l {
-                w - l
-            } else {
-                w
-            }
-        }
         Vector3::new(
-            axis(x.x, self.length.x, self.periodic[0]),
-            axis(x.y, self.length.y, self.periodic[1]),
-            axis(x.z, self.length.z, self.periodic[2]),
+            wrap_axis(x.x, self.length.x, self.periodic[0]),
+            wrap_axis(x.y, self.length.y, self.periodic[1]),
+            wrap_axis(x.z, self.length.z, self.periodic[2]),
         )
+    }
+
+    /// [`Self::wrap`] with the periodic axes known at compile time.
+    #[inline(always)]
+    pub fn wrap_fixed<const PX: bool, const PY: bool, const PZ: bool>(&self, x: Vector3<f64>) -> Vector3<f64> {
+        debug_assert_eq!([PX, PY, PZ], self.periodic);
+        Vector3::new(
+            wrap_axis(x.x, self.length.x, PX),
+            wrap_axis(x.y, self.length.y, PY),
+            wrap_axis(x.z, self.length.z, PZ),
+        )
+    }
+}
+
+#[inline(always)]
+fn min_image_axis(d: f64, l: f64, periodic: bool) -> f64 {
+    if !periodic {
+        d
+    } else if d > 0.5 * l {
+        d - l
+    } else if d < -0.5 * l {
+        d + l
+    } else {
+        d
+    }
+}
+
+#[inline(always)]
+fn wrap_axis(x: f64, l: f64, periodic: bool) -> f64 {
+    if !periodic || (x >= 0.0 && x < l) {
+        return x;
+    }
+    // one box length covers every step (a particle never moves a box per step);
+    // the general formula handles the rest, and the last guard catches x == l
+    // produced by rounding a tiny negative x up
+    let w = if x < 0.0 && x >= -l {
+        x + l
+    } else if x >= l && x < 2.0 * l {
+        x - l
+    } else {
+        x - l * (x / l).floor()
+    };
+    if w >= l {
+        w - l
+    } else {
+        w
     }
 }
 

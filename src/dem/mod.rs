@@ -17,7 +17,7 @@ pub use particles::Particles;
 
 use contact::PairKinematics;
 use nalgebra::Vector3;
-use neighbor::{Chunk, Contribution, CHUNK, NO_HISTORY, WALL_BASE};
+use neighbor::{Chunk, Contribution, CHUNK, IMAGE, NO_HISTORY, WALL_BASE};
 use rayon::prelude::*;
 
 /// The gas acting on each particle (slot order), for the implicit drag update of
@@ -301,13 +301,12 @@ impl Dem {
             for local in 0..chunk.len() {
                 let owner = chunk.start + local;
                 for e in chunk.entries(local) {
-                    let j = chunk.neighbors[e];
-                    if j >= WALL_BASE {
+                    let Some(j) = neighbor::partner(chunk.neighbors[e]) else {
                         continue;
-                    }
+                    };
                     let other = if owner == i {
-                        j as usize
-                    } else if j as usize == i {
+                        j
+                    } else if j == i {
                         owner
                     } else {
                         continue;
@@ -413,26 +412,37 @@ fn force_kick(
         ..
     } = particles;
     let state = State { position, velocity, spin: angular_velocity, radius, inv_mass };
-    let mut t = ChunkTally::default();
-    if collisions {
-        let per_chunk: Vec<ChunkTally> =
-            neighbors.chunks.par_iter_mut().map(|chunk| contact_pass(chunk, &state, domain, law, rolling, dt)).collect();
-        for c in &per_chunk {
-            t.merge(c);
+    let out = (velocity_prev, angular_velocity_prev, x_new_all);
+    let step = Kick { gravity, kick, drift_dt, dt };
+    let chunks = &mut neighbors.chunks;
+    // the passes compiled once per combination of periodic axes, so the hot loops test
+    // no flags
+    let (t, max_speed2) = match domain.periodic {
+        [true, true, true] => {
+            passes::<true, true, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
         }
-    }
-    let chunks = if collisions { &neighbors.chunks[..] } else { &[] };
-    let step = Kick { gravity, kick, drift_dt };
-    let max_speed2 = velocity_prev
-        .par_chunks_mut(CHUNK)
-        .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
-        .zip(x_new_all.par_chunks_mut(CHUNK))
-        .enumerate()
-        .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
-            let out = Out { velocity: v_new, spin: w_new, position: x_new };
-            integrate_pass(ci, out, chunks, scratch, &state, domain, &step, fluid)
-        })
-        .reduce(|| 0.0, f64::max);
+        [true, true, false] => {
+            passes::<true, true, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
+        }
+        [true, false, true] => {
+            passes::<true, false, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
+        }
+        [false, true, true] => {
+            passes::<false, true, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
+        }
+        [true, false, false] => {
+            passes::<true, false, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
+        }
+        [false, true, false] => {
+            passes::<false, true, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
+        }
+        [false, false, true] => {
+            passes::<false, false, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
+        }
+        [false, false, false] => {
+            passes::<false, false, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
+        }
+    };
 
     let mut total = ContactStats::default();
     total.pair_contacts = t.pairs;
@@ -441,9 +451,48 @@ fn force_kick(
     total.max_relative_overlap = t.max_overlap;
     total.elastic_energy = t.elastic_pairs + t.elastic_wall;
     let contacts = total.pair_contacts + total.wall_contacts;
-    total.mean_relative_overlap =
-        if contacts > 0 { (t.overlap_pairs + t.overlap_wall) / contacts as f64 } else { 0.0 };
+    total.mean_relative_overlap = if contacts > 0 { (t.overlap_pairs + t.overlap_wall) / contacts as f64 } else { 0.0 };
     (total, max_speed2.sqrt())
+}
+
+type Out<'a> = (&'a mut Vec<Vector3<f64>>, &'a mut Vec<Vector3<f64>>, &'a mut Vec<Vector3<f64>>);
+
+/// Both passes for one combination of periodic axes: the merged contact tally and the
+/// largest new speed squared.
+#[allow(clippy::too_many_arguments)]
+fn passes<const PX: bool, const PY: bool, const PZ: bool>(
+    chunks: &mut [Chunk],
+    state: &State,
+    (velocity_prev, angular_velocity_prev, x_new_all): Out,
+    domain: &Domain,
+    law: &ContactLaw,
+    rolling: Option<&RollingResistance>,
+    step: &Kick,
+    fluid: Option<&FluidForces>,
+    collisions: bool,
+) -> (ChunkTally, f64) {
+    let mut t = ChunkTally::default();
+    if collisions {
+        let per_chunk: Vec<ChunkTally> = chunks
+            .par_iter_mut()
+            .map(|chunk| contact_pass::<PX, PY, PZ>(chunk, state, domain, law, rolling, step.dt))
+            .collect();
+        for c in &per_chunk {
+            t.merge(c);
+        }
+    }
+    let chunks: &[Chunk] = if collisions { chunks } else { &[] };
+    let max_speed2 = velocity_prev
+        .par_chunks_mut(CHUNK)
+        .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
+        .zip(x_new_all.par_chunks_mut(CHUNK))
+        .enumerate()
+        .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
+            let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
+            integrate_pass::<PX, PY, PZ>(ci, out, chunks, scratch, state, domain, step, fluid)
+        })
+        .reduce(|| 0.0, f64::max);
+    (t, max_speed2)
 }
 
 /// Everyone's state at the force evaluation (slot order), read by both passes.
@@ -456,7 +505,7 @@ struct State<'a> {
 }
 
 /// What the integrate pass writes: one chunk's new velocities, spins and positions.
-struct Out<'a> {
+struct ChunkOut<'a> {
     velocity: &'a mut [Vector3<f64>],
     spin: &'a mut [Vector3<f64>],
     position: &'a mut [Vector3<f64>],
@@ -468,6 +517,8 @@ struct Kick {
     kick: f64,
     /// position step (s)
     drift_dt: f64,
+    /// spring step (s)
+    dt: f64,
 }
 
 /// One chunk's summed contact forces and torques while it is integrated; entries are
@@ -480,7 +531,11 @@ struct Scratch {
 
 impl Scratch {
     fn new() -> Self {
-        Self { force: vec![Vector3::zeros(); CHUNK], torque: vec![Vector3::zeros(); CHUNK], touched: vec![false; CHUNK] }
+        Self {
+            force: vec![Vector3::zeros(); CHUNK],
+            torque: vec![Vector3::zeros(); CHUNK],
+            touched: vec![false; CHUNK],
+        }
     }
 
     #[inline(always)]
@@ -496,7 +551,7 @@ impl Scratch {
 /// partners in the chunk) and the reactions on the partners, into the chunk's `own` and
 /// `outgoing` records; the springs advance by `dt`.
 #[inline(never)]
-fn contact_pass(
+fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
     chunk: &mut Chunk,
     s: &State,
     domain: &Domain,
@@ -520,14 +575,17 @@ fn contact_pass(
         let mut f = Vector3::zeros();
         let mut t = Vector3::zeros();
         let mut touching = false;
-        for (&j, slot) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()) {
+        for (&entry, slot) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()) {
             // distance first: most list entries are not in contact, and only contacts
             // need the velocities, spins and masses
-            let wall = j >= WALL_BASE;
-            let (separation, radius_j) = if !wall {
-                (domain.min_image(xi - s.position[j as usize]), s.radius[j as usize])
+            let wall = entry >= WALL_BASE;
+            let j = if entry < IMAGE { entry } else { entry.wrapping_sub(IMAGE) };
+            let (separation, radius_j) = if entry < IMAGE {
+                (xi - s.position[j as usize], s.radius[j as usize])
+            } else if !wall {
+                (domain.min_image_fixed::<PX, PY, PZ>(xi - s.position[j as usize]), s.radius[j as usize])
             } else {
-                let w = (j - WALL_BASE) as usize;
+                let w = (entry - WALL_BASE) as usize;
                 let axis = w / 2;
                 let mut sep = Vector3::zeros();
                 sep[axis] = if w % 2 == 0 { xi[axis] } else { xi[axis] - domain.length[axis] };
@@ -621,9 +679,9 @@ fn contact_pass(
 /// new speed squared.
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn integrate_pass(
+fn integrate_pass<const PX: bool, const PY: bool, const PZ: bool>(
     ci: usize,
-    out: Out,
+    out: ChunkOut,
     chunks: &[Chunk],
     scratch: &mut Scratch,
     s: &State,
@@ -647,8 +705,12 @@ fn integrate_pass(
             scratch.add(c.slot as usize - start, c);
         }
     }
+    // every array cut to the chunk's length, so the loop needs no bounds checks
     let (pos_c, vel_c, spin_c) = (&s.position[own.clone()], &s.velocity[own.clone()], &s.spin[own.clone()]);
     let (rad_c, im_c) = (&s.radius[own.clone()], &s.inv_mass[own.clone()]);
+    let (force_c, torque_c_sum, touched_c) =
+        (&mut scratch.force[..n_local], &mut scratch.torque[..n_local], &mut scratch.touched[..n_local]);
+    let (v_out, w_out, x_out) = (&mut out.velocity[..n_local], &mut out.spin[..n_local], &mut out.position[..n_local]);
     let fluid_c =
         fluid.map(|f| (&f.fluid_velocity[own.clone()], &f.pressure_gradient[own.clone()], &f.beta[own.clone()]));
     let extra_c = fluid.and_then(|f| f.extra_force).map(|e| &e[own.clone()]);
@@ -659,17 +721,17 @@ fn integrate_pass(
     for local in 0..n_local {
         let (xi, vi, wi) = (pos_c[local], vel_c[local], spin_c[local]);
         let mi = im_c[local];
-        let mut v = if scratch.touched[local] {
-            let (f, t) = (scratch.force[local], scratch.torque[local]);
-            scratch.force[local] = Vector3::zeros();
-            scratch.torque[local] = Vector3::zeros();
-            scratch.touched[local] = false;
+        let mut v = if touched_c[local] {
+            let (f, t) = (force_c[local], torque_c_sum[local]);
+            force_c[local] = Vector3::zeros();
+            torque_c_sum[local] = Vector3::zeros();
+            touched_c[local] = false;
             let ri = rad_c[local];
-            out.spin[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
+            w_out[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
             vi + f * (mi * kick) + gravity_kick
         } else {
             // the common case in a dilute gas: free flight
-            out.spin[local] = wi;
+            w_out[local] = wi;
             vi + gravity_kick
         };
         if let Some((u_c, gp_c, beta_c)) = fluid_c {
@@ -681,12 +743,16 @@ fn integrate_pass(
             v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
             if let Some(tq) = torque_c {
                 let ri = rad_c[local];
-                out.spin[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
+                w_out[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
             }
         }
-        out.velocity[local] = v;
-        out.position[local] = domain.wrap(xi + v * step.drift_dt);
-        max_speed2 = max_speed2.max(v.norm_squared());
+        v_out[local] = v;
+        x_out[local] = domain.wrap_fixed::<PX, PY, PZ>(xi + v * step.drift_dt);
+        // a NaN speed is caught by the run's checks, not here
+        let speed2 = v.norm_squared();
+        if speed2 > max_speed2 {
+            max_speed2 = speed2;
+        }
     }
     max_speed2
 }

@@ -25,6 +25,23 @@ use rayon::prelude::*;
 
 /// Entries at or above this index are walls: `WALL_BASE + 2 * axis + side` (side 0 = low).
 pub const WALL_BASE: u32 = u32::MAX - 8;
+/// A particle entry `IMAGE + j` (below `WALL_BASE`) needs the minimum image; a plain entry
+/// `j < IMAGE` is a pair that no periodic face can separate before the next rebuild (both
+/// particles at least a skin from every periodic face, so neither wraps, and closer than
+/// half a box), whose separation is the plain difference.
+pub const IMAGE: u32 = 1 << 31;
+
+/// The partner slot of a particle entry, or `None` for a wall.
+#[inline(always)]
+pub fn partner(entry: u32) -> Option<usize> {
+    if entry < IMAGE {
+        Some(entry as usize)
+    } else if entry < WALL_BASE {
+        Some((entry - IMAGE) as usize)
+    } else {
+        None
+    }
+}
 pub const NO_HISTORY: u32 = u32::MAX;
 
 /// Particles per chunk: fixed, so that the work split never depends on the thread count.
@@ -310,8 +327,8 @@ impl NeighborList {
                     chunk.entries(local).filter_map(move |e| {
                         let slot = chunk.history_slot[e];
                         (slot != NO_HISTORY).then(|| {
-                            let j = chunk.neighbors[e];
-                            let id_j = if j >= WALL_BASE { j } else { ids[j as usize] };
+                            let entry = chunk.neighbors[e];
+                            let id_j = partner(entry).map_or(entry, |j| ids[j]);
                             let (key, flip) = spring_key(id_i, id_j);
                             let spring = chunk.history[slot as usize];
                             (key, if flip { -spring } else { spring })
@@ -353,8 +370,9 @@ impl NeighborList {
                 let mut t: Vec<u32> = chunk
                     .neighbors
                     .iter()
-                    .filter(|&&j| j < WALL_BASE && j as usize >= end)
-                    .map(|&j| (j as usize / CHUNK) as u32)
+                    .filter_map(|&e| partner(e))
+                    .filter(|&j| j >= end)
+                    .map(|j| (j / CHUNK) as u32)
                     .collect();
                 t.sort_unstable();
                 t.dedup();
@@ -403,12 +421,13 @@ fn carry_springs(chunk: &mut Chunk, p: &Particles, domain: &Domain, carried: &[(
         let i = chunk.start + local;
         let (xi, ri) = (p.position_next[i], p.radius[i]);
         for e in chunk.entries(local) {
-            let j = chunk.neighbors[e];
-            let (touching, id_j) = if j < WALL_BASE {
-                let reach = ri + p.radius[j as usize];
-                (domain.min_image(xi - p.position_next[j as usize]).norm_squared() < reach * reach, p.id[j as usize])
+            let entry = chunk.neighbors[e];
+            let (touching, id_j) = if let Some(j) = partner(entry) {
+                let reach = ri + p.radius[j];
+                (domain.min_image(xi - p.position_next[j]).norm_squared() < reach * reach, p.id[j])
             } else {
-                let w = j - WALL_BASE;
+                let w = entry - WALL_BASE;
+                let j = entry;
                 let k = (w / 2) as usize;
                 let gap = if w % 2 == 0 { xi[k] - ri } else { domain.length[k] - xi[k] - ri };
                 (gap < 0.0, j)
@@ -435,8 +454,10 @@ fn interior_fast_path(grid: &CellGrid, c: [usize; 3]) -> bool {
     (0..3).all(|k| grid.dims[k] >= 5 && c[k] >= 1 && c[k] + 2 <= grid.dims[k])
 }
 
-/// Push the slots j of a..b above i within reach of particle i at xi of radius ri
-/// (r_i + r_j + skin), the separation taken through `image`.
+/// Push the entries of the slots j of a..b above i within reach of particle i at xi of
+/// radius ri (r_i + r_j + skin), the separation taken through `image`; `entry` encodes
+/// slot j (plain or [`IMAGE`]).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn scan_slots(
     list: &mut Vec<u32>,
@@ -446,12 +467,13 @@ fn scan_slots(
     p: &Particles,
     skin: f64,
     image: impl Fn(Vector3<f64>) -> Vector3<f64>,
+    entry: impl Fn(usize) -> u32,
 ) {
     for j in (a as usize).max(i + 1)..b as usize {
         let d = image(xi - p.position_next[j]);
         let reach = ri + p.radius[j] + skin;
         if d.norm_squared() < reach * reach {
-            list.push(j as u32);
+            list.push(entry(j));
         }
     }
 }
@@ -459,15 +481,7 @@ fn scan_slots(
 /// The chunk's lists: forward neighbours (slot j > i, within the cutoff plus skin) and
 /// nearby walls of the particles start..end, as local CSR, with no springs yet.
 #[inline(never)]
-fn half_list(
-    out: &mut Chunk,
-    start: usize,
-    end: usize,
-    p: &Particles,
-    domain: &Domain,
-    grid: &CellGrid,
-    skin: f64,
-) {
+fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &Domain, grid: &CellGrid, skin: f64) {
     out.start = start;
     out.offsets.clear();
     out.offsets.reserve_exact(end - start + 1);
@@ -477,6 +491,19 @@ fn half_list(
     let mut stencil = Vec::with_capacity(27);
     let mut ranges = [(0u32, 0u32); 27];
     let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
+    assert!(p.len() < IMAGE as usize, "at most 2^31 particles");
+    // an interior particle is at least a cell (more than a skin) from every face, so a pair
+    // with it stays plain if the partner cannot wrap before the next rebuild: it moves
+    // under half a skin, so a skin from every periodic face is enough
+    let plain_or_image = |j: usize| {
+        let x = p.position_next[j];
+        let safe = (0..3).all(|k| !domain.periodic[k] || (x[k] >= skin && x[k] <= domain.length[k] - skin));
+        if safe {
+            j as u32
+        } else {
+            IMAGE + j as u32
+        }
+    };
     for i in start..end {
         let xi = p.position_next[i];
         let ri = p.radius[i];
@@ -492,7 +519,7 @@ fn half_list(
             for (yy, zz) in [(y, z), (y + 1, z), (y - 1, z + 1), (y, z + 1), (y + 1, z + 1)] {
                 let row = nx * (yy + ny * zz);
                 let (a, b) = (grid.cell_start[row + x - 1], grid.cell_start[row + x + 2]);
-                scan_slots(&mut out.neighbors, (i, xi, ri), a, b, p, skin, |d| d);
+                scan_slots(&mut out.neighbors, (i, xi, ri), a, b, p, skin, |d| d, plain_or_image);
             }
             // interior cells are at least one cell (the cutoff) away from any wall
             out.offsets.push(out.neighbors.len() as u32);
@@ -512,7 +539,7 @@ fn half_list(
             m
         };
         for &(a, b) in &ranges[..n_ranges] {
-            scan_slots(&mut out.neighbors, (i, xi, ri), a, b, p, skin, |d| domain.min_image(d));
+            scan_slots(&mut out.neighbors, (i, xi, ri), a, b, p, skin, |d| domain.min_image(d), |j| IMAGE + j as u32);
         }
         for k in 0..3 {
             if !domain.periodic[k] {
@@ -539,8 +566,9 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// Every particle's list equals the brute-force set of partners within r_i + r_j + skin
-    /// (minimum image on periodic axes) and of walls within the skin, for a polydisperse
+    /// Every particle's list equals the brute-force set of higher-slot partners within
+    /// r_i + r_j + skin (minimum image on periodic axes) and of walls within the skin, and
+    /// every plain entry is one the minimum image leaves alone, for a polydisperse
     /// random packing whose cell grid has both interior cells (the five-row path) and cells
     /// on the faces (the general path), fully periodic and with walls on y.
     #[test]
@@ -559,18 +587,28 @@ mod tests {
             let interior =
                 (0..n).filter(|&i| interior_fast_path(&list.grid, list.grid.coord(&p.position_next[i]))).count();
             assert!(interior > n / 4 && interior < n, "both paths must be exercised: {interior} of {n} interior");
-            let (mut pairs, mut walls) = (0, 0);
+            let (mut pairs, mut walls, mut plain) = (0, 0, 0);
             for i in 0..n {
                 let chunk = &list.chunks[i / CHUNK];
                 let local = i - chunk.start;
-                let mut got: Vec<u32> =
-                    chunk.neighbors[chunk.offsets[local] as usize..chunk.offsets[local + 1] as usize].to_vec();
-                got.sort_unstable();
                 let (xi, ri) = (p.position_next[i], p.radius[i]);
+                let entries = &chunk.neighbors[chunk.entries(local)];
+                for &e in entries.iter().filter(|&&e| e < IMAGE) {
+                    // a plain entry: both a skin from every periodic face, and the plain
+                    // difference is the minimum image
+                    let d = xi - p.position_next[e as usize];
+                    assert_eq!(d, domain.min_image(d), "plain entry {i}-{e}");
+                    for x in [xi, p.position_next[e as usize]] {
+                        assert!((0..3).all(|k| !periodic[k] || (x[k] >= skin && x[k] <= domain.length[k] - skin)));
+                    }
+                    plain += 1;
+                }
+                let mut got: Vec<u32> = entries.iter().map(|&e| partner(e).map_or(e, |j| j as u32)).collect();
+                got.sort_unstable();
                 let mut want: Vec<u32> = (0..n)
                     .filter(|&j| {
                         let reach = ri + p.radius[j] + skin;
-                        j != i && domain.min_image(xi - p.position_next[j]).norm_squared() < reach * reach
+                        j > i && domain.min_image(xi - p.position_next[j]).norm_squared() < reach * reach
                     })
                     .map(|j| j as u32)
                     .collect();
@@ -587,7 +625,9 @@ mod tests {
                 want.sort_unstable();
                 assert_eq!(got, want, "particle {i} at {xi:?}, periodic {periodic:?}");
             }
-            assert!(pairs > 2 * n, "a dense enough packing: {pairs} pair entries");
+            assert!(pairs > n, "a dense enough packing: {pairs} pairs");
+            // many pairs plain, not all
+            assert!(plain > pairs / 4 && plain < pairs, "{plain} plain of {pairs} pairs");
             assert_eq!(walls > 0, !periodic[1], "wall entries only with walls: {walls}");
         }
     }

@@ -166,7 +166,14 @@ impl ContactLaw {
             torque_j = (n * (-p.radius_j)).cross(&f_t);
         }
 
-        PairResult { force_on_i: force, torque_on_i: torque, torque_on_j: torque_j, overlap, normal_force: f_n.abs(), sliding }
+        PairResult {
+            force_on_i: force,
+            torque_on_i: torque,
+            torque_on_j: torque_j,
+            overlap,
+            normal_force: f_n.abs(),
+            sliding,
+        }
     }
 
     /// Elastic energy stored in a contact (J): normal and tangential springs.

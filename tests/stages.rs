@@ -162,7 +162,8 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
             assert_eq!(histories, 0, "frictionless contacts must not store springs");
             assert!(s.summary().contains("frictionless: no tangential history"));
         } else {
-            assert_eq!(histories, 2 * contacts, "one spring per contact side");
+            // a half neighbour list: one spring per contact, kept by the pair's lower slot
+            assert_eq!(histories, contacts, "one spring per contact");
         }
     }
 }

@@ -444,14 +444,15 @@ fn force_kick(
         }
     };
 
-    let mut total = ContactStats::default();
-    total.pair_contacts = t.pairs;
-    total.wall_contacts = t.wall;
-    total.sliding_contacts = t.sliding_pairs + t.sliding_wall;
-    total.max_relative_overlap = t.max_overlap;
-    total.elastic_energy = t.elastic_pairs + t.elastic_wall;
-    let contacts = total.pair_contacts + total.wall_contacts;
-    total.mean_relative_overlap = if contacts > 0 { (t.overlap_pairs + t.overlap_wall) / contacts as f64 } else { 0.0 };
+    let contacts = t.pairs + t.wall;
+    let total = ContactStats {
+        pair_contacts: t.pairs,
+        wall_contacts: t.wall,
+        sliding_contacts: t.sliding_pairs + t.sliding_wall,
+        max_relative_overlap: t.max_overlap,
+        mean_relative_overlap: if contacts > 0 { (t.overlap_pairs + t.overlap_wall) / contacts as f64 } else { 0.0 },
+        elastic_energy: t.elastic_pairs + t.elastic_wall,
+    };
     (total, max_speed2.sqrt())
 }
 

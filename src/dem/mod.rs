@@ -523,11 +523,13 @@ struct Kick {
 }
 
 /// One chunk's summed contact forces and torques while it is integrated; entries are
-/// zero unless `touched`, and reset after use, so the buffer is never cleared whole.
+/// zero unless listed in `touched` (in the order of their first contribution), and reset
+/// after use, so the buffer is never cleared whole.
 struct Scratch {
     force: Vec<Vector3<f64>>,
     torque: Vec<Vector3<f64>>,
-    touched: Vec<bool>,
+    is_touched: Vec<bool>,
+    touched: Vec<u16>,
 }
 
 impl Scratch {
@@ -535,7 +537,8 @@ impl Scratch {
         Self {
             force: vec![Vector3::zeros(); CHUNK],
             torque: vec![Vector3::zeros(); CHUNK],
-            touched: vec![false; CHUNK],
+            is_touched: vec![false; CHUNK],
+            touched: Vec::with_capacity(CHUNK),
         }
     }
 
@@ -543,7 +546,10 @@ impl Scratch {
     fn add(&mut self, local: usize, c: &Contribution) {
         self.force[local] += c.force;
         self.torque[local] += c.torque;
-        self.touched[local] = true;
+        if !self.is_touched[local] {
+            self.is_touched[local] = true;
+            self.touched.push(local as u16);
+        }
     }
 }
 
@@ -706,49 +712,59 @@ fn integrate_pass<const PX: bool, const PY: bool, const PZ: bool>(
             scratch.add(c.slot as usize - start, c);
         }
     }
-    // every array cut to the chunk's length, so the loop needs no bounds checks
+    // every array cut to the chunk's length, so the loops need no bounds checks; one
+    // simple loop per concern, so that each keeps its values in registers
     let (pos_c, vel_c, spin_c) = (&s.position[own.clone()], &s.velocity[own.clone()], &s.spin[own.clone()]);
     let (rad_c, im_c) = (&s.radius[own.clone()], &s.inv_mass[own.clone()]);
-    let (force_c, torque_c_sum, touched_c) =
-        (&mut scratch.force[..n_local], &mut scratch.torque[..n_local], &mut scratch.touched[..n_local]);
     let (v_out, w_out, x_out) = (&mut out.velocity[..n_local], &mut out.spin[..n_local], &mut out.position[..n_local]);
-    let fluid_c =
-        fluid.map(|f| (&f.fluid_velocity[own.clone()], &f.pressure_gradient[own.clone()], &f.beta[own.clone()]));
-    let extra_c = fluid.and_then(|f| f.extra_force).map(|e| &e[own.clone()]);
-    let torque_c = fluid.and_then(|f| f.torque).map(|t| &t[own]);
-    let gravity_kick = step.gravity * step.kick;
     let kick = step.kick;
-    let mut max_speed2 = 0.0f64;
-    for local in 0..n_local {
-        let (xi, vi, wi) = (pos_c[local], vel_c[local], spin_c[local]);
-        let mi = im_c[local];
-        let mut v = if touched_c[local] {
-            let (f, t) = (force_c[local], torque_c_sum[local]);
-            force_c[local] = Vector3::zeros();
-            torque_c_sum[local] = Vector3::zeros();
-            touched_c[local] = false;
-            let ri = rad_c[local];
-            w_out[local] = wi + t * (2.5 * mi / (ri * ri) * kick);
-            vi + f * (mi * kick) + gravity_kick
-        } else {
-            // the common case in a dilute gas: free flight
-            w_out[local] = wi;
-            vi + gravity_kick
-        };
-        if let Some((u_c, gp_c, beta_c)) = fluid_c {
+    let gravity_kick = step.gravity * kick;
+
+    // free flight (the common case in a dilute gas)
+    w_out.copy_from_slice(spin_c);
+    if gravity_kick == Vector3::zeros() {
+        v_out.copy_from_slice(vel_c);
+    } else {
+        for (v, &vi) in v_out.iter_mut().zip(vel_c) {
+            *v = vi + gravity_kick;
+        }
+    }
+    // the contact kicks, of the particles that have contacts
+    for &local in &scratch.touched {
+        let local = local as usize;
+        let (f, t) = (scratch.force[local], scratch.torque[local]);
+        scratch.force[local] = Vector3::zeros();
+        scratch.torque[local] = Vector3::zeros();
+        scratch.is_touched[local] = false;
+        let (ri, mi) = (rad_c[local], im_c[local]);
+        w_out[local] = spin_c[local] + t * (2.5 * mi / (ri * ri) * kick);
+        v_out[local] = vel_c[local] + f * (mi * kick) + gravity_kick;
+    }
+    scratch.touched.clear();
+    // the gas: implicit drag, pressure gradient, extra force and torque
+    if let Some(fl) = fluid {
+        let (u_c, gp_c, beta_c) =
+            (&fl.fluid_velocity[own.clone()], &fl.pressure_gradient[own.clone()], &fl.beta[own.clone()]);
+        let extra_c = fl.extra_force.map(|e| &e[own.clone()]);
+        let torque_c = fl.torque.map(|t| &t[own]);
+        for local in 0..n_local {
             // 1/rho_p = V / m: the drag relaxation rate beta/rho_p and the buoyancy
-            let ri = rad_c[local];
+            let (ri, mi) = (rad_c[local], im_c[local]);
             let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
             let rate = beta_c[local] * volume_over_mass;
             let extra = extra_c.map(|e| e[local] * mi).unwrap_or_else(Vector3::zeros);
-            v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
+            let v = v_out[local];
+            v_out[local] =
+                (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
             if let Some(tq) = torque_c {
-                let ri = rad_c[local];
                 w_out[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
             }
         }
-        v_out[local] = v;
-        x_out[local] = domain.wrap_fixed::<PX, PY, PZ>(xi + v * step.drift_dt);
+    }
+    // drift
+    let mut max_speed2 = 0.0f64;
+    for ((x, &xi), &v) in x_out.iter_mut().zip(pos_c).zip(v_out.iter()) {
+        *x = domain.wrap_fixed::<PX, PY, PZ>(xi + v * step.drift_dt);
         // a NaN speed is caught by the run's checks, not here
         let speed2 = v.norm_squared();
         if speed2 > max_speed2 {

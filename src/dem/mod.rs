@@ -476,7 +476,9 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
     if collisions {
         let per_chunk: Vec<ChunkTally> = chunks
             .par_iter_mut()
-            .map(|chunk| contact_pass::<PX, PY, PZ>(chunk, state, domain, law, rolling, step.dt))
+            .map_init(Vec::new, |hits, chunk| {
+                contact_pass::<PX, PY, PZ>(chunk, hits, state, domain, law, rolling, step.dt)
+            })
             .collect();
         for c in &per_chunk {
             t.merge(c);
@@ -553,13 +555,65 @@ impl Scratch {
     }
 }
 
+/// A list entry found in contact by the detection phase of [`contact_pass`].
+#[derive(Clone, Copy, Debug, Default)]
+struct Hit {
+    /// the entry's particle, local to the chunk
+    local: u32,
+    /// the entry's index in the chunk's list
+    index: u32,
+    /// the entry
+    entry: u32,
+    /// the entry's spring slot before the step
+    slot: u32,
+}
+
+/// How many contacts ahead the contact loop prefetches the partner's velocity and spin.
+const PREFETCH_AHEAD: usize = 4;
+
+/// A hint to bring the cache line holding `value` into cache; no effect on the result.
+#[inline(always)]
+fn prefetch<T>(value: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and changes no state the program can observe
+    #[allow(unused_unsafe)]
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>(value as *const T as *const i8);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = value;
+}
+
+/// The signed separation from wall entry `entry` along its axis: x (low wall) or x - L
+/// (high wall); the particle touches it when its magnitude is below the radius.
+#[inline(always)]
+fn wall_gap(domain: &Domain, entry: u32, x: &Vector3<f64>) -> f64 {
+    let w = (entry - WALL_BASE) as usize;
+    let axis = w / 2;
+    if w % 2 == 0 {
+        x[axis]
+    } else {
+        x[axis] - domain.length[axis]
+    }
+}
+
 /// Every contact of the chunk's entries, evaluated once: the force and torque on each of
 /// its particles (one record per touching particle, after the reactions of the lower
 /// partners in the chunk) and the reactions on the partners, into the chunk's `own` and
 /// `outgoing` records; the springs advance by `dt`.
+///
+/// Two phases: detection runs over every entry without a data-dependent branch (an entry
+/// in contact is appended by writing it and advancing the count by the test's result),
+/// and the contact laws then run over the few entries in contact, the partner's state
+/// prefetched a few contacts ahead. Most entries are not in contact, so a branch on the
+/// test would be mispredicted at every contact, and the partner's velocity and spin are
+/// rarely in cache.
+#[allow(clippy::too_many_arguments)]
 #[inline(never)]
 fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
     chunk: &mut Chunk,
+    hits: &mut Vec<Hit>,
     s: &State,
     domain: &Domain,
     law: &ContactLaw,
@@ -574,43 +628,81 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
     own.clear();
     outgoing.clear();
     history_next.clear();
-    let friction = law.params.friction > 0.0;
+
+    // detection
+    hits.clear();
+    hits.resize(neighbors.len(), Hit::default());
+    let mut n_hits = 0usize;
+    let (position, radius) = (s.position, s.radius);
     for local in 0..n_local {
         let i = start + local;
         let (e0, e1) = (offsets[local] as usize, offsets[local + 1] as usize);
-        let (xi, ri) = (s.position[i], s.radius[i]);
-        let mut f = Vector3::zeros();
-        let mut t = Vector3::zeros();
-        let mut touching = false;
-        for (&entry, slot) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()) {
-            // distance first: most list entries are not in contact, and only contacts
-            // need the velocities, spins and masses
-            let wall = entry >= WALL_BASE;
-            let j = if entry < IMAGE { entry } else { entry.wrapping_sub(IMAGE) };
-            let (separation, radius_j) = if entry < IMAGE {
-                (xi - s.position[j as usize], s.radius[j as usize])
-            } else if !wall {
-                (domain.min_image_fixed::<PX, PY, PZ>(xi - s.position[j as usize]), s.radius[j as usize])
+        let (xi, ri) = (position[i], radius[i]);
+        for (e, (&entry, slot)) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()).enumerate() {
+            let (d2, reach) = if entry < IMAGE {
+                let j = entry as usize;
+                ((xi - position[j]).norm_squared(), ri + radius[j])
+            } else if entry < WALL_BASE {
+                let j = (entry - IMAGE) as usize;
+                (domain.min_image_fixed::<PX, PY, PZ>(xi - position[j]).norm_squared(), ri + radius[j])
             } else {
-                let w = (entry - WALL_BASE) as usize;
-                let axis = w / 2;
-                let mut sep = Vector3::zeros();
-                sep[axis] = if w % 2 == 0 { xi[axis] } else { xi[axis] - domain.length[axis] };
-                (sep, 0.0)
+                let gap = wall_gap(domain, entry, &xi);
+                (gap * gap, ri)
             };
-            let d2 = separation.norm_squared();
-            let reach = ri + radius_j;
-            if d2 >= reach * reach {
-                *slot = NO_HISTORY;
-                continue;
+            // n_hits <= entries seen so far < hits.len()
+            hits[n_hits] = Hit { local: local as u32, index: (e0 + e) as u32, entry, slot: *slot };
+            n_hits += (d2 < reach * reach) as usize;
+            *slot = NO_HISTORY;
+        }
+    }
+    hits.truncate(n_hits);
+
+    // the contact laws
+    let friction = law.params.friction > 0.0;
+    let mut current = u32::MAX;
+    let (mut f, mut t) = (Vector3::zeros(), Vector3::zeros());
+    for h in 0..hits.len() {
+        if let Some(ahead) = hits.get(h + PREFETCH_AHEAD) {
+            if let Some(j) = neighbor::partner(ahead.entry) {
+                prefetch(&s.velocity[j]);
+                prefetch(&s.spin[j]);
             }
-            touching = true;
-            let (vi, wi, mi) = (s.velocity[i], s.spin[i], s.inv_mass[i]);
-            let kin = if wall {
+        }
+        let Hit { local, index, entry, slot } = hits[h];
+        if local != current {
+            if current != u32::MAX {
+                own.push(Contribution { slot: start as u32 + current, force: f, torque: t });
+            }
+            current = local;
+            (f, t) = (Vector3::zeros(), Vector3::zeros());
+        }
+        let i = start + local as usize;
+        let (xi, ri, vi, wi, mi) = (s.position[i], s.radius[i], s.velocity[i], s.spin[i], s.inv_mass[i]);
+        let partner = neighbor::partner(entry);
+        let kin = match partner {
+            Some(j) => PairKinematics {
+                separation: if entry < IMAGE {
+                    xi - s.position[j]
+                } else {
+                    domain.min_image_fixed::<PX, PY, PZ>(xi - s.position[j])
+                },
+                radius_i: ri,
+                radius_j: s.radius[j],
+                inv_mass_i: mi,
+                inv_mass_j: s.inv_mass[j],
+                velocity_i: vi,
+                velocity_j: s.velocity[j],
+                spin_i: wi,
+                spin_j: s.spin[j],
+            },
+            None => {
+                let w = (entry - WALL_BASE) as usize;
+                let mut separation = Vector3::zeros();
+                separation[w / 2] = wall_gap(domain, entry, &xi);
                 PairKinematics {
                     separation,
                     radius_i: ri,
-                    radius_j,
+                    radius_j: 0.0,
                     inv_mass_i: mi,
                     inv_mass_j: 0.0,
                     velocity_i: vi,
@@ -618,56 +710,42 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
                     spin_i: wi,
                     spin_j: Vector3::zeros(),
                 }
-            } else {
-                let j = j as usize;
-                PairKinematics {
-                    separation,
-                    radius_i: ri,
-                    radius_j,
-                    inv_mass_i: mi,
-                    inv_mass_j: s.inv_mass[j],
-                    velocity_i: vi,
-                    velocity_j: s.velocity[j],
-                    spin_i: wi,
-                    spin_j: s.spin[j],
-                }
-            };
-            let dist = d2.sqrt();
-            let mut spring = if *slot == NO_HISTORY { Vector3::zeros() } else { history[*slot as usize] };
-            let r = law.force(&kin, dist, &mut spring, dt);
-            f += r.force_on_i;
-            t += r.torque_on_i;
-            let mut torque_j = r.torque_on_j;
-            if let Some(roll) = rolling {
-                let inv_ii = 2.5 * mi / (ri * ri);
-                let inv_ij = if wall { 0.0 } else { 2.5 * kin.inv_mass_j / (radius_j * radius_j) };
-                // a couple opposing the relative spin: equal and opposite on the two
-                let couple = roll.torque(ri, radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
-                t += couple;
-                torque_j -= couple;
             }
-            if friction {
-                *slot = history_next.len() as u32;
-                history_next.push(spring);
-            } else {
-                *slot = NO_HISTORY;
-            }
-            let elastic = law.elastic_energy(r.overlap, &spring);
-            if wall {
-                tally.add_wall(r.overlap / ri, r.sliding, elastic);
-            } else {
-                tally.add_pair(r.overlap, ri, radius_j, r.sliding, elastic);
-                let c = Contribution { slot: j, force: -r.force_on_i, torque: torque_j };
-                if (j as usize) < end {
+        };
+        let dist = kin.separation.norm_squared().sqrt();
+        let mut spring = if slot == NO_HISTORY { Vector3::zeros() } else { history[slot as usize] };
+        let r = law.force(&kin, dist, &mut spring, dt);
+        f += r.force_on_i;
+        t += r.torque_on_i;
+        let mut torque_j = r.torque_on_j;
+        if let Some(roll) = rolling {
+            let inv_ii = 2.5 * mi / (ri * ri);
+            let inv_ij = if partner.is_none() { 0.0 } else { 2.5 * kin.inv_mass_j / (kin.radius_j * kin.radius_j) };
+            // a couple opposing the relative spin: equal and opposite on the two
+            let couple = roll.torque(ri, kin.radius_j, inv_ii, inv_ij, wi, kin.spin_j, r.normal_force, dt);
+            t += couple;
+            torque_j -= couple;
+        }
+        if friction {
+            history_slot[index as usize] = history_next.len() as u32;
+            history_next.push(spring);
+        }
+        let elastic = law.elastic_energy(r.overlap, &spring);
+        match partner {
+            None => tally.add_wall(r.overlap / ri, r.sliding, elastic),
+            Some(j) => {
+                tally.add_pair(r.overlap, ri, kin.radius_j, r.sliding, elastic);
+                let c = Contribution { slot: j as u32, force: -r.force_on_i, torque: torque_j };
+                if j < end {
                     own.push(c);
                 } else {
                     outgoing.push(c);
                 }
             }
         }
-        if touching {
-            own.push(Contribution { slot: i as u32, force: f, torque: t });
-        }
+    }
+    if current != u32::MAX {
+        own.push(Contribution { slot: start as u32 + current, force: f, torque: t });
     }
     std::mem::swap(history, history_next);
     // the buffers for the next pass: push growth doubles, so keep what the contacts need

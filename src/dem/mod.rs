@@ -798,29 +798,22 @@ fn integrate_pass<const PX: bool, const PY: bool, const PZ: bool>(
     let kick = step.kick;
     let gravity_kick = step.gravity * kick;
 
-    // free flight (the common case in a dilute gas)
-    w_out.copy_from_slice(spin_c);
-    if gravity_kick == Vector3::zeros() {
-        v_out.copy_from_slice(vel_c);
-    } else {
-        for (v, &vi) in v_out.iter_mut().zip(vel_c) {
-            *v = vi + gravity_kick;
-        }
-    }
-    // the contact kicks, of the particles that have contacts
+    // the contact kicks of the touched particles, in place of their summed force and
+    // torque: dv = F m^-1 dt, dw = T I^-1 dt; zero for everyone else
     for &local in &scratch.touched {
         let local = local as usize;
-        let (f, t) = (scratch.force[local], scratch.torque[local]);
-        scratch.force[local] = Vector3::zeros();
-        scratch.torque[local] = Vector3::zeros();
-        scratch.is_touched[local] = false;
         let (ri, mi) = (rad_c[local], im_c[local]);
-        w_out[local] = spin_c[local] + t * (2.5 * mi / (ri * ri) * kick);
-        v_out[local] = vel_c[local] + f * (mi * kick) + gravity_kick;
+        scratch.force[local] *= mi * kick;
+        scratch.torque[local] *= 2.5 * mi / (ri * ri) * kick;
     }
-    scratch.touched.clear();
-    // the gas: implicit drag, pressure gradient, extra force and torque
+    let (dv, dw) = (&scratch.force[..n_local], &scratch.torque[..n_local]);
+    let mut max_speed2 = 0.0f64;
     if let Some(fl) = fluid {
+        for local in 0..n_local {
+            v_out[local] = vel_c[local] + dv[local] + gravity_kick;
+            w_out[local] = spin_c[local] + dw[local];
+        }
+        // the gas: implicit drag, pressure gradient, extra force and torque
         let (u_c, gp_c, beta_c) =
             (&fl.fluid_velocity[own.clone()], &fl.pressure_gradient[own.clone()], &fl.beta[own.clone()]);
         let extra_c = fl.extra_force.map(|e| &e[own.clone()]);
@@ -838,17 +831,31 @@ fn integrate_pass<const PX: bool, const PY: bool, const PZ: bool>(
                 w_out[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
             }
         }
-    }
-    // drift
-    let mut max_speed2 = 0.0f64;
-    for ((x, &xi), &v) in x_out.iter_mut().zip(pos_c).zip(v_out.iter()) {
-        *x = domain.wrap_fixed::<PX, PY, PZ>(xi + v * step.drift_dt);
-        // a NaN speed is caught by the run's checks, not here
-        let speed2 = v.norm_squared();
-        if speed2 > max_speed2 {
-            max_speed2 = speed2;
+        for ((x, &xi), &v) in x_out.iter_mut().zip(pos_c).zip(v_out.iter()) {
+            *x = domain.wrap_fixed::<PX, PY, PZ>(xi + v * step.drift_dt);
+            max_speed2 = max_speed2.max(v.norm_squared());
+        }
+    } else {
+        // kick and drift in one sweep
+        for local in 0..n_local {
+            let v = vel_c[local] + dv[local] + gravity_kick;
+            v_out[local] = v;
+            w_out[local] = spin_c[local] + dw[local];
+            x_out[local] = domain.wrap_fixed::<PX, PY, PZ>(pos_c[local] + v * step.drift_dt);
+            // a NaN speed is caught by the run's checks, not here
+            let speed2 = v.norm_squared();
+            if speed2 > max_speed2 {
+                max_speed2 = speed2;
+            }
         }
     }
+    for &local in &scratch.touched {
+        let local = local as usize;
+        scratch.force[local] = Vector3::zeros();
+        scratch.torque[local] = Vector3::zeros();
+        scratch.is_touched[local] = false;
+    }
+    scratch.touched.clear();
     max_speed2
 }
 

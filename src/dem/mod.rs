@@ -473,28 +473,97 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
     collisions: bool,
 ) -> (ChunkTally, f64) {
     let mut t = ChunkTally::default();
-    if collisions {
-        let per_chunk: Vec<ChunkTally> = chunks
-            .par_iter_mut()
-            .map_init(Vec::new, |hits, chunk| {
-                contact_pass::<PX, PY, PZ>(chunk, hits, state, domain, law, rolling, step.dt)
+    if !collisions {
+        let max_speed2 = velocity_prev
+            .par_chunks_mut(CHUNK)
+            .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
+            .zip(x_new_all.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
+                let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
+                integrate_pass::<PX, PY, PZ, _>(ci, out, None, |_| unreachable!(), scratch, state, domain, step, fluid)
             })
-            .collect();
-        for c in &per_chunk {
+            .reduce(|| 0.0, f64::max);
+        return (t, max_speed2);
+    }
+    // Blocks of consecutive chunks, one task each: a chunk is integrated right after its
+    // contacts while its particles are in cache, if every chunk that sends it reactions
+    // (all lower) is in the same block, hence done; the others wait for a second pass.
+    // Either way a chunk's result depends only on the records, not on the blocks, so the
+    // blocks may follow the thread count.
+    let n_chunks = chunks.len();
+    let n_blocks = (rayon::current_num_threads() * BLOCKS_PER_THREAD).clamp(1, n_chunks.max(1));
+    let per_block = n_chunks.div_ceil(n_blocks).max(1);
+    let blocks: Vec<(Vec<ChunkTally>, Vec<usize>, f64)> = chunks
+        .par_chunks_mut(per_block)
+        .zip(velocity_prev.par_chunks_mut(per_block * CHUNK))
+        .zip(angular_velocity_prev.par_chunks_mut(per_block * CHUNK))
+        .zip(x_new_all.par_chunks_mut(per_block * CHUNK))
+        .enumerate()
+        .map_init(
+            || (Vec::new(), Scratch::new()),
+            |(hits, scratch), (b, (((block, v_block), w_block), x_block))| {
+                let base = b * per_block;
+                let mut tallies = Vec::with_capacity(block.len());
+                let mut deferred = Vec::new();
+                let mut max_speed2 = 0.0f64;
+                let outs = v_block.chunks_mut(CHUNK).zip(w_block.chunks_mut(CHUNK)).zip(x_block.chunks_mut(CHUNK));
+                for (k, ((v_new, w_new), x_new)) in outs.enumerate() {
+                    let (done, rest) = block.split_at_mut(k);
+                    let chunk = &mut rest[0];
+                    tallies.push(contact_pass::<PX, PY, PZ>(chunk, hits, state, domain, law, rolling, step.dt));
+                    let chunk = &*chunk;
+                    if chunk.sources.iter().all(|&src| src as usize >= base) {
+                        let done = &*done;
+                        let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
+                        let source = |src: usize| &done[src - base];
+                        let m = integrate_pass::<PX, PY, PZ, _>(
+                            base + k,
+                            out,
+                            Some(chunk),
+                            source,
+                            scratch,
+                            state,
+                            domain,
+                            step,
+                            fluid,
+                        );
+                        max_speed2 = max_speed2.max(m);
+                    } else {
+                        deferred.push(base + k);
+                    }
+                }
+                (tallies, deferred, max_speed2)
+            },
+        )
+        .collect();
+    let mut is_deferred = vec![false; n_chunks];
+    let mut max_speed2 = 0.0f64;
+    for (tallies, deferred, m) in &blocks {
+        for c in tallies {
             t.merge(c);
         }
+        for &d in deferred {
+            is_deferred[d] = true;
+        }
+        max_speed2 = max_speed2.max(*m);
     }
-    let chunks: &[Chunk] = if collisions { chunks } else { &[] };
-    let max_speed2 = velocity_prev
-        .par_chunks_mut(CHUNK)
-        .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
-        .zip(x_new_all.par_chunks_mut(CHUNK))
-        .enumerate()
-        .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
-            let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
-            integrate_pass::<PX, PY, PZ>(ci, out, chunks, scratch, state, domain, step, fluid)
-        })
-        .reduce(|| 0.0, f64::max);
+    if is_deferred.contains(&true) {
+        let chunks = &*chunks;
+        let m = velocity_prev
+            .par_chunks_mut(CHUNK)
+            .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
+            .zip(x_new_all.par_chunks_mut(CHUNK))
+            .enumerate()
+            .filter(|(ci, _)| is_deferred[*ci])
+            .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
+                let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
+                let source = |src: usize| &chunks[src];
+                integrate_pass::<PX, PY, PZ, _>(ci, out, Some(&chunks[ci]), source, scratch, state, domain, step, fluid)
+            })
+            .reduce(|| 0.0, f64::max);
+        max_speed2 = max_speed2.max(m);
+    }
     (t, max_speed2)
 }
 
@@ -567,6 +636,10 @@ struct Hit {
     /// the entry's spring slot before the step
     slot: u32,
 }
+
+/// Blocks of chunks per thread in the fused contact-and-integrate pass: more balance the
+/// load, fewer leave fewer chunks to the second pass.
+const BLOCKS_PER_THREAD: usize = 1;
 
 /// How many contacts ahead the contact loop prefetches the partner's velocity and spin.
 const PREFETCH_AHEAD: usize = 4;
@@ -764,10 +837,11 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
 /// new speed squared.
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn integrate_pass<const PX: bool, const PY: bool, const PZ: bool>(
+fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usize) -> &'c Chunk>(
     ci: usize,
     out: ChunkOut,
-    chunks: &[Chunk],
+    chunk: Option<&Chunk>,
+    source: F,
     scratch: &mut Scratch,
     s: &State,
     domain: &Domain,
@@ -777,10 +851,10 @@ fn integrate_pass<const PX: bool, const PY: bool, const PZ: bool>(
     let n_local = out.velocity.len();
     let start = ci * CHUNK;
     let own = start..start + n_local;
-    if let Some(chunk) = chunks.get(ci) {
+    if let Some(chunk) = chunk {
         debug_assert_eq!(chunk.start, start);
         for &src in &chunk.sources {
-            for c in &chunks[src as usize].outgoing {
+            for c in &source(src as usize).outgoing {
                 if own.contains(&(c.slot as usize)) {
                     scratch.add(c.slot as usize - start, c);
                 }

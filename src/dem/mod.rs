@@ -703,8 +703,10 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
     history_next.clear();
 
     // detection
-    hits.clear();
-    hits.resize(neighbors.len(), Hit::default());
+    // the buffer only grows: every slot below the count is written before it is read
+    if hits.len() < neighbors.len() {
+        hits.resize(neighbors.len(), Hit::default());
+    }
     let mut n_hits = 0usize;
     let (position, radius) = (s.position, s.radius);
     for local in 0..n_local {
@@ -728,7 +730,7 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
             *slot = NO_HISTORY;
         }
     }
-    hits.truncate(n_hits);
+    let hits = &hits[..n_hits];
 
     // the contact laws
     let friction = law.params.friction > 0.0;

@@ -1258,16 +1258,19 @@ impl Scene {
     }
 
     /// Bytes the DEM stage will take, estimated before it is built: particle arrays,
-    /// the full neighbour list at this phi and skin, contact histories, cells.
+    /// the half neighbour list at this phi and skin (an entry and its spring slot, 8 B,
+    /// per pair within reach; the contact stage's hit buffer, 16 B per entry, while it
+    /// runs), contact histories and force records, cells.
     pub fn estimated_dem_bytes(&self) -> f64 {
         let n = self.particle_count() as f64;
         let phi = self.volume_fraction();
         let d = self.particles.mean_diameter;
         let reach = 1.0 + self.skin / d;
-        let entries = 8.0 * phi * reach.powi(3);
+        // pairs within reach per particle: half of 8 phi (1 + skin/d)^3 neighbours
+        let pairs = 4.0 * phi * reach.powi(3);
         let cell = 2.0 * self.particles.diameters.iter().cloned().fold(0.0, f64::max) / 2.0 + self.skin;
         let cells = self.domain.volume() / cell.powi(3);
-        n * (140.0 + 4.0 + 8.0 * entries + 0.6 * 48.0) + 4.0 * cells
+        n * (140.0 + 4.0 + (8.0 + 16.0) * pairs + 0.6 * 48.0) + 4.0 * cells
     }
 
     /// Heap the run will take, per stage (bytes). Per-particle and per-cell constants are

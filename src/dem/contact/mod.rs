@@ -8,3 +8,9 @@
 //! pair once, from its lower slot, and applies the opposite force to the partner; the
 //! symmetry is what lets a spring change owner across a rebuild (it is negated) without
 //! changing the trajectory beyond round-off.
+
+pub mod linear_spring_dashpot;
+pub mod rolling;
+
+pub use linear_spring_dashpot::{ContactLaw, ContactParams, PairKinematics, PairResult};
+pub use rolling::RollingResistance;

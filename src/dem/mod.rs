@@ -65,11 +65,12 @@ impl ContactStats {
 
 /// The DEM stage.
 ///
-/// Time integration is velocity Verlet in its leapfrog form, fused for memory traffic:
-/// one pass computes the contact forces at x^n from the velocities v^(n-1/2) and kicks
-/// v^(n+1/2) = v^(n-1/2) + dt a^n into a second buffer; a second pass drifts
-/// x^(n+1) = x^n + dt v^(n+1/2). The synchronized velocity v^n = (v^(n-1/2) + v^(n+1/2))/2
-/// is exactly the one of the kick-drift-kick form. Forces are never stored.
+/// Time integration is velocity Verlet in its leapfrog form: per chunk of the neighbour
+/// list, the contact stage evaluates the contact forces at x^n from the velocities
+/// v^(n-1/2), and the integration stage kicks v^(n+1/2) = v^(n-1/2) + dt a^n into a second
+/// buffer and drifts x^(n+1) = x^n + dt v^(n+1/2) into another. The synchronized velocity
+/// v^n = (v^(n-1/2) + v^(n+1/2))/2 is exactly the one of the kick-drift-kick form. Forces
+/// live only in the chunks' per-step records, never per particle.
 #[derive(Clone, Debug)]
 pub struct Dem {
     pub particles: Particles,
@@ -97,7 +98,7 @@ pub struct Dem {
 #[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct StageTiming {
     pub neighbor_rebuild: f64,
-    /// the fused contact-force, kick and drift pass
+    /// the contact and integration stages (contacts, kick, drift)
     pub contact_forces: f64,
 }
 
@@ -216,8 +217,8 @@ impl Dem {
         }
     }
 
-    /// The fused force-kick-drift pass and the buffer swap, with the gas forces if given
-    /// (slot order, at `position_next`).
+    /// The contact and integration stages and the buffer swap, with the gas forces if
+    /// given (slot order, at `position_next`).
     pub fn advance(&mut self, fluid: Option<&FluidForces>) {
         let t1 = std::time::Instant::now();
         if self.frozen {

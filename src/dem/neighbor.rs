@@ -69,7 +69,7 @@ pub struct Chunk {
     pub history_slot: Vec<u32>,
     /// tangential displacement per active contact, seen from the entry's particle (m)
     pub history: Vec<Vector3<f64>>,
-    /// the step's new histories; swapped with `history` after each force pass
+    /// the step's new histories; swapped with `history` after each contact stage
     pub history_next: Vec<Vector3<f64>>,
     /// the lower chunks with entries whose partner is in this chunk, ascending
     pub sources: Vec<u32>,

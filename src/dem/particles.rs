@@ -18,7 +18,7 @@ pub struct Particles {
     pub velocity: Vec<Vector3<f64>>,
     /// rad/s, leapfrog like `velocity`
     pub angular_velocity: Vec<Vector3<f64>>,
-    /// v^(n-1/2); also the buffer the force pass writes the new velocities into
+    /// v^(n-1/2); also the buffer the integration stage writes the new velocities into
     pub velocity_prev: Vec<Vector3<f64>>,
     pub angular_velocity_prev: Vec<Vector3<f64>>,
     /// m

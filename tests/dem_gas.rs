@@ -292,3 +292,31 @@ fn contact_history_survives_rebuilds_and_resorting() {
     println!("worst relative difference {worst:.3e}");
     assert!(worst < 1e-10);
 }
+
+/// Skipping the tests of particles whose pairs cannot touch yet (the list's gate) changes
+/// nothing: a dense frictional gas with rolling resistance runs bitwise the same with the
+/// gate off (every entry tested every step), while the gate does skip particles.
+#[test]
+fn skipping_distant_pairs_changes_nothing() {
+    let mut gated = frictional_gas();
+    let mut every = frictional_gas();
+    every.neighbors.skip_distant = false;
+    let (mut skipped, mut seen) = (0usize, 0usize);
+    for _ in 0..1500 {
+        gated.step();
+        every.step();
+        let now = foamdem::dem::neighbor::Gate::new(&gated.neighbors).now;
+        for chunk in &gated.neighbors.chunks {
+            skipped += chunk.gate.iter().filter(|&&g| g > now).count();
+            seen += chunk.gate.len();
+        }
+    }
+    assert!(gated.neighbors.builds > 5 && gated.stats.pair_contacts > 0);
+    let share = skipped as f64 / seen as f64;
+    println!("skipped {share:.3} of the particle tests");
+    assert!(share > 0.2, "the gate must skip tests: {share}");
+    assert_eq!(gated.particles.position, every.particles.position, "positions differ bitwise");
+    assert_eq!(gated.particles.velocity, every.particles.velocity);
+    assert_eq!(gated.particles.angular_velocity, every.particles.angular_velocity);
+    assert_eq!(gated.stats, every.stats);
+}

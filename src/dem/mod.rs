@@ -414,7 +414,7 @@ fn force_kick(
     } = particles;
     let state = State { position, velocity, spin: angular_velocity, radius, inv_mass };
     let out = (velocity_prev, angular_velocity_prev, x_new_all);
-    let step = Kick { gravity, kick, drift_dt, dt };
+    let step = Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors) };
     let chunks = &mut neighbors.chunks;
     // the passes compiled once per combination of periodic axes, so the hot loops test
     // no flags
@@ -512,7 +512,7 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
                 for (k, ((v_new, w_new), x_new)) in outs.enumerate() {
                     let (done, rest) = block.split_at_mut(k);
                     let chunk = &mut rest[0];
-                    tallies.push(contact_pass::<PX, PY, PZ>(chunk, hits, state, domain, law, rolling, step.dt));
+                    tallies.push(contact_pass::<PX, PY, PZ>(chunk, hits, state, domain, law, rolling, step));
                     let chunk = &*chunk;
                     if chunk.sources.iter().all(|&src| src as usize >= base) {
                         let done = &*done;
@@ -592,6 +592,8 @@ struct Kick {
     drift_dt: f64,
     /// spring step (s)
     dt: f64,
+    /// which entries the contact stage may skip
+    gate: neighbor::Gate,
 }
 
 /// One chunk's summed contact forces and torques while it is integrated; entries are
@@ -692,10 +694,18 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
     domain: &Domain,
     law: &ContactLaw,
     rolling: Option<&RollingResistance>,
-    dt: f64,
+    step: &Kick,
 ) -> ChunkTally {
+    let dt = step.dt;
+    let gate = step.gate;
     let mut tally = ChunkTally::default();
-    let Chunk { start, offsets, neighbors, history_slot, history, history_next, own, outgoing, .. } = chunk;
+    let Chunk { start, offsets, neighbors, history_slot, history, history_next, own, outgoing, gate: gates, .. } =
+        chunk;
+    if gates.len() + 1 != offsets.len() {
+        // after a restore: test everything once
+        gates.clear();
+        gates.resize(offsets.len().saturating_sub(1), 0);
+    }
     let start = *start;
     let n_local = offsets.len().saturating_sub(1);
     let end = start + n_local;
@@ -714,7 +724,14 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
         let i = start + local;
         let (e0, e1) = (offsets[local] as usize, offsets[local + 1] as usize);
         let (xi, ri) = (position[i], radius[i]);
-        for (e, (&entry, slot)) in neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut()).enumerate() {
+        if gates[local] > gate.now {
+            // none of its pairs can touch yet (their spring slots are NO_HISTORY since the
+            // last test)
+            continue;
+        }
+        let mut next = u16::MAX;
+        let entries = neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut());
+        for (e, (&entry, slot)) in entries.enumerate() {
             let (d2, reach) = if entry < IMAGE {
                 let j = entry as usize;
                 ((xi - position[j]).norm_squared(), ri + radius[j])
@@ -729,7 +746,9 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
             hits[n_hits] = Hit { local: local as u32, index: (e0 + e) as u32, entry, slot: *slot };
             n_hits += (d2 < reach * reach) as usize;
             *slot = NO_HISTORY;
+            next = next.min(gate.threshold(d2, reach));
         }
+        gates[local] = next;
     }
     let hits = &hits[..n_hits];
 

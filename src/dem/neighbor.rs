@@ -71,6 +71,11 @@ pub struct Chunk {
     pub history: Vec<Vector3<f64>>,
     /// the step's new histories; swapped with `history` after each contact stage
     pub history_next: Vec<Vector3<f64>>,
+    /// per particle, the displacement bound (`NeighborList::drift`, in [`Gate`] units)
+    /// below which none of its pairs can touch: the contact stage skips the particle's
+    /// tests until the bound reaches it (0: test every step)
+    #[serde(skip)]
+    pub gate: Vec<u16>,
     /// the lower chunks with entries whose partner is in this chunk, ascending
     pub sources: Vec<u32>,
     /// the step's forces on this chunk's own particles, in the order they were computed
@@ -88,6 +93,7 @@ impl Chunk {
             + self.neighbors.capacity() * 4
             + self.history_slot.capacity() * 4
             + (self.history.capacity() + self.history_next.capacity()) * 24
+            + self.gate.capacity() * 2
             + self.sources.capacity() * 4
             + (self.own.capacity() + self.outgoing.capacity()) * c
     }
@@ -117,6 +123,51 @@ pub fn trim<T>(v: &mut Vec<T>, need: usize) {
         v.shrink_to(keep);
     } else if v.capacity() < need {
         v.reserve(keep - v.len().min(keep));
+    }
+}
+
+/// When an entry needs testing again. Every particle moves at most `drift(t2) -
+/// drift(t1)` between two contact tests, so a pair whose gap (centre distance minus the
+/// sum of radii) is g at drift D cannot touch while the drift stays below D + g/2.
+/// The gap is bounded from below without a square root, g >= (d^2 - reach^2) / span
+/// (span = 4 r_max + 2 skin bounds d + reach for any listed pair), and thresholds are
+/// stored rounded down in units of (skin/2) / 65535 (the drift never exceeds skin/2
+/// between rebuilds), so a skipped test is always one that would have found no contact:
+/// the results are those of testing every entry every step.
+#[derive(Clone, Copy, Debug)]
+pub struct Gate {
+    /// the drift now, in units, rounded up
+    pub now: u16,
+    /// the drift now (m)
+    pub drift: f64,
+    /// units per m
+    pub per_m: f64,
+    /// 1 / span (1/m)
+    pub per_span: f64,
+}
+
+impl Gate {
+    pub fn new(list: &NeighborList) -> Self {
+        let half_skin = 0.5 * list.skin;
+        if !list.skip_distant || !(half_skin > 0.0) || !(list.drift <= half_skin) {
+            // no skin: test every entry (a threshold never exceeds u16::MAX)
+            return Self { now: u16::MAX, drift: list.drift, per_m: 0.0, per_span: 0.0 };
+        }
+        let per_m = f64::from(u16::MAX) / half_skin;
+        Self {
+            now: (list.drift * per_m).ceil().min(f64::from(u16::MAX)) as u16,
+            drift: list.drift,
+            per_m,
+            per_span: 1.0 / (4.0 * list.max_radius + 2.0 * list.skin),
+        }
+    }
+
+    /// The threshold of an entry tested now at squared distance `d2` and reach `reach`
+    /// (a contact, d2 < reach^2, gives a threshold <= now: tested again next step).
+    #[inline(always)]
+    pub fn threshold(&self, d2: f64, reach: f64) -> u16 {
+        // `as` saturates: negative -> 0, beyond the range -> u16::MAX
+        ((self.drift + 0.5 * (d2 - reach * reach) * self.per_span) * self.per_m) as u16
     }
 }
 
@@ -257,6 +308,9 @@ pub struct NeighborList {
     pub drift: f64,
     pub builds: u64,
     max_radius: f64,
+    /// skip the tests of particles whose pairs cannot touch yet ([`Gate`]); off, every
+    /// entry is tested every step (the same results, more work)
+    pub skip_distant: bool,
 }
 
 impl NeighborList {
@@ -268,6 +322,7 @@ impl NeighborList {
             drift: 0.0,
             builds: 0,
             max_radius,
+            skip_distant: true,
         }
     }
 
@@ -290,7 +345,8 @@ impl NeighborList {
     /// Change the skin; the cell grid follows and the next step rebuilds.
     pub fn set_skin(&mut self, domain: &Domain, skin: f64) {
         let chunks = std::mem::take(&mut self.chunks);
-        *self = Self { chunks, ..Self::new(domain, self.max_radius, skin) };
+        let skip_distant = self.skip_distant;
+        *self = Self { chunks, skip_distant, ..Self::new(domain, self.max_radius, skin) };
         self.drift = f64::INFINITY;
     }
 
@@ -559,12 +615,54 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
     out.history_slot.clear();
     out.history_slot.resize(total, NO_HISTORY);
     trim(&mut out.history_slot, total);
+    out.gate.clear();
+    out.gate.resize(end - start, 0);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// A threshold never promises more than the gap allows: at drift D, a pair at
+    /// distance d >= R (its reach) gets T units with T * unit <= D + (d - R) / 2, up to
+    /// the far edge of the list (d = R + 2 skin); an overlapping pair is tested again at
+    /// the next step (T <= now); and the bound
+    /// it is not far below for equal spheres of the largest size (the benchmark's case).
+    #[test]
+    fn gate_thresholds_are_conservative() {
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(11);
+        let domain = Domain::new(Vector3::repeat(10.0), [true; 3]);
+        let (skin, max_radius) = (0.1, 0.5);
+        let mut list = NeighborList::new(&domain, max_radius, skin);
+        let mut checked = 0;
+        for _ in 0..100_000 {
+            list.drift = rng.gen_range(0.0..0.5 * skin);
+            let gate = Gate::new(&list);
+            let unit = 0.5 * skin / f64::from(u16::MAX);
+            assert!(f64::from(gate.now) * unit >= list.drift, "now is rounded up");
+            let reach = rng.gen_range(0.4..2.0 * max_radius);
+            let d = rng.gen_range(0.5 * reach..reach + 2.0 * skin);
+            let t = gate.threshold(d * d, reach);
+            let allowed = list.drift + 0.5 * (d - reach);
+            if d >= reach {
+                assert!(f64::from(t) * unit <= allowed + 1e-15, "d {d} reach {reach}: {t} units");
+            }
+            if d > reach && allowed < 0.5 * skin && reach > 1.9 * max_radius {
+                // equal spheres of the largest size: d + R >= 2 R is within 10% of the
+                // span 4 r_max + 2 skin, so the bound keeps over 80% of the gap
+                let half_gap = 0.5 * (d - reach);
+                assert!(f64::from(t) * unit >= list.drift + 0.8 * half_gap - unit, "too cautious: {t}");
+                checked += 1;
+            }
+            if d <= reach {
+                assert!(t <= gate.now, "a contact is tested again next step");
+            }
+        }
+        assert!(checked > 300, "{checked} tightness checks");
+        list.skip_distant = false;
+        assert_eq!(Gate::new(&list).now, u16::MAX, "off: every test runs");
+    }
 
     /// Every particle's list equals the brute-force set of higher-slot partners within
     /// r_i + r_j + skin (minimum image on periodic axes) and of walls within the skin, and

@@ -149,8 +149,11 @@ pub struct Gate {
 impl Gate {
     pub fn new(list: &NeighborList) -> Self {
         let half_skin = 0.5 * list.skin;
-        if !list.skip_distant || !(half_skin > 0.0) || !(list.drift <= half_skin) {
-            // no skin: test every entry (a threshold never exceeds u16::MAX)
+        // NaN-safe: a NaN skin or drift also turns the gate off
+        let usable = half_skin > 0.0 && list.drift <= half_skin;
+        if !list.skip_distant || !usable {
+            // off, no skin, or a drift past the rebuild point: test every entry (a
+            // threshold never exceeds u16::MAX)
             return Self { now: u16::MAX, drift: list.drift, per_m: 0.0, per_span: 0.0 };
         }
         let per_m = f64::from(u16::MAX) / half_skin;

@@ -10,12 +10,16 @@ pub fn counting_sort(bucket_of: &[u32], buckets: usize) -> (Vec<u32>, Vec<u32>) 
     for b in 0..buckets {
         start[b + 1] += start[b];
     }
-    let mut fill = start.clone();
+    // start[b] serves as bucket b's write cursor, which ends at start[b + 1]; shifting
+    // the array by one afterwards restores the starts (no second array of buckets)
     let mut order = vec![0u32; bucket_of.len()];
     for (i, &b) in bucket_of.iter().enumerate() {
-        order[fill[b as usize] as usize] = i as u32;
-        fill[b as usize] += 1;
+        let cursor = &mut start[b as usize];
+        order[*cursor as usize] = i as u32;
+        *cursor += 1;
     }
+    start.copy_within(0..buckets, 1);
+    start[0] = 0;
     (start, order)
 }
 

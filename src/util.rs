@@ -3,12 +3,17 @@
 /// Stable counting sort of items by bucket: returns (start, order) with the items of
 /// bucket b at order[start[b]..start[b + 1]], in their original order.
 pub fn counting_sort(bucket_of: &[u32], buckets: usize) -> (Vec<u32>, Vec<u32>) {
+    // counts, then their exclusive prefix sum with the running total in a register (an
+    // in-place `start[b + 1] += start[b]` waits on the store of the step before)
     let mut start = vec![0u32; buckets + 1];
     for &b in bucket_of {
-        start[b as usize + 1] += 1;
+        start[b as usize] += 1;
     }
-    for b in 0..buckets {
-        start[b + 1] += start[b];
+    let mut total = 0u32;
+    for s in start.iter_mut() {
+        let count = *s;
+        *s = total;
+        total += count;
     }
     // start[b] serves as bucket b's write cursor, which ends at start[b + 1]; shifting
     // the array by one afterwards restores the starts (no second array of buckets)

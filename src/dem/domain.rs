@@ -23,11 +23,7 @@ impl Domain {
     /// which keeps pair forces exactly antisymmetric.
     #[inline(always)]
     pub fn min_image(&self, d: Vector3<f64>) -> Vector3<f64> {
-        Vector3::new(
-            min_image_axis(d.x, self.length.x, self.periodic[0]),
-            min_image_axis(d.y, self.length.y, self.periodic[1]),
-            min_image_axis(d.z, self.length.z, self.periodic[2]),
-        )
+        per_axis(d, self.length, self.periodic, min_image_axis)
     }
 
     /// [`Self::min_image`] with the periodic axes known at compile time (`P* ==
@@ -35,33 +31,32 @@ impl Domain {
     #[inline(always)]
     pub fn min_image_fixed<const PX: bool, const PY: bool, const PZ: bool>(&self, d: Vector3<f64>) -> Vector3<f64> {
         debug_assert_eq!([PX, PY, PZ], self.periodic);
-        Vector3::new(
-            min_image_axis(d.x, self.length.x, PX),
-            min_image_axis(d.y, self.length.y, PY),
-            min_image_axis(d.z, self.length.z, PZ),
-        )
+        per_axis(d, self.length, [PX, PY, PZ], min_image_axis)
     }
 
     /// Map a position back into the box on periodic axes.
     #[inline(always)]
     pub fn wrap(&self, x: Vector3<f64>) -> Vector3<f64> {
-        Vector3::new(
-            wrap_axis(x.x, self.length.x, self.periodic[0]),
-            wrap_axis(x.y, self.length.y, self.periodic[1]),
-            wrap_axis(x.z, self.length.z, self.periodic[2]),
-        )
+        per_axis(x, self.length, self.periodic, wrap_axis)
     }
 
     /// [`Self::wrap`] with the periodic axes known at compile time.
     #[inline(always)]
     pub fn wrap_fixed<const PX: bool, const PY: bool, const PZ: bool>(&self, x: Vector3<f64>) -> Vector3<f64> {
         debug_assert_eq!([PX, PY, PZ], self.periodic);
-        Vector3::new(
-            wrap_axis(x.x, self.length.x, PX),
-            wrap_axis(x.y, self.length.y, PY),
-            wrap_axis(x.z, self.length.z, PZ),
-        )
+        per_axis(x, self.length, [PX, PY, PZ], wrap_axis)
     }
+}
+
+/// `f` applied to each coordinate with its box length and periodic flag.
+#[inline(always)]
+fn per_axis(
+    v: Vector3<f64>,
+    length: Vector3<f64>,
+    periodic: [bool; 3],
+    f: impl Fn(f64, f64, bool) -> f64,
+) -> Vector3<f64> {
+    Vector3::new(f(v.x, length.x, periodic[0]), f(v.y, length.y, periodic[1]), f(v.z, length.z, periodic[2]))
 }
 
 #[inline(always)]

@@ -382,11 +382,11 @@ impl Dem {
     }
 }
 
-/// The step's particle update, in two passes over the neighbour-list chunks, each in
-/// parallel: [`contact_pass`] evaluates every contact once (half list) and records the
-/// forces on both particles in the owning chunk; [`integrate_pass`] gathers each
-/// particle's forces, kicks its velocity into the `_prev` buffers and drifts it. Both
-/// passes read everyone's current state and write only their own chunk's data.
+/// The step's particle update, in two stages per neighbour-list chunk: [`contact_pass`]
+/// evaluates every contact once (half list) and records the forces on both particles in
+/// the owning chunk; [`integrate_pass`] gathers each particle's forces, kicks its velocity
+/// into the `_prev` buffers and drifts it. Both read everyone's current state and write
+/// only their own chunk's data; [`passes`] runs them per block of chunks, in parallel.
 #[allow(clippy::too_many_arguments)]
 fn force_kick(
     particles: &mut Particles,
@@ -418,32 +418,25 @@ fn force_kick(
     let chunks = &mut neighbors.chunks;
     // the passes compiled once per combination of periodic axes, so the hot loops test
     // no flags
-    let (t, max_speed2) = match domain.periodic {
-        [true, true, true] => {
-            passes::<true, true, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-        [true, true, false] => {
-            passes::<true, true, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-        [true, false, true] => {
-            passes::<true, false, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-        [false, true, true] => {
-            passes::<false, true, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-        [true, false, false] => {
-            passes::<true, false, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-        [false, true, false] => {
-            passes::<false, true, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-        [false, false, true] => {
-            passes::<false, false, true>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-        [false, false, false] => {
-            passes::<false, false, false>(chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
-        }
-    };
+    macro_rules! passes_for {
+        ($([$px:literal, $py:literal, $pz:literal]),*) => {
+            match domain.periodic {
+                $([$px, $py, $pz] => passes::<$px, $py, $pz>(
+                    chunks, &state, out, domain, law, rolling, &step, fluid, collisions,
+                ),)*
+            }
+        };
+    }
+    let (t, max_speed2) = passes_for!(
+        [true, true, true],
+        [true, true, false],
+        [true, false, true],
+        [false, true, true],
+        [true, false, false],
+        [false, true, false],
+        [false, false, true],
+        [false, false, false]
+    );
 
     let contacts = t.pairs + t.wall;
     let total = ContactStats {
@@ -475,17 +468,8 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
 ) -> (ChunkTally, f64) {
     let mut t = ChunkTally::default();
     if !collisions {
-        let max_speed2 = velocity_prev
-            .par_chunks_mut(CHUNK)
-            .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
-            .zip(x_new_all.par_chunks_mut(CHUNK))
-            .enumerate()
-            .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
-                let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
-                integrate_pass::<PX, PY, PZ, _>(ci, out, None, |_| unreachable!(), scratch, state, domain, step, fluid)
-            })
-            .reduce(|| 0.0, f64::max);
-        return (t, max_speed2);
+        let outs = (velocity_prev, angular_velocity_prev, x_new_all);
+        return (t, integrate_selected::<PX, PY, PZ>(outs, None, |_| true, state, domain, step, fluid));
     }
     // Blocks of consecutive chunks, one task each: a chunk is integrated right after its
     // contacts while its particles are in cache, if every chunk that sends it reactions
@@ -550,22 +534,41 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
         max_speed2 = max_speed2.max(*m);
     }
     if is_deferred.contains(&true) {
-        let chunks = &*chunks;
-        let m = velocity_prev
-            .par_chunks_mut(CHUNK)
-            .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
-            .zip(x_new_all.par_chunks_mut(CHUNK))
-            .enumerate()
-            .filter(|(ci, _)| is_deferred[*ci])
-            .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
-                let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
-                let source = |src: usize| &chunks[src];
-                integrate_pass::<PX, PY, PZ, _>(ci, out, Some(&chunks[ci]), source, scratch, state, domain, step, fluid)
-            })
-            .reduce(|| 0.0, f64::max);
+        let outs = (velocity_prev, angular_velocity_prev, x_new_all);
+        let selected = |ci: usize| is_deferred[ci];
+        let m = integrate_selected::<PX, PY, PZ>(outs, Some(chunks), selected, state, domain, step, fluid);
         max_speed2 = max_speed2.max(m);
     }
     (t, max_speed2)
+}
+
+/// [`integrate_pass`] of the chunks `selected` picks, in parallel, their records read from
+/// `chunks` (`None`: no contacts); the largest new speed squared.
+#[allow(clippy::too_many_arguments)]
+fn integrate_selected<const PX: bool, const PY: bool, const PZ: bool>(
+    (velocity_prev, angular_velocity_prev, x_new_all): Out,
+    chunks: Option<&[Chunk]>,
+    selected: impl Fn(usize) -> bool + Sync + Send,
+    state: &State,
+    domain: &Domain,
+    step: &Kick,
+    fluid: Option<&FluidForces>,
+) -> f64 {
+    velocity_prev
+        .par_chunks_mut(CHUNK)
+        .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
+        .zip(x_new_all.par_chunks_mut(CHUNK))
+        .enumerate()
+        .filter(|(ci, _)| selected(*ci))
+        .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
+            let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
+            let (chunk, all) = match chunks {
+                Some(all) => (Some(&all[ci]), all),
+                None => (None, &[][..]),
+            };
+            integrate_pass::<PX, PY, PZ, _>(ci, out, chunk, |src| &all[src], scratch, state, domain, step, fluid)
+        })
+        .reduce(|| 0.0, f64::max)
 }
 
 /// Everyone's state at the force evaluation (slot order), read by both passes.
@@ -627,7 +630,9 @@ impl Scratch {
     }
 }
 
-/// A list entry found in contact by the detection phase of [`contact_pass`].
+/// A list entry found in contact by the detection phase of [`contact_pass`]. The particle
+/// and the entry follow from `index` (through the offsets and the list), but looking them
+/// up again in the contact loop measured slower than carrying them here.
 #[derive(Clone, Copy, Debug, Default)]
 struct Hit {
     /// the entry's particle, local to the chunk
@@ -723,12 +728,12 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
     for local in 0..n_local {
         let i = start + local;
         let (e0, e1) = (offsets[local] as usize, offsets[local + 1] as usize);
-        let (xi, ri) = (position[i], radius[i]);
         if gates[local] > gate.now {
             // none of its pairs can touch yet (their spring slots are NO_HISTORY since the
             // last test)
             continue;
         }
+        let (xi, ri) = (position[i], radius[i]);
         let mut next = u16::MAX;
         let entries = neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut());
         for (e, (&entry, slot)) in entries.enumerate() {
@@ -886,8 +891,7 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
             scratch.add(c.slot as usize - start, c);
         }
     }
-    // every array cut to the chunk's length, so the loops need no bounds checks; one
-    // simple loop per concern, so that each keeps its values in registers
+    // every array cut to the chunk's length, so the loops need no bounds checks
     let (pos_c, vel_c, spin_c) = (&s.position[own.clone()], &s.velocity[own.clone()], &s.spin[own.clone()]);
     let (rad_c, im_c) = (&s.radius[own.clone()], &s.inv_mass[own.clone()]);
     let (v_out, w_out, x_out) = (&mut out.velocity[..n_local], &mut out.spin[..n_local], &mut out.position[..n_local]);

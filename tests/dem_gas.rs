@@ -320,3 +320,38 @@ fn skipping_distant_pairs_changes_nothing() {
     assert_eq!(gated.particles.angular_velocity, every.particles.angular_velocity);
     assert_eq!(gated.stats, every.stats);
 }
+
+/// The in-place steps of `run_steps` (each chunk's velocities and positions written over
+/// the ones the other chunks' contact stages still read, in an order that lets no stage
+/// see a value of the same step) give the double-buffered trajectory bitwise, on one
+/// thread and on three (three blocks of the eight chunks: the second pass for the chunks
+/// whose reactions come from another block), every buffer and spring included.
+#[test]
+fn in_place_steps_match_double_buffered() {
+    for threads in [1, 3] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let (fast, reference) = pool.install(|| {
+            let mut fast = frictional_gas();
+            fast.run_steps(1500);
+            let mut reference = frictional_gas();
+            for _ in 0..1500 {
+                reference.step();
+            }
+            (fast, reference)
+        });
+        assert!(fast.neighbors.chunks.len() >= 6 && fast.neighbors.builds > 5 && fast.stats.pair_contacts > 0);
+        let (a, b) = (&fast.particles, &reference.particles);
+        assert_eq!(a.id, b.id);
+        assert_eq!(a.position, b.position, "positions differ bitwise ({threads} threads)");
+        assert_eq!(a.position_next, b.position_next);
+        assert_eq!(a.velocity, b.velocity);
+        assert_eq!(a.velocity_prev, b.velocity_prev);
+        assert_eq!(a.angular_velocity, b.angular_velocity);
+        assert_eq!(a.angular_velocity_prev, b.angular_velocity_prev);
+        assert_eq!(fast.stats, reference.stats);
+        assert_eq!((fast.time, fast.step_count), (reference.time, reference.step_count));
+        for (x, y) in fast.neighbors.chunks.iter().zip(&reference.neighbors.chunks) {
+            assert_eq!(x.history, y.history, "springs differ");
+        }
+    }
+}

@@ -681,9 +681,17 @@ fn run_dry(scene: &Scene, progress: bool) -> anyhow::Result<RunSummary> {
     let start = Instant::now();
     let mut max_overlap: f64 = 0.0;
     let update_every = (scene.steps / 1000).max(1);
-    for step in 1..=scene.steps {
-        dem.step();
-        max_overlap = max_overlap.max(dem.stats.max_relative_overlap);
+    // steps run in batches up to the next output or progress update: within a batch the
+    // DEM updates the particles in place (`Dem::run_steps_observing`)
+    let next_multiple = |step: u64, every: u64| (step / every + 1) * every;
+    let mut step = 0;
+    while step < scene.steps {
+        let mut next = next_multiple(step, series_every).min(next_multiple(step, update_every)).min(scene.steps);
+        if let Some(every) = vtk_every {
+            next = next.min(next_multiple(step, every));
+        }
+        dem.run_steps_observing(next - step, |stats| max_overlap = max_overlap.max(stats.max_relative_overlap));
+        step = next;
         if step % series_every == 0 || step == scene.steps {
             series.row(&series_row(&dem, p0, scale))?;
         }

@@ -4,6 +4,7 @@
 //! Public face: [`Dem`] (the stage that owns particles and advances them), [`Particles`],
 //! [`Domain`], the contact laws in [`contact`], insertion in [`insertion`].
 
+mod cells;
 pub mod contact;
 pub mod domain;
 pub mod insertion;
@@ -15,6 +16,7 @@ pub use domain::Domain;
 pub use neighbor::NeighborList;
 pub use particles::Particles;
 
+use cells::ChunkCell;
 use contact::PairKinematics;
 use nalgebra::Vector3;
 use neighbor::{Chunk, Contribution, CHUNK, IMAGE, NO_HISTORY, WALL_BASE};
@@ -70,7 +72,9 @@ impl ContactStats {
 /// v^(n-1/2), and the integration stage kicks v^(n+1/2) = v^(n-1/2) + dt a^n into a second
 /// buffer and drifts x^(n+1) = x^n + dt v^(n+1/2) into another. The synchronized velocity
 /// v^n = (v^(n-1/2) + v^(n+1/2))/2 is exactly the one of the kick-drift-kick form. Forces
-/// live only in the chunks' per-step records, never per particle.
+/// live only in the chunks' per-step records, never per particle. Between outputs,
+/// [`Dem::run_steps`] writes over the state in place instead (same results, half the
+/// memory traffic), leaving the buffers double at its end.
 #[derive(Clone, Debug)]
 pub struct Dem {
     pub particles: Particles,
@@ -146,7 +150,7 @@ impl Dem {
     /// v^(1/2) = v^0 + dt/2 a^0 (springs not advanced), and v^(-1/2) = 2 v^0 - v^(1/2) so
     /// that the synchronized velocity at t = 0 is v^0.
     fn start_leapfrog(&mut self, fluid: Option<&FluidForces>) {
-        self.force_kick(0.5 * self.dt, 0.0, fluid);
+        self.force_kick(0.5 * self.dt, 0.0, fluid, false);
         let p = &mut self.particles;
         for i in 0..p.len() {
             let (v_half, w_half) = (p.velocity_prev[i], p.angular_velocity_prev[i]);
@@ -181,7 +185,7 @@ impl Dem {
     /// Forces at `position_next`, kicked into the `_prev` velocity buffers with step
     /// `kick` and drifted into the `position` buffer; `history_dt` advances the
     /// tangential springs. Buffers are swapped by the caller.
-    fn force_kick(&mut self, kick: f64, history_dt: f64, fluid: Option<&FluidForces>) {
+    fn force_kick(&mut self, kick: f64, history_dt: f64, fluid: Option<&FluidForces>, in_place: bool) {
         let (stats, max_speed) = force_kick(
             &mut self.particles,
             &mut self.neighbors,
@@ -194,6 +198,7 @@ impl Dem {
             self.dt,
             fluid,
             self.collisions,
+            in_place,
         );
         self.stats = stats;
         self.neighbors.drift += max_speed * self.dt;
@@ -228,7 +233,7 @@ impl Dem {
             p.angular_velocity.iter_mut().chain(p.angular_velocity_prev.iter_mut()).for_each(|v| *v = Vector3::zeros());
             p.position_next.clone_from(&p.position);
         } else {
-            self.force_kick(self.dt, self.dt, fluid);
+            self.force_kick(self.dt, self.dt, fluid, false);
         }
         self.timing.contact_forces += t1.elapsed().as_secs_f64();
         let p = &mut self.particles;
@@ -239,10 +244,33 @@ impl Dem {
         self.step_count += 1;
     }
 
-    pub fn run_steps(&mut self, steps: u64) {
-        for _ in 0..steps {
-            self.step();
+    /// `steps` steps without gas forces; `observe` sees the contact statistics after each.
+    ///
+    /// All but the last step update the particles in place: the velocities v^(n+3/2) are
+    /// written over v^(n+1/2) and the positions x^(n+2) over x^(n+1), so the step streams
+    /// half the particle state of a double-buffered one, and the other buffers go stale
+    /// (nothing can read them while this runs). The last step is double-buffered, which
+    /// writes both again: afterwards the state is the one of `steps` calls to [`Self::step`],
+    /// bitwise.
+    pub fn run_steps_observing(&mut self, steps: u64, mut observe: impl FnMut(&ContactStats)) {
+        for k in 0..steps {
+            self.update_neighbors();
+            if k + 1 == steps || self.frozen {
+                self.advance(None);
+            } else {
+                let t1 = std::time::Instant::now();
+                self.force_kick(self.dt, self.dt, None, true);
+                self.timing.contact_forces += t1.elapsed().as_secs_f64();
+                self.time += self.dt;
+                self.step_count += 1;
+            }
+            observe(&self.stats);
         }
+    }
+
+    /// `steps` steps without gas forces ([`Self::run_steps_observing`]).
+    pub fn run_steps(&mut self, steps: u64) {
+        self.run_steps_observing(steps, |_| {});
     }
 
     /// Velocity of particle slot i at the positions' time.
@@ -400,9 +428,10 @@ fn force_kick(
     drift_dt: f64,
     fluid: Option<&FluidForces>,
     collisions: bool,
+    in_place: bool,
 ) -> (ContactStats, f64) {
     let Particles {
-        position: x_new_all,
+        position: x_other,
         position_next: position,
         velocity,
         angular_velocity,
@@ -412,8 +441,18 @@ fn force_kick(
         inv_mass,
         ..
     } = particles;
-    let state = State { position, velocity, spin: angular_velocity, radius, inv_mass };
-    let out = (velocity_prev, angular_velocity_prev, x_new_all);
+    let (position, velocity, spin) =
+        (ChunkCell::from_mut(position), ChunkCell::from_mut(velocity), ChunkCell::from_mut(angular_velocity));
+    let out = if in_place {
+        Out { velocity, spin, position }
+    } else {
+        Out {
+            velocity: ChunkCell::from_mut(velocity_prev),
+            spin: ChunkCell::from_mut(angular_velocity_prev),
+            position: ChunkCell::from_mut(x_other),
+        }
+    };
+    let state = State { position, velocity, spin, radius, inv_mass };
     let step = Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors) };
     let chunks = &mut neighbors.chunks;
     // the passes compiled once per combination of periodic axes, so the hot loops test
@@ -450,7 +489,29 @@ fn force_kick(
     (total, max_speed2.sqrt())
 }
 
-type Out<'a> = (&'a mut Vec<Vector3<f64>>, &'a mut Vec<Vector3<f64>>, &'a mut Vec<Vector3<f64>>);
+/// Where the integration stage writes (slot order): the `_prev` velocity buffers and the
+/// other position buffer, or the state itself in place (see [`cells`]).
+#[derive(Clone, Copy)]
+struct Out<'a> {
+    velocity: &'a [Cell3],
+    spin: &'a [Cell3],
+    position: &'a [Cell3],
+}
+
+type Cell3 = ChunkCell<Vector3<f64>>;
+
+impl<'a> Out<'a> {
+    /// The part of chunk `ci`.
+    fn chunk(&self, ci: usize) -> ChunkOut<'a> {
+        let n = self.velocity.len();
+        let range = (ci * CHUNK).min(n)..((ci + 1) * CHUNK).min(n);
+        ChunkOut {
+            velocity: &self.velocity[range.clone()],
+            spin: &self.spin[range.clone()],
+            position: &self.position[range],
+        }
+    }
+}
 
 /// Both passes for one combination of periodic axes: the merged contact tally and the
 /// largest new speed squared.
@@ -458,7 +519,7 @@ type Out<'a> = (&'a mut Vec<Vector3<f64>>, &'a mut Vec<Vector3<f64>>, &'a mut Ve
 fn passes<const PX: bool, const PY: bool, const PZ: bool>(
     chunks: &mut [Chunk],
     state: &State,
-    (velocity_prev, angular_velocity_prev, x_new_all): Out,
+    out: Out,
     domain: &Domain,
     law: &ContactLaw,
     rolling: Option<&RollingResistance>,
@@ -468,8 +529,7 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
 ) -> (ChunkTally, f64) {
     let mut t = ChunkTally::default();
     if !collisions {
-        let outs = (velocity_prev, angular_velocity_prev, x_new_all);
-        return (t, integrate_selected::<PX, PY, PZ>(outs, None, |_| true, state, domain, step, fluid));
+        return (t, integrate_selected::<PX, PY, PZ>(out, None, |_| true, state, domain, step, fluid));
     }
     // Blocks of consecutive chunks, one task each: a chunk is integrated right after its
     // contacts while its particles are in cache, if every chunk that sends it reactions
@@ -481,30 +541,25 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
     let per_block = n_chunks.div_ceil(n_blocks).max(1);
     let blocks: Vec<(Vec<ChunkTally>, Vec<usize>, f64)> = chunks
         .par_chunks_mut(per_block)
-        .zip(velocity_prev.par_chunks_mut(per_block * CHUNK))
-        .zip(angular_velocity_prev.par_chunks_mut(per_block * CHUNK))
-        .zip(x_new_all.par_chunks_mut(per_block * CHUNK))
         .enumerate()
         .map_init(
             || (Vec::new(), Scratch::new()),
-            |(hits, scratch), (b, (((block, v_block), w_block), x_block))| {
+            |(hits, scratch), (b, block)| {
                 let base = b * per_block;
                 let mut tallies = Vec::with_capacity(block.len());
                 let mut deferred = Vec::new();
                 let mut max_speed2 = 0.0f64;
-                let outs = v_block.chunks_mut(CHUNK).zip(w_block.chunks_mut(CHUNK)).zip(x_block.chunks_mut(CHUNK));
-                for (k, ((v_new, w_new), x_new)) in outs.enumerate() {
+                for k in 0..block.len() {
                     let (done, rest) = block.split_at_mut(k);
                     let chunk = &mut rest[0];
                     tallies.push(contact_pass::<PX, PY, PZ>(chunk, hits, state, domain, law, rolling, step));
                     let chunk = &*chunk;
                     if chunk.sources.iter().all(|&src| src as usize >= base) {
                         let done = &*done;
-                        let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
                         let source = |src: usize| &done[src - base];
                         let m = integrate_pass::<PX, PY, PZ, _>(
                             base + k,
-                            out,
+                            out.chunk(base + k),
                             Some(chunk),
                             source,
                             scratch,
@@ -534,9 +589,8 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
         max_speed2 = max_speed2.max(*m);
     }
     if is_deferred.contains(&true) {
-        let outs = (velocity_prev, angular_velocity_prev, x_new_all);
         let selected = |ci: usize| is_deferred[ci];
-        let m = integrate_selected::<PX, PY, PZ>(outs, Some(chunks), selected, state, domain, step, fluid);
+        let m = integrate_selected::<PX, PY, PZ>(out, Some(chunks), selected, state, domain, step, fluid);
         max_speed2 = max_speed2.max(m);
     }
     (t, max_speed2)
@@ -546,7 +600,7 @@ fn passes<const PX: bool, const PY: bool, const PZ: bool>(
 /// `chunks` (`None`: no contacts); the largest new speed squared.
 #[allow(clippy::too_many_arguments)]
 fn integrate_selected<const PX: bool, const PY: bool, const PZ: bool>(
-    (velocity_prev, angular_velocity_prev, x_new_all): Out,
+    out: Out,
     chunks: Option<&[Chunk]>,
     selected: impl Fn(usize) -> bool + Sync + Send,
     state: &State,
@@ -554,18 +608,15 @@ fn integrate_selected<const PX: bool, const PY: bool, const PZ: bool>(
     step: &Kick,
     fluid: Option<&FluidForces>,
 ) -> f64 {
-    velocity_prev
-        .par_chunks_mut(CHUNK)
-        .zip(angular_velocity_prev.par_chunks_mut(CHUNK))
-        .zip(x_new_all.par_chunks_mut(CHUNK))
-        .enumerate()
-        .filter(|(ci, _)| selected(*ci))
-        .map_init(Scratch::new, |scratch, (ci, ((v_new, w_new), x_new))| {
-            let out = ChunkOut { velocity: v_new, spin: w_new, position: x_new };
+    (0..out.velocity.len().div_ceil(CHUNK))
+        .into_par_iter()
+        .filter(|&ci| selected(ci))
+        .map_init(Scratch::new, |scratch, ci| {
             let (chunk, all) = match chunks {
                 Some(all) => (Some(&all[ci]), all),
                 None => (None, &[][..]),
             };
+            let out = out.chunk(ci);
             integrate_pass::<PX, PY, PZ, _>(ci, out, chunk, |src| &all[src], scratch, state, domain, step, fluid)
         })
         .reduce(|| 0.0, f64::max)
@@ -573,18 +624,18 @@ fn integrate_selected<const PX: bool, const PY: bool, const PZ: bool>(
 
 /// Everyone's state at the force evaluation (slot order), read by both passes.
 struct State<'a> {
-    position: &'a [Vector3<f64>],
-    velocity: &'a [Vector3<f64>],
-    spin: &'a [Vector3<f64>],
+    position: &'a [Cell3],
+    velocity: &'a [Cell3],
+    spin: &'a [Cell3],
     radius: &'a [f64],
     inv_mass: &'a [f64],
 }
 
 /// What the integrate pass writes: one chunk's new velocities, spins and positions.
 struct ChunkOut<'a> {
-    velocity: &'a mut [Vector3<f64>],
-    spin: &'a mut [Vector3<f64>],
-    position: &'a mut [Vector3<f64>],
+    velocity: &'a [Cell3],
+    spin: &'a [Cell3],
+    position: &'a [Cell3],
 }
 
 struct Kick {
@@ -733,16 +784,16 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
             // last test)
             continue;
         }
-        let (xi, ri) = (position[i], radius[i]);
+        let (xi, ri) = (position[i].get(), radius[i]);
         let mut next = u16::MAX;
         let entries = neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut());
         for (e, (&entry, slot)) in entries.enumerate() {
             let (d2, reach) = if entry < IMAGE {
                 let j = entry as usize;
-                ((xi - position[j]).norm_squared(), ri + radius[j])
+                ((xi - position[j].get()).norm_squared(), ri + radius[j])
             } else if entry < WALL_BASE {
                 let j = (entry - IMAGE) as usize;
-                (domain.min_image_fixed::<PX, PY, PZ>(xi - position[j]).norm_squared(), ri + radius[j])
+                (domain.min_image_fixed::<PX, PY, PZ>(xi - position[j].get()).norm_squared(), ri + radius[j])
             } else {
                 let gap = wall_gap(domain, entry, &xi);
                 (gap * gap, ri)
@@ -777,23 +828,24 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
             (f, t) = (Vector3::zeros(), Vector3::zeros());
         }
         let i = start + local as usize;
-        let (xi, ri, vi, wi, mi) = (s.position[i], s.radius[i], s.velocity[i], s.spin[i], s.inv_mass[i]);
+        let (xi, ri, vi, wi, mi) =
+            (s.position[i].get(), s.radius[i], s.velocity[i].get(), s.spin[i].get(), s.inv_mass[i]);
         let partner = neighbor::partner(entry);
         let kin = match partner {
             Some(j) => PairKinematics {
                 separation: if entry < IMAGE {
-                    xi - s.position[j]
+                    xi - s.position[j].get()
                 } else {
-                    domain.min_image_fixed::<PX, PY, PZ>(xi - s.position[j])
+                    domain.min_image_fixed::<PX, PY, PZ>(xi - s.position[j].get())
                 },
                 radius_i: ri,
                 radius_j: s.radius[j],
                 inv_mass_i: mi,
                 inv_mass_j: s.inv_mass[j],
                 velocity_i: vi,
-                velocity_j: s.velocity[j],
+                velocity_j: s.velocity[j].get(),
                 spin_i: wi,
-                spin_j: s.spin[j],
+                spin_j: s.spin[j].get(),
             },
             None => {
                 let w = (entry - WALL_BASE) as usize;
@@ -894,7 +946,7 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
     // every array cut to the chunk's length, so the loops need no bounds checks
     let (pos_c, vel_c, spin_c) = (&s.position[own.clone()], &s.velocity[own.clone()], &s.spin[own.clone()]);
     let (rad_c, im_c) = (&s.radius[own.clone()], &s.inv_mass[own.clone()]);
-    let (v_out, w_out, x_out) = (&mut out.velocity[..n_local], &mut out.spin[..n_local], &mut out.position[..n_local]);
+    let (v_out, w_out, x_out) = (&out.velocity[..n_local], &out.spin[..n_local], &out.position[..n_local]);
     let kick = step.kick;
     let gravity_kick = step.gravity * kick;
 
@@ -910,8 +962,8 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
     let mut max_speed2 = 0.0f64;
     if let Some(fl) = fluid {
         for local in 0..n_local {
-            v_out[local] = vel_c[local] + dv[local] + gravity_kick;
-            w_out[local] = spin_c[local] + dw[local];
+            v_out[local].set(vel_c[local].get() + dv[local] + gravity_kick);
+            w_out[local].set(spin_c[local].get() + dw[local]);
         }
         // the gas: implicit drag, pressure gradient, extra force and torque
         let (u_c, gp_c, beta_c) =
@@ -924,24 +976,25 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
             let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
             let rate = beta_c[local] * volume_over_mass;
             let extra = extra_c.map(|e| e[local] * mi).unwrap_or_else(Vector3::zeros);
-            let v = v_out[local];
-            v_out[local] =
-                (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
+            let v = v_out[local].get();
+            v_out[local]
+                .set((v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate));
             if let Some(tq) = torque_c {
-                w_out[local] += tq[local] * (2.5 * mi / (ri * ri) * kick);
+                w_out[local].set(w_out[local].get() + tq[local] * (2.5 * mi / (ri * ri) * kick));
             }
         }
-        for ((x, &xi), &v) in x_out.iter_mut().zip(pos_c).zip(v_out.iter()) {
-            *x = domain.wrap_fixed::<PX, PY, PZ>(xi + v * step.drift_dt);
+        for ((x, xi), v) in x_out.iter().zip(pos_c).zip(v_out.iter()) {
+            let v = v.get();
+            x.set(domain.wrap_fixed::<PX, PY, PZ>(xi.get() + v * step.drift_dt));
             max_speed2 = max_speed2.max(v.norm_squared());
         }
     } else {
         // kick and drift in one sweep
         for local in 0..n_local {
-            let v = vel_c[local] + dv[local] + gravity_kick;
-            v_out[local] = v;
-            w_out[local] = spin_c[local] + dw[local];
-            x_out[local] = domain.wrap_fixed::<PX, PY, PZ>(pos_c[local] + v * step.drift_dt);
+            let v = vel_c[local].get() + dv[local] + gravity_kick;
+            v_out[local].set(v);
+            w_out[local].set(spin_c[local].get() + dw[local]);
+            x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(pos_c[local].get() + v * step.drift_dt));
             // a NaN speed is caught by the run's checks, not here
             let speed2 = v.norm_squared();
             if speed2 > max_speed2 {

@@ -1,0 +1,50 @@
+//! Particle state that the step updates in place while other chunks read it.
+//!
+//! The in-place step (see `passes` in the parent module) writes a chunk's velocities, spins
+//! and positions over the ones it read, while the contact stages of other chunks, on other
+//! threads, read the state of their partners. Rust's borrows cannot say "this thread writes
+//! these slots, that one reads those", so the arrays are viewed as slices of
+//! [`ChunkCell`]s, which permit shared mutation like `Cell`, and the absence of data races
+//! rests on the order of the passes instead:
+//!
+//! - the contact stage of a chunk reads its own particles and higher slots (half list:
+//!   an entry sits under its lower particle), and writes no particle state;
+//! - a chunk's integration writes only its own particles, after its contact stage and
+//!   after the contact stages of every chunk that reads it (its `sources`): in the fused
+//!   pass only if all of those are earlier in the same block (done, on this thread), else
+//!   in the second pass, which starts after every contact stage has ended.
+//!
+//! So no element is written while another thread reads or writes it, and no contact
+//! stage reads a value written in the same step: results are the ones of the
+//! double-buffered step, bitwise (tests/dem_gas.rs `in_place_steps_match_double_buffered`).
+
+use std::cell::UnsafeCell;
+
+/// One value of a particle array, written in place by the chunk that owns it.
+#[repr(transparent)]
+pub(super) struct ChunkCell<T>(UnsafeCell<T>);
+
+// SAFETY: the passes of the parent module never access one element from two threads
+// unless both only read it (module documentation); the cells are private to the DEM.
+unsafe impl<T: Send> Sync for ChunkCell<T> {}
+
+impl<T: Copy> ChunkCell<T> {
+    /// View a uniquely borrowed slice as cells (the layout is the same: `repr(transparent)`
+    /// over `UnsafeCell<T>`, which has the layout of `T`).
+    pub(super) fn from_mut(slice: &mut [T]) -> &[ChunkCell<T>] {
+        // SAFETY: same layout, and the unique borrow is held for the cells' lifetime
+        unsafe { &*(slice as *mut [T] as *const [ChunkCell<T>]) }
+    }
+
+    #[inline(always)]
+    pub(super) fn get(&self) -> T {
+        // SAFETY: no other thread writes this element now (module documentation)
+        unsafe { *self.0.get() }
+    }
+
+    #[inline(always)]
+    pub(super) fn set(&self, value: T) {
+        // SAFETY: no other thread reads or writes this element now (module documentation)
+        unsafe { *self.0.get() = value }
+    }
+}

@@ -325,15 +325,21 @@ fn skipping_distant_pairs_changes_nothing() {
 /// the ones the other chunks' contact stages still read, in an order that lets no stage
 /// see a value of the same step) give the double-buffered trajectory bitwise, on one
 /// thread and on three (three blocks of the eight chunks: the second pass for the chunks
-/// whose reactions come from another block), every buffer and spring included.
+/// whose reactions come from another block), every buffer and spring included; without
+/// gravity (only the particles in contact are kicked) and with it (every one is).
 #[test]
 fn in_place_steps_match_double_buffered() {
-    for threads in [1, 3] {
+    for (threads, g) in [(1, 0.0), (3, 0.0), (3, 9.81)] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let gas = || {
+            let mut dem = frictional_gas();
+            dem.gravity = Vector3::new(0.0, 0.0, -g);
+            dem
+        };
         let (fast, reference) = pool.install(|| {
-            let mut fast = frictional_gas();
+            let mut fast = gas();
             fast.run_steps(1500);
-            let mut reference = frictional_gas();
+            let mut reference = gas();
             for _ in 0..1500 {
                 reference.step();
             }
@@ -342,7 +348,7 @@ fn in_place_steps_match_double_buffered() {
         assert!(fast.neighbors.chunks.len() >= 6 && fast.neighbors.builds > 5 && fast.stats.pair_contacts > 0);
         let (a, b) = (&fast.particles, &reference.particles);
         assert_eq!(a.id, b.id);
-        assert_eq!(a.position, b.position, "positions differ bitwise ({threads} threads)");
+        assert_eq!(a.position, b.position, "positions differ bitwise ({threads} threads, g = {g})");
         assert_eq!(a.position_next, b.position_next);
         assert_eq!(a.velocity, b.velocity);
         assert_eq!(a.velocity_prev, b.velocity_prev);

@@ -453,7 +453,7 @@ fn force_kick(
         }
     };
     let state = State { position, velocity, spin, radius, inv_mass };
-    let step = Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors) };
+    let step = Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors), in_place };
     let chunks = &mut neighbors.chunks;
     // the passes compiled once per combination of periodic axes, so the hot loops test
     // no flags
@@ -648,6 +648,8 @@ struct Kick {
     dt: f64,
     /// which entries the contact stage may skip
     gate: neighbor::Gate,
+    /// the integration writes over the state it reads
+    in_place: bool,
 }
 
 /// One chunk's summed contact forces and torques while it is integrated; entries are
@@ -987,6 +989,30 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
             let v = v.get();
             x.set(domain.wrap_fixed::<PX, PY, PZ>(xi.get() + v * step.drift_dt));
             max_speed2 = max_speed2.max(v.norm_squared());
+        }
+    } else if step.in_place {
+        // Only the touched particles change spin, and, without gravity, velocity: the
+        // others' are left where they are, not read and written back. Bitwise the same as
+        // the full sweep below (w + 0 = w, but for the sign of a zero).
+        for &local in &scratch.touched {
+            let local = local as usize;
+            w_out[local].set(spin_c[local].get() + dw[local]);
+            if gravity_kick == Vector3::zeros() {
+                v_out[local].set(vel_c[local].get() + dv[local]);
+            }
+        }
+        if gravity_kick != Vector3::zeros() {
+            for local in 0..n_local {
+                v_out[local].set(vel_c[local].get() + dv[local] + gravity_kick);
+            }
+        }
+        for local in 0..n_local {
+            let v = v_out[local].get();
+            x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(pos_c[local].get() + v * step.drift_dt));
+            let speed2 = v.norm_squared();
+            if speed2 > max_speed2 {
+                max_speed2 = speed2;
+            }
         }
     } else {
         // kick and drift in one sweep

@@ -13,4 +13,5 @@ pub mod mapping;
 pub mod post;
 pub mod scene;
 pub mod study;
+pub mod team;
 pub mod util;

@@ -28,7 +28,15 @@ pub(super) struct ChunkCell<T>(UnsafeCell<T>);
 // unless both only read it (module documentation); the cells are private to the DEM.
 unsafe impl<T: Send> Sync for ChunkCell<T> {}
 
-impl<T: Copy> ChunkCell<T> {
+impl<T> ChunkCell<T> {
+    pub(super) fn new(value: T) -> Self {
+        Self(UnsafeCell::new(value))
+    }
+
+    pub(super) fn into_inner(self) -> T {
+        self.0.into_inner()
+    }
+
     /// View a uniquely borrowed slice as cells (the layout is the same: `repr(transparent)`
     /// over `UnsafeCell<T>`, which has the layout of `T`).
     pub(super) fn from_mut(slice: &mut [T]) -> &[ChunkCell<T>] {
@@ -36,6 +44,25 @@ impl<T: Copy> ChunkCell<T> {
         unsafe { &*(slice as *mut [T] as *const [ChunkCell<T>]) }
     }
 
+    /// The value, to change in place (a chunk of the list in its contact stage).
+    ///
+    /// # Safety
+    /// No other reference to the value is in use while the returned one is.
+    #[inline(always)]
+    #[allow(clippy::mut_from_ref)]
+    pub(super) unsafe fn as_mut(&self) -> &mut T {
+        &mut *self.0.get()
+    }
+
+    /// # Safety
+    /// Nobody changes the value while the returned reference is in use.
+    #[inline(always)]
+    pub(super) unsafe fn as_ref(&self) -> &T {
+        &*self.0.get()
+    }
+}
+
+impl<T: Copy> ChunkCell<T> {
     #[inline(always)]
     pub(super) fn get(&self) -> T {
         // SAFETY: no other thread writes this element now (module documentation)

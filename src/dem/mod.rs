@@ -252,20 +252,162 @@ impl Dem {
     /// (nothing can read them while this runs). The last step is double-buffered, which
     /// writes both again: afterwards the state is the one of `steps` calls to [`Self::step`],
     /// bitwise.
+    ///
+    /// The in-place steps between two rebuilds of the list run on one team of threads
+    /// ([`crate::team`]) that meets at barriers, not in one rayon region per pass.
     pub fn run_steps_observing(&mut self, steps: u64, mut observe: impl FnMut(&ContactStats)) {
-        for k in 0..steps {
+        let mut k = 0;
+        while k < steps {
             self.update_neighbors();
-            if k + 1 == steps || self.frozen {
-                self.advance(None);
+            if k + 1 == steps || self.frozen || !self.collisions || self.neighbors.chunks.is_empty() {
+                if k + 1 == steps || self.frozen {
+                    self.advance(None);
+                } else {
+                    let t1 = std::time::Instant::now();
+                    self.force_kick(self.dt, self.dt, None, true);
+                    self.timing.contact_forces += t1.elapsed().as_secs_f64();
+                    self.time += self.dt;
+                    self.step_count += 1;
+                }
+                observe(&self.stats);
+                k += 1;
             } else {
-                let t1 = std::time::Instant::now();
-                self.force_kick(self.dt, self.dt, None, true);
-                self.timing.contact_forces += t1.elapsed().as_secs_f64();
-                self.time += self.dt;
-                self.step_count += 1;
+                // up to the last step, which must be double-buffered
+                k += self.in_place_steps(steps - 1 - k, &mut observe);
             }
-            observe(&self.stats);
         }
+    }
+
+    /// In-place steps on a team of threads while the list stays valid, at most
+    /// `max_steps` (>= 1); returns how many. Each thread owns a block of chunks: it runs
+    /// the contact stage of each and, where every source of the chunk is in the block
+    /// (hence done), its integration; after a barrier the chunks left over are integrated,
+    /// shared out evenly; after a second barrier every thread reduces the largest speed,
+    /// so all advance the same drift and stop together at the same step. The per-chunk
+    /// results are the ones of [`force_kick`], bitwise.
+    fn in_place_steps(&mut self, max_steps: u64, observe: &mut dyn FnMut(&ContactStats)) -> u64 {
+        let t1 = std::time::Instant::now();
+        let dt = self.dt;
+        let (skip, skin, max_radius) =
+            (self.neighbors.skip_distant, self.neighbors.skin(), self.neighbors.max_radius());
+        let drift0 = self.neighbors.drift;
+        let Dem { particles, neighbors, domain, law, rolling, gravity, .. } = self;
+        let (domain, law, rolling, gravity) = (&*domain, &*law, rolling.as_ref(), *gravity);
+        let Particles { position_next, velocity, angular_velocity, radius, inv_mass, .. } = particles;
+        let (position, velocity, spin) =
+            (ChunkCell::from_mut(position_next), ChunkCell::from_mut(velocity), ChunkCell::from_mut(angular_velocity));
+        let state = State { position, velocity, spin, radius, inv_mass };
+        let out = Out { velocity, spin, position };
+        let n_chunks = neighbors.chunks.len();
+        let chunks = ChunkCell::from_mut(&mut neighbors.chunks[..]);
+        // per chunk and per thread, one set for even and one for odd steps: a thread may
+        // write the next step's while another still reads this step's
+        let tallies: [Vec<ChunkCell<ChunkTally>>; 2] =
+            std::array::from_fn(|_| (0..n_chunks).map(|_| ChunkCell::new(ChunkTally::default())).collect());
+        let threads = rayon::current_num_threads().max(1);
+        let speeds: [Vec<ChunkCell<f64>>; 2] =
+            std::array::from_fn(|_| (0..threads).map(|_| ChunkCell::new(0.0)).collect());
+        let result = ChunkCell::new((0u64, drift0));
+        // the statistics of every step, observed after the team is done
+        let seen = ChunkCell::new(Vec::new());
+
+        crate::team::run(0, |team| {
+            // the blocks (those of `Team::block`) and what is left for after the barrier:
+            // fixed until the rebuild
+            let mut block_start = vec![0usize; n_chunks];
+            for b in 0..team.size {
+                let blk = n_chunks * b / team.size..n_chunks * (b + 1) / team.size;
+                block_start[blk.clone()].fill(blk.start);
+            }
+            // SAFETY: nothing writes `sources` (a rebuild does) and no `as_mut` is in use yet
+            let fused =
+                |ci: usize| unsafe { chunks[ci].as_ref() }.sources.iter().all(|&src| src as usize >= block_start[ci]);
+            let mine = team.block(n_chunks);
+            let is_fused: Vec<bool> = mine.clone().map(fused).collect();
+            let left: Vec<usize> = (0..n_chunks).filter(|&ci| !fused(ci)).collect();
+            let my_left = &left[team.block(left.len())];
+            let mut hits = Vec::new();
+            let mut scratch = Scratch::new();
+            let mut drift = drift0;
+            let mut done = 0u64;
+            loop {
+                let parity = (done % 2) as usize;
+                let gate = neighbor::Gate::at_drift(skip, skin, max_radius, drift);
+                let step = Kick { gravity, kick: dt, drift_dt: dt, dt, gate, in_place: true };
+                let mut max_speed2 = 0.0f64;
+                for (k, ci) in mine.clone().enumerate() {
+                    // SAFETY: chunk ci belongs to this thread's block; until the barrier no
+                    // other thread touches it
+                    let chunk = unsafe { chunks[ci].as_mut() };
+                    let t = for_periodic!(
+                        domain.periodic,
+                        contact_pass,
+                        [],
+                        (chunk, &mut hits, &state, domain, law, rolling, &step)
+                    );
+                    tallies[parity][ci].set(t);
+                    if is_fused[k] {
+                        // SAFETY: the chunk and its sources are this block's, all done
+                        let chunk = unsafe { chunks[ci].as_ref() };
+                        let source = |src: usize| unsafe { chunks[src].as_ref() };
+                        let m = for_periodic!(
+                            domain.periodic,
+                            integrate_pass,
+                            [_],
+                            (ci, out.chunk(ci), Some(chunk), source, &mut scratch, &state, domain, &step, None)
+                        );
+                        max_speed2 = max_speed2.max(m);
+                    }
+                }
+                team.barrier();
+                for &ci in my_left {
+                    // SAFETY: every contact stage is done; chunks are only read until the
+                    // second barrier
+                    let chunk = unsafe { chunks[ci].as_ref() };
+                    let source = |src: usize| unsafe { chunks[src].as_ref() };
+                    let m = for_periodic!(
+                        domain.periodic,
+                        integrate_pass,
+                        [_],
+                        (ci, out.chunk(ci), Some(chunk), source, &mut scratch, &state, domain, &step, None)
+                    );
+                    max_speed2 = max_speed2.max(m);
+                }
+                speeds[parity][team.index].set(max_speed2);
+                team.barrier();
+                let max_speed2 = speeds[parity].iter().map(ChunkCell::get).fold(0.0, f64::max);
+                drift += max_speed2.sqrt() * dt;
+                done += 1;
+                let last = done == max_steps || 2.0 * drift > skin;
+                if team.index == 0 {
+                    let mut t = ChunkTally::default();
+                    for c in &tallies[parity] {
+                        t.merge(&c.get());
+                    }
+                    // SAFETY: only thread 0 touches `seen` and `result` until the team is done
+                    unsafe { seen.as_mut() }.push(t.stats());
+                    if last {
+                        result.set((done, drift));
+                    }
+                }
+                if last {
+                    break;
+                }
+            }
+        });
+        let (done, drift) = result.get();
+        let seen = seen.into_inner();
+        for stats in &seen {
+            observe(stats);
+        }
+        self.neighbors.drift = drift;
+        self.stats = *seen.last().expect("at least one step");
+        for _ in 0..done {
+            self.time += self.dt;
+        }
+        self.step_count += done;
+        self.timing.contact_forces += t1.elapsed().as_secs_f64();
+        done
     }
 
     /// `steps` steps without gas forces ([`Self::run_steps_observing`]).
@@ -455,38 +597,13 @@ fn force_kick(
     let state = State { position, velocity, spin, radius, inv_mass };
     let step = Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors), in_place };
     let chunks = &mut neighbors.chunks;
-    // the passes compiled once per combination of periodic axes, so the hot loops test
-    // no flags
-    macro_rules! passes_for {
-        ($([$px:literal, $py:literal, $pz:literal]),*) => {
-            match domain.periodic {
-                $([$px, $py, $pz] => passes::<$px, $py, $pz>(
-                    chunks, &state, out, domain, law, rolling, &step, fluid, collisions,
-                ),)*
-            }
-        };
-    }
-    let (t, max_speed2) = passes_for!(
-        [true, true, true],
-        [true, true, false],
-        [true, false, true],
-        [false, true, true],
-        [true, false, false],
-        [false, true, false],
-        [false, false, true],
-        [false, false, false]
+    let (t, max_speed2) = for_periodic!(
+        domain.periodic,
+        passes,
+        [],
+        (chunks, &state, out, domain, law, rolling, &step, fluid, collisions)
     );
-
-    let contacts = t.pairs + t.wall;
-    let total = ContactStats {
-        pair_contacts: t.pairs,
-        wall_contacts: t.wall,
-        sliding_contacts: t.sliding_pairs + t.sliding_wall,
-        max_relative_overlap: t.max_overlap,
-        mean_relative_overlap: if contacts > 0 { (t.overlap_pairs + t.overlap_wall) / contacts as f64 } else { 0.0 },
-        elastic_energy: t.elastic_pairs + t.elastic_wall,
-    };
-    (total, max_speed2.sqrt())
+    (t.stats(), max_speed2.sqrt())
 }
 
 /// Where the integration stage writes (slot order): the `_prev` velocity buffers and the
@@ -512,6 +629,25 @@ impl<'a> Out<'a> {
         }
     }
 }
+
+/// Call `$f::<PX, PY, PZ, extra generics>(args)` with the periodic axes `$periodic` as
+/// compile-time flags: the passes are compiled once per combination of periodic axes, so
+/// the hot loops test no flags.
+macro_rules! for_periodic {
+    ($periodic:expr, $f:ident, [$($extra:ty),*], ($($arg:expr),* $(,)?)) => {
+        match $periodic {
+            [true, true, true] => $f::<true, true, true $(, $extra)*>($($arg),*),
+            [true, true, false] => $f::<true, true, false $(, $extra)*>($($arg),*),
+            [true, false, true] => $f::<true, false, true $(, $extra)*>($($arg),*),
+            [false, true, true] => $f::<false, true, true $(, $extra)*>($($arg),*),
+            [true, false, false] => $f::<true, false, false $(, $extra)*>($($arg),*),
+            [false, true, false] => $f::<false, true, false $(, $extra)*>($($arg),*),
+            [false, false, true] => $f::<false, false, true $(, $extra)*>($($arg),*),
+            [false, false, false] => $f::<false, false, false $(, $extra)*>($($arg),*),
+        }
+    };
+}
+use for_periodic;
 
 /// Both passes for one combination of periodic axes: the merged contact tally and the
 /// largest new speed squared.
@@ -1071,6 +1207,22 @@ impl ChunkTally {
         self.sliding_wall += sliding as usize;
         self.overlap_wall += relative_overlap;
         self.elastic_wall += elastic;
+    }
+
+    fn stats(&self) -> ContactStats {
+        let contacts = self.pairs + self.wall;
+        ContactStats {
+            pair_contacts: self.pairs,
+            wall_contacts: self.wall,
+            sliding_contacts: self.sliding_pairs + self.sliding_wall,
+            max_relative_overlap: self.max_overlap,
+            mean_relative_overlap: if contacts > 0 {
+                (self.overlap_pairs + self.overlap_wall) / contacts as f64
+            } else {
+                0.0
+            },
+            elastic_energy: self.elastic_pairs + self.elastic_wall,
+        }
     }
 
     fn merge(&mut self, o: &ChunkTally) {

@@ -148,20 +148,25 @@ pub struct Gate {
 
 impl Gate {
     pub fn new(list: &NeighborList) -> Self {
-        let half_skin = 0.5 * list.skin;
+        Self::at_drift(list.skip_distant, list.skin, list.max_radius, list.drift)
+    }
+
+    /// The gate of a list with these settings at drift `drift` (m).
+    pub fn at_drift(skip_distant: bool, skin: f64, max_radius: f64, drift: f64) -> Self {
+        let half_skin = 0.5 * skin;
         // NaN-safe: a NaN skin or drift also turns the gate off
-        let usable = half_skin > 0.0 && list.drift <= half_skin;
-        if !list.skip_distant || !usable {
+        let usable = half_skin > 0.0 && drift <= half_skin;
+        if !skip_distant || !usable {
             // off, no skin, or a drift past the rebuild point: test every entry (a
             // threshold never exceeds u16::MAX)
-            return Self { now: u16::MAX, drift: list.drift, per_m: 0.0, per_span: 0.0 };
+            return Self { now: u16::MAX, drift, per_m: 0.0, per_span: 0.0 };
         }
         let per_m = f64::from(u16::MAX) / half_skin;
         Self {
-            now: (list.drift * per_m).ceil().min(f64::from(u16::MAX)) as u16,
-            drift: list.drift,
+            now: (drift * per_m).ceil().min(f64::from(u16::MAX)) as u16,
+            drift,
             per_m,
-            per_span: 1.0 / (4.0 * list.max_radius + 2.0 * list.skin),
+            per_span: 1.0 / (4.0 * max_radius + 2.0 * skin),
         }
     }
 
@@ -327,6 +332,11 @@ impl NeighborList {
             max_radius,
             skip_distant: true,
         }
+    }
+
+    /// The largest particle radius the list was made for (m).
+    pub fn max_radius(&self) -> f64 {
+        self.max_radius
     }
 
     pub fn skin(&self) -> f64 {

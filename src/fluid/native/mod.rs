@@ -29,7 +29,6 @@
 pub mod par;
 pub mod pressure;
 pub mod stencil;
-pub mod team;
 
 use super::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::Grid;

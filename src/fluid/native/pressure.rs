@@ -11,7 +11,7 @@
 //! z-planes of every level large enough to share; smaller levels run on one thread.
 
 use super::stencil::{self, sum4, sum4x2, LowLinks};
-use super::team::{self, Shared, Team};
+use crate::team::{self, Shared, Team};
 use rayon::prelude::*;
 use std::ops::Range;
 

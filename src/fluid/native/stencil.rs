@@ -5,7 +5,7 @@
 //! loops, fixed blocks per thread in a team region), and partial sums are added in plane
 //! order, so results never depend on the thread count. Also the stacked momentum CG.
 
-use super::team::{self, Shared};
+use crate::team::{self, Shared};
 
 /// The `nx` values of a row starting at `start`.
 #[inline(always)]

@@ -1,15 +1,17 @@
-//! SPMD execution of the linear solvers: every thread of the current rayon pool runs the
-//! same closure once (`rayon::broadcast`), owns a fixed block of z-planes, and meets the
-//! others at a spinning barrier.
+//! SPMD execution: every thread of the current rayon pool runs the same closure once
+//! (`rayon::broadcast`), owns a fixed block of the work (z-planes of the fluid solvers,
+//! chunks of the DEM's neighbour list), and meets the others at a spinning barrier.
 //!
-//! Why not one rayon region per vector operation: a solve on 16 x 64 x 16 cells is a few
-//! hundred operations of 10-50 us each. Per region, rayon wakes a sleeping worker and
-//! hands the chunks to whichever thread steals them, so a vector's cache lines move
-//! between the two cores' L2 caches from one operation to the next. Measured here (2
-//! cores, a 64k-element pass followed by a serial quarter pass): rayon regions 63.8 us
-//! against 72.5 us serial, the team 44.0 us against an ideal 43.5 us. With a fixed block
-//! per thread each vector stays where it is used, and a barrier costs well under a
-//! microsecond.
+//! Why not one rayon region per pass: a solve on 16 x 64 x 16 cells is a few hundred
+//! operations of 10-50 us each, and a DEM step of 50k particles two passes of about 100 us.
+//! Per region, rayon wakes a sleeping worker and hands the chunks to whichever thread
+//! steals them, so data moves between the two cores' L2 caches from one pass to the next,
+//! and on these virtual machines the wake-up alone can cost as much as the pass. Measured
+//! here (2 cores, a 64k-element pass followed by a serial quarter pass): rayon regions
+//! 63.8 us against 72.5 us serial, the team 44.0 us against an ideal 43.5 us; two blocks
+//! of 68 us of arithmetic: a rayon region 185 us, the team with a barrier 75 us. With a
+//! fixed block per thread each vector stays where it is used, and a barrier costs well
+//! under a microsecond.
 //!
 //! Results never depend on the thread count: inner products are summed per plane (in a
 //! fixed order within the plane) and the plane sums added in plane order by every thread.

@@ -559,6 +559,7 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
     out.neighbors.clear();
     let mut stencil = Vec::with_capacity(27);
     let mut ranges = [(0u32, 0u32); 27];
+    let mut candidates: Vec<u32> = vec![0; 64];
     let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
     assert!(p.len() < IMAGE as usize, "at most 2^31 particles");
     // an interior particle is at least a cell (more than a skin) from every face, so a pair
@@ -583,12 +584,41 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
             // cells), visited in the general path's order, so the list is the same; no pair
             // of the block is farther apart than two cells, under half a box on any axis of
             // five cells or more, so the minimum image is the plain difference
+            //
+            // The rows hold a few particles each, a number that varies from particle to
+            // particle: looping over each row would mispredict its exit every time. So the
+            // candidates are gathered first, each row copying a fixed four slots and
+            // advancing by its true count (a longer row finishes in a loop), then tested in
+            // one loop that keeps them branch-free (written, then counted if within reach).
             let [nx, ny, _] = grid.dims;
             let [x, y, z] = c;
+            let mut n_cand = 0usize;
             for (yy, zz) in [(y, z), (y + 1, z), (y - 1, z + 1), (y, z + 1), (y + 1, z + 1)] {
                 let row = nx * (yy + ny * zz);
-                let (a, b) = (grid.cell_start[row + x - 1], grid.cell_start[row + x + 2]);
-                scan_slots(&mut out.neighbors, (i, xi, ri), a, b, p, skin, |d| d, plain_or_image);
+                let (a, b) = (grid.cell_start[row + x - 1] as usize, grid.cell_start[row + x + 2] as usize);
+                let a = a.max(i + 1);
+                let count = b.saturating_sub(a);
+                if candidates.len() < n_cand + count.max(4) {
+                    candidates.resize(2 * (n_cand + count.max(4)), 0);
+                }
+                for k in 0..4 {
+                    candidates[n_cand + k] = (a + k) as u32;
+                }
+                for k in 4..count {
+                    candidates[n_cand + k] = (a + k) as u32;
+                }
+                n_cand += count;
+            }
+            let mut n_found = 0usize;
+            for k in 0..n_cand {
+                let j = candidates[k] as usize;
+                let d2 = (xi - p.position_next[j]).norm_squared();
+                let reach = ri + p.radius[j] + skin;
+                candidates[n_found] = j as u32;
+                n_found += (d2 < reach * reach) as usize;
+            }
+            for &j in &candidates[..n_found] {
+                out.neighbors.push(plain_or_image(j as usize));
             }
             // interior cells are at least one cell (the cutoff) away from any wall
             out.offsets.push(out.neighbors.len() as u32);

@@ -97,6 +97,9 @@ pub struct Dem {
     pub collisions: bool,
     /// true: a fixed bed; particles keep their positions and zero velocity
     pub frozen: bool,
+    /// true inside [`Dem::run_steps`] after an in-place step: `position`, `velocity_prev`
+    /// and `angular_velocity_prev` hold nothing meaningful until the closing step
+    previous_stale: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -135,6 +138,7 @@ impl Dem {
             timing: StageTiming::default(),
             collisions: true,
             frozen: false,
+            previous_stale: false,
         };
         let p = &mut dem.particles;
         for i in 0..p.len() {
@@ -217,7 +221,7 @@ impl Dem {
     pub fn update_neighbors(&mut self) {
         if self.collisions && self.neighbors.needs_rebuild() {
             let t0 = std::time::Instant::now();
-            self.neighbors.rebuild(&mut self.particles, &self.domain);
+            self.neighbors.rebuild_live(&mut self.particles, &self.domain, self.previous_stale);
             self.timing.neighbor_rebuild += t0.elapsed().as_secs_f64();
         }
     }
@@ -236,6 +240,8 @@ impl Dem {
             self.force_kick(self.dt, self.dt, fluid, false);
         }
         self.timing.contact_forces += t1.elapsed().as_secs_f64();
+        // the step wrote every buffer (or, frozen, set both)
+        self.previous_stale = false;
         let p = &mut self.particles;
         std::mem::swap(&mut p.velocity, &mut p.velocity_prev);
         std::mem::swap(&mut p.angular_velocity, &mut p.angular_velocity_prev);
@@ -265,6 +271,7 @@ impl Dem {
                 } else {
                     let t1 = std::time::Instant::now();
                     self.force_kick(self.dt, self.dt, None, true);
+                    self.previous_stale = true;
                     self.timing.contact_forces += t1.elapsed().as_secs_f64();
                     self.time += self.dt;
                     self.step_count += 1;
@@ -396,6 +403,7 @@ impl Dem {
             }
         });
         let (done, drift) = result.get();
+        self.previous_stale = true;
         let seen = seen.into_inner();
         for stats in &seen {
             observe(stats);

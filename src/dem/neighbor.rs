@@ -381,6 +381,12 @@ impl NeighborList {
     /// Re-sort the particles by cell, rebuild the list, and carry the contact histories
     /// over by particle id.
     pub fn rebuild(&mut self, particles: &mut Particles, domain: &Domain) {
+        self.rebuild_live(particles, domain, false);
+    }
+
+    /// [`Self::rebuild`], not re-sorting the previous step's buffers when they are stale
+    /// (`Particles::permute_live`).
+    pub fn rebuild_live(&mut self, particles: &mut Particles, domain: &Domain, previous_stale: bool) {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
 
@@ -414,7 +420,7 @@ impl NeighborList {
         let cell_of: Vec<u32> = particles.position_next.par_iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
         let (start, order) = crate::util::counting_sort(&cell_of, n_cells);
         drop(cell_of);
-        particles.permute(&order);
+        particles.permute_live(&order, previous_stale);
         drop(order);
         grid.cell_start = start;
 

@@ -3,6 +3,7 @@
 //! permanent name of a particle and survives the permutation.
 
 use nalgebra::Vector3;
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -70,20 +71,89 @@ impl Particles {
 
     /// Reorder every array so that slot `k` holds what was in slot `order[k]`.
     pub fn permute(&mut self, order: &[u32]) {
-        fn apply<T: Copy + Send + Sync>(v: &mut Vec<T>, order: &[u32]) {
-            use rayon::prelude::*;
-            let new: Vec<T> = order.par_iter().map(|&o| v[o as usize]).collect();
-            *v = new;
+        self.permute_live(order, false);
+    }
+
+    /// [`Self::permute`], leaving out the buffers of the previous step (`position`,
+    /// `velocity_prev`, `angular_velocity_prev`) when `skip_previous`: in a run of in-place
+    /// steps they are stale and rewritten whole before anyone reads them.
+    ///
+    /// One parallel region gathers every array, block by block of `order`.
+    pub fn permute_live(&mut self, order: &[u32], skip_previous: bool) {
+        let n = self.len();
+        assert_eq!(order.len(), n);
+        /// The uninitialized storage of a new array, written in disjoint blocks.
+        struct Target<T>(*mut T);
+        // SAFETY: the blocks written through the pointer are disjoint (below)
+        unsafe impl<T: Send> Send for Target<T> {}
+        unsafe impl<T: Send> Sync for Target<T> {}
+        fn target<T>(v: &mut Vec<T>) -> Target<T> {
+            Target(v.as_mut_ptr())
         }
-        apply(&mut self.id, order);
-        apply(&mut self.position, order);
-        apply(&mut self.position_next, order);
-        apply(&mut self.velocity, order);
-        apply(&mut self.angular_velocity, order);
-        apply(&mut self.velocity_prev, order);
-        apply(&mut self.angular_velocity_prev, order);
-        apply(&mut self.radius, order);
-        apply(&mut self.inv_mass, order);
+        fn gather<T: Copy>(source: &[T], order: &[u32], base: usize, to: &Target<T>) {
+            for (k, &o) in order.iter().enumerate() {
+                // SAFETY: base + k < n = the target's capacity; each k is written once, by
+                // the one task that owns its block
+                unsafe { to.0.add(base + k).write(source[o as usize]) };
+            }
+        }
+        let v3 = || Vec::<Vector3<f64>>::with_capacity(n);
+        let (mut id, mut x, mut v, mut w, mut radius, mut inv_mass) = (
+            Vec::<u32>::with_capacity(n),
+            v3(),
+            v3(),
+            v3(),
+            Vec::<f64>::with_capacity(n),
+            Vec::<f64>::with_capacity(n),
+        );
+        let (mut x_old, mut v_old, mut w_old) =
+            if skip_previous { (Vec::new(), Vec::new(), Vec::new()) } else { (v3(), v3(), v3()) };
+        {
+            let (t_id, t_x, t_v, t_w, t_r, t_m) = (
+                target(&mut id),
+                target(&mut x),
+                target(&mut v),
+                target(&mut w),
+                target(&mut radius),
+                target(&mut inv_mass),
+            );
+            let (t_xo, t_vo, t_wo) = (target(&mut x_old), target(&mut v_old), target(&mut w_old));
+            const BLOCK: usize = 4096;
+            order.par_chunks(BLOCK).enumerate().for_each(|(b, order)| {
+                let base = b * BLOCK;
+                gather(&self.id, order, base, &t_id);
+                gather(&self.position_next, order, base, &t_x);
+                gather(&self.velocity, order, base, &t_v);
+                gather(&self.angular_velocity, order, base, &t_w);
+                gather(&self.radius, order, base, &t_r);
+                gather(&self.inv_mass, order, base, &t_m);
+                if !skip_previous {
+                    gather(&self.position, order, base, &t_xo);
+                    gather(&self.velocity_prev, order, base, &t_vo);
+                    gather(&self.angular_velocity_prev, order, base, &t_wo);
+                }
+            });
+        }
+        // SAFETY: the blocks cover 0..n, so every element of each array was written
+        unsafe {
+            id.set_len(n);
+            x.set_len(n);
+            v.set_len(n);
+            w.set_len(n);
+            radius.set_len(n);
+            inv_mass.set_len(n);
+        }
+        (self.id, self.position_next, self.velocity, self.angular_velocity, self.radius, self.inv_mass) =
+            (id, x, v, w, radius, inv_mass);
+        if !skip_previous {
+            // SAFETY: as above
+            unsafe {
+                x_old.set_len(n);
+                v_old.set_len(n);
+                w_old.set_len(n);
+            }
+            (self.position, self.velocity_prev, self.angular_velocity_prev) = (x_old, v_old, w_old);
+        }
     }
 
     /// Heap bytes held by the particle arrays.

@@ -103,6 +103,8 @@ pub struct ContactLaw {
     pub params: ContactParams,
     damping_factor: f64,
     tangential_stiffness: f64,
+    /// 1 / k_t (m/N), 0 without a tangential spring
+    tangential_compliance: f64,
 }
 
 impl ContactLaw {
@@ -110,6 +112,11 @@ impl ContactLaw {
         Self {
             damping_factor: params.damping_factor(),
             tangential_stiffness: params.tangential_stiffness_ratio * params.normal_stiffness,
+            tangential_compliance: if params.tangential_stiffness_ratio * params.normal_stiffness > 0.0 {
+                1.0 / (params.tangential_stiffness_ratio * params.normal_stiffness)
+            } else {
+                0.0
+            },
             params,
         }
     }
@@ -119,18 +126,21 @@ impl ContactLaw {
     #[inline(always)]
     pub fn force(&self, p: &PairKinematics, dist: f64, xi: &mut Vector3<f64>, dt: f64) -> PairResult {
         let overlap = p.radius_i + p.radius_j - dist;
-        let n = p.separation / dist;
+        // one division where the formulas have several: the force loop is bound by their
+        // latency
+        let n = p.separation * (1.0 / dist);
         // m_12 = 1/(1/m_i + 1/m_j): symmetric under i <-> j
         let reduced_mass = 1.0 / (p.inv_mass_i + p.inv_mass_j);
         let k_n = self.params.normal_stiffness;
-        let gamma_n = self.damping_factor * (k_n / reduced_mass).sqrt();
+        // gamma_n m_12 = c sqrt(k_n / m_12) m_12 = c sqrt(k_n m_12) (N s/m)
+        let normal_damping = self.damping_factor * (k_n * reduced_mass).sqrt();
 
         let v_rel = p.velocity_i - p.velocity_j;
         let spin_sum = p.spin_i * p.radius_i + p.spin_j * p.radius_j;
         // velocity of i's contact point relative to j's
         let v_contact = v_rel - spin_sum.cross(&n);
         let v_n = v_rel.dot(&n);
-        let f_n = k_n * overlap - gamma_n * reduced_mass * v_n;
+        let f_n = k_n * overlap - normal_damping * v_n;
         let v_t = v_contact - n * v_contact.dot(&n);
 
         let mut force = n * f_n;
@@ -147,9 +157,10 @@ impl ContactLaw {
                 *xi = if new_len2 > 0.0 { projected * (old_len2 / new_len2).sqrt() } else { Vector3::zeros() };
             }
             *xi += v_t * dt;
-            let gamma_t = self.params.tangential_damping_ratio * gamma_n;
+            // gamma_t m_12 (N s/m)
+            let tangential_damping = self.params.tangential_damping_ratio * normal_damping;
             let k_t = self.tangential_stiffness;
-            let mut f_t = -(*xi * k_t) - v_t * (gamma_t * reduced_mass);
+            let mut f_t = -(*xi * k_t) - v_t * tangential_damping;
             let limit = self.params.friction * f_n.abs();
             let f_t_len2 = f_t.norm_squared();
             if f_t_len2 > limit * limit {
@@ -157,7 +168,7 @@ impl ContactLaw {
                 let f_t_len = f_t_len2.sqrt();
                 f_t *= limit / f_t_len;
                 // spring stretched only as far as the slider allows (Luding 2008, eq. 12)
-                *xi = -(f_t + v_t * (gamma_t * reduced_mass)) / k_t;
+                *xi = -(f_t + v_t * tangential_damping) * self.tangential_compliance;
             }
             force += f_t;
             // contact point of i sits at -r_i n from its centre

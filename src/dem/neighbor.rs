@@ -412,7 +412,12 @@ impl NeighborList {
                 })
             })
             .collect();
-        carried.par_sort_unstable_by_key(|c| c.0);
+        // a parallel sort of a few thousand springs costs more in waking threads than it saves
+        if carried.len() < 1 << 15 {
+            carried.sort_unstable_by_key(|c| c.0);
+        } else {
+            carried.par_sort_unstable_by_key(|c| c.0);
+        }
 
         // 2. counting sort by cell (stable, so the order is reproducible)
         let grid = &mut self.grid;

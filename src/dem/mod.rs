@@ -337,6 +337,19 @@ impl Dem {
             let mut scratch = Scratch::new();
             let mut drift = drift0;
             let mut done = 0u64;
+            // the integration of chunk ci; callers make sure that ci and its sources are
+            // past their contact stage and that nobody changes them until the next barrier
+            let integrate = |ci: usize, scratch: &mut Scratch, step: &Kick| {
+                // SAFETY: as the callers make sure
+                let chunk = unsafe { chunks[ci].as_ref() };
+                let source = |src: usize| unsafe { chunks[src].as_ref() };
+                for_periodic!(
+                    domain.periodic,
+                    integrate_pass,
+                    [_],
+                    (ci, out.chunk(ci), Some(chunk), source, scratch, &state, domain, step, None)
+                )
+            };
             loop {
                 let parity = (done % 2) as usize;
                 let gate = neighbor::Gate::at_drift(skip, skin, max_radius, drift);
@@ -354,31 +367,15 @@ impl Dem {
                     );
                     tallies[parity][ci].set(t);
                     if is_fused[k] {
-                        // SAFETY: the chunk and its sources are this block's, all done
-                        let chunk = unsafe { chunks[ci].as_ref() };
-                        let source = |src: usize| unsafe { chunks[src].as_ref() };
-                        let m = for_periodic!(
-                            domain.periodic,
-                            integrate_pass,
-                            [_],
-                            (ci, out.chunk(ci), Some(chunk), source, &mut scratch, &state, domain, &step, None)
-                        );
-                        max_speed2 = max_speed2.max(m);
+                        // the chunk and its sources are this block's, all done
+                        max_speed2 = max_speed2.max(integrate(ci, &mut scratch, &step));
                     }
                 }
                 team.barrier();
                 for &ci in my_left {
-                    // SAFETY: every contact stage is done; chunks are only read until the
-                    // second barrier
-                    let chunk = unsafe { chunks[ci].as_ref() };
-                    let source = |src: usize| unsafe { chunks[src].as_ref() };
-                    let m = for_periodic!(
-                        domain.periodic,
-                        integrate_pass,
-                        [_],
-                        (ci, out.chunk(ci), Some(chunk), source, &mut scratch, &state, domain, &step, None)
-                    );
-                    max_speed2 = max_speed2.max(m);
+                    // every contact stage is done; chunks are only read until the second
+                    // barrier
+                    max_speed2 = max_speed2.max(integrate(ci, &mut scratch, &step));
                 }
                 speeds[parity][team.index].set(max_speed2);
                 team.barrier();

@@ -333,6 +333,8 @@ impl Dem {
             let is_fused: Vec<bool> = mine.clone().map(fused).collect();
             let left: Vec<usize> = (0..n_chunks).filter(|&ci| !fused(ci)).collect();
             let my_left = &left[team.block(left.len())];
+            // no thread takes a chunk `as_mut` before every thread has read the sources
+            team.barrier();
             let mut hits = Vec::new();
             let mut scratch = Scratch::new();
             let mut drift = drift0;

@@ -187,8 +187,9 @@ impl Dem {
     }
 
     /// Forces at `position_next`, kicked into the `_prev` velocity buffers with step
-    /// `kick` and drifted into the `position` buffer; `history_dt` advances the
-    /// tangential springs. Buffers are swapped by the caller.
+    /// `kick` and drifted into the `position` buffer (`in_place`: into `velocity` and
+    /// `position_next` themselves); `history_dt` advances the tangential springs.
+    /// Double buffers are swapped by the caller.
     fn force_kick(&mut self, kick: f64, history_dt: f64, fluid: Option<&FluidForces>, in_place: bool) {
         let (stats, max_speed) = force_kick(
             &mut self.particles,
@@ -265,23 +266,23 @@ impl Dem {
         let mut k = 0;
         while k < steps {
             self.update_neighbors();
-            if k + 1 == steps || self.frozen || !self.collisions || self.neighbors.chunks.is_empty() {
-                if k + 1 == steps || self.frozen {
-                    self.advance(None);
-                } else {
-                    let t1 = std::time::Instant::now();
-                    self.force_kick(self.dt, self.dt, None, true);
-                    self.previous_stale = true;
-                    self.timing.contact_forces += t1.elapsed().as_secs_f64();
-                    self.time += self.dt;
-                    self.step_count += 1;
-                }
-                observe(&self.stats);
-                k += 1;
-            } else {
+            if k + 1 == steps || self.frozen {
+                self.advance(None);
+            } else if self.collisions && !self.neighbors.chunks.is_empty() {
                 // up to the last step, which must be double-buffered
                 k += self.in_place_steps(steps - 1 - k, &mut observe);
+                continue;
+            } else {
+                // no contacts: one in-place pass of the integration
+                let t1 = std::time::Instant::now();
+                self.force_kick(self.dt, self.dt, None, true);
+                self.previous_stale = true;
+                self.timing.contact_forces += t1.elapsed().as_secs_f64();
+                self.time += self.dt;
+                self.step_count += 1;
             }
+            observe(&self.stats);
+            k += 1;
         }
     }
 
@@ -319,11 +320,10 @@ impl Dem {
         let seen = ChunkCell::new(Vec::new());
 
         crate::team::run(0, |team| {
-            // the blocks (those of `Team::block`) and what is left for after the barrier:
-            // fixed until the rebuild
+            // the blocks and what is left for after the barrier: fixed until the rebuild
             let mut block_start = vec![0usize; n_chunks];
             for b in 0..team.size {
-                let blk = n_chunks * b / team.size..n_chunks * (b + 1) / team.size;
+                let blk = team.block_of(b, n_chunks);
                 block_start[blk.clone()].fill(blk.start);
             }
             // SAFETY: nothing writes `sources` (a rebuild does) and no `as_mut` is in use yet

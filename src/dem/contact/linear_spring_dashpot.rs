@@ -109,14 +109,11 @@ pub struct ContactLaw {
 
 impl ContactLaw {
     pub fn new(params: ContactParams) -> Self {
+        let k_t = params.tangential_stiffness_ratio * params.normal_stiffness;
         Self {
             damping_factor: params.damping_factor(),
-            tangential_stiffness: params.tangential_stiffness_ratio * params.normal_stiffness,
-            tangential_compliance: if params.tangential_stiffness_ratio * params.normal_stiffness > 0.0 {
-                1.0 / (params.tangential_stiffness_ratio * params.normal_stiffness)
-            } else {
-                0.0
-            },
+            tangential_stiffness: k_t,
+            tangential_compliance: if k_t > 0.0 { 1.0 / k_t } else { 0.0 },
             params,
         }
     }

@@ -140,25 +140,31 @@ pub fn run(planes: usize, f: impl Fn(&Team) + Sync) {
 /// vector mutably for the region; the accessors are unsafe because the caller must keep
 /// to the team discipline: between two barriers an element is either written by one
 /// thread and read by no other, or only read.
-#[derive(Clone, Copy)]
-pub struct Shared<'a> {
-    ptr: *mut f64,
+pub struct Shared<'a, T = f64> {
+    ptr: *mut T,
     len: usize,
-    _borrow: PhantomData<&'a mut [f64]>,
+    _borrow: PhantomData<&'a mut [T]>,
 }
 
-// SAFETY: access goes through the unsafe accessors, whose contract rules out data races
-unsafe impl Send for Shared<'_> {}
-unsafe impl Sync for Shared<'_> {}
+impl<T> Clone for Shared<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for Shared<'_, T> {}
 
-impl<'a> Shared<'a> {
-    pub fn new(v: &'a mut [f64]) -> Self {
+// SAFETY: access goes through the unsafe accessors, whose contract rules out data races
+unsafe impl<T: Send> Send for Shared<'_, T> {}
+unsafe impl<T: Send + Sync> Sync for Shared<'_, T> {}
+
+impl<'a, T> Shared<'a, T> {
+    pub fn new(v: &'a mut [T]) -> Self {
         Self { ptr: v.as_mut_ptr(), len: v.len(), _borrow: PhantomData }
     }
 
     /// # Safety
     /// No thread writes any element while the returned slice is in use.
-    pub unsafe fn read(&self) -> &'a [f64] {
+    pub unsafe fn read(&self) -> &'a [T] {
         std::slice::from_raw_parts(self.ptr, self.len)
     }
 
@@ -166,7 +172,7 @@ impl<'a> Shared<'a> {
     /// be writing theirs (`read` would cover elements being written).
     /// # Safety
     /// No thread writes any element of `range` while the returned slice is in use.
-    pub unsafe fn read_part(&self, range: Range<usize>) -> &'a [f64] {
+    pub unsafe fn read_part(&self, range: Range<usize>) -> &'a [T] {
         assert!(range.start <= range.end && range.end <= self.len);
         std::slice::from_raw_parts(self.ptr.add(range.start), range.end - range.start)
     }
@@ -174,14 +180,23 @@ impl<'a> Shared<'a> {
     /// # Safety
     /// No other thread reads or writes `range` while the returned slice is in use.
     #[allow(clippy::mut_from_ref)]
-    pub unsafe fn write(&self, range: Range<usize>) -> &'a mut [f64] {
+    pub unsafe fn write(&self, range: Range<usize>) -> &'a mut [T] {
         assert!(range.start <= range.end && range.end <= self.len);
         std::slice::from_raw_parts_mut(self.ptr.add(range.start), range.end - range.start)
     }
 
+    /// Write element k (the scattered writes of a sort).
+    /// # Safety
+    /// No other thread reads or writes element k while this runs.
+    #[inline(always)]
+    pub unsafe fn set(&self, k: usize, value: T) {
+        assert!(k < self.len);
+        self.ptr.add(k).write(value)
+    }
+
     /// The raw base pointer, for kernels (the red-black smoother) whose reads and writes
     /// interleave within one vector.
-    pub fn ptr(&self) -> *mut f64 {
+    pub fn ptr(&self) -> *mut T {
         self.ptr
     }
 }

@@ -18,10 +18,11 @@
 //! (oriented from the lower id, negated when the owner changes side), so they survive
 //! re-sorting.
 
+use super::cells::ChunkCell;
 use super::domain::Domain;
-use super::particles::Particles;
+use super::particles::{Particles, Resorted};
+use crate::team::Shared;
 use nalgebra::Vector3;
-use rayon::prelude::*;
 
 /// Entries at or above this index are walls: `WALL_BASE + 2 * axis + side` (side 0 = low).
 pub const WALL_BASE: u32 = u32::MAX - 8;
@@ -179,14 +180,14 @@ impl Gate {
     }
 }
 
-/// Uniform grid of cells no smaller than the interaction cutoff.
-#[derive(Clone, Debug, Default)]
+/// Uniform grid of cells no smaller than the interaction cutoff. After a re-sort by cell
+/// the particles of cell c are the slots `cell_start[c]..cell_start[c + 1]`, an array
+/// held only while the lists are built.
+#[derive(Clone, Copy, Debug, Default)]
 pub struct CellGrid {
     pub dims: [usize; 3],
     pub width: Vector3<f64>,
     pub inv_width: Vector3<f64>,
-    /// after sorting, particles of cell c are slots cell_start[c]..cell_start[c+1]
-    pub cell_start: Vec<u32>,
 }
 
 impl CellGrid {
@@ -197,7 +198,7 @@ impl CellGrid {
             dims[k] = ((domain.length[k] / cutoff).floor() as usize).max(1);
             width[k] = domain.length[k] / dims[k] as f64;
         }
-        Self { dims, width, inv_width: width.map(|w| 1.0 / w), cell_start: Vec::new() }
+        Self { dims, width, inv_width: width.map(|w| 1.0 / w) }
     }
 
     #[inline(always)]
@@ -226,7 +227,7 @@ impl CellGrid {
     /// consecutive range of sorted particles unless the row wraps. Needs dims >= 3 on
     /// periodic axes (smaller grids use [`Self::stencil`]).
     #[inline(always)]
-    fn row_ranges(&self, c: [usize; 3], periodic: &[bool; 3], out: &mut [(u32, u32); 18]) -> usize {
+    fn row_ranges(&self, cell_start: &[u32], c: [usize; 3], periodic: &[bool; 3], out: &mut [(u32, u32); 18]) -> usize {
         let [nx, ny, nz] = self.dims;
         let mut count = 0;
         let neighbours = |v: usize, n: usize, p: bool| -> ([usize; 3], usize) {
@@ -268,7 +269,7 @@ impl CellGrid {
             for &y in &ys[..yk] {
                 let row = nx * (y + ny * z);
                 for &(lo, hi) in &pieces[..np] {
-                    out[count] = (self.cell_start[row + lo], self.cell_start[row + hi + 1]);
+                    out[count] = (cell_start[row + lo], cell_start[row + hi + 1]);
                     count += 1;
                 }
             }
@@ -369,9 +370,7 @@ impl NeighborList {
     }
 
     pub fn heap_bytes(&self) -> usize {
-        self.chunks.iter().map(Chunk::heap_bytes).sum::<usize>()
-            + self.chunks.capacity() * std::mem::size_of::<Chunk>()
-            + self.grid.cell_start.capacity() * 4
+        self.chunks.iter().map(Chunk::heap_bytes).sum::<usize>() + self.chunks.capacity() * std::mem::size_of::<Chunk>()
     }
 
     pub fn contact_count(&self) -> usize {
@@ -385,67 +384,148 @@ impl NeighborList {
     }
 
     /// [`Self::rebuild`], not re-sorting the previous step's buffers when they are stale
-    /// (`Particles::permute_live`).
+    /// ([`Resorted`]).
+    ///
+    /// The whole rebuild is one region of a team of threads ([`crate::team`]) in four
+    /// phases parted by barriers, each split so that no result depends on the thread count:
+    /// 1. each thread collects the contact springs of its block of the old chunks, keyed by
+    ///    (lower id, higher id or wall) and seen from the lower id, and sorts them (keys
+    ///    are unique: any split finds the same spring); and the cells of its block of
+    ///    particles;
+    /// 2. a stable counting sort by cell: each thread counts the particles of its block
+    ///    of cells, and after a barrier scatters them (every thread scans all particles,
+    ///    in slot order, so the order is the serial one);
+    /// 3. the re-sort, each thread gathering the new slots of its block of chunks;
+    /// 4. the half lists (j > i only) of those chunks, straight into them, with their
+    ///    springs: particles are sorted by cell, so clamping each candidate range at i + 1
+    ///    skips half the scan. (Fixed blocks, not chunks handed to whichever thread is
+    ///    free: the lists read what the thread has just gathered, and 2 threads took
+    ///    0.25 s for what fixed blocks do in 0.21, 50k particles, phi 0.1.)
     pub fn rebuild_live(&mut self, particles: &mut Particles, domain: &Domain, previous_stale: bool) {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
+        assert!(n < IMAGE as usize, "at most 2^31 particles");
+        let n_cells = self.grid.n_cells();
+        let n_chunks = n.div_ceil(CHUNK);
+        let old_chunks = self.chunks.len();
+        if old_chunks < n_chunks {
+            self.chunks.resize_with(n_chunks, Chunk::default);
+        }
+        let threads = rayon::current_num_threads().max(1);
+        let carried: Vec<ChunkCell<Vec<Carried>>> = (0..threads).map(|_| ChunkCell::new(Vec::new())).collect();
+        let totals: Vec<ChunkCell<u32>> = (0..threads).map(|_| ChunkCell::new(0)).collect();
+        let mut cell_of = vec![0u32; n];
+        let mut order = vec![0u32; n];
+        let mut cell_start = vec![0u32; n_cells + 1];
+        let (cell_of, order_w, start_w) =
+            (Shared::new(&mut cell_of[..]), Shared::new(&mut order[..]), Shared::new(&mut cell_start[..]));
+        let resorted = Resorted::new(n, previous_stale);
+        let targets: Vec<ChunkCell<Vec<u32>>> = (0..n_chunks).map(|_| ChunkCell::new(Vec::new())).collect();
+        let chunks = ChunkCell::from_mut(&mut self.chunks[..]);
+        let (skin, p) = (self.skin, &*particles);
+        let grid = self.grid;
 
-        // 1. active contacts keyed by (lower id, higher id or wall), the spring seen from
-        //    the lower id; keys are unique, so the unstable parallel sort gives one order
-        let ids = &particles.id;
-        let mut carried: Vec<(u64, Vector3<f64>)> = self
-            .chunks
-            .par_iter()
-            .flat_map_iter(|chunk| {
-                (0..chunk.len()).flat_map(move |local| {
-                    let id_i = ids[chunk.start + local];
-                    chunk.entries(local).filter_map(move |e| {
+        // a thread's slots are those of its block of chunks, where it builds the lists and
+        // where the steps that follow run it (`Dem::in_place_steps`): what it writes stays
+        // in its own cache
+        let my_slots = |team: &crate::team::Team| {
+            let chunks = team.block(n_chunks);
+            (chunks.start * CHUNK).min(n)..(chunks.end * CHUNK).min(n)
+        };
+        crate::team::run(0, |team| {
+            // 1. springs and cells
+            let mut mine = Vec::new();
+            for ci in team.block(old_chunks) {
+                // SAFETY: the old chunks are only read until phase 4, after three barriers
+                let chunk = unsafe { chunks[ci].as_ref() };
+                for local in 0..chunk.len() {
+                    let id_i = p.id[chunk.start + local];
+                    for e in chunk.entries(local) {
                         let slot = chunk.history_slot[e];
-                        (slot != NO_HISTORY).then(|| {
+                        if slot != NO_HISTORY {
                             let entry = chunk.neighbors[e];
-                            let id_j = partner(entry).map_or(entry, |j| ids[j]);
+                            let id_j = partner(entry).map_or(entry, |j| p.id[j]);
                             let (key, flip) = spring_key(id_i, id_j);
                             let spring = chunk.history[slot as usize];
-                            (key, if flip { -spring } else { spring })
-                        })
-                    })
-                })
-            })
-            .collect();
-        // a parallel sort of a few thousand springs costs more in waking threads than it saves
-        if carried.len() < 1 << 15 {
-            carried.sort_unstable_by_key(|c| c.0);
-        } else {
-            carried.par_sort_unstable_by_key(|c| c.0);
-        }
+                            mine.push((key, if flip { -spring } else { spring }));
+                        }
+                    }
+                }
+            }
+            mine.sort_unstable_by_key(|c| c.0);
+            // SAFETY: entry `index` is this thread's; read by all only after the barriers
+            unsafe { *carried[team.index].as_mut() = mine };
+            let block = my_slots(team);
+            // SAFETY: this thread's block of cell_of, read by all only after the barrier
+            let cells = unsafe { cell_of.write(block.clone()) };
+            for (c, x) in cells.iter_mut().zip(&p.position_next[block]) {
+                *c = grid.index(grid.coord(x)) as u32;
+            }
+            team.barrier();
 
-        // 2. counting sort by cell (stable, so the order is reproducible)
-        let grid = &mut self.grid;
-        let n_cells = grid.n_cells();
-        let cell_of: Vec<u32> = particles.position_next.par_iter().map(|x| grid.index(grid.coord(x)) as u32).collect();
-        let (start, order) = crate::util::counting_sort(&cell_of, n_cells);
-        drop(cell_of);
-        particles.permute_live(&order, previous_stale);
-        drop(order);
-        grid.cell_start = start;
+            // 2. counting sort: counts and their inclusive prefix sum over this thread's
+            //    block of cells, the running total in a register
+            // SAFETY: every block of cell_of is written (barrier) and none is written again
+            let cell_of = unsafe { cell_of.read() };
+            let my_cells = team.block(n_cells);
+            let (lo, hi) = (my_cells.start as u32, my_cells.end as u32);
+            // SAFETY: this thread's block of the starts; nobody else touches it in phase 2
+            let start = unsafe { start_w.write(my_cells.clone()) };
+            for &c in cell_of {
+                if c >= lo && c < hi {
+                    start[(c - lo) as usize] += 1;
+                }
+            }
+            let mut total = 0u32;
+            for s in start.iter_mut() {
+                total += *s;
+                *s = total;
+            }
+            totals[team.index].set(total);
+            team.barrier();
+            // every end shifted by the particles of the lower blocks, then a backward scatter
+            // that turns each end into the start (and keeps equal cells in slot order)
+            let offset: u32 = totals[..team.index].iter().map(ChunkCell::get).sum();
+            for s in start.iter_mut() {
+                *s += offset;
+            }
+            for (i, &c) in cell_of.iter().enumerate().rev() {
+                if c >= lo && c < hi {
+                    let s = &mut start[(c - lo) as usize];
+                    *s -= 1;
+                    // SAFETY: slot *s of the order lies in this block of cells' range,
+                    // written once
+                    unsafe { order_w.set(*s as usize, i as u32) };
+                }
+            }
+            if team.index + 1 == team.size {
+                // SAFETY: the sentinel belongs to no block of cells
+                unsafe { start_w.set(n_cells, n as u32) };
+            }
+            team.barrier();
 
-        // 3. the half lists (j > i only) in parallel, straight into the chunks: particles
-        //    are sorted by cell, so clamping each candidate range at i + 1 skips half the
-        //    scan
-        let n_chunks = n.div_ceil(CHUNK);
-        self.chunks.resize_with(n_chunks, Chunk::default);
-        self.chunks.truncate(n_chunks);
-        let grid = &self.grid;
-        let skin = self.skin;
-        let p = &*particles;
-        let targets: Vec<Vec<u32>> = self
-            .chunks
-            .par_iter_mut()
-            .enumerate()
-            .map(|(ci, chunk)| {
+            // 3. the re-sort
+            // SAFETY: the order is complete (barrier) and not written again
+            let order = unsafe { order_w.read() };
+            let block = my_slots(team);
+            // SAFETY: this thread's block of new slots
+            unsafe { resorted.gather(p, &order[block.clone()], block.start) };
+            team.barrier();
+
+            // 4. the lists
+            // SAFETY: every slot gathered and every start final (barriers); only read now
+            let (position, radius, id) = unsafe { resorted.sorted() };
+            let sorted = Sorted { position, radius, id };
+            // SAFETY: as above
+            let cell_start = unsafe { start_w.read() };
+            let carried: Vec<&[Carried]> = carried.iter().map(|c| unsafe { c.as_ref() }.as_slice()).collect();
+            for ci in team.block(n_chunks) {
+                // SAFETY: chunk ci is claimed by this thread alone (the counter), and no
+                // thread reads old chunks any more
+                let chunk = unsafe { chunks[ci].as_mut() };
                 let (start, end) = (ci * CHUNK, ((ci + 1) * CHUNK).min(n));
-                half_list(chunk, start, end, p, domain, grid, skin);
-                carry_springs(chunk, p, domain, &carried);
+                half_list(chunk, start, end, &sorted, domain, &grid, cell_start, skin);
+                carry_springs(chunk, &sorted, domain, &carried);
                 // the higher chunks this one sends reactions to
                 let mut t: Vec<u32> = chunk
                     .neighbors
@@ -456,16 +536,20 @@ impl NeighborList {
                     .collect();
                 t.sort_unstable();
                 t.dedup();
-                t
-            })
-            .collect();
+                // SAFETY: target list ci belongs to the chunk's claimant
+                unsafe { *targets[ci].as_mut() = t };
+            }
+        });
+        // SAFETY: the team is done: every slot was gathered
+        unsafe { resorted.install(particles) };
+        self.chunks.truncate(n_chunks);
 
-        // 4. invert: the sources of each chunk, ascending by construction
+        // the sources of each chunk, ascending by construction
         for chunk in &mut self.chunks {
             chunk.sources.clear();
         }
-        for (ci, t) in targets.iter().enumerate() {
-            for &tc in t {
+        for (ci, t) in targets.into_iter().enumerate() {
+            for tc in t.into_inner() {
                 self.chunks[tc as usize].sources.push(ci as u32);
             }
         }
@@ -474,10 +558,23 @@ impl NeighborList {
             trim(&mut chunk.sources, s);
         }
         // the cells are only needed while building: do not hold their memory between builds
-        self.grid.cell_start = Vec::new();
+        drop(cell_start);
         self.drift = 0.0;
         self.builds += 1;
     }
+}
+
+/// A spring carried over a rebuild: its key ([`spring_key`]) and the spring seen from the
+/// lower id (m).
+type Carried = (u64, Vector3<f64>);
+
+/// The particle arrays a list is built from, in the new slot order.
+#[derive(Clone, Copy)]
+struct Sorted<'a> {
+    /// m, where the next force evaluation happens (`position_next`)
+    position: &'a [Vector3<f64>],
+    radius: &'a [f64],
+    id: &'a [u32],
 }
 
 /// The carried-spring key of entry (i, j): (lower id, higher id or wall; a wall's code
@@ -494,17 +591,17 @@ fn spring_key(id_i: u32, id_j: u32) -> (u64, bool) {
 
 /// Give the chunk's entries in contact now their spring from before the rebuild, by id
 /// (so re-sorting is harmless), oriented from the entry's particle.
-fn carry_springs(chunk: &mut Chunk, p: &Particles, domain: &Domain, carried: &[(u64, Vector3<f64>)]) {
+fn carry_springs(chunk: &mut Chunk, p: &Sorted, domain: &Domain, carried: &[&[Carried]]) {
     chunk.history.clear();
     chunk.history_next.clear();
     for local in 0..chunk.len() {
         let i = chunk.start + local;
-        let (xi, ri) = (p.position_next[i], p.radius[i]);
+        let (xi, ri) = (p.position[i], p.radius[i]);
         for e in chunk.entries(local) {
             let entry = chunk.neighbors[e];
             let (touching, id_j) = if let Some(j) = partner(entry) {
                 let reach = ri + p.radius[j];
-                (domain.min_image(xi - p.position_next[j]).norm_squared() < reach * reach, p.id[j])
+                (domain.min_image(xi - p.position[j]).norm_squared() < reach * reach, p.id[j])
             } else {
                 let w = entry - WALL_BASE;
                 let j = entry;
@@ -514,9 +611,11 @@ fn carry_springs(chunk: &mut Chunk, p: &Particles, domain: &Domain, carried: &[(
             };
             if touching {
                 let (key, flip) = spring_key(p.id[i], id_j);
-                if let Ok(k) = carried.binary_search_by_key(&key, |c| c.0) {
+                // keys are unique: at most one of the sorted parts holds it
+                if let Some(spring) =
+                    carried.iter().find_map(|part| part.binary_search_by_key(&key, |c| c.0).ok().map(|k| part[k].1))
+                {
                     chunk.history_slot[e] = chunk.history.len() as u32;
-                    let spring = carried[k].1;
                     chunk.history.push(if flip { -spring } else { spring });
                 }
             }
@@ -544,13 +643,13 @@ fn scan_slots(
     (i, xi, ri): (usize, Vector3<f64>, f64),
     a: u32,
     b: u32,
-    p: &Particles,
+    p: &Sorted,
     skin: f64,
     image: impl Fn(Vector3<f64>) -> Vector3<f64>,
     entry: impl Fn(usize) -> u32,
 ) {
     for j in (a as usize).max(i + 1)..b as usize {
-        let d = image(xi - p.position_next[j]);
+        let d = image(xi - p.position[j]);
         let reach = ri + p.radius[j] + skin;
         if d.norm_squared() < reach * reach {
             list.push(entry(j));
@@ -561,7 +660,17 @@ fn scan_slots(
 /// The chunk's lists: forward neighbours (slot j > i, within the cutoff plus skin) and
 /// nearby walls of the particles start..end, as local CSR, with no springs yet.
 #[inline(never)]
-fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &Domain, grid: &CellGrid, skin: f64) {
+#[allow(clippy::too_many_arguments)]
+fn half_list(
+    out: &mut Chunk,
+    start: usize,
+    end: usize,
+    p: &Sorted,
+    domain: &Domain,
+    grid: &CellGrid,
+    cell_start: &[u32],
+    skin: f64,
+) {
     out.start = start;
     out.offsets.clear();
     out.offsets.reserve_exact(end - start + 1);
@@ -572,12 +681,11 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
     let mut ranges = [(0u32, 0u32); 27];
     let mut candidates: Vec<u32> = vec![0; 64];
     let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
-    assert!(p.len() < IMAGE as usize, "at most 2^31 particles");
     // an interior particle is at least a cell (more than a skin) from every face, so a pair
     // with it stays plain if the partner cannot wrap before the next rebuild: it moves
     // under half a skin, so a skin from every periodic face is enough
     let plain_or_image = |j: usize| {
-        let x = p.position_next[j];
+        let x = p.position[j];
         let safe = (0..3).all(|k| !domain.periodic[k] || (x[k] >= skin && x[k] <= domain.length[k] - skin));
         if safe {
             j as u32
@@ -586,7 +694,7 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
         }
     };
     for i in start..end {
-        let xi = p.position_next[i];
+        let xi = p.position[i];
         let ri = p.radius[i];
         let c = grid.coord(&xi);
         if interior_fast_path(grid, c) {
@@ -606,7 +714,7 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
             let mut n_cand = 0usize;
             for (yy, zz) in [(y, z), (y + 1, z), (y - 1, z + 1), (y, z + 1), (y + 1, z + 1)] {
                 let row = nx * (yy + ny * zz);
-                let (a, b) = (grid.cell_start[row + x - 1] as usize, grid.cell_start[row + x + 2] as usize);
+                let (a, b) = (cell_start[row + x - 1] as usize, cell_start[row + x + 2] as usize);
                 let a = a.max(i + 1);
                 let count = b.saturating_sub(a);
                 if candidates.len() < n_cand + count.max(4) {
@@ -623,7 +731,7 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
             let mut n_found = 0usize;
             for k in 0..n_cand {
                 let j = candidates[k] as usize;
-                let d2 = (xi - p.position_next[j]).norm_squared();
+                let d2 = (xi - p.position[j]).norm_squared();
                 let reach = ri + p.radius[j] + skin;
                 candidates[n_found] = j as u32;
                 n_found += (d2 < reach * reach) as usize;
@@ -639,12 +747,12 @@ fn half_list(out: &mut Chunk, start: usize, end: usize, p: &Particles, domain: &
             // tiny periodic grids: explicit, de-duplicated cell list
             grid.stencil(c, &domain.periodic, &mut stencil);
             for (k, &cell) in stencil.iter().enumerate() {
-                ranges[k] = (grid.cell_start[cell], grid.cell_start[cell + 1]);
+                ranges[k] = (cell_start[cell], cell_start[cell + 1]);
             }
             stencil.len()
         } else {
             let mut r18 = [(0u32, 0u32); 18];
-            let m = grid.row_ranges(c, &domain.periodic, &mut r18);
+            let m = grid.row_ranges(cell_start, c, &domain.periodic, &mut r18);
             ranges[..m].copy_from_slice(&r18[..m]);
             m
         };

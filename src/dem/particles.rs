@@ -3,7 +3,6 @@
 //! permanent name of a particle and survives the permutation.
 
 use nalgebra::Vector3;
-use rayon::prelude::*;
 use std::f64::consts::PI;
 
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -69,93 +68,6 @@ impl Particles {
         sphere_volume(self.radius[i])
     }
 
-    /// Reorder every array so that slot `k` holds what was in slot `order[k]`.
-    pub fn permute(&mut self, order: &[u32]) {
-        self.permute_live(order, false);
-    }
-
-    /// [`Self::permute`], leaving out the buffers of the previous step (`position`,
-    /// `velocity_prev`, `angular_velocity_prev`) when `skip_previous`: in a run of in-place
-    /// steps they are stale and rewritten whole before anyone reads them.
-    ///
-    /// One parallel region gathers every array, block by block of `order`.
-    pub fn permute_live(&mut self, order: &[u32], skip_previous: bool) {
-        let n = self.len();
-        assert_eq!(order.len(), n);
-        /// The uninitialized storage of a new array, written in disjoint blocks.
-        struct Target<T>(*mut T);
-        // SAFETY: the blocks written through the pointer are disjoint (below)
-        unsafe impl<T: Send> Send for Target<T> {}
-        unsafe impl<T: Send> Sync for Target<T> {}
-        fn target<T>(v: &mut Vec<T>) -> Target<T> {
-            Target(v.as_mut_ptr())
-        }
-        fn gather<T: Copy>(source: &[T], order: &[u32], base: usize, to: &Target<T>) {
-            for (k, &o) in order.iter().enumerate() {
-                // SAFETY: base + k < n = the target's capacity; each k is written once, by
-                // the one task that owns its block
-                unsafe { to.0.add(base + k).write(source[o as usize]) };
-            }
-        }
-        let v3 = || Vec::<Vector3<f64>>::with_capacity(n);
-        let (mut id, mut x, mut v, mut w, mut radius, mut inv_mass) = (
-            Vec::<u32>::with_capacity(n),
-            v3(),
-            v3(),
-            v3(),
-            Vec::<f64>::with_capacity(n),
-            Vec::<f64>::with_capacity(n),
-        );
-        let (mut x_old, mut v_old, mut w_old) =
-            if skip_previous { (Vec::new(), Vec::new(), Vec::new()) } else { (v3(), v3(), v3()) };
-        {
-            let (t_id, t_x, t_v, t_w, t_r, t_m) = (
-                target(&mut id),
-                target(&mut x),
-                target(&mut v),
-                target(&mut w),
-                target(&mut radius),
-                target(&mut inv_mass),
-            );
-            let (t_xo, t_vo, t_wo) = (target(&mut x_old), target(&mut v_old), target(&mut w_old));
-            const BLOCK: usize = 4096;
-            order.par_chunks(BLOCK).enumerate().for_each(|(b, order)| {
-                let base = b * BLOCK;
-                gather(&self.id, order, base, &t_id);
-                gather(&self.position_next, order, base, &t_x);
-                gather(&self.velocity, order, base, &t_v);
-                gather(&self.angular_velocity, order, base, &t_w);
-                gather(&self.radius, order, base, &t_r);
-                gather(&self.inv_mass, order, base, &t_m);
-                if !skip_previous {
-                    gather(&self.position, order, base, &t_xo);
-                    gather(&self.velocity_prev, order, base, &t_vo);
-                    gather(&self.angular_velocity_prev, order, base, &t_wo);
-                }
-            });
-        }
-        // SAFETY: the blocks cover 0..n, so every element of each array was written
-        unsafe {
-            id.set_len(n);
-            x.set_len(n);
-            v.set_len(n);
-            w.set_len(n);
-            radius.set_len(n);
-            inv_mass.set_len(n);
-        }
-        (self.id, self.position_next, self.velocity, self.angular_velocity, self.radius, self.inv_mass) =
-            (id, x, v, w, radius, inv_mass);
-        if !skip_previous {
-            // SAFETY: as above
-            unsafe {
-                x_old.set_len(n);
-                v_old.set_len(n);
-                w_old.set_len(n);
-            }
-            (self.position, self.velocity_prev, self.angular_velocity_prev) = (x_old, v_old, w_old);
-        }
-    }
-
     /// Heap bytes held by the particle arrays.
     pub fn heap_bytes(&self) -> usize {
         let v3 = std::mem::size_of::<Vector3<f64>>();
@@ -198,4 +110,131 @@ pub fn sphere_volume(radius: f64) -> f64 {
 
 pub fn sphere_mass(radius: f64, density: f64) -> f64 {
     density * sphere_volume(radius)
+}
+
+/// The arrays of a re-sort by cell under construction: new slot `k` takes what old slot
+/// `order[k]` holds. Blocks of new slots are gathered, by as many threads as there are
+/// blocks, into uninitialized storage, then the arrays are installed in one go; the
+/// buffers of the previous step (`position`, `velocity_prev`, `angular_velocity_prev`)
+/// are left out when `skip_previous` (in a run of in-place steps they are stale and
+/// rewritten whole before anyone reads them).
+pub struct Resorted {
+    n: usize,
+    skip_previous: bool,
+    id: Target<u32>,
+    position_next: Target<Vector3<f64>>,
+    velocity: Target<Vector3<f64>>,
+    angular_velocity: Target<Vector3<f64>>,
+    radius: Target<f64>,
+    inv_mass: Target<f64>,
+    position: Target<Vector3<f64>>,
+    velocity_prev: Target<Vector3<f64>>,
+    angular_velocity_prev: Target<Vector3<f64>>,
+}
+
+/// A new array's storage: a `Vec` of capacity n and length 0, and the pointer the blocks
+/// are written through (taken once, so that no reference to the storage exists meanwhile).
+struct Target<T> {
+    storage: Vec<T>,
+    ptr: *mut T,
+}
+
+// SAFETY: the writes through `ptr` are to disjoint blocks ([`Resorted::gather`]'s contract)
+unsafe impl<T: Send> Send for Target<T> {}
+unsafe impl<T: Send + Sync> Sync for Target<T> {}
+
+impl<T: Copy> Target<T> {
+    fn new(n: usize) -> Self {
+        let mut storage = Vec::with_capacity(n);
+        let ptr = storage.as_mut_ptr();
+        Self { storage, ptr }
+    }
+
+    /// # Safety
+    /// base + order.len() <= capacity, and nobody else writes or reads that block meanwhile.
+    #[inline]
+    unsafe fn gather(&self, source: &[T], order: &[u32], base: usize) {
+        for (k, &o) in order.iter().enumerate() {
+            self.ptr.add(base + k).write(source[o as usize]);
+        }
+    }
+
+    /// # Safety
+    /// All n elements are written, and no write is under way.
+    unsafe fn filled(&self, n: usize) -> &[T] {
+        std::slice::from_raw_parts(self.ptr, n)
+    }
+
+    /// # Safety
+    /// As for `filled`.
+    unsafe fn into_vec(mut self, n: usize) -> Vec<T> {
+        self.storage.set_len(n);
+        self.storage
+    }
+}
+
+impl Resorted {
+    pub fn new(n: usize, skip_previous: bool) -> Self {
+        let previous = if skip_previous { 0 } else { n };
+        Self {
+            n,
+            skip_previous,
+            id: Target::new(n),
+            position_next: Target::new(n),
+            velocity: Target::new(n),
+            angular_velocity: Target::new(n),
+            radius: Target::new(n),
+            inv_mass: Target::new(n),
+            position: Target::new(previous),
+            velocity_prev: Target::new(previous),
+            angular_velocity_prev: Target::new(previous),
+        }
+    }
+
+    /// Gather the new slots base..base + order.len() from `from`.
+    ///
+    /// # Safety
+    /// No two calls write overlapping blocks at the same time (each block of new slots is
+    /// gathered once), and nothing reads a block while it is written.
+    pub unsafe fn gather(&self, from: &Particles, order: &[u32], base: usize) {
+        assert!(base + order.len() <= self.n && from.len() == self.n);
+        self.id.gather(&from.id, order, base);
+        self.position_next.gather(&from.position_next, order, base);
+        self.velocity.gather(&from.velocity, order, base);
+        self.angular_velocity.gather(&from.angular_velocity, order, base);
+        self.radius.gather(&from.radius, order, base);
+        self.inv_mass.gather(&from.inv_mass, order, base);
+        if !self.skip_previous {
+            self.position.gather(&from.position, order, base);
+            self.velocity_prev.gather(&from.velocity_prev, order, base);
+            self.angular_velocity_prev.gather(&from.angular_velocity_prev, order, base);
+        }
+    }
+
+    /// The new positions (`position_next`), radii and ids, to build the list from.
+    ///
+    /// # Safety
+    /// Every slot is gathered and no gather is under way.
+    pub unsafe fn sorted(&self) -> (&[Vector3<f64>], &[f64], &[u32]) {
+        (self.position_next.filled(self.n), self.radius.filled(self.n), self.id.filled(self.n))
+    }
+
+    /// Replace the particles' arrays by the new ones.
+    ///
+    /// # Safety
+    /// As for [`Self::sorted`].
+    pub unsafe fn install(self, into: &mut Particles) {
+        let n = self.n;
+        into.id = self.id.into_vec(n);
+        into.position_next = self.position_next.into_vec(n);
+        into.velocity = self.velocity.into_vec(n);
+        into.angular_velocity = self.angular_velocity.into_vec(n);
+        into.radius = self.radius.into_vec(n);
+        into.inv_mass = self.inv_mass.into_vec(n);
+        if !self.skip_previous {
+            into.position = self.position.into_vec(n);
+            into.velocity_prev = self.velocity_prev.into_vec(n);
+            into.angular_velocity_prev = self.angular_velocity_prev.into_vec(n);
+        }
+    }
 }

@@ -419,7 +419,7 @@ impl NeighborList {
         let mut cell_start = vec![0u32; n_cells + 1];
         let (cell_of, order_w, start_w) =
             (Shared::new(&mut cell_of[..]), Shared::new(&mut order[..]), Shared::new(&mut cell_start[..]));
-        let resorted = Resorted::new(n, previous_stale);
+        let resorted = Resorted::new(particles, previous_stale);
         let targets: Vec<ChunkCell<Vec<u32>>> = (0..n_chunks).map(|_| ChunkCell::new(Vec::new())).collect();
         let chunks = ChunkCell::from_mut(&mut self.chunks[..]);
         let (skin, p) = (self.skin, &*particles);

@@ -29,11 +29,11 @@ pub struct Particles {
 
 impl Particles {
     pub fn len(&self) -> usize {
-        self.position.len()
+        self.id.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.position.is_empty()
+        self.id.is_empty()
     }
 
     /// Spheres of the given radii and density at rest at the given positions.
@@ -114,10 +114,15 @@ pub fn sphere_mass(radius: f64, density: f64) -> f64 {
 
 /// The arrays of a re-sort by cell under construction: new slot `k` takes what old slot
 /// `order[k]` holds. Blocks of new slots are gathered, by as many threads as there are
-/// blocks, into uninitialized storage, then the arrays are installed in one go; the
-/// buffers of the previous step (`position`, `velocity_prev`, `angular_velocity_prev`)
-/// are left out when `skip_previous` (in a run of in-place steps they are stale and
-/// rewritten whole before anyone reads them).
+/// blocks, into storage of their own, then the arrays are installed in one go.
+///
+/// When the buffers of the previous step (`position`, `velocity_prev`,
+/// `angular_velocity_prev`) are stale (a run of in-place steps, which rewrites them whole
+/// before anyone reads them), they are not re-sorted, and their storage receives the
+/// current ones (`position_next`, `velocity`, `angular_velocity`), whose old storage then
+/// becomes the stale buffers: three quarters of the arrays need no new memory. (New
+/// memory is not free: at 50k particles on two threads the fresh pages of every rebuild
+/// took 500 page faults.)
 pub struct Resorted {
     n: usize,
     skip_previous: bool,
@@ -145,7 +150,12 @@ unsafe impl<T: Send + Sync> Sync for Target<T> {}
 
 impl<T: Copy> Target<T> {
     fn new(n: usize) -> Self {
-        let mut storage = Vec::with_capacity(n);
+        Self::reusing(Vec::with_capacity(n))
+    }
+
+    /// Storage whose old contents are of no use (overwritten in place, then installed).
+    fn reusing(mut storage: Vec<T>) -> Self {
+        storage.clear();
         let ptr = storage.as_mut_ptr();
         Self { storage, ptr }
     }
@@ -174,20 +184,35 @@ impl<T: Copy> Target<T> {
 }
 
 impl Resorted {
-    pub fn new(n: usize, skip_previous: bool) -> Self {
-        let previous = if skip_previous { 0 } else { n };
+    /// Storage for a re-sort of `p`; with `skip_previous`, the stale buffers are taken
+    /// from `p` for it (they are empty until [`Self::install`]).
+    pub fn new(p: &mut Particles, skip_previous: bool) -> Self {
+        let n = p.len();
+        let (position_next, velocity, angular_velocity, position, velocity_prev, angular_velocity_prev) =
+            if skip_previous {
+                (
+                    Target::reusing(std::mem::take(&mut p.position)),
+                    Target::reusing(std::mem::take(&mut p.velocity_prev)),
+                    Target::reusing(std::mem::take(&mut p.angular_velocity_prev)),
+                    Target::new(0),
+                    Target::new(0),
+                    Target::new(0),
+                )
+            } else {
+                (Target::new(n), Target::new(n), Target::new(n), Target::new(n), Target::new(n), Target::new(n))
+            };
         Self {
             n,
             skip_previous,
             id: Target::new(n),
-            position_next: Target::new(n),
-            velocity: Target::new(n),
-            angular_velocity: Target::new(n),
+            position_next,
+            velocity,
+            angular_velocity,
             radius: Target::new(n),
             inv_mass: Target::new(n),
-            position: Target::new(previous),
-            velocity_prev: Target::new(previous),
-            angular_velocity_prev: Target::new(previous),
+            position,
+            velocity_prev,
+            angular_velocity_prev,
         }
     }
 
@@ -219,19 +244,22 @@ impl Resorted {
         (self.position_next.filled(self.n), self.radius.filled(self.n), self.id.filled(self.n))
     }
 
-    /// Replace the particles' arrays by the new ones.
+    /// Replace the particles' arrays by the new ones (with `skip_previous`, the old
+    /// current ones become the stale buffers).
     ///
     /// # Safety
     /// As for [`Self::sorted`].
     pub unsafe fn install(self, into: &mut Particles) {
         let n = self.n;
         into.id = self.id.into_vec(n);
-        into.position_next = self.position_next.into_vec(n);
-        into.velocity = self.velocity.into_vec(n);
-        into.angular_velocity = self.angular_velocity.into_vec(n);
         into.radius = self.radius.into_vec(n);
         into.inv_mass = self.inv_mass.into_vec(n);
-        if !self.skip_previous {
+        let x = std::mem::replace(&mut into.position_next, self.position_next.into_vec(n));
+        let v = std::mem::replace(&mut into.velocity, self.velocity.into_vec(n));
+        let w = std::mem::replace(&mut into.angular_velocity, self.angular_velocity.into_vec(n));
+        if self.skip_previous {
+            (into.position, into.velocity_prev, into.angular_velocity_prev) = (x, v, w);
+        } else {
             into.position = self.position.into_vec(n);
             into.velocity_prev = self.velocity_prev.into_vec(n);
             into.angular_velocity_prev = self.angular_velocity_prev.into_vec(n);

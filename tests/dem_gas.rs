@@ -361,3 +361,64 @@ fn in_place_steps_match_double_buffered() {
         }
     }
 }
+
+/// Every position stays in the periodic box: the integration wraps only the particles that
+/// were within a skin of a face at the last build (the others cannot reach a face before
+/// the next rebuild), and all of them after a step that moved some particle most of a skin.
+#[test]
+fn positions_stay_in_the_box() {
+    // a dilute gas streaming diagonally: at 0.3 m/s every particle crosses the faces of a
+    // 20 d box (1.5 mm) about every 5 ms, i.e. every 6000 steps of 0.81 us; 20000 steps
+    // cross each particle's faces a few times, in- and double-buffered alike
+    let params = ContactParams { normal_stiffness: 1.0, restitution: 0.9, friction: 0.1, ..Default::default() };
+    let side = 20.0;
+    let mut dem = gas_drifting(count_for_phi(0.05, side), side, params, 0.01, 5, Vector3::new(0.3, -0.2, 0.25));
+    let length = dem.domain.length;
+    let inside = |dem: &Dem| {
+        dem.particles
+            .position
+            .iter()
+            .chain(&dem.particles.position_next)
+            .all(|x| (0..3).all(|k| x[k] >= 0.0 && x[k] < length[k]))
+    };
+    let mut crossings = 0usize;
+    let mut before = dem.particles.position.clone();
+    let mut ids = dem.particles.id.clone();
+    for batch in 0..1000 {
+        if batch % 2 == 0 {
+            dem.run_steps(19);
+        } else {
+            dem.step();
+        }
+        assert!(inside(&dem), "a position left the box after batch {batch}");
+        // a jump of more than half a box along an axis is a crossing
+        let mut old = vec![Vector3::zeros(); before.len()];
+        for (slot, &id) in ids.iter().enumerate() {
+            old[id as usize] = before[slot];
+        }
+        for (slot, &id) in dem.particles.id.iter().enumerate() {
+            let d = dem.particles.position[slot] - old[id as usize];
+            crossings += (0..3).filter(|&k| d[k].abs() > 0.5 * length[k]).count();
+        }
+        before.clone_from(&dem.particles.position);
+        ids.clone_from(&dem.particles.id);
+    }
+    let n = dem.particles.len();
+    assert!(crossings > 3 * n, "{crossings} face crossings by {n} particles");
+
+    // one particle a skin and a fifth from the low x face, moving 1.5 skins toward it in the
+    // first drift (inside `Dem::new`): it was not near a face at the build, so only the
+    // wrap-everyone rule brings it back, to L - 0.3 skin
+    let skin = 0.1 * D;
+    let domain = Domain::new(Vector3::repeat(side * D), [true; 3]);
+    let half = 0.5 * side * D;
+    let positions = vec![Vector3::new(1.2 * skin, half, half), Vector3::new(half, half, half)];
+    let mut p = Particles::new(positions, vec![D / 2.0; 2], RHO);
+    let dt = tc(1.0, 0.9) / 50.0;
+    p.velocity[0] = Vector3::new(-1.5 * skin / dt, 0.0, 0.0);
+    let dem = Dem::new(p, domain, params, dt, Vector3::zeros(), skin);
+    let slot = dem.particles.id.iter().position(|&id| id == 0).unwrap();
+    let x = dem.particles.position_next[slot].x;
+    let want = side * D - 0.3 * skin;
+    assert!((x - want).abs() < 1e-12 * side * D, "x = {x}, want L - 0.3 skin = {want}");
+}

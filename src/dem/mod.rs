@@ -355,7 +355,7 @@ impl Dem {
             loop {
                 let parity = (done % 2) as usize;
                 let gate = neighbor::Gate::at_drift(skip, skin, max_radius, drift);
-                let step = Kick { gravity, kick: dt, drift_dt: dt, dt, gate, in_place: true };
+                let step = Kick { gravity, kick: dt, drift_dt: dt, dt, gate, in_place: true, skin };
                 let mut max_speed2 = 0.0f64;
                 for (k, ci) in mine.clone().enumerate() {
                     // SAFETY: chunk ci belongs to this thread's block; until the barrier no
@@ -602,7 +602,8 @@ fn force_kick(
         }
     };
     let state = State { position, velocity, spin, radius, inv_mass };
-    let step = Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors), in_place };
+    let step =
+        Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors), in_place, skin: neighbors.skin() };
     let chunks = &mut neighbors.chunks;
     let (t, max_speed2) = for_periodic!(
         domain.periodic,
@@ -793,6 +794,9 @@ struct Kick {
     gate: neighbor::Gate,
     /// the integration writes over the state it reads
     in_place: bool,
+    /// the list's skin (m): particles farther than this from every periodic face at the
+    /// build stay inside the box while the drift stays below it
+    skin: f64,
 }
 
 /// One chunk's summed contact forces and torques while it is integrated; entries are
@@ -1094,6 +1098,9 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
     let (v_out, w_out, x_out) = (&out.velocity[..n_local], &out.spin[..n_local], &out.position[..n_local]);
     let kick = step.kick;
     let gravity_kick = step.gravity * kick;
+    // with the gas the drift bound is the same, but the few steps between rebuilds of a
+    // coupled run are not worth a second pass
+    let faces = if fluid.is_none() { chunk.and_then(|c| c.near_face.as_deref()) } else { None };
 
     // the contact kicks of the touched particles, in place of their summed force and
     // torque: dv = F m^-1 dt, dw = T I^-1 dt; zero for everyone else
@@ -1149,12 +1156,23 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
                 v_out[local].set(vel_c[local].get() + dv[local] + gravity_kick);
             }
         }
-        for local in 0..n_local {
-            let v = v_out[local].get();
-            x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(pos_c[local].get() + v * step.drift_dt));
-            let speed2 = v.norm_squared();
-            if speed2 > max_speed2 {
-                max_speed2 = speed2;
+        if faces.is_some() {
+            for local in 0..n_local {
+                let v = v_out[local].get();
+                x_out[local].set(pos_c[local].get() + v * step.drift_dt);
+                let speed2 = v.norm_squared();
+                if speed2 > max_speed2 {
+                    max_speed2 = speed2;
+                }
+            }
+        } else {
+            for local in 0..n_local {
+                let v = v_out[local].get();
+                x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(pos_c[local].get() + v * step.drift_dt));
+                let speed2 = v.norm_squared();
+                if speed2 > max_speed2 {
+                    max_speed2 = speed2;
+                }
             }
         }
     } else {
@@ -1163,12 +1181,26 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
             let v = vel_c[local].get() + dv[local] + gravity_kick;
             v_out[local].set(v);
             w_out[local].set(spin_c[local].get() + dw[local]);
-            x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(pos_c[local].get() + v * step.drift_dt));
+            let x = pos_c[local].get() + v * step.drift_dt;
+            x_out[local].set(if faces.is_some() { x } else { domain.wrap_fixed::<PX, PY, PZ>(x) });
             // a NaN speed is caught by the run's checks, not here
             let speed2 = v.norm_squared();
             if speed2 > max_speed2 {
                 max_speed2 = speed2;
             }
+        }
+    }
+    if let Some(faces) = faces {
+        // Positions left unwrapped above: those of the particles near a face are wrapped
+        // now, the others are inside the box already (bitwise what wrapping all gives),
+        // being a skin from every face at the build and having moved at most the drift -
+        // unless a step moved some particle so far that the drift nears the skin (a
+        // quarter of it to spare for rounding), when every one is wrapped.
+        let wrap = |local: usize| x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(x_out[local].get()));
+        if step.gate.drift + max_speed2.sqrt() * step.drift_dt <= 0.75 * step.skin {
+            faces.iter().for_each(|&local| wrap(local as usize));
+        } else {
+            (0..n_local).for_each(wrap);
         }
     }
     for &local in &scratch.touched {

@@ -79,6 +79,12 @@ pub struct Chunk {
     pub gate: Vec<u16>,
     /// the lower chunks with entries whose partner is in this chunk, ascending
     pub sources: Vec<u32>,
+    /// the chunk's particles (local index) within a skin of a periodic face at the build:
+    /// the others cannot cross a face before the next rebuild (they move under half a
+    /// skin), so the integration wraps only these; `None` (new, or restored from a
+    /// checkpoint): wrap every particle
+    #[serde(skip)]
+    pub near_face: Option<Vec<u16>>,
     /// the step's forces on this chunk's own particles, in the order they were computed
     #[serde(skip)]
     pub own: Vec<Contribution>,
@@ -91,6 +97,7 @@ impl Chunk {
     fn heap_bytes(&self) -> usize {
         let c = std::mem::size_of::<Contribution>();
         self.offsets.capacity() * 4
+            + self.near_face.as_ref().map_or(0, |v| v.capacity() * 2)
             + self.neighbors.capacity() * 4
             + self.history_slot.capacity() * 4
             + (self.history.capacity() + self.history_next.capacity()) * 24
@@ -237,7 +244,9 @@ impl CellGrid {
                 let w = v + off;
                 // wall axes: no neighbour below cell 0 or above the last cell
                 if p || ((off != n - 1 || v > 0) && (off != 1 || v + 1 < n)) {
-                    a[k] = w % n;
+                    // w < 2n: one subtraction, not an integer division (a few tens of
+                    // cycles, six per particle on the faces of the box)
+                    a[k] = if w >= n { w - n } else { w };
                     k += 1;
                 }
             }
@@ -772,6 +781,16 @@ fn half_list(
         }
         out.offsets.push(out.neighbors.len() as u32);
     }
+    let mut near_face = out.near_face.take().unwrap_or_default();
+    near_face.clear();
+    for (local, x) in p.position[start..end].iter().enumerate() {
+        if (0..3).any(|k| domain.periodic[k] && !(x[k] >= skin && x[k] <= domain.length[k] - skin)) {
+            near_face.push(local as u16);
+        }
+    }
+    let n_near = near_face.len();
+    trim(&mut near_face, n_near);
+    out.near_face = Some(near_face);
     let total = out.neighbors.len();
     trim(&mut out.neighbors, total);
     out.history_slot.clear();

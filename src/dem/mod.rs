@@ -925,14 +925,22 @@ fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
     }
     let mut n_hits = 0usize;
     let (position, radius) = (s.position, s.radius);
-    for local in 0..n_local {
+    // The particles due for a test, gathered branch-free first: the others (most of them)
+    // have no pair that can touch yet, and their spring slots are NO_HISTORY since their
+    // last test. Which particles are due is random, so a branch per particle mispredicts
+    // often; at phi 0.1 this pass took a third of the step with that branch.
+    assert!(n_local <= CHUNK);
+    let mut due = [0u16; CHUNK];
+    let mut n_due = 0usize;
+    for (local, &g) in gates[..n_local].iter().enumerate() {
+        // n_due <= local < CHUNK
+        due[n_due] = local as u16;
+        n_due += (g <= gate.now) as usize;
+    }
+    for &local in &due[..n_due] {
+        let local = local as usize;
         let i = start + local;
         let (e0, e1) = (offsets[local] as usize, offsets[local + 1] as usize);
-        if gates[local] > gate.now {
-            // none of its pairs can touch yet (their spring slots are NO_HISTORY since the
-            // last test)
-            continue;
-        }
         let (xi, ri) = (position[i].get(), radius[i]);
         let mut next = u16::MAX;
         let entries = neighbors[e0..e1].iter().zip(history_slot[e0..e1].iter_mut());

@@ -75,3 +75,25 @@ impl<T: Copy> ChunkCell<T> {
         unsafe { *self.0.get() = value }
     }
 }
+
+/// The coordinates of a run of `Vector3` cells as one flat slice (x0, y0, z0, x1, ...), for
+/// loops that treat every coordinate alike and so vectorize.
+///
+/// # Safety
+/// No other reference to any of the cells' values is in use while the returned slice is.
+#[allow(clippy::mut_from_ref)]
+pub(super) unsafe fn coordinates_mut(cells: &[ChunkCell<nalgebra::Vector3<f64>>]) -> &mut [f64] {
+    // a Vector3<f64> is three consecutive f64 (nalgebra's array storage), and a cell has
+    // the layout of its value
+    const _: () = assert!(std::mem::size_of::<nalgebra::Vector3<f64>>() == 24);
+    const _: () = assert!(std::mem::align_of::<nalgebra::Vector3<f64>>() == 8);
+    std::slice::from_raw_parts_mut(cells.as_ptr() as *mut f64, cells.len() * 3)
+}
+
+/// [`coordinates_mut`], to read.
+///
+/// # Safety
+/// Nobody writes any of the cells' values while the returned slice is in use.
+pub(super) unsafe fn coordinates(cells: &[ChunkCell<nalgebra::Vector3<f64>>]) -> &[f64] {
+    std::slice::from_raw_parts(cells.as_ptr() as *const f64, cells.len() * 3)
+}

@@ -1165,10 +1165,19 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
             }
         }
         if faces.is_some() {
-            for local in 0..n_local {
-                let v = v_out[local].get();
-                x_out[local].set(pos_c[local].get() + v * step.drift_dt);
-                let speed2 = v.norm_squared();
+            // x += v dt coordinate by coordinate, one flat loop that vectorizes (the same
+            // operations as the vector form, so the same bits); then the speeds
+            debug_assert!(std::ptr::eq(x_out, pos_c) && std::ptr::eq(v_out, vel_c));
+            // SAFETY: in place, the chunk's positions are written by this pass alone, and
+            // its velocities are not written meanwhile (the spins and touched velocities
+            // are done above); no other reference to the position cells is alive here
+            let (x, v) = unsafe { (cells::coordinates_mut(x_out), cells::coordinates(v_out)) };
+            let drift_dt = step.drift_dt;
+            for (x, v) in x.iter_mut().zip(v) {
+                *x += v * drift_dt;
+            }
+            for v in v_out {
+                let speed2 = v.get().norm_squared();
                 if speed2 > max_speed2 {
                     max_speed2 = speed2;
                 }

@@ -529,8 +529,8 @@ impl NeighborList {
             let cell_start = unsafe { start_w.read() };
             let carried: Vec<&[Carried]> = carried.iter().map(|c| unsafe { c.as_ref() }.as_slice()).collect();
             for ci in team.block(n_chunks) {
-                // SAFETY: chunk ci is claimed by this thread alone (the counter), and no
-                // thread reads old chunks any more
+                // SAFETY: chunk ci is in this thread's block alone, and no thread reads the
+                // old chunks any more (phase 1 is three barriers back)
                 let chunk = unsafe { chunks[ci].as_mut() };
                 let (start, end) = (ci * CHUNK, ((ci + 1) * CHUNK).min(n));
                 half_list(chunk, start, end, &sorted, domain, &grid, cell_start, skin);
@@ -545,7 +545,7 @@ impl NeighborList {
                     .collect();
                 t.sort_unstable();
                 t.dedup();
-                // SAFETY: target list ci belongs to the chunk's claimant
+                // SAFETY: target list ci belongs to the thread of chunk ci
                 unsafe { *targets[ci].as_mut() = t };
             }
         });

@@ -150,12 +150,14 @@ unsafe impl<T: Send + Sync> Sync for Target<T> {}
 
 impl<T: Copy> Target<T> {
     fn new(n: usize) -> Self {
-        Self::reusing(Vec::with_capacity(n))
+        Self::reusing(Vec::new(), n)
     }
 
-    /// Storage whose old contents are of no use (overwritten in place, then installed).
-    fn reusing(mut storage: Vec<T>) -> Self {
+    /// Storage for n values in `storage`, whose old contents are of no use (overwritten
+    /// in place, then installed).
+    fn reusing(mut storage: Vec<T>, n: usize) -> Self {
         storage.clear();
+        storage.reserve_exact(n);
         let ptr = storage.as_mut_ptr();
         Self { storage, ptr }
     }
@@ -191,9 +193,9 @@ impl Resorted {
         let (position_next, velocity, angular_velocity, position, velocity_prev, angular_velocity_prev) =
             if skip_previous {
                 (
-                    Target::reusing(std::mem::take(&mut p.position)),
-                    Target::reusing(std::mem::take(&mut p.velocity_prev)),
-                    Target::reusing(std::mem::take(&mut p.angular_velocity_prev)),
+                    Target::reusing(std::mem::take(&mut p.position), n),
+                    Target::reusing(std::mem::take(&mut p.velocity_prev), n),
+                    Target::reusing(std::mem::take(&mut p.angular_velocity_prev), n),
                     Target::new(0),
                     Target::new(0),
                     Target::new(0),

@@ -17,6 +17,11 @@
 //! So no element is written while another thread reads or writes it, and no contact
 //! stage reads a value written in the same step: results are the ones of the
 //! double-buffered step, bitwise (tests/dem_gas.rs `in_place_steps_match_double_buffered`).
+//!
+//! The neighbour rebuild (`neighbor::NeighborList::rebuild_live`) uses the same cells for
+//! what its team's threads hand each other between barriers (each thread's carried
+//! springs, the chunks, their lists of targets), with the same rule: written by one
+//! thread between two barriers, read by others only after.
 
 use std::cell::UnsafeCell;
 

@@ -308,8 +308,8 @@ impl Dem {
         let out = Out { velocity, spin, position };
         let n_chunks = neighbors.chunks.len();
         let chunks = ChunkCell::from_mut(&mut neighbors.chunks[..]);
-        // per chunk and per thread, one set for even and one for odd steps: a thread may
-        // write the next step's while another still reads this step's
+        // per chunk, one set for even and one for odd steps: a thread may write the next
+        // step's while another still reads this step's
         let tallies: [Vec<ChunkCell<ChunkTally>>; 2] =
             std::array::from_fn(|_| (0..n_chunks).map(|_| ChunkCell::new(ChunkTally::default())).collect());
         let threads = rayon::current_num_threads().max(1);
@@ -1106,8 +1106,8 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
     let (v_out, w_out, x_out) = (&out.velocity[..n_local], &out.spin[..n_local], &out.position[..n_local]);
     let kick = step.kick;
     let gravity_kick = step.gravity * kick;
-    // with the gas the drift bound is the same, but the few steps between rebuilds of a
-    // coupled run are not worth a second pass
+    // with the gas the drift bound is the same, but a coupled step is dominated by the gas
+    // and every position is simply wrapped
     let faces = if fluid.is_none() { chunk.and_then(|c| c.near_face.as_deref()) } else { None };
 
     // the contact kicks of the touched particles, in place of their summed force and
@@ -1145,7 +1145,7 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
         }
         for ((x, xi), v) in x_out.iter().zip(pos_c).zip(v_out.iter()) {
             let v = v.get();
-            x.set(domain.wrap_fixed::<PX, PY, PZ>(xi.get() + v * step.drift_dt));
+            x.set(xi.get() + v * step.drift_dt);
             max_speed2 = max_speed2.max(v.norm_squared());
         }
     } else if step.in_place {
@@ -1164,32 +1164,21 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
                 v_out[local].set(vel_c[local].get() + dv[local] + gravity_kick);
             }
         }
-        if faces.is_some() {
-            // x += v dt coordinate by coordinate, one flat loop that vectorizes (the same
-            // operations as the vector form, so the same bits); then the speeds
-            debug_assert!(std::ptr::eq(x_out, pos_c) && std::ptr::eq(v_out, vel_c));
-            // SAFETY: in place, the chunk's positions are written by this pass alone, and
-            // its velocities are not written meanwhile (the spins and touched velocities
-            // are done above); no other reference to the position cells is alive here
-            let (x, v) = unsafe { (cells::coordinates_mut(x_out), cells::coordinates(v_out)) };
-            let drift_dt = step.drift_dt;
-            for (x, v) in x.iter_mut().zip(v) {
-                *x += v * drift_dt;
-            }
-            for v in v_out {
-                let speed2 = v.get().norm_squared();
-                if speed2 > max_speed2 {
-                    max_speed2 = speed2;
-                }
-            }
-        } else {
-            for local in 0..n_local {
-                let v = v_out[local].get();
-                x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(pos_c[local].get() + v * step.drift_dt));
-                let speed2 = v.norm_squared();
-                if speed2 > max_speed2 {
-                    max_speed2 = speed2;
-                }
+        // x += v dt coordinate by coordinate, one flat loop that vectorizes (the same
+        // operations as the vector form, so the same bits); then the speeds
+        debug_assert!(std::ptr::eq(x_out, pos_c) && std::ptr::eq(v_out, vel_c));
+        // SAFETY: in place, the chunk's positions are written by this pass alone, and its
+        // velocities are not written meanwhile (the spins and touched velocities are done
+        // above); no other reference to the position cells is alive here
+        let (x, v) = unsafe { (cells::coordinates_mut(x_out), cells::coordinates(v_out)) };
+        let drift_dt = step.drift_dt;
+        for (x, v) in x.iter_mut().zip(v) {
+            *x += v * drift_dt;
+        }
+        for v in v_out {
+            let speed2 = v.get().norm_squared();
+            if speed2 > max_speed2 {
+                max_speed2 = speed2;
             }
         }
     } else {
@@ -1198,8 +1187,7 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
             let v = vel_c[local].get() + dv[local] + gravity_kick;
             v_out[local].set(v);
             w_out[local].set(spin_c[local].get() + dw[local]);
-            let x = pos_c[local].get() + v * step.drift_dt;
-            x_out[local].set(if faces.is_some() { x } else { domain.wrap_fixed::<PX, PY, PZ>(x) });
+            x_out[local].set(pos_c[local].get() + v * step.drift_dt);
             // a NaN speed is caught by the run's checks, not here
             let speed2 = v.norm_squared();
             if speed2 > max_speed2 {
@@ -1207,18 +1195,18 @@ fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool, F: Fn(usiz
             }
         }
     }
-    if let Some(faces) = faces {
-        // Positions left unwrapped above: those of the particles near a face are wrapped
-        // now, the others are inside the box already (bitwise what wrapping all gives),
-        // being a skin from every face at the build and having moved at most the drift -
-        // unless a step moved some particle so far that the drift nears the skin (a
-        // quarter of it to spare for rounding), when every one is wrapped.
-        let wrap = |local: usize| x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(x_out[local].get()));
-        if step.gate.drift + max_speed2.sqrt() * step.drift_dt <= 0.75 * step.skin {
-            faces.iter().for_each(|&local| wrap(local as usize));
-        } else {
-            (0..n_local).for_each(wrap);
+    // The drifted positions, left unwrapped above, back into the box (bitwise what wrapping
+    // each in the loop gives). Only those of the particles near a face at the build need
+    // it: the others were a skin from every face and have moved at most the drift - unless
+    // a step moved some particle so far that the drift nears the skin (a quarter of it to
+    // spare for rounding), or the chunk has no such list (no neighbour list, a restored
+    // one), or the gas moves everyone, when every one is wrapped.
+    let wrap = |local: usize| x_out[local].set(domain.wrap_fixed::<PX, PY, PZ>(x_out[local].get()));
+    match faces {
+        Some(faces) if step.gate.drift + max_speed2.sqrt() * step.drift_dt <= 0.75 * step.skin => {
+            faces.iter().for_each(|&local| wrap(local as usize))
         }
+        _ => (0..n_local).for_each(wrap),
     }
     for &local in &scratch.touched {
         let local = local as usize;

@@ -693,10 +693,10 @@ fn half_list(
     // an interior particle is at least a cell (more than a skin) from every face, so a pair
     // with it stays plain if the partner cannot wrap before the next rebuild: it moves
     // under half a skin, so a skin from every periodic face is enough
+    let clear_of_faces =
+        |x: &Vector3<f64>| (0..3).all(|k| !domain.periodic[k] || (x[k] >= skin && x[k] <= domain.length[k] - skin));
     let plain_or_image = |j: usize| {
-        let x = p.position[j];
-        let safe = (0..3).all(|k| !domain.periodic[k] || (x[k] >= skin && x[k] <= domain.length[k] - skin));
-        if safe {
+        if clear_of_faces(&p.position[j]) {
             j as u32
         } else {
             IMAGE + j as u32
@@ -784,7 +784,7 @@ fn half_list(
     let mut near_face = out.near_face.take().unwrap_or_default();
     near_face.clear();
     for (local, x) in p.position[start..end].iter().enumerate() {
-        if (0..3).any(|k| domain.periodic[k] && !(x[k] >= skin && x[k] <= domain.length[k] - skin)) {
+        if !clear_of_faces(x) {
             near_face.push(local as u16);
         }
     }

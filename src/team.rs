@@ -18,6 +18,7 @@
 
 use std::cell::{Cell, UnsafeCell};
 use std::marker::PhantomData;
+use std::mem::MaybeUninit;
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -198,6 +199,37 @@ impl<'a, T> Shared<'a, T> {
     /// interleave within one vector.
     pub fn ptr(&self) -> *mut T {
         self.ptr
+    }
+}
+
+/// Storage the team fills before anyone reads it: the spare capacity of `storage` for
+/// `len` values, with no zeroing pass (a serial `vec![0; len]` before the region is time
+/// the other threads wait through: 1.2 MB per neighbour rebuild at 50k particles).
+pub fn uninit<T>(storage: &mut Vec<T>, len: usize) -> Shared<'_, MaybeUninit<T>> {
+    storage.clear();
+    storage.reserve_exact(len);
+    Shared::new(&mut storage.spare_capacity_mut()[..len])
+}
+
+impl<'a, T: Copy> Shared<'a, MaybeUninit<T>> {
+    /// The whole vector, once every element has been written.
+    /// # Safety
+    /// Every element was written (and the write made visible by a barrier), and no thread
+    /// writes any while the returned slice is in use.
+    pub unsafe fn read_init(&self) -> &'a [T] {
+        std::slice::from_raw_parts(self.ptr as *const T, self.len)
+    }
+
+    /// A block set to `value`, to work on as initialized values.
+    /// # Safety
+    /// As for [`Shared::write`].
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn fill(&self, range: Range<usize>, value: T) -> &'a mut [T] {
+        let block = self.write(range);
+        for v in block.iter_mut() {
+            v.write(value);
+        }
+        std::slice::from_raw_parts_mut(block.as_mut_ptr() as *mut T, block.len())
     }
 }
 

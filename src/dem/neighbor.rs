@@ -21,7 +21,7 @@
 use super::cells::ChunkCell;
 use super::domain::Domain;
 use super::particles::{Particles, Resorted};
-use crate::team::Shared;
+use std::mem::MaybeUninit;
 use nalgebra::Vector3;
 
 /// Entries at or above this index are walls: `WALL_BASE + 2 * axis + side` (side 0 = low).
@@ -423,11 +423,13 @@ impl NeighborList {
         let threads = rayon::current_num_threads().max(1);
         let carried: Vec<ChunkCell<Vec<Carried>>> = (0..threads).map(|_| ChunkCell::new(Vec::new())).collect();
         let totals: Vec<ChunkCell<u32>> = (0..threads).map(|_| ChunkCell::new(0)).collect();
-        let mut cell_of = vec![0u32; n];
-        let mut order = vec![0u32; n];
-        let mut cell_start = vec![0u32; n_cells + 1];
-        let (cell_of, order_w, start_w) =
-            (Shared::new(&mut cell_of[..]), Shared::new(&mut order[..]), Shared::new(&mut cell_start[..]));
+        // every element of these is written in the region before it is read
+        let (mut cell_of_storage, mut order_storage, mut start_storage) = (Vec::new(), Vec::new(), Vec::new());
+        let (cell_of, order_w, start_w) = (
+            crate::team::uninit(&mut cell_of_storage, n),
+            crate::team::uninit(&mut order_storage, n),
+            crate::team::uninit(&mut start_storage, n_cells + 1),
+        );
         let resorted = Resorted::new(particles, previous_stale);
         let targets: Vec<ChunkCell<Vec<u32>>> = (0..n_chunks).map(|_| ChunkCell::new(Vec::new())).collect();
         let chunks = ChunkCell::from_mut(&mut self.chunks[..]);
@@ -468,18 +470,18 @@ impl NeighborList {
             // SAFETY: this thread's block of cell_of, read by all only after the barrier
             let cells = unsafe { cell_of.write(block.clone()) };
             for (c, x) in cells.iter_mut().zip(&p.position_next[block]) {
-                *c = grid.index(grid.coord(x)) as u32;
+                c.write(grid.index(grid.coord(x)) as u32);
             }
             team.barrier();
 
             // 2. counting sort: counts and their inclusive prefix sum over this thread's
             //    block of cells, the running total in a register
             // SAFETY: every block of cell_of is written (barrier) and none is written again
-            let cell_of = unsafe { cell_of.read() };
+            let cell_of = unsafe { cell_of.read_init() };
             let my_cells = team.block(n_cells);
             let (lo, hi) = (my_cells.start as u32, my_cells.end as u32);
             // SAFETY: this thread's block of the starts; nobody else touches it in phase 2
-            let start = unsafe { start_w.write(my_cells.clone()) };
+            let start = unsafe { start_w.fill(my_cells.clone(), 0) };
             for &c in cell_of {
                 if c >= lo && c < hi {
                     start[(c - lo) as usize] += 1;
@@ -504,18 +506,19 @@ impl NeighborList {
                     *s -= 1;
                     // SAFETY: slot *s of the order lies in this block of cells' range,
                     // written once
-                    unsafe { order_w.set(*s as usize, i as u32) };
+                    unsafe { order_w.set(*s as usize, MaybeUninit::new(i as u32)) };
                 }
             }
             if team.index + 1 == team.size {
                 // SAFETY: the sentinel belongs to no block of cells
-                unsafe { start_w.set(n_cells, n as u32) };
+                unsafe { start_w.set(n_cells, MaybeUninit::new(n as u32)) };
             }
             team.barrier();
 
             // 3. the re-sort
-            // SAFETY: the order is complete (barrier) and not written again
-            let order = unsafe { order_w.read() };
+            // SAFETY: the order is complete (every slot written once, barrier) and not
+            // written again
+            let order = unsafe { order_w.read_init() };
             let block = my_slots(team);
             // SAFETY: this thread's block of new slots
             unsafe { resorted.gather(p, &order[block.clone()], block.start) };
@@ -526,7 +529,7 @@ impl NeighborList {
             let (position, radius, id) = unsafe { resorted.sorted() };
             let sorted = Sorted { position, radius, id };
             // SAFETY: as above
-            let cell_start = unsafe { start_w.read() };
+            let cell_start = unsafe { start_w.read_init() };
             let carried: Vec<&[Carried]> = carried.iter().map(|c| unsafe { c.as_ref() }.as_slice()).collect();
             for ci in team.block(n_chunks) {
                 // SAFETY: chunk ci is in this thread's block alone, and no thread reads the
@@ -567,7 +570,7 @@ impl NeighborList {
             trim(&mut chunk.sources, s);
         }
         // the cells are only needed while building: do not hold their memory between builds
-        drop(cell_start);
+        drop((cell_of_storage, order_storage, start_storage));
         self.drift = 0.0;
         self.builds += 1;
     }

@@ -21,8 +21,8 @@
 use super::cells::ChunkCell;
 use super::domain::Domain;
 use super::particles::{Particles, Resorted};
-use std::mem::MaybeUninit;
 use nalgebra::Vector3;
+use std::mem::MaybeUninit;
 
 /// Entries at or above this index are walls: `WALL_BASE + 2 * axis + side` (side 0 = low).
 pub const WALL_BASE: u32 = u32::MAX - 8;

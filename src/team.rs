@@ -141,31 +141,25 @@ pub fn run(planes: usize, f: impl Fn(&Team) + Sync) {
 /// vector mutably for the region; the accessors are unsafe because the caller must keep
 /// to the team discipline: between two barriers an element is either written by one
 /// thread and read by no other, or only read.
-pub struct Shared<'a, T = f64> {
-    ptr: *mut T,
+#[derive(Clone, Copy)]
+pub struct Shared<'a> {
+    ptr: *mut f64,
     len: usize,
-    _borrow: PhantomData<&'a mut [T]>,
+    _borrow: PhantomData<&'a mut [f64]>,
 }
-
-impl<T> Clone for Shared<'_, T> {
-    fn clone(&self) -> Self {
-        *self
-    }
-}
-impl<T> Copy for Shared<'_, T> {}
 
 // SAFETY: access goes through the unsafe accessors, whose contract rules out data races
-unsafe impl<T: Send> Send for Shared<'_, T> {}
-unsafe impl<T: Send + Sync> Sync for Shared<'_, T> {}
+unsafe impl Send for Shared<'_> {}
+unsafe impl Sync for Shared<'_> {}
 
-impl<'a, T> Shared<'a, T> {
-    pub fn new(v: &'a mut [T]) -> Self {
+impl<'a> Shared<'a> {
+    pub fn new(v: &'a mut [f64]) -> Self {
         Self { ptr: v.as_mut_ptr(), len: v.len(), _borrow: PhantomData }
     }
 
     /// # Safety
     /// No thread writes any element while the returned slice is in use.
-    pub unsafe fn read(&self) -> &'a [T] {
+    pub unsafe fn read(&self) -> &'a [f64] {
         std::slice::from_raw_parts(self.ptr, self.len)
     }
 
@@ -173,7 +167,7 @@ impl<'a, T> Shared<'a, T> {
     /// be writing theirs (`read` would cover elements being written).
     /// # Safety
     /// No thread writes any element of `range` while the returned slice is in use.
-    pub unsafe fn read_part(&self, range: Range<usize>) -> &'a [T] {
+    pub unsafe fn read_part(&self, range: Range<usize>) -> &'a [f64] {
         assert!(range.start <= range.end && range.end <= self.len);
         std::slice::from_raw_parts(self.ptr.add(range.start), range.end - range.start)
     }
@@ -181,9 +175,66 @@ impl<'a, T> Shared<'a, T> {
     /// # Safety
     /// No other thread reads or writes `range` while the returned slice is in use.
     #[allow(clippy::mut_from_ref)]
-    pub unsafe fn write(&self, range: Range<usize>) -> &'a mut [T] {
+    pub unsafe fn write(&self, range: Range<usize>) -> &'a mut [f64] {
         assert!(range.start <= range.end && range.end <= self.len);
         std::slice::from_raw_parts_mut(self.ptr.add(range.start), range.end - range.start)
+    }
+
+    /// The raw base pointer, for kernels (the red-black smoother) whose reads and writes
+    /// interleave within one vector.
+    pub fn ptr(&self) -> *mut f64 {
+        self.ptr
+    }
+}
+
+/// An array of `len` values that the team's threads write in parts before anyone reads
+/// it: storage of its own, with no zeroing pass (a serial `vec![0; len]` before a region is
+/// time the other threads wait through: 1.2 MB per neighbour rebuild at 50k particles),
+/// handed over as a `Vec` when complete. The accessors are unsafe for the reasons of
+/// [`Shared`]'s, and because nothing may be read before it is written.
+pub struct Uninit<T> {
+    storage: Vec<T>,
+    /// the storage's base, taken once, so that no reference to it exists meanwhile
+    ptr: *mut T,
+    len: usize,
+}
+
+// SAFETY: the writes through `ptr` are to disjoint parts (the accessors' contracts)
+unsafe impl<T: Send> Send for Uninit<T> {}
+unsafe impl<T: Send + Sync> Sync for Uninit<T> {}
+
+impl<T: Copy> Uninit<T> {
+    pub fn new(len: usize) -> Self {
+        Self::reusing(Vec::new(), len)
+    }
+
+    /// Room for `len` values in `storage`, whose old contents are of no use.
+    pub fn reusing(mut storage: Vec<T>, len: usize) -> Self {
+        storage.clear();
+        storage.reserve_exact(len);
+        let ptr = storage.as_mut_ptr();
+        Self { storage, ptr, len }
+    }
+
+    /// A block to write.
+    /// # Safety
+    /// No other thread reads or writes `range` while the returned slice is in use.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn write(&self, range: Range<usize>) -> &mut [MaybeUninit<T>] {
+        assert!(range.start <= range.end && range.end <= self.len);
+        std::slice::from_raw_parts_mut(self.ptr.add(range.start) as *mut MaybeUninit<T>, range.end - range.start)
+    }
+
+    /// A block set to `value`, to work on as values.
+    /// # Safety
+    /// As for [`Self::write`].
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn fill(&self, range: Range<usize>, value: T) -> &mut [T] {
+        let block = self.write(range);
+        for v in block.iter_mut() {
+            v.write(value);
+        }
+        std::slice::from_raw_parts_mut(block.as_mut_ptr() as *mut T, block.len())
     }
 
     /// Write element k (the scattered writes of a sort).
@@ -195,41 +246,32 @@ impl<'a, T> Shared<'a, T> {
         self.ptr.add(k).write(value)
     }
 
-    /// The raw base pointer, for kernels (the red-black smoother) whose reads and writes
-    /// interleave within one vector.
-    pub fn ptr(&self) -> *mut T {
-        self.ptr
-    }
-}
-
-/// Storage the team fills before anyone reads it: the spare capacity of `storage` for
-/// `len` values, with no zeroing pass (a serial `vec![0; len]` before the region is time
-/// the other threads wait through: 1.2 MB per neighbour rebuild at 50k particles).
-pub fn uninit<T>(storage: &mut Vec<T>, len: usize) -> Shared<'_, MaybeUninit<T>> {
-    storage.clear();
-    storage.reserve_exact(len);
-    Shared::new(&mut storage.spare_capacity_mut()[..len])
-}
-
-impl<'a, T: Copy> Shared<'a, MaybeUninit<T>> {
-    /// The whole vector, once every element has been written.
+    /// Elements base..base + order.len() taken from `source` at `order` (a block of a
+    /// permutation).
     /// # Safety
-    /// Every element was written (and the write made visible by a barrier), and no thread
-    /// writes any while the returned slice is in use.
-    pub unsafe fn read_init(&self) -> &'a [T] {
-        std::slice::from_raw_parts(self.ptr as *const T, self.len)
-    }
-
-    /// A block set to `value`, to work on as initialized values.
-    /// # Safety
-    /// As for [`Shared::write`].
-    #[allow(clippy::mut_from_ref)]
-    pub unsafe fn fill(&self, range: Range<usize>, value: T) -> &'a mut [T] {
-        let block = self.write(range);
-        for v in block.iter_mut() {
-            v.write(value);
+    /// As for [`Self::write`] on that block.
+    #[inline]
+    pub unsafe fn gather(&self, source: &[T], order: &[u32], base: usize) {
+        assert!(base + order.len() <= self.len);
+        for (k, &o) in order.iter().enumerate() {
+            self.ptr.add(base + k).write(source[o as usize]);
         }
-        std::slice::from_raw_parts_mut(block.as_mut_ptr() as *mut T, block.len())
+    }
+
+    /// The whole array, once every element has been written.
+    /// # Safety
+    /// Every element was written (and the writes made visible by a barrier), and no thread
+    /// writes any while the returned slice is in use.
+    pub unsafe fn read(&self) -> &[T] {
+        std::slice::from_raw_parts(self.ptr, self.len)
+    }
+
+    /// The complete array.
+    /// # Safety
+    /// As for [`Self::read`].
+    pub unsafe fn into_vec(mut self) -> Vec<T> {
+        self.storage.set_len(self.len);
+        self.storage
     }
 }
 

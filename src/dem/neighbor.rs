@@ -21,8 +21,8 @@
 use super::cells::ChunkCell;
 use super::domain::Domain;
 use super::particles::{Particles, Resorted};
+use crate::team::Uninit;
 use nalgebra::Vector3;
-use std::mem::MaybeUninit;
 
 /// Entries at or above this index are walls: `WALL_BASE + 2 * axis + side` (side 0 = low).
 pub const WALL_BASE: u32 = u32::MAX - 8;
@@ -424,12 +424,7 @@ impl NeighborList {
         let carried: Vec<ChunkCell<Vec<Carried>>> = (0..threads).map(|_| ChunkCell::new(Vec::new())).collect();
         let totals: Vec<ChunkCell<u32>> = (0..threads).map(|_| ChunkCell::new(0)).collect();
         // every element of these is written in the region before it is read
-        let (mut cell_of_storage, mut order_storage, mut start_storage) = (Vec::new(), Vec::new(), Vec::new());
-        let (cell_of, order_w, start_w) = (
-            crate::team::uninit(&mut cell_of_storage, n),
-            crate::team::uninit(&mut order_storage, n),
-            crate::team::uninit(&mut start_storage, n_cells + 1),
-        );
+        let (cell_of, order_w, start_w) = (Uninit::new(n), Uninit::new(n), Uninit::new(n_cells + 1));
         let resorted = Resorted::new(particles, previous_stale);
         let targets: Vec<ChunkCell<Vec<u32>>> = (0..n_chunks).map(|_| ChunkCell::new(Vec::new())).collect();
         let chunks = ChunkCell::from_mut(&mut self.chunks[..]);
@@ -477,7 +472,7 @@ impl NeighborList {
             // 2. counting sort: counts and their inclusive prefix sum over this thread's
             //    block of cells, the running total in a register
             // SAFETY: every block of cell_of is written (barrier) and none is written again
-            let cell_of = unsafe { cell_of.read_init() };
+            let cell_of = unsafe { cell_of.read() };
             let my_cells = team.block(n_cells);
             let (lo, hi) = (my_cells.start as u32, my_cells.end as u32);
             // SAFETY: this thread's block of the starts; nobody else touches it in phase 2
@@ -506,19 +501,19 @@ impl NeighborList {
                     *s -= 1;
                     // SAFETY: slot *s of the order lies in this block of cells' range,
                     // written once
-                    unsafe { order_w.set(*s as usize, MaybeUninit::new(i as u32)) };
+                    unsafe { order_w.set(*s as usize, i as u32) };
                 }
             }
             if team.index + 1 == team.size {
                 // SAFETY: the sentinel belongs to no block of cells
-                unsafe { start_w.set(n_cells, MaybeUninit::new(n as u32)) };
+                unsafe { start_w.set(n_cells, n as u32) };
             }
             team.barrier();
 
             // 3. the re-sort
             // SAFETY: the order is complete (every slot written once, barrier) and not
             // written again
-            let order = unsafe { order_w.read_init() };
+            let order = unsafe { order_w.read() };
             let block = my_slots(team);
             // SAFETY: this thread's block of new slots
             unsafe { resorted.gather(p, &order[block.clone()], block.start) };
@@ -529,7 +524,7 @@ impl NeighborList {
             let (position, radius, id) = unsafe { resorted.sorted() };
             let sorted = Sorted { position, radius, id };
             // SAFETY: as above
-            let cell_start = unsafe { start_w.read_init() };
+            let cell_start = unsafe { start_w.read() };
             let carried: Vec<&[Carried]> = carried.iter().map(|c| unsafe { c.as_ref() }.as_slice()).collect();
             for ci in team.block(n_chunks) {
                 // SAFETY: chunk ci is in this thread's block alone, and no thread reads the
@@ -570,7 +565,7 @@ impl NeighborList {
             trim(&mut chunk.sources, s);
         }
         // the cells are only needed while building: do not hold their memory between builds
-        drop((cell_of_storage, order_storage, start_storage));
+        drop((cell_of, order_w, start_w));
         self.drift = 0.0;
         self.builds += 1;
     }

@@ -2,6 +2,7 @@
 //! current slot. Slots are permuted when particles are re-sorted by cell; `id` is the
 //! permanent name of a particle and survives the permutation.
 
+use crate::team::Uninit;
 use nalgebra::Vector3;
 use std::f64::consts::PI;
 
@@ -126,63 +127,15 @@ pub fn sphere_mass(radius: f64, density: f64) -> f64 {
 pub struct Resorted {
     n: usize,
     skip_previous: bool,
-    id: Target<u32>,
-    position_next: Target<Vector3<f64>>,
-    velocity: Target<Vector3<f64>>,
-    angular_velocity: Target<Vector3<f64>>,
-    radius: Target<f64>,
-    inv_mass: Target<f64>,
-    position: Target<Vector3<f64>>,
-    velocity_prev: Target<Vector3<f64>>,
-    angular_velocity_prev: Target<Vector3<f64>>,
-}
-
-/// A new array's storage: a `Vec` of capacity n and length 0, and the pointer the blocks
-/// are written through (taken once, so that no reference to the storage exists meanwhile).
-struct Target<T> {
-    storage: Vec<T>,
-    ptr: *mut T,
-}
-
-// SAFETY: the writes through `ptr` are to disjoint blocks ([`Resorted::gather`]'s contract)
-unsafe impl<T: Send> Send for Target<T> {}
-unsafe impl<T: Send + Sync> Sync for Target<T> {}
-
-impl<T: Copy> Target<T> {
-    fn new(n: usize) -> Self {
-        Self::reusing(Vec::new(), n)
-    }
-
-    /// Storage for n values in `storage`, whose old contents are of no use (overwritten
-    /// in place, then installed).
-    fn reusing(mut storage: Vec<T>, n: usize) -> Self {
-        storage.clear();
-        storage.reserve_exact(n);
-        let ptr = storage.as_mut_ptr();
-        Self { storage, ptr }
-    }
-
-    /// # Safety
-    /// base + order.len() <= capacity, and nobody else writes or reads that block meanwhile.
-    #[inline]
-    unsafe fn gather(&self, source: &[T], order: &[u32], base: usize) {
-        for (k, &o) in order.iter().enumerate() {
-            self.ptr.add(base + k).write(source[o as usize]);
-        }
-    }
-
-    /// # Safety
-    /// All n elements are written, and no write is under way.
-    unsafe fn filled(&self, n: usize) -> &[T] {
-        std::slice::from_raw_parts(self.ptr, n)
-    }
-
-    /// # Safety
-    /// As for `filled`.
-    unsafe fn into_vec(mut self, n: usize) -> Vec<T> {
-        self.storage.set_len(n);
-        self.storage
-    }
+    id: Uninit<u32>,
+    position_next: Uninit<Vector3<f64>>,
+    velocity: Uninit<Vector3<f64>>,
+    angular_velocity: Uninit<Vector3<f64>>,
+    radius: Uninit<f64>,
+    inv_mass: Uninit<f64>,
+    position: Uninit<Vector3<f64>>,
+    velocity_prev: Uninit<Vector3<f64>>,
+    angular_velocity_prev: Uninit<Vector3<f64>>,
 }
 
 impl Resorted {
@@ -193,25 +146,25 @@ impl Resorted {
         let (position_next, velocity, angular_velocity, position, velocity_prev, angular_velocity_prev) =
             if skip_previous {
                 (
-                    Target::reusing(std::mem::take(&mut p.position), n),
-                    Target::reusing(std::mem::take(&mut p.velocity_prev), n),
-                    Target::reusing(std::mem::take(&mut p.angular_velocity_prev), n),
-                    Target::new(0),
-                    Target::new(0),
-                    Target::new(0),
+                    Uninit::reusing(std::mem::take(&mut p.position), n),
+                    Uninit::reusing(std::mem::take(&mut p.velocity_prev), n),
+                    Uninit::reusing(std::mem::take(&mut p.angular_velocity_prev), n),
+                    Uninit::new(0),
+                    Uninit::new(0),
+                    Uninit::new(0),
                 )
             } else {
-                (Target::new(n), Target::new(n), Target::new(n), Target::new(n), Target::new(n), Target::new(n))
+                (Uninit::new(n), Uninit::new(n), Uninit::new(n), Uninit::new(n), Uninit::new(n), Uninit::new(n))
             };
         Self {
             n,
             skip_previous,
-            id: Target::new(n),
+            id: Uninit::new(n),
             position_next,
             velocity,
             angular_velocity,
-            radius: Target::new(n),
-            inv_mass: Target::new(n),
+            radius: Uninit::new(n),
+            inv_mass: Uninit::new(n),
             position,
             velocity_prev,
             angular_velocity_prev,
@@ -243,7 +196,7 @@ impl Resorted {
     /// # Safety
     /// Every slot is gathered and no gather is under way.
     pub unsafe fn sorted(&self) -> (&[Vector3<f64>], &[f64], &[u32]) {
-        (self.position_next.filled(self.n), self.radius.filled(self.n), self.id.filled(self.n))
+        (self.position_next.read(), self.radius.read(), self.id.read())
     }
 
     /// Replace the particles' arrays by the new ones (with `skip_previous`, the old
@@ -252,19 +205,18 @@ impl Resorted {
     /// # Safety
     /// As for [`Self::sorted`].
     pub unsafe fn install(self, into: &mut Particles) {
-        let n = self.n;
-        into.id = self.id.into_vec(n);
-        into.radius = self.radius.into_vec(n);
-        into.inv_mass = self.inv_mass.into_vec(n);
-        let x = std::mem::replace(&mut into.position_next, self.position_next.into_vec(n));
-        let v = std::mem::replace(&mut into.velocity, self.velocity.into_vec(n));
-        let w = std::mem::replace(&mut into.angular_velocity, self.angular_velocity.into_vec(n));
+        into.id = self.id.into_vec();
+        into.radius = self.radius.into_vec();
+        into.inv_mass = self.inv_mass.into_vec();
+        let x = std::mem::replace(&mut into.position_next, self.position_next.into_vec());
+        let v = std::mem::replace(&mut into.velocity, self.velocity.into_vec());
+        let w = std::mem::replace(&mut into.angular_velocity, self.angular_velocity.into_vec());
         if self.skip_previous {
             (into.position, into.velocity_prev, into.angular_velocity_prev) = (x, v, w);
         } else {
-            into.position = self.position.into_vec(n);
-            into.velocity_prev = self.velocity_prev.into_vec(n);
-            into.angular_velocity_prev = self.angular_velocity_prev.into_vec(n);
+            into.position = self.position.into_vec();
+            into.velocity_prev = self.velocity_prev.into_vec();
+            into.angular_velocity_prev = self.angular_velocity_prev.into_vec();
         }
     }
 }

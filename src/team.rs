@@ -20,7 +20,7 @@ use std::cell::{Cell, UnsafeCell};
 use std::marker::PhantomData;
 use std::mem::MaybeUninit;
 use std::ops::Range;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 /// A barrier that counts arrivals and generations and spins (yielding after a while, in
 /// case the machine has fewer cores than the pool has threads).
@@ -48,6 +48,43 @@ impl SpinBarrier {
                 } else {
                     std::thread::yield_now();
                 }
+            }
+        }
+    }
+}
+
+/// How far each thread of a team has got (a count it publishes, such as steps whose
+/// boundary work is done), for hand-overs between two threads where a barrier would make
+/// every thread wait for the slowest: a thread that needs another's results waits only for
+/// that thread's count, and only if it is not there yet.
+pub struct Progress(Vec<PaddedCount>);
+
+/// One thread's count on a cache line of its own, so that publishing it does not evict the
+/// line another thread is polling for a different count.
+#[repr(align(128))]
+struct PaddedCount(AtomicU64);
+
+impl Progress {
+    pub fn new(threads: usize) -> Self {
+        Self((0..threads).map(|_| PaddedCount(AtomicU64::new(0))).collect())
+    }
+
+    /// Thread `index` has got to `count`: everything it wrote before is visible to a thread
+    /// that [`Self::wait_for`]s this count.
+    pub fn publish(&self, index: usize, count: u64) {
+        self.0[index].0.store(count, Ordering::Release);
+    }
+
+    /// Wait until thread `index` has published `count` or more (spinning, then yielding,
+    /// as the barrier does).
+    pub fn wait_for(&self, index: usize, count: u64) {
+        let mut spins = 0u32;
+        while self.0[index].0.load(Ordering::Acquire) < count {
+            if spins < 1 << 11 {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
             }
         }
     }
@@ -312,5 +349,35 @@ mod tests {
                 assert_eq!(x.1.to_bits(), y.1.to_bits());
             }
         }
+    }
+
+    /// A hand-over through a progress count: the waiting thread sees what the publishing
+    /// thread wrote before it published, for every count of a sequence, even when the
+    /// publisher is slow (a wait that returned early would read the previous round's value).
+    #[test]
+    fn progress_hands_over_what_was_written_before() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let progress = Progress::new(2);
+        let value = AtomicU64::new(0);
+        let seen = std::sync::Mutex::new(Vec::new());
+        pool.install(|| {
+            run(0, |team| {
+                for round in 1..=20u64 {
+                    if team.index == 0 {
+                        if round % 5 == 0 {
+                            std::thread::sleep(std::time::Duration::from_millis(5));
+                        }
+                        value.store(round * round, Ordering::Relaxed);
+                        progress.publish(0, round);
+                    } else {
+                        progress.wait_for(0, round);
+                        seen.lock().unwrap().push(value.load(Ordering::Relaxed));
+                    }
+                    team.barrier();
+                }
+            })
+        });
+        let want: Vec<u64> = (1..=20u64).map(|r| r * r).collect();
+        assert_eq!(seen.into_inner().unwrap(), want);
     }
 }

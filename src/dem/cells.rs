@@ -10,9 +10,11 @@
 //! - the contact stage of a chunk reads its own particles and higher slots (half list:
 //!   an entry sits under its lower particle), and writes no particle state;
 //! - a chunk's integration writes only its own particles, after its contact stage and
-//!   after the contact stages of every chunk that reads it (its `sources`): in the fused
-//!   pass only if all of those are earlier in the same block (done, on this thread), else
-//!   in the second pass, which starts after every contact stage has ended.
+//!   after the contact stages of every chunk that reads it (its `sources`): right after
+//!   the last of them if all are in the same block (on this thread), else after every
+//!   contact stage (the second pass of `passes`) or, in the team's in-place steps, after
+//!   the lower threads have published that their boundary chunks are done
+//!   (`BlockSchedule`); the next step's contact stages start after a barrier.
 //!
 //! So no element is written while another thread reads or writes it, and no contact
 //! stage reads a value written in the same step: results are the ones of the

@@ -287,12 +287,14 @@ impl Dem {
     }
 
     /// In-place steps on a team of threads while the list stays valid, at most
-    /// `max_steps` (>= 1); returns how many. Each thread owns a block of chunks: it runs
-    /// the contact stage of each and, where every source of the chunk is in the block
-    /// (hence done), its integration; after a barrier the chunks left over are integrated,
-    /// shared out evenly; after a second barrier every thread reduces the largest speed,
-    /// so all advance the same drift and stop together at the same step. The per-chunk
-    /// results are the ones of [`force_kick`], bitwise.
+    /// `max_steps` (>= 1); returns how many. Each thread owns a block of chunks and works
+    /// through it in the order of its [`BlockSchedule`]: first the contact stages of the
+    /// chunks that higher blocks gather reactions from (then it says so through a
+    /// [`crate::team::Progress`] count), then the others, each chunk integrated as soon as
+    /// it and its sources are done; last the block's leftovers (chunks with sources in
+    /// lower blocks), once the lower threads have said so. One barrier per step, where every
+    /// thread reduces the largest speed, so all advance the same drift and stop together
+    /// at the same step. The per-chunk results are the ones of [`force_kick`], bitwise.
     fn in_place_steps(&mut self, max_steps: u64, observe: &mut dyn FnMut(&ContactStats)) -> u64 {
         let t1 = std::time::Instant::now();
         let dt = self.dt;
@@ -307,32 +309,26 @@ impl Dem {
         let state = State { position, velocity, spin, radius, inv_mass };
         let out = Out { velocity, spin, position };
         let n_chunks = neighbors.chunks.len();
+        let threads = rayon::current_num_threads().max(1);
         let chunks = ChunkCell::from_mut(&mut neighbors.chunks[..]);
         // per chunk, one set for even and one for odd steps: a thread may write the next
         // step's while another still reads this step's
         let tallies: [Vec<ChunkCell<ChunkTally>>; 2] =
             std::array::from_fn(|_| (0..n_chunks).map(|_| ChunkCell::new(ChunkTally::default())).collect());
-        let threads = rayon::current_num_threads().max(1);
         let speeds: [Vec<ChunkCell<f64>>; 2] =
             std::array::from_fn(|_| (0..threads).map(|_| ChunkCell::new(0.0)).collect());
         let result = ChunkCell::new((0u64, drift0));
         // the statistics of every step, observed after the team is done
         let seen = ChunkCell::new(Vec::new());
 
+        let progress = crate::team::Progress::new(threads);
+
         crate::team::run(0, |team| {
-            // the blocks and what is left for after the barrier: fixed until the rebuild
-            let mut block_start = vec![0usize; n_chunks];
-            for b in 0..team.size {
-                let blk = team.block_of(b, n_chunks);
-                block_start[blk.clone()].fill(blk.start);
-            }
-            // SAFETY: nothing writes `sources` (a rebuild does) and no `as_mut` is in use yet
-            let fused =
-                |ci: usize| unsafe { chunks[ci].as_ref() }.sources.iter().all(|&src| src as usize >= block_start[ci]);
-            let mine = team.block(n_chunks);
-            let is_fused: Vec<bool> = mine.clone().map(fused).collect();
-            let left: Vec<usize> = (0..n_chunks).filter(|&ci| !fused(ci)).collect();
-            let my_left = &left[team.block(left.len())];
+            let schedule = BlockSchedule::of_block(team.block(n_chunks), n_chunks, |ci| {
+                // SAFETY: nothing writes `sources` (a rebuild does) and no `as_mut` is in use
+                // until the barrier below
+                unsafe { chunks[ci].as_ref() }.sources.as_slice()
+            });
             // no thread takes a chunk `as_mut` before every thread has read the sources
             team.barrier();
             let mut hits = Vec::new();
@@ -340,7 +336,7 @@ impl Dem {
             let mut drift = drift0;
             let mut done = 0u64;
             // the integration of chunk ci; callers make sure that ci and its sources are
-            // past their contact stage and that nobody changes them until the next barrier
+            // past their contact stage and that nobody changes them until the barrier
             let integrate = |ci: usize, scratch: &mut Scratch, step: &Kick| {
                 // SAFETY: as the callers make sure
                 let chunk = unsafe { chunks[ci].as_ref() };
@@ -357,9 +353,13 @@ impl Dem {
                 let gate = neighbor::Gate::at_drift(skip, skin, max_radius, drift);
                 let step = Kick { gravity, kick: dt, drift_dt: dt, dt, gate, in_place: true, skin };
                 let mut max_speed2 = 0.0f64;
-                for (k, ci) in mine.clone().enumerate() {
-                    // SAFETY: chunk ci belongs to this thread's block; until the barrier no
-                    // other thread touches it
+                let mut ready = schedule.fused.iter().peekable();
+                if schedule.boundary == 0 {
+                    progress.publish(team.index, done + 1);
+                }
+                for (k, &ci) in schedule.order.iter().enumerate() {
+                    // SAFETY: chunk ci belongs to this thread's block: no other thread
+                    // touches it before it is published (boundary) or at all (the others)
                     let chunk = unsafe { chunks[ci].as_mut() };
                     let t = for_periodic!(
                         domain.periodic,
@@ -368,16 +368,23 @@ impl Dem {
                         (chunk, &mut hits, &state, domain, law, rolling, &step)
                     );
                     tallies[parity][ci].set(t);
-                    if is_fused[k] {
-                        // the chunk and its sources are this block's, all done
-                        max_speed2 = max_speed2.max(integrate(ci, &mut scratch, &step));
+                    if k + 1 == schedule.boundary {
+                        // the chunks that higher blocks' leftovers gather from are done
+                        progress.publish(team.index, done + 1);
+                    }
+                    while let Some(&(_, c)) = ready.next_if(|&&(at, _)| at == k) {
+                        // c and every chunk reading it are this block's, all done
+                        max_speed2 = max_speed2.max(integrate(c, &mut scratch, &step));
                     }
                 }
-                team.barrier();
-                for &ci in my_left {
-                    // every contact stage is done; chunks are only read until the second
-                    // barrier
-                    max_speed2 = max_speed2.max(integrate(ci, &mut scratch, &step));
+                if !schedule.leftovers.is_empty() {
+                    // their sources in lower blocks are among those blocks' boundary chunks
+                    for lower in 0..team.index {
+                        progress.wait_for(lower, done + 1);
+                    }
+                    for &ci in &schedule.leftovers {
+                        max_speed2 = max_speed2.max(integrate(ci, &mut scratch, &step));
+                    }
                 }
                 speeds[parity][team.index].set(max_speed2);
                 team.barrier();
@@ -556,6 +563,69 @@ impl Dem {
         self.time = c.time;
         self.step_count = c.step_count;
         self.stats = c.stats;
+    }
+}
+
+/// The order in which one thread of the in-place steps works through its block of chunks
+/// (`Dem::in_place_steps`), fixed until the next rebuild.
+///
+/// A chunk's integration overwrites its particles, so it waits for the contact stages of
+/// the chunk and of its sources (the lower chunks whose lists reach into it, the only other
+/// readers). Chunks whose sources are all in the block are integrated on this thread as
+/// soon as those are done, while their particles are in cache; the block's *leftovers*,
+/// with sources in lower blocks, wait for those blocks' *boundary* chunks (sources of a
+/// higher block's chunk), which each thread therefore runs first and then publishes. So a
+/// step needs one barrier (for the largest speed), and a thread hands its neighbour what
+/// it needs early in the step instead of at a second barrier at its end.
+#[derive(Debug, Default, PartialEq)]
+struct BlockSchedule {
+    /// the block's chunks in the order of their contact stages: boundary chunks first
+    order: Vec<usize>,
+    /// how many of `order` are boundary chunks
+    boundary: usize,
+    /// (k, chunk): integrate the chunk once the contact stage `order[k]` is done, by k
+    fused: Vec<(usize, usize)>,
+    /// the block's chunks integrated after the lower blocks' boundary stages
+    leftovers: Vec<usize>,
+}
+
+impl BlockSchedule {
+    /// The schedule of the chunks `mine` out of `n_chunks` (blocks ascend with the thread
+    /// index, and sources are lower chunks, so only higher blocks read this one).
+    fn of_block<'s>(mine: std::ops::Range<usize>, n_chunks: usize, sources: impl Fn(usize) -> &'s [u32]) -> Self {
+        let local = |ci: usize| mine.contains(&ci).then(|| ci - mine.start);
+        let mut is_boundary = vec![false; mine.len()];
+        for ci in mine.end..n_chunks {
+            for &s in sources(ci) {
+                if let Some(k) = local(s as usize) {
+                    is_boundary[k] = true;
+                }
+            }
+        }
+        let mut order: Vec<usize> = mine.clone().filter(|&ci| is_boundary[ci - mine.start]).collect();
+        let boundary = order.len();
+        order.extend(mine.clone().filter(|&ci| !is_boundary[ci - mine.start]));
+        let mut position = vec![0usize; mine.len()];
+        for (k, &ci) in order.iter().enumerate() {
+            position[ci - mine.start] = k;
+        }
+        let mut fused = Vec::new();
+        let mut leftovers = Vec::new();
+        for ci in mine.clone() {
+            let mut at = Some(position[ci - mine.start]);
+            for &s in sources(ci) {
+                at = match (at, local(s as usize)) {
+                    (Some(a), Some(k)) => Some(a.max(position[k])),
+                    _ => None,
+                };
+            }
+            match at {
+                Some(k) => fused.push((k, ci)),
+                None => leftovers.push(ci),
+            }
+        }
+        fused.sort_unstable();
+        Self { order, boundary, fused, leftovers }
     }
 }
 
@@ -1279,5 +1349,66 @@ impl ChunkTally {
         self.overlap_wall += o.overlap_wall;
         self.elastic_pairs += o.elastic_pairs;
         self.elastic_wall += o.elastic_wall;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Sources of a toy list of 12 chunks: each chunk gathers from the two below it, and
+    /// the two highest also from chunk 0 (a periodic wrap).
+    fn toy_sources() -> Vec<Vec<u32>> {
+        (0..12u32)
+            .map(|c| {
+                let mut s: Vec<u32> = (c.saturating_sub(2)..c).collect();
+                if c >= 10 {
+                    s.insert(0, 0);
+                    s.dedup();
+                }
+                s
+            })
+            .collect()
+    }
+
+    /// Every block's schedule keeps the rule that lets the steps run in place: a chunk is
+    /// integrated only after its own contact stage and those of all its sources, on this
+    /// thread (fused, after the last of them in the order) or after the lower blocks'
+    /// boundary stages (leftovers: exactly the chunks with a source below the block); the
+    /// boundary chunks, run first, are exactly those a higher block gathers from.
+    #[test]
+    fn block_schedules_integrate_after_every_reader() {
+        let sources = toy_sources();
+        let src = |ci: usize| sources[ci].as_slice();
+        for bounds in [vec![0, 12], vec![0, 6, 12], vec![0, 4, 8, 12], vec![0, 3, 3, 12]] {
+            for t in 0..bounds.len() - 1 {
+                let mine = bounds[t]..bounds[t + 1];
+                let s = BlockSchedule::of_block(mine.clone(), 12, src);
+                let mut sorted = s.order.clone();
+                sorted.sort_unstable();
+                assert_eq!(sorted, mine.clone().collect::<Vec<_>>(), "order is the block");
+                for (k, &ci) in s.order.iter().enumerate() {
+                    let read_above = (mine.end..12).any(|c| sources[c].contains(&(ci as u32)));
+                    assert_eq!(k < s.boundary, read_above, "chunk {ci} of block {mine:?}");
+                }
+                let position = |ci: usize| s.order.iter().position(|&c| c == ci).unwrap();
+                let mut integrated: Vec<usize> = s.leftovers.clone();
+                for &(k, ci) in &s.fused {
+                    assert!(sources[ci].iter().all(|&x| mine.contains(&(x as usize))), "fused {ci} reads below");
+                    let last_reader = sources[ci].iter().map(|&x| position(x as usize)).fold(position(ci), usize::max);
+                    assert_eq!(k, last_reader, "chunk {ci} integrated right after its last reader");
+                    integrated.push(ci);
+                }
+                for &ci in &s.leftovers {
+                    assert!(sources[ci].iter().any(|&x| (x as usize) < mine.start), "leftover {ci}");
+                }
+                assert!(s.fused.windows(2).all(|w| w[0].0 <= w[1].0), "fused by stage");
+                integrated.sort_unstable();
+                assert_eq!(integrated, mine.collect::<Vec<_>>(), "each chunk integrated once");
+            }
+        }
+        // one thread: no boundary, no leftovers
+        let s = BlockSchedule::of_block(0..12, 12, src);
+        assert_eq!((s.boundary, s.leftovers.len()), (0, 0));
     }
 }

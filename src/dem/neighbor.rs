@@ -212,10 +212,12 @@ impl CellGrid {
     fn coord(&self, x: &Vector3<f64>) -> [usize; 3] {
         let mut c = [0usize; 3];
         for k in 0..3 {
-            // truncation toward zero = floor for x >= 0; positions slightly outside a wall
-            // (overlapping it) land in the edge cell either way
-            let v = (x[k] * self.inv_width[k]) as isize;
-            c[k] = v.clamp(0, self.dims[k] as isize - 1) as usize;
+            // clamped first, as a float: positions slightly outside a wall (overlapping it)
+            // land in the edge cell, and so does a NaN (f64::max takes the number); then
+            // truncation toward zero = floor, of a value known to be in range
+            let v = (x[k] * self.inv_width[k]).max(0.0).min((self.dims[k] - 1) as f64);
+            // SAFETY: v is finite and within 0..=dims - 1, which usize holds
+            c[k] = unsafe { v.to_int_unchecked::<usize>() };
         }
         c
     }
@@ -687,6 +689,11 @@ fn half_list(
     let mut stencil = Vec::with_capacity(27);
     let mut ranges = [(0u32, 0u32); 27];
     let mut candidates: Vec<u32> = vec![0; 64];
+    // from the first cell (x - 1) of the row of a cell (x, y, z) to those of its forward
+    // rows (y, z), (y + 1, z), (y - 1, z + 1), (y, z + 1), (y + 1, z + 1): the rows
+    // that can hold slots above the cell's, in the order of the general path
+    let (nx, nxy) = (grid.dims[0], grid.dims[0] * grid.dims[1]);
+    let forward_rows = [0, nx, nxy - nx, nxy, nxy + nx];
     let small = (0..3).any(|k| domain.periodic[k] && grid.dims[k] < 3);
     // an interior particle is at least a cell (more than a skin) from every face, so a pair
     // with it stays plain if the partner cannot wrap before the next rebuild: it moves
@@ -716,22 +723,31 @@ fn half_list(
             // candidates are gathered first, each row copying a fixed four slots and
             // advancing by its true count (a longer row finishes in a loop), then tested in
             // one loop that keeps them branch-free (written, then counted if within reach).
-            let [nx, ny, _] = grid.dims;
             let [x, y, z] = c;
+            // the five forward rows, each from its cell x - 1 to x + 1: where their
+            // particles start and end (read first, so that the buffer is sized once)
+            let first = grid.index([x - 1, y, z]);
+            let mut rows = [(0usize, 0usize); 5];
+            let mut total = 0usize;
+            for (row, &offset) in rows.iter_mut().zip(&forward_rows) {
+                let ends = &cell_start[first + offset..first + offset + 4];
+                let a = (ends[0] as usize).max(i + 1);
+                let b = ends[3] as usize;
+                *row = (a, b);
+                total += b.saturating_sub(a);
+            }
+            if candidates.len() < total + 4 {
+                candidates.resize(2 * (total + 4), 0);
+            }
             let mut n_cand = 0usize;
-            for (yy, zz) in [(y, z), (y + 1, z), (y - 1, z + 1), (y, z + 1), (y + 1, z + 1)] {
-                let row = nx * (yy + ny * zz);
-                let (a, b) = (cell_start[row + x - 1] as usize, cell_start[row + x + 2] as usize);
-                let a = a.max(i + 1);
+            for &(a, b) in &rows {
                 let count = b.saturating_sub(a);
-                if candidates.len() < n_cand + count.max(4) {
-                    candidates.resize(2 * (n_cand + count.max(4)), 0);
-                }
-                for k in 0..4 {
-                    candidates[n_cand + k] = (a + k) as u32;
-                }
-                for k in 4..count {
-                    candidates[n_cand + k] = (a + k) as u32;
+                let slots = &mut candidates[n_cand..];
+                let a32 = a as u32;
+                let first_four: &mut [u32; 4] = (&mut slots[..4]).try_into().expect("four slots");
+                *first_four = [a32, a32 + 1, a32 + 2, a32 + 3];
+                for (k, slot) in slots.iter_mut().enumerate().take(count).skip(4) {
+                    *slot = a32 + k as u32;
                 }
                 n_cand += count;
             }

@@ -216,8 +216,9 @@ impl CellGrid {
             // land in the edge cell, and so does a NaN (f64::max takes the number); then
             // truncation toward zero = floor, of a value known to be in range
             let v = (x[k] * self.inv_width[k]).max(0.0).min((self.dims[k] - 1) as f64);
-            // SAFETY: v is finite and within 0..=dims - 1, which usize holds
-            c[k] = unsafe { v.to_int_unchecked::<usize>() };
+            // SAFETY: v is finite and within 0..=dims - 1, which i64 holds (a conversion to
+            // a signed integer is one instruction, to an unsigned one several)
+            c[k] = unsafe { v.to_int_unchecked::<i64>() } as usize;
         }
         c
     }
@@ -639,7 +640,12 @@ fn carry_springs(chunk: &mut Chunk, p: &Sorted, domain: &Domain, carried: &[&[Ca
 /// axis has at least five cells (so two cells are under half the box).
 #[inline(always)]
 fn interior_fast_path(grid: &CellGrid, c: [usize; 3]) -> bool {
-    (0..3).all(|k| grid.dims[k] >= 5 && c[k] >= 1 && c[k] + 2 <= grid.dims[k])
+    // 1 <= c <= dims - 2 as one unsigned comparison each, no branch between the axes
+    let [nx, ny, nz] = grid.dims;
+    (nx.min(ny).min(nz) >= 5)
+        & (c[0].wrapping_sub(1) < nx.wrapping_sub(2))
+        & (c[1].wrapping_sub(1) < ny.wrapping_sub(2))
+        & (c[2].wrapping_sub(1) < nz.wrapping_sub(2))
 }
 
 /// Push the entries of the slots j of a..b above i within reach of particle i at xi of
@@ -727,27 +733,29 @@ fn half_list(
             // the five forward rows, each from its cell x - 1 to x + 1: where their
             // particles start and end (read first, so that the buffer is sized once)
             let first = grid.index([x - 1, y, z]);
-            let mut rows = [(0usize, 0usize); 5];
+            // (first slot above i, how many), slots below 2^31
+            let mut rows = [(0u32, 0usize); 5];
             let mut total = 0usize;
+            let above = i as u32 + 1;
             for (row, &offset) in rows.iter_mut().zip(&forward_rows) {
                 let ends = &cell_start[first + offset..first + offset + 4];
-                let a = (ends[0] as usize).max(i + 1);
-                let b = ends[3] as usize;
-                *row = (a, b);
-                total += b.saturating_sub(a);
+                let a = ends[0].max(above);
+                let count = ends[3].saturating_sub(a) as usize;
+                *row = (a, count);
+                total += count;
             }
             if candidates.len() < total + 4 {
                 candidates.resize(2 * (total + 4), 0);
             }
             let mut n_cand = 0usize;
-            for &(a, b) in &rows {
-                let count = b.saturating_sub(a);
+            for &(a32, count) in &rows {
                 let slots = &mut candidates[n_cand..];
-                let a32 = a as u32;
                 let first_four: &mut [u32; 4] = (&mut slots[..4]).try_into().expect("four slots");
                 *first_four = [a32, a32 + 1, a32 + 2, a32 + 3];
-                for (k, slot) in slots.iter_mut().enumerate().take(count).skip(4) {
-                    *slot = a32 + k as u32;
+                if count > 4 {
+                    for (k, slot) in (4..).zip(&mut slots[4..count]) {
+                        *slot = a32 + k;
+                    }
                 }
                 n_cand += count;
             }

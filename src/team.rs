@@ -115,12 +115,7 @@ impl Team<'_> {
 
     /// This thread's contiguous block of 0..count.
     pub fn block(&self, count: usize) -> Range<usize> {
-        self.block_of(self.index, count)
-    }
-
-    /// The block of 0..count that thread `index` of the team owns.
-    pub fn block_of(&self, index: usize, count: usize) -> Range<usize> {
-        count * index / self.size..count * (index + 1) / self.size
+        count * self.index / self.size..count * (self.index + 1) / self.size
     }
 
     /// Sums over the planes 0..planes of K values per plane: `mine(k)` gives plane k's

@@ -358,8 +358,9 @@ impl Dem {
                     progress.publish(team.index, done + 1);
                 }
                 for (k, &ci) in schedule.order.iter().enumerate() {
-                    // SAFETY: chunk ci belongs to this thread's block: no other thread
-                    // touches it before it is published (boundary) or at all (the others)
+                    // SAFETY: chunk ci belongs to this thread's block: other threads read a
+                    // boundary chunk only once it is published and until the barrier, and
+                    // never touch the others
                     let chunk = unsafe { chunks[ci].as_mut() };
                     let t = for_periodic!(
                         domain.periodic,

@@ -40,15 +40,21 @@ impl SpinBarrier {
             self.arrived.store(0, Ordering::Relaxed);
             self.generation.store(g.wrapping_add(1), Ordering::Release);
         } else {
-            let mut spins = 0u32;
-            while self.generation.load(Ordering::Acquire) == g {
-                if spins < 1 << 11 {
-                    std::hint::spin_loop();
-                    spins += 1;
-                } else {
-                    std::thread::yield_now();
-                }
-            }
+            spin_until(|| self.generation.load(Ordering::Acquire) != g);
+        }
+    }
+}
+
+/// Spin until `done()`, yielding after a while in case the machine has fewer cores than the
+/// pool has threads.
+fn spin_until(done: impl Fn() -> bool) {
+    let mut spins = 0u32;
+    while !done() {
+        if spins < 1 << 11 {
+            std::hint::spin_loop();
+            spins += 1;
+        } else {
+            std::thread::yield_now();
         }
     }
 }
@@ -78,15 +84,7 @@ impl Progress {
     /// Wait until thread `index` has published `count` or more (spinning, then yielding,
     /// as the barrier does).
     pub fn wait_for(&self, index: usize, count: u64) {
-        let mut spins = 0u32;
-        while self.0[index].0.load(Ordering::Acquire) < count {
-            if spins < 1 << 11 {
-                std::hint::spin_loop();
-                spins += 1;
-            } else {
-                std::thread::yield_now();
-            }
-        }
+        spin_until(|| self.0[index].0.load(Ordering::Acquire) >= count);
     }
 }
 

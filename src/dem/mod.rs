@@ -578,7 +578,7 @@ impl Dem {
 /// higher block's chunk), which each thread therefore runs first and then publishes. So a
 /// step needs one barrier (for the largest speed), and a thread hands its neighbour what
 /// it needs early in the step instead of at a second barrier at its end.
-#[derive(Debug, Default, PartialEq)]
+#[derive(Debug)]
 struct BlockSchedule {
     /// the block's chunks in the order of their contact stages: boundary chunks first
     order: Vec<usize>,

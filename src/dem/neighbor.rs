@@ -213,12 +213,11 @@ impl CellGrid {
         let mut c = [0usize; 3];
         for k in 0..3 {
             // clamped first, as a float: positions slightly outside a wall (overlapping it)
-            // land in the edge cell, and so does a NaN (f64::max takes the number); then
-            // truncation toward zero = floor, of a value known to be in range
+            // land in the edge cell, and so does a NaN (f64::max takes the number, 0); then
+            // truncation toward zero = floor, to a signed integer (on x86-64 one
+            // instruction, to an unsigned one several) of a value within 0..=dims - 1
             let v = (x[k] * self.inv_width[k]).max(0.0).min((self.dims[k] - 1) as f64);
-            // SAFETY: v is finite and within 0..=dims - 1, which i64 holds (a conversion to
-            // a signed integer is one instruction, to an unsigned one several)
-            c[k] = unsafe { v.to_int_unchecked::<i64>() } as usize;
+            c[k] = v as i64 as usize;
         }
         c
     }

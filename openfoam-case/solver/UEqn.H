@@ -12,7 +12,7 @@ fvVectorMatrix UEqn
 
 UEqn.relax();
 
-if (pimple.momentumPredictor())
+if (pimple.momentumPredictor() && !faceMomentum)
 {
     solve(UEqn == -voidfraction*fvc::grad(p));
 }

@@ -51,6 +51,9 @@ surfaceScalarField phi
     IOobject("phi", runTime.timeName(), mesh, IOobject::NO_READ, IOobject::NO_WRITE),
     fvc::interpolate(voidfraction)*fvc::flux(U)
 );
+// both old levels stored from the first step, as for U: the face ddtCorr of BDF2 needs
+// phi^oo at the second step (created on first use it would be a copy of phi^o)
+phi.oldTime().oldTime();
 
 label pRefCell = 0;
 scalar pRefValue = 0.0;
@@ -60,3 +63,17 @@ mesh.setFluxRequired(p.name());
 const bool ddtVoidfraction = pimple.dict().lookupOrDefault<Switch>("ddtVoidfraction", true);
 // the body force per unit gas mass of the mixture-weight split
 const dimensionedVector bodyForce((1.0 - rhoMix/rhoF)*g - meanPressureGradient/rhoF);
+
+// PIMPLE/momentumInterpolation: face (the staggered grid's face momentum, default) or cell
+// (pimpleFoam's Rhie-Chow with interpolate(1/A)); pEqn.H says why
+const word momentumInterpolation(pimple.dict().getOrDefault<word>("momentumInterpolation", "face"));
+if (momentumInterpolation != "face" && momentumInterpolation != "cell")
+{
+    FatalIOErrorInFunction(pimple.dict())
+        << "PIMPLE/momentumInterpolation " << momentumInterpolation << ": expected face or cell" << exit(FatalIOError);
+}
+const bool faceMomentum = momentumInterpolation == "face";
+// the exact face ddtCorr follows the time scheme of ddt(voidfraction,U)
+const bool bdf2 = mesh.ddtScheme("default")[0].wordToken() == "backward";
+Info<< "foamdemFoam: momentum interpolation " << momentumInterpolation << ", time scheme "
+    << (bdf2 ? "backward" : "Euler") << endl;

@@ -28,6 +28,72 @@ Usage
 #include "exchange.H"
 #include <memory>
 
+// The part of the momentum diagonal that acts on the face velocity alone: the time
+// derivative c eps/dt and K (c = 1 for Euler and the first step, as backwardDdtScheme).
+tmp<volScalarField> localDiagonal(const volScalarField& voidfraction, const volScalarField& K, const bool bdf2)
+{
+    const Time& runTime = K.time();
+    const scalar dt = runTime.deltaTValue();
+    const bool second = bdf2 && runTime.timeIndex() >= 2;
+    const scalar dt0 = second ? runTime.deltaT0Value() : GREAT;
+    return (1 + dt/(dt + dt0))*voidfraction/runTime.deltaT() + K;
+}
+
+// The eps-weighted face flux of the face momentum equation without its pressure part, one
+// iteration of it from the cell velocities U and the face fluxes phi of the last corrector.
+//
+// The face equation is written about u_ref = interpolate(eps U)/eps_f:
+//     A_f u_f = (A_f - K_f) u_ref + (H - A U + K U)_f + ddtFaceCorr + a_f (u_f^last - u_ref)
+//               - eps_f grad_f p
+// - (H - A U + K U)_f, the interpolated cell residual without the pressure and without the
+//   drag: K acts on the face velocity alone, as the two-cell mean K_f u_f (interpolating
+//   K U instead would add (K_P - K_N)(U_P - U_N)/4 per face, an O(1) change of the drag
+//   where K and U jump between neighbouring cells, 10% in a clustered bed);
+// - ddtFaceCorr: interpolate(H - A U) carries the old-time term rDeltaT (c0 eps^o U^o -
+//   c00 eps^oo U^oo) from the cells; it is replaced by the faces' own old fluxes
+//   rDeltaT (c0 phi^o - c00 phi^oo) (an exact ddtCorr, coupling coefficient 1);
+// - a_f = A_f - (c eps/dt + K)_f, the convection-diffusion (and relaxation) diagonal: its
+//   neighbour half in (H - A U)_f acts on the cell velocities, so it must act on the same
+//   velocities here, which the last iterate u_f^last does at convergence; with a_f on u_f
+//   instead, the fixed point would change the viscous term at O(1) (a smooth flow then
+//   differs from the staggered solution by 1%, not falling with h).
+// At convergence K_f u_f = S_f - eps_f grad_f p + (viscous, convective terms) on every
+// face, the staggered discretisation of the native solver: series layers of K give
+// u = <S>/<K> exactly.
+tmp<surfaceScalarField> faceMomentumFlux
+(
+    const fvVectorMatrix& UEqn,
+    const surfaceScalarField& rAUf,
+    const volScalarField& voidfraction,
+    const volScalarField& K,
+    const volVectorField& U,
+    const surfaceScalarField& phi,
+    const bool bdf2
+)
+{
+    const Time& runTime = U.time();
+    const scalar dt = runTime.deltaTValue();
+    const bool second = bdf2 && runTime.timeIndex() >= 2;  // as backwardDdtScheme
+    const scalar dt0 = second ? runTime.deltaT0Value() : GREAT;
+    const scalar c00 = second ? dt*dt/(dt0*(dt + dt0)) : 0.0;
+    const scalar c0 = 1 + dt/(dt + dt0) + c00;
+    surfaceScalarField oldFlux(c0*phi.oldTime());
+    volVectorField oldMomentum(c0*voidfraction.oldTime()*U.oldTime());
+    if (second)
+    {
+        oldFlux -= c00*phi.oldTime().oldTime();
+        oldMomentum -= c00*voidfraction.oldTime().oldTime()*U.oldTime().oldTime();
+    }
+    const surfaceScalarField ddtFaceCorr((oldFlux - fvc::flux(oldMomentum))/runTime.deltaT());
+    const surfaceScalarField epsf(fvc::interpolate(voidfraction));
+    const surfaceScalarField refFlux(fvc::flux(voidfraction*U));
+    const surfaceScalarField af(fvc::interpolate(UEqn.A() - localDiagonal(voidfraction, K, bdf2)));
+    return refFlux
+      + epsf*rAUf*(fvc::flux(UEqn.H() - UEqn.A()*U + K*U) + ddtFaceCorr)
+      - rAUf*fvc::interpolate(K)*refFlux
+      + rAUf*af*(phi - refFlux);
+}
+
 int main(int argc, char *argv[])
 {
     argList::addNote("Gas phase of foamdem's CFD-DEM co-simulation, driven through its exchange");

@@ -1,14 +1,37 @@
-// Pressure corrector: div(eps_f^2 rAU_f grad p) = div(phiHbyA) + d(eps)/dt
+// Pressure corrector: div(eps_f^2 / A_f grad p) = div(phiHbyA) + d(eps)/dt
+//
+// Two momentum interpolations (PIMPLE/momentumInterpolation, docs/openfoam.md "Sub-grid
+// forcing"):
+//
+// face (default): the face flux obeys the momentum equation written on the face, with the
+//     face-interpolated diagonal A_f = interpolate(A) (so K_f is the two-cell mean of K, the
+//     series resistance of the two half cells), the face-interpolated H and the face's own
+//     old fluxes in the time derivative (an exact ddtCorr, coupling coefficient 1), and the
+//     cell velocity is reconstructed from the face velocities phi/eps_f. This is the
+//     staggered (MAC) discretisation of the native solver transplanted onto collocated
+//     storage: a layered bed in series has u = <S>/<K> exactly.
+// cell (pimpleFoam's): rAU_f = interpolate(1/A), i.e. the mean of the two cells' mobilities,
+//     and the cell velocity U = HbyA - rAU eps grad p from the cell's own K. With K jumping
+//     between neighbouring cells (the particle forcing of a CFD-DEM box) this lets too much
+//     gas through dense cells: +161% for a tenfold contrast of alternating layers.
 volScalarField rAU(1.0/UEqn.A());
 surfaceScalarField epsf(fvc::interpolate(voidfraction));
 volVectorField HbyA(constrainHbyA(rAU*UEqn.H(), U, p));
-surfaceScalarField phiHbyA
-(
-    "phiHbyA",
-    epsf*fvc::flux(HbyA)
-  + fvc::interpolate(voidfraction*rAU)*fvc::ddtCorr(voidfraction, U, phi)
-);
-surfaceScalarField Dp("Dp", epsf*epsf*fvc::interpolate(rAU));
+
+tmp<surfaceScalarField> trAUf;
+tmp<surfaceScalarField> tphiHbyA;
+if (faceMomentum)
+{
+    trAUf = 1.0/fvc::interpolate(UEqn.A());
+    tphiHbyA = faceMomentumFlux(UEqn, trAUf(), voidfraction, K, U, phi, bdf2);
+}
+else
+{
+    trAUf = fvc::interpolate(rAU);
+    tphiHbyA = epsf*fvc::flux(HbyA) + fvc::interpolate(voidfraction*rAU)*fvc::ddtCorr(voidfraction, U, phi);
+}
+surfaceScalarField phiHbyA("phiHbyA", tphiHbyA);
+surfaceScalarField Dp("Dp", epsf*epsf*trAUf());
 
 while (pimple.correctNonOrthogonal())
 {
@@ -31,5 +54,13 @@ while (pimple.correctNonOrthogonal())
 
 p.relax();
 
-U = HbyA - rAU*voidfraction*fvc::grad(p);
+if (faceMomentum)
+{
+    // the cell velocity is the mean of its face velocities, as on the staggered grid
+    U = fvc::reconstruct(phi/epsf);
+}
+else
+{
+    U = HbyA - rAU*voidfraction*fvc::grad(p);
+}
 U.correctBoundaryConditions();

@@ -84,18 +84,17 @@ fn rel_l2(a: impl Iterator<Item = f64>, b: impl Iterator<Item = f64>) -> f64 {
 /// `snapshot_interval` seconds for the field-wise differences.
 pub fn compare(scene: &Scene, snapshot_interval: f64, progress: bool) -> anyhow::Result<CompareReport> {
     let spec = scene.coupling.as_ref().ok_or_else(|| anyhow::anyhow!("compare needs a coupled scene"))?;
-    let transport = match &spec.fluid_solver {
-        FluidChoice::OpenFoam { transport, .. } => *transport,
-        FluidChoice::Native => crate::fluid::openfoam::exchange::Transport::File,
-    };
-    let timeout = match &spec.fluid_solver {
-        FluidChoice::OpenFoam { timeout, .. } => *timeout,
-        FluidChoice::Native => 600.0,
+    let openfoam = match &spec.fluid_solver {
+        c @ FluidChoice::OpenFoam { .. } => c.clone(),
+        FluidChoice::Native => FluidChoice::OpenFoam {
+            transport: crate::fluid::openfoam::exchange::Transport::File,
+            timeout: 600.0,
+            interpolation: Default::default(),
+        },
     };
     let base = scene.output.directory.clone();
     let mut summaries = Vec::new();
-    for (name, choice) in [("native", FluidChoice::Native), ("openfoam", FluidChoice::OpenFoam { transport, timeout })]
-    {
+    for (name, choice) in [("native", FluidChoice::Native), ("openfoam", openfoam)] {
         let mut s = scene.clone();
         s.output.directory = base.join(name);
         s.output.snapshot_interval = Some(snapshot_interval);

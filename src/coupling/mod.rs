@@ -311,7 +311,7 @@ pub fn build_fluid(
         crate::scene::FluidChoice::Native => {
             (Box::new(crate::fluid::native::NativeSolver::new(grid, settings)), "native".into())
         }
-        crate::scene::FluidChoice::OpenFoam { transport, timeout } => {
+        crate::scene::FluidChoice::OpenFoam { transport, timeout, interpolation } => {
             let installation = find_installation().map_err(|e| anyhow::anyhow!(e))?;
             let o = OpenFoamOptions {
                 transport: *transport,
@@ -319,6 +319,7 @@ pub fn build_fluid(
                 timeout: std::time::Duration::from_secs_f64(*timeout),
                 write_interval: scene.output.vtk_interval.unwrap_or(1e30),
                 installation,
+                momentum_interpolation: *interpolation,
             };
             let solver = OpenFoamSolver::new(grid, settings, o).map_err(|e| anyhow::anyhow!(e))?;
             (Box::new(solver), format!("openfoam/{}", transport.name()))

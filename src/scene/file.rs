@@ -74,6 +74,8 @@ pub struct CouplingFile {
     pub exchange: Option<String>,
     /// s the OpenFOAM peer may stay silent before the run stops (default 600)
     pub exchange_timeout: Option<f64>,
+    /// foamdemFoam's momentum interpolation: "face" (default) or "cell" (pimpleFoam's)
+    pub openfoam_momentum_interpolation: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -151,7 +151,11 @@ const COUPLING_BYTES_PER_CELL: f64 = 100.0;
 #[derive(Clone, Debug, PartialEq)]
 pub enum FluidChoice {
     Native,
-    OpenFoam { transport: crate::fluid::openfoam::exchange::Transport, timeout: f64 },
+    OpenFoam {
+        transport: crate::fluid::openfoam::exchange::Transport,
+        timeout: f64,
+        interpolation: crate::fluid::openfoam::MomentumInterpolation,
+    },
 }
 
 impl Scene {
@@ -900,6 +904,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     for (key, set) in [
                         ("coupling.exchange", c.exchange.is_some()),
                         ("coupling.exchange_timeout", c.exchange_timeout.is_some()),
+                        ("coupling.openfoam_momentum_interpolation", c.openfoam_momentum_interpolation.is_some()),
                     ] {
                         if set {
                             return Err(src.error_key(key, "only with coupling.fluid_solver = \"openfoam\""));
@@ -921,7 +926,16 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                         Some(v) => positive(src, "coupling.exchange_timeout", v)?,
                         None => 600.0,
                     };
-                    FluidChoice::OpenFoam { transport, timeout }
+                    let name = c.openfoam_momentum_interpolation.clone().unwrap_or_else(|| "face".into());
+                    let interpolation =
+                        crate::fluid::openfoam::MomentumInterpolation::from_name(&name).ok_or_else(|| {
+                            src.error(
+                                "coupling.openfoam_momentum_interpolation",
+                                format!("{name:?}"),
+                                "one of face, cell",
+                            )
+                        })?;
+                    FluidChoice::OpenFoam { transport, timeout, interpolation }
                 }
                 other => {
                     return Err(src.error("coupling.fluid_solver", format!("{other:?}"), "one of native, openfoam"))
@@ -1422,9 +1436,10 @@ impl Scene {
                     "  fluid      {}, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {}{:.4e} s = {} DEM steps{}",
                     match &c.fluid_solver {
                         FluidChoice::Native => "native finite volume".to_string(),
-                        FluidChoice::OpenFoam { transport, timeout } => format!(
-                            "OpenFOAM foamdemFoam co-simulation ({} exchange, peer timeout {timeout} s, case in {}; {})",
+                        FluidChoice::OpenFoam { transport, timeout, interpolation } => format!(
+                            "OpenFOAM foamdemFoam co-simulation ({} exchange, {} momentum interpolation, peer timeout {timeout} s, case in {}; {})",
                             transport.name(),
+                            interpolation.name(),
                             self.output.directory.join("openfoam").display(),
                             match crate::fluid::openfoam::find_installation() {
                                 Ok(i) => format!("solver {}", i.solver.display()),

@@ -23,7 +23,13 @@ fn num(v: f64) -> String {
 
 /// Fill the template for `grid` and the PIMPLE settings of the native solver (the same
 /// numbers reach both solvers). `write_interval`: s between OpenFOAM field writes.
-pub fn write_case(dir: &Path, grid: &Grid, s: &NativeSettings, write_interval: f64) -> Result<(), String> {
+pub fn write_case(
+    dir: &Path,
+    grid: &Grid,
+    s: &NativeSettings,
+    write_interval: f64,
+    interpolation: super::MomentumInterpolation,
+) -> Result<(), String> {
     if grid.periodic != [true; 3] {
         return Err("the OpenFOAM case template is for fully periodic boxes (cyclic patches on every axis)".into());
     }
@@ -56,6 +62,7 @@ pub fn write_case(dir: &Path, grid: &Grid, s: &NativeSettings, write_interval: f
         ("DDT_EPS", if s.void_fraction_time_derivative { "yes".into() } else { "no".into() }),
         ("P_RELAX", num(s.pressure_relaxation)),
         ("U_RELAX", num(s.velocity_relaxation)),
+        ("MOMENTUM_INTERPOLATION", interpolation.name().into()),
     ];
     for (rel, text) in TEMPLATE {
         let mut t = text.to_string();

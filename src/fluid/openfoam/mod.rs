@@ -77,6 +77,39 @@ pub struct OpenFoamOptions {
     /// s between OpenFOAM's own field writes
     pub write_interval: f64,
     pub installation: Installation,
+    /// how foamdemFoam's face fluxes are interpolated (docs/openfoam.md, "Sub-grid forcing")
+    pub momentum_interpolation: MomentumInterpolation,
+}
+
+/// foamdemFoam's momentum interpolation: the face momentum of the staggered grid (the
+/// native solver's discretisation on collocated storage), or pimpleFoam's Rhie-Chow form.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum MomentumInterpolation {
+    /// face-interpolated diagonal and H, exact face ddtCorr, cell velocity reconstructed
+    /// from the face velocities
+    #[default]
+    Face,
+    /// interpolate(1/A) and the cell's own velocity correction (pimpleFoam)
+    Cell,
+}
+
+impl MomentumInterpolation {
+    pub const NAMES: [&'static str; 2] = ["face", "cell"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            MomentumInterpolation::Face => "face",
+            MomentumInterpolation::Cell => "cell",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "face" => Some(MomentumInterpolation::Face),
+            "cell" => Some(MomentumInterpolation::Cell),
+            _ => None,
+        }
+    }
 }
 
 pub struct OpenFoamSolver {
@@ -123,7 +156,7 @@ impl OpenFoamSolver {
         if case_dir.exists() {
             std::fs::remove_dir_all(case_dir).map_err(|e| format!("{}: {e}", case_dir.display()))?;
         }
-        case::write_case(case_dir, &grid, &settings, o.write_interval)?;
+        case::write_case(case_dir, &grid, &settings, o.write_interval, o.momentum_interpolation)?;
         case::block_mesh(case_dir, &o.installation.project_dir)?;
         let exchange: Box<dyn Exchange> = match o.transport {
             Transport::File => Box::new(FileExchange::new(&case_dir.join("exchange"), Side::Foamdem, o.timeout)?),

@@ -1,0 +1,231 @@
+//! Native (staggered) and OpenFOAM (collocated) gas solvers under cell-scale forcing: the
+//! controlled experiments of docs/openfoam.md, "Sub-grid forcing". Each test runs
+//! foamdemFoam with its default face momentum interpolation and with pimpleFoam's cell form
+//! (`MomentumInterpolation::Cell`), so that it shows both what agrees and that it would
+//! catch the old 14% difference.
+
+use foamdem::drag::{self, Fluid};
+use foamdem::fluid::native::{NativeSettings, NativeSolver};
+use foamdem::fluid::openfoam::exchange::Transport;
+use foamdem::fluid::openfoam::{find_installation, MomentumInterpolation, OpenFoamOptions, OpenFoamSolver};
+use foamdem::fluid::{FluidInput, FluidSolver, FluidState};
+use foamdem::mapping::{self, Grid, ParticleSample, Quartic};
+use nalgebra::Vector3;
+use std::f64::consts::PI;
+use std::path::Path;
+use std::time::Duration;
+
+const D: f64 = 75e-6;
+const GAS: Fluid = Fluid { density: 1.3, viscosity: 1.8e-5 };
+const RHO_P: f64 = 1500.0;
+
+fn installed() -> Option<foamdem::fluid::openfoam::Installation> {
+    match find_installation() {
+        Ok(i) => Some(i),
+        Err(e) if std::env::var_os("FOAMDEM_REQUIRE_OPENFOAM").is_some() => panic!("{e}"),
+        Err(e) => {
+            eprintln!("SKIPPED (OpenFOAM): {e}");
+            None
+        }
+    }
+}
+
+fn openfoam(
+    grid: &Grid,
+    settings: &NativeSettings,
+    dir: &Path,
+    interpolation: MomentumInterpolation,
+) -> OpenFoamSolver {
+    let o = OpenFoamOptions {
+        transport: Transport::Shm,
+        case_dir: dir.to_path_buf(),
+        timeout: Duration::from_secs(120),
+        write_interval: 1e9,
+        installation: installed().unwrap(),
+        momentum_interpolation: interpolation,
+    };
+    OpenFoamSolver::new(grid.clone(), settings.clone(), o).unwrap()
+}
+
+/// Run a solver `steps` fluid steps of `dt` on frozen fields; its state at the end.
+fn run(solver: &mut dyn FluidSolver, eps: &[f64], k: &[f64], s: &[Vector3<f64>], steps: usize, dt: f64) -> FluidState {
+    solver.initialize_void_fraction(eps);
+    let input = FluidInput { void_fraction: eps, implicit: k, explicit: s };
+    for _ in 0..steps {
+        let r = solver.advance(&input, dt);
+        assert!(r.failure.is_none(), "{:?}", r.failure);
+    }
+    solver.state()
+}
+
+/// Layers of alternating K across the flow (K_1, K_2 in successive y-layers), uniform
+/// eps = 0.8 and a uniform force S_y = 200 N/m^3, no gravity: the layers are in series, so
+/// continuity makes eps u the same in every layer and the pressure takes up the
+/// difference; summed over a period 0 = <S> - <K> u, so u = <S>/<K> exactly (the mean
+/// resistance, i.e. the harmonic mean of the mobility 1/K), whatever the contrast. Both the
+/// native solver and foamdemFoam's face interpolation must give it to 1e-6; pimpleFoam's
+/// cell form (the mean of the mobilities at each face) lets 25% too much gas through at a
+/// contrast of 3 (the arithmetic: 1/(K_1 K_2) (K_1 + K_2)^2/4 = 1.33 for the fluxes).
+#[test]
+fn layered_resistance_in_series_is_exact() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let h = 3.33 * D;
+    let cells = [4usize, 16, 4];
+    let grid = Grid::new(Vector3::new(4.0 * h, 16.0 * h, 4.0 * h), cells, [true; 3]);
+    let n = grid.n_cells();
+    let settings = NativeSettings {
+        density: GAS.density,
+        viscosity: GAS.viscosity,
+        gravity: Vector3::zeros(),
+        ..Default::default()
+    };
+    for contrast in [3.0f64, 10.0, 30.0] {
+        let (k1, k2) = (2000.0, 2000.0 * contrast);
+        let k: Vec<f64> = (0..n).map(|c| if (c / cells[0]) % cells[1] % 2 == 0 { k1 } else { k2 }).collect();
+        let eps = vec![0.8; n];
+        let s = vec![Vector3::new(0.0, 200.0, 0.0); n];
+        let exact = 200.0 / (0.5 * (k1 + k2));
+        let mean = |st: &FluidState| st.velocity.iter().map(|u| u.y).sum::<f64>() / n as f64;
+        let native = mean(&run(&mut NativeSolver::new(grid.clone(), settings.clone()), &eps, &k, &s, 80, 2e-4));
+        let mut got = vec![];
+        for interp in [MomentumInterpolation::Face, MomentumInterpolation::Cell] {
+            let mut of = openfoam(&grid, &settings, &dir.path().join(format!("c{contrast}{interp:?}")), interp);
+            got.push(mean(&run(&mut of, &eps, &k, &s, 80, 2e-4)));
+        }
+        println!(
+            "contrast {contrast:>4}: exact u {exact:.6e} m/s; native {:+.2e}, OpenFOAM face {:+.2e}, cell {:+.3} (relative errors)",
+            native / exact - 1.0,
+            got[0] / exact - 1.0,
+            got[1] / exact - 1.0
+        );
+        assert!((native / exact - 1.0).abs() < 1e-6);
+        assert!((got[0] / exact - 1.0).abs() < 1e-6);
+        assert!(got[1] / exact - 1.0 > 0.2, "the cell form should let too much gas through");
+    }
+}
+
+/// A frozen clustered bed: 14,105 particles of the default box (33.3 x 133.2 x 33.3 d,
+/// 10 x 40 x 10 cells of 3.33 d, <phi> = 0.05), 60% of them in six dense clusters
+/// (local phi up to about 0.35) and the rest spread at random; eps and K deposited with
+/// the quartic kernel and Beetstra's beta at the local phi and the homogeneous slip. The
+/// particles are at rest and the gas feels the mixture-weight body force, so it flows
+/// down through the bed as it does relative to falling particles (the frame of the
+/// developed box). Both solvers from rest, 1 and 60 fluid steps of 2e-4 s (steady after
+/// about 40; Courant up to 0.3), compared on the particle-side drag sum_i V beta u(x_i)
+/// (what the slip of a coupled run answers to), the fluid-weighted mean gas velocity and
+/// the cell-by-cell velocities (relative L2). After one step foamdemFoam's face
+/// interpolation is within 0.1% and 0.5% of the native solver (the cell form 10.5% in the
+/// cell velocities); in the steady flow, where convection and viscosity act at the cell
+/// scale too, within 1.3% (drag), 3.1% (gas velocity) and 7% (cells), the cell form 6.6%,
+/// 13.7% and 27%.
+#[test]
+fn frozen_clustered_bed_agrees_cell_by_cell() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let h = 3.33 * D;
+    let cells = [10usize, 40, 10];
+    let length = Vector3::new(10.0 * h, 40.0 * h, 10.0 * h);
+    let grid = Grid::new(length, cells, [true; 3]);
+    let n = 14105usize;
+    // a small deterministic generator (xorshift), so the bed is the same everywhere
+    let mut state = 0x2545F4914F6CDD1Du64;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let centres: Vec<Vector3<f64>> =
+        (0..6).map(|_| Vector3::new(uniform() * length.x, uniform() * length.y, uniform() * length.z)).collect();
+    let radius = 10.0 * D;
+    let mut position = Vec::with_capacity(n);
+    for i in 0..n {
+        let x = if i % 5 < 3 {
+            // inside a cluster: uniform in a ball
+            let c = centres[i % 6];
+            loop {
+                let d = Vector3::new(2.0 * uniform() - 1.0, 2.0 * uniform() - 1.0, 2.0 * uniform() - 1.0);
+                if d.norm() <= 1.0 {
+                    break c + d * radius;
+                }
+            }
+        } else {
+            Vector3::new(uniform() * length.x, uniform() * length.y, uniform() * length.z)
+        };
+        position.push(Vector3::new(x.x.rem_euclid(length.x), x.y.rem_euclid(length.y), x.z.rem_euclid(length.z)));
+    }
+    let r = vec![D / 2.0; n];
+    let eps =
+        mapping::deposit(&grid, &Quartic, &ParticleSample { position: &position, radius: &r, beta: &[], slip: &[] })
+            .void_fraction;
+    let law = drag::law_by_name("beetstra").unwrap();
+    let w = drag::homogeneous_slip(law.as_ref(), 0.05, D, RHO_P, &GAS, 9.81).unwrap();
+    let eps_p = mapping::interpolate_scalars(&grid, &eps, &position);
+    let beta: Vec<f64> = eps_p.iter().map(|e| law.beta(1.0 - e, w, D, &GAS)).collect();
+    let zero = vec![Vector3::zeros(); n];
+    let fields = mapping::deposit(
+        &grid,
+        &Quartic,
+        &ParticleSample { position: &position, radius: &r, beta: &beta, slip: &zero },
+    );
+    let phi_max = fields.void_fraction.iter().map(|e| 1.0 - e).fold(0.0, f64::max);
+    let k_ratio = fields.implicit.iter().fold(0.0, |a: f64, &k| a.max(k))
+        / (fields.implicit.iter().sum::<f64>() / grid.n_cells() as f64);
+    println!("clustered bed: max cell phi {phi_max:.3}, max K / mean K {k_ratio:.1}");
+    let vp = PI / 6.0 * D.powi(3);
+    let rho_mix = GAS.density + (RHO_P - GAS.density) * n as f64 * vp / (length.x * length.y * length.z);
+    let settings = NativeSettings {
+        density: GAS.density,
+        viscosity: GAS.viscosity,
+        gravity: Vector3::new(0.0, -9.81, 0.0),
+        mixture_density: Some(rho_mix),
+        ..Default::default()
+    };
+    let s = vec![Vector3::zeros(); grid.n_cells()];
+    let dt = 2e-4;
+    let summary = |st: &FluidState| {
+        let u_p = mapping::interpolate_vectors(&grid, &st.velocity, &position);
+        let drag: f64 = u_p.iter().zip(&beta).map(|(u, b)| vp * b * u.y).sum();
+        let gas: f64 = st.velocity.iter().zip(&fields.void_fraction).map(|(u, e)| e * u.y).sum::<f64>()
+            / fields.void_fraction.iter().sum::<f64>();
+        (drag, gas)
+    };
+    // (steps, interpolation) -> (drag, mean gas velocity, cell-velocity L2) relative to native
+    let mut rows = vec![];
+    for steps in [1usize, 60] {
+        let native = run(
+            &mut NativeSolver::new(grid.clone(), settings.clone()),
+            &fields.void_fraction,
+            &fields.implicit,
+            &s,
+            steps,
+            dt,
+        );
+        let (drag_n, gas_n) = summary(&native);
+        let norm = native.velocity.iter().map(|u| u.norm_squared()).sum::<f64>().sqrt();
+        for interp in [MomentumInterpolation::Face, MomentumInterpolation::Cell] {
+            let mut of = openfoam(&grid, &settings, &dir.path().join(format!("{interp:?}{steps}")), interp);
+            let st = run(&mut of, &fields.void_fraction, &fields.implicit, &s, steps, dt);
+            let (drag, gas) = summary(&st);
+            let du = native.velocity.iter().zip(&st.velocity).map(|(a, b)| (a - b).norm_squared()).sum::<f64>().sqrt()
+                / norm;
+            println!(
+                "{steps:>2} steps, {interp:?}: particle drag {:+.2}%, mean gas velocity {:+.2}%, cell velocities {:.2}% \
+                 (relative L2) from native (native drag {drag_n:.4e} N, gas u_y {gas_n:.4e} m/s)",
+                100.0 * (drag / drag_n - 1.0),
+                100.0 * (gas / gas_n - 1.0),
+                100.0 * du
+            );
+            rows.push((drag / drag_n - 1.0, gas / gas_n - 1.0, du));
+        }
+    }
+    // one step from rest: the discretisations of K, S and the pressure alone
+    let (face, cell) = (rows[0], rows[1]);
+    assert!(face.0.abs() < 0.005 && face.1.abs() < 0.005 && face.2 < 0.01, "one step, face: {face:?}");
+    assert!(cell.2 > 0.05, "one step, the cell form should differ: {cell:?}");
+    // developed (steady after about 40 steps): convection and viscosity at the cell scale too
+    let (face, cell) = (rows[2], rows[3]);
+    assert!(face.0.abs() < 0.025 && face.1.abs() < 0.05 && face.2 < 0.1, "steady, face: {face:?}");
+    assert!(cell.1 > 0.09 && cell.2 > 0.2, "steady, the cell form should differ: {cell:?}");
+}

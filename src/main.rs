@@ -67,6 +67,10 @@ enum Command {
         /// s between the snapshots whose fields are compared (default: 5 per run)
         #[arg(long)]
         snapshot_interval: Option<f64>,
+        /// t* where the window statistics (mean slip and eps variance with block errors)
+        /// start (default: half the run)
+        #[arg(long)]
+        from_tstar: Option<f64>,
         #[arg(long)]
         threads: Option<usize>,
         #[arg(long)]
@@ -481,7 +485,7 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
         },
-        Command::Compare { scene, mut set, exchange, snapshot_interval, threads, quiet, json } => {
+        Command::Compare { scene, mut set, exchange, snapshot_interval, from_tstar, threads, quiet, json } => {
             if let Err(code) = set_threads(threads) {
                 return code;
             }
@@ -495,7 +499,7 @@ fn main() -> ExitCode {
                 }
             };
             let interval = snapshot_interval.unwrap_or(s.steps as f64 * s.dem_step / 5.0);
-            report(coupling::compare::compare(&s, interval, !quiet && !json), json)
+            report(coupling::compare::compare(&s, interval, from_tstar, !quiet && !json), json)
         }
         Command::Study { scene, vary, set, reference, observable, out, threads, quiet, json } => {
             if let Err(code) = set_threads(threads) {

@@ -321,7 +321,7 @@ fn short_coupled_run_slip_history_agrees() {
     let Some(_) = installed() else { return };
     let dir = tempfile::tempdir().unwrap();
     let s = short_scene(dir.path(), 6.66, 0.2, &["coupling.exchange=\"shm\""]);
-    let r = foamdem::coupling::compare::compare(&s, 0.002, false).unwrap();
+    let r = foamdem::coupling::compare::compare(&s, 0.002, None, false).unwrap();
     println!("{r}");
     assert!(r.rows.len() >= 5, "{} rows", r.rows.len());
     assert!(r.max_slip_difference < 0.02, "slip histories differ by {:.2}%", 100.0 * r.max_slip_difference);

@@ -35,6 +35,55 @@ pub struct FieldDifference {
     pub particle_velocity: f64,
 }
 
+/// One series column averaged over the same window of both runs, with block errors.
+#[derive(Clone, Debug, Serialize)]
+pub struct WindowComparison {
+    pub column: String,
+    pub from_tstar: f64,
+    pub to_tstar: f64,
+    pub native: crate::post::series::WindowAverage,
+    pub openfoam: crate::post::series::WindowAverage,
+    /// openfoam - native
+    pub difference: f64,
+    /// (openfoam - native) / native
+    pub relative_difference: f64,
+    /// the difference in units of the combined standard error sqrt(se_a^2 + se_b^2)
+    pub combined_errors: f64,
+}
+
+/// The window statistics of two runs (`foamdem compare`, or any two run folders): each of
+/// `columns` averaged over t* >= `from_tstar` in `blocks` time blocks per run.
+pub fn window_comparison(
+    native: &Path,
+    openfoam: &Path,
+    columns: &[&str],
+    from_tstar: f64,
+    blocks: usize,
+) -> Result<Vec<WindowComparison>, String> {
+    let a = crate::post::series::window_average(native, columns, from_tstar, blocks)?;
+    let b = crate::post::series::window_average(openfoam, columns, from_tstar, blocks)?;
+    Ok(a.into_iter()
+        .zip(b)
+        .map(|(a, b)| {
+            let difference = b.mean - a.mean;
+            let sigma = (a.standard_error.powi(2) + b.standard_error.powi(2)).sqrt();
+            WindowComparison {
+                column: a.column.clone(),
+                from_tstar,
+                to_tstar: a.to_tstar.min(b.to_tstar),
+                relative_difference: difference / a.mean,
+                combined_errors: difference / sigma,
+                difference,
+                native: a,
+                openfoam: b,
+            }
+        })
+        .collect())
+}
+
+/// The columns `foamdem compare` averages over its window.
+pub const WINDOW_COLUMNS: [&str; 2] = ["slip_along_gravity_over_terminal", "void_fraction_variance"];
+
 #[derive(Clone, Debug, Serialize)]
 pub struct CompareReport {
     pub native: CoupledRunSummary,
@@ -45,6 +94,8 @@ pub struct CompareReport {
     /// for the void-fraction variance
     pub max_slip_difference: f64,
     pub max_variance_difference: f64,
+    /// the developed-state statistics over the window (default: the second half)
+    pub window: Vec<WindowComparison>,
     pub output_directory: PathBuf,
 }
 
@@ -82,7 +133,13 @@ fn rel_l2(a: impl Iterator<Item = f64>, b: impl Iterator<Item = f64>) -> f64 {
 
 /// Run `scene` twice, into OUT/native and OUT/openfoam, with snapshots every
 /// `snapshot_interval` seconds for the field-wise differences.
-pub fn compare(scene: &Scene, snapshot_interval: f64, progress: bool) -> anyhow::Result<CompareReport> {
+/// `window_from_tstar`: where the window statistics start (None: half the run).
+pub fn compare(
+    scene: &Scene,
+    snapshot_interval: f64,
+    window_from_tstar: Option<f64>,
+    progress: bool,
+) -> anyhow::Result<CompareReport> {
     let spec = scene.coupling.as_ref().ok_or_else(|| anyhow::anyhow!("compare needs a coupled scene"))?;
     let openfoam = match &spec.fluid_solver {
         c @ FluidChoice::OpenFoam { .. } => c.clone(),
@@ -155,6 +212,9 @@ pub fn compare(scene: &Scene, snapshot_interval: f64, progress: bool) -> anyhow:
     }
     let openfoam = summaries.pop().unwrap();
     let native = summaries.pop().unwrap();
+    let from = window_from_tstar.unwrap_or(0.5 * native.simulated_tstar);
+    let window = window_comparison(&base.join("native"), &base.join("openfoam"), &WINDOW_COLUMNS, from, 10)
+        .map_err(|e| anyhow::anyhow!(e))?;
     let report = CompareReport {
         native,
         openfoam,
@@ -162,6 +222,7 @@ pub fn compare(scene: &Scene, snapshot_interval: f64, progress: bool) -> anyhow:
         fields,
         max_slip_difference,
         max_variance_difference,
+        window,
         output_directory: base.clone(),
     };
     let mut csv = String::from(
@@ -231,6 +292,23 @@ impl std::fmt::Display for CompareReport {
             100.0 * self.max_slip_difference,
             100.0 * self.max_variance_difference
         )?;
+        for w in &self.window {
+            writeln!(
+                f,
+                "  {} over t* {:.2}-{:.2} ({} blocks): native {:.4e} +- {:.1e}, OpenFOAM {:.4e} +- {:.1e}; \
+                 difference {:+.2}% = {:+.1} combined standard errors",
+                w.column,
+                w.from_tstar,
+                w.to_tstar,
+                w.native.blocks,
+                w.native.mean,
+                w.native.standard_error,
+                w.openfoam.mean,
+                w.openfoam.standard_error,
+                100.0 * w.relative_difference,
+                w.combined_errors
+            )?;
+        }
         for d in &self.fields {
             writeln!(
                 f,

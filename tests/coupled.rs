@@ -512,3 +512,52 @@ fn momentum_correction_bounds_the_long_run_drift() {
     // first order of the small correction)
     assert!((returned - uncorrected).abs() < 0.3 * uncorrected, "returned {returned} vs drift {uncorrected}");
 }
+
+/// `coupling.drag_update_interval`: u, grad p, eps at the particles and beta re-evaluated
+/// every k DEM substeps (the implicit drag update still every substep). A suspension at
+/// <phi> = 0.05 settling from rest, two-way (collisions would make the comparison
+/// chaotic), 400 substeps per fluid step, 6 fluid steps: the particle velocities converge
+/// to those of k = 1 as k shrinks, at first order (the stale values lag by about k/2
+/// substeps), and k = 1 is deterministic (two runs bitwise equal).
+#[test]
+fn drag_update_interval_converges_at_first_order() {
+    let (h, cells) = (3.33 * D, [6usize, 12, 6]);
+    let pos = random_fill(cells, h, 0.05, 11);
+    let run = |k: usize| {
+        let mut sim = simulation(pos.clone(), cells, h, "beetstra", CouplingMode::TwoWay, 3.3e-7, Vector3::zeros());
+        sim.substeps = 400;
+        sim.drag_update_interval = k;
+        for _ in 0..6 {
+            sim.step();
+        }
+        let p = &sim.dem.particles;
+        // slot order changes at re-sorts: compare by id
+        let mut v = vec![Vector3::zeros(); p.len()];
+        for i in 0..p.len() {
+            v[p.id[i] as usize] = sim.dem.synchronized_velocity(i);
+        }
+        v
+    };
+    let reference = run(1);
+    assert_eq!(reference, run(1), "k = 1 is deterministic");
+    let scale = (reference.iter().map(|v| v.norm_squared()).sum::<f64>() / reference.len() as f64).sqrt();
+    let errors: Vec<f64> = [4usize, 16, 64, 256]
+        .iter()
+        .map(|&k| {
+            let v = run(k);
+            let e =
+                (v.iter().zip(&reference).map(|(a, b)| (a - b).norm_squared()).sum::<f64>() / v.len() as f64).sqrt();
+            println!(
+                "k = {k:>2}: rms velocity difference from k = 1: {:.3e} of the rms velocity {scale:.3e} m/s",
+                e / scale
+            );
+            e / scale
+        })
+        .collect();
+    let orders: Vec<f64> = errors.windows(2).map(|w| (w[1] / w[0]).log(4.0)).collect();
+    println!("observed orders {orders:?}");
+    assert!(errors[0] < 1e-3, "k = 4 should be close to every substep: {errors:?}");
+    for o in orders {
+        assert!((0.7..1.3).contains(&o), "expected first order, got {o:.2}");
+    }
+}

@@ -62,6 +62,9 @@ pub struct CoupledSimulation {
     beta: Vec<f64>,
     state: FluidState,
     void_fraction: Vec<f64>,
+    /// u, grad p and eps packed per trilinear stencil, rebuilt when the gas changes
+    gas_table: mapping::CornerTable,
+    gas_table_stale: bool,
     momentum0: Vector3<f64>,
     momentum_scale: f64,
     /// optional: hydrodynamic torque from the gas vorticity (off by default)
@@ -86,6 +89,11 @@ pub struct CoupledSimulation {
     /// densest packing of equal spheres (1 - 0.74 = 0.26): a cell under it holds overlapping
     /// particles or more particle volume than the kernel should put there.
     pub min_void_fraction: f64,
+    /// u, grad p and eps at the particles and beta are re-evaluated every this many DEM
+    /// substeps (and after every neighbour rebuild), as CFDEM's coupling interval; the
+    /// implicit drag update uses them at every substep with the particle's current
+    /// velocity. 1: every substep
+    pub drag_update_interval: usize,
     /// optional: Ornstein-Uhlenbeck fluctuating drag (off by default)
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
     /// fluctuating force per slot (N), and its state per particle id
@@ -145,12 +153,15 @@ impl CoupledSimulation {
             pressure_gradient: vec![Vector3::zeros(); n],
             beta: vec![0.0; n],
             void_fraction: vec![1.0; cells],
+            gas_table: mapping::CornerTable::default(),
+            gas_table_stale: true,
             momentum0: Vector3::zeros(),
             momentum_scale: particle_mass * velocity_scale,
             hydrodynamic_torque: false,
             momentum_correction: true,
             correction_impulse: Vector3::zeros(),
             min_void_fraction: 0.2,
+            drag_update_interval: 1,
             fluctuating_drag: None,
             // allocated on first use, only when the fluctuating drag is on
             fluctuation: Vec::new(),
@@ -173,6 +184,7 @@ impl CoupledSimulation {
             sim.fluid.initialize_void_fraction(&fields.void_fraction);
         }
         sim.void_fraction = fields.void_fraction;
+        sim.gas_table_stale = true;
         // the first half kick of the leapfrog with the drag in it, at x^0 and v^0
         sim.dem.rewind_to_start();
         sim.gas_at_particles();
@@ -314,6 +326,7 @@ impl CoupledSimulation {
         self.pressure_gradient = c.pressure_gradient;
         self.beta = c.beta;
         self.void_fraction = c.void_fraction;
+        self.gas_table_stale = true;
         self.fluctuation = c.fluctuation;
         self.fluctuation_by_id = c.fluctuation_by_id;
         self.substep_count = c.substep_count;
@@ -323,16 +336,21 @@ impl CoupledSimulation {
     }
 
     /// Interpolate the gas to the particles at the next force evaluation and evaluate beta,
-    /// in one parallel pass (one trilinear stencil per particle for u, grad p and eps).
+    /// in one parallel pass (one trilinear stencil per particle for u, grad p and eps, read
+    /// from the packed corner table of the current gas).
     fn gas_at_particles(&mut self) {
         use rayon::prelude::*;
         let grid = self.fluid.grid();
+        if self.gas_table_stale {
+            self.gas_table.fill(grid, &self.state.velocity, &self.state.pressure_gradient, &self.void_fraction);
+            self.gas_table_stale = false;
+        }
         let p = &self.dem.particles;
         let n = p.len();
         self.fluid_velocity.resize(n, Vector3::zeros());
         self.pressure_gradient.resize(n, Vector3::zeros());
         self.beta.resize(n, 0.0);
-        let (state, eps, law, gas) = (&self.state, &self.void_fraction, self.law.as_ref(), &self.gas);
+        let (table, law, gas) = (&self.gas_table, self.law.as_ref(), &self.gas);
         self.fluid_velocity
             .par_iter_mut()
             .zip(self.pressure_gradient.par_iter_mut())
@@ -340,15 +358,7 @@ impl CoupledSimulation {
             .enumerate()
             .with_min_len(1024)
             .for_each(|(i, ((u, gp), beta))| {
-                let (cells, w) = mapping::interpolate::stencil(grid, &p.position_next[i]);
-                let mut uu = Vector3::zeros();
-                let mut gg = Vector3::zeros();
-                let mut e = 0.0;
-                for k in 0..8 {
-                    uu += state.velocity[cells[k]] * w[k];
-                    gg += state.pressure_gradient[cells[k]] * w[k];
-                    e += eps[cells[k]] * w[k];
-                }
+                let (uu, gg, e) = table.sample(grid, &p.position_next[i]);
                 *u = uu;
                 *gp = gg;
                 // beta at the slip of the previous step (the leapfrog velocity)
@@ -425,6 +435,7 @@ impl CoupledSimulation {
             &ParticleSample { position: &p.position_next, radius: &p.radius, beta, slip: &slip },
         );
         self.void_fraction = fields.void_fraction.clone();
+        self.gas_table_stale = true;
         let cells = grid.n_cells();
         if let Some((c, e)) = fields
             .void_fraction
@@ -473,6 +484,7 @@ impl CoupledSimulation {
             )
         };
         self.state = self.fluid.state();
+        self.gas_table_stale = true;
         self.timing.fluid += t1.elapsed().as_secs_f64();
         if self.hydrodynamic_torque {
             self.vorticity = vorticity(&grid, &self.state.velocity);
@@ -487,9 +499,15 @@ impl CoupledSimulation {
                 }
             }
             let t2 = std::time::Instant::now();
-            self.dem.update_neighbors();
+            let rebuilt = self.dem.update_neighbors();
             let t3 = std::time::Instant::now();
-            self.gas_at_particles();
+            // the gas at the particles and beta at the first substep of the fluid step (the
+            // gas has just changed), every drag_update_interval substeps after it, and after
+            // a rebuild (which may re-sort the particles: the values are per slot); the
+            // implicit drag update uses them at every substep with the current velocity
+            if rebuilt || k % self.drag_update_interval == 0 {
+                self.gas_at_particles();
+            }
             self.timing.interpolation_and_drag += t3.elapsed().as_secs_f64();
             // a stage that is off is not entered, so it leaves no time in the breakdown
             if self.hydrodynamic_torque || self.fluctuating_drag.is_some() {

@@ -258,8 +258,11 @@ pub struct RunCheckpoint {
 const CHECKPOINT_VERSION: u32 = 2;
 
 /// Scene keys that `foamdem run --resume DIR --set ...` may change: outputs and the run
-/// length, which leave the trajectory so far (and its bitwise continuation) untouched.
-pub const RESUME_OVERRIDABLE: &[&str] = &["output.", "time.duration", "time.duration_tstar", "time.steps"];
+/// length, which leave the trajectory so far (and its bitwise continuation) untouched, and
+/// the drag update interval, which changes only what follows (a developed state continued
+/// at several intervals is how their error is measured, docs/study.md).
+pub const RESUME_OVERRIDABLE: &[&str] =
+    &["output.", "time.duration", "time.duration_tstar", "time.steps", "coupling.drag_update_interval"];
 
 /// Continue a coupled run from `dir/checkpoint.bin`; the result equals an uninterrupted
 /// run bitwise on the same thread count. `overrides` may change only the keys of
@@ -270,8 +273,9 @@ pub fn resume(dir: &std::path::Path, overrides: &[String], progress: bool) -> an
         let allowed = RESUME_OVERRIDABLE.iter().any(|p| if p.ends_with('.') { key.starts_with(p) } else { key == *p });
         if !allowed || key == "output.directory" {
             anyhow::bail!(
-                "--set {o}: a resumed run may change only output.* (not output.directory) and the run length \
-                 (time.duration, time.duration_tstar, time.steps); other keys would change the trajectory"
+                "--set {o}: a resumed run may change only output.* (not output.directory: it writes into the folder \
+                 it resumes), the run length (time.duration, time.duration_tstar, time.steps) and \
+                 coupling.drag_update_interval; other keys would change the trajectory so far"
             );
         }
     }
@@ -291,7 +295,10 @@ pub fn resume(dir: &std::path::Path, overrides: &[String], progress: bool) -> an
     }
     let ck: RunCheckpoint = bincode::deserialize(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
-    let scene = crate::scene::from_str(&ck.scene_text, &ck.scene_source, overrides)?;
+    let mut scene = crate::scene::from_str(&ck.scene_text, &ck.scene_source, overrides)?;
+    // the run goes on where the user resumes it, not in the folder it was first written to
+    // (a copied run folder continues in the copy)
+    scene.output.directory = dir.to_path_buf();
     let spec = scene
         .coupling
         .clone()
@@ -377,6 +384,7 @@ fn run_coupled_from(
     sim.fluctuating_drag = spec.fluctuating_drag;
     sim.momentum_correction = spec.momentum_correction;
     sim.min_void_fraction = spec.min_void_fraction;
+    sim.drag_update_interval = spec.drag_update_interval;
     let series_path = out.join("series.csv");
     let mut series = match &resume_from {
         Some(ck) => Series::resume(&series_path, ck.series_bytes, COUPLED_SERIES_COLUMNS.len())?,

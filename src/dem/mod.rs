@@ -219,12 +219,16 @@ impl Dem {
 
     /// Rebuild the neighbour list if the particles may have moved half a skin (this
     /// re-sorts the particles: call it before reading slot-ordered arrays for `advance`).
-    pub fn update_neighbors(&mut self) {
+    /// Rebuild the neighbour lists if a particle may have moved a skin; true when it did
+    /// (the rebuild may re-sort the particles, so per-slot arrays of the caller are stale).
+    pub fn update_neighbors(&mut self) -> bool {
         if self.collisions && self.neighbors.needs_rebuild() {
             let t0 = std::time::Instant::now();
             self.neighbors.rebuild_live(&mut self.particles, &self.domain, self.previous_stale);
             self.timing.neighbor_rebuild += t0.elapsed().as_secs_f64();
+            return true;
         }
+        false
     }
 
     /// The contact and integration stages and the buffer swap, with the gas forces if

@@ -64,3 +64,87 @@ pub fn interpolate_scalars(grid: &Grid, field: &[f64], positions: &[Vector3<f64>
         })
         .collect()
 }
+
+/// The gas at the particles during a fluid step: the corner values of every trilinear
+/// stencil, u, grad p and eps of the 8 cells around each dual cell, packed in one block
+/// of 56 values. The gas is frozen for the step's DEM substeps, so the table is built
+/// once and each particle then reads one contiguous block instead of 24 scattered
+/// values; the sums run in the corner order of `stencil`, so the results are bitwise
+/// those of three separate interpolations.
+#[derive(Clone, Debug, Default)]
+pub struct CornerTable {
+    /// per dual cell (keyed by the folded lower corner, x fastest): for each of the 8
+    /// corners u_x, u_y, u_z, (grad p)_x, (grad p)_y, (grad p)_z, eps
+    values: Vec<[f64; 56]>,
+}
+
+impl CornerTable {
+    /// Refill the table for `grid` from cell-centred u, grad p and eps.
+    pub fn fill(&mut self, grid: &Grid, velocity: &[Vector3<f64>], pressure_gradient: &[Vector3<f64>], eps: &[f64]) {
+        let [nx, ny, nz] = grid.dims;
+        let n = nx * ny * nz;
+        assert!(velocity.len() == n && pressure_gradient.len() == n && eps.len() == n);
+        self.values.resize(n, [0.0; 56]);
+        let nxy = nx * ny;
+        self.values.par_iter_mut().with_min_len(256).enumerate().for_each(|(key, block)| {
+            let (i, j, k) = (key % nx, (key / nx) % ny, key / nxy);
+            let idx =
+                [[i, grid.fold(0, i as i64 + 1)], [j, grid.fold(1, j as i64 + 1)], [k, grid.fold(2, k as i64 + 1)]];
+            for corner in 0..8 {
+                let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
+                let c = idx[0][dx] + nx * idx[1][dy] + nxy * idx[2][dz];
+                let b = &mut block[7 * corner..7 * corner + 7];
+                b[0] = velocity[c].x;
+                b[1] = velocity[c].y;
+                b[2] = velocity[c].z;
+                b[3] = pressure_gradient[c].x;
+                b[4] = pressure_gradient[c].y;
+                b[5] = pressure_gradient[c].z;
+                b[6] = eps[c];
+            }
+        });
+    }
+
+    /// u, grad p and eps at `x` (the same stencil, weights and summation order as
+    /// `stencil` and the interpolations above).
+    #[inline]
+    pub fn sample(&self, grid: &Grid, x: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
+        let mut lo = [0usize; 3];
+        let mut f = [0.0; 3];
+        for k in 0..3 {
+            let c = x[k] / grid.cell[k] - 0.5;
+            let mut l = floor_i64(c);
+            f[k] = c - l as f64;
+            if !grid.periodic[k] {
+                let n = grid.dims[k] as i64;
+                if l < 0 {
+                    l = 0;
+                    f[k] = 0.0;
+                } else if l >= n - 1 {
+                    l = n - 1;
+                    f[k] = 0.0;
+                }
+            }
+            lo[k] = grid.fold(k, l);
+        }
+        let block = &self.values[lo[0] + grid.dims[0] * (lo[1] + grid.dims[1] * lo[2])];
+        let (mut u, mut g, mut e) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+        for corner in 0..8 {
+            let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
+            let wx = if dx == 1 { f[0] } else { 1.0 - f[0] };
+            let wy = if dy == 1 { f[1] } else { 1.0 - f[1] };
+            let wz = if dz == 1 { f[2] } else { 1.0 - f[2] };
+            let w = wx * wy * wz;
+            let b = &block[7 * corner..7 * corner + 7];
+            u += Vector3::new(b[0], b[1], b[2]) * w;
+            g += Vector3::new(b[3], b[4], b[5]) * w;
+            e += b[6] * w;
+        }
+        (u, g, e)
+    }
+
+    /// Heap bytes held.
+    pub fn bytes(&self) -> usize {
+        self.values.capacity() * std::mem::size_of::<[f64; 56]>()
+    }
+}

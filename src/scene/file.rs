@@ -66,6 +66,9 @@ pub struct CouplingFile {
     pub momentum_correction: Option<bool>,
     /// the run stops when a cell's mapped void fraction falls below this (default 0.2)
     pub min_void_fraction: Option<f64>,
+    /// u, grad p, eps at the particles and beta re-evaluated every this many DEM substeps
+    /// (default 1: every substep)
+    pub drag_update_interval: Option<i64>,
     /// stochastic fluctuating drag (off by default)
     pub fluctuating_drag: Option<FluctuatingDragFile>,
     /// "native" (default) or "openfoam" (the foamdemFoam co-simulation)

@@ -109,6 +109,9 @@ pub struct CouplingSpec {
     pub momentum_correction: bool,
     /// stop when a cell's mapped eps falls below this
     pub min_void_fraction: f64,
+    /// u, grad p, eps at the particles and beta re-evaluated every this many DEM substeps
+    /// (and at every neighbour rebuild)
+    pub drag_update_interval: usize,
 }
 
 /// Heap per stage (bytes), from [`Scene::memory_estimate`].
@@ -146,6 +149,10 @@ const OPENFOAM_SIDE_BYTES_PER_CELL: f64 = 200.0;
 const COUPLING_BYTES_PER_PARTICLE: f64 = 50.0;
 /// eps, K, S, the gas state handed to the particles, deposition slabs.
 const COUPLING_BYTES_PER_CELL: f64 = 100.0;
+
+/// `coupling.drag_update_interval` when the scene does not set it (docs/study.md, "Drag
+/// update interval").
+pub const DEFAULT_DRAG_UPDATE_INTERVAL: usize = 1;
 
 /// Which gas solver a coupled scene runs.
 #[derive(Clone, Debug, PartialEq)]
@@ -963,6 +970,17 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     }
                     None => 0.2,
                 },
+                drag_update_interval: match c.drag_update_interval {
+                    None => DEFAULT_DRAG_UPDATE_INTERVAL,
+                    Some(n) if (1..=100_000).contains(&n) => n as usize,
+                    Some(n) => {
+                        return Err(src.error(
+                            "coupling.drag_update_interval",
+                            n,
+                            "DEM substeps between evaluations of beta: an integer from 1 (every substep) to 100000",
+                        ))
+                    }
+                },
             })
         }
     };
@@ -1454,10 +1472,18 @@ impl Scene {
                 );
                 let _ = writeln!(
                     s,
-                    "  coupling   {:?}: {} kernel, drag {} at every DEM step, mixture-weight pressure split{}",
+                    "  coupling   {:?}: {} kernel, drag {} ({}), mixture-weight pressure split{}",
                     c.mode,
                     c.kernel,
                     self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
+                    if c.drag_update_interval == 1 {
+                        "beta at every DEM step".to_string()
+                    } else {
+                        format!(
+                            "gas at the particles and beta every {} DEM steps and at neighbour rebuilds",
+                            c.drag_update_interval
+                        )
+                    },
                     if c.mode.collisions() { "" } else { ", no collisions" }
                 );
                 let mut on = Vec::new();

@@ -12,6 +12,10 @@ fvVectorMatrix UEqn
 
 UEqn.relax();
 
+// With the face interpolation there is no cell-centred predictor: solved with each cell's
+// own K it would hand the correctors the cell discretisation again every step (3% too much
+// flow through series layers of tenfold contrast with one corrector); the PIMPLE passes
+// iterate the face equation instead (pEqn.H, faceMomentumFlux in foamdemFoam.C).
 if (pimple.momentumPredictor() && !faceMomentum)
 {
     solve(UEqn == -voidfraction*fvc::grad(p));

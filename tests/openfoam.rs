@@ -328,6 +328,21 @@ fn short_coupled_run_slip_history_agrees() {
     assert!(!r.fields.is_empty() && r.fields.iter().all(|f| f.void_fraction.is_finite() && f.gas_velocity.is_finite()));
 }
 
+/// The same on the reference 3.33 d cells (3.5 particles per cell), where the particle
+/// forcing jumps from cell to cell: with pimpleFoam's momentum interpolation the slip
+/// histories differ by 6.7% over 0.2 t* (`foamdem compare --set time.duration_tstar=0.2
+/// --set time.dem_step_fraction=0.1 --set coupling.openfoam_momentum_interpolation=\"cell\"`),
+/// with the face interpolation by 0.5%.
+#[test]
+fn short_coupled_run_on_the_reference_cells_agrees() {
+    let Some(_) = installed() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let s = short_scene(dir.path(), 3.33, 0.2, &["coupling.exchange=\"shm\"", "time.dem_step_fraction=0.1"]);
+    let r = foamdem::coupling::compare::compare(&s, 0.002, None, false).unwrap();
+    println!("{r}");
+    assert!(r.max_slip_difference < 0.01, "slip histories differ by {:.2}%", 100.0 * r.max_slip_difference);
+}
+
 /// File and shared-memory transports move the same bytes: the two runs' series and
 /// snapshots are bitwise identical.
 #[test]

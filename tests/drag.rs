@@ -30,7 +30,7 @@ fn stokes_limit() {
     }
 }
 
-/// Published single-particle terminal velocities of the reference particle (physics.md):
+/// Published single-particle terminal velocities of the reference particle (docs/physics.md):
 /// 0.2320 m/s for Beetstra, 0.2185 m/s for Wen-Yu and Schiller-Naumann.
 #[test]
 fn terminal_velocities_match_physics_md() {
@@ -41,7 +41,7 @@ fn terminal_velocities_match_physics_md() {
     }
 }
 
-/// Spot values, each worked out by hand from physics.md section 3 (Re = rho d eps w / mu).
+/// Spot values, each worked out by hand from docs/physics.md section 3 (Re = rho d eps w / mu).
 #[test]
 fn hand_computed_spot_values() {
     // Beetstra, phi = 0.3, w = 0.1 m/s: eps = 0.7, Re = 1.3*75e-6*0.7*0.1/1.8e-5 = 0.379167

@@ -1,4 +1,4 @@
-//! Filtered statistics (physics.md section 6): box filters against analytic averages and the
+//! Filtered statistics (docs/physics.md section 6): box filters against analytic averages and the
 //! brute-force overlap sums, the filtered drag of hand-computable suspensions, binning and
 //! time averaging against direct computation, the Radl-Sundaresan fit, and a coupled run's
 //! snapshots through `foamdem filter`.
@@ -365,7 +365,7 @@ fn filter_command_on_a_coupled_run() {
 }
 
 /// The scene's filtered correction as the coupling sees it: Radl-Sundaresan at phi = 0.05
-/// with Delta_f = one cell of 3.33 d, by hand from physics.md section 3:
+/// with Delta_f = one cell of 3.33 d, by hand from docs/physics.md section 3:
 /// h(0.05) = 0.239 + 4.64 x - 4.41 x^2 + 253.63 x^3 (x = 0.02) = 0.332065,
 /// a(0.05) = 1.96 + 29.40 phi + 164.91 phi^2 - 1923 phi^3 = 3.601900,
 /// L_c = d Fr_p^(1/3) with the Wen-Yu u_t, H = h / (1 + a L_c / Delta_f),

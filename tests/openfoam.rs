@@ -311,11 +311,8 @@ fn short_scene(dir: &Path, cell: f64, tstar: f64, extra: &[&str]) -> foamdem::sc
 }
 
 /// The fully coupled default box (14,105 particles, four-way) from one initial state with
-/// both solvers: the domain-averaged slip histories agree within 2% on cells of 6.66 d.
-/// On the reference 3.33 d cells (3.5 particles per cell) they differ by about 6%: the
-/// grid-scale response of a staggered and a collocated discretisation to the particles'
-/// cell-to-cell forcing differs, as the smooth-field test shows converging at second order
-/// (docs/openfoam.md).
+/// both solvers: the domain-averaged slip histories agree within 2% on cells of 6.66 d
+/// (0.02% measured; 1.3% with pimpleFoam's momentum interpolation).
 #[test]
 fn short_coupled_run_slip_history_agrees() {
     let Some(_) = installed() else { return };

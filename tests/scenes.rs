@@ -147,14 +147,14 @@ steps = 300
 "#;
     let a = scene::from_str(dimensional, Path::new("a.toml"), &[]).unwrap();
     let fa = a.fluid.as_ref().unwrap();
-    // physics.md: Re_p and Fr_p use the Wen-Yu terminal velocity
+    // docs/physics.md: Re_p and Fr_p use the Wen-Yu terminal velocity
     let u = fa.terminal_velocity_wen_yu;
     let (d, g) = (75e-6, 9.81);
     let re = 1.3 * d * u / 1.8e-5;
     let fr = u * u / (g * d);
     let ratio = 1500.0 / 1.3;
     println!("Re_p = {re:.6}, Fr_p = {fr:.6}, ratio = {ratio:.6}");
-    assert!((re - 1.18).abs() < 0.01 && (fr - 65.0).abs() < 0.5, "physics.md quotes Re_p 1.18, Fr_p 65");
+    assert!((re - 1.18).abs() < 0.01 && (fr - 65.0).abs() < 0.5, "docs/physics.md quotes Re_p 1.18, Fr_p 65");
     let dimensionless = dimensional.replace("viscosity = 1.8e-5\n", "").replace("density = 1500.0\n", "").replace(
         "[particles]",
         &format!("[dimensionless]\nre_p = {re:.17e}\nfr_p = {fr:.17e}\ndensity_ratio = {ratio:.17e}\n[particles]"),

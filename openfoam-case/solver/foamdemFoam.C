@@ -4,7 +4,7 @@ Application
 
 Description
     The gas phase of foamdem's CFD-DEM co-simulation: the volume-averaged
-    incompressible equations ("model A", ../shared/docs/physics.md section 4),
+    incompressible equations ("model A", docs/physics.md section 4),
     derived from pimpleFoam's structure, driven step by step by foamdem
     through its exchange (exchange.H):
 

@@ -1,6 +1,6 @@
 //! `foamdem bench coupled`: fluid steps of the coupled periodic box (the reference
 //! particles at <phi> = 0.05 on cells of 3.33 d, Beetstra, four-way, contact settings of
-//! physics.md, DEM step t_c/50, fluid step at Courant 0.3 of u_t), with the split of the
+//! docs/physics.md, DEM step t_c/50, fluid step at Courant 0.3 of u_t), with the split of the
 //! time between DEM, mapping, interpolation/drag and the gas solver. Built from the
 //! embedded default scene with the box scaled to the requested cells.
 

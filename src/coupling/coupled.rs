@@ -1,4 +1,4 @@
-//! The four-way coupled CFD-DEM loop (physics.md sections 2-5). One loop owns time:
+//! The four-way coupled CFD-DEM loop (docs/physics.md sections 2-5). One loop owns time:
 //! per fluid step, map the particles to eps, K and S, advance the gas, then run the DEM
 //! substeps the fluid step spans, each interpolating u and grad p to the particles,
 //! re-evaluating beta at the current slip and applying the implicit drag update.

@@ -23,7 +23,7 @@ use neighbor::{Chunk, Contribution, CHUNK, IMAGE, NO_HISTORY, WALL_BASE};
 use rayon::prelude::*;
 
 /// The gas acting on each particle (slot order), for the implicit drag update of
-/// physics.md section 2: v^new = (v + dt [beta u / rho_p - grad p / rho_p + g + F_c/m])
+/// docs/physics.md section 2: v^new = (v + dt [beta u / rho_p - grad p / rho_p + g + F_c/m])
 /// / (1 + dt beta / rho_p).
 #[derive(Clone, Copy, Debug)]
 pub struct FluidForces<'a> {

@@ -8,7 +8,7 @@
 //! - Sarkar et al. (2016), with Wen-Yu: factor = 1 - H(phi, V*, Delta*).
 //!
 //! v_t is the Stokes settling velocity (rho_p - rho_f) g d^2 / (18 mu), Delta* = Delta_f g / v_t^2,
-//! V* = |w| / v_t (physics.md section 3).
+//! V* = |w| / v_t (docs/physics.md section 3).
 
 use super::{laws::WenYu, DragLaw, Fluid, Validity};
 use serde::{Deserialize, Serialize};
@@ -66,7 +66,7 @@ pub enum RadlSundaresanVariant {
     Alternative,
 }
 
-/// h(phi) and a(phi) of Radl & Sundaresan (2014), as in physics.md section 3.
+/// h(phi) and a(phi) of Radl & Sundaresan (2014), as in docs/physics.md section 3.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RadlSundaresanCoefficients {
     pub source: String,
@@ -86,7 +86,7 @@ impl RadlSundaresanCoefficients {
         };
         Self {
             source: format!(
-                "Radl & Sundaresan, Chem. Eng. Sci. 117 (2014) 416, physics.md; a(phi) c1 on [0.25, 0.40) = {a_c1}"
+                "Radl & Sundaresan, Chem. Eng. Sci. 117 (2014) 416, docs/physics.md; a(phi) c1 on [0.25, 0.40) = {a_c1}"
             ),
             h: PiecewiseCubic {
                 segments: vec![
@@ -133,7 +133,7 @@ pub struct RadlSundaresan {
 }
 
 impl RadlSundaresan {
-    /// `froude` = Fr_p = u_t^2 / (g d_p) with the Wen-Yu u_t (physics.md).
+    /// `froude` = Fr_p = u_t^2 / (g d_p) with the Wen-Yu u_t (docs/physics.md).
     pub fn new(coefficients: RadlSundaresanCoefficients, diameter: f64, froude: f64, filter_size: f64) -> Self {
         Self { coefficients, length_scale: diameter * froude.cbrt(), filter_size }
     }

@@ -1,7 +1,7 @@
 //! Drag closures: microscopic drag laws (one file per law under `laws/`), the force-balance
 //! solvers for terminal and homogeneous-suspension slip, and run-time selection by name.
 //!
-//! Convention (physics.md section 3): the drag force on a particle is
+//! Convention (docs/physics.md section 3): the drag force on a particle is
 //! f_d = V_p beta_p (u - v); it excludes the mean-pressure-gradient (buoyancy) force.
 //! Re = rho_f d eps |w| / mu_f uses the superficial slip, w = u - v the interstitial slip.
 //! beta_p is in kg m^-3 s^-1 (force per particle volume per unit slip).

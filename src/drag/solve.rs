@@ -1,6 +1,6 @@
 //! Force-balance solvers: the slip at which drag carries the buoyant weight.
 //!
-//! Homogeneous suspension in a periodic box (physics.md section 3), per particle:
+//! Homogeneous suspension in a periodic box (docs/physics.md section 3), per particle:
 //!   beta_p(phi, w) w = (1 - phi) (rho_p - rho_f) g.
 //! At phi = 0 this is the single-particle terminal velocity. The root is bracketed
 //! (beta w grows monotonically with w for every law here) and found by bisection on

@@ -2,7 +2,7 @@
 //! The OpenFOAM co-simulation will implement the same trait.
 //!
 //! A solver takes per cell the void fraction eps, the implicit coupling coefficient K
-//! and the explicit source S (physics.md section 4) and returns the cell-centred gas
+//! and the explicit source S (docs/physics.md section 4) and returns the cell-centred gas
 //! velocity and pressure gradient.
 
 pub mod native;

@@ -1,5 +1,5 @@
 //! Binary snapshots of a coupled run with everything the filtered statistics of
-//! physics.md section 6 need (docs/snapshots.md has the byte layout):
+//! docs/physics.md section 6 need (docs/snapshots.md has the byte layout):
 //! per particle position, velocity, diameter, beta, interpolated u and grad p; per cell
 //! eps, u and p_dyn. Little-endian, fixed header, written atomically.
 

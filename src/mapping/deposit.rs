@@ -1,4 +1,4 @@
-//! Particle-to-grid deposition of the coupling fields of physics.md section 4:
+//! Particle-to-grid deposition of the coupling fields of docs/physics.md section 4:
 //!
 //!   eps_j = 1 - sum_i w_ij V_i / V_cell
 //!   K_j   = sum_i w_ij V_i beta_i / V_cell                       (implicit part)

@@ -1,4 +1,4 @@
-//! Trilinear interpolation of cell-centred fields to particle positions (physics.md
+//! Trilinear interpolation of cell-centred fields to particle positions (docs/physics.md
 //! section 5): periodic axes wrap; next to a wall the boundary cell's value is held over
 //! the half cell between its centre and the wall.
 

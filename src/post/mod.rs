@@ -1,4 +1,4 @@
-//! Filtered statistics (physics.md section 6): from the snapshots of a resolved run to
+//! Filtered statistics (docs/physics.md section 6): from the snapshots of a resolved run to
 //! binned filtered slip and drag per filter size, time-averaged with block uncertainties,
 //! and a fit of the Radl-Sundaresan correction. `foamdem filter RUN_DIR` drives it.
 //!

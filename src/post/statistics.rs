@@ -1,4 +1,4 @@
-//! Filtered statistics of one snapshot (physics.md section 6) and their accumulation into
+//! Filtered statistics of one snapshot (docs/physics.md section 6) and their accumulation into
 //! volume-fraction bins over many snapshots.
 //!
 //! For a cube of side Delta centred on particle i:

@@ -33,7 +33,7 @@ pub struct FluidSpec {
     pub drag_law: String,
     /// single-particle terminal velocity of `drag_law` (m/s): the scale of t* and gamma*
     pub terminal_velocity: f64,
-    /// terminal velocity with Wen-Yu / Schiller-Naumann, the scale of Re_p and Fr_p (physics.md)
+    /// terminal velocity with Wen-Yu / Schiller-Naumann, the scale of Re_p and Fr_p (docs/physics.md)
     pub terminal_velocity_wen_yu: f64,
     /// a coarse-grid correction applied to `drag_law` in the coupling (t* and gamma* keep
     /// the microscopic u_t)

@@ -1,5 +1,5 @@
 //! Linear spring-dashpot normal force with a tangential spring, dashpot and Coulomb
-//! slider (Luding-style; physics.md section 2).
+//! slider (Luding-style; docs/physics.md section 2).
 //!
 //! normal:     F_n = k_n delta - gamma_n m_12 v_n           (along n, from j to i)
 //! tangential: F_t = -k_t xi - gamma_t m_12 v_t,  |F_t| <= mu |F_n|

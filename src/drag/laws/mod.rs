@@ -1,4 +1,4 @@
-//! Microscopic drag laws, one file each, formulas as in physics.md section 3.
+//! Microscopic drag laws, one file each, formulas as in docs/physics.md section 3.
 //! Polydisperse mixtures: every law is evaluated with the particle's own diameter and the
 //! local phi; no polydisperse correction factor (such as Beetstra's y_i) is applied.
 

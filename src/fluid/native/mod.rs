@@ -1,4 +1,4 @@
-//! The native finite-volume solver for the volume-averaged gas equations (physics.md
+//! The native finite-volume solver for the volume-averaged gas equations (docs/physics.md
 //! section 4, model A) on a uniform Cartesian grid, periodic or bounded by no-slip walls
 //! on each axis.
 //!

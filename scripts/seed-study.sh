@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# The seed study's runs (docs/seed_study.md): the 53.3 d reference box at several <phi>,
+# each continued from its checkpoint when one exists, so the sweep survives any number of
+# interruptions. Runs at low priority from a copy of the binary (so rebuilding
+# target/release does not touch a running study).
+#
+#   scripts/seed-study.sh [RUNS_DIR] [PHI ...]     (default: runs/seed_study, the item-1 list)
+#
+# Environment: FOAMDEM_BIN (default target/release/foamdem, copied into RUNS_DIR/bin),
+# THREADS (default 1), DURATION_TSTAR (default 35), DRAG_UPDATE_INTERVAL (default: the
+# scene default). Each run writes RUNS_DIR/phi_X/ (series.csv, checkpoint.bin, the in-run
+# filtered statistics from t* 15 under filter/), and RUNS_DIR/phi_X/done when finished.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+runs=${1:-runs/seed_study}
+shift || true
+phis=("$@")
+if [ ${#phis[@]} -eq 0 ]; then
+  phis=(0.02 0.05 0.10 0.15 0.20 0.25 0.35 0.40)
+fi
+mkdir -p "$runs/bin"
+src=${FOAMDEM_BIN:-$root/target/release/foamdem}
+[ -x "$src" ] || { echo "seed-study: $src not built (cargo build --release)" >&2; exit 1; }
+bin="$runs/bin/foamdem"
+# a fresh copy only between runs, never under a running one
+cp "$src" "$bin.new" && mv "$bin.new" "$bin"
+threads=${THREADS:-1}
+duration=${DURATION_TSTAR:-35}
+extra=()
+if [ -n "${DRAG_UPDATE_INTERVAL:-}" ]; then
+  extra+=(--set "coupling.drag_update_interval=$DRAG_UPDATE_INTERVAL")
+fi
+for phi in "${phis[@]}"; do
+  dir="$runs/phi_$phi"
+  if [ -f "$dir/done" ]; then
+    echo "seed-study: phi $phi done"
+    continue
+  fi
+  if [ -f "$dir/checkpoint.bin" ]; then
+    echo "seed-study: phi $phi resumes from $dir/checkpoint.bin"
+    nice -n 19 "$bin" run --threads "$threads" --resume "$dir" >> "$dir/log" 2>&1
+  else
+    echo "seed-study: phi $phi starts in $dir"
+    mkdir -p "$dir"
+    nice -n 19 "$bin" run scenes/reference_box.toml --threads "$threads" \
+      --set "particles.volume_fraction=$phi" \
+      --set "time.duration_tstar=$duration" \
+      --set "output.directory=\"$dir\"" \
+      --set "output.vtk_interval=1e9" \
+      --set "output.checkpoint_interval=0.0118" \
+      --set "filter.from_tstar=15" \
+      --set 'filter.filters=["3", "5", "8", "16"]' \
+      "${extra[@]}" > "$dir/log" 2>&1
+  fi
+  touch "$dir/done"
+done

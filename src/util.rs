@@ -68,3 +68,30 @@ mod tests {
         assert!(super::second_half_mean(&[1.0, 2.0], 10).1.is_nan());
     }
 }
+
+/// The checksum of the exchange payloads, checkpoints and snapshots: FNV-1a 64 over little-endian 64-bit words in four interleaved
+/// lanes (fast enough for megabytes per step), tail bytes into lane 0, lanes folded with
+/// FNV-1a; never 0 (0 marks "not computed").
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    const BASIS: u64 = 1469598103934665603;
+    const PRIME: u64 = 1099511628211;
+    let mut lane = [BASIS, BASIS ^ 1, BASIS ^ 2, BASIS ^ 3];
+    let words = bytes.chunks_exact(32);
+    let tail = words.remainder();
+    for c in words {
+        for k in 0..4 {
+            let w = u64::from_le_bytes(c[8 * k..8 * k + 8].try_into().unwrap());
+            lane[k] = (lane[k] ^ w).wrapping_mul(PRIME);
+        }
+    }
+    for (k, w) in tail.chunks(8).enumerate() {
+        let mut b = [0u8; 8];
+        b[..w.len()].copy_from_slice(w);
+        lane[k] = (lane[k] ^ u64::from_le_bytes(b)).wrapping_mul(PRIME);
+    }
+    let mut h = BASIS ^ bytes.len() as u64;
+    for l in lane {
+        h = (h ^ l).wrapping_mul(PRIME);
+    }
+    h.max(1)
+}

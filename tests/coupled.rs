@@ -466,8 +466,7 @@ fn a_nan_stops_the_run_naming_where_and_what() {
     assert!(!o.status.success());
     assert!(err.contains("non-finite value after fluid step 3") && err.contains("velocity = [NaN"), "{err}");
     assert!(err.contains("particle ") && err.contains("(slot 0)"), "{err}");
-    let ck: foamdem::coupling::RunCheckpoint =
-        bincode::deserialize(&std::fs::read(out.join("checkpoint.bin")).unwrap()).unwrap();
+    let ck: foamdem::coupling::RunCheckpoint = foamdem::coupling::read_checkpoint(&out.join("checkpoint.bin")).unwrap();
     assert!(ck.completed_fluid_steps < 3, "checkpoint of step {}", ck.completed_fluid_steps);
 }
 

@@ -284,7 +284,8 @@ fn embedded_default_runs_coupled() {
 
 /// A coupled run stopped after fluid step 2 of 4 and resumed from its checkpoint ends
 /// bitwise where the uninterrupted run ends (same thread count): same series.csv bytes,
-/// same final checkpoint state.
+/// same final checkpoint state. A copy of the folder resumes into the copy; a checkpoint
+/// with one flipped byte, or truncated, is refused naming the file.
 #[test]
 fn resume_equals_uninterrupted_run() {
     let bin = env!("CARGO_BIN_EXE_foamdem");
@@ -318,12 +319,53 @@ fn resume_equals_uninterrupted_run() {
     let b = std::fs::read(part_dir.join("series.csv")).unwrap();
     assert_eq!(String::from_utf8_lossy(&a), String::from_utf8_lossy(&b), "series differ after resume");
     let ca: foamdem::coupling::RunCheckpoint =
-        bincode::deserialize(&std::fs::read(full_dir.join("checkpoint.bin")).unwrap()).unwrap();
+        foamdem::coupling::read_checkpoint(&full_dir.join("checkpoint.bin")).unwrap();
     let cb: foamdem::coupling::RunCheckpoint =
-        bincode::deserialize(&std::fs::read(part_dir.join("checkpoint.bin")).unwrap()).unwrap();
+        foamdem::coupling::read_checkpoint(&part_dir.join("checkpoint.bin")).unwrap();
     assert_eq!(ca.completed_fluid_steps, cb.completed_fluid_steps);
     assert_eq!(ca.simulation.dem.particles, cb.simulation.dem.particles, "particle state differs bitwise");
     assert_eq!(ca.simulation.fluid, cb.simulation.fluid, "gas state differs bitwise");
+
+    // a copied run folder resumes into the copy, not into the folder it was written to
+    let copy = dir.path().join("copy");
+    std::fs::create_dir_all(&copy).unwrap();
+    for f in ["checkpoint.bin", "series.csv"] {
+        std::fs::copy(part_dir.join(f), copy.join(f)).unwrap();
+    }
+    let before = std::fs::read(part_dir.join("series.csv")).unwrap();
+    let extended = Command::new(bin)
+        .args(["run", "--quiet", "--json", "--threads", "2", "--resume"])
+        .arg(&copy)
+        .args(["--set", "time.duration_tstar=0.09"])
+        .output()
+        .unwrap();
+    assert!(extended.status.success(), "{}", String::from_utf8_lossy(&extended.stderr));
+    assert_eq!(std::fs::read(part_dir.join("series.csv")).unwrap(), before, "the original folder was written to");
+    assert!(std::fs::read(copy.join("series.csv")).unwrap().len() > before.len(), "the copy did not go on");
+
+    // a flipped byte in the middle of the checkpoint, and a truncated one, are refused
+    // before any work, naming the file
+    let ck = std::fs::read(copy.join("checkpoint.bin")).unwrap();
+    for (name, bytes) in [
+        ("flipped", {
+            let mut b = ck.clone();
+            let m = b.len() / 2;
+            b[m] ^= 1;
+            b
+        }),
+        ("truncated", ck[..ck.len() - 100].to_vec()),
+    ] {
+        std::fs::write(copy.join("checkpoint.bin"), &bytes).unwrap();
+        let r = Command::new(bin).args(["run", "--quiet", "--resume"]).arg(&copy).output().unwrap();
+        let err = String::from_utf8_lossy(&r.stderr);
+        println!("{name}: {err}");
+        assert!(
+            !r.status.success()
+                && err.contains("checkpoint.bin")
+                && (err.contains("corrupt") || err.contains("truncated")),
+            "{name}: {err}"
+        );
+    }
 }
 
 /// The adaptive fluid step: particles launched at 2 m/s (9 u_t) drag the gas along; the

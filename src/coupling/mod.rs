@@ -254,8 +254,31 @@ pub struct RunCheckpoint {
     pub wall_seconds: f64,
 }
 
-/// 2: the momentum correction's running sum joined the simulation state.
-const CHECKPOINT_VERSION: u32 = 2;
+/// 2: the momentum correction's running sum joined the simulation state; 3: the file is
+/// sealed with a checksum (io::sealed).
+const CHECKPOINT_VERSION: u32 = 3;
+const CHECKPOINT_TAG: &[u8; 8] = b"FDCHECK3";
+const FILTER_TAG: &[u8; 8] = b"FDFILTR1";
+
+/// Read and check a run's checkpoint (`DIR/checkpoint.bin`): its seal, its version, its
+/// layout, each refused with a message naming the file.
+pub fn read_checkpoint(path: &std::path::Path) -> anyhow::Result<RunCheckpoint> {
+    let bytes =
+        std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
+    let payload = io::sealed::unseal(&bytes, CHECKPOINT_TAG, path, "checkpoint").map_err(anyhow::Error::msg)?;
+    // the version leads the payload (bincode writes the first u32 field as 4 little-endian
+    // bytes): check it before the layout it announces
+    let version = payload.get(..4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+    if version != Some(CHECKPOINT_VERSION) {
+        anyhow::bail!(
+            "{}: checkpoint version {} (this foamdem reads {CHECKPOINT_VERSION}); continue it with the foamdem \
+             that wrote it",
+            path.display(),
+            version.map(|v| v.to_string()).unwrap_or_else(|| "unreadable".into())
+        );
+    }
+    bincode::deserialize(payload).map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))
+}
 
 /// Scene keys that `foamdem run --resume DIR --set ...` may change: outputs and the run
 /// length, which leave the trajectory so far (and its bitwise continuation) untouched, and
@@ -279,30 +302,14 @@ pub fn resume(dir: &std::path::Path, overrides: &[String], progress: bool) -> an
             );
         }
     }
-    let path = dir.join("checkpoint.bin");
-    let bytes =
-        std::fs::read(&path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
-    // the version leads the file (bincode writes the first u32 field as 4 little-endian
-    // bytes): check it before the layout it announces
-    let version = bytes.get(..4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-    if version != Some(CHECKPOINT_VERSION) {
-        anyhow::bail!(
-            "{}: checkpoint version {} (this foamdem reads {CHECKPOINT_VERSION}); continue it with the foamdem \
-             that wrote it",
-            path.display(),
-            version.map(|v| v.to_string()).unwrap_or_else(|| "unreadable".into())
-        );
-    }
-    let ck: RunCheckpoint = bincode::deserialize(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
+    let ck = read_checkpoint(&dir.join("checkpoint.bin"))?;
     let mut scene = crate::scene::from_str(&ck.scene_text, &ck.scene_source, overrides)?;
     // the run goes on where the user resumes it, not in the folder it was first written to
     // (a copied run folder continues in the copy)
     scene.output.directory = dir.to_path_buf();
-    let spec = scene
-        .coupling
-        .clone()
-        .ok_or_else(|| anyhow::anyhow!("{}: the checkpointed scene is not coupled", path.display()))?;
+    let spec = scene.coupling.clone().ok_or_else(|| {
+        anyhow::anyhow!("{}: the checkpointed scene is not coupled", dir.join("checkpoint.bin").display())
+    })?;
     Ok(RunReport::Coupled(run_coupled_from(&scene, &spec, progress, Some(ck))?))
 }
 
@@ -460,7 +467,9 @@ fn run_coupled_from(
             // came after this one, the resumed run repeats it
             if scene.filter.is_some() {
                 if let Ok(bytes) = std::fs::read(&filter_path) {
-                    let mut a: crate::post::Accumulated = bincode::deserialize(&bytes)
+                    let payload = io::sealed::unseal(&bytes, FILTER_TAG, &filter_path, "filter accumulation")
+                        .map_err(anyhow::Error::msg)?;
+                    let mut a: crate::post::Accumulated = bincode::deserialize(payload)
                         .map_err(|e| anyhow::anyhow!("{}: unreadable ({e})", filter_path.display()))?;
                     a.truncate_after(sim.dem.time);
                     filter_acc = Some(a);
@@ -577,7 +586,7 @@ fn run_coupled_from(
         }
         if due(scene.output.checkpoint_interval, t_before, s.time) || last {
             if let Some(a) = &filter_acc {
-                io::atomic::write(&filter_path, &bincode::serialize(a)?)?;
+                io::atomic::write(&filter_path, &io::sealed::seal(FILTER_TAG, &bincode::serialize(a)?))?;
             }
             let ck = RunCheckpoint {
                 version: CHECKPOINT_VERSION,
@@ -598,7 +607,10 @@ fn run_coupled_from(
                 snapshots,
                 wall_seconds: wall_before + start.elapsed().as_secs_f64(),
             };
-            io::atomic::write(&out.join("checkpoint.bin"), &bincode::serialize(&ck)?)?;
+            io::atomic::write(
+                &out.join("checkpoint.bin"),
+                &io::sealed::seal(CHECKPOINT_TAG, &bincode::serialize(&ck)?),
+            )?;
         }
         if std::env::var_os("FOAMDEM_STOP_AFTER").and_then(|v| v.to_str().and_then(|v| v.parse::<u64>().ok()))
             == Some(step)

@@ -50,25 +50,6 @@ pub fn second_half_mean(series: &[f64], blocks: usize) -> (f64, f64) {
     block_mean(&series[series.len() / 2..], blocks)
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn counting_sort_is_stable() {
-        let (start, order) = super::counting_sort(&[2, 0, 2, 1, 0], 3);
-        assert_eq!(start, vec![0, 2, 3, 5]);
-        assert_eq!(order, vec![1, 4, 3, 0, 2]);
-    }
-
-    #[test]
-    fn second_half_mean_and_block_error() {
-        // second half [1, 2, 3, 4]: mean 2.5; blocks [1, 2] and [3, 4] have means 1.5 and
-        // 3.5, so the standard error is sqrt(((1)^2 + (1)^2) / (1 * 2)) = 1
-        let (m, se) = super::second_half_mean(&[9.0, 9.0, 9.0, 9.0, 1.0, 2.0, 3.0, 4.0], 2);
-        assert!((m - 2.5).abs() < 1e-15 && (se - 1.0).abs() < 1e-15, "{m} {se}");
-        assert!(super::second_half_mean(&[1.0, 2.0], 10).1.is_nan());
-    }
-}
-
 /// The checksum of the exchange payloads, checkpoints and snapshots: FNV-1a 64 over little-endian 64-bit words in four interleaved
 /// lanes (fast enough for megabytes per step), tail bytes into lane 0, lanes folded with
 /// FNV-1a; never 0 (0 marks "not computed").
@@ -94,4 +75,23 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
         h = (h ^ l).wrapping_mul(PRIME);
     }
     h.max(1)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn counting_sort_is_stable() {
+        let (start, order) = super::counting_sort(&[2, 0, 2, 1, 0], 3);
+        assert_eq!(start, vec![0, 2, 3, 5]);
+        assert_eq!(order, vec![1, 4, 3, 0, 2]);
+    }
+
+    #[test]
+    fn second_half_mean_and_block_error() {
+        // second half [1, 2, 3, 4]: mean 2.5; blocks [1, 2] and [3, 4] have means 1.5 and
+        // 3.5, so the standard error is sqrt(((1)^2 + (1)^2) / (1 * 2)) = 1
+        let (m, se) = super::second_half_mean(&[9.0, 9.0, 9.0, 9.0, 1.0, 2.0, 3.0, 4.0], 2);
+        assert!((m - 2.5).abs() < 1e-15 && (se - 1.0).abs() < 1e-15, "{m} {se}");
+        assert!(super::second_half_mean(&[1.0, 2.0], 10).1.is_nan());
+    }
 }

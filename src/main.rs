@@ -186,9 +186,15 @@ enum Command {
 enum BenchCommand {
     /// Fluid steps of the coupled periodic box (the embedded default scene scaled to the cells).
     Coupled {
-        /// NXxNYxNZ cells of 3.33 d; the particle count follows from <phi> = 0.05
+        /// NXxNYxNZ cells of 3.33 d (the box size); the particle count follows from --phi
         #[arg(long, default_value = "16x64x16", value_parser = parse_cells)]
         cells: [usize; 3],
+        /// <phi> of the scaled default scene
+        #[arg(long, default_value_t = 0.05)]
+        phi: f64,
+        /// scene overrides, e.g. coupling.drag_update_interval=10
+        #[arg(long = "set", value_name = "KEY.PATH=VALUE")]
+        set: Vec<String>,
         #[arg(long, default_value_t = 3)]
         steps: usize,
         #[arg(long, default_value_t = 1)]
@@ -408,8 +414,9 @@ fn main() -> ExitCode {
             report(coupling::run(&s, !quiet && !json), json)
         }
         Command::Bench { which } => match which {
-            BenchCommand::Coupled { cells, steps, threads, json } => {
-                match bench::coupled::run(DEFAULT_SCENE, cells, steps, threads) {
+            BenchCommand::Coupled { cells, phi, set, steps, threads, json } => {
+                let input = bench::coupled::CoupledBenchInput { cells, phi, overrides: &set };
+                match bench::coupled::run(DEFAULT_SCENE, &input, steps, threads) {
                     Ok(r) if json => {
                         println!("{}", serde_json::to_string_pretty(&r).unwrap());
                         ExitCode::SUCCESS

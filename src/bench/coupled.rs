@@ -15,19 +15,39 @@ pub struct CoupledBenchResult {
     pub fluid_steps: usize,
     pub dem_substeps: usize,
     pub threads: usize,
+    pub drag_update_interval: usize,
     pub seconds_per_fluid_step: f64,
     pub ns_per_particle_substep: f64,
     /// seconds per fluid step by stage
     pub split: CoupledTiming,
 }
 
-pub fn run(scene_text: &str, cells: [usize; 3], steps: usize, threads: usize) -> anyhow::Result<CoupledBenchResult> {
+/// What to run: the default scene scaled to `cells` at `phi`, with `overrides` (`--set`).
+pub struct CoupledBenchInput<'a> {
+    pub cells: [usize; 3],
+    pub phi: f64,
+    pub overrides: &'a [String],
+}
+
+pub fn run(
+    scene_text: &str,
+    input: &CoupledBenchInput,
+    steps: usize,
+    threads: usize,
+) -> anyhow::Result<CoupledBenchResult> {
+    let cells = input.cells;
     let size = [cells[0] as f64 * 3.33, cells[1] as f64 * 3.33, cells[2] as f64 * 3.33];
     // cells of 3.33 d: the scene's cell_size_in_diameters gives exactly these counts
-    let overrides = vec![format!("domain.size_in_diameters=[{}, {}, {}]", size[0], size[1], size[2])];
+    let mut overrides = vec![
+        format!("domain.size_in_diameters=[{}, {}, {}]", size[0], size[1], size[2]),
+        format!("particles.volume_fraction={}", input.phi),
+    ];
+    overrides.extend(input.overrides.iter().cloned());
     let scene = crate::scene::from_str(scene_text, std::path::Path::new("bench coupled"), &overrides)?;
-    let spec = scene.coupling.clone().expect("the default scene is coupled");
-    anyhow::ensure!(spec.cells == cells, "the scene resolved to {:?} cells, not {cells:?}", spec.cells);
+    let got = scene.coupling.as_ref().map(|c| c.cells);
+    anyhow::ensure!(got == Some(cells), "the scene resolved to {got:?} cells, not {cells:?}");
+    let spec = scene.coupling.clone().ok_or_else(|| anyhow::anyhow!("the scene is not coupled"))?;
+    let cells = spec.cells;
     let gas = scene.fluid.clone().expect("coupled");
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     pool.install(|| {
@@ -48,6 +68,8 @@ pub fn run(scene_text: &str, cells: [usize; 3], steps: usize, threads: usize) ->
             rho_mix,
             gas.terminal_velocity,
         );
+        sim.drag_update_interval = spec.drag_update_interval;
+        sim.min_void_fraction = spec.min_void_fraction;
         let t0 = Instant::now();
         for _ in 0..steps {
             sim.step();
@@ -62,6 +84,7 @@ pub fn run(scene_text: &str, cells: [usize; 3], steps: usize, threads: usize) ->
             fluid_steps: steps,
             dem_substeps: spec.substeps,
             threads,
+            drag_update_interval: spec.drag_update_interval,
             seconds_per_fluid_step: wall / steps as f64,
             ns_per_particle_substep: wall * 1e9 / (steps * spec.substeps * n) as f64,
             split: CoupledTiming {

@@ -46,6 +46,12 @@ pub struct CoupledSample {
     pub fluid: StepReport,
 }
 
+/// DEM substeps between evaluations of the gas at the particles and beta when a scene does
+/// not set `coupling.drag_update_interval`: the cheapest interval whose developed-state
+/// slip and void-fraction variance stay within the statistical errors of the
+/// every-substep run (docs/study.md, "Drag update interval").
+pub const DEFAULT_DRAG_UPDATE_INTERVAL: usize = 10;
+
 pub struct CoupledSimulation {
     pub dem: Dem,
     pub fluid: Box<dyn FluidSolver>,
@@ -161,7 +167,7 @@ impl CoupledSimulation {
             momentum_correction: true,
             correction_impulse: Vector3::zeros(),
             min_void_fraction: 0.2,
-            drag_update_interval: 1,
+            drag_update_interval: DEFAULT_DRAG_UPDATE_INTERVAL,
             fluctuating_drag: None,
             // allocated on first use, only when the fluctuating drag is on
             fluctuation: Vec::new(),

@@ -150,10 +150,6 @@ const COUPLING_BYTES_PER_PARTICLE: f64 = 50.0;
 /// eps, K, S, the gas state handed to the particles, deposition slabs.
 const COUPLING_BYTES_PER_CELL: f64 = 100.0;
 
-/// `coupling.drag_update_interval` when the scene does not set it (docs/study.md, "Drag
-/// update interval").
-pub const DEFAULT_DRAG_UPDATE_INTERVAL: usize = 1;
-
 /// Which gas solver a coupled scene runs.
 #[derive(Clone, Debug, PartialEq)]
 pub enum FluidChoice {
@@ -971,7 +967,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
                     None => 0.2,
                 },
                 drag_update_interval: match c.drag_update_interval {
-                    None => DEFAULT_DRAG_UPDATE_INTERVAL,
+                    None => crate::coupling::coupled::DEFAULT_DRAG_UPDATE_INTERVAL,
                     Some(n) if (1..=100_000).contains(&n) => n as usize,
                     Some(n) => {
                         return Err(src.error(

@@ -408,7 +408,7 @@ fn killed_openfoam_is_detected_within_seconds() {
     assert!(err.contains("foamdemFoam exited") && err.contains("signal: 9"), "{err}");
     let failed: u64 =
         err.split("run stopped at fluid step ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
-    let c: foamdem::coupling::RunCheckpoint = bincode::deserialize(&std::fs::read(&ck).unwrap()).unwrap();
+    let c = foamdem::coupling::read_checkpoint(&ck).unwrap();
     println!("failed at fluid step {failed}, checkpoint holds {} completed steps", c.completed_fluid_steps);
     assert!(c.completed_fluid_steps < failed && c.completed_fluid_steps > 0);
 }

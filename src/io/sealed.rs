@@ -17,6 +17,23 @@ pub fn seal(kind: &[u8; 8], payload: &[u8]) -> Vec<u8> {
     b
 }
 
+/// A buffer for [`finish`]: the header's room, to serialise the payload after it (so the
+/// sealed file needs no second copy of a large payload).
+pub fn buffer(capacity: usize) -> Vec<u8> {
+    let mut b = Vec::with_capacity(HEADER + capacity);
+    b.resize(HEADER, 0);
+    b
+}
+
+/// Seal a [`buffer`] whose payload follows the header's room.
+pub fn finish(kind: &[u8; 8], buf: &mut [u8]) {
+    let len = (buf.len() - HEADER) as u64;
+    let sum = crate::util::fnv1a(&buf[HEADER..]);
+    buf[..8].copy_from_slice(kind);
+    buf[8..16].copy_from_slice(&len.to_le_bytes());
+    buf[16..24].copy_from_slice(&sum.to_le_bytes());
+}
+
 /// The payload of `bytes` read from `path`, checked; `what` names the kind for messages
 /// ("checkpoint").
 pub fn unseal<'a>(bytes: &'a [u8], kind: &[u8; 8], path: &Path, what: &str) -> Result<&'a [u8], String> {
@@ -58,6 +75,10 @@ mod tests {
         let payload: Vec<u8> = (0..1000u32).flat_map(|i| i.to_le_bytes()).collect();
         let s = seal(b"FDTEST01", &payload);
         assert_eq!(unseal(&s, b"FDTEST01", p, "test").unwrap(), &payload[..]);
+        let mut b = buffer(payload.len());
+        b.extend_from_slice(&payload);
+        finish(b"FDTEST01", &mut b);
+        assert_eq!(b, s, "in-place sealing writes the same bytes");
         // every single flipped byte of the payload or the header is refused
         for i in [0usize, 9, 17, 24, 25, 2000, s.len() - 1] {
             let mut b = s.clone();

@@ -147,8 +147,9 @@ const NATIVE_FLUID_BYTES_PER_CELL: f64 = 880.0;
 const OPENFOAM_SIDE_BYTES_PER_CELL: f64 = 200.0;
 /// Gas at the particles (u, grad p, beta), the slip and deposition buffers.
 const COUPLING_BYTES_PER_PARTICLE: f64 = 50.0;
-/// eps, K, S, the gas state handed to the particles, deposition slabs.
-const COUPLING_BYTES_PER_CELL: f64 = 100.0;
+/// eps, K, S, the gas state handed to the particles, deposition slabs, and the packed
+/// corner table the substeps read the gas from (56 values per cell, 448 bytes).
+const COUPLING_BYTES_PER_CELL: f64 = 100.0 + 448.0;
 
 /// Which gas solver a coupled scene runs.
 #[derive(Clone, Debug, PartialEq)]

@@ -32,6 +32,14 @@ fn every_shipped_scene_checks() {
 /// (override, key the error must name, words the message must contain)
 const REFUSALS: &[(&str, &str, &str)] = &[
     ("particles.colour=3", "particles.colour", "unknown field"),
+    // serde's fixed arrays would take the first three and drop the rest
+    (
+        "domain.size_in_diameters=[20.0, 20.0, 20.0, 5.0]",
+        "domain.size_in_diameters",
+        "exactly 3 values (x, y, z), found 4",
+    ),
+    ("physics.gravity=[0.0, -9.81]", "physics.gravity", "exactly 3 values (x, y, z), found 2"),
+    ("domain.periodic=[true, true, true, false]", "domain.periodic", "exactly 3 values"),
     ("particles.diameter=\"big\"", "particles.diameter", "invalid type"),
     ("particles.diameter=-1e-6", "particles.diameter", "> 0"),
     ("particles.diameter=0", "particles.diameter", "> 0"),

@@ -1,7 +1,29 @@
 //! The scene file as written: TOML tables read with serde. Unknown keys are refused
 //! (`deny_unknown_fields`); the meaning of every key is in docs/scenes.md.
 
-use serde::Deserialize;
+use serde::{Deserialize, Deserializer};
+
+/// A vector of exactly N values: serde's fixed arrays take the first N of a longer TOML
+/// array and drop the rest without a word, so the length is checked here.
+fn exactly<'de, D: Deserializer<'de>, T: Deserialize<'de>, const N: usize>(d: D) -> Result<[T; N], D::Error> {
+    let v: Vec<T> = Vec::deserialize(d)?;
+    let n = v.len();
+    v.try_into().map_err(|_| serde::de::Error::custom(format!("expected exactly {N} values (x, y, z), found {n}")))
+}
+
+fn exactly_opt<'de, D: Deserializer<'de>, T: Deserialize<'de>, const N: usize>(
+    d: D,
+) -> Result<Option<[T; N]>, D::Error> {
+    match Option::<Vec<T>>::deserialize(d)? {
+        None => Ok(None),
+        Some(v) => {
+            let n = v.len();
+            v.try_into()
+                .map(Some)
+                .map_err(|_| serde::de::Error::custom(format!("expected exactly {N} values (x, y, z), found {n}")))
+        }
+    }
+}
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -45,6 +67,7 @@ pub struct CouplingFile {
     #[serde(default = "default_mode")]
     pub mode: String,
     /// fluid cells per axis
+    #[serde(default, deserialize_with = "exactly_opt")]
     pub cells: Option<[i64; 3]>,
     /// or the fluid cell size in mean particle diameters
     pub cell_size_in_diameters: Option<f64>,
@@ -103,10 +126,12 @@ fn default_kernel() -> String {
 #[serde(deny_unknown_fields)]
 pub struct DomainFile {
     /// m
+    #[serde(default, deserialize_with = "exactly_opt")]
     pub size: Option<[f64; 3]>,
     /// in particle diameters (the mean diameter for polydisperse scenes)
+    #[serde(default, deserialize_with = "exactly_opt")]
     pub size_in_diameters: Option<[f64; 3]>,
-    #[serde(default = "all_true")]
+    #[serde(default = "all_true", deserialize_with = "exactly")]
     pub periodic: [bool; 3],
 }
 
@@ -118,7 +143,7 @@ fn all_true() -> [bool; 3] {
 #[serde(deny_unknown_fields)]
 pub struct PhysicsFile {
     /// m/s^2
-    #[serde(default = "default_gravity")]
+    #[serde(default = "default_gravity", deserialize_with = "exactly")]
     pub gravity: [f64; 3],
 }
 
@@ -184,6 +209,7 @@ pub struct ParticlesFile {
     pub seed: u64,
     #[serde(default = "default_velocity")]
     pub velocity: String,
+    #[serde(default, deserialize_with = "exactly_opt")]
     pub velocity_value: Option<[f64; 3]>,
     /// granular temperature, m^2/s^2 (per-component variance)
     pub temperature: Option<f64>,

@@ -7,9 +7,11 @@
 use foamdem::drag::{self, Fluid};
 use foamdem::fluid::native::{NativeSettings, NativeSolver};
 use foamdem::fluid::openfoam::exchange::Transport;
-use foamdem::fluid::openfoam::{find_installation, MomentumInterpolation, OpenFoamOptions, OpenFoamSolver};
+use foamdem::fluid::openfoam::{MomentumInterpolation, OpenFoamOptions, OpenFoamSolver};
 use foamdem::fluid::{FluidInput, FluidSolver, FluidState};
 use foamdem::mapping::{self, Grid, ParticleSample, Quartic};
+mod common;
+use common::installed;
 use nalgebra::Vector3;
 use std::f64::consts::PI;
 use std::path::Path;
@@ -18,17 +20,6 @@ use std::time::Duration;
 const D: f64 = 75e-6;
 const GAS: Fluid = Fluid { density: 1.3, viscosity: 1.8e-5 };
 const RHO_P: f64 = 1500.0;
-
-fn installed() -> Option<foamdem::fluid::openfoam::Installation> {
-    match find_installation() {
-        Ok(i) => Some(i),
-        Err(e) if std::env::var_os("FOAMDEM_REQUIRE_OPENFOAM").is_some() => panic!("{e}"),
-        Err(e) => {
-            eprintln!("SKIPPED (OpenFOAM): {e}");
-            None
-        }
-    }
-}
 
 fn openfoam(
     grid: &Grid,

@@ -8,9 +8,11 @@ use foamdem::dem::{ContactParams, Dem, Domain, Particles};
 use foamdem::drag::{self, Fluid};
 use foamdem::fluid::native::{NativeSettings, NativeSolver};
 use foamdem::fluid::openfoam::exchange::Transport;
-use foamdem::fluid::openfoam::{find_installation, OpenFoamOptions, OpenFoamSolver};
+use foamdem::fluid::openfoam::{OpenFoamOptions, OpenFoamSolver};
 use foamdem::fluid::{FluidInput, FluidSolver};
 use foamdem::mapping::{Grid, Quartic};
+mod common;
+use common::installed;
 use nalgebra::Vector3;
 use std::f64::consts::PI;
 use std::path::Path;
@@ -24,18 +26,6 @@ const RHO_P: f64 = 1500.0;
 fn signal(pid: i32, name: &str) {
     let st = std::process::Command::new("sh").args(["-c", &format!("kill -{name} {pid}")]).status().unwrap();
     assert!(st.success(), "kill -{name} {pid}");
-}
-
-/// The installation, or None (test skipped) unless FOAMDEM_REQUIRE_OPENFOAM is set.
-fn installed() -> Option<foamdem::fluid::openfoam::Installation> {
-    match find_installation() {
-        Ok(i) => Some(i),
-        Err(e) if std::env::var_os("FOAMDEM_REQUIRE_OPENFOAM").is_some() => panic!("{e}"),
-        Err(e) => {
-            eprintln!("SKIPPED (OpenFOAM): {e}");
-            None
-        }
-    }
 }
 
 /// The reference gas without gravity and without a mixture split.

@@ -6,28 +6,36 @@ use super::grid::{floor_i64, Grid};
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
+/// Per axis the lower cell of the trilinear stencil around `x` (not folded) and the weight
+/// of the upper one; next to a wall the boundary cell is held (weight 0 for its neighbour).
+#[inline]
+fn lower_corner(grid: &Grid, x: &Vector3<f64>) -> ([i64; 3], [f64; 3]) {
+    let mut lo = [0i64; 3];
+    let mut f = [0.0; 3];
+    for k in 0..3 {
+        let c = x[k] / grid.cell[k] - 0.5;
+        lo[k] = floor_i64(c);
+        f[k] = c - lo[k] as f64;
+        if !grid.periodic[k] {
+            let n = grid.dims[k] as i64;
+            if lo[k] < 0 {
+                lo[k] = 0;
+                f[k] = 0.0;
+            } else if lo[k] >= n - 1 {
+                lo[k] = n - 1;
+                f[k] = 0.0;
+            }
+        }
+    }
+    (lo, f)
+}
+
 /// The 8 cells and weights around position `x`.
 #[inline]
 pub fn stencil(grid: &Grid, x: &Vector3<f64>) -> ([usize; 8], [f64; 8]) {
     // per axis: the two cell indices (folded once) and the weight of the upper one
-    let mut idx = [[0usize; 2]; 3];
-    let mut f = [0.0; 3];
-    for k in 0..3 {
-        let c = x[k] / grid.cell[k] - 0.5;
-        let mut lo = floor_i64(c);
-        f[k] = c - lo as f64;
-        if !grid.periodic[k] {
-            let n = grid.dims[k] as i64;
-            if lo < 0 {
-                lo = 0;
-                f[k] = 0.0;
-            } else if lo >= n - 1 {
-                lo = n - 1;
-                f[k] = 0.0;
-            }
-        }
-        idx[k] = [grid.fold(k, lo), grid.fold(k, lo + 1)];
-    }
+    let (lo, f) = lower_corner(grid, x);
+    let idx: [[usize; 2]; 3] = std::array::from_fn(|k| [grid.fold(k, lo[k]), grid.fold(k, lo[k] + 1)]);
     let nx = grid.dims[0];
     let nxy = nx * grid.dims[1];
     let mut cells = [0usize; 8];
@@ -109,24 +117,8 @@ impl CornerTable {
     /// `stencil` and the interpolations above).
     #[inline]
     pub fn sample(&self, grid: &Grid, x: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
-        let mut lo = [0usize; 3];
-        let mut f = [0.0; 3];
-        for k in 0..3 {
-            let c = x[k] / grid.cell[k] - 0.5;
-            let mut l = floor_i64(c);
-            f[k] = c - l as f64;
-            if !grid.periodic[k] {
-                let n = grid.dims[k] as i64;
-                if l < 0 {
-                    l = 0;
-                    f[k] = 0.0;
-                } else if l >= n - 1 {
-                    l = n - 1;
-                    f[k] = 0.0;
-                }
-            }
-            lo[k] = grid.fold(k, l);
-        }
+        let (l, f) = lower_corner(grid, x);
+        let lo: [usize; 3] = std::array::from_fn(|k| grid.fold(k, l[k]));
         let block = &self.values[lo[0] + grid.dims[0] * (lo[1] + grid.dims[1] * lo[2])];
         let (mut u, mut g, mut e) = (Vector3::zeros(), Vector3::zeros(), 0.0);
         for corner in 0..8 {

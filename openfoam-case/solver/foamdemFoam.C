@@ -28,16 +28,24 @@ Usage
 #include "exchange.H"
 #include <memory>
 
-// The part of the momentum diagonal that acts on the face velocity alone: the time
-// derivative c eps/dt and K (c = 1 for Euler and the first step, as backwardDdtScheme).
-tmp<volScalarField> localDiagonal(const volScalarField& voidfraction, const volScalarField& K, const bool bdf2)
+// The coefficients of the time derivative of this step, as backwardDdtScheme takes them:
+// d(eps U)/dt = (c eps U - c0 eps^o U^o + c00 eps^oo U^oo)/dt, Euler (c = c0 = 1, c00 = 0)
+// with bdf2 off and on the first step.
+struct TimeCoefficients
 {
-    const Time& runTime = K.time();
-    const scalar dt = runTime.deltaTValue();
-    const bool second = bdf2 && runTime.timeIndex() >= 2;
-    const scalar dt0 = second ? runTime.deltaT0Value() : GREAT;
-    return (1 + dt/(dt + dt0))*voidfraction/runTime.deltaT() + K;
-}
+    bool second;
+    scalar c, c0, c00;
+
+    TimeCoefficients(const Time& runTime, const bool bdf2)
+    {
+        const scalar dt = runTime.deltaTValue();
+        second = bdf2 && runTime.timeIndex() >= 2;
+        const scalar dt0 = second ? runTime.deltaT0Value() : GREAT;
+        c = 1 + dt/(dt + dt0);
+        c00 = second ? dt*dt/(dt0*(dt + dt0)) : 0.0;
+        c0 = c + c00;
+    }
+};
 
 // The eps-weighted face flux of the face momentum equation without its pressure part, one
 // iteration of it from the cell velocities U and the face fluxes phi of the last corrector.
@@ -72,22 +80,19 @@ tmp<surfaceScalarField> faceMomentumFlux
 )
 {
     const Time& runTime = U.time();
-    const scalar dt = runTime.deltaTValue();
-    const bool second = bdf2 && runTime.timeIndex() >= 2;  // as backwardDdtScheme
-    const scalar dt0 = second ? runTime.deltaT0Value() : GREAT;
-    const scalar c00 = second ? dt*dt/(dt0*(dt + dt0)) : 0.0;
-    const scalar c0 = 1 + dt/(dt + dt0) + c00;
-    surfaceScalarField oldFlux(c0*phi.oldTime());
-    volVectorField oldMomentum(c0*voidfraction.oldTime()*U.oldTime());
-    if (second)
+    const TimeCoefficients t(runTime, bdf2);
+    surfaceScalarField oldFlux(t.c0*phi.oldTime());
+    volVectorField oldMomentum(t.c0*voidfraction.oldTime()*U.oldTime());
+    if (t.second)
     {
-        oldFlux -= c00*phi.oldTime().oldTime();
-        oldMomentum -= c00*voidfraction.oldTime().oldTime()*U.oldTime().oldTime();
+        oldFlux -= t.c00*phi.oldTime().oldTime();
+        oldMomentum -= t.c00*voidfraction.oldTime().oldTime()*U.oldTime().oldTime();
     }
     const surfaceScalarField ddtFaceCorr((oldFlux - fvc::flux(oldMomentum))/runTime.deltaT());
     const surfaceScalarField epsf(fvc::interpolate(voidfraction));
     const surfaceScalarField refFlux(fvc::flux(voidfraction*U));
-    const surfaceScalarField af(fvc::interpolate(UEqn.A() - localDiagonal(voidfraction, K, bdf2)));
+    // the diagonal that acts on the face velocity alone (c eps/dt and K) taken out of A
+    const surfaceScalarField af(fvc::interpolate(UEqn.A() - t.c*voidfraction/runTime.deltaT() - K));
     return refFlux
       + epsf*rAUf*(fvc::flux(UEqn.H() - UEqn.A()*U + K*U) + ddtFaceCorr)
       - rAUf*fvc::interpolate(K)*refFlux

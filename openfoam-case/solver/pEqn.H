@@ -3,10 +3,9 @@
 // Two momentum interpolations (PIMPLE/momentumInterpolation, docs/openfoam.md "Sub-grid
 // forcing"):
 //
-// face (default): the face flux obeys the momentum equation written on the face, with the
-//     face-interpolated diagonal A_f = interpolate(A) (so K_f is the two-cell mean of K, the
-//     series resistance of the two half cells), the face-interpolated H and the face's own
-//     old fluxes in the time derivative (an exact ddtCorr, coupling coefficient 1), and the
+// face (default): the face flux obeys the momentum equation written on the face
+//     (faceMomentumFlux in foamdemFoam.C: K_f the two-cell mean of K, the series resistance
+//     of the two half cells; the face's own old fluxes in the time derivative), and the
 //     cell velocity is reconstructed from the face velocities phi/eps_f. This is the
 //     staggered (MAC) discretisation of the native solver transplanted onto collocated
 //     storage: a layered bed in series has u = <S>/<K> exactly.

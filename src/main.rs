@@ -303,47 +303,78 @@ enum BenchCommand {
     },
 }
 
-/// Print a run's summary (text or JSON), or its error.
-/// A result as pretty JSON or as its text; an error on stderr with a failure exit.
-fn report<T: serde::Serialize + std::fmt::Display>(result: anyhow::Result<T>, json: bool) -> ExitCode {
-    match result {
-        Ok(summary) if json => {
-            println!("{}", serde_json::to_string_pretty(&summary).unwrap());
-            ExitCode::SUCCESS
+/// Why a command failed, and so its exit code (docs/reliability.md): bad input found
+/// before any work (2), a failure during the work (1), a run a signal stopped (128 + the
+/// signal: 130 for SIGINT, 143 for SIGTERM).
+enum Failure {
+    Input(String),
+    Run(String),
+    Interrupted(coupling::Interrupted),
+}
+
+type Outcome = Result<(), Failure>;
+
+impl Failure {
+    fn exit_code(&self) -> u8 {
+        match self {
+            Failure::Input(_) => 2,
+            Failure::Run(_) => 1,
+            Failure::Interrupted(i) => i.exit_code(),
         }
-        Ok(summary) => {
-            println!("{summary}");
-            ExitCode::SUCCESS
+    }
+
+    /// A failure of the work itself, unless it is a stop or bad input found on the way.
+    fn of_run(e: anyhow::Error) -> Self {
+        if let Some(i) = e.downcast_ref::<coupling::Interrupted>() {
+            return Failure::Interrupted(i.clone());
         }
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+        if let Some(s) = e.downcast_ref::<scene::SceneError>() {
+            return Failure::Input(s.to_string());
         }
+        if let Some(b) = e.downcast_ref::<foamdem::io::lock::Busy>() {
+            return Failure::Input(b.to_string());
+        }
+        Failure::Run(format!("{e:#}"))
+    }
+
+    fn input(e: impl std::fmt::Display) -> Self {
+        Failure::Input(e.to_string())
+    }
+}
+
+impl From<scene::SceneError> for Failure {
+    fn from(e: scene::SceneError) -> Self {
+        Failure::Input(e.to_string())
+    }
+}
+
+/// A result as pretty JSON or as its text.
+fn emit<T: serde::Serialize + std::fmt::Display>(value: &T, json: bool) {
+    if json {
+        println!("{}", serde_json::to_string_pretty(value).expect("results serialise"));
+    } else {
+        println!("{value}");
+    }
+}
+
+/// A benchmark's result as pretty JSON or as its debug text.
+fn emit_debug<T: serde::Serialize + std::fmt::Debug>(value: &T, json: bool) {
+    if json {
+        println!("{}", serde_json::to_string_pretty(value).expect("results serialise"));
+    } else {
+        println!("{value:#?}");
     }
 }
 
 /// `--threads N`: the size of rayon's global pool (default: all cores).
-fn set_threads(threads: Option<usize>) -> Result<(), ExitCode> {
+fn set_threads(threads: Option<usize>) -> Outcome {
     if let Some(t) = threads {
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(t).build_global() {
-            eprintln!("error: --threads {t}: {e}");
-            return Err(ExitCode::from(2));
-        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build_global()
+            .map_err(|e| Failure::Input(format!("--threads {t}: {e}")))?;
     }
     Ok(())
-}
-
-/// Print a benchmark's result (JSON or debug text), or its error with exit code 2.
-fn print_result<T: serde::Serialize + std::fmt::Debug>(r: Result<T, String>, json: bool) -> ExitCode {
-    match r {
-        Ok(r) if json => println!("{}", serde_json::to_string_pretty(&r).unwrap()),
-        Ok(r) => println!("{r:#?}"),
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    }
-    ExitCode::SUCCESS
 }
 
 fn parse_cells(s: &str) -> Result<[usize; 3], String> {
@@ -374,183 +405,306 @@ fn load_scene(path: &Option<PathBuf>, set: &[String]) -> Result<scene::Scene, sc
     }
 }
 
-fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match cli.command {
-        Command::Check { scene, set } => match load_scene(&scene, &set) {
-            Ok(s) => {
-                print!("{}", s.summary());
-                println!("ok");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(2)
-            }
-        },
-        Command::Run { scene, mut set, threads, quiet, json, fluid, exchange, resume } => {
-            if let Some(f) = fluid {
-                set.push(format!("coupling.fluid_solver=\"{f}\""));
-            }
-            if let Some(x) = exchange {
-                set.push(format!("coupling.exchange=\"{x}\""));
-            }
-            if let Err(code) = set_threads(threads) {
-                return code;
-            }
-            if let Some(dir) = resume {
-                return report(coupling::resume(&dir, &set, !quiet && !json), json);
-            }
-            let s = match load_scene(&scene, &set) {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            if !json {
-                print!("{}", s.summary());
-            }
-            report(coupling::run(&s, !quiet && !json), json)
+/// SIGINT and SIGTERM ask a run to stop at the end of its fluid step with a checkpoint; a
+/// second SIGINT ends the process at once.
+fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize>, Failure> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let fail = |e: std::io::Error| Failure::Run(format!("cannot install the signal handlers: {e}"));
+    for sig in [SIGINT, SIGTERM] {
+        let seen = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, seen.clone()).map_err(fail)?;
+        signal_hook::flag::register(sig, seen).map_err(fail)?;
+        signal_hook::flag::register_usize(sig, flag.clone(), sig as usize).map_err(fail)?;
+    }
+    Ok(flag)
+}
+
+fn check(scene: &Option<PathBuf>, set: &[String]) -> Outcome {
+    let s = load_scene(scene, set)?;
+    s.check_output_directory()?;
+    print!("{}", s.summary());
+    println!("ok");
+    Ok(())
+}
+
+struct RunArgs {
+    scene: Option<PathBuf>,
+    set: Vec<String>,
+    threads: Option<usize>,
+    quiet: bool,
+    json: bool,
+    fluid: Option<String>,
+    exchange: Option<String>,
+    resume: Option<PathBuf>,
+}
+
+fn run(a: RunArgs) -> Outcome {
+    let mut set = a.set;
+    if let Some(f) = a.fluid {
+        set.push(format!("coupling.fluid_solver=\"{f}\""));
+    }
+    if let Some(x) = a.exchange {
+        set.push(format!("coupling.exchange=\"{x}\""));
+    }
+    set_threads(a.threads)?;
+    let options = coupling::RunOptions {
+        progress: !a.quiet && !a.json,
+        interrupt: Some(interrupt_flag()?),
+        ..Default::default()
+    };
+    let report = match a.resume {
+        Some(dir) => {
+            let plan = coupling::ResumePlan::load(&dir, &set).map_err(Failure::input)?;
+            plan.scene.check_output_directory()?;
+            plan.run(&options).map_err(Failure::of_run)?
         }
-        Command::Bench { which } => match which {
-            BenchCommand::Coupled { cells, phi, set, steps, threads, json } => {
-                let input = bench::coupled::CoupledBenchInput { cells, phi, overrides: &set };
-                match bench::coupled::run(DEFAULT_SCENE, &input, steps, threads) {
-                    Ok(r) if json => {
-                        println!("{}", serde_json::to_string_pretty(&r).unwrap());
-                        ExitCode::SUCCESS
-                    }
-                    Ok(r) => {
-                        println!("{r:#?}");
-                        ExitCode::SUCCESS
-                    }
-                    Err(e) => {
-                        eprintln!("error: {e:#}");
-                        ExitCode::FAILURE
-                    }
-                }
+        None => {
+            let s = load_scene(&a.scene, &set)?;
+            s.check_output_directory()?;
+            if !a.json {
+                print!("{}", s.summary());
             }
-            BenchCommand::Exchange { cells, transport, round_trips, json } => {
-                let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).unwrap();
-                print_result(bench::exchange::run(cells, t, round_trips), json)
+            coupling::run_with(&s, &options).map_err(Failure::of_run)?
+        }
+    };
+    emit(&report, a.json);
+    Ok(())
+}
+
+fn bench_command(which: BenchCommand) -> Outcome {
+    match which {
+        BenchCommand::Coupled { cells, phi, set, steps, threads, json } => {
+            let input = bench::coupled::CoupledBenchInput { cells, phi, overrides: &set };
+            let r = bench::coupled::run(DEFAULT_SCENE, &input, steps, threads).map_err(Failure::of_run)?;
+            emit_debug(&r, json);
+        }
+        BenchCommand::Exchange { cells, transport, round_trips, json } => {
+            let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).expect("clap checked it");
+            emit_debug(&bench::exchange::run(cells, t, round_trips).map_err(Failure::input)?, json);
+        }
+        BenchCommand::DpmfoamPositions { particles, cells, out } => {
+            let text = bench::coupled::openfoam_positions(particles, cells).map_err(Failure::input)?;
+            foamdem::io::atomic::write(&out, text.as_bytes()).map_err(|e| Failure::Run(e.to_string()))?;
+        }
+        BenchCommand::ExchangePeer { transport, cells, address } => {
+            let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).expect("clap checked it");
+            bench::exchange::peer(t, &address, cells).map_err(|e| Failure::Run(format!("exchange peer: {e}")))?;
+        }
+        BenchCommand::Filter { particles, cells, filters, threads, repeats, json } => {
+            emit_debug(&bench::filter::run(particles, cells, filters, threads, repeats).map_err(Failure::input)?, json);
+        }
+        BenchCommand::Fluid { cells, steps, threads, json } => {
+            emit_debug(&bench::fluid::run(cells, steps, threads), json)
+        }
+        BenchCommand::Mapping { particles, cells, kernel, threads, repeats, json } => {
+            let cfg = bench::mapping::MappingBenchConfig { particles, cells, kernel, threads, repeats };
+            emit_debug(&bench::mapping::run(&cfg).map_err(Failure::input)?, json);
+        }
+        BenchCommand::Dem { particles, phi, steps, threads, skin, seed, json, write_liggghts_data } => {
+            let cfg = bench::dem::DemBenchConfig { particles, phi, steps, threads, skin, seed };
+            match write_liggghts_data {
+                Some(path) => foamdem::io::atomic::write(&path, bench::dem::liggghts_data(&cfg).as_bytes())
+                    .map_err(|e| Failure::Run(e.to_string()))?,
+                None => emit_debug(&bench::dem::run(&cfg), json),
             }
-            BenchCommand::DpmfoamPositions { particles, cells, out } => {
-                match bench::coupled::openfoam_positions(particles, cells)
-                    .and_then(|t| foamdem::io::atomic::write(&out, t.as_bytes()).map_err(|e| e.to_string()))
-                {
-                    Ok(()) => ExitCode::SUCCESS,
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        ExitCode::FAILURE
-                    }
-                }
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn compare(
+    scene: &Option<PathBuf>,
+    mut set: Vec<String>,
+    exchange: String,
+    snapshot_interval: Option<f64>,
+    from_tstar: Option<f64>,
+    threads: Option<usize>,
+    quiet: bool,
+    json: bool,
+) -> Outcome {
+    set_threads(threads)?;
+    set.push("coupling.fluid_solver=\"openfoam\"".into());
+    set.push(format!("coupling.exchange=\"{exchange}\""));
+    let s = load_scene(scene, &set)?;
+    s.check_output_directory()?;
+    let interval = snapshot_interval.unwrap_or(s.steps as f64 * s.dem_step / 5.0);
+    let r = coupling::compare::compare(&s, interval, from_tstar, !quiet && !json).map_err(Failure::of_run)?;
+    emit(&r, json);
+    Ok(())
+}
+
+struct StudyArgs {
+    scene: Option<PathBuf>,
+    vary: Vec<String>,
+    set: Vec<String>,
+    reference: String,
+    observable: String,
+    out: Option<PathBuf>,
+    threads: Option<usize>,
+    quiet: bool,
+    json: bool,
+}
+
+fn study_command(a: StudyArgs) -> Outcome {
+    set_threads(a.threads)?;
+    let variations = a.vary.iter().map(|v| study::Variation::parse(v)).collect::<Result<Vec<_>, String>>();
+    let observable = study::Observable::parse(&a.observable);
+    let (text, path) = match &a.scene {
+        Some(p) => {
+            (std::fs::read_to_string(p).map_err(|e| Failure::Input(format!("{}: {e}", p.display())))?, p.clone())
+        }
+        None => (DEFAULT_SCENE.to_string(), PathBuf::from(DEFAULT_SCENE_NAME)),
+    };
+    let plan = study::plan(
+        &text,
+        &path,
+        &a.set,
+        variations.map_err(Failure::Input)?,
+        study::Reference::parse(&a.reference),
+        observable.map_err(Failure::Input)?,
+        a.out,
+    )
+    .map_err(|e| Failure::Input(format!("{e:#}")))?;
+    if !a.json {
+        println!("study of {}: {} runs into {}", plan.scene_name, plan.runs.len(), plan.out.display());
+    }
+    let total = plan.runs.len();
+    let json = a.json;
+    let result = study::run(&plan, !a.quiet && !json, |r, reused| {
+        if !json {
+            println!(
+                "  run {}/{total} ({}){}: {:.1} s, slip {:.4} +- {:.4} u_t",
+                r.index + 1,
+                study::describe(&r.settings),
+                if reused { " (from an earlier attempt)" } else { "" },
+                r.wall_seconds,
+                r.slip,
+                r.slip_standard_error
+            );
+        }
+    })
+    .map_err(Failure::of_run)?;
+    emit(&result, json);
+    Ok(())
+}
+
+fn filter_command(
+    run_dir: &std::path::Path,
+    settings: &post::FilterSettings,
+    out: Option<&std::path::Path>,
+    json: bool,
+) -> Outcome {
+    let (r, files) = post::filter_run(run_dir, settings, out).map_err(Failure::Run)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r).expect("results serialise"));
+    } else {
+        print!("{}", post::report::text(&r));
+        for f in files {
+            println!("wrote        {}", f.display());
+        }
+    }
+    Ok(())
+}
+
+fn average(
+    run_dirs: &[PathBuf],
+    from_tstar: f64,
+    blocks: usize,
+    columns: &[String],
+    json: bool,
+    plot: Option<PathBuf>,
+) -> Outcome {
+    let cols: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let all = run_dirs
+        .iter()
+        .map(|dir| post::series::window_average(dir, &cols, from_tstar, blocks))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(Failure::input)?;
+    if json {
+        let out: Vec<_> = run_dirs
+            .iter()
+            .zip(&all)
+            .map(|(d, a)| serde_json::json!({ "run": d.display().to_string(), "averages": a }))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&out).expect("results serialise"));
+    } else {
+        for (dir, a) in run_dirs.iter().zip(&all) {
+            let run = if run_dirs.len() > 1 { format!("{}: ", dir.display()) } else { String::new() };
+            for w in a {
+                println!(
+                    "{run}{}: {:.6e} +- {:.2e} over t* {:.2}..{:.2} ({} rows, {} blocks)",
+                    w.column, w.mean, w.standard_error, w.from_tstar, w.to_tstar, w.rows, w.blocks
+                );
             }
-            BenchCommand::ExchangePeer { transport, cells, address } => {
-                let t = foamdem::fluid::openfoam::exchange::Transport::parse(&transport).unwrap();
-                match bench::exchange::peer(t, &address, cells) {
-                    Ok(()) => ExitCode::SUCCESS,
-                    Err(e) => {
-                        eprintln!("error: exchange peer: {e}");
-                        ExitCode::FAILURE
-                    }
-                }
-            }
-            BenchCommand::Filter { particles, cells, filters, threads, repeats, json } => {
-                print_result(bench::filter::run(particles, cells, filters, threads, repeats), json)
-            }
-            BenchCommand::Fluid { cells, steps, threads, json } => {
-                let r = bench::fluid::run(cells, steps, threads);
-                if json {
-                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
-                } else {
-                    println!("{r:#?}");
-                }
-                ExitCode::SUCCESS
-            }
-            BenchCommand::Mapping { particles, cells, kernel, threads, repeats, json } => print_result(
-                bench::mapping::run(&bench::mapping::MappingBenchConfig { particles, cells, kernel, threads, repeats }),
-                json,
-            ),
-            BenchCommand::Dem { particles, phi, steps, threads, skin, seed, json, write_liggghts_data } => {
-                let cfg = bench::dem::DemBenchConfig { particles, phi, steps, threads, skin, seed };
-                if let Some(path) = write_liggghts_data {
-                    return match foamdem::io::atomic::write(&path, bench::dem::liggghts_data(&cfg).as_bytes()) {
-                        Ok(()) => ExitCode::SUCCESS,
-                        Err(e) => {
-                            eprintln!("error: {}: {e}", path.display());
-                            ExitCode::FAILURE
-                        }
-                    };
-                }
-                let r = bench::dem::run(&cfg);
-                if json {
-                    println!("{}", serde_json::to_string_pretty(&r).unwrap());
-                } else {
-                    println!("{r:#?}");
-                }
-                ExitCode::SUCCESS
-            }
-        },
-        Command::Compare { scene, mut set, exchange, snapshot_interval, from_tstar, threads, quiet, json } => {
-            if let Err(code) = set_threads(threads) {
-                return code;
-            }
-            set.push("coupling.fluid_solver=\"openfoam\"".into());
-            set.push(format!("coupling.exchange=\"{exchange}\""));
-            let s = match load_scene(&scene, &set) {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let interval = snapshot_interval.unwrap_or(s.steps as f64 * s.dem_step / 5.0);
-            report(coupling::compare::compare(&s, interval, from_tstar, !quiet && !json), json)
+        }
+    }
+    if let Some(stem) = plot {
+        let runs: Vec<_> = run_dirs.iter().map(PathBuf::as_path).zip(all.iter().map(|a| &a[0])).collect();
+        post::series::plot_runs(&runs, &stem).map_err(Failure::input)?;
+        if !json {
+            println!("wrote {}.png and .svg", stem.display());
+        }
+    }
+    Ok(())
+}
+
+fn picture(snapshot: &std::path::Path, out: Option<PathBuf>) -> Outcome {
+    let s = foamdem::io::snapshot::Snapshot::read(snapshot).map_err(Failure::input)?;
+    let out = out.unwrap_or_else(|| snapshot.with_extension("png"));
+    let g = (s.gravity[0].powi(2) + s.gravity[1].powi(2) + s.gravity[2].powi(2)).sqrt();
+    let title =
+        format!("t = {:.4} s, t* = {:.2}, {} particles", s.time, s.time * g / s.terminal_velocity, s.position.len());
+    post::plot::snapshot_picture(&s, &out, &title).map_err(Failure::Run)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn drag_table(law: &str, phi: &[f64], scene: &Option<PathBuf>, json: bool) -> Outcome {
+    let l = drag::law_by_name(law).ok_or_else(|| {
+        Failure::Input(format!("--law {law:?}: unknown drag law; one of {}", drag::LAW_NAMES.join(", ")))
+    })?;
+    let (d, rho_p, fluid, g) = match scene {
+        None => (75e-6, 1500.0, drag::Fluid { density: 1.3, viscosity: 1.8e-5 }, 9.81),
+        Some(p) => {
+            let s = scene::load(p, &[])?;
+            let f =
+                s.fluid.as_ref().ok_or_else(|| Failure::Input(format!("{}: the scene has no [fluid]", p.display())))?;
+            (s.particles.mean_diameter, s.particles.density, f.fluid, s.gravity.norm())
+        }
+    };
+    if let Some(bad) = phi.iter().find(|p| !(0.0..0.74).contains(*p)) {
+        return Err(Failure::Input(format!("--phi {bad}: volume fractions must be in [0, 0.74)")));
+    }
+    let t = drag::suspension_table(l.as_ref(), phi, d, rho_p, &fluid, g).map_err(|e| Failure::Run(e.to_string()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&t).expect("results serialise"));
+    } else {
+        print!("{t}");
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    // a closed pipe (`foamdem check | head`) ends the process quietly, as it does other
+    // Unix tools, instead of a panic in println!
+    // SAFETY: restoring the default disposition of one signal before any thread starts
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    let cli = Cli::parse();
+    let outcome = match cli.command {
+        Command::Check { scene, set } => check(&scene, &set),
+        Command::Run { scene, set, threads, quiet, json, fluid, exchange, resume } => {
+            run(RunArgs { scene, set, threads, quiet, json, fluid, exchange, resume })
+        }
+        Command::Bench { which } => bench_command(which),
+        Command::Compare { scene, set, exchange, snapshot_interval, from_tstar, threads, quiet, json } => {
+            compare(&scene, set, exchange, snapshot_interval, from_tstar, threads, quiet, json)
         }
         Command::Study { scene, vary, set, reference, observable, out, threads, quiet, json } => {
-            if let Err(code) = set_threads(threads) {
-                return code;
-            }
-            let variations: Result<Vec<_>, String> = vary.iter().map(|v| study::Variation::parse(v)).collect();
-            let plan = variations
-                .and_then(|v| Ok((v, study::Observable::parse(&observable)?)))
-                .map_err(anyhow::Error::msg)
-                .and_then(|(variations, observable)| {
-                    let (text, path) = match &scene {
-                        Some(p) => (
-                            std::fs::read_to_string(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
-                            p.clone(),
-                        ),
-                        None => (DEFAULT_SCENE.to_string(), PathBuf::from(DEFAULT_SCENE_NAME)),
-                    };
-                    study::plan(&text, &path, &set, variations, study::Reference::parse(&reference), observable, out)
-                });
-            let plan = match plan {
-                Ok(p) => p,
-                Err(e) => {
-                    eprintln!("error: {e:#}");
-                    return ExitCode::from(2);
-                }
-            };
-            if !json {
-                println!("study of {}: {} runs into {}", plan.scene_name, plan.runs.len(), plan.out.display());
-            }
-            let total = plan.runs.len();
-            let result = study::run(&plan, !quiet && !json, |r, reused| {
-                if !json {
-                    println!(
-                        "  run {}/{total} ({}){}: {:.1} s, slip {:.4} +- {:.4} u_t",
-                        r.index + 1,
-                        study::describe(&r.settings),
-                        if reused { " (from an earlier attempt)" } else { "" },
-                        r.wall_seconds,
-                        r.slip,
-                        r.slip_standard_error
-                    );
-                }
-            });
-            report(result, json)
+            study_command(StudyArgs { scene, vary, set, reference, observable, out, threads, quiet, json })
         }
         Command::Filter {
             run_dir,
@@ -564,17 +718,12 @@ fn main() -> ExitCode {
             out,
             threads,
             json,
-        } => {
-            if let Err(code) = set_threads(threads) {
-                return code;
-            }
-            let filters = match filters.iter().map(|f| post::FilterSize::parse(f)).collect::<Result<Vec<_>, _>>() {
-                Ok(f) => f,
-                Err(e) => {
-                    eprintln!("error: --filters: {e}");
-                    return ExitCode::from(2);
-                }
-            };
+        } => set_threads(threads).and_then(|()| {
+            let filters = filters
+                .iter()
+                .map(|f| post::FilterSize::parse(f))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| Failure::Input(format!("--filters: {e}")))?;
             let settings = post::FilterSettings {
                 filters,
                 bins,
@@ -585,132 +734,22 @@ fn main() -> ExitCode {
                 law,
                 brute_force: false,
             };
-            match post::filter_run(&run_dir, &settings, out.as_deref()) {
-                Ok((r, files)) => {
-                    if json {
-                        println!("{}", serde_json::to_string_pretty(&r).unwrap());
-                    } else {
-                        print!("{}", post::report::text(&r));
-                        for f in files {
-                            println!("wrote        {}", f.display());
-                        }
-                    }
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::FAILURE
-                }
-            }
-        }
+            filter_command(&run_dir, &settings, out.as_deref(), json)
+        }),
         Command::Average { run_dirs, from_tstar, blocks, columns, json, plot } => {
-            let cols: Vec<&str> = columns.iter().map(String::as_str).collect();
-            let mut all = Vec::new();
-            for dir in &run_dirs {
-                match post::series::window_average(dir, &cols, from_tstar, blocks) {
-                    Ok(a) => all.push(a),
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        return ExitCode::from(2);
-                    }
-                }
-            }
-            if json {
-                let out: Vec<_> = run_dirs
-                    .iter()
-                    .zip(&all)
-                    .map(|(d, a)| serde_json::json!({ "run": d.display().to_string(), "averages": a }))
-                    .collect();
-                println!("{}", serde_json::to_string_pretty(&out).unwrap());
-            } else {
-                for (dir, a) in run_dirs.iter().zip(&all) {
-                    let run = if run_dirs.len() > 1 { format!("{}: ", dir.display()) } else { String::new() };
-                    for w in a {
-                        println!(
-                            "{run}{}: {:.6e} +- {:.2e} over t* {:.2}..{:.2} ({} rows, {} blocks)",
-                            w.column, w.mean, w.standard_error, w.from_tstar, w.to_tstar, w.rows, w.blocks
-                        );
-                    }
-                }
-            }
-            if let Some(stem) = plot {
-                let runs: Vec<_> = run_dirs.iter().map(PathBuf::as_path).zip(all.iter().map(|a| &a[0])).collect();
-                if let Err(e) = post::series::plot_runs(&runs, &stem) {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-                if !json {
-                    println!("wrote {}.png and .svg", stem.display());
-                }
-            }
-            ExitCode::SUCCESS
+            average(&run_dirs, from_tstar, blocks, &columns, json, plot)
         }
-        Command::Picture { snapshot, out } => {
-            let s = match foamdem::io::snapshot::Snapshot::read(&snapshot) {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let out = out.unwrap_or_else(|| snapshot.with_extension("png"));
-            let g = (s.gravity[0].powi(2) + s.gravity[1].powi(2) + s.gravity[2].powi(2)).sqrt();
-            let title = format!(
-                "t = {:.4} s, t* = {:.2}, {} particles",
-                s.time,
-                s.time * g / s.terminal_velocity,
-                s.position.len()
-            );
-            match post::plot::snapshot_picture(&s, &out, &title) {
-                Ok(()) => {
-                    println!("wrote {}", out.display());
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::FAILURE
-                }
+        Command::Picture { snapshot, out } => picture(&snapshot, out),
+        Command::Drag { law, phi, scene, json } => drag_table(&law, &phi, &scene, json),
+    };
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            match &f {
+                Failure::Input(m) | Failure::Run(m) => eprintln!("error: {m}"),
+                Failure::Interrupted(i) => eprintln!("foamdem: {i}"),
             }
-        }
-        Command::Drag { law, phi, scene, json } => {
-            let Some(l) = drag::law_by_name(&law) else {
-                eprintln!("error: --law {law:?}: unknown drag law; one of {}", drag::LAW_NAMES.join(", "));
-                return ExitCode::from(2);
-            };
-            let (d, rho_p, fluid, g) = match &scene {
-                None => (75e-6, 1500.0, drag::Fluid { density: 1.3, viscosity: 1.8e-5 }, 9.81),
-                Some(p) => match scene::load(p, &[]) {
-                    Ok(s) => match &s.fluid {
-                        Some(f) => (s.particles.mean_diameter, s.particles.density, f.fluid, s.gravity.norm()),
-                        None => {
-                            eprintln!("error: {}: the scene has no [fluid]", p.display());
-                            return ExitCode::from(2);
-                        }
-                    },
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        return ExitCode::from(2);
-                    }
-                },
-            };
-            if let Some(bad) = phi.iter().find(|p| !(0.0..0.74).contains(*p)) {
-                eprintln!("error: --phi {bad}: volume fractions must be in [0, 0.74)");
-                return ExitCode::from(2);
-            }
-            match drag::suspension_table(l.as_ref(), &phi, d, rho_p, &fluid, g) {
-                Ok(t) => {
-                    if json {
-                        println!("{}", serde_json::to_string_pretty(&t).unwrap());
-                    } else {
-                        print!("{t}");
-                    }
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::FAILURE
-                }
-            }
+            ExitCode::from(f.exit_code())
         }
     }
 }

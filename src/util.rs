@@ -77,6 +77,33 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     h.max(1)
 }
 
+/// Complementary error function, fractional error below 1.2e-7 everywhere (the Chebyshev
+/// fit of Press et al., Numerical Recipes, 2nd ed., section 6.2). Used for the share of a
+/// truncated lognormal size distribution, where that accuracy is ample.
+pub fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let c = [
+        -1.26551223,
+        1.00002368,
+        0.37409196,
+        0.09678418,
+        -0.18628806,
+        0.27886807,
+        -1.13520398,
+        1.48851587,
+        -0.82215223,
+        0.17087277,
+    ];
+    let poly = c.iter().rev().fold(0.0, |acc, &k| acc * t + k);
+    let r = t * (-z * z + poly).exp();
+    if x >= 0.0 {
+        r
+    } else {
+        2.0 - r
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -93,5 +120,16 @@ mod tests {
         let (m, se) = super::second_half_mean(&[9.0, 9.0, 9.0, 9.0, 1.0, 2.0, 3.0, 4.0], 2);
         assert!((m - 2.5).abs() < 1e-15 && (se - 1.0).abs() < 1e-15, "{m} {se}");
         assert!(super::second_half_mean(&[1.0, 2.0], 10).1.is_nan());
+    }
+
+    #[test]
+    fn erfc_against_tabulated_values() {
+        // Abramowitz & Stegun table 7.1: erf(0.5) = 0.5204998778, erf(1) = 0.8427007929,
+        // erf(2) = 0.9953222650
+        for (x, erf) in [(0.0, 0.0), (0.5, 0.5204998778), (1.0, 0.8427007929), (2.0, 0.9953222650)] {
+            let (p, m) = (super::erfc(x), super::erfc(-x));
+            assert!(((1.0 - erf) - p).abs() <= 1.2e-7 * (1.0 - erf), "erfc({x}) = {p}");
+            assert!(((1.0 + erf) - m).abs() <= 1.2e-7 * (1.0 + erf), "erfc(-{x}) = {m}");
+        }
     }
 }

@@ -454,16 +454,18 @@ fn fixed_bed_superficial_velocity() {
 fn a_nan_stops_the_run_naming_where_and_what() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
-        .args(["run", "--quiet", "--set", "time.duration_tstar=0.1", "--set", "output.vtk_interval=1.0"])
-        .args(["--set", "output.checkpoint_interval=0.0003", "--set"])
-        .arg(format!("output.directory=\"{}\"", out.display()))
-        .env("FOAMDEM_POISON_AFTER", "3")
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
+    let set = [
+        "time.duration_tstar=0.1".to_string(),
+        "output.vtk_interval=1.0".into(),
+        "output.checkpoint_interval=0.0003".into(),
+        format!("output.directory=\"{}\"", out.display()),
+    ];
+    let s =
+        foamdem::scene::from_str(include_str!("../scenes/default.toml"), std::path::Path::new("default.toml"), &set)
+            .unwrap();
+    let options = foamdem::coupling::RunOptions { poison_after: Some(3), ..Default::default() };
+    let err = format!("{:#}", foamdem::coupling::run_with(&s, &options).unwrap_err());
     println!("{err}");
-    assert!(!o.status.success());
     assert!(err.contains("non-finite value after fluid step 3") && err.contains("velocity = [NaN"), "{err}");
     assert!(err.contains("particle ") && err.contains("(slot 0)"), "{err}");
     let ck: foamdem::coupling::RunCheckpoint = foamdem::coupling::read_checkpoint(&out.join("checkpoint.bin")).unwrap();

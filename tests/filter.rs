@@ -437,31 +437,35 @@ fn scene_filtered_correction_is_the_published_closure() {
 #[test]
 fn in_run_accumulation_equals_post_processing_and_survives_resume() {
     let dir = tempfile::tempdir().unwrap();
-    let exe = env!("CARGO_BIN_EXE_foamdem");
+    // a run, or its continuation, optionally stopped after a fluid step; Ok when it ended
     let run = |out: &std::path::Path, stop_after: Option<u64>, resume: bool| {
-        let mut c = std::process::Command::new(exe);
+        let options = foamdem::coupling::RunOptions { stop_after, ..Default::default() };
         if resume {
-            c.args(["run", "--quiet", "--resume"]).arg(out);
-        } else {
-            c.args(["run", "--quiet", "--set", "time.duration_tstar=0.12", "--set", "output.snapshot_interval=0.0006"])
-                .args([
-                    "--set",
-                    "filter.interval=0.0006",
-                    "--set",
-                    "filter.from_tstar=0.0",
-                    "--set",
-                    "filter.min_samples=5",
-                ])
-                .args(["--set", "output.vtk_interval=1.0", "--set", "output.checkpoint_interval=0.0005", "--set"])
-                .arg(format!("output.directory=\"{}\"", out.display()));
+            return foamdem::coupling::resume(out, &[], &options).map(drop);
         }
-        if let Some(k) = stop_after {
-            c.env("FOAMDEM_STOP_AFTER", k.to_string());
-        }
-        c.output().unwrap()
+        let set: Vec<String> = [
+            "time.duration_tstar=0.12",
+            "output.snapshot_interval=0.0006",
+            "filter.interval=0.0006",
+            "filter.from_tstar=0.0",
+            "filter.min_samples=5",
+            "output.vtk_interval=1.0",
+            "output.checkpoint_interval=0.0005",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([format!("output.directory=\"{}\"", out.display())])
+        .collect();
+        let s = foamdem::scene::from_str(
+            include_str!("../scenes/default.toml"),
+            std::path::Path::new("default.toml"),
+            &set,
+        )
+        .unwrap();
+        foamdem::coupling::run_with(&s, &options).map(drop)
     };
     let a = dir.path().join("a");
-    assert!(run(&a, None, false).status.success());
+    run(&a, None, false).unwrap();
     let in_run: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.join("filter/summary.json")).unwrap()).unwrap();
     let settings = FilterSettings { from_tstar: 0.0, min_samples: 5, ..Default::default() };
@@ -472,9 +476,8 @@ fn in_run_accumulation_equals_post_processing_and_survives_resume() {
     assert_eq!(in_run, post, "in-run and post-processed reports differ");
     // stopped after fluid step 4 (a checkpoint lies between accumulated states), resumed
     let b = dir.path().join("b");
-    let stopped = run(&b, Some(4), false);
-    assert!(!stopped.status.success());
-    assert!(run(&b, None, true).status.success());
+    assert!(run(&b, Some(4), false).is_err(), "the stop must end the run early");
+    run(&b, None, true).unwrap();
     let resumed: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(b.join("filter/summary.json")).unwrap()).unwrap();
     assert_eq!(in_run, resumed, "a resumed run's in-run report differs");

@@ -32,7 +32,7 @@ fn openfoam(
         case_dir: dir.to_path_buf(),
         timeout: Duration::from_secs(120),
         write_interval: 1e9,
-        installation: installed().unwrap(),
+        installation: installed(),
         momentum_interpolation: interpolation,
     };
     OpenFoamSolver::new(grid.clone(), settings.clone(), o).unwrap()
@@ -58,8 +58,9 @@ fn run(solver: &mut dyn FluidSolver, eps: &[f64], k: &[f64], s: &[Vector3<f64>],
 /// cell form (the mean of the mobilities at each face) lets 25% too much gas through at a
 /// contrast of 3 (the arithmetic: 1/(K_1 K_2) (K_1 + K_2)^2/4 = 1.33 for the fluxes).
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn layered_resistance_in_series_is_exact() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let h = 3.33 * D;
     let cells = [4usize, 16, 4];
@@ -73,7 +74,7 @@ fn layered_resistance_in_series_is_exact() {
     };
     for contrast in [3.0f64, 10.0, 30.0] {
         let (k1, k2) = (2000.0, 2000.0 * contrast);
-        let k: Vec<f64> = (0..n).map(|c| if (c / cells[0]) % cells[1] % 2 == 0 { k1 } else { k2 }).collect();
+        let k: Vec<f64> = (0..n).map(|c| if ((c / cells[0]) % cells[1]).is_multiple_of(2) { k1 } else { k2 }).collect();
         let eps = vec![0.8; n];
         let s = vec![Vector3::new(0.0, 200.0, 0.0); n];
         let exact = 200.0 / (0.5 * (k1 + k2));
@@ -111,8 +112,9 @@ fn layered_resistance_in_series_is_exact() {
 /// scale too, within 1.3% (drag), 3.1% (gas velocity) and 7% (cells), the cell form 6.6%,
 /// 13.7% and 27%.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn frozen_clustered_bed_agrees_cell_by_cell() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let h = 3.33 * D;
     let cells = [10usize, 40, 10];

@@ -1,7 +1,7 @@
 //! The OpenFOAM co-simulation against the native solver, and its failure handling.
-//! Needs the solver built by scripts/install-openfoam.sh; scripts/test builds it and sets
-//! FOAMDEM_REQUIRE_OPENFOAM=1, so there a missing solver fails the suite instead of
-//! skipping these tests.
+//! Needs the solver built by scripts/install-openfoam.sh: the tests are #[ignore]d, and
+//! scripts/test builds the solver and runs them with `--ignored` (where a missing solver
+//! fails them). By hand: `cargo test --release --test openfoam -- --ignored`.
 
 use foamdem::coupling::coupled::{mixture_density, CoupledSimulation, CouplingMode};
 use foamdem::dem::{ContactParams, Dem, Domain, Particles};
@@ -39,7 +39,7 @@ fn openfoam(grid: &Grid, settings: &NativeSettings, dir: &Path, transport: Trans
         case_dir: dir.to_path_buf(),
         timeout: Duration::from_secs(60),
         write_interval: 1e9,
-        installation: installed().unwrap(),
+        installation: installed(),
         momentum_interpolation: Default::default(),
     };
     OpenFoamSolver::new(grid.clone(), settings.clone(), o).unwrap()
@@ -52,8 +52,9 @@ fn openfoam(grid: &Grid, settings: &NativeSettings, dir: &Path, transport: Trans
 /// agree to 1e-3 of the Darcy velocity S/K during the spin-up and 1e-6 at the end, and the
 /// steady state is S/K with viscous smoothing.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn cell_order_and_darcy_flow_match_the_native_solver() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let h = 3.33 * D;
     let cells = [6usize, 4, 5];
@@ -113,8 +114,9 @@ fn cell_order_and_darcy_flow_match_the_native_solver() {
 /// native, collocated OpenFOAM) give the same velocity and pressure gradient to the
 /// discretisation error, which falls at second order when the grid is refined.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn smooth_variable_void_fraction_flow_matches_the_native_solver() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let mut errors = vec![];
     for (level, m) in [(0, 1usize), (1, 2)] {
@@ -230,8 +232,9 @@ fn lattice_simulation(
 /// 2000 Pa/m and no gravity: both gas solvers give the same superficial velocity within 1%
 /// and the drag law's value (eps G = phi beta(phi, u) u, solved here by bisection) within 2%.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn fixed_bed_superficial_velocity_agrees() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let (phi, grad) = (0.3, 2000.0);
     let law = drag::law_by_name("beetstra").unwrap();
@@ -265,8 +268,9 @@ fn fixed_bed_superficial_velocity_agrees() {
 /// gas solvers reach the same steady slip within 1%, and the force-balance slip of the drag
 /// library within 1%.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn homogeneous_suspension_slip_agrees() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let expected =
         drag::homogeneous_slip(drag::law_by_name("wen-yu").unwrap().as_ref(), 0.05, D, RHO_P, &GAS, 9.81).unwrap();
@@ -304,8 +308,9 @@ fn short_scene(dir: &Path, cell: f64, tstar: f64, extra: &[&str]) -> foamdem::sc
 /// both solvers: the domain-averaged slip histories agree within 2% on cells of 6.66 d
 /// (0.02% measured; 1.3% with pimpleFoam's momentum interpolation).
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn short_coupled_run_slip_history_agrees() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let s = short_scene(dir.path(), 6.66, 0.2, &["coupling.exchange=\"shm\""]);
     let r = foamdem::coupling::compare::compare(&s, 0.002, None, false).unwrap();
@@ -321,8 +326,9 @@ fn short_coupled_run_slip_history_agrees() {
 /// --set time.dem_step_fraction=0.1 --set coupling.openfoam_momentum_interpolation=\"cell\"`),
 /// with the face interpolation by 0.5%.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn short_coupled_run_on_the_reference_cells_agrees() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let s = short_scene(dir.path(), 3.33, 0.2, &["coupling.exchange=\"shm\"", "time.dem_step_fraction=0.1"]);
     let r = foamdem::coupling::compare::compare(&s, 0.002, None, false).unwrap();
@@ -333,8 +339,9 @@ fn short_coupled_run_on_the_reference_cells_agrees() {
 /// File and shared-memory transports move the same bytes: the two runs' series and
 /// snapshots are bitwise identical.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn file_and_shm_transports_give_identical_runs() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let mut outputs = vec![];
     for t in ["file", "shm"] {
@@ -359,8 +366,9 @@ fn file_and_shm_transports_give_identical_runs() {
 /// step before the failed one. (A watcher thread notices the death while foamdem runs the
 /// DEM substeps: 0.09 s here.)
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn killed_openfoam_is_detected_within_seconds() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
@@ -408,9 +416,10 @@ fn killed_openfoam_is_detected_within_seconds() {
 /// (Shared memory carries no payload checksum: its sequence counter publishes whole
 /// messages, and the 1.5 MB checksum would double the round trip.)
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn bad_messages_are_refused_with_the_cause() {
     use foamdem::fluid::openfoam::wire::{encode, Kind, Message};
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let h = 3.33 * D;
     let grid = Grid::new(Vector3::new(4.0 * h, 4.0 * h, 4.0 * h), [4, 4, 4], [true; 3]);
@@ -481,8 +490,9 @@ fn wire_format_round_trip_and_refusals() {
 /// with a message saying so; and a foamdem that dies leaves no orphan: foamdemFoam notices
 /// its parent is gone and exits within a second.
 #[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn stalled_peer_and_dead_parent_are_detected() {
-    let Some(_) = installed() else { return };
+    installed();
     let dir = tempfile::tempdir().unwrap();
     let find_solver = |pid: u32| -> Option<i32> {
         let children = std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();

@@ -5,6 +5,9 @@ use foamdem::scene::{self, Placement};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The embedded default scene, as `foamdem run` with no scene uses it.
+const DEFAULT: &str = include_str!("../scenes/default.toml");
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -298,34 +301,39 @@ fn embedded_default_runs_coupled() {
 fn resume_equals_uninterrupted_run() {
     let bin = env!("CARGO_BIN_EXE_foamdem");
     let dir = tempfile::tempdir().unwrap();
-    let run = |name: &str, stop: Option<u64>| {
+    let run = |name: &str, stop_after: Option<u64>| {
         let out = dir.path().join(name);
-        let mut cmd = Command::new(bin);
-        cmd.args(["run", "--quiet", "--json", "--threads", "2"])
-            .args(["--set", "domain.size_in_diameters=[20.0, 40.0, 20.0]", "--set", "time.duration_tstar=0.06"])
-            .args(["--set", "output.checkpoint_interval=3e-4", "--set", "output.vtk_interval=1.0", "--set"])
-            .arg(format!("output.directory=\"{}\"", out.display()));
-        if let Some(k) = stop {
-            cmd.env("FOAMDEM_STOP_AFTER", k.to_string());
-        }
-        (cmd.output().unwrap(), out)
+        let set: Vec<String> = [
+            "domain.size_in_diameters=[20.0, 40.0, 20.0]",
+            "time.duration_tstar=0.06",
+            "output.checkpoint_interval=3e-4",
+            "output.vtk_interval=1.0",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([format!("output.directory=\"{}\"", out.display())])
+        .collect();
+        let s = scene::from_str(DEFAULT, &root().join("scenes/default.toml"), &set).unwrap();
+        let options = foamdem::coupling::RunOptions { stop_after, ..Default::default() };
+        (foamdem::coupling::run_with(&s, &options), out)
     };
     let (full, full_dir) = run("full", None);
-    assert!(full.status.success(), "{}", String::from_utf8_lossy(&full.stderr));
-    let summary: serde_json::Value = serde_json::from_slice(&full.stdout).unwrap();
-    assert!(summary["fluid_steps"].as_u64().unwrap() >= 4, "{summary}");
+    match full.unwrap() {
+        foamdem::coupling::RunReport::Coupled(c) => assert!(c.fluid_steps >= 4, "{c}"),
+        other => panic!("{other}"),
+    }
     let (stopped, part_dir) = run("part", Some(2));
-    assert!(!stopped.status.success(), "the stop switch must end the run early");
-    assert!(part_dir.join("checkpoint.bin").exists());
-    let resumed = Command::new(bin)
-        .args(["run", "--quiet", "--json", "--threads", "2", "--resume"])
-        .arg(&part_dir)
-        .output()
-        .unwrap();
-    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let stop = stopped.expect_err("the stop must end the run early");
+    let stop = stop.downcast_ref::<foamdem::coupling::Interrupted>().expect("an Interrupted stop");
+    assert_eq!((stop.fluid_step, stop.exit_code()), (2, 1));
+    assert_eq!(stop.checkpoint.as_deref(), Some(part_dir.join("checkpoint.bin").as_path()));
+    foamdem::coupling::resume(&part_dir, &[], &Default::default()).unwrap();
     let a = std::fs::read(full_dir.join("series.csv")).unwrap();
     let b = std::fs::read(part_dir.join("series.csv")).unwrap();
     assert_eq!(String::from_utf8_lossy(&a), String::from_utf8_lossy(&b), "series differ after resume");
+    // resuming a finished run says it is complete instead of reprinting it
+    let done = foamdem::coupling::resume(&part_dir, &[], &Default::default()).unwrap_err().to_string();
+    assert!(done.contains("the run is complete") && done.contains("time.duration_tstar"), "{done}");
     let ca: foamdem::coupling::RunCheckpoint =
         foamdem::coupling::read_checkpoint(&full_dir.join("checkpoint.bin")).unwrap();
     let cb: foamdem::coupling::RunCheckpoint =
@@ -368,7 +376,7 @@ fn resume_equals_uninterrupted_run() {
         let err = String::from_utf8_lossy(&r.stderr);
         println!("{name}: {err}");
         assert!(
-            !r.status.success()
+            r.status.code() == Some(2)
                 && err.contains("checkpoint.bin")
                 && (err.contains("corrupt") || err.contains("truncated")),
             "{name}: {err}"

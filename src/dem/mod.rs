@@ -947,7 +947,7 @@ fn prefetch<T>(value: &T) {
 fn wall_gap(domain: &Domain, entry: u32, x: &Vector3<f64>) -> f64 {
     let w = (entry - WALL_BASE) as usize;
     let axis = w / 2;
-    if w % 2 == 0 {
+    if w.is_multiple_of(2) {
         x[axis]
     } else {
         x[axis] - domain.length[axis]

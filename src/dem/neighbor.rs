@@ -615,7 +615,7 @@ fn carry_springs(chunk: &mut Chunk, p: &Sorted, domain: &Domain, carried: &[&[Ca
                 let w = entry - WALL_BASE;
                 let j = entry;
                 let k = (w / 2) as usize;
-                let gap = if w % 2 == 0 { xi[k] - ri } else { domain.length[k] - xi[k] - ri };
+                let gap = if w.is_multiple_of(2) { xi[k] - ri } else { domain.length[k] - xi[k] - ri };
                 (gap < 0.0, j)
             };
             if touching {

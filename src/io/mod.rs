@@ -2,6 +2,7 @@
 //! atomic (temporary file in the same folder, then rename).
 
 pub mod atomic;
+pub mod lock;
 pub mod sealed;
 pub mod series;
 pub mod snapshot;

@@ -1,12 +1,16 @@
 //! Binary snapshots of a coupled run with everything the filtered statistics of
 //! docs/physics.md section 6 need (docs/snapshots.md has the byte layout):
 //! per particle position, velocity, diameter, beta, interpolated u and grad p; per cell
-//! eps, u and p_dyn. Little-endian, fixed header, written atomically.
+//! eps, u and p_dyn. Little-endian, fixed header, a checksum trailer, written atomically.
+//! Reading checks every size with overflow-checked arithmetic before allocating, the
+//! checksum, and that every value is finite, naming the file and the field.
 
 use nalgebra::Vector3;
 use std::path::Path;
 
-pub const MAGIC: &[u8; 8] = b"FDSNAP02";
+pub const MAGIC: &[u8; 8] = b"FDSNAP03";
+/// Version 2: version 3 without the checksum trailer; still read.
+pub const MAGIC_V2: &[u8; 8] = b"FDSNAP02";
 /// Version 1 lacked the uniform pressure gradient and the drag law; still read.
 pub const MAGIC_V1: &[u8; 8] = b"FDSNAP01";
 /// Bytes of the NUL-padded drag-law name.
@@ -82,26 +86,53 @@ impl Snapshot {
         self.void_fraction.iter().for_each(|&v| put(&mut b, v));
         put_vecs(&mut b, &self.gas_velocity);
         self.pressure.iter().for_each(|&v| put(&mut b, v));
+        let sum = crate::util::fnv1a(&b);
+        b.extend_from_slice(&sum.to_le_bytes());
         b
     }
 
     pub fn from_bytes(b: &[u8]) -> Result<Self, String> {
-        if b.len() < 8 + 32 || (&b[..8] != MAGIC && &b[..8] != MAGIC_V1) {
-            return Err("not a foamdem snapshot (magic FDSNAP02 or FDSNAP01 missing)".into());
+        let version = match b.get(..8) {
+            Some(m) if m == MAGIC => 3,
+            Some(m) if m == MAGIC_V2 => 2,
+            Some(m) if m == MAGIC_V1 => 1,
+            _ => return Err("not a foamdem snapshot (magic FDSNAP03, FDSNAP02 or FDSNAP01 missing)".into()),
+        };
+        if b.len() < 8 + 32 {
+            return Err(format!("snapshot of {} bytes: shorter than its header", b.len()));
         }
-        let v2 = &b[..8] == MAGIC;
+        let v2 = version >= 2;
         let mut r = Reader { b, at: 8 };
-        let n = r.u64() as usize;
-        let dims = [r.u64() as usize, r.u64() as usize, r.u64() as usize];
-        let cells = dims.iter().product::<usize>();
-        let extra = if v2 { 24 + LAW_BYTES } else { 0 };
-        let expected = 8 + 32 + 8 * (1 + 3 + 3 + 4) + extra + 8 * (n * (3 + 3 + 1 + 1 + 3 + 3) + cells * (1 + 3 + 1));
-        if b.len() != expected {
+        let (n, dims) = (r.u64(), [r.u64(), r.u64(), r.u64()]);
+        let extra = if v2 { 24 + LAW_BYTES as u64 } else { 0 };
+        let trailer = if version >= 3 { 8 } else { 0 };
+        // sizes from the header, in checked arithmetic: a damaged header must not overflow
+        let expected = dims
+            .iter()
+            .try_fold(1u64, |c, &d| c.checked_mul(d))
+            .and_then(|cells| Some((cells, cells.checked_mul(5)?)))
+            .and_then(|(cells, per_cell)| {
+                let per_particle = n.checked_mul(14)?;
+                let words = per_particle.checked_add(per_cell)?.checked_add(1 + 3 + 3 + 4)?;
+                Some((cells, words.checked_mul(8)?.checked_add(8 + 32 + extra + trailer)?))
+            });
+        let Some((cells, expected)) = expected.filter(|&(_, e)| e == b.len() as u64) else {
             return Err(format!(
-                "snapshot of {} bytes, expected {expected} for {n} particles and {cells} cells",
+                "snapshot of {} bytes does not hold the {n} particles and {dims:?} cells its header announces \
+                 (truncated or damaged)",
                 b.len()
             ));
+        };
+        debug_assert_eq!(expected, b.len() as u64);
+        if version >= 3 {
+            let body = &b[..b.len() - 8];
+            let sum = u64::from_le_bytes(b[b.len() - 8..].try_into().unwrap());
+            if crate::util::fnv1a(body) != sum {
+                return Err("snapshot corrupt: its checksum does not match its contents".into());
+            }
         }
+        let (n, cells) = (n as usize, cells as usize);
+        let dims = dims.map(|d| d as usize);
         let time = r.f64();
         let cell = [r.f64(), r.f64(), r.f64()];
         let gravity = [r.f64(), r.f64(), r.f64()];
@@ -115,7 +146,7 @@ impl Snapshot {
         } else {
             (None, None)
         };
-        Ok(Self {
+        let snapshot = Self {
             time,
             dims,
             cell,
@@ -135,7 +166,73 @@ impl Snapshot {
             void_fraction: r.scalars(cells),
             gas_velocity: r.vectors(cells),
             pressure: r.scalars(cells),
-        })
+        };
+        snapshot.check_finite()?;
+        Ok(snapshot)
+    }
+
+    /// Every value of a snapshot is finite (the uniform gradient may be unknown): a NaN
+    /// would pass into every filtered statistic.
+    fn check_finite(&self) -> Result<(), String> {
+        let scalars: [(&str, &[f64]); 5] = [
+            (
+                "header",
+                &[self.time, self.terminal_velocity, self.particle_density, self.gas_density, self.gas_viscosity],
+            ),
+            ("diameter", &self.diameter),
+            ("beta", &self.beta),
+            ("void_fraction", &self.void_fraction),
+            ("pressure", &self.pressure),
+        ];
+        for (name, v) in scalars {
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(format!("non-finite {name} value {} at index {i}", v[i]));
+            }
+        }
+        let vectors: [(&str, &[Vector3<f64>]); 5] = [
+            ("position", &self.position),
+            ("velocity", &self.velocity),
+            ("gas_velocity_at_particle", &self.gas_velocity_at_particle),
+            ("pressure_gradient_at_particle", &self.pressure_gradient_at_particle),
+            ("gas_velocity", &self.gas_velocity),
+        ];
+        for (name, v) in vectors {
+            if let Some(i) = v.iter().position(|x| !x.iter().all(|c| c.is_finite())) {
+                return Err(format!("non-finite {name} {:?} at index {i}", v[i].as_slice()));
+            }
+        }
+        if !self.cell.iter().chain(&self.gravity).all(|x| x.is_finite()) {
+            return Err("non-finite cell size or gravity in the header".into());
+        }
+        Ok(())
+    }
+
+    /// Whether `other` comes from the same run setup (particles, grid, gas, drag law), so
+    /// that the two may be pooled; the differing quantity if not.
+    pub fn same_run_as(&self, other: &Snapshot) -> Result<(), String> {
+        let differs = |what: &str, a: String, b: String| Err(format!("{what} {b} differs from {a}"));
+        if self.position.len() != other.position.len() {
+            return differs("particle count", self.position.len().to_string(), other.position.len().to_string());
+        }
+        if self.dims != other.dims || self.cell != other.cell {
+            return differs(
+                "grid",
+                format!("{:?} of {:?} m", self.dims, self.cell),
+                format!("{:?} of {:?} m", other.dims, other.cell),
+            );
+        }
+        if self.drag_law != other.drag_law {
+            return differs("drag law", format!("{:?}", self.drag_law), format!("{:?}", other.drag_law));
+        }
+        let a = [self.particle_density, self.gas_density, self.gas_viscosity, self.terminal_velocity];
+        let b = [other.particle_density, other.gas_density, other.gas_viscosity, other.terminal_velocity];
+        if a != b {
+            return differs("rho_p, rho_f, mu_f, u_t", format!("{a:?}"), format!("{b:?}"));
+        }
+        if self.diameter != other.diameter {
+            return Err("particle diameters differ (another seed or size distribution)".into());
+        }
+        Ok(())
     }
 
     pub fn write(&self, path: &Path) -> std::io::Result<()> {

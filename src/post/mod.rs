@@ -335,15 +335,20 @@ pub fn filter_run(
     }
     let files = snapshot_files(dir)?;
     let last_file = files.last().cloned();
-    let mut dims = None;
+    // snapshots of one run only: another run's (other particles, grid, gas or drag law)
+    // would be pooled silently into statistics that are not of either run
+    let mut first: Option<(PathBuf, Snapshot)> = None;
     let loaded = files.iter().map(|p| {
         let s = Snapshot::read(p)?;
-        match dims {
-            None => dims = Some(s.dims),
-            Some(d) if d != s.dims => {
-                return Err(format!("{}: grid {:?} differs from the first snapshot's {:?}", p.display(), s.dims, d))
-            }
-            _ => {}
+        match &first {
+            None => first = Some((p.clone(), s.clone())),
+            Some((fp, f)) => f.same_run_as(&s).map_err(|why| {
+                format!(
+                    "{}: not of the run of {}: {why}; `foamdem filter` reads the snapshots of one run",
+                    p.display(),
+                    fp.display()
+                )
+            })?,
         }
         Ok(s)
     });

@@ -32,28 +32,62 @@ impl fmt::Display for SceneError {
 
 impl std::error::Error for SceneError {}
 
-/// The scene text after overrides, for locating keys in error messages.
+/// The scene text after overrides (what is read), and the file as written (where keys are
+/// located for messages: an override inserted in the middle of a table shifts every later
+/// line of the rendered text, so lines are only ever taken from the file itself).
 pub struct Source {
     pub file: PathBuf,
     pub text: String,
     doc: Option<ImDocument<String>>,
+    written: Option<(String, ImDocument<String>)>,
     /// keys set by `--set`: their line numbers would point at nothing the user wrote
     overridden: Vec<String>,
+}
+
+/// Longest value echoed back in a message (characters).
+const MAX_SHOWN_VALUE: usize = 60;
+
+/// A value as a message shows it: in full up to [`MAX_SHOWN_VALUE`] characters.
+pub fn shown(value: &str) -> String {
+    // a long number reads better in exponent form (1e308, not 309 digits)
+    if value.len() > 15 {
+        if let Ok(x) = value.parse::<f64>() {
+            return format!("{x:e}");
+        }
+    }
+    let n = value.chars().count();
+    if n <= MAX_SHOWN_VALUE {
+        value.to_string()
+    } else {
+        let head: String = value.chars().take(MAX_SHOWN_VALUE - 20).collect();
+        let tail: String = value.chars().skip(n - 12).collect();
+        format!("{head}...{tail} ({n} characters)")
+    }
 }
 
 impl Source {
     pub fn new(file: PathBuf, text: String) -> Self {
         let doc = ImDocument::parse(text.clone()).ok();
-        Self { file, text, doc, overridden: Vec::new() }
+        Self { file, text, doc, written: None, overridden: Vec::new() }
     }
 
-    pub fn with_overrides(mut self, keys: Vec<String>) -> Self {
+    /// Overrides were applied: `keys` were set by `--set` on the file's text `written`.
+    pub fn with_overrides(mut self, keys: Vec<String>, written: &str) -> Self {
+        if !keys.is_empty() {
+            self.written = ImDocument::parse(written.to_string()).ok().map(|d| (written.to_string(), d));
+        }
         self.overridden = keys;
         self
     }
 
+    /// Whether `key` was set by `--set`, itself or through a table that contains it.
+    fn is_overridden(&self, key: &str) -> bool {
+        self.overridden.iter().any(|k| k == key || key.strip_prefix(k.as_str()).is_some_and(|r| r.starts_with('.')))
+    }
+
     fn line_col(&self, offset: usize) -> (usize, usize) {
-        let before = &self.text[..offset.min(self.text.len())];
+        let text = self.written.as_ref().map(|w| &w.0).unwrap_or(&self.text);
+        let before = &text[..offset.min(text.len())];
         let line = before.matches('\n').count() + 1;
         let col = before.len() - before.rfind('\n').map(|p| p + 1).unwrap_or(0) + 1;
         (line, col)
@@ -61,10 +95,13 @@ impl Source {
 
     /// Line and column of the value at `key` (dotted path), or of the nearest table on it.
     pub fn locate(&self, key: &str) -> Option<(usize, usize)> {
-        if self.overridden.iter().any(|k| k == key) {
+        if self.is_overridden(key) {
             return None;
         }
-        let doc = self.doc.as_ref()?;
+        let doc = match &self.written {
+            Some((_, d)) => d,
+            None => self.doc.as_ref()?,
+        };
         let mut table: &Table = doc.as_table();
         let mut best = None;
         for part in key.split('.') {
@@ -108,14 +145,14 @@ impl Source {
         SceneError {
             file: self.file.clone(),
             key: Some(key.to_string()),
-            value: Some(value.to_string()),
+            value: Some(shown(&value.to_string())),
             location: self.locate(key),
             message: self.annotate(key, message.into()),
         }
     }
 
     fn annotate(&self, key: &str, message: String) -> String {
-        if self.overridden.iter().any(|k| k == key) {
+        if self.is_overridden(key) {
             format!("{message} (value given with --set)")
         } else {
             message
@@ -136,10 +173,15 @@ impl Source {
     pub fn from_toml(&self, e: &toml::de::Error) -> SceneError {
         let span = e.span();
         let key = span.as_ref().and_then(|s| self.key_at(s.start));
-        let overridden = key.as_ref().is_some_and(|k| self.overridden.contains(k));
+        // the span is in the rendered text: locate the key in the file instead
+        let location = match (&key, &self.written) {
+            (Some(k), _) => self.locate(k),
+            (None, None) => span.map(|s| self.line_col(s.start)),
+            (None, Some(_)) => None,
+        };
         SceneError {
             file: self.file.clone(),
-            location: if overridden { None } else { span.map(|s| self.line_col(s.start)) },
+            location,
             message: match &key {
                 Some(k) => self.annotate(k, e.message().trim().to_string()),
                 None => e.message().trim().to_string(),

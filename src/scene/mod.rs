@@ -3,19 +3,28 @@
 //!
 //! Keys are documented in docs/scenes.md.
 
+mod contact;
+mod coupling;
+mod domain;
 mod error;
 mod file;
+mod filter;
+mod gas;
+pub mod limits;
+mod output;
 pub mod overrides;
+mod particles;
+mod sizes;
+mod summary;
+mod time;
 
 pub use error::{SceneError, Source};
 
 use crate::dem::{insertion, ContactParams, Dem, Domain, Particles};
 use crate::drag::{self, Fluid};
+use domain::DomainSpec;
 use file::SceneFile;
 use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal};
-use rand_xoshiro::Xoshiro256PlusPlus;
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
@@ -259,72 +268,35 @@ pub fn from_str(text: &str, path: &Path, overrides: &[String]) -> Result<Scene, 
         overrides::apply(&mut doc, &key, value).map_err(bare)?;
         overridden.push(key.join("."));
     }
-    let src = Source::new(path.to_path_buf(), doc.to_string()).with_overrides(overridden);
+    let src = Source::new(path.to_path_buf(), doc.to_string()).with_overrides(overridden, text);
+    non_finite_numbers(doc.as_table(), "", &src)?;
     let raw: SceneFile = toml::from_str(&src.text).map_err(|e| src.from_toml(&e))?;
     resolve(raw, &src)
 }
 
-/// `[fluid] filtered_correction`, `filtered_coefficients`, `filter_size_in_cells`.
-fn filtered_spec(src: &Source, f: &file::FluidFile) -> Result<Option<FilteredSpec>, SceneError> {
-    let model = f.filtered_correction.clone().unwrap_or_else(|| "none".into());
-    if !FILTERED_CORRECTIONS.contains(&model.as_str()) {
-        return Err(src.error(
-            "fluid.filtered_correction",
-            format!("{model:?}"),
-            format!("one of {}", FILTERED_CORRECTIONS.join(", ")),
-        ));
-    }
-    if model == "none" {
-        for (key, set) in [
-            ("fluid.filtered_coefficients", f.filtered_coefficients.is_some()),
-            ("fluid.filter_size_in_cells", f.filter_size_in_cells.is_some()),
-        ] {
-            if set {
-                return Err(src.error_key(key, "only with fluid.filtered_correction set to a correction"));
+/// TOML allows nan and inf: refuse them anywhere in the scene, by key, before any value
+/// is read (a NaN passes every `<` and `>` check a resolver makes).
+fn non_finite_numbers(table: &dyn toml_edit::TableLike, prefix: &str, src: &Source) -> Result<(), SceneError> {
+    fn value(v: &toml_edit::Value, key: &str, src: &Source) -> Result<(), SceneError> {
+        match v {
+            toml_edit::Value::Float(f) if !f.value().is_finite() => {
+                Err(src.error(key, f.value(), "must be a finite number (nan and inf are not allowed)"))
             }
+            toml_edit::Value::Array(a) => a.iter().try_for_each(|x| value(x, key, src)),
+            toml_edit::Value::InlineTable(t) => non_finite_numbers(t, key, src),
+            _ => Ok(()),
         }
-        return Ok(None);
     }
-    let size = match f.filter_size_in_cells {
-        Some(v) => positive(src, "fluid.filter_size_in_cells", v)?,
-        None => 1.0,
-    };
-    let (coefficients, coefficients_file) = match &f.filtered_coefficients {
-        None => (None, None),
-        Some(rel) => {
-            if model != "radl-sundaresan" {
-                return Err(src.error(
-                    "fluid.filtered_coefficients",
-                    format!("{rel:?}"),
-                    "coefficients files hold the Radl-Sundaresan form: use filtered_correction = \"radl-sundaresan\"",
-                ));
-            }
-            let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
-            let text = std::fs::read_to_string(&path).map_err(|e| {
-                src.error(
-                    "fluid.filtered_coefficients",
-                    format!("{rel:?}"),
-                    format!("cannot read {}: {e}", path.display()),
-                )
-            })?;
-            let c: drag::filtered::RadlSundaresanCoefficients = serde_json::from_str(&text).map_err(|e| {
-                src.error(
-                    "fluid.filtered_coefficients",
-                    format!("{rel:?}"),
-                    format!("{}: not Radl-Sundaresan coefficients (h and a as piecewise cubics, as `foamdem filter` writes them): {e}", path.display()),
-                )
-            })?;
-            if c.h.segments.is_empty() || c.a.segments.is_empty() {
-                return Err(src.error(
-                    "fluid.filtered_coefficients",
-                    format!("{rel:?}"),
-                    "h and a need at least one segment each",
-                ));
-            }
-            (Some(c), Some(path))
+    for (k, item) in table.iter() {
+        let key = if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") };
+        match item {
+            toml_edit::Item::Value(v) => value(v, &key, src)?,
+            toml_edit::Item::Table(t) => non_finite_numbers(t, &key, src)?,
+            toml_edit::Item::ArrayOfTables(a) => a.iter().try_for_each(|t| non_finite_numbers(t, &key, src))?,
+            toml_edit::Item::None => {}
         }
-    };
-    Ok(Some(FilteredSpec { model, coefficients, coefficients_file, filter_size_in_cells: size }))
+    }
+    Ok(())
 }
 
 fn positive(src: &Source, key: &str, v: f64) -> Result<f64, SceneError> {
@@ -356,6 +328,10 @@ fn exactly_one(src: &Source, keys: &[(&str, bool)]) -> Result<usize, SceneError>
     }
 }
 
+/// One resolver per scene table, in the order their values depend on each other: sizes
+/// set the length scale, the gas sets the velocity scale, both set the contact stiffness,
+/// the contact sets the DEM step. Counts and memory are estimated and bounded before
+/// anything of the scene's size is allocated.
 fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
     let mut warnings = Vec::new();
     let gravity = Vector3::from(raw.physics.gravity);
@@ -363,886 +339,59 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         return Err(src.error("physics.gravity", format!("{:?}", raw.physics.gravity), "must be finite"));
     }
     let g = gravity.norm();
-    let p = &raw.particles;
-
-    // --- sizes --------------------------------------------------------------------
-    let size_kind = exactly_one(
-        src,
-        &[
-            ("particles.diameter", p.diameter.is_some()),
-            ("particles.diameters", p.diameters.is_some()),
-            ("particles.distribution", p.distribution.is_some()),
-            ("particles.placement_file", p.placement == "file"),
-        ],
-    )?;
-    let sampler = size_sampler(p, size_kind, src)?;
+    let max_particles = limits::max_particles();
+    let sampler = sizes::resolve(&raw.particles, src, max_particles)?;
     let mean_diameter = sampler.mean();
-
-    // --- gas and the velocity scale ----------------------------------------------
-    let mut particle_density = p.density;
-    let mut fluid = None;
-    let mut filtered_raw: Option<&file::FluidFile> = None;
-    let dimensionless_input = raw.dimensionless.is_some();
-    if let Some(dl) = &raw.dimensionless {
-        let f = raw.fluid.as_ref().ok_or_else(|| {
-            src.error_key("dimensionless", "needs [fluid] with `density` (the gas density that fixes the scale)")
-        })?;
-        let rho_f = positive(
-            src,
-            "fluid.density",
-            f.density.ok_or_else(|| src.error_key("fluid.density", "required with [dimensionless]"))?,
-        )?;
-        if f.viscosity.is_some() {
-            return Err(src.error_key("fluid.viscosity", "follows from dimensionless.re_p; give one or the other"));
-        }
-        if p.density.is_some() {
-            return Err(
-                src.error_key("particles.density", "follows from dimensionless.density_ratio; give one or the other")
-            );
-        }
-        let re = positive(src, "dimensionless.re_p", dl.re_p)?;
-        let fr = positive(src, "dimensionless.fr_p", dl.fr_p)?;
-        let ratio = positive(src, "dimensionless.density_ratio", dl.density_ratio)?;
-        if ratio <= 1.0 {
-            return Err(src.error(
-                "dimensionless.density_ratio",
-                ratio,
-                "must be > 1 (particles heavier than the gas)",
-            ));
-        }
-        if g == 0.0 {
-            return Err(src.error_key("physics.gravity", "must be non-zero with [dimensionless] (Fr_p = u_t^2/(g d))"));
-        }
-        let u_t = (fr * g * mean_diameter).sqrt();
-        let viscosity = rho_f * mean_diameter * u_t / re;
-        particle_density = Some(ratio * rho_f);
-        fluid = Some((Fluid { density: rho_f, viscosity }, f.drag_law.clone()));
-        filtered_raw = Some(f);
-    } else if let Some(f) = &raw.fluid {
-        let density = positive(
-            src,
-            "fluid.density",
-            f.density.ok_or_else(|| src.error_key("fluid.density", "required (kg/m^3)"))?,
-        )?;
-        let viscosity = positive(
-            src,
-            "fluid.viscosity",
-            f.viscosity.ok_or_else(|| src.error_key("fluid.viscosity", "required (dynamic viscosity, Pa s)"))?,
-        )?;
-        fluid = Some((Fluid { density, viscosity }, f.drag_law.clone()));
-        filtered_raw = Some(f);
-    }
-    let filtered = match filtered_raw {
-        Some(f) => filtered_spec(src, f)?,
-        None => None,
-    };
-    let density = positive(
-        src,
-        "particles.density",
-        particle_density.ok_or_else(|| src.error_key("particles.density", "required (kg/m^3)"))?,
-    )?;
-    let fluid = match fluid {
-        None => None,
-        Some((fl, law_name)) => {
-            let law = drag::law_by_name(&law_name).ok_or_else(|| {
-                src.error(
-                    "fluid.drag_law",
-                    format!("{law_name:?}"),
-                    format!("unknown drag law; one of {}", drag::LAW_NAMES.join(", ")),
-                )
-            })?;
-            let (u_t, u_wy) = if g > 0.0 && density > fl.density {
-                let wy = drag::law_by_name("wen-yu").unwrap();
-                (
-                    drag::terminal_velocity(law.as_ref(), mean_diameter, density, &fl, g)
-                        .map_err(|e| src.error_key("fluid", e.to_string()))?,
-                    drag::terminal_velocity(wy.as_ref(), mean_diameter, density, &fl, g)
-                        .map_err(|e| src.error_key("fluid", e.to_string()))?,
-                )
-            } else {
-                (f64::NAN, f64::NAN)
-            };
-            if let Some(dl) = &raw.dimensionless {
-                let u_scale = (dl.fr_p * g * mean_diameter).sqrt();
-                let mismatch = (u_wy - u_scale).abs() / u_scale;
-                if mismatch > 0.01 {
-                    warnings.push(format!(
-                        "Re_p, Fr_p and rho_p/rho_f are not consistent with a settling particle: u_t = sqrt(Fr_p g d) = {u_scale:.4} m/s but the Wen-Yu terminal velocity of the resulting gas is {u_wy:.4} m/s ({:.1}% apart)",
-                        100.0 * mismatch
-                    ));
-                }
-            }
-            Some(FluidSpec {
-                fluid: fl,
-                drag_law: law_name,
-                terminal_velocity: u_t,
-                terminal_velocity_wen_yu: u_wy,
-                filtered: filtered.clone(),
-            })
-        }
-    };
-    let velocity_scale = fluid.as_ref().map(|f| f.terminal_velocity).filter(|u| u.is_finite());
-
-    // --- contact ---------------------------------------------------------------------
-    let c = &raw.contact;
-    let stiffness = match (c.stiffness, c.gamma_star) {
-        (Some(_), Some(_)) => {
-            return Err(
-                src.error_key("contact.gamma_star", "give only one of `contact.stiffness`, `contact.gamma_star`")
-            )
-        }
-        (Some(k), None) => positive(src, "contact.stiffness", k)?,
-        (None, gs) => {
-            let gs = positive(src, "contact.gamma_star", gs.unwrap_or(1e-3))?;
-            let u_t = velocity_scale.ok_or_else(|| {
-                src.error_key("contact", "give `stiffness` (N/m): `gamma_star` (the default) needs a [fluid] and gravity for the velocity scale u_t")
-            })?;
-            density * mean_diameter * u_t * u_t / gs
-        }
-    };
-    let restitution = c.restitution.unwrap_or(0.9);
-    if !(restitution > 0.0 && restitution <= 1.0) {
-        return Err(src.error("contact.restitution", restitution, "must be in (0, 1]"));
-    }
-    let contact = ContactParams {
-        normal_stiffness: stiffness,
-        restitution,
-        friction: non_negative(src, "contact.friction", c.friction.unwrap_or(0.1))?,
-        tangential_stiffness_ratio: non_negative(
-            src,
-            "contact.tangential_stiffness_ratio",
-            c.tangential_stiffness_ratio.unwrap_or(2.0 / 7.0),
-        )?,
-        tangential_damping_ratio: non_negative(
-            src,
-            "contact.tangential_damping_ratio",
-            c.tangential_damping_ratio.unwrap_or(1.0),
-        )?,
-        rolling_friction: non_negative(src, "contact.rolling_friction", c.rolling_friction.unwrap_or(0.0))?,
-    };
-
-    // --- domain ----------------------------------------------------------------------
-    let d = &raw.domain;
-    let size_key = ["domain.size", "domain.size_in_diameters"][exactly_one(
-        src,
-        &[("domain.size", d.size.is_some()), ("domain.size_in_diameters", d.size_in_diameters.is_some())],
-    )?];
-    let given = format!("{:?}", d.size.or(d.size_in_diameters).unwrap_or_default());
-    let length = match (d.size, d.size_in_diameters) {
-        (Some(s), _) => Vector3::from(s),
-        (_, Some(s)) => Vector3::from(s) * mean_diameter,
-        _ => unreachable!(),
-    };
-    for k in 0..3 {
-        if !(length[k].is_finite() && length[k] > 0.0) {
-            return Err(src.error(size_key, &given, "every side must be > 0"));
-        }
-    }
-    let skin = raw.neighbor.skin.unwrap_or(0.1);
-    if !(skin > 0.0 && skin <= 2.0) {
-        return Err(src.error("neighbor.skin", skin, "must be in (0, 2] particle diameters"));
-    }
-    let skin = skin * mean_diameter;
-    let domain = Domain::new(length, d.periodic);
-
-    // --- particles -------------------------------------------------------------------
-    let volume = domain.volume();
-    let (diameters, positions) = if let SizeSampler::File { positions, diameters } = &sampler {
-        if p.count.is_some() || p.volume_fraction.is_some() {
-            return Err(src.error_key(
-                "particles.count",
-                "the particle count comes from `placement_file`; remove `count` / `volume_fraction`",
-            ));
-        }
-        (diameters.clone(), Some(positions.clone()))
-    } else {
-        let which = exactly_one(
-            src,
-            &[("particles.count", p.count.is_some()), ("particles.volume_fraction", p.volume_fraction.is_some())],
-        )?;
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(sampler.seed());
-        let mut dia = Vec::new();
-        if which == 0 {
-            let n = p.count.unwrap();
-            if n <= 0 || n > u32::MAX as i64 / 2 {
-                return Err(src.error("particles.count", n, "must be between 1 and 2^31"));
-            }
-            for _ in 0..n {
-                dia.push(sampler.sample(&mut rng));
-            }
-        } else {
-            let phi = p.volume_fraction.unwrap();
-            if !(phi > 0.0 && phi < 0.74) {
-                return Err(src.error("particles.volume_fraction", phi, "must be in (0, 0.74)"));
-            }
-            let target = phi * volume;
-            let mut solid = 0.0;
-            // add particles while that brings the solid volume closer to the target
-            loop {
-                let next = sampler.sample(&mut rng);
-                let v = PI / 6.0 * next.powi(3);
-                if solid + 0.5 * v > target {
-                    break;
-                }
-                solid += v;
-                dia.push(next);
-            }
-            if dia.is_empty() {
-                return Err(src.error("particles.volume_fraction", phi, "gives no particle in this box"));
-            }
-        }
-        (dia, None)
-    };
-    let d_max = diameters.iter().cloned().fold(0.0, f64::max);
-    let d_min = diameters.iter().cloned().fold(f64::INFINITY, f64::min);
-    for k in 0..3 {
-        if length[k] < d_max {
-            return Err(src.error(
-                size_key,
-                &given,
-                format!("side {k} ({:.4e} m) is smaller than a particle ({d_max:.4e} m)", length[k]),
-            ));
-        }
-        if domain.periodic[k] && length[k] <= 2.0 * (d_max + skin) {
-            return Err(src.error(
-                size_key,
-                &given,
-                format!("periodic side {k} ({:.4e} m) must exceed 2 (d_max + skin) = {:.4e} m for the minimum-image convention", length[k], 2.0 * (d_max + skin)),
-            ));
-        }
-    }
-    let solid: f64 = diameters.iter().map(|d| PI / 6.0 * d.powi(3)).sum();
-    let phi = solid / volume;
-    let placement = match p.placement.as_str() {
-        "random" => {
-            if phi > insertion::RANDOM_INSERTION_MAX_PHI {
-                let key = if p.volume_fraction.is_some() { "particles.volume_fraction" } else { "particles.count" };
-                return Err(src.error(key, format!("{phi:.4} (volume fraction)"), format!(
-                    "random insertion cannot reach volume fraction {phi:.3} (limit {}); use placement = \"lattice\" (up to {:.3})",
-                    insertion::RANDOM_INSERTION_MAX_PHI, insertion::LATTICE_MAX_PHI
-                )));
-            }
-            Placement::Random { seed: p.seed }
-        }
-        "lattice" => {
-            if phi > insertion::LATTICE_MAX_PHI {
-                return Err(src.error(
-                    "particles.placement",
-                    "\"lattice\"",
-                    format!(
-                        "volume fraction {phi:.3} exceeds the simple-cubic limit {:.3}",
-                        insertion::LATTICE_MAX_PHI
-                    ),
-                ));
-            }
-            insertion::lattice_positions(&domain, diameters.len(), d_max / 2.0)
-                .map_err(|e| src.error("particles.placement", "\"lattice\"", e.to_string()))?;
-            let sites = insertion::lattice_sites(&domain, diameters.len());
-            let total = sites[0] * sites[1] * sites[2];
-            if total != diameters.len() {
-                warnings.push(format!(
-                    "placement \"lattice\": {} x {} x {} = {total} sites for {} particles, so {} sites stay empty \
-                     and the packing is not uniform; a particles.count of {} fills this box",
-                    sites[0],
-                    sites[1],
-                    sites[2],
-                    diameters.len(),
-                    total - diameters.len(),
-                    {
-                        // the nearest full lattice below n for the box's aspect ratio
-                        let mut below = insertion::lattice_sites(&domain, diameters.len());
-                        while below.iter().product::<usize>() > diameters.len() && below.iter().all(|&c| c > 1) {
-                            let k = (0..3).max_by(|&a, &b| below[a].cmp(&below[b])).unwrap_or(0);
-                            below[k] -= 1;
-                        }
-                        below.iter().product::<usize>()
-                    }
-                ));
-            }
-            Placement::Lattice
-        }
-        "file" => Placement::File(PathBuf::from(p.placement_file.clone().unwrap_or_default())),
-        other => {
-            return Err(src.error(
-                "particles.placement",
-                format!("{other:?}"),
-                "one of \"random\", \"lattice\", \"file\"",
-            ))
-        }
-    };
-    let velocity =
-        match p.velocity.as_str() {
-            "zero" => VelocityInit::Zero,
-            "uniform" => VelocityInit::Uniform(Vector3::from(p.velocity_value.ok_or_else(|| {
-                src.error_key("particles.velocity_value", "required with velocity = \"uniform\" (m/s)")
-            })?)),
-            "random" => VelocityInit::Random {
-                temperature: non_negative(
-                    src,
-                    "particles.temperature",
-                    p.temperature.ok_or_else(|| {
-                        src.error_key("particles.temperature", "required with velocity = \"random\" (m^2/s^2)")
-                    })?,
-                )?,
-                seed: p.seed.wrapping_add(1),
-            },
-            other => {
-                return Err(src.error(
-                    "particles.velocity",
-                    format!("{other:?}"),
-                    "one of \"zero\", \"uniform\", \"random\"",
-                ))
-            }
-        };
-
-    // --- time ------------------------------------------------------------------------
-    let m_min = density * PI / 6.0 * d_min.powi(3);
-    let contact_time = contact.contact_time(m_min / 2.0);
-    let t = &raw.time;
-    let dem_step = match exactly_one(
-        src,
-        &[("time.dem_step", t.dem_step.is_some()), ("time.dem_step_fraction", t.dem_step_fraction.is_some())],
-    ) {
-        Ok(0) => positive(src, "time.dem_step", t.dem_step.unwrap())?,
-        Ok(_) => positive(src, "time.dem_step_fraction", t.dem_step_fraction.unwrap())? * contact_time,
-        Err(_) if t.dem_step.is_none() && t.dem_step_fraction.is_none() => contact_time / 50.0,
-        Err(e) => return Err(e),
-    };
-    let fraction = dem_step / contact_time;
-    if fraction > MAX_STEP_FRACTION {
-        let key = if t.dem_step.is_some() { "time.dem_step" } else { "time.dem_step_fraction" };
-        let shown = if t.dem_step.is_some() { format!("{dem_step:e}") } else { format!("{fraction}") };
-        return Err(src.error(key, shown, format!(
-            "the DEM step is {fraction:.3} t_c (t_c = {contact_time:.4e} s); at most {MAX_STEP_FRACTION} t_c = {:.4e} s is allowed",
-            MAX_STEP_FRACTION * contact_time
-        )));
-    }
-    if fraction > WARN_STEP_FRACTION {
-        warnings.push(format!(
-            "DEM step {fraction:.3} t_c is coarser than t_c/20: restitution errors of order {:.1}%",
-            100.0 * fraction * 0.35
-        ));
-    }
-    let duration = match exactly_one(
-        src,
-        &[
-            ("time.duration", t.duration.is_some()),
-            ("time.duration_tstar", t.duration_tstar.is_some()),
-            ("time.steps", t.steps.is_some()),
-        ],
-    )? {
-        0 => positive(src, "time.duration", t.duration.unwrap())?,
-        1 => {
-            let ts = positive(src, "time.duration_tstar", t.duration_tstar.unwrap())?;
-            let u_t = velocity_scale.ok_or_else(|| {
-                src.error_key(
-                    "time.duration_tstar",
-                    "t* = t g/u_t needs a [fluid] and gravity; give `duration` in seconds",
-                )
-            })?;
-            ts * u_t / g
-        }
-        _ => {
-            let n = t.steps.unwrap();
-            if n <= 0 {
-                return Err(src.error("time.steps", n, "must be >= 1"));
-            }
-            n as f64 * dem_step
-        }
-    };
-    let steps = t.steps.map(|s| s as u64).unwrap_or_else(|| (duration / dem_step).round().max(1.0) as u64);
-
-    // --- output ----------------------------------------------------------------------
-    let o = &raw.output;
-    let stem = src.file.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "scene".into());
-    let directory = o.directory.clone().map(PathBuf::from).unwrap_or_else(|| PathBuf::from("out").join(stem));
-    let vtk_interval = o.vtk_interval.map(|v| positive(src, "output.vtk_interval", v)).transpose()?;
-    let checkpoint_interval = match o.checkpoint_interval {
-        Some(v) => positive(src, "output.checkpoint_interval", v)?,
-        None => (steps as f64 * dem_step / 10.0).max(dem_step),
-    };
-    let series_interval = match o.series_interval {
-        Some(v) => positive(src, "output.series_interval", v)?,
-        None => (steps as f64 * dem_step / 100.0).max(dem_step),
-    };
-
-    // --- coupling ------------------------------------------------------------------------
+    let gas = gas::resolve(&raw, src, mean_diameter, g, &mut warnings)?;
+    let density = gas.particle_density;
+    let velocity_scale = gas.fluid.as_ref().map(|f| f.terminal_velocity).filter(|u| u.is_finite());
+    let contact = contact::resolve(&raw.contact, src, density, mean_diameter, velocity_scale)?;
+    let dom = domain::resolve(&raw, src, mean_diameter)?;
+    let placed = particles::resolve(&raw.particles, src, &sampler, &dom, max_particles, &mut warnings)?;
+    let d_max = placed.diameters.iter().cloned().fold(0.0, f64::max);
+    let d_min = placed.diameters.iter().cloned().fold(f64::INFINITY, f64::min);
+    let time = time::resolve(&raw.time, src, &contact, density, d_min, velocity_scale, g, &mut warnings)?;
+    let output = output::resolve(&raw.output, src, time.steps, time.dem_step)?;
     let coupling = match &raw.coupling {
         None => None,
-        Some(c) if c.mode == "none" => None,
         Some(c) => {
-            use crate::coupling::coupled::CouplingMode;
-            let mode = match c.mode.as_str() {
-                "one-way" => CouplingMode::OneWay,
-                "two-way" => CouplingMode::TwoWay,
-                "four-way" => CouplingMode::FourWay,
-                other => {
-                    return Err(src.error(
-                        "coupling.mode",
-                        format!("{other:?}"),
-                        "one of \"none\", \"one-way\", \"two-way\", \"four-way\"",
-                    ))
-                }
-            };
-            if !mode.collisions() && domain.periodic.iter().any(|p| !p) {
-                return Err(src.error(
-                    "coupling.mode",
-                    format!("{:?}", c.mode),
-                    format!(
-                        "\"four-way\" in a box with walls (domain.periodic = {:?}): one- and two-way coupling \
-                         switch contacts off, wall contacts included, so particles would leave through the walls",
-                        domain.periodic
-                    ),
-                ));
-            }
-            let f = fluid.as_ref().ok_or_else(|| {
-                src.error_key("coupling", "a coupled scene needs a [fluid] table (density, viscosity, drag_law)")
-            })?;
-            if !f.terminal_velocity.is_finite() {
-                return Err(
-                    src.error_key("coupling", "a coupled scene needs gravity (the fluid step and t* scale with u_t)")
-                );
-            }
-            let cells: [usize; 3] = match (c.cells, c.cell_size_in_diameters) {
-                (Some(_), Some(_)) => {
-                    return Err(src.error_key(
-                        "coupling.cell_size_in_diameters",
-                        "give only one of `coupling.cells`, `coupling.cell_size_in_diameters`",
-                    ))
-                }
-                (Some(n), None) => {
-                    if n.iter().any(|v| !(1..=4096).contains(v)) {
-                        return Err(src.error(
-                            "coupling.cells",
-                            format!("{n:?}"),
-                            "every count must be between 1 and 4096",
-                        ));
-                    }
-                    [n[0] as usize, n[1] as usize, n[2] as usize]
-                }
-                (None, h) => {
-                    let h = positive(src, "coupling.cell_size_in_diameters", h.unwrap_or(3.33))? * mean_diameter;
-                    std::array::from_fn(|k| ((length[k] / h).round() as usize).max(1))
-                }
-            };
-            let h_min = (0..3).map(|k| length[k] / cells[k] as f64).fold(f64::INFINITY, f64::min);
-            if d_max / h_min > 14.0 {
-                return Err(src.error_key("coupling.cells", format!("fluid cells of {h_min:.3e} m are smaller than a 14th of a particle ({d_max:.3e} m): the mapping kernels handle at most 16 cells per particle and axis")));
-            }
-            if crate::mapping::kernel_by_name(&c.kernel).is_none() {
-                return Err(src.error(
-                    "coupling.kernel",
-                    format!("{:?}", c.kernel),
-                    format!("one of {}", crate::mapping::KERNEL_NAMES.join(", ")),
-                ));
-            }
-            let courant = match (c.fluid_step, c.courant) {
-                (Some(_), Some(_)) => {
-                    return Err(src.error_key(
-                        "coupling.courant",
-                        "give only one of `coupling.fluid_step` (fixed) and `coupling.courant` (adaptive)",
-                    ))
-                }
-                (Some(_), None) => None,
-                (None, co) => {
-                    let co = co.unwrap_or(0.3);
-                    if !(co > 0.0 && co <= 1.0) {
-                        return Err(src.error("coupling.courant", co, "must be in (0, 1]"));
-                    }
-                    Some(co)
-                }
-            };
-            let fluid_step = match c.fluid_step {
-                Some(v) => positive(src, "coupling.fluid_step", v)?,
-                // the longest step: the Courant limit at the terminal velocity
-                None => courant.unwrap() * h_min / f.terminal_velocity,
-            };
-            if fluid_step < dem_step {
-                return Err(src.error(
-                    "coupling.fluid_step",
-                    fluid_step,
-                    format!("must not be shorter than the DEM step {dem_step:.4e} s"),
-                ));
-            }
-            let substeps = (fluid_step / dem_step).round().max(1.0) as usize;
-            let count = |key: &str, v: Option<i64>, default: usize| -> Result<usize, SceneError> {
-                match v {
-                    None => Ok(default),
-                    Some(n) if (1..=100).contains(&n) => Ok(n as usize),
-                    Some(n) => Err(src.error(key, n, "must be between 1 and 100")),
-                }
-            };
-            let relax = |key: &str, v: Option<f64>, default: f64| -> Result<f64, SceneError> {
-                match v {
-                    None => Ok(default),
-                    Some(x) if x > 0.0 && x <= 1.0 => Ok(x),
-                    Some(x) => Err(src.error(key, x, "must be in (0, 1]")),
-                }
-            };
-            let settings = crate::fluid::native::NativeSettings {
-                density: f.fluid.density,
-                viscosity: f.fluid.viscosity,
-                gravity,
-                mixture_density: None, // set when the particles are placed
-                outer_correctors: count("coupling.outer_correctors", c.outer_correctors, 6)?,
-                pressure_correctors: count("coupling.pressure_correctors", c.pressure_correctors, 2)?,
-                velocity_relaxation: relax("coupling.velocity_relaxation", c.velocity_relaxation, 0.6)?,
-                pressure_relaxation: relax("coupling.pressure_relaxation", c.pressure_relaxation, 0.3)?,
-                void_fraction_time_derivative: c.void_fraction_time_derivative.unwrap_or(true),
-                ..Default::default()
-            };
-            let fluctuating_drag = match &c.fluctuating_drag {
-                None => None,
-                Some(fd) => Some(crate::drag::forces::FluctuatingDrag {
-                    relative_intensity: non_negative(
-                        src,
-                        "coupling.fluctuating_drag.relative_intensity",
-                        fd.relative_intensity,
-                    )?,
-                    correlation_time: positive(src, "coupling.fluctuating_drag.correlation_time", fd.correlation_time)?,
-                    seed: fd.seed,
-                }),
-            };
-            let fluid_solver = match c.fluid_solver.as_deref().unwrap_or("native") {
-                "native" => {
-                    for (key, set) in [
-                        ("coupling.exchange", c.exchange.is_some()),
-                        ("coupling.exchange_timeout", c.exchange_timeout.is_some()),
-                        ("coupling.openfoam_momentum_interpolation", c.openfoam_momentum_interpolation.is_some()),
-                    ] {
-                        if set {
-                            return Err(src.error_key(key, "only with coupling.fluid_solver = \"openfoam\""));
-                        }
-                    }
-                    FluidChoice::Native
-                }
-                "openfoam" => {
-                    if domain.periodic != [true; 3] {
-                        return Err(src.error_key(
-                            "coupling.fluid_solver",
-                            "the OpenFOAM case template is for fully periodic boxes (cyclic patches on every axis)",
-                        ));
-                    }
-                    let name = c.exchange.clone().unwrap_or_else(|| "file".into());
-                    let transport = crate::fluid::openfoam::exchange::Transport::parse(&name)
-                        .ok_or_else(|| src.error("coupling.exchange", format!("{name:?}"), "one of file, shm"))?;
-                    let timeout = match c.exchange_timeout {
-                        Some(v) => positive(src, "coupling.exchange_timeout", v)?,
-                        None => 600.0,
-                    };
-                    let name = c.openfoam_momentum_interpolation.clone().unwrap_or_else(|| "face".into());
-                    let interpolation =
-                        crate::fluid::openfoam::MomentumInterpolation::from_name(&name).ok_or_else(|| {
-                            src.error(
-                                "coupling.openfoam_momentum_interpolation",
-                                format!("{name:?}"),
-                                "one of face, cell",
-                            )
-                        })?;
-                    FluidChoice::OpenFoam { transport, timeout, interpolation }
-                }
-                other => {
-                    return Err(src.error("coupling.fluid_solver", format!("{other:?}"), "one of native, openfoam"))
-                }
-            };
-            Some(CouplingSpec {
-                fluid_solver,
-                mode,
-                cells,
-                kernel: c.kernel.clone(),
-                substeps,
-                courant,
-                fluid: settings,
-                hydrodynamic_torque: c.hydrodynamic_torque.unwrap_or(false),
-                fluctuating_drag,
-                momentum_correction: c.momentum_correction.unwrap_or(true),
-                min_void_fraction: match c.min_void_fraction {
-                    Some(v) if (0.0..1.0).contains(&v) => v,
-                    Some(v) => {
-                        return Err(src.error(
-                            "coupling.min_void_fraction",
-                            format!("{v}"),
-                            "a void fraction in [0, 1) (the run stops when a cell's eps falls below it)",
-                        ))
-                    }
-                    None => 0.2,
-                },
-                drag_update_interval: match c.drag_update_interval {
-                    None => crate::coupling::coupled::DEFAULT_DRAG_UPDATE_INTERVAL,
-                    Some(n) if (1..=100_000).contains(&n) => n as usize,
-                    Some(n) => {
-                        return Err(src.error(
-                            "coupling.drag_update_interval",
-                            n,
-                            "DEM substeps between evaluations of beta: an integer from 1 (every substep) to 100000",
-                        ))
-                    }
-                },
-            })
+            coupling::resolve(c, src, gas.fluid.as_ref(), &dom.domain, mean_diameter, d_max, time.dem_step, gravity)?
         }
     };
-
-    // --- in-run filtered statistics ---------------------------------------------------
     let filter = match &raw.filter {
         None => None,
         Some(f) => {
-            if coupling.is_none() {
-                return Err(src.error_key("filter", "filtered statistics need a coupled scene ([coupling])"));
-            }
-            if domain.periodic.iter().any(|p| !p) {
-                return Err(src.error(
-                    "domain.periodic",
-                    format!("{:?}", domain.periodic),
-                    "filtered statistics ([filter]) wrap their boxes periodically: every axis must be periodic",
-                ));
-            }
-            let mut st = crate::post::FilterSettings::default();
-            if let Some(list) = &f.filters {
-                if list.is_empty() {
-                    return Err(src.error_key("filter.filters", "give at least one filter size"));
-                }
-                st.filters = list
-                    .iter()
-                    .map(|x| {
-                        crate::post::FilterSize::parse(x).map_err(|m| src.error("filter.filters", format!("{x:?}"), m))
-                    })
-                    .collect::<Result<_, _>>()?;
-            }
-            let count = |key: &str, v: Option<i64>, default: usize| -> Result<usize, SceneError> {
-                match v {
-                    None => Ok(default),
-                    Some(n) if n >= 1 => Ok(n as usize),
-                    Some(n) => Err(src.error(key, n, "must be at least 1")),
-                }
-            };
-            st.bins = count("filter.bins", f.bins, 100)?;
-            st.blocks = count("filter.blocks", f.blocks, 5)?;
-            st.min_samples = count("filter.min_samples", f.min_samples, 100)? as u64;
-            if let Some(p) = f.phi_max {
-                if !(p > 0.0 && p <= 1.0) {
-                    return Err(src.error("filter.phi_max", p, "must be in (0, 1]"));
-                }
-                st.phi_max = p;
-            }
-            if let Some(t) = f.from_tstar {
-                if !(t >= 0.0 && t.is_finite()) {
-                    return Err(src.error("filter.from_tstar", t, "must be >= 0"));
-                }
-                st.from_tstar = t;
-            }
-            let u_t = fluid.as_ref().map(|f| f.terminal_velocity).unwrap_or(f64::NAN);
-            let interval = match f.interval {
-                Some(v) => positive(src, "filter.interval", v)?,
-                None => 0.5 * u_t / gravity.norm(),
-            };
-            Some((st, interval))
+            let u_t = gas.fluid.as_ref().map(|f| f.terminal_velocity).unwrap_or(f64::NAN);
+            filter::resolve(f, src, coupling.is_some(), &dom.domain, u_t, gravity)?
         }
     };
-
-    Ok(Scene {
+    let scene = Scene {
         text: src.text.clone(),
         filter,
         coupling,
         source: src.file.clone(),
-        domain,
+        domain: dom.domain,
         gravity,
-        fluid,
-        particles: ParticleSpec { diameters, positions, density, placement, velocity, mean_diameter },
-        contact,
-        contact_time,
-        dem_step,
-        steps,
-        skin,
-        output: OutputSpec {
-            directory,
-            vtk_interval,
-            series_interval,
-            checkpoint_interval,
-            snapshot_interval: o.snapshot_interval.map(|v| positive(src, "output.snapshot_interval", v)).transpose()?,
+        fluid: gas.fluid,
+        particles: ParticleSpec {
+            diameters: placed.diameters,
+            positions: placed.positions,
+            density,
+            placement: placed.placement,
+            velocity: placed.velocity,
+            mean_diameter,
         },
-        dimensionless_input,
+        contact,
+        contact_time: time.contact_time,
+        dem_step: time.dem_step,
+        steps: time.steps,
+        skin: dom.skin,
+        output,
+        dimensionless_input: raw.dimensionless.is_some(),
         warnings,
-    })
-}
-
-enum SizeSampler {
-    Mono(f64),
-    List { values: Vec<f64>, cumulative: Vec<f64>, seed: u64 },
-    LogNormal { median: f64, sigma: f64, min: f64, max: f64, seed: u64 },
-    Uniform { min: f64, max: f64, seed: u64 },
-    File { positions: Vec<Vector3<f64>>, diameters: Vec<f64> },
-}
-
-impl SizeSampler {
-    fn seed(&self) -> u64 {
-        match self {
-            Self::List { seed, .. } | Self::LogNormal { seed, .. } | Self::Uniform { seed, .. } => *seed,
-            _ => 0,
-        }
-    }
-    fn mean(&self) -> f64 {
-        match self {
-            Self::Mono(d) => *d,
-            Self::List { values, cumulative, .. } => {
-                let mut prev = 0.0;
-                values
-                    .iter()
-                    .zip(cumulative)
-                    .map(|(v, c)| {
-                        let w = c - prev;
-                        prev = *c;
-                        v * w
-                    })
-                    .sum()
-            }
-            Self::LogNormal { median, .. } => *median,
-            Self::Uniform { min, max, .. } => 0.5 * (min + max),
-            Self::File { diameters, .. } => diameters.iter().sum::<f64>() / diameters.len() as f64,
-        }
-    }
-    fn sample(&self, rng: &mut Xoshiro256PlusPlus) -> f64 {
-        match self {
-            Self::Mono(d) => *d,
-            Self::List { values, cumulative, .. } => {
-                let u: f64 = rng.gen();
-                values[cumulative.iter().position(|&c| u < c).unwrap_or(values.len() - 1)]
-            }
-            Self::LogNormal { median, sigma, min, max, .. } => {
-                let n = Normal::new(median.ln(), *sigma).unwrap();
-                loop {
-                    let d = n.sample(rng).exp();
-                    if d >= *min && d <= *max {
-                        return d;
-                    }
-                }
-            }
-            Self::Uniform { min, max, .. } => min + (max - min) * rng.gen::<f64>(),
-            Self::File { .. } => unreachable!("file sizes are not sampled"),
-        }
-    }
-}
-
-fn size_sampler(p: &file::ParticlesFile, kind: usize, src: &Source) -> Result<SizeSampler, SceneError> {
-    Ok(match kind {
-        0 => SizeSampler::Mono(positive(src, "particles.diameter", p.diameter.unwrap())?),
-        1 => {
-            let values = p.diameters.clone().unwrap();
-            if values.is_empty() {
-                return Err(src.error_key("particles.diameters", "must list at least one diameter"));
-            }
-            for &v in &values {
-                positive(src, "particles.diameters", v)?;
-            }
-            let fr = p.number_fractions.clone().unwrap_or_else(|| vec![1.0; values.len()]);
-            if fr.len() != values.len() || fr.iter().any(|&f| f.is_nan() || f < 0.0) || fr.iter().sum::<f64>() <= 0.0 {
-                return Err(src.error(
-                    "particles.number_fractions",
-                    format!("{fr:?}"),
-                    format!("needs {} non-negative numbers with a positive sum", values.len()),
-                ));
-            }
-            let total: f64 = fr.iter().sum();
-            let mut acc = 0.0;
-            let cumulative = fr
-                .iter()
-                .map(|f| {
-                    acc += f / total;
-                    acc
-                })
-                .collect();
-            SizeSampler::List { values, cumulative, seed: p.seed }
-        }
-        2 => {
-            let dist = p.distribution.as_ref().unwrap();
-            let seed = dist.seed.unwrap_or(p.seed);
-            match dist.kind.as_str() {
-                "lognormal" => {
-                    let median = positive(
-                        src,
-                        "particles.distribution.median",
-                        dist.median.ok_or_else(|| src.error_key("particles.distribution.median", "required (m)"))?,
-                    )?;
-                    let sigma = positive(
-                        src,
-                        "particles.distribution.sigma",
-                        dist.sigma.ok_or_else(|| {
-                            src.error_key("particles.distribution.sigma", "required (std. dev. of ln d)")
-                        })?,
-                    )?;
-                    let min = dist.min.unwrap_or(median * (-3.0 * sigma).exp());
-                    let max = dist.max.unwrap_or(median * (3.0 * sigma).exp());
-                    if !(min > 0.0 && min < max) {
-                        return Err(src.error("particles.distribution.min", min, "must be > 0 and below `max`"));
-                    }
-                    SizeSampler::LogNormal { median, sigma, min, max, seed }
-                }
-                "uniform" => {
-                    let min = positive(
-                        src,
-                        "particles.distribution.min",
-                        dist.min.ok_or_else(|| src.error_key("particles.distribution.min", "required (m)"))?,
-                    )?;
-                    let max = positive(
-                        src,
-                        "particles.distribution.max",
-                        dist.max.ok_or_else(|| src.error_key("particles.distribution.max", "required (m)"))?,
-                    )?;
-                    if min >= max {
-                        return Err(src.error("particles.distribution.max", max, "must exceed `min`"));
-                    }
-                    SizeSampler::Uniform { min, max, seed }
-                }
-                other => {
-                    return Err(src.error(
-                        "particles.distribution.kind",
-                        format!("{other:?}"),
-                        "one of \"lognormal\", \"uniform\"",
-                    ))
-                }
-            }
-        }
-        _ => {
-            let rel = p
-                .placement_file
-                .as_ref()
-                .ok_or_else(|| src.error_key("particles.placement_file", "required with placement = \"file\""))?;
-            let path = src.file.parent().unwrap_or(Path::new(".")).join(rel);
-            let (positions, diameters) =
-                read_particle_file(&path).map_err(|m| src.error("particles.placement_file", format!("{rel:?}"), m))?;
-            SizeSampler::File { positions, diameters }
-        }
-    })
-}
-
-/// CSV with header `x,y,z,diameter` (m), one particle per line.
-fn read_particle_file(path: &Path) -> Result<(Vec<Vector3<f64>>, Vec<f64>), String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let mut pos = Vec::new();
-    let mut dia = Vec::new();
-    for (n, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') || (n == 0 && line.starts_with('x')) {
-            continue;
-        }
-        let v: Result<Vec<f64>, _> = line.split(',').map(|s| s.trim().parse::<f64>()).collect();
-        match v {
-            Ok(v) if v.len() == 4 && v.iter().all(|x| x.is_finite()) && v[3] > 0.0 => {
-                pos.push(Vector3::new(v[0], v[1], v[2]));
-                dia.push(v[3]);
-            }
-            _ => {
-                return Err(format!(
-                    "{}:{}: expected `x,y,z,diameter` with diameter > 0, got {line:?}",
-                    path.display(),
-                    n + 1
-                ))
-            }
-        }
-    }
-    if pos.is_empty() {
-        return Err(format!("{} holds no particles", path.display()));
-    }
-    Ok((pos, dia))
+    };
+    limits::check_memory(&scene, src)?;
+    Ok(scene)
 }
 
 impl Scene {
@@ -1337,218 +486,5 @@ impl Scene {
             None => 0.0,
         };
         MemoryEstimate { dem, fluid, coupling, filter, output }
-    }
-
-    /// What the run will contain, for `foamdem check` and the top of `foamdem run`.
-    pub fn summary(&self) -> String {
-        use std::fmt::Write;
-        let mut s = String::new();
-        let n = self.particle_count();
-        let l = self.domain.length;
-        let d = self.particles.mean_diameter;
-        let periodic: Vec<&str> = self.domain.periodic.iter().map(|&p| if p { "periodic" } else { "walls" }).collect();
-        let _ = writeln!(s, "scene        {}", self.source.display());
-        let _ = writeln!(
-            s,
-            "domain       {:.4e} x {:.4e} x {:.4e} m ({:.1} x {:.1} x {:.1} d), x {}, y {}, z {}",
-            l.x,
-            l.y,
-            l.z,
-            l.x / d,
-            l.y / d,
-            l.z / d,
-            periodic[0],
-            periodic[1],
-            periodic[2]
-        );
-        let dmin = self.particles.diameters.iter().cloned().fold(f64::INFINITY, f64::min);
-        let dmax = self.particles.diameters.iter().cloned().fold(0.0, f64::max);
-        let sizes = if dmin == dmax {
-            format!("d = {d:.4e} m")
-        } else {
-            format!("d = {dmin:.3e}..{dmax:.3e} m (mean {d:.3e})")
-        };
-        let _ = writeln!(
-            s,
-            "particles    {n}, {sizes}, rho_p = {} kg/m^3, phi = {:.4}, placement {:?}, velocity {:?}",
-            self.particles.density,
-            self.volume_fraction(),
-            self.particles.placement,
-            self.particles.velocity
-        );
-        if let Some(f) = &self.fluid {
-            let _ = writeln!(
-                s,
-                "gas          rho_f = {:.4} kg/m^3, mu_f = {:.4e} Pa s, rho_p/rho_f = {:.1}{}",
-                f.fluid.density,
-                f.fluid.viscosity,
-                self.particles.density / f.fluid.density,
-                if self.dimensionless_input { " (from Re_p, Fr_p, density ratio)" } else { "" }
-            );
-            if f.terminal_velocity.is_finite() {
-                let re = f.fluid.density * d * f.terminal_velocity_wen_yu / f.fluid.viscosity;
-                let fr = f.terminal_velocity_wen_yu.powi(2) / (self.gravity.norm() * d);
-                let _ = writeln!(
-                    s,
-                    "scales       u_t = {:.4} m/s ({}), Wen-Yu u_t = {:.4} m/s, Re_p = {re:.4}, Fr_p = {fr:.3}",
-                    f.terminal_velocity, f.drag_law, f.terminal_velocity_wen_yu
-                );
-            } else {
-                let _ = writeln!(s, "scales       no terminal velocity (no gravity): u_t, Re_p, Fr_p and t* undefined");
-            }
-        }
-        let c = &self.contact;
-        let _ = writeln!(
-            s,
-            "contact      k_n = {:.4e} N/m, e = {}, mu = {}, k_t/k_n = {:.4}, gamma_t/gamma_n = {}, rolling mu_r = {}",
-            c.normal_stiffness,
-            c.restitution,
-            c.friction,
-            c.tangential_stiffness_ratio,
-            c.tangential_damping_ratio,
-            c.rolling_friction
-        );
-        let _ = writeln!(
-            s,
-            "time         t_c = {:.4e} s, dt = {:.4e} s = t_c/{:.1}, {} steps = {:.4e} s{}",
-            self.contact_time,
-            self.dem_step,
-            self.contact_time / self.dem_step,
-            self.steps,
-            self.steps as f64 * self.dem_step,
-            self.fluid
-                .as_ref()
-                .filter(|f| f.terminal_velocity.is_finite())
-                .map(|f| format!(
-                    " = {:.2} t*",
-                    self.steps as f64 * self.dem_step * self.gravity.norm() / f.terminal_velocity
-                ))
-                .unwrap_or_default()
-        );
-        let _ = writeln!(s, "stages:");
-        let tangential = c.friction > 0.0 && c.tangential_stiffness_ratio > 0.0;
-        let _ = writeln!(
-            s,
-            "  dem        normal spring-dashpot{}{}{}, Verlet skin {:.3} d",
-            if tangential {
-                " + tangential spring/slider (per-contact history)"
-            } else {
-                " (frictionless: no tangential history)"
-            },
-            if c.rolling_friction > 0.0 { " + rolling resistance" } else { "" },
-            if self.domain.periodic.iter().any(|p| !p) { " + walls" } else { "" },
-            self.skin / d
-        );
-        let _ = writeln!(s, "  gravity    {:?} m/s^2", self.gravity.as_slice());
-        match &self.coupling {
-            None => {
-                let _ = writeln!(s, "  fluid      none (dry granular scene: no fluid grid, no mapping)");
-            }
-            Some(c) => {
-                let l = self.domain.length;
-                let _ = writeln!(
-                    s,
-                    "  fluid      {}, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {}{:.4e} s = {} DEM steps{}",
-                    match &c.fluid_solver {
-                        FluidChoice::Native => "native finite volume".to_string(),
-                        FluidChoice::OpenFoam { transport, timeout, interpolation } => format!(
-                            "OpenFOAM foamdemFoam co-simulation ({} exchange, {} momentum interpolation, peer timeout {timeout} s, case in {}; {})",
-                            transport.name(),
-                            interpolation.name(),
-                            self.output.directory.join("openfoam").display(),
-                            match crate::fluid::openfoam::find_installation() {
-                                Ok(i) => format!("solver {}", i.solver.display()),
-                                Err(e) => format!("NOT READY: {e}"),
-                            }
-                        ),
-                    },
-                    c.cells[0], c.cells[1], c.cells[2], l.x / c.cells[0] as f64 / d, c.fluid.outer_correctors, c.fluid.pressure_correctors,
-                    if c.courant.is_some() { "up to " } else { "" },
-                    c.substeps as f64 * self.dem_step, c.substeps,
-                    c.courant.map(|co| format!(", shortened to keep the gas Courant number <= {co}")).unwrap_or_default()
-                );
-                let _ = writeln!(
-                    s,
-                    "  coupling   {:?}: {} kernel, drag {} ({}), mixture-weight pressure split{}",
-                    c.mode,
-                    c.kernel,
-                    self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
-                    if c.drag_update_interval == 1 {
-                        "beta at every DEM step".to_string()
-                    } else {
-                        format!(
-                            "gas at the particles and beta every {} DEM steps and at neighbour rebuilds",
-                            c.drag_update_interval
-                        )
-                    },
-                    if c.mode.collisions() { "" } else { ", no collisions" }
-                );
-                let mut on = Vec::new();
-                let mut off = vec![];
-                match self.fluid.as_ref().and_then(|f| f.filtered.as_ref()) {
-                    Some(fs) => on.push(format!(
-                        "filtered drag correction {} on {} ({}), filter {} cell(s)",
-                        fs.model,
-                        self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
-                        fs.coefficients_file
-                            .as_ref()
-                            .map(|p| format!("coefficients from {}", p.display()))
-                            .unwrap_or_else(|| "published coefficients".into()),
-                        fs.filter_size_in_cells
-                    )),
-                    None => off.push("filtered drag correction"),
-                }
-                if c.hydrodynamic_torque {
-                    on.push("hydrodynamic torque (Dennis et al. C_R; reaction on the gas neglected)".to_string());
-                } else {
-                    off.push("hydrodynamic torque");
-                }
-                match &c.fluctuating_drag {
-                    Some(fd) => on.push(format!(
-                        "fluctuating drag (Ornstein-Uhlenbeck, {} x |mean drag|, correlation time {:.3e} s, seed {})",
-                        fd.relative_intensity, fd.correlation_time, fd.seed
-                    )),
-                    None => off.push("fluctuating drag"),
-                }
-                for o in on {
-                    let _ = writeln!(s, "  ON         {o}");
-                }
-                let _ = writeln!(s, "  off        {} (not requested)", off.join(", "));
-            }
-        }
-        let _ = writeln!(
-            s,
-            "  output     {} (series every {:.3e} s{})",
-            self.output.directory.display(),
-            self.output.series_interval,
-            self.output.vtk_interval.map(|v| format!(", VTK every {v:.3e} s")).unwrap_or_else(|| ", no VTK".into())
-        );
-        let m = self.memory_estimate();
-        let mut parts = vec![format!("DEM {:.1} MB ({:.0} bytes/particle)", m.dem / 1e6, m.dem / n.max(1) as f64)];
-        if let Some(c) = &self.coupling {
-            let cells = (c.cells[0] * c.cells[1] * c.cells[2]) as f64;
-            parts.push(format!(
-                "gas {:.1} MB ({:.0} bytes/cell{})",
-                m.fluid / 1e6,
-                m.fluid / cells,
-                if matches!(c.fluid_solver, FluidChoice::OpenFoam { .. }) {
-                    "; OpenFOAM's own process not counted"
-                } else {
-                    ""
-                }
-            ));
-            parts.push(format!("coupling {:.1} MB", m.coupling / 1e6));
-        }
-        if self.filter.is_some() {
-            parts.push(format!("filter {:.1} MB", m.filter / 1e6));
-        }
-        if m.output > 0.0 {
-            parts.push(format!("output buffers {:.1} MB while writing", m.output / 1e6));
-        }
-        let _ = writeln!(s, "memory       about {:.1} MB: {}", m.total() / 1e6, parts.join(", "));
-        for w in &self.warnings {
-            let _ = writeln!(s, "warning      {w}");
-        }
-        s
     }
 }

@@ -16,8 +16,20 @@ pub fn parse_override(spec: &str) -> Result<(Vec<String>, Value), String> {
     Ok((path, value))
 }
 
-/// Set the value at `path`, creating tables on the way.
+/// Set the value at `path`, creating tables on the way. An inline table given for a
+/// table the file already has (`--set fluid={density=1.2}`) sets those keys in it and keeps
+/// the others, as a `--set` of each key would: it never drops keys of the file.
 pub fn apply(doc: &mut DocumentMut, path: &[String], value: Value) -> Result<(), String> {
+    if let Value::InlineTable(given) = &value {
+        if is_table(doc.as_table(), path) {
+            for (key, v) in given.iter() {
+                let mut sub = path.to_vec();
+                sub.push(key.to_string());
+                apply(doc, &sub, v.clone())?;
+            }
+            return Ok(());
+        }
+    }
     let mut table: &mut Table = doc.as_table_mut();
     for (k, key) in path.iter().enumerate() {
         if k + 1 == path.len() {
@@ -33,4 +45,16 @@ pub fn apply(doc: &mut DocumentMut, path: &[String], value: Value) -> Result<(),
             .ok_or_else(|| format!("--set {}: `{}` is not a table", path.join("."), path[..=k].join(".")))?;
     }
     Ok(())
+}
+
+/// Whether `path` names a table (or an inline table) of the document.
+fn is_table(root: &Table, path: &[String]) -> bool {
+    let mut t: &dyn toml_edit::TableLike = root;
+    for key in path {
+        match t.get(key).and_then(|i| i.as_table_like()) {
+            Some(next) => t = next,
+            None => return false,
+        }
+    }
+    true
 }

@@ -1,14 +1,8 @@
 //! Helpers shared by the OpenFOAM test files.
 
-/// The installation, or None (test skipped) unless FOAMDEM_REQUIRE_OPENFOAM is set (as
-/// scripts/test sets it, so in CI a missing solver fails the suite).
-pub fn installed() -> Option<foamdem::fluid::openfoam::Installation> {
-    match foamdem::fluid::openfoam::find_installation() {
-        Ok(i) => Some(i),
-        Err(e) if std::env::var_os("FOAMDEM_REQUIRE_OPENFOAM").is_some() => panic!("{e}"),
-        Err(e) => {
-            eprintln!("SKIPPED (OpenFOAM): {e}");
-            None
-        }
-    }
+/// The installation; a test that needs it fails (with how to install it) when it is
+/// missing. The OpenFOAM tests are `#[ignore]`d so a plain `cargo test` skips them visibly;
+/// scripts/test installs OpenFOAM and runs them with `--ignored`.
+pub fn installed() -> foamdem::fluid::openfoam::Installation {
+    foamdem::fluid::openfoam::find_installation().unwrap_or_else(|e| panic!("{e}"))
 }

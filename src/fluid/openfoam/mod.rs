@@ -169,7 +169,11 @@ impl OpenFoamSolver {
         let log = case_dir.join("log.foamdemFoam");
         let out = std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?;
         let err = out.try_clone().map_err(|e| e.to_string())?;
+        // its own process group: a Ctrl-C at the terminal reaches foamdem only, which then
+        // finishes the fluid step with its peer before it stops
+        use std::os::unix::process::CommandExt;
         let child = Command::new(&o.installation.solver)
+            .process_group(0)
             .arg("-case")
             .arg(case_dir)
             .args(["-transport", o.transport.name(), "-exchange"])

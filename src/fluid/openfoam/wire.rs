@@ -194,7 +194,7 @@ pub fn decode_into(b: &[u8], place: &str, m: &mut Message) -> Result<(), String>
     if sum != 0 && fnv1a(body) != sum {
         return Err(format!("{place}: corrupted message (payload checksum mismatch)"));
     }
-    if kind != Kind::Error && payload % 8 != 0 {
+    if kind != Kind::Error && !payload.is_multiple_of(8) {
         return Err(format!("{place}: payload of {payload} bytes is not a whole number of f64"));
     }
     m.layout.clear();

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Collect the finished runs of the seed study (scripts/seed-study.sh) into
+# docs/data/seed_study/phi_X/ (series, summary, in-run filtered tables; no checkpoints)
+# and print the rows of the table in docs/seed_study.md, each from `foamdem average` over
+# t* >= 15 (10 blocks) and the run's own summary.
+#
+#   scripts/seed-study-publish.sh [RUNS_DIR]      (default runs/seed_study)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+runs=${1:-runs/seed_study}
+bin=${FOAMDEM_BIN:-target/release/foamdem}
+[ -x "$bin" ] || bin="$runs/bin/foamdem"
+echo "| <phi> | particles | slip / u_t (t* 15-35) | homogeneous slip / u_t | ratio | eps variance | wall (s) | fluid steps |"
+echo "|---|---|---|---|---|---|---|---|"
+for dir in "$runs"/phi_*; do
+  [ -f "$dir/done" ] || continue
+  phi=${dir##*/phi_}
+  dest=docs/data/seed_study/phi_$phi
+  mkdir -p "$dest/filter" docs/img
+  cp "$dir/series.csv" "$dir/scene-summary.txt" "$dest/"
+  sed -n '/^run summary/,$p' "$dir/log" > "$dest/run-summary.txt"
+  cp "$dir"/filter/*.csv "$dir"/filter/*.json "$dest/filter/"
+  for p in slip drag clusters; do cp "$dir/filter/$p.png" "docs/img/seed_study_phi_${phi}_$p.png"; done
+  json=$("$bin" average "$dir" --from-tstar 15 --json)
+  read -r slip slip_se var var_se < <(python3 -c '
+import json,sys
+a=json.loads(sys.argv[1])[0]["averages"]
+print(a[0]["mean"], a[0]["standard_error"], a[1]["mean"], a[1]["standard_error"])' "$json")
+  summary="$dest/run-summary.txt"
+  particles=$(grep -oE '^  [0-9]+ particles' "$summary" | grep -oE '[0-9]+')
+  hom=$(grep -oE 'homogeneous-suspension value [0-9.]+' "$summary" | grep -oE '[0-9.]+$')
+  wall=$(grep -oE 'in [0-9.]+ s wall' "$summary" | grep -oE '[0-9.]+')
+  steps=$(grep -oE '[0-9]+ fluid steps' "$summary" | grep -oE '^[0-9]+')
+  python3 -c '
+import sys
+phi,n,s,se,h,v,vse,w,st=sys.argv[1:]
+s,se,h,v,vse,w=map(float,(s,se,h,v,vse,w))
+print(f"| {phi} | {n} | {s:.4f} +- {se:.4f} | {h:.4f} | {s/h:.3f} +- {se/h:.3f} | {v:.3e} +- {vse:.1e} | {w:.0f} | {st} |")' \
+    "$phi" "$particles" "$slip" "$slip_se" "$hom" "$var" "$var_se" "$wall" "$steps"
+done

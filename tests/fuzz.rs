@@ -62,16 +62,40 @@ fn key() -> impl Strategy<Value = String> {
     .prop_map(String::from)
 }
 
-/// A resolved scene may be asked for its summary and memory estimate without panicking.
-fn exercise(r: Result<foamdem::scene::Scene, foamdem::scene::SceneError>) {
+/// A resolved scene may be asked for its summary and memory estimate without panicking;
+/// returns whether it resolved (so a target can show it reaches the resolvers at all).
+fn exercise(r: Result<foamdem::scene::Scene, foamdem::scene::SceneError>) -> bool {
     match r {
         Ok(s) => {
             let _ = s.summary();
             assert!(s.memory_estimate().total() <= 64.0 * 1024.0 * 1024.0 + 1.0);
+            true
         }
-        Err(e) => assert!(!e.to_string().is_empty()),
+        Err(e) => {
+            assert!(!e.to_string().is_empty());
+            false
+        }
     }
 }
+
+/// Values of `key = value` lines of a scene (byte ranges), the places a value edit goes.
+fn value_spans(text: &str) -> Vec<std::ops::Range<usize>> {
+    let mut spans = Vec::new();
+    let mut at = 0;
+    for line in text.split_inclusive('\n') {
+        if let Some(eq) = line.find(" = ") {
+            let start = at + eq + 3;
+            let end = at + line.find(" #").unwrap_or(line.trim_end().len()).max(eq + 3);
+            if end > start {
+                spans.push(start..end);
+            }
+        }
+        at += line.len();
+    }
+    spans
+}
+
+static RESOLVED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 proptest! {
     #![proptest_config(config(300))]
@@ -86,6 +110,18 @@ proptest! {
         while !text.is_char_boundary(j) { j -= 1; }
         let edited = format!("{}{}{}", &text[..i], insert, &text[j..]);
         exercise(foamdem::scene::from_str(&edited, Path::new("fuzz.toml"), &[]));
+    }
+
+    #[test]
+    fn scene_values_replaced(scene in 0..SCENES.len(), which in any::<prop::sample::Index>(), v in value()) {
+        small_memory();
+        let text = SCENES[scene];
+        let spans = value_spans(text);
+        let r = spans[which.index(spans.len())].clone();
+        let edited = format!("{}{}{}", &text[..r.start], v, &text[r.end..]);
+        if exercise(foamdem::scene::from_str(&edited, Path::new("fuzz.toml"), &[])) {
+            RESOLVED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
     }
 
     #[test]
@@ -128,6 +164,30 @@ proptest! {
         let short = &good[..good.len().saturating_sub(cut + 1)];
         prop_assert!(sealed::unseal(short, b"FDCHECK3", p, "checkpoint").is_err());
     }
+}
+
+/// The value edits reach the resolvers: a fair share of them resolve to a scene (the rest
+/// are refused), so the targets above test resolution, not only the TOML parser.
+#[test]
+fn value_edits_reach_the_resolvers() {
+    small_memory();
+    let mut resolved = 0;
+    let mut total = 0;
+    for text in SCENES {
+        for r in value_spans(text) {
+            let original = &text[r.clone()];
+            // the same value written another way: still a valid scene
+            let same = match original.parse::<f64>() {
+                Ok(x) if original.contains('.') || original.contains('e') => format!("{x:e}"),
+                _ => original.to_string(),
+            };
+            let edited = format!("{}{}{}", &text[..r.start], same, &text[r.end..]);
+            total += 1;
+            resolved += exercise(foamdem::scene::from_str(&edited, Path::new("fuzz.toml"), &[])) as usize;
+        }
+    }
+    assert_eq!(resolved, total, "rewriting a value in exponent form changed whether a shipped scene resolves");
+    assert!(total > 60, "only {total} values found");
 }
 
 /// Random bytes behind a checkpoint's seal: the decoder refuses them without panicking.

@@ -400,23 +400,23 @@ impl NativeSolver {
     }
 }
 
-impl FluidSolver for NativeSolver {
-    fn grid(&self) -> &Grid {
-        &self.grid
-    }
+/// Adds the wall time since the last lap to a timing slot.
+struct Lap(std::time::Instant);
 
-    fn time(&self) -> f64 {
-        self.time
+impl Lap {
+    fn add(&mut self, slot: &mut f64) {
+        let now = std::time::Instant::now();
+        *slot += (now - self.0).as_secs_f64();
+        self.0 = now;
     }
+}
 
-    fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport {
-        let n = self.grid.n_cells();
-        let s = self.settings.clone();
-        let rho = s.density;
-        let inv_h = self.h.map(|h| 1.0 / h);
-        let mut clock = std::time::Instant::now();
-        let mut w = std::mem::take(&mut self.work);
-        w.resize(n);
+/// The steps of [`FluidSolver::advance`].
+impl NativeSolver {
+    /// Rotate the time levels, take the new eps and its time derivative; returns the BDF2
+    /// (or Euler) coefficients of d/dt: a0 x^(n+1) + a1 x^n + a2 x^(n-1).
+    fn begin_step(&mut self, input: &FluidInput, dt: f64, w: &mut Workspace) -> (f64, f64, f64) {
+        let s = &self.settings;
         // rotate time levels
         std::mem::swap(&mut self.eps_old2, &mut self.eps_old);
         std::mem::swap(&mut self.eps_old, &mut self.eps);
@@ -438,6 +438,16 @@ impl FluidSolver for NativeSolver {
         } else {
             w.deps_dt.iter_mut().for_each(|v| *v = 0.0);
         }
+        (a0, a1, a2)
+    }
+
+    /// The parts of the momentum equation that the outer correctors do not change: face
+    /// eps, the old time levels, the coupling force and the body force (b_base), the
+    /// viscous links and the diagonal without relaxation (ap_base), with the wall rows.
+    fn assemble_fixed(&mut self, input: &FluidInput, (a0, a1, a2): (f64, f64, f64), w: &mut Workspace) {
+        let n = self.grid.n_cells();
+        let s = &self.settings;
+        let rho = s.density;
         let body = match s.mixture_density {
             Some(rho_mix) => s.gravity * (rho - rho_mix),
             None => s.gravity * rho,
@@ -496,141 +506,201 @@ impl FluidSolver for NativeSolver {
                 }
             }
         }
-        let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
-        let dims = self.grid.dims;
-        let mut lap = |slot: &mut f64| {
-            let now = std::time::Instant::now();
-            *slot += (now - clock).as_secs_f64();
-            clock = now;
-        };
+    }
+
+    /// Momentum predictor: the three components are independent; their CG runs as one
+    /// stacked solve so that the work balances over any number of threads.
+    fn momentum_predictor(
+        &mut self,
+        w: &mut Workspace,
+        alpha_u: f64,
+        report: &mut StepReport,
+        lap: &mut Lap,
+        timing: &mut NativeTiming,
+    ) {
+        let n = self.grid.n_cells();
+        let (rho, dims) = (self.settings.density, self.grid.dims);
+        let inv_h = self.h.map(|h| 1.0 / h);
+        for d in 0..3 {
+            self.convection(d, &mut w.flux, &mut w.conv[d]);
+        }
+        for d in 0..3 {
+            let (conv, rhs) = (&w.conv[d], &mut w.rhs[d]);
+            let (u, p, minus, boundary) = (&self.u[d], &self.p, &self.minus[d], &self.boundary);
+            let (e, ap_base, b_base) = (&w.eps_f[d], &w.ap_base[d], &w.b_base[d]);
+            let ih = inv_h[d];
+            (
+                w.a_p[d].par_chunks_mut(par::CHUNK),
+                w.b[d].par_chunks_mut(par::CHUNK),
+                rhs.par_chunks_mut(par::CHUNK),
+                w.inv_ap[d].par_chunks_mut(par::CHUNK),
+            )
+                .into_par_iter()
+                .enumerate()
+                .for_each(|(chunk, (ap_d, b_d, rhs, inv_ap))| {
+                    for o in 0..ap_d.len() {
+                        let c = chunk * par::CHUNK + o;
+                        if boundary[c] & (1 << d) != 0 {
+                            // an identity row: u = 0 on the wall
+                            (ap_d[o], b_d[o], rhs[o], inv_ap[o]) = (1.0, 0.0, 0.0, 1.0);
+                            continue;
+                        }
+                        let ap = ap_base[c];
+                        ap_d[o] = ap / alpha_u;
+                        inv_ap[o] = alpha_u / ap;
+                        b_d[o] = b_base[c] - rho * conv[c] + (1.0 - alpha_u) / alpha_u * ap * u[c];
+                        let grad_p = (p[c] - p[minus[c] as usize]) * ih;
+                        rhs[o] = b_d[o] - e[c] * grad_p;
+                    }
+                });
+            for c in (0..n).filter(|&c| self.boundary[c] & (1 << d) != 0) {
+                self.u[d][c] = 0.0;
+            }
+        }
+        lap.add(&mut timing.momentum_assembly);
+        {
+            let ops: Vec<stencil::LowLinks> = (0..3)
+                .map(|d| stencil::LowLinks {
+                    dims,
+                    diag: &w.a_p[d],
+                    link: [&w.visc[d][0], &w.visc[d][1], &w.visc[d][2]],
+                })
+                .collect();
+            let rhs: Vec<&[f64]> = w.rhs.iter().map(|v| v.as_slice()).collect();
+            let [u0, u1, u2] = &mut self.u;
+            let its = stencil::solve_jacobi_cg(
+                &ops,
+                &rhs,
+                &mut [u0, u1, u2],
+                &mut w.cg,
+                self.settings.momentum_tolerance,
+                500,
+            );
+            report.momentum_iterations.extend(its);
+        }
+        lap.add(&mut timing.momentum_solve);
+    }
+
+    /// The pressure equation's coefficients for this outer corrector: eps_f^2 / a_P, and
+    /// eps_f / a_P for the velocity correction (0 on wall faces).
+    fn set_pressure_coefficients(&mut self, w: &mut Workspace) {
+        for d in 0..3 {
+            let (e, inv_ap, boundary) = (&w.eps_f[d], &w.inv_ap[d], &self.boundary);
+            par::fill(&mut w.coef[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * e[c] * inv_ap[c] });
+            par::fill(&mut w.e_over_ap[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * inv_ap[c] });
+        }
+        self.pressure.set_coefficients([&w.coef[0], &w.coef[1], &w.coef[2]]);
+    }
+
+    /// One pressure corrector: HbyA from the current velocity, the pressure equation
+    /// A p = -(div(eps HbyA) + d eps/dt), the relaxed pressure (not on the last outer
+    /// corrector) and the corrected face velocities.
+    fn pressure_corrector(
+        &mut self,
+        w: &mut Workspace,
+        last: bool,
+        final_solve: bool,
+        report: &mut StepReport,
+        lap: &mut Lap,
+        timing: &mut NativeTiming,
+    ) {
+        let (s, dims) = (self.settings.clone(), self.grid.dims);
+        let inv_h = self.h.map(|h| 1.0 / h);
+        for d in 0..3 {
+            let op = stencil::LowLinks { dims, diag: &w.a_p[d], link: [&w.visc[d][0], &w.visc[d][1], &w.visc[d][2]] };
+            // HbyA = (b + sum of links x neighbours) / a_P; 0 on a wall face: b = 0 there,
+            // its links to interior nodes are removed, and the nodes it still links to
+            // are wall faces too, held at u = 0
+            let (u, bd, inv_ap) = (&self.u[d], &w.b[d], &w.inv_ap[d]);
+            let groups = &w.groups;
+            let mut parts = Vec::with_capacity(groups.len());
+            let mut rest = w.hbya[d].as_mut_slice();
+            for g in groups {
+                let (head, tail) = rest.split_at_mut(g.len());
+                parts.push((g.clone(), head));
+                rest = tail;
+            }
+            parts.into_par_iter().for_each(|(g, out)| {
+                op.map_range(u, g, out, |c, _, links| (bd[c] + links) * inv_ap[c]);
+            });
+        }
+        // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad)
+        {
+            let (eps_f, hbya, plus, deps_dt) = (&w.eps_f, &w.hbya, &self.plus, &w.deps_dt);
+            par::fill(&mut w.p_rhs, |c| {
+                let mut div = deps_dt[c];
+                for d in 0..3 {
+                    let cp = plus[d][c] as usize;
+                    div += (eps_f[d][cp] * hbya[d][cp] - eps_f[d][c] * hbya[d][c]) * inv_h[d];
+                }
+                -div
+            });
+        }
+        self.pressure.relative_tolerance = s.pressure_tolerance;
+        let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
+        lap.add(&mut timing.pressure_assembly);
+        let (it, res, mean) = self.pressure.solve_with(&w.p_rhs, &mut self.p, rel);
+        lap.add(&mut timing.pressure_solve);
+        report.pressure_iterations.push(it);
+        report.pressure_residuals.push(res);
+        report.pressure_rhs_mean = report.pressure_rhs_mean.max(mean.abs());
+        if !last {
+            let (p_prev, alpha_p) = (&w.p_prev, s.pressure_relaxation);
+            self.p.par_chunks_mut(par::CHUNK).enumerate().for_each(|(k, part)| {
+                for (o, p) in part.iter_mut().enumerate() {
+                    let pp = p_prev[k * par::CHUNK + o];
+                    *p = pp + alpha_p * (*p - pp);
+                }
+            });
+        }
+        for d in 0..3 {
+            let (p, minus, ih) = (&self.p, &self.minus[d], inv_h[d]);
+            let (hb, eap) = (&w.hbya[d], &w.e_over_ap[d]);
+            // e_over_ap and hbya are 0 on wall faces
+            par::fill(&mut self.u[d], |c| hb[c] - eap[c] * ((p[c] - p[minus[c] as usize]) * ih));
+        }
+    }
+}
+
+impl FluidSolver for NativeSolver {
+    fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// One PIMPLE step (docs/fluid.md): the parts of the momentum equation fixed over the
+    /// step, then per outer corrector the momentum predictor (UEqn.H in foamdemFoam) and the
+    /// pressure correctors (pEqn.H).
+    fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport {
+        let s = self.settings.clone();
+        let mut w = std::mem::take(&mut self.work);
+        w.resize(self.grid.n_cells());
+        let mut lap = Lap(std::time::Instant::now());
         let mut timing = self.timing;
-        lap(&mut timing.setup);
+        let a = self.begin_step(input, dt, &mut w);
+        self.assemble_fixed(input, a, &mut w);
+        let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
+        lap.add(&mut timing.setup);
         for outer in 0..s.outer_correctors {
             let last = outer + 1 == s.outer_correctors;
-            let alpha_u = if last { 1.0 } else { s.velocity_relaxation };
             w.p_prev.copy_from_slice(&self.p);
-            // momentum predictor: the three components are independent; their CG runs as
-            // one stacked solve so that the work balances over any number of threads
-            for d in 0..3 {
-                self.convection(d, &mut w.flux, &mut w.conv[d]);
-            }
-            for d in 0..3 {
-                let (conv, rhs) = (&w.conv[d], &mut w.rhs[d]);
-                let (u, p, minus, boundary) = (&self.u[d], &self.p, &self.minus[d], &self.boundary);
-                let (e, ap_base, b_base) = (&w.eps_f[d], &w.ap_base[d], &w.b_base[d]);
-                let ih = inv_h[d];
-                (
-                    w.a_p[d].par_chunks_mut(par::CHUNK),
-                    w.b[d].par_chunks_mut(par::CHUNK),
-                    rhs.par_chunks_mut(par::CHUNK),
-                    w.inv_ap[d].par_chunks_mut(par::CHUNK),
-                )
-                    .into_par_iter()
-                    .enumerate()
-                    .for_each(|(chunk, (ap_d, b_d, rhs, inv_ap))| {
-                        for o in 0..ap_d.len() {
-                            let c = chunk * par::CHUNK + o;
-                            if boundary[c] & (1 << d) != 0 {
-                                // an identity row: u = 0 on the wall
-                                (ap_d[o], b_d[o], rhs[o], inv_ap[o]) = (1.0, 0.0, 0.0, 1.0);
-                                continue;
-                            }
-                            let ap = ap_base[c];
-                            ap_d[o] = ap / alpha_u;
-                            inv_ap[o] = alpha_u / ap;
-                            b_d[o] = b_base[c] - rho * conv[c] + (1.0 - alpha_u) / alpha_u * ap * u[c];
-                            let grad_p = (p[c] - p[minus[c] as usize]) * ih;
-                            rhs[o] = b_d[o] - e[c] * grad_p;
-                        }
-                    });
-                for c in (0..n).filter(|&c| self.boundary[c] & (1 << d) != 0) {
-                    self.u[d][c] = 0.0;
-                }
-            }
-            lap(&mut timing.momentum_assembly);
-            {
-                let ops: Vec<stencil::LowLinks> = (0..3)
-                    .map(|d| stencil::LowLinks {
-                        dims,
-                        diag: &w.a_p[d],
-                        link: [&w.visc[d][0], &w.visc[d][1], &w.visc[d][2]],
-                    })
-                    .collect();
-                let rhs: Vec<&[f64]> = w.rhs.iter().map(|v| v.as_slice()).collect();
-                let [u0, u1, u2] = &mut self.u;
-                let its = stencil::solve_jacobi_cg(&ops, &rhs, &mut [u0, u1, u2], &mut w.cg, s.momentum_tolerance, 500);
-                report.momentum_iterations.extend(its);
-            }
-            lap(&mut timing.momentum_solve);
-            // pressure correctors: coefficient eps_f^2 / a_P, and eps_f / a_P for the correction
-            for d in 0..3 {
-                let (e, inv_ap, boundary) = (&w.eps_f[d], &w.inv_ap[d], &self.boundary);
-                par::fill(&mut w.coef[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * e[c] * inv_ap[c] });
-                par::fill(&mut w.e_over_ap[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * inv_ap[c] });
-            }
-            self.pressure.set_coefficients([&w.coef[0], &w.coef[1], &w.coef[2]]);
+            self.momentum_predictor(
+                &mut w,
+                if last { 1.0 } else { s.velocity_relaxation },
+                &mut report,
+                &mut lap,
+                &mut timing,
+            );
+            self.set_pressure_coefficients(&mut w);
             for corrector in 0..s.pressure_correctors {
                 let final_solve = last && corrector + 1 == s.pressure_correctors;
-                for d in 0..3 {
-                    let op = stencil::LowLinks {
-                        dims,
-                        diag: &w.a_p[d],
-                        link: [&w.visc[d][0], &w.visc[d][1], &w.visc[d][2]],
-                    };
-                    // HbyA = (b + sum of links x neighbours) / a_P; 0 on a wall face: b = 0 there,
-                    // its links to interior nodes are removed, and the nodes it still links to
-                    // are wall faces too, held at u = 0
-                    let (u, bd, inv_ap) = (&self.u[d], &w.b[d], &w.inv_ap[d]);
-                    let groups = &w.groups;
-                    let mut parts = Vec::with_capacity(groups.len());
-                    let mut rest = w.hbya[d].as_mut_slice();
-                    for g in groups {
-                        let (head, tail) = rest.split_at_mut(g.len());
-                        parts.push((g.clone(), head));
-                        rest = tail;
-                    }
-                    parts.into_par_iter().for_each(|(g, out)| {
-                        op.map_range(u, g, out, |c, _, links| (bd[c] + links) * inv_ap[c]);
-                    });
-                }
-                // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad)
-                {
-                    let (eps_f, hbya, plus, deps_dt) = (&w.eps_f, &w.hbya, &self.plus, &w.deps_dt);
-                    par::fill(&mut w.p_rhs, |c| {
-                        let mut div = deps_dt[c];
-                        for d in 0..3 {
-                            let cp = plus[d][c] as usize;
-                            div += (eps_f[d][cp] * hbya[d][cp] - eps_f[d][c] * hbya[d][c]) * inv_h[d];
-                        }
-                        -div
-                    });
-                }
-                self.pressure.relative_tolerance = s.pressure_tolerance;
-                let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
-                lap(&mut timing.pressure_assembly);
-                let (it, res, mean) = self.pressure.solve_with(&w.p_rhs, &mut self.p, rel);
-                lap(&mut timing.pressure_solve);
-                report.pressure_iterations.push(it);
-                report.pressure_residuals.push(res);
-                report.pressure_rhs_mean = report.pressure_rhs_mean.max(mean.abs());
-                if !last {
-                    let (p_prev, alpha_p) = (&w.p_prev, s.pressure_relaxation);
-                    self.p.par_chunks_mut(par::CHUNK).enumerate().for_each(|(k, part)| {
-                        for (o, p) in part.iter_mut().enumerate() {
-                            let pp = p_prev[k * par::CHUNK + o];
-                            *p = pp + alpha_p * (*p - pp);
-                        }
-                    });
-                }
-                for d in 0..3 {
-                    let (p, minus, ih) = (&self.p, &self.minus[d], inv_h[d]);
-                    let (hb, eap) = (&w.hbya[d], &w.e_over_ap[d]);
-                    // e_over_ap and hbya are 0 on wall faces
-                    par::fill(&mut self.u[d], |c| hb[c] - eap[c] * ((p[c] - p[minus[c] as usize]) * ih));
-                }
+                self.pressure_corrector(&mut w, last, final_solve, &mut report, &mut lap, &mut timing);
             }
             report.outer_iterations += 1;
-            lap(&mut timing.pressure_assembly);
+            lap.add(&mut timing.pressure_assembly);
         }
         self.timing = timing;
         report.continuity_error = self.continuity_error(&w.deps_dt, &w.hbya);

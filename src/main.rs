@@ -424,6 +424,12 @@ fn check(scene: &Option<PathBuf>, set: &[String]) -> Outcome {
     let s = load_scene(scene, set)?;
     s.check_output_directory()?;
     print!("{}", s.summary());
+    if let Some(scene::FluidChoice::OpenFoam { .. }) = s.coupling.as_ref().map(|c| &c.fluid_solver) {
+        match foamdem::fluid::openfoam::find_installation() {
+            Ok(i) => println!("openfoam     solver {}", i.solver.display()),
+            Err(e) => println!("openfoam     NOT READY: {e}"),
+        }
+    }
     println!("ok");
     Ok(())
 }
@@ -663,7 +669,7 @@ fn picture(snapshot: &std::path::Path, out: Option<PathBuf>) -> Outcome {
 
 fn drag_table(law: &str, phi: &[f64], scene: &Option<PathBuf>, json: bool) -> Outcome {
     let l = drag::law_by_name(law).ok_or_else(|| {
-        Failure::Input(format!("--law {law:?}: unknown drag law; one of {}", drag::LAW_NAMES.join(", ")))
+        Failure::Input(format!("--law {law:?}: unknown drag law; one of {}", drag::law_names().join(", ")))
     })?;
     let (d, rho_p, fluid, g) = match scene {
         None => (75e-6, 1500.0, drag::Fluid { density: 1.3, viscosity: 1.8e-5 }, 9.81),

@@ -77,6 +77,44 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     h.max(1)
 }
 
+/// A run-time-selectable model (a drag law, a mapping kernel): its scene name and its
+/// constructor. Models are listed in one table per kind, so adding one is its file and one
+/// table entry; a scene stores the checked choice, not a name to look up again.
+pub struct Choice<T: ?Sized + 'static> {
+    pub name: &'static str,
+    pub build: fn() -> Box<T>,
+}
+
+impl<T: ?Sized + 'static> Choice<T> {
+    /// The entry of `table` named `name`.
+    pub fn find(table: &'static [Choice<T>], name: &str) -> Option<&'static Choice<T>> {
+        table.iter().find(|c| c.name == name)
+    }
+
+    /// The names of `table`, for messages ("one of ...").
+    pub fn names(table: &'static [Choice<T>]) -> Vec<&'static str> {
+        table.iter().map(|c| c.name).collect()
+    }
+}
+
+impl<T: ?Sized> std::fmt::Debug for Choice<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name)
+    }
+}
+
+impl<T: ?Sized> std::fmt::Display for Choice<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name)
+    }
+}
+
+impl<T: ?Sized> PartialEq for Choice<T> {
+    fn eq(&self, other: &Self) -> bool {
+        self.name == other.name
+    }
+}
+
 /// Complementary error function, fractional error below 1.2e-7 everywhere (the Chebyshev
 /// fit of Press et al., Numerical Recipes, 2nd ed., section 6.2). Used for the share of a
 /// truncated lognormal size distribution, where that accuracy is ample.

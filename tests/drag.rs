@@ -14,7 +14,7 @@ const RHO_P: f64 = 1500.0;
 const G: f64 = 9.81;
 
 fn all_laws() -> Vec<Box<dyn DragLaw>> {
-    drag::LAW_NAMES.iter().map(|n| drag::law_by_name(n).unwrap()).collect()
+    drag::LAWS.iter().map(|c| (c.build)()).collect()
 }
 
 /// phi -> 0 and Re -> 0: every law tends to Stokes drag, beta = 18 mu / d^2

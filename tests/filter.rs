@@ -377,7 +377,7 @@ fn scene_filtered_correction_is_the_published_closure() {
     let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/default.toml"));
     let s = scene::from_str(&text, path, &["fluid.filtered_correction=\"radl-sundaresan\"".into()]).unwrap();
     assert!(s.summary().contains("filtered drag correction radl-sundaresan on beetstra"));
-    let law = s.coupling_drag_law().unwrap();
+    let law = foamdem::coupling::coupling_drag_law(&s).unwrap();
     assert_eq!(law.microscopic_name(), "beetstra");
     let fluid = s.fluid.as_ref().unwrap();
     let u_wy = fluid.terminal_velocity_wen_yu;
@@ -412,7 +412,7 @@ fn scene_filtered_correction_is_the_published_closure() {
         "fluid.filter_size_in_cells=2.0".into(),
     ];
     let s = scene::from_str(&text, &scene_path, &sets).unwrap();
-    let got = s.coupling_drag_law().unwrap().beta(0.05, 0.1, D, &fluid.fluid) / micro;
+    let got = foamdem::coupling::coupling_drag_law(&s).unwrap().beta(0.05, 0.1, D, &fluid.fluid) / micro;
     let factor = 1.0 - 0.5 / (1.0 + 2.0 * lc / (2.0 * cell));
     assert!((got - factor).abs() < 1e-12, "{got} vs {factor}");
     // refusals name the key

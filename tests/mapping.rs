@@ -9,7 +9,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use std::f64::consts::PI;
 
 fn kernels() -> Vec<Box<dyn Kernel>> {
-    KERNEL_NAMES.iter().map(|n| kernel_by_name(n).unwrap()).collect()
+    KERNELS.iter().map(|c| (c.build)()).collect()
 }
 
 fn volume(r: f64) -> f64 {

@@ -152,7 +152,7 @@ fn accepted_but_wrong_inputs_are_refused_by_name() {
     let set = vec!["fluid={viscosity=2e-5}".to_string()];
     let s = scene::from_str(default, &path, &set).unwrap();
     let f = s.fluid.unwrap();
-    assert_eq!((f.fluid.density, f.fluid.viscosity, f.drag_law.as_str()), (1.3, 2e-5, "beetstra"));
+    assert_eq!((f.fluid.density, f.fluid.viscosity, f.drag_law.name), (1.3, 2e-5, "beetstra"));
 
     // particles from a file: outside a walled box, or on top of each other
     let dir = tempfile::tempdir().unwrap();

@@ -60,8 +60,8 @@ pub fn run(
         let mut sim = CoupledSimulation::new(
             dem,
             fluid,
-            crate::mapping::kernel_by_name(&spec.kernel).unwrap(),
-            scene.coupling_drag_law().unwrap(),
+            (spec.kernel.build)(),
+            crate::coupling::coupling_drag_law(&scene).unwrap(),
             gas.fluid,
             spec.mode,
             spec.substeps,

@@ -36,7 +36,7 @@ pub struct MappingBenchResult {
 
 pub fn run(cfg: &MappingBenchConfig) -> Result<MappingBenchResult, String> {
     let kernel = mapping::kernel_by_name(&cfg.kernel)
-        .ok_or_else(|| format!("--kernel {:?}: one of {}", cfg.kernel, mapping::KERNEL_NAMES.join(", ")))?;
+        .ok_or_else(|| format!("--kernel {:?}: one of {}", cfg.kernel, mapping::kernel_names().join(", ")))?;
     let d = 75e-6;
     let h = 3.33 * d;
     let length = Vector3::new(cfg.cells[0] as f64 * h, cfg.cells[1] as f64 * h, cfg.cells[2] as f64 * h);

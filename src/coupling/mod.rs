@@ -105,6 +105,30 @@ fn series_row(dem: &Dem, p0: nalgebra::Vector3<f64>, scale: f64) -> Vec<f64> {
     ]
 }
 
+/// The drag law the coupling evaluates: the microscopic `fluid.drag_law`, wrapped in the
+/// scene's filtered correction if it asks for one (its filter size in fluid cells).
+/// None for a scene without a gas.
+pub fn coupling_drag_law(scene: &Scene) -> Option<Box<dyn crate::drag::DragLaw>> {
+    use crate::drag::filtered::{stokes_settling_velocity, FilterSetup, Filtered};
+    let f = scene.fluid.as_ref()?;
+    let base = (f.drag_law.build)();
+    let (Some(spec), Some(c)) = (&f.filtered, &scene.coupling) else {
+        return Some(base);
+    };
+    let l = scene.domain.length;
+    let cell = (l.x * l.y * l.z / (c.cells[0] * c.cells[1] * c.cells[2]) as f64).cbrt();
+    let (d, g) = (scene.particles.mean_diameter, scene.gravity.norm());
+    let setup = FilterSetup {
+        filter_size: spec.filter_size_in_cells * cell,
+        diameter: d,
+        froude: f.terminal_velocity_wen_yu.powi(2) / (g * d),
+        settling_velocity: stokes_settling_velocity(d, scene.particles.density, &f.fluid, g),
+        gravity: g,
+        coefficients: spec.coefficients.clone(),
+    };
+    Some(Box::new(Filtered::new(base, (spec.model.build)(&setup))))
+}
+
 /// Run a scene to its end, writing its outputs, with a progress bar if asked.
 pub fn run(scene: &Scene, progress: bool) -> anyhow::Result<RunReport> {
     run_with(scene, &RunOptions::with_progress(progress))

@@ -416,12 +416,12 @@ fn build_simulation(scene: &Scene, spec: &CouplingSpec) -> anyhow::Result<(Coupl
     let grid = Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
     let settings = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
     let (fluid, fluid_name) = build_fluid(scene, spec, grid.clone(), settings)?;
-    let kernel = crate::mapping::kernel_by_name(&spec.kernel).expect("checked by the scene");
+    let kernel = (spec.kernel.build)();
     let mut sim = CoupledSimulation::new(
         dem,
         fluid,
         kernel,
-        scene.coupling_drag_law().expect("checked by the scene"),
+        super::coupling_drag_law(scene).expect("a coupled scene has a gas"),
         gas.fluid,
         spec.mode,
         spec.substeps,
@@ -488,7 +488,7 @@ pub(super) fn run_coupled(
     let gas = scene.fluid.as_ref().expect("a coupled scene has a gas");
     let (u_t, g) = (gas.terminal_velocity, scene.gravity.norm());
     let g_dir = scene.gravity / g;
-    let law = crate::drag::law_by_name(&gas.drag_law).expect("checked by the scene");
+    let law = (gas.drag_law.build)();
     let d = scene.particles.mean_diameter;
     let w_hom = crate::drag::homogeneous_slip(
         law.as_ref(),

@@ -115,6 +115,77 @@ impl RadlSundaresanCoefficients {
     }
 }
 
+/// What a filtered correction is built from: the filter size and the particle scales of
+/// the scene (docs/physics.md section 5).
+#[derive(Clone, Debug)]
+pub struct FilterSetup {
+    /// Delta_f (m)
+    pub filter_size: f64,
+    /// d_p (m)
+    pub diameter: f64,
+    /// Fr_p = u_t^2 / (g d_p) with the Wen-Yu u_t
+    pub froude: f64,
+    /// Stokes settling velocity v_t (m/s)
+    pub settling_velocity: f64,
+    /// |g| (m/s^2)
+    pub gravity: f64,
+    /// Radl-Sundaresan coefficients from a file (`None`: the published ones)
+    pub coefficients: Option<RadlSundaresanCoefficients>,
+}
+
+/// A filtered correction by scene name (`fluid.filtered_correction`), and whether it reads
+/// coefficients from a file (`fluid.filtered_coefficients`).
+pub struct CorrectionChoice {
+    pub name: &'static str,
+    pub takes_coefficients: bool,
+    pub build: fn(&FilterSetup) -> Box<dyn FilteredCorrection>,
+}
+
+impl std::fmt::Debug for CorrectionChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name)
+    }
+}
+
+impl std::fmt::Display for CorrectionChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name)
+    }
+}
+
+fn radl_sundaresan(s: &FilterSetup, variant: RadlSundaresanVariant) -> Box<dyn FilteredCorrection> {
+    let c = s.coefficients.clone().unwrap_or_else(|| RadlSundaresanCoefficients::published(variant));
+    Box::new(RadlSundaresan::new(c, s.diameter, s.froude, s.filter_size))
+}
+
+/// The filtered corrections: adding one is its type in this file and one entry here.
+pub const CORRECTIONS: &[CorrectionChoice] = &[
+    CorrectionChoice {
+        name: "radl-sundaresan",
+        takes_coefficients: true,
+        build: |s| radl_sundaresan(s, RadlSundaresanVariant::Continuous),
+    },
+    CorrectionChoice {
+        name: "radl-sundaresan-alternative",
+        takes_coefficients: false,
+        build: |s| radl_sundaresan(s, RadlSundaresanVariant::Alternative),
+    },
+    CorrectionChoice {
+        name: "igci2012",
+        takes_coefficients: false,
+        build: |s| Box::new(Igci2012::new(s.filter_size, s.settling_velocity, s.gravity)),
+    },
+    CorrectionChoice {
+        name: "sarkar2016",
+        takes_coefficients: false,
+        build: |s| Box::new(Sarkar2016::new(s.filter_size, s.settling_velocity, s.gravity)),
+    },
+];
+
+pub fn correction_choice(name: &str) -> Option<&'static CorrectionChoice> {
+    CORRECTIONS.iter().find(|c| c.name == name)
+}
+
 /// The multiplier that turns a microscopic beta into a filtered one.
 pub trait FilteredCorrection: Send + Sync + std::fmt::Debug {
     fn name(&self) -> String;

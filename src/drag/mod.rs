@@ -11,6 +11,7 @@ pub mod forces;
 pub mod laws;
 pub mod solve;
 
+use crate::util::Choice;
 pub use solve::{homogeneous_slip, suspension_table, terminal_velocity, SuspensionTable};
 
 /// Gas properties.
@@ -83,21 +84,33 @@ pub fn cd_schiller_naumann(re: f64) -> f64 {
 }
 
 /// All laws by their scene name.
-pub const LAW_NAMES: &[&str] =
-    &["beetstra", "wen-yu", "gidaspow", "di-felice", "koch-hill", "tenneti", "tang", "schiller-naumann"];
+/// The drag laws, by scene name (`fluid.drag_law`): adding one is its file under laws/
+/// and one entry here.
+pub const LAWS: &[Choice<dyn DragLaw>] = &[
+    Choice { name: "beetstra", build: || Box::new(laws::Beetstra) },
+    Choice { name: "wen-yu", build: || Box::new(laws::WenYu) },
+    Choice { name: "gidaspow", build: || Box::new(laws::Gidaspow) },
+    Choice { name: "di-felice", build: || Box::new(laws::DiFelice) },
+    Choice { name: "koch-hill", build: || Box::new(laws::KochHill) },
+    Choice { name: "tenneti", build: || Box::new(laws::Tenneti) },
+    Choice { name: "tang", build: || Box::new(laws::Tang) },
+    Choice { name: "schiller-naumann", build: || Box::new(laws::SchillerNaumann) },
+];
 
-/// Run-time selection: one scene key picks the law.
+/// A checked choice of drag law.
+pub type LawChoice = &'static Choice<dyn DragLaw>;
+
+/// The choice named `name` (one scene key picks the law).
+pub fn law_choice(name: &str) -> Option<LawChoice> {
+    Choice::find(LAWS, name)
+}
+
+/// Run-time selection: the law named `name`.
 pub fn law_by_name(name: &str) -> Option<Box<dyn DragLaw>> {
-    use laws::*;
-    Some(match name {
-        "beetstra" => Box::new(Beetstra),
-        "wen-yu" => Box::new(WenYu),
-        "gidaspow" => Box::new(Gidaspow),
-        "di-felice" => Box::new(DiFelice),
-        "koch-hill" => Box::new(KochHill),
-        "tenneti" => Box::new(Tenneti),
-        "tang" => Box::new(Tang),
-        "schiller-naumann" => Box::new(SchillerNaumann),
-        _ => return None,
-    })
+    law_choice(name).map(|c| (c.build)())
+}
+
+/// The names of [`LAWS`].
+pub fn law_names() -> Vec<&'static str> {
+    Choice::names(LAWS)
 }

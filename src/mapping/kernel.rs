@@ -124,14 +124,24 @@ impl Kernel for Quartic {
     }
 }
 
-/// Run-time selection by the scene's name.
-pub fn kernel_by_name(name: &str) -> Option<Box<dyn Kernel>> {
-    Some(match name {
-        "centre" => Box::new(Centre),
-        "trilinear" => Box::new(Trilinear),
-        "quartic" => Box::new(Quartic),
-        _ => return None,
-    })
+/// The mapping kernels, by scene name (`coupling.kernel`).
+pub const KERNELS: &[crate::util::Choice<dyn Kernel>] = &[
+    crate::util::Choice { name: "centre", build: || Box::new(Centre) },
+    crate::util::Choice { name: "trilinear", build: || Box::new(Trilinear) },
+    crate::util::Choice { name: "quartic", build: || Box::new(Quartic) },
+];
+
+/// A checked choice of kernel.
+pub type KernelChoice = &'static crate::util::Choice<dyn Kernel>;
+
+pub fn kernel_choice(name: &str) -> Option<KernelChoice> {
+    crate::util::Choice::find(KERNELS, name)
 }
 
-pub const KERNEL_NAMES: &[&str] = &["centre", "trilinear", "quartic"];
+pub fn kernel_by_name(name: &str) -> Option<Box<dyn Kernel>> {
+    kernel_choice(name).map(|c| (c.build)())
+}
+
+pub fn kernel_names() -> Vec<&'static str> {
+    crate::util::Choice::names(KERNELS)
+}

@@ -9,4 +9,6 @@ pub mod kernel;
 pub use deposit::{deposit, CouplingFields, ParticleSample};
 pub use grid::Grid;
 pub use interpolate::{interpolate_scalars, interpolate_vectors, CornerTable};
-pub use kernel::{kernel_by_name, Centre, Kernel, Quartic, Trilinear, KERNEL_NAMES};
+pub use kernel::{
+    kernel_by_name, kernel_choice, kernel_names, Centre, Kernel, KernelChoice, Quartic, Trilinear, KERNELS,
+};

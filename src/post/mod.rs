@@ -133,7 +133,7 @@ impl Accumulated {
             .or(s.drag_law.clone())
             .ok_or("the snapshots (format version 1) do not name their drag law: give --law".to_string())?;
         if crate::drag::law_by_name(&name).is_none() {
-            return Err(format!("drag law `{name}`: not one of {}", crate::drag::LAW_NAMES.join(", ")));
+            return Err(format!("drag law `{name}`: not one of {}", crate::drag::law_names().join(", ")));
         }
         let g = nalgebra::Vector3::from(s.gravity).norm();
         let d = s.diameter.iter().sum::<f64>() / s.diameter.len().max(1) as f64;

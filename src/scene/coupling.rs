@@ -88,13 +88,13 @@ pub(super) fn resolve(
     if d_max / h_min > 14.0 {
         return Err(src.error_key("coupling.cells", format!("fluid cells of {h_min:.3e} m are smaller than a 14th of a particle ({d_max:.3e} m): the mapping kernels handle at most 16 cells per particle and axis")));
     }
-    if crate::mapping::kernel_by_name(&c.kernel).is_none() {
-        return Err(src.error(
+    let kernel = crate::mapping::kernel_choice(&c.kernel).ok_or_else(|| {
+        src.error(
             "coupling.kernel",
             format!("{:?}", c.kernel),
-            format!("one of {}", crate::mapping::KERNEL_NAMES.join(", ")),
-        ));
-    }
+            format!("one of {}", crate::mapping::kernel_names().join(", ")),
+        )
+    })?;
     let courant = match (c.fluid_step, c.courant) {
         (Some(_), Some(_)) => {
             return Err(src.error_key(
@@ -209,7 +209,7 @@ pub(super) fn resolve(
         fluid_solver,
         mode,
         cells,
-        kernel: c.kernel.clone(),
+        kernel,
         substeps,
         courant,
         fluid: settings,

@@ -2,7 +2,7 @@
 //! every scale (t*, gamma*), and the filtered drag correction a coarse-grid scene asks for.
 
 use super::file::{self, SceneFile};
-use super::{positive, FilteredSpec, FluidSpec, SceneError, Source, FILTERED_CORRECTIONS};
+use super::{positive, FilteredSpec, FluidSpec, SceneError, Source};
 use crate::drag::{self, Fluid};
 use std::path::Path;
 
@@ -83,13 +83,14 @@ pub(super) fn resolve(
     let fluid = match fluid {
         None => None,
         Some((fl, law_name)) => {
-            let law = drag::law_by_name(&law_name).ok_or_else(|| {
+            let choice = drag::law_choice(&law_name).ok_or_else(|| {
                 src.error(
                     "fluid.drag_law",
                     format!("{law_name:?}"),
-                    format!("unknown drag law; one of {}", drag::LAW_NAMES.join(", ")),
+                    format!("unknown drag law; one of {}", drag::law_names().join(", ")),
                 )
             })?;
+            let law = (choice.build)();
             let (u_t, u_wy) = if g > 0.0 && density > fl.density {
                 let wy = drag::law_by_name("wen-yu").unwrap();
                 (
@@ -113,7 +114,7 @@ pub(super) fn resolve(
             }
             Some(FluidSpec {
                 fluid: fl,
-                drag_law: law_name,
+                drag_law: choice,
                 terminal_velocity: u_t,
                 terminal_velocity_wen_yu: u_wy,
                 filtered: filtered.clone(),
@@ -125,15 +126,9 @@ pub(super) fn resolve(
 
 /// `[fluid] filtered_correction`, `filtered_coefficients`, `filter_size_in_cells`.
 fn filtered_spec(src: &Source, f: &file::FluidFile) -> Result<Option<FilteredSpec>, SceneError> {
-    let model = f.filtered_correction.clone().unwrap_or_else(|| "none".into());
-    if !FILTERED_CORRECTIONS.contains(&model.as_str()) {
-        return Err(src.error(
-            "fluid.filtered_correction",
-            format!("{model:?}"),
-            format!("one of {}", FILTERED_CORRECTIONS.join(", ")),
-        ));
-    }
-    if model == "none" {
+    use drag::filtered::{correction_choice, CORRECTIONS};
+    let name = f.filtered_correction.clone().unwrap_or_else(|| "none".into());
+    if name == "none" {
         for (key, set) in [
             ("fluid.filtered_coefficients", f.filtered_coefficients.is_some()),
             ("fluid.filter_size_in_cells", f.filter_size_in_cells.is_some()),
@@ -144,6 +139,10 @@ fn filtered_spec(src: &Source, f: &file::FluidFile) -> Result<Option<FilteredSpe
         }
         return Ok(None);
     }
+    let model = correction_choice(&name).ok_or_else(|| {
+        let names: Vec<&str> = std::iter::once("none").chain(CORRECTIONS.iter().map(|c| c.name)).collect();
+        src.error("fluid.filtered_correction", format!("{name:?}"), format!("one of {}", names.join(", ")))
+    })?;
     let size = match f.filter_size_in_cells {
         Some(v) => positive(src, "fluid.filter_size_in_cells", v)?,
         None => 1.0,
@@ -151,7 +150,7 @@ fn filtered_spec(src: &Source, f: &file::FluidFile) -> Result<Option<FilteredSpe
     let (coefficients, coefficients_file) = match &f.filtered_coefficients {
         None => (None, None),
         Some(rel) => {
-            if model != "radl-sundaresan" {
+            if !model.takes_coefficients {
                 return Err(src.error(
                     "fluid.filtered_coefficients",
                     format!("{rel:?}"),

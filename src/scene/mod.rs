@@ -39,7 +39,7 @@ pub const WARN_STEP_FRACTION: f64 = 0.05;
 #[derive(Clone, Debug)]
 pub struct FluidSpec {
     pub fluid: Fluid,
-    pub drag_law: String,
+    pub drag_law: drag::LawChoice,
     /// single-particle terminal velocity of `drag_law` (m/s): the scale of t* and gamma*
     pub terminal_velocity: f64,
     /// terminal velocity with Wen-Yu / Schiller-Naumann, the scale of Re_p and Fr_p (docs/physics.md)
@@ -52,16 +52,12 @@ pub struct FluidSpec {
 /// The filtered drag correction a coarse-grid scene asks for.
 #[derive(Clone, Debug)]
 pub struct FilteredSpec {
-    /// one of [`FILTERED_CORRECTIONS`]
-    pub model: String,
+    pub model: &'static drag::filtered::CorrectionChoice,
     /// Radl-Sundaresan coefficients read from a file (`None`: the published ones)
     pub coefficients: Option<drag::filtered::RadlSundaresanCoefficients>,
     pub coefficients_file: Option<PathBuf>,
     pub filter_size_in_cells: f64,
 }
-
-pub const FILTERED_CORRECTIONS: &[&str] =
-    &["none", "radl-sundaresan", "radl-sundaresan-alternative", "igci2012", "sarkar2016"];
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum Placement {
@@ -105,7 +101,7 @@ pub struct OutputSpec {
 pub struct CouplingSpec {
     pub mode: crate::coupling::coupled::CouplingMode,
     pub cells: [usize; 3],
-    pub kernel: String,
+    pub kernel: crate::mapping::KernelChoice,
     /// DEM steps per fluid step; the fluid step is substeps x dem_step
     pub substeps: usize,
     /// Some(Co): shrink the fluid step when the gas is fast so that max|u| dt / h <= Co
@@ -169,42 +165,6 @@ pub enum FluidChoice {
         timeout: f64,
         interpolation: crate::fluid::openfoam::MomentumInterpolation,
     },
-}
-
-impl Scene {
-    /// The drag law the coupling evaluates: the microscopic `fluid.drag_law`, wrapped in the
-    /// scene's filtered correction if it asks for one (filter size in fluid cells).
-    pub fn coupling_drag_law(&self) -> Option<Box<dyn drag::DragLaw>> {
-        use drag::filtered::*;
-        let f = self.fluid.as_ref()?;
-        let base = drag::law_by_name(&f.drag_law)?;
-        let (Some(spec), Some(c)) = (&f.filtered, &self.coupling) else {
-            return Some(base);
-        };
-        let l = self.domain.length;
-        let cell = (l.x * l.y * l.z / (c.cells[0] * c.cells[1] * c.cells[2]) as f64).cbrt();
-        let delta = spec.filter_size_in_cells * cell;
-        let d = self.particles.mean_diameter;
-        let g = self.gravity.norm();
-        let v_t = stokes_settling_velocity(d, self.particles.density, &f.fluid, g);
-        let correction: Box<dyn FilteredCorrection> = match spec.model.as_str() {
-            "radl-sundaresan" | "radl-sundaresan-alternative" => {
-                let coefficients = spec.coefficients.clone().unwrap_or_else(|| {
-                    RadlSundaresanCoefficients::published(if spec.model == "radl-sundaresan" {
-                        RadlSundaresanVariant::Continuous
-                    } else {
-                        RadlSundaresanVariant::Alternative
-                    })
-                });
-                let froude = f.terminal_velocity_wen_yu.powi(2) / (g * d);
-                Box::new(RadlSundaresan::new(coefficients, d, froude, delta))
-            }
-            "igci2012" => Box::new(Igci2012::new(delta, v_t, g)),
-            "sarkar2016" => Box::new(Sarkar2016::new(delta, v_t, g)),
-            _ => return Some(base),
-        };
-        Some(Box::new(Filtered::new(base, correction)))
-    }
 }
 
 /// A checked scene in SI units.

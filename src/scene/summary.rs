@@ -141,14 +141,10 @@ impl Scene {
             match &c.fluid_solver {
                 FluidChoice::Native => "native finite volume".to_string(),
                 FluidChoice::OpenFoam { transport, timeout, interpolation } => format!(
-                    "OpenFOAM foamdemFoam co-simulation ({} exchange, {} momentum interpolation, peer timeout {timeout} s, case in {}; {})",
+                    "OpenFOAM foamdemFoam co-simulation ({} exchange, {} momentum interpolation, peer timeout {timeout} s, case in {})",
                     transport.name(),
                     interpolation.name(),
                     self.output.directory.join("openfoam").display(),
-                    match crate::fluid::openfoam::find_installation() {
-                        Ok(i) => format!("solver {}", i.solver.display()),
-                        Err(e) => format!("NOT READY: {e}"),
-                    }
                 ),
             },
             c.cells[0], c.cells[1], c.cells[2], l.x / c.cells[0] as f64 / d, c.fluid.outer_correctors, c.fluid.pressure_correctors,
@@ -161,7 +157,7 @@ impl Scene {
             "  coupling   {:?}: {} kernel, drag {} ({}), mixture-weight pressure split{}",
             c.mode,
             c.kernel,
-            self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
+            self.fluid.as_ref().map(|f| f.drag_law.name).unwrap_or("?"),
             if c.drag_update_interval == 1 {
                 "beta at every DEM step".to_string()
             } else {
@@ -178,7 +174,7 @@ impl Scene {
             Some(fs) => on.push(format!(
                 "filtered drag correction {} on {} ({}), filter {} cell(s)",
                 fs.model,
-                self.fluid.as_ref().map(|f| f.drag_law.as_str()).unwrap_or("?"),
+                self.fluid.as_ref().map(|f| f.drag_law.name).unwrap_or("?"),
                 fs.coefficients_file
                     .as_ref()
                     .map(|p| format!("coefficients from {}", p.display()))

@@ -50,6 +50,18 @@ pub fn second_half_mean(series: &[f64], blocks: usize) -> (f64, f64) {
     block_mean(&series[series.len() / 2..], blocks)
 }
 
+/// Whether the second half of `series` still drifts: the means of its two quarters (block
+/// errors from `blocks / 2` blocks each) differ by more than three combined errors. Then
+/// the block error of the second half understates the uncertainty of its mean. Returns the
+/// difference in combined errors (NaN when too short to tell).
+pub fn second_half_drift(series: &[f64], blocks: usize) -> f64 {
+    let half = &series[series.len() / 2..];
+    let (a, b) = half.split_at(half.len() / 2);
+    let k = (blocks / 2).max(2);
+    let ((ma, ea), (mb, eb)) = (block_mean(a, k), block_mean(b, k));
+    (mb - ma).abs() / (ea * ea + eb * eb).sqrt()
+}
+
 /// The checksum of the exchange payloads, checkpoints and snapshots: FNV-1a 64 over little-endian 64-bit words in four interleaved
 /// lanes (fast enough for megabytes per step), tail bytes into lane 0, lanes folded with
 /// FNV-1a; never 0 (0 marks "not computed").
@@ -158,6 +170,15 @@ mod tests {
         let (m, se) = super::second_half_mean(&[9.0, 9.0, 9.0, 9.0, 1.0, 2.0, 3.0, 4.0], 2);
         assert!((m - 2.5).abs() < 1e-15 && (se - 1.0).abs() < 1e-15, "{m} {se}");
         assert!(super::second_half_mean(&[1.0, 2.0], 10).1.is_nan());
+    }
+
+    #[test]
+    fn a_drifting_signal_is_told_from_a_stationary_one() {
+        // a ramp drifts; an alternating signal about a constant does not
+        let ramp: Vec<f64> = (0..400).map(|i| i as f64).collect();
+        let flat: Vec<f64> = (0..400).map(|i| 1.0 + if i % 2 == 0 { 0.1 } else { -0.1 } * ((i % 7) as f64)).collect();
+        assert!(super::second_half_drift(&ramp, 10) > 3.0);
+        assert!(super::second_half_drift(&flat, 10) < 3.0);
     }
 
     #[test]

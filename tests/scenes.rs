@@ -43,7 +43,7 @@ const REFUSALS: &[(&str, &str, &str)] = &[
     ),
     ("physics.gravity=[0.0, -9.81]", "physics.gravity", "exactly 3 values (x, y, z), found 2"),
     ("domain.periodic=[true, true, true, false]", "domain.periodic", "exactly 3 values"),
-    ("particles.diameter=\"big\"", "particles.diameter", "invalid type"),
+    ("particles.diameter=\"big\"", "particles.diameter", "expected a number"),
     ("particles.diameter=-1e-6", "particles.diameter", "> 0"),
     ("particles.diameter=0", "particles.diameter", "> 0"),
     ("particles.density=-5", "particles.density", "> 0"),

@@ -174,6 +174,9 @@ pub struct CoupledRunSummary {
     pub mean_slip_over_terminal: f64,
     /// standard error of that mean from 10 time blocks
     pub mean_slip_standard_error: f64,
+    /// the two quarters of that half differ by this many combined errors: above 3 the slip
+    /// still drifts and its standard error understates the uncertainty
+    pub slip_drift_in_errors: f64,
     /// the force-balance slip of a homogeneous suspension at the mean phi, over u_t
     pub homogeneous_slip_over_terminal: f64,
     pub void_fraction_variance_end: f64,
@@ -218,6 +221,14 @@ impl std::fmt::Display for CoupledRunSummary {
         )?;
         writeln!(f, "  domain-averaged slip (second half) {:.4} +- {:.4} u_t; homogeneous-suspension value {:.4} u_t (u_t = {:.4} m/s)",
             self.mean_slip_over_terminal, self.mean_slip_standard_error, self.homogeneous_slip_over_terminal, self.terminal_velocity)?;
+        if self.slip_drift_in_errors > 3.0 {
+            writeln!(
+                f,
+                "  NOT STATIONARY: the slip still drifts (the two quarters of the second half differ by {:.1} combined errors), \
+                 so its +- understates the uncertainty; run longer and average the developed part (foamdem average DIR --from-tstar T)",
+                self.slip_drift_in_errors
+            )?;
+        }
         let momentum = if self.max_momentum_drift.is_nan() {
             "momentum not balanced (walls take momentum)".to_string()
         } else {

@@ -599,6 +599,7 @@ pub(super) fn run_coupled(
         terminal_velocity: u_t,
         mean_slip_over_terminal: mean,
         mean_slip_standard_error: se,
+        slip_drift_in_errors: crate::util::second_half_drift(&totals.slips, 10),
         homogeneous_slip_over_terminal: w_hom / u_t,
         void_fraction_variance_end: totals.last_variance,
         mean_void_fraction_variance: variance_mean,

@@ -63,7 +63,15 @@ pub fn window_average(
 ) -> Result<Vec<WindowAverage>, String> {
     let (t, values) = read_columns(dir, columns, from_tstar)?;
     if t.is_empty() {
-        return Err(format!("{}: no rows at t* >= {from_tstar}", dir.join("series.csv").display()));
+        let (all, _) = read_columns(dir, &[], f64::NEG_INFINITY)?;
+        let end = all.last().copied().unwrap_or(0.0);
+        return Err(format!(
+            "{}: no rows at t* >= {from_tstar}: the run reaches t* = {end:.3}; average a later part of it with \
+             --from-tstar {:.3} (its second half), or extend the run (foamdem run --resume DIR --set \
+             time.duration_tstar=...)",
+            dir.join("series.csv").display(),
+            end / 2.0
+        ));
     }
     let blocks = blocks.clamp(1, t.len());
     Ok(columns

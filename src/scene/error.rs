@@ -65,6 +65,15 @@ pub fn shown(value: &str) -> String {
     }
 }
 
+/// serde's type names as a scene's user reads them ("expected f64" is "expected a number").
+fn plain_types(message: &str) -> String {
+    message
+        .replace("expected f64", "expected a number")
+        .replace("expected i64", "expected an integer")
+        .replace("expected u64", "expected a non-negative integer")
+        .replace("expected a boolean", "expected true or false")
+}
+
 impl Source {
     pub fn new(file: PathBuf, text: String) -> Self {
         let doc = ImDocument::parse(text.clone()).ok();
@@ -183,8 +192,8 @@ impl Source {
             file: self.file.clone(),
             location,
             message: match &key {
-                Some(k) => self.annotate(k, e.message().trim().to_string()),
-                None => e.message().trim().to_string(),
+                Some(k) => self.annotate(k, plain_types(e.message().trim())),
+                None => plain_types(e.message().trim()),
             },
             key,
             value: None,

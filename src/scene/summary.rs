@@ -150,7 +150,7 @@ impl Scene {
             c.cells[0], c.cells[1], c.cells[2], l.x / c.cells[0] as f64 / d, c.fluid.outer_correctors, c.fluid.pressure_correctors,
             if c.courant.is_some() { "up to " } else { "" },
             c.substeps as f64 * self.dem_step, c.substeps,
-            c.courant.map(|co| format!(", shortened to keep the gas Courant number <= {co}")).unwrap_or_default()
+            c.courant.map(|co| format!(", shortened to keep the gas Courant number near {co} (set from the velocity at the start of each step, so it can end the step a little above)")).unwrap_or_default()
         );
         let _ = writeln!(
             s,

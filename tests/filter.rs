@@ -322,9 +322,9 @@ fn filter_command_on_a_coupled_run() {
         .args(["--set", "output.series_interval=0.0008", "--set"])
         .arg(format!("output.directory=\"{}\"", out.display()))
         .args(["--set", "output.vtk_interval=1.0"])
-        .status()
+        .output()
         .unwrap();
-    assert!(st.success());
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let snaps = post::snapshot_files(&out).unwrap();
     assert!(snaps.len() >= 2, "{} snapshots", snaps.len());
     let series = std::fs::read_to_string(out.join("series.csv")).unwrap();

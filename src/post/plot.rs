@@ -187,7 +187,8 @@ pub fn snapshot_picture(s: &crate::io::snapshot::Snapshot, path: &Path, title: &
         .collect();
     let height = 900u32;
     let panel = ((height as f64 - 80.0) * lx / ly).max(60.0) as u32 + 90;
-    let width = 2 * panel + 40;
+    // the two panels and, between them, the colour bar of the solid fraction
+    let width = 2 * panel + 40 + COLOUR_BAR;
     fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, p: &Picture) -> Result<(), String>
     where
         DB::ErrorType: 'static,
@@ -197,7 +198,8 @@ pub fn snapshot_picture(s: &crate::io::snapshot::Snapshot, path: &Path, title: &
         let fail = |e: &dyn std::fmt::Debug| format!("picture: {e:?}");
         root.fill(&WHITE).map_err(|e| fail(&e))?;
         let root = root.titled(title, ("sans-serif", 18)).map_err(|e| fail(&e))?;
-        let (left, right) = root.split_horizontally(panel);
+        let (left, rest) = root.split_horizontally(panel);
+        let (bar, right) = rest.split_horizontally(COLOUR_BAR);
         // both panels: the x-y plane in mm, gravity down the page
         let panel_chart = |area, caption: String, y_desc: &str| {
             let mut c = ChartBuilder::on(area)
@@ -226,6 +228,30 @@ pub fn snapshot_picture(s: &crate::io::snapshot::Snapshot, path: &Path, title: &
             )
         }))
         .map_err(|e| fail(&e))?;
+        // colour bar: the map from 0 to the largest solid fraction, labelled in phi
+        let mut b = ChartBuilder::on(&bar)
+            .caption("phi", ("sans-serif", 14))
+            .margin_top(8)
+            .margin_bottom(38)
+            .margin_left(2)
+            .margin_right(16)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..1.0, 0.0..phi_max)
+            .map_err(|e| fail(&e))?;
+        b.configure_mesh()
+            .disable_x_axis()
+            .disable_mesh()
+            .y_labels(6)
+            .y_label_formatter(&|v| format!("{v:.3}"))
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(|e| fail(&e))?;
+        const LEVELS: usize = 100;
+        b.draw_series((0..LEVELS).map(|k| {
+            let (lo, hi) = (k as f64 / LEVELS as f64 * phi_max, (k + 1) as f64 / LEVELS as f64 * phi_max);
+            Rectangle::new([(0.0, lo), (1.0, hi)], colour(0.5 * (lo + hi), phi_max).filled())
+        }))
+        .map_err(|e| fail(&e))?;
         let mut c = panel_chart(&right, format!("particles in a slab of one cell ({})", slab.len()), "")?;
         c.draw_series(slab.iter().map(|&(x, y)| Circle::new((x * 1e3, y * 1e3), 1, RGBColor(20, 20, 20).filled())))
             .map_err(|e| fail(&e))?;
@@ -241,6 +267,9 @@ pub fn snapshot_picture(s: &crate::io::snapshot::Snapshot, path: &Path, title: &
     crate::io::atomic::write(&path.with_extension("svg"), text.as_bytes()).map_err(|e| format!("{e}"))?;
     Ok(())
 }
+
+/// Width of the colour bar between the two panels (pixels).
+const COLOUR_BAR: u32 = 96;
 
 struct Picture<'a> {
     s: &'a crate::io::snapshot::Snapshot,

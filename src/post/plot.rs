@@ -81,8 +81,20 @@ impl Plot {
         let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("plot `{}`: {e:?}", self.title);
         root.fill(&WHITE).map_err(err)?;
         let ((x0, x1), (y0, y1)) = self.ranges();
+        // a fixed y range must not hide points silently: say how many fall outside it
+        let outside = self
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter())
+            .filter(|p| p.0.is_finite() && p.1.is_finite() && (p.1 < y0 || p.1 > y1))
+            .count();
+        let caption = if outside > 0 {
+            format!("{} ({outside} points outside {y0}..{y1}, at its edge)", self.title)
+        } else {
+            self.title.clone()
+        };
         let mut chart = ChartBuilder::on(&root)
-            .caption(&self.title, ("sans-serif", 22))
+            .caption(&caption, ("sans-serif", 22))
             .margin(12)
             .x_label_area_size(45)
             .y_label_area_size(65)

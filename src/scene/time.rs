@@ -91,8 +91,10 @@ pub(super) fn resolve(
             key,
             shown,
             format!(
-                "{duration:.4e} s at a DEM step of {dem_step:.4e} s (`{step_key}`) is {steps:.3e} DEM steps; \
-                 at most {MAX_STEPS:.0e} are allowed: shorten the run or lengthen the step"
+                "{duration:.4e} s at a DEM step of {dem_step:.4e} s (`{step_key}`; the contact time t_c = \
+                 {contact_time:.4e} s follows from `contact.stiffness` or `contact.gamma_star` and the smallest \
+                 particle) is {steps:.3e} DEM steps; at most {MAX_STEPS:.0e} are allowed: shorten the run, \
+                 lengthen the step or soften the contact"
             ),
         ));
     }

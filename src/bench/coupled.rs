@@ -4,7 +4,7 @@
 //! time between DEM, mapping, interpolation/drag and the gas solver. Built from the
 //! embedded default scene with the box scaled to the requested cells.
 
-use crate::coupling::coupled::{mixture_density, CoupledSimulation, CoupledTiming};
+use crate::coupling::coupled::CoupledTiming;
 use std::time::Instant;
 
 #[derive(Clone, Debug, serde::Serialize)]
@@ -48,28 +48,10 @@ pub fn run(
     anyhow::ensure!(got == Some(cells), "the scene resolved to {got:?} cells, not {cells:?}");
     let spec = scene.coupling.clone().ok_or_else(|| anyhow::anyhow!("the scene is not coupled"))?;
     let cells = spec.cells;
-    let gas = scene.fluid.clone().expect("coupled");
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     pool.install(|| {
-        let dem = scene.build_dem()?;
-        let rho_mix = mixture_density(&dem, &gas.fluid, scene.domain.volume());
-        let grid = crate::mapping::Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
-        let settings = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
-        let fluid = Box::new(crate::fluid::native::NativeSolver::new(grid, settings));
-        let n = dem.particles.len();
-        let mut sim = CoupledSimulation::new(
-            dem,
-            fluid,
-            (spec.kernel.build)(),
-            crate::coupling::coupling_drag_law(&scene).unwrap(),
-            gas.fluid,
-            spec.mode,
-            spec.substeps,
-            rho_mix,
-            gas.terminal_velocity,
-        );
-        sim.drag_update_interval = spec.drag_update_interval;
-        sim.min_void_fraction = spec.min_void_fraction;
+        let (mut sim, _, _) = crate::coupling::build_simulation(&scene, &spec)?;
+        let n = sim.dem.particles.len();
         let t0 = Instant::now();
         for _ in 0..steps {
             sim.step();

@@ -6,8 +6,8 @@ pub mod coupled;
 mod run;
 
 pub use run::{
-    build_fluid, read_checkpoint, resume, Interrupted, ResumePlan, RunCheckpoint, RunOptions, RunTotals,
-    RESUME_OVERRIDABLE,
+    build_fluid, build_simulation, read_checkpoint, resume, Interrupted, ResumePlan, RunCheckpoint, RunOptions,
+    RunTotals, RESUME_OVERRIDABLE,
 };
 
 use crate::dem::Dem;

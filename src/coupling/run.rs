@@ -408,8 +408,8 @@ impl Outputs<'_> {
     }
 }
 
-/// The coupled simulation of a scene with its stages built (and restored from `ck`).
-fn build_simulation(scene: &Scene, spec: &CouplingSpec) -> anyhow::Result<(CoupledSimulation, Grid, String)> {
+/// The coupled simulation of a scene with its stages built, the grid and the gas solver's name.
+pub fn build_simulation(scene: &Scene, spec: &CouplingSpec) -> anyhow::Result<(CoupledSimulation, Grid, String)> {
     let gas = scene.fluid.as_ref().expect("a coupled scene has a gas").clone();
     let dem = scene.build_dem()?;
     let rho_mix = mixture_density(&dem, &gas.fluid, scene.domain.volume());

@@ -116,14 +116,13 @@ impl Snapshot {
                 let words = per_particle.checked_add(per_cell)?.checked_add(1 + 3 + 3 + 4)?;
                 Some((cells, words.checked_mul(8)?.checked_add(8 + 32 + extra + trailer)?))
             });
-        let Some((cells, expected)) = expected.filter(|&(_, e)| e == b.len() as u64) else {
+        let Some((cells, _)) = expected.filter(|&(_, e)| e == b.len() as u64) else {
             return Err(format!(
                 "snapshot of {} bytes does not hold the {n} particles and {dims:?} cells its header announces \
                  (truncated or damaged)",
                 b.len()
             ));
         };
-        debug_assert_eq!(expected, b.len() as u64);
         if version >= 3 {
             let body = &b[..b.len() - 8];
             let sum = u64::from_le_bytes(b[b.len() - 8..].try_into().unwrap());

@@ -2,7 +2,7 @@
 //! every scale (t*, gamma*), and the filtered drag correction a coarse-grid scene asks for.
 
 use super::file::{self, SceneFile};
-use super::{positive, FilteredSpec, FluidSpec, SceneError, Source};
+use super::{positive, required_positive, FilteredSpec, FluidSpec, SceneError, Source};
 use crate::drag::{self, Fluid};
 use std::path::Path;
 
@@ -58,16 +58,8 @@ pub(super) fn resolve(
         fluid = Some((Fluid { density: rho_f, viscosity }, f.drag_law.clone()));
         filtered_raw = Some(f);
     } else if let Some(f) = &raw.fluid {
-        let density = positive(
-            src,
-            "fluid.density",
-            f.density.ok_or_else(|| src.error_key("fluid.density", "required (kg/m^3)"))?,
-        )?;
-        let viscosity = positive(
-            src,
-            "fluid.viscosity",
-            f.viscosity.ok_or_else(|| src.error_key("fluid.viscosity", "required (dynamic viscosity, Pa s)"))?,
-        )?;
+        let density = required_positive(src, "fluid.density", f.density, "kg/m^3")?;
+        let viscosity = required_positive(src, "fluid.viscosity", f.viscosity, "dynamic viscosity, Pa s")?;
         fluid = Some((Fluid { density, viscosity }, f.drag_law.clone()));
         filtered_raw = Some(f);
     }
@@ -75,11 +67,7 @@ pub(super) fn resolve(
         Some(f) => filtered_spec(src, f)?,
         None => None,
     };
-    let density = positive(
-        src,
-        "particles.density",
-        particle_density.ok_or_else(|| src.error_key("particles.density", "required (kg/m^3)"))?,
-    )?;
+    let density = required_positive(src, "particles.density", particle_density, "kg/m^3")?;
     let fluid = match fluid {
         None => None,
         Some((fl, law_name)) => {

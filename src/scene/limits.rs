@@ -63,24 +63,16 @@ pub fn describe() -> String {
 }
 
 /// Refuse a scene whose estimated heap exceeds the limit, naming the stages.
-pub(super) fn check_memory(scene: &Scene, src: &Source) -> Result<(), SceneError> {
+/// `count_key` and `cells_key` are the keys the scene set the particle count and the grid
+/// with: the message blames the larger part.
+pub(super) fn check_memory(scene: &Scene, src: &Source, count_key: &str, cells_key: &str) -> Result<(), SceneError> {
     let m = scene.memory_estimate();
     let (limit, from) = memory_limit();
     if m.total() <= limit {
         return Ok(());
     }
     let cells = scene.coupling.as_ref().map(|c| c.cells.iter().product::<usize>()).unwrap_or(0);
-    let key = if m.dem + m.output >= m.fluid + m.coupling + m.filter {
-        if src.text.contains("volume_fraction") {
-            "particles.volume_fraction"
-        } else {
-            "particles.count"
-        }
-    } else if src.text.contains("cell_size_in_diameters") {
-        "coupling.cell_size_in_diameters"
-    } else {
-        "coupling.cells"
-    };
+    let key = if m.dem + m.output >= m.fluid + m.coupling + m.filter { count_key } else { cells_key };
     Err(src.error_key(
         key,
         format!(

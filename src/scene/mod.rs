@@ -259,6 +259,11 @@ fn non_finite_numbers(table: &dyn toml_edit::TableLike, prefix: &str, src: &Sour
     Ok(())
 }
 
+/// A key that must be given and be a finite number > 0; `what` says what it is (its unit).
+fn required_positive(src: &Source, key: &str, v: Option<f64>, what: &str) -> Result<f64, SceneError> {
+    positive(src, key, v.ok_or_else(|| src.error_key(key, format!("required ({what})")))?)
+}
+
 fn positive(src: &Source, key: &str, v: f64) -> Result<f64, SceneError> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
@@ -350,7 +355,16 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         dimensionless_input: raw.dimensionless.is_some(),
         warnings,
     };
-    limits::check_memory(&scene, src)?;
+    let count_key = match (&raw.particles.volume_fraction, &raw.particles.placement_file) {
+        (Some(_), _) => "particles.volume_fraction",
+        (None, Some(_)) => "particles.placement_file",
+        (None, None) => "particles.count",
+    };
+    let cells_key = match raw.coupling.as_ref().and_then(|c| c.cells) {
+        Some(_) => "coupling.cells",
+        None => "coupling.cell_size_in_diameters",
+    };
+    limits::check_memory(&scene, src, count_key, cells_key)?;
     Ok(scene)
 }
 

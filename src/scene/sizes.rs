@@ -2,7 +2,7 @@
 //! diameters of a placement file.
 
 use super::file::ParticlesFile;
-use super::{exactly_one, positive, SceneError, Source};
+use super::{exactly_one, positive, required_positive, SceneError, Source};
 use nalgebra::Vector3;
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
@@ -164,18 +164,9 @@ fn size_sampler(p: &ParticlesFile, kind: usize, src: &Source, max_particles: usi
             let seed = dist.seed.unwrap_or(p.seed);
             match dist.kind.as_str() {
                 "lognormal" => {
-                    let median = positive(
-                        src,
-                        "particles.distribution.median",
-                        dist.median.ok_or_else(|| src.error_key("particles.distribution.median", "required (m)"))?,
-                    )?;
-                    let sigma = positive(
-                        src,
-                        "particles.distribution.sigma",
-                        dist.sigma.ok_or_else(|| {
-                            src.error_key("particles.distribution.sigma", "required (std. dev. of ln d)")
-                        })?,
-                    )?;
+                    let median = required_positive(src, "particles.distribution.median", dist.median, "m")?;
+                    let sigma =
+                        required_positive(src, "particles.distribution.sigma", dist.sigma, "std. dev. of ln d")?;
                     let min = dist.min.unwrap_or(median * (-3.0 * sigma).exp());
                     let max = dist.max.unwrap_or(median * (3.0 * sigma).exp());
                     if !(min > 0.0 && min < max && max.is_finite()) {
@@ -196,16 +187,8 @@ fn size_sampler(p: &ParticlesFile, kind: usize, src: &Source, max_particles: usi
                     SizeSampler::LogNormal { median, sigma, min, max, seed }
                 }
                 "uniform" => {
-                    let min = positive(
-                        src,
-                        "particles.distribution.min",
-                        dist.min.ok_or_else(|| src.error_key("particles.distribution.min", "required (m)"))?,
-                    )?;
-                    let max = positive(
-                        src,
-                        "particles.distribution.max",
-                        dist.max.ok_or_else(|| src.error_key("particles.distribution.max", "required (m)"))?,
-                    )?;
+                    let min = required_positive(src, "particles.distribution.min", dist.min, "m")?;
+                    let max = required_positive(src, "particles.distribution.max", dist.max, "m")?;
                     if min >= max {
                         return Err(src.error("particles.distribution.max", max, "must exceed `min`"));
                     }

@@ -10,6 +10,8 @@ pub mod drag;
 pub mod fluid;
 pub mod io;
 pub mod mapping;
+pub mod parallel;
+pub mod pipeline;
 pub mod post;
 pub mod scene;
 pub mod study;

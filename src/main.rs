@@ -1,7 +1,7 @@
 //! The `foamdem` command line: parses arguments and calls the library.
 
 use clap::{Parser, Subcommand};
-use foamdem::{bench, coupling, drag, post, scene, study};
+use foamdem::{bench, drag, pipeline, post, scene, study};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -309,7 +309,11 @@ enum BenchCommand {
 enum Failure {
     Input(String),
     Run(String),
-    Interrupted(coupling::Interrupted),
+    Interrupted(pipeline::Interrupted),
+    /// a failure rank 0 of a decomposed run has reported; every process exits with its
+    /// code and prints nothing more
+    #[cfg_attr(not(feature = "mpi"), allow(dead_code))]
+    ReportedByRoot(u8),
 }
 
 type Outcome = Result<(), Failure>;
@@ -320,12 +324,13 @@ impl Failure {
             Failure::Input(_) => 2,
             Failure::Run(_) => 1,
             Failure::Interrupted(i) => i.exit_code(),
+            Failure::ReportedByRoot(code) => *code,
         }
     }
 
     /// A failure of the work itself, unless it is a stop or bad input found on the way.
     fn of_run(e: anyhow::Error) -> Self {
-        if let Some(i) = e.downcast_ref::<coupling::Interrupted>() {
+        if let Some(i) = e.downcast_ref::<pipeline::Interrupted>() {
             return Failure::Interrupted(i.clone());
         }
         if let Some(s) = e.downcast_ref::<scene::SceneError>() {
@@ -405,6 +410,82 @@ fn load_scene(path: &Option<PathBuf>, set: &[String]) -> Result<scene::Scene, sc
     }
 }
 
+/// The number of processes mpirun started this one among (OpenMPI, or MPICH's PMI); 1
+/// when started alone.
+fn launched_processes() -> usize {
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE"].iter().find_map(|k| std::env::var(k).ok()?.parse().ok()).unwrap_or(1)
+}
+
+/// `mpirun -np N foamdem run SCENE`: the scene over N processes (docs/parallel.md).
+#[cfg(feature = "mpi")]
+fn run_decomposed(a: RunArgs) -> Outcome {
+    use foamdem::parallel::{mpi as mpi_run, Communicator};
+    let (_universe, comm) = mpi_run::initialize().ok_or_else(|| Failure::Run("MPI is already initialised".into()))?;
+    let (rank, size) = (comm.rank(), comm.size());
+    // a process that panics takes the others down at once, naming itself, instead of
+    // leaving them waiting for its messages
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        eprintln!("foamdem: process {rank} of {size} failed; stopping all processes");
+        default_hook(info);
+        mpi_run::abort_all(101);
+    }));
+    // every process checks the same input and they agree on the outcome before any of
+    // them leaves, so that rank 0 alone says what is wrong and every process exits alike
+    let prepared = (|| -> Result<scene::Scene, Failure> {
+        if a.resume.is_some() {
+            return Err(Failure::Input("--resume: a dry run over several processes writes no checkpoint".into()));
+        }
+        if a.fluid.is_some() || a.exchange.is_some() {
+            return Err(Failure::Input(
+                "--fluid/--exchange: the gas solvers run on one process; start foamdem without mpirun".into(),
+            ));
+        }
+        set_threads(a.threads)?;
+        let s = load_scene(&a.scene, &a.set)?;
+        s.check_output_directory()?;
+        Ok(s)
+    })();
+    let code = prepared.as_ref().err().map_or(0, Failure::exit_code);
+    let worst = comm.max(&[code as f64])[0] as u8;
+    if worst != 0 {
+        if rank == 0 {
+            match &prepared {
+                Err(Failure::Input(m) | Failure::Run(m)) => eprintln!("error: {m}"),
+                _ => eprintln!("error: another process could not read the scene or write its output directory"),
+            }
+        }
+        comm.max(&[0.0]); // rank 0 has said it before anyone leaves
+        return Err(Failure::ReportedByRoot(worst));
+    }
+    let s = prepared.unwrap_or_else(|_| unreachable!("every process prepared its scene"));
+    if rank == 0 && !a.json {
+        print!("{}", s.summary());
+    }
+    // from here on the processes wait for each other: one that fails stops them all
+    match pipeline::decomposed::run_dry(&s, &comm) {
+        Ok(Some(summary)) => emit(&summary, a.json),
+        Ok(None) => {}
+        Err(e) => {
+            let f = Failure::of_run(e);
+            if let Failure::Input(m) | Failure::Run(m) = &f {
+                eprintln!("error: process {rank} of {size}: {m}");
+            }
+            comm.abort(f.exit_code() as i32);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "mpi"))]
+fn run_decomposed(_: RunArgs) -> Outcome {
+    Err(Failure::Input(format!(
+        "started as one of {} processes (mpirun), but this foamdem was built without MPI: build it with \
+         `cargo build --release --features mpi` (docs/parallel.md)",
+        launched_processes()
+    )))
+}
+
 /// SIGINT and SIGTERM ask a run to stop at the end of its fluid step with a checkpoint; a
 /// second SIGINT ends the process at once.
 fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize>, Failure> {
@@ -446,6 +527,9 @@ struct RunArgs {
 }
 
 fn run(a: RunArgs) -> Outcome {
+    if launched_processes() > 1 {
+        return run_decomposed(a);
+    }
     let mut set = a.set;
     if let Some(f) = a.fluid {
         set.push(format!("coupling.fluid_solver=\"{f}\""));
@@ -454,14 +538,14 @@ fn run(a: RunArgs) -> Outcome {
         set.push(format!("coupling.exchange=\"{x}\""));
     }
     set_threads(a.threads)?;
-    let options = coupling::RunOptions {
+    let options = pipeline::RunOptions {
         progress: !a.quiet && !a.json,
         interrupt: Some(interrupt_flag()?),
         ..Default::default()
     };
     let report = match a.resume {
         Some(dir) => {
-            let plan = coupling::ResumePlan::load(&dir, &set).map_err(Failure::input)?;
+            let plan = pipeline::ResumePlan::load(&dir, &set).map_err(Failure::input)?;
             plan.scene.check_output_directory()?;
             plan.run(&options).map_err(Failure::of_run)?
         }
@@ -471,7 +555,7 @@ fn run(a: RunArgs) -> Outcome {
             if !a.json {
                 print!("{}", s.summary());
             }
-            coupling::run_with(&s, &options).map_err(Failure::of_run)?
+            pipeline::run_with(&s, &options).map_err(Failure::of_run)?
         }
     };
     emit(&report, a.json);
@@ -536,7 +620,7 @@ fn compare(
     let s = load_scene(scene, &set)?;
     s.check_output_directory()?;
     let interval = snapshot_interval.unwrap_or(s.steps as f64 * s.dem_step / 5.0);
-    let r = coupling::compare::compare(&s, interval, from_tstar, !quiet && !json).map_err(Failure::of_run)?;
+    let r = pipeline::compare::compare(&s, interval, from_tstar, !quiet && !json).map_err(Failure::of_run)?;
     emit(&r, json);
     Ok(())
 }
@@ -754,6 +838,7 @@ fn main() -> ExitCode {
             match &f {
                 Failure::Input(m) | Failure::Run(m) => eprintln!("error: {m}"),
                 Failure::Interrupted(i) => eprintln!("foamdem: {i}"),
+                Failure::ReportedByRoot(_) => {}
             }
             ExitCode::from(f.exit_code())
         }

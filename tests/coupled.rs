@@ -463,12 +463,12 @@ fn a_nan_stops_the_run_naming_where_and_what() {
     let s =
         foamdem::scene::from_str(include_str!("../scenes/default.toml"), std::path::Path::new("default.toml"), &set)
             .unwrap();
-    let options = foamdem::coupling::RunOptions { poison_after: Some(3), ..Default::default() };
-    let err = format!("{:#}", foamdem::coupling::run_with(&s, &options).unwrap_err());
+    let options = foamdem::pipeline::RunOptions { poison_after: Some(3), ..Default::default() };
+    let err = format!("{:#}", foamdem::pipeline::run_with(&s, &options).unwrap_err());
     println!("{err}");
     assert!(err.contains("non-finite value after fluid step 3") && err.contains("velocity = [NaN"), "{err}");
     assert!(err.contains("particle ") && err.contains("(slot 0)"), "{err}");
-    let ck: foamdem::coupling::RunCheckpoint = foamdem::coupling::read_checkpoint(&out.join("checkpoint.bin")).unwrap();
+    let ck: foamdem::pipeline::RunCheckpoint = foamdem::pipeline::read_checkpoint(&out.join("checkpoint.bin")).unwrap();
     assert!(ck.completed_fluid_steps < 3, "checkpoint of step {}", ck.completed_fluid_steps);
 }
 

@@ -327,9 +327,7 @@ fn filter_command_on_a_coupled_run() {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let snaps = post::snapshot_files(&out).unwrap();
     assert!(snaps.len() >= 2, "{} snapshots", snaps.len());
-    let series = std::fs::read_to_string(out.join("series.csv")).unwrap();
-    let rows: Vec<Vec<f64>> =
-        series.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    let rows = foamdem::io::series::NumericTable::read(&out.join("series.csv")).unwrap().rows;
     for p in &snaps {
         let s = Snapshot::read(p).unwrap();
         let row = rows.iter().find(|r| (r[0] - s.time).abs() < 1e-12).expect("a series row at the snapshot time");
@@ -362,6 +360,18 @@ fn filter_command_on_a_coupled_run() {
         }
     }
     assert!(files.iter().any(|f| f.ends_with("summary.json")) && files.iter().any(|f| f.ends_with("clusters.png")));
+    // the CSV tables hold what the report holds: every bin of every filter, by column name
+    for f in &rep.filters {
+        let p = out.join("filter").join(format!("bins_{}.csv", post::report::label(f)));
+        assert!(files.contains(&p), "{} not among {files:?}", p.display());
+        let t = foamdem::io::series::NumericTable::read(&p).unwrap();
+        assert_eq!(t.rows.len(), f.bins.len(), "{}", p.display());
+        let (c_count, c_drag) = (t.column("count", &p).unwrap(), t.column("normalised_drag", &p).unwrap());
+        for (row, b) in t.rows.iter().zip(&f.bins) {
+            assert_eq!(row[c_count], b.count as f64);
+            assert!(row[c_drag] == b.normalised_drag || (row[c_drag].is_nan() && b.normalised_drag.is_nan()));
+        }
+    }
 }
 
 /// The scene's filtered correction as the coupling sees it: Radl-Sundaresan at phi = 0.05
@@ -377,7 +387,7 @@ fn scene_filtered_correction_is_the_published_closure() {
     let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/default.toml"));
     let s = scene::from_str(&text, path, &["fluid.filtered_correction=\"radl-sundaresan\"".into()]).unwrap();
     assert!(s.summary().contains("filtered drag correction radl-sundaresan on beetstra"));
-    let law = foamdem::coupling::coupling_drag_law(&s).unwrap();
+    let law = foamdem::pipeline::coupling_drag_law(&s).unwrap();
     assert_eq!(law.microscopic_name(), "beetstra");
     let fluid = s.fluid.as_ref().unwrap();
     let u_wy = fluid.terminal_velocity_wen_yu;
@@ -412,7 +422,7 @@ fn scene_filtered_correction_is_the_published_closure() {
         "fluid.filter_size_in_cells=2.0".into(),
     ];
     let s = scene::from_str(&text, &scene_path, &sets).unwrap();
-    let got = foamdem::coupling::coupling_drag_law(&s).unwrap().beta(0.05, 0.1, D, &fluid.fluid) / micro;
+    let got = foamdem::pipeline::coupling_drag_law(&s).unwrap().beta(0.05, 0.1, D, &fluid.fluid) / micro;
     let factor = 1.0 - 0.5 / (1.0 + 2.0 * lc / (2.0 * cell));
     assert!((got - factor).abs() < 1e-12, "{got} vs {factor}");
     // refusals name the key
@@ -439,9 +449,9 @@ fn in_run_accumulation_equals_post_processing_and_survives_resume() {
     let dir = tempfile::tempdir().unwrap();
     // a run, or its continuation, optionally stopped after a fluid step; Ok when it ended
     let run = |out: &std::path::Path, stop_after: Option<u64>, resume: bool| {
-        let options = foamdem::coupling::RunOptions { stop_after, ..Default::default() };
+        let options = foamdem::pipeline::RunOptions { stop_after, ..Default::default() };
         if resume {
-            return foamdem::coupling::resume(out, &[], &options).map(drop);
+            return foamdem::pipeline::resume(out, &[], &options).map(drop);
         }
         let set: Vec<String> = [
             "time.duration_tstar=0.12",
@@ -462,7 +472,7 @@ fn in_run_accumulation_equals_post_processing_and_survives_resume() {
             &set,
         )
         .unwrap();
-        foamdem::coupling::run_with(&s, &options).map(drop)
+        foamdem::pipeline::run_with(&s, &options).map(drop)
     };
     let a = dir.path().join("a");
     run(&a, None, false).unwrap();

@@ -209,7 +209,7 @@ fn checkpoint_payloads_that_are_not_checkpoints() {
             payload[..4].copy_from_slice(&3u32.to_le_bytes()); // the right version, garbage after it
         }
         std::fs::write(&path, foamdem::io::sealed::seal(b"FDCHECK3", &payload)).unwrap();
-        let e = foamdem::coupling::read_checkpoint(&path).err().expect("garbage accepted as a checkpoint").to_string();
+        let e = foamdem::pipeline::read_checkpoint(&path).err().expect("garbage accepted as a checkpoint").to_string();
         assert!(e.contains("checkpoint.bin"), "{e}");
     }
 }

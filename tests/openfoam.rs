@@ -313,7 +313,7 @@ fn short_coupled_run_slip_history_agrees() {
     installed();
     let dir = tempfile::tempdir().unwrap();
     let s = short_scene(dir.path(), 6.66, 0.2, &["coupling.exchange=\"shm\""]);
-    let r = foamdem::coupling::compare::compare(&s, 0.002, None, false).unwrap();
+    let r = foamdem::pipeline::compare::compare(&s, 0.002, None, false).unwrap();
     println!("{r}");
     assert!(r.rows.len() >= 5, "{} rows", r.rows.len());
     assert!(r.max_slip_difference < 0.02, "slip histories differ by {:.2}%", 100.0 * r.max_slip_difference);
@@ -331,7 +331,7 @@ fn short_coupled_run_on_the_reference_cells_agrees() {
     installed();
     let dir = tempfile::tempdir().unwrap();
     let s = short_scene(dir.path(), 3.33, 0.2, &["coupling.exchange=\"shm\"", "time.dem_step_fraction=0.1"]);
-    let r = foamdem::coupling::compare::compare(&s, 0.002, None, false).unwrap();
+    let r = foamdem::pipeline::compare::compare(&s, 0.002, None, false).unwrap();
     println!("{r}");
     assert!(r.max_slip_difference < 0.01, "slip histories differ by {:.2}%", 100.0 * r.max_slip_difference);
 }
@@ -348,7 +348,7 @@ fn file_and_shm_transports_give_identical_runs() {
         let out = dir.path().join(t);
         let s =
             short_scene(&out, 3.33, 0.05, &[&format!("coupling.exchange=\"{t}\""), "output.snapshot_interval=0.0005"]);
-        foamdem::coupling::run(&s, false).unwrap();
+        foamdem::pipeline::run(&s, false).unwrap();
         outputs.push(out);
     }
     let series = |d: &Path| std::fs::read(d.join("series.csv")).unwrap();
@@ -406,7 +406,7 @@ fn killed_openfoam_is_detected_within_seconds() {
     assert!(err.contains("foamdemFoam exited") && err.contains("signal: 9"), "{err}");
     let failed: u64 =
         err.split("run stopped at fluid step ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
-    let c = foamdem::coupling::read_checkpoint(&ck).unwrap();
+    let c = foamdem::pipeline::read_checkpoint(&ck).unwrap();
     println!("failed at fluid step {failed}, checkpoint holds {} completed steps", c.completed_fluid_steps);
     assert!(c.completed_fluid_steps < failed && c.completed_fluid_steps > 0);
 }

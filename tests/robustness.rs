@@ -240,7 +240,7 @@ fn a_second_run_in_the_same_directory_is_refused_and_sigterm_checkpoints() {
     println!("first run: {err}");
     assert_eq!(o.status.code(), Some(143), "{err}");
     assert!(err.contains("terminated (SIGTERM)") && err.contains(&format!("foamdem run --resume {}", out.display())));
-    let resumed = foamdem::coupling::read_checkpoint(&ck).unwrap();
+    let resumed = foamdem::pipeline::read_checkpoint(&ck).unwrap();
     assert!(resumed.completed_fluid_steps > 0);
 }
 

@@ -314,30 +314,30 @@ fn resume_equals_uninterrupted_run() {
         .chain([format!("output.directory=\"{}\"", out.display())])
         .collect();
         let s = scene::from_str(DEFAULT, &root().join("scenes/default.toml"), &set).unwrap();
-        let options = foamdem::coupling::RunOptions { stop_after, ..Default::default() };
-        (foamdem::coupling::run_with(&s, &options), out)
+        let options = foamdem::pipeline::RunOptions { stop_after, ..Default::default() };
+        (foamdem::pipeline::run_with(&s, &options), out)
     };
     let (full, full_dir) = run("full", None);
     match full.unwrap() {
-        foamdem::coupling::RunReport::Coupled(c) => assert!(c.fluid_steps >= 4, "{c}"),
+        foamdem::pipeline::RunReport::Coupled(c) => assert!(c.fluid_steps >= 4, "{c}"),
         other => panic!("{other}"),
     }
     let (stopped, part_dir) = run("part", Some(2));
     let stop = stopped.expect_err("the stop must end the run early");
-    let stop = stop.downcast_ref::<foamdem::coupling::Interrupted>().expect("an Interrupted stop");
+    let stop = stop.downcast_ref::<foamdem::pipeline::Interrupted>().expect("an Interrupted stop");
     assert_eq!((stop.fluid_step, stop.exit_code()), (2, 1));
     assert_eq!(stop.checkpoint.as_deref(), Some(part_dir.join("checkpoint.bin").as_path()));
-    foamdem::coupling::resume(&part_dir, &[], &Default::default()).unwrap();
+    foamdem::pipeline::resume(&part_dir, &[], &Default::default()).unwrap();
     let a = std::fs::read(full_dir.join("series.csv")).unwrap();
     let b = std::fs::read(part_dir.join("series.csv")).unwrap();
     assert_eq!(String::from_utf8_lossy(&a), String::from_utf8_lossy(&b), "series differ after resume");
     // resuming a finished run says it is complete instead of reprinting it
-    let done = foamdem::coupling::resume(&part_dir, &[], &Default::default()).unwrap_err().to_string();
+    let done = foamdem::pipeline::resume(&part_dir, &[], &Default::default()).unwrap_err().to_string();
     assert!(done.contains("the run is complete") && done.contains("time.duration_tstar"), "{done}");
-    let ca: foamdem::coupling::RunCheckpoint =
-        foamdem::coupling::read_checkpoint(&full_dir.join("checkpoint.bin")).unwrap();
-    let cb: foamdem::coupling::RunCheckpoint =
-        foamdem::coupling::read_checkpoint(&part_dir.join("checkpoint.bin")).unwrap();
+    let ca: foamdem::pipeline::RunCheckpoint =
+        foamdem::pipeline::read_checkpoint(&full_dir.join("checkpoint.bin")).unwrap();
+    let cb: foamdem::pipeline::RunCheckpoint =
+        foamdem::pipeline::read_checkpoint(&part_dir.join("checkpoint.bin")).unwrap();
     assert_eq!(ca.completed_fluid_steps, cb.completed_fluid_steps);
     assert_eq!(ca.simulation.dem.particles, cb.simulation.dem.particles, "particle state differs bitwise");
     assert_eq!(ca.simulation.fluid, cb.simulation.fluid, "gas state differs bitwise");
@@ -404,10 +404,10 @@ fn fluid_step_adapts_to_the_courant_limit() {
     let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     let fixed_steps = (0.2f64 * 0.2320 / 9.81 / 3.2292e-4).ceil() as u64; // fluid steps at the longest step
     let steps = summary["fluid_steps"].as_u64().unwrap();
-    let series = std::fs::read_to_string(out.join("series.csv")).unwrap();
-    let col = series.lines().next().unwrap().split(',').position(|c| c == "courant").unwrap();
-    let max_co =
-        series.lines().skip(1).map(|l| l.split(',').nth(col).unwrap().parse::<f64>().unwrap()).fold(0.0, f64::max);
+    let path = out.join("series.csv");
+    let series = foamdem::io::series::NumericTable::read(&path).unwrap();
+    let col = series.column("courant", &path).unwrap();
+    let max_co = series.rows.iter().map(|r| r[col]).fold(0.0, f64::max);
     println!("fluid steps {steps} (fixed step would take {fixed_steps}), max Courant {max_co:.3}");
     assert!(steps > fixed_steps, "the step must have shrunk");
     assert!(max_co < 0.45, "Courant {max_co}");

@@ -85,7 +85,7 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
     assert_eq!((est.fluid, est.coupling), (0.0, 0.0), "a dry scene announces no fluid or coupling memory");
     let summary = dry.summary();
     assert!(summary.contains("fluid      none") && !summary.contains("  coupling "), "{summary}");
-    let (peak, report) = peak_of(|| foamdem::coupling::run(&dry, false).unwrap());
+    let (peak, report) = peak_of(|| foamdem::pipeline::run(&dry, false).unwrap());
     let n = dry.particle_count();
     println!(
         "dry: {n} particles, peak heap {:.2} MB vs estimate {:.2} MB ({:+.1}%)",
@@ -95,7 +95,7 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
     );
     assert!((peak as f64 - est.total()).abs() < 0.25 * est.total(), "dry peak {peak} vs {}", est.total());
     // the dry loop ran (DEM only), not the coupled one with its fluid and mapping stages
-    assert!(matches!(report, foamdem::coupling::RunReport::Dry(_)), "a dry scene must run the DEM-only loop");
+    assert!(matches!(report, foamdem::pipeline::RunReport::Dry(_)), "a dry scene must run the DEM-only loop");
 
     // --- coupled: the default box and the same particles on a finer grid -------------
     for (label, set) in [
@@ -104,7 +104,7 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
     ] {
         let s = scene_with(&set, &dir.path().join("coupled"));
         let est = s.memory_estimate();
-        let (peak, _) = peak_of(|| foamdem::coupling::run(&s, false).unwrap());
+        let (peak, _) = peak_of(|| foamdem::pipeline::run(&s, false).unwrap());
         println!(
             "{label}: peak heap {:.2} MB vs estimate {:.2} MB ({:+.1}%): DEM {:.2}, fluid {:.2}, coupling {:.2} MB",
             peak as f64 / 1e6,
@@ -120,8 +120,8 @@ fn memory_per_stage_and_stages_that_are_off_cost_nothing() {
     // --- a stage turned off leaves no time in the breakdown ---------------------------
     let summary = |set: &[&str]| {
         let s = scene_with(set, &dir.path().join("timing"));
-        match foamdem::coupling::run(&s, false).unwrap() {
-            foamdem::coupling::RunReport::Coupled(c) => c,
+        match foamdem::pipeline::run(&s, false).unwrap() {
+            foamdem::pipeline::RunReport::Coupled(c) => c,
             _ => unreachable!(),
         }
     };

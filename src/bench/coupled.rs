@@ -50,7 +50,7 @@ pub fn run(
     let cells = spec.cells;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     pool.install(|| {
-        let (mut sim, _, _) = crate::coupling::build_simulation(&scene, &spec)?;
+        let (mut sim, _, _) = crate::pipeline::build_simulation(&scene, &spec)?;
         let n = sim.dem.particles.len();
         let t0 = Instant::now();
         for _ in 0..steps {

@@ -99,6 +99,10 @@ pub struct Dem {
     pub collisions: bool,
     /// true: a fixed bed; particles keep their positions and zero velocity
     pub frozen: bool,
+    /// Under a domain decomposition (`crate::parallel`): which slots this process owns (the
+    /// others are ghost copies of particles owned elsewhere); the contact statistics then
+    /// count only this process's share. Slot order: set again after every rebuild.
+    pub owned: Option<Vec<bool>>,
     /// true inside [`Dem::run_steps`] after an in-place step: `position`, `velocity_prev`
     /// and `angular_velocity_prev` hold nothing meaningful until the closing step
     previous_stale: bool,
@@ -140,6 +144,7 @@ impl Dem {
             timing: StageTiming::default(),
             collisions: true,
             frozen: false,
+            owned: None,
             previous_stale: false,
         };
         let p = &mut dem.particles;
@@ -206,6 +211,7 @@ impl Dem {
             fluid,
             self.collisions,
             in_place,
+            self.owned.as_deref(),
         );
         self.stats = stats;
         self.neighbors.drift += max_speed * self.dt;
@@ -225,6 +231,7 @@ impl Dem {
     /// (the rebuild may re-sort the particles, so per-slot arrays of the caller are stale).
     pub fn update_neighbors(&mut self) -> bool {
         if self.collisions && self.neighbors.needs_rebuild() {
+            assert!(self.owned.is_none(), "a decomposed DEM is rebuilt by crate::parallel, which knows the ghosts");
             let t0 = std::time::Instant::now();
             self.neighbors.rebuild_live(&mut self.particles, &self.domain, self.previous_stale);
             self.timing.neighbor_rebuild += t0.elapsed().as_secs_f64();
@@ -269,6 +276,7 @@ impl Dem {
     /// The in-place steps between two rebuilds of the list run on one team of threads
     /// ([`crate::team`]) that meets at barriers, not in one rayon region per pass.
     pub fn run_steps_observing(&mut self, steps: u64, mut observe: impl FnMut(&ContactStats)) {
+        assert!(self.owned.is_none(), "a decomposed DEM steps one double-buffered step at a time (ghost exchange)");
         let mut k = 0;
         while k < steps {
             self.update_neighbors();
@@ -312,7 +320,7 @@ impl Dem {
         let Particles { position_next, velocity, angular_velocity, radius, inv_mass, .. } = particles;
         let (position, velocity, spin) =
             (ChunkCell::from_mut(position_next), ChunkCell::from_mut(velocity), ChunkCell::from_mut(angular_velocity));
-        let state = State { position, velocity, spin, radius, inv_mass };
+        let state = State { position, velocity, spin, radius, inv_mass, counted: None };
         let out = Out { velocity, spin, position };
         let n_chunks = neighbors.chunks.len();
         let threads = rayon::current_num_threads().max(1);

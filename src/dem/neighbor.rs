@@ -413,6 +413,54 @@ impl NeighborList {
     ///    free: the lists read what the thread has just gathered, and 2 threads took
     ///    0.25 s for what fixed blocks do in 0.21, 50k particles, phi 0.1.)
     pub fn rebuild_live(&mut self, particles: &mut Particles, domain: &Domain, previous_stale: bool) {
+        self.rebuild_carrying(particles, domain, previous_stale, None);
+    }
+
+    /// The springs of the contacts in the list, keyed by particle ids: ((lower id << 32) |
+    /// higher id or wall code, the spring seen from the lower id), sorted by key. What a
+    /// rebuild carries over; a domain decomposition moves them with their particles.
+    pub fn springs(&self, particles: &Particles) -> Vec<(u64, Vector3<f64>)> {
+        let mut all = Vec::new();
+        for chunk in &self.chunks {
+            for local in 0..chunk.len() {
+                let id_i = particles.id[chunk.start + local];
+                for e in chunk.entries(local) {
+                    let slot = chunk.history_slot[e];
+                    if slot != NO_HISTORY {
+                        let entry = chunk.neighbors[e];
+                        let id_j = partner(entry).map_or(entry, |j| particles.id[j]);
+                        let (key, flip) = spring_key(id_i, id_j);
+                        let spring = chunk.history[slot as usize];
+                        all.push((key, if flip { -spring } else { spring }));
+                    }
+                }
+            }
+        }
+        all.sort_unstable_by_key(|c| c.0);
+        all
+    }
+
+    /// A rebuild for a new set of particles (a decomposed DEM's owned and ghost particles
+    /// after a migration) whose contacts take their springs from `springs` (keyed and
+    /// sorted as [`Self::springs`] gives them), not from the old list.
+    pub fn rebuild_with_springs(
+        &mut self,
+        particles: &mut Particles,
+        domain: &Domain,
+        springs: &[(u64, Vector3<f64>)],
+    ) {
+        debug_assert!(springs.windows(2).all(|w| w[0].0 < w[1].0), "springs sorted by key, one per key");
+        self.chunks.clear();
+        self.rebuild_carrying(particles, domain, false, Some(springs));
+    }
+
+    fn rebuild_carrying(
+        &mut self,
+        particles: &mut Particles,
+        domain: &Domain,
+        previous_stale: bool,
+        given: Option<&[Carried]>,
+    ) {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
         assert!(n < IMAGE as usize, "at most 2^31 particles");
@@ -527,7 +575,10 @@ impl NeighborList {
             let sorted = Sorted { position, radius, id };
             // SAFETY: as above
             let cell_start = unsafe { start_w.read() };
-            let carried: Vec<&[Carried]> = carried.iter().map(|c| unsafe { c.as_ref() }.as_slice()).collect();
+            let carried: Vec<&[Carried]> = match given {
+                Some(g) => vec![g],
+                None => carried.iter().map(|c| unsafe { c.as_ref() }.as_slice()).collect(),
+            };
             for ci in team.block(n_chunks) {
                 // SAFETY: chunk ci is in this thread's block alone, and no thread reads the
                 // old chunks any more (phase 1 is three barriers back)

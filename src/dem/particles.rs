@@ -100,6 +100,27 @@ impl Particles {
         (0..self.len()).map(|i| 0.5 * self.angular_velocity[i].norm_squared() / self.inv_inertia(i)).sum()
     }
 
+    /// The same particles in id order (outputs whose points keep their order over time,
+    /// whatever the re-sorts or the processes did); permuted one array at a time, so the
+    /// peak is one array more, not a second copy.
+    pub fn sorted_by_id(mut self) -> Particles {
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        order.sort_unstable_by_key(|&i| self.id[i]);
+        fn permute<T: Copy>(v: &mut Vec<T>, order: &[usize]) {
+            *v = order.iter().map(|&i| v[i]).collect();
+        }
+        permute(&mut self.id, &order);
+        permute(&mut self.position, &order);
+        permute(&mut self.position_next, &order);
+        permute(&mut self.velocity, &order);
+        permute(&mut self.angular_velocity, &order);
+        permute(&mut self.velocity_prev, &order);
+        permute(&mut self.angular_velocity_prev, &order);
+        permute(&mut self.radius, &order);
+        permute(&mut self.inv_mass, &order);
+        self
+    }
+
     pub fn solid_volume(&self) -> f64 {
         self.radius.iter().map(|&r| sphere_volume(r)).sum()
     }

@@ -23,8 +23,10 @@ pub(super) fn force_kick(
     fluid: Option<&FluidForces>,
     collisions: bool,
     in_place: bool,
+    owned: Option<&[bool]>,
 ) -> (ContactStats, f64) {
     let Particles {
+        id,
         position: x_other,
         position_next: position,
         velocity,
@@ -46,7 +48,8 @@ pub(super) fn force_kick(
             position: ChunkCell::from_mut(x_other),
         }
     };
-    let state = State { position, velocity, spin, radius, inv_mass };
+    let counted = owned.map(|owned| Counted { owned, id });
+    let state = State { position, velocity, spin, radius, inv_mass, counted };
     let step =
         Kick { gravity, kick, drift_dt, dt, gate: neighbor::Gate::new(neighbors), in_place, skin: neighbors.skin() };
     let chunks = &mut neighbors.chunks;
@@ -199,6 +202,24 @@ pub(super) struct State<'a> {
     pub(super) spin: &'a [Cell3],
     pub(super) radius: &'a [f64],
     pub(super) inv_mass: &'a [f64],
+    /// under a domain decomposition: the contacts this process counts in its statistics
+    pub(super) counted: Option<Counted<'a>>,
+}
+
+/// Which contacts a process of a domain decomposition counts, so that the statistics
+/// summed over the processes count every contact once: a pair where its lower-id particle
+/// is owned (the other may be a ghost copy), a wall contact where its particle is owned.
+#[derive(Clone, Copy)]
+pub(super) struct Counted<'a> {
+    pub(super) owned: &'a [bool],
+    pub(super) id: &'a [u32],
+}
+
+impl Counted<'_> {
+    #[inline]
+    fn pair(&self, i: usize, j: usize) -> bool {
+        self.owned[if self.id[i] < self.id[j] { i } else { j }]
+    }
 }
 
 /// What the integrate pass writes: one chunk's new velocities, spins and positions.
@@ -467,9 +488,15 @@ pub(super) fn contact_pass<const PX: bool, const PY: bool, const PZ: bool>(
         }
         let elastic = law.elastic_energy(r.overlap, &spring);
         match partner {
-            None => tally.add_wall(r.overlap / ri, r.sliding, elastic),
+            None => {
+                if s.counted.is_none_or(|c| c.owned[i]) {
+                    tally.add_wall(r.overlap / ri, r.sliding, elastic)
+                }
+            }
             Some(j) => {
-                tally.add_pair(r.overlap, ri, kin.radius_j, r.sliding, elastic);
+                if s.counted.is_none_or(|c| c.pair(i, j)) {
+                    tally.add_pair(r.overlap, ri, kin.radius_j, r.sliding, elastic);
+                }
                 let c = Contribution { slot: j as u32, force: -r.force_on_i, torque: torque_j };
                 if j < end {
                     own.push(c);

@@ -90,6 +90,12 @@ pub struct Accumulator {
     pub per_snapshot: Vec<Binned>,
 }
 
+/// The drag law named `name`, or a message listing the names allowed.
+pub(crate) fn law_named(name: &str) -> Result<Box<dyn crate::drag::DragLaw>, String> {
+    crate::drag::law_by_name(name)
+        .ok_or_else(|| format!("drag law `{name}`: not one of {}", crate::drag::law_names().join(", ")))
+}
+
 /// Everything gathered from the snapshots, before the estimators.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Accumulated {
@@ -132,9 +138,7 @@ impl Accumulated {
             .clone()
             .or(s.drag_law.clone())
             .ok_or("the snapshots (format version 1) do not name their drag law: give --law".to_string())?;
-        if crate::drag::law_by_name(&name).is_none() {
-            return Err(format!("drag law `{name}`: not one of {}", crate::drag::law_names().join(", ")));
-        }
+        law_named(&name)?;
         let g = nalgebra::Vector3::from(s.gravity).norm();
         let d = s.diameter.iter().sum::<f64>() / s.diameter.len().max(1) as f64;
         let cell = s.cell.iter().product::<f64>().cbrt();
@@ -162,9 +166,15 @@ impl Accumulated {
         })
     }
 
+    /// The microscopic law the drag is normalised by. `start` checked the name, but an
+    /// accumulation can also come back from a checkpoint, so the lookup stays fallible.
+    pub fn drag_law(&self) -> Result<Box<dyn crate::drag::DragLaw>, String> {
+        law_named(&self.law)
+    }
+
     /// Filter and bin one more snapshot.
     pub fn add(&mut self, s: &Snapshot) -> Result<(), String> {
-        let law = crate::drag::law_by_name(&self.law).expect("checked in start");
+        let law = self.drag_law()?;
         let widths: Vec<f64> = self.filters.iter().map(|f| f.width).collect();
         // one filter size at a time keeps the samples of only one in memory
         for (f, w) in self.filters.iter_mut().zip(widths) {

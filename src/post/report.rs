@@ -32,7 +32,7 @@ pub struct FilterReport {
 }
 
 pub fn build(acc: &Accumulated) -> Result<FilterReport, String> {
-    let law = crate::drag::law_by_name(&acc.law).ok_or("unknown law")?;
+    let law = acc.drag_law()?;
     let filters: Vec<FilterResult> = acc.filters.iter().map(|f| estimate(acc, f)).collect();
     let pairs: Vec<(f64, f64)> = acc.domain_slip.iter().map(|&s| (s, 1.0)).collect();
     let (slip, slip_unc) = block_ratio(&pairs, acc.settings.blocks);
@@ -112,9 +112,45 @@ fn published(report: &FilterReport, width: f64, diameter: f64) -> RadlSundaresan
     r
 }
 
-fn label(f: &FilterResult) -> String {
+/// The filter's part of its file names: `bins_<label>.csv` (its width in cells).
+pub fn label(f: &FilterResult) -> String {
     let n = format!("{:.2}", f.width_cells);
     format!("{}cells", n.trim_end_matches('0').trim_end_matches('.'))
+}
+
+/// One row of bins_<filter>.csv (the columns are the field names; docs/filtered.md).
+#[derive(Serialize)]
+struct BinRow {
+    phi_lo: f64,
+    phi_hi: f64,
+    count: u64,
+    /// 1: fewer samples than the bin needs for an estimate
+    sparse: u8,
+    phi_mean: f64,
+    slip_mean: f64,
+    slip_std: f64,
+    slip_uncertainty: f64,
+    filtered_beta: f64,
+    normalised_drag: f64,
+    normalised_drag_uncertainty: f64,
+    mean_ratio: f64,
+    ratio_std: f64,
+    /// 1 - H of the published Radl-Sundaresan fit at the bin centre
+    published_radl_sundaresan: f64,
+}
+
+/// One row of fit.csv.
+#[derive(Serialize)]
+struct FitRow {
+    phi: f64,
+    h_fit: f64,
+    a_fit: f64,
+    h_published: f64,
+    a_published: f64,
+    rms_residual: f64,
+    filters_used: usize,
+    /// 1: the fit ended at a bound and is left out of the coefficient table
+    a_at_bound: u8,
 }
 
 /// Writes summary.json, bins_<filter>.csv, fit.csv, fitted_radl_sundaresan.json and the
@@ -129,52 +165,41 @@ pub fn write(report: &FilterReport, acc: &Accumulated, out: &Path) -> Result<Vec
     files.push(summary);
     for f in &report.filters {
         let rs = published(report, f.width, acc.diameter);
-        let mut t = String::from(
-            "phi_lo,phi_hi,count,sparse,phi_mean,slip_mean,slip_std,slip_uncertainty,filtered_beta,\
-             normalised_drag,normalised_drag_uncertainty,mean_ratio,ratio_std,published_radl_sundaresan\n",
-        );
-        for b in &f.bins {
-            let _ = writeln!(
-                t,
-                "{:.4},{:.4},{},{},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e}",
-                b.phi_lo,
-                b.phi_hi,
-                b.count,
-                b.sparse as u8,
-                b.phi_mean,
-                b.slip_mean,
-                b.slip_std,
-                b.slip_uncertainty,
-                b.filtered_beta,
-                b.normalised_drag,
-                b.normalised_drag_uncertainty,
-                b.mean_ratio,
-                b.ratio_std,
-                1.0 - rs.h_total(0.5 * (b.phi_lo + b.phi_hi)),
-            );
-        }
+        let rows = f.bins.iter().map(|b| BinRow {
+            phi_lo: b.phi_lo,
+            phi_hi: b.phi_hi,
+            count: b.count,
+            sparse: b.sparse as u8,
+            phi_mean: b.phi_mean,
+            slip_mean: b.slip_mean,
+            slip_std: b.slip_std,
+            slip_uncertainty: b.slip_uncertainty,
+            filtered_beta: b.filtered_beta,
+            normalised_drag: b.normalised_drag,
+            normalised_drag_uncertainty: b.normalised_drag_uncertainty,
+            mean_ratio: b.mean_ratio,
+            ratio_std: b.ratio_std,
+            published_radl_sundaresan: 1.0 - rs.h_total(0.5 * (b.phi_lo + b.phi_hi)),
+        });
+        let t = crate::io::series::records_to_csv(rows)?;
         let p = out.join(format!("bins_{}.csv", label(f)));
-        crate::io::atomic::write(&p, t.as_bytes()).map_err(|e| io(&p, e))?;
+        crate::io::atomic::write(&p, &t).map_err(|e| io(&p, e))?;
         files.push(p);
     }
     let pub_c = RadlSundaresanCoefficients::published(RadlSundaresanVariant::Continuous);
-    let mut t = String::from("phi,h_fit,a_fit,h_published,a_published,rms_residual,filters_used,a_at_bound\n");
-    for b in &report.fit {
-        let _ = writeln!(
-            t,
-            "{:.5},{:.5},{:.5},{:.5},{:.5},{:.3e},{},{}",
-            b.phi,
-            b.h,
-            b.a,
-            pub_c.h.eval(b.phi),
-            pub_c.a.eval(b.phi),
-            b.rms_residual,
-            b.filters_used,
-            b.at_bound as u8
-        );
-    }
+    let rows = report.fit.iter().map(|b| FitRow {
+        phi: b.phi,
+        h_fit: b.h,
+        a_fit: b.a,
+        h_published: pub_c.h.eval(b.phi),
+        a_published: pub_c.a.eval(b.phi),
+        rms_residual: b.rms_residual,
+        filters_used: b.filters_used,
+        a_at_bound: b.at_bound as u8,
+    });
+    let t = crate::io::series::records_to_csv(rows)?;
     let p = out.join("fit.csv");
-    crate::io::atomic::write(&p, t.as_bytes()).map_err(|e| io(&p, e))?;
+    crate::io::atomic::write(&p, &t).map_err(|e| io(&p, e))?;
     files.push(p);
     if let Some(c) = &report.fitted_coefficients {
         let p = out.join("fitted_radl_sundaresan.json");
@@ -231,7 +256,7 @@ pub fn write(report: &FilterReport, acc: &Accumulated, out: &Path) -> Result<Vec
             colour: c,
         });
     }
-    let law = crate::drag::law_by_name(&report.law).unwrap();
+    let law = super::law_named(&report.law)?;
     let phi_top =
         report.filters.iter().flat_map(|f| f.bins.iter()).filter(|b| !b.sparse).fold(0.1f64, |m, b| m.max(b.phi_hi));
     let hom: Vec<(f64, f64, f64)> = (0..=50)

@@ -22,33 +22,15 @@ pub struct WindowAverage {
 /// The t* column and `columns` of `dir/series.csv`, for the rows with t* >= `from_tstar`.
 fn read_columns(dir: &Path, columns: &[&str], from_tstar: f64) -> Result<(Vec<f64>, Vec<Vec<f64>>), String> {
     let path = dir.join("series.csv");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or_else(|| format!("{}: empty", path.display()))?.split(',').collect();
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| format!("{}: no column `{name}` (columns: {})", path.display(), header.join(", ")))
-    };
-    let t_col = col("tstar")?;
-    let wanted: Vec<usize> = columns.iter().map(|c| col(c)).collect::<Result<_, _>>()?;
+    let table = crate::io::series::NumericTable::read(&path)?;
+    let t_col = table.column("tstar", &path)?;
+    let wanted: Vec<usize> = columns.iter().map(|c| table.column(c, &path)).collect::<Result<_, _>>()?;
     let mut t = Vec::new();
     let mut values: Vec<Vec<f64>> = vec![Vec::new(); wanted.len()];
-    for (k, line) in lines.enumerate() {
-        let f: Vec<&str> = line.split(',').collect();
-        let parse = |i: usize| {
-            f.get(i)
-                .and_then(|s| s.trim().parse::<f64>().ok())
-                .ok_or_else(|| format!("{}: line {}: column {} is not a number", path.display(), k + 2, i + 1))
-        };
-        let tk = parse(t_col)?;
-        if tk < from_tstar {
-            continue;
-        }
-        t.push(tk);
+    for row in table.rows.iter().filter(|r| r[t_col] >= from_tstar) {
+        t.push(row[t_col]);
         for (v, &c) in values.iter_mut().zip(&wanted) {
-            v.push(parse(c)?);
+            v.push(row[c]);
         }
     }
     Ok((t, values))

@@ -380,6 +380,13 @@ impl Scene {
     /// Place the particles and build the DEM stage. Fails (before any step) when random
     /// insertion jams.
     pub fn build_dem(&self) -> Result<Dem, SceneError> {
+        let particles = self.build_particles()?;
+        Ok(Dem::new(particles, self.domain.clone(), self.contact, self.dem_step, self.gravity, self.skin))
+    }
+
+    /// The particles of the start: placed, sized and moving as the scene says (the same
+    /// on every call, so every process of a decomposed run builds the same ones).
+    pub fn build_particles(&self) -> Result<Particles, SceneError> {
         let radii: Vec<f64> = self.particles.diameters.iter().map(|d| 0.5 * d).collect();
         let err = |m: String| SceneError {
             file: self.source.clone(),
@@ -406,7 +413,7 @@ impl Scene {
                 particles.velocity = insertion::thermal_velocities(particles.len(), *temperature, *seed)
             }
         }
-        Ok(Dem::new(particles, self.domain.clone(), self.contact, self.dem_step, self.gravity, self.skin))
+        Ok(particles)
     }
 
     /// Bytes the DEM stage will take, estimated before it is built: particle arrays,

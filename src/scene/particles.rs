@@ -50,64 +50,88 @@ pub(super) fn resolve(
         )?;
         (diameters.clone(), Some(positions.clone()))
     } else {
-        let which = exactly_one(
-            src,
-            &[("particles.count", p.count.is_some()), ("particles.volume_fraction", p.volume_fraction.is_some())],
-        )?;
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(sampler.seed());
-        let mut dia = Vec::new();
-        if which == 0 {
-            let n = p.count.unwrap();
-            if n <= 0 || n as u64 > max_particles as u64 {
-                return Err(src.error(
-                    "particles.count",
-                    n,
-                    format!(
-                        "must be between 1 and {max_particles} (the most a scene may hold on this machine: {})",
-                        limits::describe()
-                    ),
-                ));
-            }
-            for _ in 0..n {
-                dia.push(sampler.sample(&mut rng));
-            }
-        } else {
-            let phi = p.volume_fraction.unwrap();
-            if !(phi > 0.0 && phi < 0.74) {
-                return Err(src.error("particles.volume_fraction", phi, "must be in (0, 0.74)"));
-            }
-            let target = phi * volume;
-            // the count this gives, estimated before any diameter is stored
-            let estimate = target / sampler.mean_volume();
-            if estimate.is_nan() || estimate > max_particles as f64 {
-                return Err(src.error(
-                    "particles.volume_fraction",
-                    phi,
-                    format!(
-                        "gives about {estimate:.3e} particles in this box ({volume:.3e} m^3); at most {max_particles} \
-                         fit on this machine ({})",
-                        limits::describe()
-                    ),
-                ));
-            }
-            let mut solid = 0.0;
-            // add particles while that brings the solid volume closer to the target
-            loop {
-                let next = sampler.sample(&mut rng);
-                let v = PI / 6.0 * next.powi(3);
-                if solid + 0.5 * v > target {
-                    break;
-                }
-                solid += v;
-                dia.push(next);
-            }
-            if dia.is_empty() {
-                return Err(src.error("particles.volume_fraction", phi, "gives no particle in this box"));
-            }
-        }
+        let dia = sampled_diameters(p, src, sampler, volume, max_particles)?;
         (dia, None)
     };
     let d_max = diameters.iter().cloned().fold(0.0, f64::max);
+    box_holds(src, dom, d_max)?;
+    let solid: f64 = diameters.iter().map(|d| PI / 6.0 * d.powi(3)).sum();
+    let phi = solid / volume;
+    let placement = placement(p, src, dom, &diameters, d_max, phi, warnings)?;
+    let velocity = initial_velocity(p, src)?;
+    Ok(Placed { diameters, positions, placement, velocity })
+}
+
+/// Diameters drawn from the size distribution until `particles.count` or
+/// `particles.volume_fraction` is met; the count is bounded before any is stored.
+fn sampled_diameters(
+    p: &ParticlesFile,
+    src: &Source,
+    sampler: &SizeSampler,
+    volume: f64,
+    max_particles: usize,
+) -> Result<Vec<f64>, SceneError> {
+    let which = exactly_one(
+        src,
+        &[("particles.count", p.count.is_some()), ("particles.volume_fraction", p.volume_fraction.is_some())],
+    )?;
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(sampler.seed());
+    let mut dia = Vec::new();
+    if which == 0 {
+        let n = p.count.unwrap();
+        if n <= 0 || n as u64 > max_particles as u64 {
+            return Err(src.error(
+                "particles.count",
+                n,
+                format!(
+                    "must be between 1 and {max_particles} (the most a scene may hold on this machine: {})",
+                    limits::describe()
+                ),
+            ));
+        }
+        for _ in 0..n {
+            dia.push(sampler.sample(&mut rng));
+        }
+    } else {
+        let phi = p.volume_fraction.unwrap();
+        if !(phi > 0.0 && phi < 0.74) {
+            return Err(src.error("particles.volume_fraction", phi, "must be in (0, 0.74)"));
+        }
+        let target = phi * volume;
+        // the count this gives, estimated before any diameter is stored
+        let estimate = target / sampler.mean_volume();
+        if estimate.is_nan() || estimate > max_particles as f64 {
+            return Err(src.error(
+                "particles.volume_fraction",
+                phi,
+                format!(
+                    "gives about {estimate:.3e} particles in this box ({volume:.3e} m^3); at most {max_particles} \
+                     fit on this machine ({})",
+                    limits::describe()
+                ),
+            ));
+        }
+        let mut solid = 0.0;
+        // add particles while that brings the solid volume closer to the target
+        loop {
+            let next = sampler.sample(&mut rng);
+            let v = PI / 6.0 * next.powi(3);
+            if solid + 0.5 * v > target {
+                break;
+            }
+            solid += v;
+            dia.push(next);
+        }
+        if dia.is_empty() {
+            return Err(src.error("particles.volume_fraction", phi, "gives no particle in this box"));
+        }
+    }
+    Ok(dia)
+}
+
+/// Every side holds the largest particle, and a periodic side twice its contact range
+/// (the minimum-image convention).
+fn box_holds(src: &Source, dom: &DomainSpec, d_max: f64) -> Result<(), SceneError> {
     for k in 0..3 {
         if dom.domain.length[k] < d_max {
             return Err(src.error(
@@ -124,8 +148,19 @@ pub(super) fn resolve(
             ));
         }
     }
-    let solid: f64 = diameters.iter().map(|d| PI / 6.0 * d.powi(3)).sum();
-    let phi = solid / volume;
+    Ok(())
+}
+
+/// `particles.placement`, checked against the volume fraction each method can reach.
+fn placement(
+    p: &ParticlesFile,
+    src: &Source,
+    dom: &DomainSpec,
+    diameters: &[f64],
+    d_max: f64,
+    phi: f64,
+    warnings: &mut Vec<String>,
+) -> Result<Placement, SceneError> {
     let placement = match p.placement.as_str() {
         "random" => {
             if phi > insertion::RANDOM_INSERTION_MAX_PHI {
@@ -183,6 +218,11 @@ pub(super) fn resolve(
             ))
         }
     };
+    Ok(placement)
+}
+
+/// `particles.velocity`: zero, uniform (m/s) or random with a granular temperature (m^2/s^2).
+fn initial_velocity(p: &ParticlesFile, src: &Source) -> Result<VelocityInit, SceneError> {
     let velocity = match p.velocity.as_str() {
         "zero" => VelocityInit::Zero,
         "uniform" => {
@@ -212,7 +252,7 @@ pub(super) fn resolve(
             ))
         }
     };
-    Ok(Placed { diameters, positions, placement, velocity })
+    Ok(velocity)
 }
 
 /// Particles read from a file must lie inside the box on its walled axes and must not sit

@@ -10,7 +10,7 @@
 
 pub mod report;
 
-use crate::coupling::{CoupledRunSummary, RunReport};
+use crate::pipeline::{CoupledRunSummary, RunReport};
 use crate::scene::Scene;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -434,7 +434,7 @@ pub fn run(plan: &Plan, progress: bool, mut on_run: impl FnMut(&StudyRun, bool))
         let r = match previous {
             Some(r) => r,
             None => {
-                let summary = match crate::coupling::run(&p.scene, progress)? {
+                let summary = match crate::pipeline::run(&p.scene, progress)? {
                     RunReport::Coupled(s) => s,
                     RunReport::Dry(_) => unreachable!("the plan holds coupled scenes only"),
                 };

@@ -9,45 +9,61 @@ fn opt(x: Option<f64>) -> String {
     x.map(|v| format!("{v:.6e}")).unwrap_or_default()
 }
 
-pub fn csv(r: &StudyReport) -> String {
-    let mut s = String::new();
-    let keys: Vec<&str> = r.variations.iter().map(|v| v.key.as_str()).collect();
-    let _ = writeln!(
-        s,
-        "run,{},wall_seconds,simulated_tstar,particles,cells,slip_over_terminal,slip_standard_error,\
-         homogeneous_slip_over_terminal,void_fraction_variance,void_fraction_variance_standard_error,\
-         slip_error,slip_error_uncertainty,variance_error,variance_error_uncertainty,max_momentum_drift,\
-         max_continuity_error,pareto",
-        keys.join(",")
+/// study.csv: one row per run, the varied keys as columns after `run` (an empty field is
+/// an error that does not exist, such as the reference run's own).
+pub fn csv(r: &StudyReport) -> Result<Vec<u8>, String> {
+    let mut header = vec!["run".to_string()];
+    header.extend(r.variations.iter().map(|v| v.key.clone()));
+    header.extend(
+        [
+            "wall_seconds",
+            "simulated_tstar",
+            "particles",
+            "cells",
+            "slip_over_terminal",
+            "slip_standard_error",
+            "homogeneous_slip_over_terminal",
+            "void_fraction_variance",
+            "void_fraction_variance_standard_error",
+            "slip_error",
+            "slip_error_uncertainty",
+            "variance_error",
+            "variance_error_uncertainty",
+            "max_momentum_drift",
+            "max_continuity_error",
+            "pareto",
+        ]
+        .map(String::from),
     );
-    for run in &r.runs {
-        let values: Vec<String> = run.settings.iter().map(|(_, v)| format!("\"{}\"", v.replace('"', "\"\""))).collect();
-        let _ = writeln!(
-            s,
-            "{},{},{:.3},{:.4},{},{}x{}x{},{:.6e},{:.3e},{:.6e},{:.6e},{:.3e},{},{},{},{},{:.3e},{:.3e},{}",
-            run.index,
-            values.join(","),
-            run.wall_seconds,
-            run.simulated_tstar,
-            run.particles,
-            run.cells[0],
-            run.cells[1],
-            run.cells[2],
-            run.slip,
-            run.slip_standard_error,
-            run.homogeneous_slip,
-            run.void_fraction_variance,
-            run.void_fraction_variance_standard_error,
-            opt(run.slip_error),
-            opt(run.slip_error_uncertainty),
-            opt(run.variance_error),
-            opt(run.variance_error_uncertainty),
-            run.max_momentum_drift,
-            run.max_continuity_error,
-            run.pareto
-        );
-    }
-    s
+    let e = |x: f64| format!("{x:.6e}");
+    let rows: Vec<Vec<String>> = r
+        .runs
+        .iter()
+        .map(|run| {
+            let mut row = vec![run.index.to_string()];
+            row.extend(run.settings.iter().map(|(_, v)| v.clone()));
+            row.extend([
+                format!("{:.3}", run.wall_seconds),
+                format!("{:.4}", run.simulated_tstar),
+                run.particles.to_string(),
+                format!("{}x{}x{}", run.cells[0], run.cells[1], run.cells[2]),
+                e(run.slip),
+                e(run.slip_standard_error),
+                e(run.homogeneous_slip),
+                e(run.void_fraction_variance),
+                e(run.void_fraction_variance_standard_error),
+                opt(run.slip_error),
+                opt(run.slip_error_uncertainty),
+                opt(run.variance_error),
+                opt(run.variance_error_uncertainty),
+                e(run.max_momentum_drift),
+                e(run.max_continuity_error),
+                run.pareto.to_string(),
+            ]);
+            row
+        })
+        .collect();
+    crate::io::series::rows_to_csv(&header, &rows)
 }
 
 /// log10 error against log10 wall time for the ranking observable; runs with zero error
@@ -158,7 +174,7 @@ impl std::fmt::Display for StudyReport {
 pub fn write(r: &StudyReport) -> Result<(), String> {
     let dir = &r.output_directory;
     let io = |e: std::io::Error| format!("{}: {e}", dir.display());
-    crate::io::atomic::write(&dir.join("study.csv"), csv(r).as_bytes()).map_err(io)?;
+    crate::io::atomic::write(&dir.join("study.csv"), &csv(r)?).map_err(io)?;
     let json = serde_json::to_string_pretty(r).map_err(|e| e.to_string())?;
     crate::io::atomic::write(&dir.join("study.json"), json.as_bytes()).map_err(io)?;
     plot(r).write(&dir.join("study"))

@@ -2,8 +2,8 @@
 //! running totals it checkpoints, the outputs it schedules, and how it stops (the end, a
 //! failure, a signal, or a stop a test asks for).
 
-use super::coupled::{mixture_density, CoupledSample, CoupledSimulation};
 use super::{CoupledRunSummary, COUPLED_SERIES_COLUMNS};
+use crate::coupling::coupled::{mixture_density, CoupledSample, CoupledSimulation};
 use crate::io::{self, series::Series};
 use crate::mapping::Grid;
 use crate::scene::{CouplingSpec, Scene};
@@ -142,7 +142,7 @@ pub struct RunCheckpoint {
     pub scene_source: PathBuf,
     pub scene_text: String,
     pub completed_fluid_steps: u64,
-    pub simulation: super::coupled::CoupledCheckpoint,
+    pub simulation: crate::coupling::coupled::CoupledCheckpoint,
     pub totals: RunTotals,
 }
 
@@ -307,7 +307,7 @@ impl Outputs<'_> {
     /// The particles (.vtu) and the gas (.vti) now, and the ParaView collections of both.
     fn vtk(&self, sim: &CoupledSimulation, totals: &mut RunTotals) -> std::io::Result<()> {
         let name = format!("particles_{:06}.vtu", totals.vtk_entries.len());
-        io::vtk::write_particles(&self.dir.join(&name), &sim.dem.synchronized_particles())?;
+        io::vtk::write_particles(&self.dir.join(&name), &sim.dem.synchronized_particles().sorted_by_id())?;
         totals.vtk_entries.push((sim.dem.time, name));
         let gname = format!("gas_{:06}.vti", totals.gas_entries.len());
         let st = sim.fluid_state();

@@ -7,7 +7,6 @@ use super::{run, CoupledRunSummary, RunReport, COUPLED_SERIES_COLUMNS};
 use crate::io::snapshot::Snapshot;
 use crate::scene::{FluidChoice, Scene};
 use serde::Serialize;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Debug, Serialize)]
@@ -100,13 +99,7 @@ pub struct CompareReport {
 }
 
 fn read_series(path: &Path) -> anyhow::Result<Vec<Vec<f64>>> {
-    let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    text.lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',').map(|v| v.parse::<f64>().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))).collect()
-        })
-        .collect()
+    Ok(crate::io::series::NumericTable::read(path).map_err(anyhow::Error::msg)?.rows)
 }
 
 /// Linear interpolation of column `col` of `rows` at time `t` (column 0).
@@ -225,25 +218,8 @@ pub fn compare(
         window,
         output_directory: base.clone(),
     };
-    let mut csv = String::from(
-        "tstar,slip_native,slip_openfoam,variance_native,variance_openfoam,gas_velocity_y_native,gas_velocity_y_openfoam,particle_velocity_y_native,particle_velocity_y_openfoam\n",
-    );
-    for r in &report.rows {
-        let _ = writeln!(
-            csv,
-            "{:.6e},{:.8e},{:.8e},{:.8e},{:.8e},{:.8e},{:.8e},{:.8e},{:.8e}",
-            r.tstar,
-            r.slip_native,
-            r.slip_openfoam,
-            r.variance_native,
-            r.variance_openfoam,
-            r.gas_velocity_y_native,
-            r.gas_velocity_y_openfoam,
-            r.particle_velocity_y_native,
-            r.particle_velocity_y_openfoam
-        );
-    }
-    crate::io::atomic::write(&base.join("compare.csv"), csv.as_bytes())?;
+    let csv = crate::io::series::records_to_csv(&report.rows).map_err(anyhow::Error::msg)?;
+    crate::io::atomic::write(&base.join("compare.csv"), &csv)?;
     crate::io::atomic::write(&base.join("compare.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     Ok(report)
 }

@@ -1,0 +1,406 @@
+//! The DEM stage over a communicator: each process steps its own particles and ghost
+//! copies of its neighbours' particles near its slab's faces with the serial [`Dem`].
+//!
+//! Between rebuilds the set of particles a process holds is fixed; after every step the
+//! owners send the ghosts' new state (what the next force evaluation reads), so the forces
+//! on owned particles are those of the serial run, to round-off (the order in which a
+//! particle's contact forces are summed follows its process's slots). At a rebuild, which
+//! every process makes when any one's list needs it:
+//! 1. particles whose `position_next` left the slab move to their new owner (one slab at
+//!    most: a particle moves less than half a skin between rebuilds, a slab is at least
+//!    two reaches thick), with the springs of their contacts;
+//! 2. every owned particle within the reach of a face (contact distance plus skin) goes
+//!    to that neighbour as a ghost, with the springs of its contacts;
+//! 3. each process rebuilds its list over its owned particles and ghosts, the springs
+//!    taken from the owner of the pair's lower id where both owners sent one.
+//!
+//! A spring is exact on every process that holds both its particles since the contact
+//! began; the owner of a particle always does (its contact partners lie within the reach),
+//! which is why springs travel only from owners.
+
+use super::wire::{self, Parcel, SpringRecord};
+use super::{Communicator, Slabs, Tag};
+use crate::dem::{ContactParams, ContactStats, Dem, Domain, NeighborList, Particles};
+use nalgebra::Vector3;
+use std::collections::{HashMap, HashSet};
+
+/// Bytes a process sent, by kind (docs/parallel.md).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct Traffic {
+    /// ghost state, every step
+    pub halo_bytes: u64,
+    pub halo_exchanges: u64,
+    /// migrants and ghosts with their springs, at rebuilds
+    pub rebuild_bytes: u64,
+    pub rebuilds: u64,
+    /// ghosts held now
+    pub ghosts: usize,
+}
+
+pub struct DecomposedDem<'c, C: Communicator> {
+    pub dem: Dem,
+    comm: &'c C,
+    pub slabs: Slabs,
+    /// slots sent as ghosts to the process below / above, in the order sent
+    send_below: Vec<usize>,
+    send_above: Vec<usize>,
+    /// slots of the ghosts from the process below / above, in the order received
+    recv_below: Vec<usize>,
+    recv_above: Vec<usize>,
+    /// particles over all processes
+    pub global_count: usize,
+    pub traffic: Traffic,
+}
+
+impl<'c, C: Communicator> DecomposedDem<'c, C> {
+    /// Every process passes the same `all` particles (the scene builds them identically
+    /// everywhere) and keeps those of its slab.
+    pub fn new(
+        comm: &'c C,
+        mut all: Particles,
+        domain: Domain,
+        params: ContactParams,
+        dt: f64,
+        gravity: Vector3<f64>,
+        skin: f64,
+    ) -> Result<Self, String> {
+        let r_max = all.radius.iter().cloned().fold(0.0, f64::max);
+        let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;
+        for x in all.position.iter_mut() {
+            *x = domain.wrap(*x);
+        }
+        let rank = comm.rank();
+        let global_count = all.len();
+        let mine: Vec<usize> = (0..all.len()).filter(|&i| slabs.owner(all.position[i].y) == rank).collect();
+        // ghosts of the start are the neighbours' particles within reach of this slab
+        let ghost_from = |r: Option<usize>, upper_band: bool| -> Vec<usize> {
+            let Some(r) = r.filter(|&r| r != rank || slabs.ranks == 1) else { return vec![] };
+            (0..all.len())
+                .filter(|&i| slabs.owner(all.position[i].y) == r)
+                .filter(|&i| {
+                    let (down, up) = slabs.ghost_of(r, all.position[i].y);
+                    if upper_band {
+                        up
+                    } else {
+                        down
+                    }
+                })
+                .collect()
+        };
+        // from below: what the process below sends up; from above: what it sends down
+        let (from_below, from_above) = (ghost_from(slabs.below(rank), true), ghost_from(slabs.above(rank), false));
+        let pick =
+            |slots: &[usize]| -> Vec<wire::ParticleRecord> { slots.iter().map(|&i| wire::record(&all, i)).collect() };
+        let mut records = pick(&mine);
+        let owned_ids: HashSet<u32> = records.iter().map(|r| r.id).collect();
+        let below_ids: Vec<u32> = from_below.iter().map(|&i| all.id[i]).collect();
+        let above_ids: Vec<u32> = from_above.iter().map(|&i| all.id[i]).collect();
+        records.extend(pick(&from_below));
+        records.extend(pick(&from_above));
+        let mut dem = Dem::new(wire::particles_of(&records), domain.clone(), params, dt, gravity, skin);
+        // one list reach on every process, whatever sizes its own particles have
+        let mut list = NeighborList::new(&domain, r_max, skin);
+        list.skip_distant = dem.neighbors.skip_distant;
+        let drift = dem.neighbors.drift;
+        dem.neighbors = list;
+        dem.neighbors.rebuild(&mut dem.particles, &domain);
+        // the start's half step counts towards the next rebuild, as in the serial DEM
+        dem.neighbors.drift = drift;
+        let mut d = Self {
+            dem,
+            comm,
+            slabs,
+            send_below: vec![],
+            send_above: vec![],
+            recv_below: vec![],
+            recv_above: vec![],
+            global_count,
+            traffic: Traffic::default(),
+        };
+        // what this process sends: its particles in the neighbours' ghost bands
+        let sent = |band_up: bool| -> Vec<u32> {
+            records
+                .iter()
+                .filter(|r| owned_ids.contains(&r.id))
+                .filter(|r| {
+                    let (down, up) = d.slabs.ghost_of(rank, r.position.y);
+                    if band_up {
+                        up
+                    } else {
+                        down
+                    }
+                })
+                .map(|r| r.id)
+                .collect()
+        };
+        let (to_below, to_above) = (
+            if d.slabs.below(rank).is_some() { sent(false) } else { vec![] },
+            if d.slabs.above(rank).is_some() { sent(true) } else { vec![] },
+        );
+        d.index(&owned_ids, &to_below, &to_above, &below_ids, &above_ids);
+        // the start's half kick gave the ghosts wrong velocities: take the owners'
+        d.halo();
+        Ok(d)
+    }
+
+    /// After a list build: the owned mask and the slots of the ghost messages.
+    fn index(&mut self, owned: &HashSet<u32>, to_below: &[u32], to_above: &[u32], below: &[u32], above: &[u32]) {
+        let p = &self.dem.particles;
+        let slot: HashMap<u32, usize> = p.id.iter().enumerate().map(|(s, &id)| (id, s)).collect();
+        let slots = |ids: &[u32]| -> Vec<usize> { ids.iter().map(|id| slot[id]).collect() };
+        self.dem.owned = Some(p.id.iter().map(|id| owned.contains(id)).collect());
+        self.send_below = slots(to_below);
+        self.send_above = slots(to_above);
+        self.recv_below = slots(below);
+        self.recv_above = slots(above);
+        self.traffic.ghosts = below.len() + above.len();
+    }
+
+    fn owned(&self) -> &[bool] {
+        self.dem.owned.as_deref().expect("set at every build")
+    }
+
+    /// The ghosts' state from their owners.
+    fn halo(&mut self) {
+        let rank = self.comm.rank();
+        let (below, above) = (self.slabs.below(rank), self.slabs.above(rank));
+        let p = &self.dem.particles;
+        let mut outgoing = Vec::new();
+        let mut incoming = Vec::new();
+        if let Some(b) = below {
+            outgoing.push((b, Tag::HaloDown, wire::pack_halo(p, &self.send_below)));
+            incoming.push((b, Tag::HaloUp));
+        }
+        if let Some(a) = above {
+            outgoing.push((a, Tag::HaloUp, wire::pack_halo(p, &self.send_above)));
+            incoming.push((a, Tag::HaloDown));
+        }
+        if outgoing.is_empty() {
+            return;
+        }
+        self.traffic.halo_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
+        self.traffic.halo_exchanges += 1;
+        let got = self.comm.exchange(outgoing, &incoming);
+        let mut got = got.into_iter();
+        let p = &mut self.dem.particles;
+        if below.is_some() {
+            wire::unpack_halo(p, &self.recv_below, &got.next().expect("from below"));
+        }
+        if above.is_some() {
+            wire::unpack_halo(p, &self.recv_above, &got.next().expect("from above"));
+        }
+    }
+
+    /// One step of every process: a rebuild where any list needs one, the forces and the
+    /// kick-drift (`Dem::advance`), the ghosts' new state.
+    pub fn step(&mut self) {
+        let need = (self.dem.collisions && self.dem.neighbors.needs_rebuild()) as u8 as f64;
+        let m = self.comm.max(&[self.dem.neighbors.drift, need]);
+        self.dem.neighbors.drift = m[0];
+        if self.dem.collisions && (m[1] > 0.0 || self.dem.neighbors.needs_rebuild()) {
+            self.rebuild();
+        }
+        self.dem.advance(None);
+        self.halo();
+    }
+
+    /// The distributed rebuild (module docs).
+    fn rebuild(&mut self) {
+        let rank = self.comm.rank();
+        let domain = self.dem.domain.clone();
+        let p = &self.dem.particles;
+        let owned = self.owned();
+        let owned_ids: HashSet<u32> = (0..p.len()).filter(|&i| owned[i]).map(|i| p.id[i]).collect();
+        // springs this process is an owner for
+        let mut pool: Vec<SpringRecord> = self
+            .dem
+            .neighbors
+            .springs(p)
+            .into_iter()
+            .filter_map(|(key, spring)| {
+                let (lo, hi) = ((key >> 32) as u32, key as u32);
+                let lo_owned = owned_ids.contains(&lo);
+                (lo_owned || owned_ids.contains(&hi)).then_some(SpringRecord {
+                    key,
+                    spring,
+                    from_lower_owner: lo_owned,
+                })
+            })
+            .collect();
+        // 1. migration, particles in slot order (a process alone re-sorts exactly as the
+        //    serial DEM does)
+        let neighbours: Vec<usize> = {
+            let mut v: Vec<usize> = [self.slabs.below(rank), self.slabs.above(rank)].into_iter().flatten().collect();
+            v.dedup();
+            v.retain(|&r| r != rank);
+            v
+        };
+        let mut kept = Vec::new();
+        let mut leaving: HashMap<usize, Vec<wire::ParticleRecord>> = HashMap::new();
+        for i in (0..p.len()).filter(|&i| owned[i]) {
+            let y = domain.wrap(p.position_next[i]).y;
+            let to = self.slabs.owner(y);
+            if to == rank {
+                kept.push(wire::record(p, i));
+            } else {
+                assert!(
+                    neighbours.contains(&to),
+                    "particle {} moved from the slab of process {rank} to that of {to}, beyond its neighbours",
+                    p.id[i]
+                );
+                leaving.entry(to).or_default().push(wire::record(p, i));
+            }
+        }
+        let outgoing: Vec<(usize, Tag, Vec<u8>)> = neighbours
+            .iter()
+            .map(|&to| {
+                let particles = leaving.remove(&to).unwrap_or_default();
+                let springs = springs_of(&pool, particles.iter().map(|r| r.id));
+                (to, Tag::Migrate, Parcel { particles, springs }.encode())
+            })
+            .collect();
+        self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
+        let incoming: Vec<(usize, Tag)> = neighbours.iter().map(|&r| (r, Tag::Migrate)).collect();
+        for bytes in self.comm.exchange(outgoing, &incoming) {
+            let parcel = Parcel::decode(&bytes);
+            kept.extend(parcel.particles);
+            pool.extend(parcel.springs);
+        }
+        let owned_ids: HashSet<u32> = kept.iter().map(|r| r.id).collect();
+
+        // 2. ghosts
+        let (below, above) = (self.slabs.below(rank), self.slabs.above(rank));
+        let mut to_below = Parcel::default();
+        let mut to_above = Parcel::default();
+        for r in &kept {
+            let (down, up) = self.slabs.ghost_of(rank, domain.wrap(r.position_next).y);
+            if down {
+                to_below.particles.push(r.clone());
+            }
+            if up {
+                to_above.particles.push(r.clone());
+            }
+        }
+        to_below.springs = springs_of(&pool, to_below.particles.iter().map(|r| r.id));
+        to_above.springs = springs_of(&pool, to_above.particles.iter().map(|r| r.id));
+        let ids = |parcel: &Parcel| -> Vec<u32> { parcel.particles.iter().map(|r| r.id).collect() };
+        let (sent_below, sent_above) = (ids(&to_below), ids(&to_above));
+        let mut outgoing = Vec::new();
+        let mut incoming = Vec::new();
+        if let Some(b) = below {
+            outgoing.push((b, Tag::GhostsDown, to_below.encode()));
+            incoming.push((b, Tag::GhostsUp));
+        }
+        if let Some(a) = above {
+            outgoing.push((a, Tag::GhostsUp, to_above.encode()));
+            incoming.push((a, Tag::GhostsDown));
+        }
+        self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
+        let mut got = self.comm.exchange(outgoing, &incoming).into_iter().map(|b| Parcel::decode(&b));
+        let from_below = if below.is_some() { got.next().expect("from below") } else { Parcel::default() };
+        let from_above = if above.is_some() { got.next().expect("from above") } else { Parcel::default() };
+        let (got_below, got_above) = (ids(&from_below), ids(&from_above));
+        let mut local = kept;
+        for parcel in [from_below, from_above] {
+            local.extend(parcel.particles);
+            pool.extend(parcel.springs);
+        }
+
+        // 3. the list, springs from the lower id's owner where there is a choice
+        pool.sort_by_key(|s| (s.key, !s.from_lower_owner));
+        pool.dedup_by_key(|s| s.key);
+        let springs: Vec<(u64, Vector3<f64>)> = pool.iter().map(|s| (s.key, s.spring)).collect();
+        self.dem.particles = wire::particles_of(&local);
+        self.dem.owned = None;
+        self.dem.neighbors.rebuild_with_springs(&mut self.dem.particles, &domain, &springs);
+        self.index(&owned_ids, &sent_below, &sent_above, &got_below, &got_above);
+        self.traffic.rebuilds += 1;
+    }
+
+    /// Sums over the processes of the owned particles' kinetic and rotational energy (J),
+    /// momentum (kg m/s), mass (kg), and the contact statistics of this process's share.
+    pub fn totals(&self) -> Totals {
+        let p = &self.dem.particles;
+        let owned = self.owned();
+        let (mut ke, mut re, mut mom, mut mass, mut scale) = (0.0, 0.0, Vector3::zeros(), 0.0, 0.0);
+        for i in (0..p.len()).filter(|&i| owned[i]) {
+            let (v, w, m) = (self.dem.synchronized_velocity(i), self.dem.synchronized_angular_velocity(i), p.mass(i));
+            ke += 0.5 * m * v.norm_squared();
+            re += 0.5 * w.norm_squared() / p.inv_inertia(i);
+            mom += v * m;
+            mass += m;
+            scale += m * v.norm();
+        }
+        let s = &self.dem.stats;
+        let contacts = (s.pair_contacts + s.wall_contacts) as f64;
+        let sums = self.comm.sum(&[
+            ke,
+            re,
+            mom.x,
+            mom.y,
+            mom.z,
+            mass,
+            scale,
+            s.pair_contacts as f64,
+            s.wall_contacts as f64,
+            s.sliding_contacts as f64,
+            s.elastic_energy,
+            s.mean_relative_overlap * contacts,
+        ]);
+        let max_overlap = self.comm.max(&[s.max_relative_overlap])[0];
+        let all_contacts = sums[7] + sums[8];
+        Totals {
+            kinetic_energy: sums[0],
+            rotational_energy: sums[1],
+            momentum: Vector3::new(sums[2], sums[3], sums[4]),
+            mass: sums[5],
+            momentum_scale: sums[6],
+            stats: ContactStats {
+                pair_contacts: sums[7].round() as usize,
+                wall_contacts: sums[8].round() as usize,
+                sliding_contacts: sums[9].round() as usize,
+                max_relative_overlap: max_overlap,
+                mean_relative_overlap: if all_contacts > 0.0 { sums[11] / all_contacts } else { 0.0 },
+                elastic_energy: sums[10],
+            },
+        }
+    }
+
+    /// Every owned particle with its velocities at the positions' time, sorted by id, on
+    /// rank 0 (`None` elsewhere): for the VTK output and the tests.
+    pub fn gather(&self) -> Option<Particles> {
+        let sync = self.dem.synchronized_particles();
+        let owned = self.owned();
+        let records: Vec<wire::ParticleRecord> =
+            (0..sync.len()).filter(|&i| owned[i]).map(|i| wire::record(&sync, i)).collect();
+        let parts = self.comm.gather(Parcel { particles: records, springs: vec![] }.encode())?;
+        let all: Vec<wire::ParticleRecord> = parts.iter().flat_map(|b| Parcel::decode(b).particles).collect();
+        Some(wire::particles_of(&all).sorted_by_id())
+    }
+
+    /// Owned particles on this process.
+    pub fn owned_count(&self) -> usize {
+        self.owned().iter().filter(|&&o| o).count()
+    }
+
+    pub fn comm(&self) -> &C {
+        self.comm
+    }
+}
+
+/// The sums [`DecomposedDem::totals`] gives.
+#[derive(Clone, Copy, Debug)]
+pub struct Totals {
+    pub kinetic_energy: f64,
+    pub rotational_energy: f64,
+    pub momentum: Vector3<f64>,
+    pub mass: f64,
+    pub momentum_scale: f64,
+    pub stats: ContactStats,
+}
+
+/// The springs of `pool` that involve any of `ids`, each once.
+fn springs_of(pool: &[SpringRecord], ids: impl Iterator<Item = u32>) -> Vec<SpringRecord> {
+    let ids: HashSet<u32> = ids.collect();
+    pool.iter().filter(|s| ids.contains(&((s.key >> 32) as u32)) || ids.contains(&(s.key as u32))).copied().collect()
+}

@@ -1,0 +1,113 @@
+//! Domain decomposition over processes: the box cut into slabs along y (the long axis),
+//! each process owning the particles of its slab and holding ghost copies of the particles
+//! of its neighbours within the neighbour-list reach (docs/parallel.md).
+//!
+//! Public face: [`Communicator`] (the seam: MPI processes with the `mpi` feature, threads
+//! of one process in [`threads`] for the tests and machines without MPI, or one process
+//! alone), [`Slabs`] (who owns what) and [`DecomposedDem`] (the DEM stage over a
+//! communicator). `pipeline::decomposed` runs a scene on it.
+
+mod decomposed;
+#[cfg(feature = "mpi")]
+pub mod mpi;
+mod slabs;
+pub mod threads;
+mod wire;
+
+pub use decomposed::{DecomposedDem, Totals, Traffic};
+pub use slabs::Slabs;
+
+/// Message tags: what a message is, so that two messages between the same pair of
+/// processes (with two slabs, a process's lower and upper neighbour are one process)
+/// cannot be taken for each other.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Tag {
+    /// particles (and their springs) moving to their new owner at a rebuild
+    Migrate = 1,
+    /// ghost copies for the process below / above, at a rebuild
+    GhostsDown = 2,
+    GhostsUp = 3,
+    /// the state of the ghosts, every step
+    HaloDown = 4,
+    HaloUp = 5,
+    /// collectives built from point-to-point messages (thread communicator)
+    Collective = 6,
+    /// gathers to the root
+    Gather = 7,
+}
+
+/// The processes a decomposed run spans. Every process calls the collective methods in
+/// the same order.
+pub trait Communicator {
+    /// this process, 0..size
+    fn rank(&self) -> usize;
+    fn size(&self) -> usize;
+    /// Send every `(to, tag, bytes)` of `outgoing`, then receive one message for every
+    /// `(from, tag)` of `incoming`, returned in that order. Messages between two
+    /// processes with one tag arrive in the order sent.
+    fn exchange(&self, outgoing: Vec<(usize, Tag, Vec<u8>)>, incoming: &[(usize, Tag)]) -> Vec<Vec<u8>>;
+    /// Element-wise sums over the processes, added in rank order (so every process, and
+    /// every run with the same number of processes, gets the same bits).
+    fn sum(&self, values: &[f64]) -> Vec<f64> {
+        let parts = self.all_gather(bytes_of(values));
+        let mut total = vec![0.0; values.len()];
+        for p in parts {
+            for (t, v) in total.iter_mut().zip(f64s_of(&p)) {
+                *t += v;
+            }
+        }
+        total
+    }
+    /// Element-wise maxima over the processes.
+    fn max(&self, values: &[f64]) -> Vec<f64> {
+        let parts = self.all_gather(bytes_of(values));
+        let mut top = vec![f64::NEG_INFINITY; values.len()];
+        for p in parts {
+            for (t, v) in top.iter_mut().zip(f64s_of(&p)) {
+                *t = t.max(v);
+            }
+        }
+        top
+    }
+    /// Every process's bytes, in rank order, on every process.
+    fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>>;
+    /// Every process's bytes, in rank order, on rank 0 (`None` elsewhere).
+    fn gather(&self, bytes: Vec<u8>) -> Option<Vec<Vec<u8>>> {
+        let all = self.all_gather(bytes);
+        (self.rank() == 0).then_some(all)
+    }
+}
+
+/// One process alone: the decomposition degenerates to the serial DEM.
+pub struct Single;
+
+impl Communicator for Single {
+    fn rank(&self) -> usize {
+        0
+    }
+    fn size(&self) -> usize {
+        1
+    }
+    fn exchange(&self, outgoing: Vec<(usize, Tag, Vec<u8>)>, incoming: &[(usize, Tag)]) -> Vec<Vec<u8>> {
+        // messages to oneself, matched by tag in order
+        let mut pending = outgoing;
+        incoming
+            .iter()
+            .map(|&(_, tag)| {
+                let k = pending.iter().position(|m| m.1 == tag).expect("a message to oneself with this tag");
+                pending.remove(k).2
+            })
+            .collect()
+    }
+    fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
+        vec![bytes]
+    }
+}
+
+pub(crate) fn bytes_of(values: &[f64]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+pub(crate) fn f64s_of(bytes: &[u8]) -> impl Iterator<Item = f64> + '_ {
+    bytes.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+}

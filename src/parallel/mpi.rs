@@ -1,0 +1,86 @@
+//! The communicator over MPI processes (rsmpi over the system's OpenMPI), with the `mpi`
+//! feature: `mpirun -np N foamdem run SCENE`.
+
+use super::{Communicator, Tag};
+use mpi::datatype::PartitionMut;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::Communicator as _;
+use mpi::traits::*;
+use mpi::Count;
+
+pub struct MpiComm {
+    world: SimpleCommunicator,
+    rank: usize,
+    size: usize,
+}
+
+/// MPI started (the environment lives until the returned `Universe` is dropped, which
+/// finalises it), with the communicator of all processes; `None` if it already was.
+pub fn initialize() -> Option<(mpi::environment::Universe, MpiComm)> {
+    let universe = mpi::initialize()?;
+    let comm = MpiComm::new(universe.world());
+    Some((universe, comm))
+}
+
+/// Stop every process of the run with `code`, from anywhere (a panic hook).
+pub fn abort_all(code: i32) -> ! {
+    SimpleCommunicator::world().abort(code)
+}
+
+impl MpiComm {
+    pub fn new(world: SimpleCommunicator) -> Self {
+        let (rank, size) = (world.rank() as usize, world.size() as usize);
+        Self { world, rank, size }
+    }
+
+    /// Stop every process with `code` (a process that cannot go on must not leave the
+    /// others waiting for its messages).
+    pub fn abort(&self, code: i32) -> ! {
+        self.world.abort(code)
+    }
+}
+
+impl Communicator for MpiComm {
+    fn rank(&self) -> usize {
+        self.rank
+    }
+    fn size(&self) -> usize {
+        self.size
+    }
+    fn exchange(&self, outgoing: Vec<(usize, Tag, Vec<u8>)>, incoming: &[(usize, Tag)]) -> Vec<Vec<u8>> {
+        mpi::request::scope(|scope| {
+            let sends: Vec<_> = outgoing
+                .iter()
+                .map(|(to, tag, bytes)| {
+                    self.world.process_at_rank(*to as i32).immediate_send_with_tag(scope, &bytes[..], *tag as i32)
+                })
+                .collect();
+            let got = incoming
+                .iter()
+                .map(|&(from, tag)| self.world.process_at_rank(from as i32).receive_vec_with_tag::<u8>(tag as i32).0)
+                .collect();
+            for s in sends {
+                s.wait();
+            }
+            got
+        })
+    }
+    fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
+        let mut counts = vec![0 as Count; self.size];
+        self.world.all_gather_into(&(bytes.len() as Count), &mut counts[..]);
+        let displs: Vec<Count> = counts
+            .iter()
+            .scan(0, |acc, &c| {
+                let d = *acc;
+                *acc += c;
+                Some(d)
+            })
+            .collect();
+        let mut buf = vec![0u8; counts.iter().map(|&c| c as usize).sum()];
+        {
+            let mut partition = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
+            self.world.all_gather_varcount_into(&bytes[..], &mut partition);
+        }
+        counts.iter().zip(&displs).map(|(&c, &d)| buf[d as usize..(d + c) as usize].to_vec()).collect()
+    }
+}

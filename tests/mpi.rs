@@ -1,0 +1,155 @@
+//! `mpirun -np N foamdem run SCENE` (docs/parallel.md) against the serial run of the same
+//! command line. Needs OpenMPI and a binary built with `--features mpi`: scripts/test
+//! installs it (scripts/install-mpi.sh) and runs these with
+//! `cargo test --release --features mpi --test mpi -- --ignored`.
+
+use foamdem::io::series::NumericTable;
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_foamdem");
+
+/// The dense granular gas of tests/parallel.rs for 0.6 ms (about 1,800 steps, a hundred
+/// rebuilds with migrations). Longer, the round-off of the sums' order (below) grows as
+/// chaos does: at 1.5 ms the largest overlap differs in its ninth digit.
+fn gas_args(out: &Path) -> Vec<String> {
+    [
+        "run",
+        "scenes/granular_gas.toml",
+        "--quiet",
+        "--threads",
+        "1",
+        "--set",
+        "domain.size_in_diameters=[12.0, 48.0, 12.0]",
+        "--set",
+        "particles.volume_fraction=0.2",
+        "--set",
+        "particles.temperature=0.1",
+        "--set",
+        "time.duration=0.0006",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain(["--set".to_string(), format!("output.directory={:?}", out.display().to_string())])
+    .collect()
+}
+
+fn mpirun(n: usize, args: &[String]) -> Output {
+    Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", &n.to_string(), BIN])
+        .args(args)
+        .output()
+        .expect("mpirun (scripts/install-mpi.sh installs it)")
+}
+
+fn require_mpi_build() {
+    let probe = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN, "run", "--help"])
+        .output()
+        .expect("mpirun (scripts/install-mpi.sh installs it)");
+    assert!(probe.status.success(), "mpirun cannot start foamdem: {}", String::from_utf8_lossy(&probe.stderr));
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn two_three_and_four_processes_write_the_serial_series() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let serial = dir.path().join("serial");
+    let out = Command::new(BIN).args(gas_args(&serial)).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let path = serial.join("series.csv");
+    let reference = NumericTable::read(&path).unwrap();
+    let col = |name: &str| reference.column(name, &path).unwrap();
+    for n in [2, 3, 4] {
+        let run = dir.path().join(format!("np{n}"));
+        let out = mpirun(n, &gas_args(&run));
+        assert!(out.status.success(), "{n} processes: {}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains(&format!("{n} processes (slabs along y)")), "{text}");
+        let p = run.join("series.csv");
+        let got = NumericTable::read(&p).unwrap();
+        assert_eq!(got.header, reference.header);
+        assert_eq!(got.rows.len(), reference.rows.len(), "{n} processes: rows");
+        for (a, b) in reference.rows.iter().zip(&got.rows) {
+            // the particles move bitwise as in the serial run (tests/parallel.rs), so the
+            // counts are equal and the sums differ only by the order of the processes' parts
+            for c in ["step", "contacts", "wall_contacts", "sliding_contacts"] {
+                assert_eq!(a[col(c)], b[col(c)], "{n} processes, t = {}: {c}", a[0]);
+            }
+            for c in ["kinetic_energy", "rotational_energy", "elastic_energy", "max_relative_overlap"] {
+                let (x, y) = (a[col(c)], b[col(c)]);
+                assert!((x - y).abs() <= 1e-9 * x.abs().max(1e-30), "{n} processes, t = {}: {c} {x} vs {y}", a[0]);
+            }
+        }
+        // every particle gathered into the last VTK file (the values agree to round-off: a
+        // few differ from the serial ones in their last bits, as the order of a particle's
+        // contact forces in its process's list can differ)
+        let last = |d: &Path| std::fs::read(d.join("particles_000001.vtu")).unwrap().len();
+        assert_eq!(last(&serial), last(&run), "{n} processes: the final VTK file has other particles");
+    }
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn a_bad_scene_is_refused_once_and_every_process_exits_2() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = gas_args(&dir.path().join("bad"));
+    args.extend(["--set".to_string(), "particles.volume_fraction=0.9".to_string()]);
+    let out = mpirun(3, &args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.matches("particles.volume_fraction").count(), 1, "said once, by rank 0: {err}");
+    assert!(!dir.path().join("bad").exists(), "nothing written");
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn a_process_that_dies_stops_the_others_within_seconds() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("killed");
+    let mut args = gas_args(&run);
+    args.extend(["--set".to_string(), "time.duration=10.0".to_string()]); // hours if left alone
+    let start = Instant::now();
+    let child = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "3", BIN])
+        .args(&args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // whatever happens below, the hours-long job does not outlive the test
+    struct KillOnDrop(std::process::Child);
+    impl Drop for KillOnDrop {
+        fn drop(&mut self) {
+            // SIGTERM: mpirun passes it on to its processes (SIGKILL would orphan them)
+            let _ = Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status();
+            let _ = self.0.wait();
+        }
+    }
+    let mut guard = KillOnDrop(child);
+    let child = &mut guard.0;
+    // wait until the run is under way (series.csv has its first row), then kill one process
+    while std::fs::metadata(run.join("series.csv")).map_or(true, |m| m.len() == 0) {
+        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let pids = Command::new("pgrep").args(["-f", &run.display().to_string()]).output().unwrap();
+    let pids: Vec<String> = String::from_utf8_lossy(&pids.stdout).lines().map(String::from).collect();
+    let workers: Vec<&String> = pids.iter().filter(|p| p.parse::<u32>().ok() != Some(child.id())).collect();
+    assert!(workers.len() >= 3, "the three foamdem processes: {pids:?}");
+    let killed = Instant::now();
+    Command::new("kill").args(["-9", workers[1]]).status().unwrap();
+    let status = child.wait().unwrap();
+    let took = killed.elapsed();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    println!("stopped {took:?} after the kill, status {status:?}\n{err}");
+    assert!(!status.success());
+    assert!(took < Duration::from_secs(20), "the others ran on for {took:?}");
+    assert!(err.to_lowercase().contains("signal") || err.contains("rank"), "mpirun names the process: {err}");
+}

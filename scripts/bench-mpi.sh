@@ -14,24 +14,24 @@ bin="${1:-target/release/foamdem}"
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
 mpi=(mpirun --allow-run-as-root --oversubscribe)
-gas() { # box width in d, duration (s), output name
+gas() { # box width in d, duration (s), output name: the run's arguments in ARGS
     local w="$1" h
     h=$(python3 -c "print($w*4)")
-    echo scenes/granular_gas.toml --quiet --json --set "domain.size_in_diameters=[$w, $h, $w]" \
-        --set particles.volume_fraction=0.05 --set time.duration="$2" --set output.vtk_interval=1.0 \
-        --set "output.directory=\"$out/$3\""
+    ARGS=(run scenes/granular_gas.toml --quiet --json --set "domain.size_in_diameters=[$w,$h,$w]"
+        --set particles.volume_fraction=0.05 --set time.duration="$2" --set output.vtk_interval=1.0
+        --set "output.directory=\"$out/$3\"")
 }
 ns() { python3 -c "import json,sys; d=json.load(sys.stdin); d=d.get('run', d); print(f\"{d['ns_per_particle_step']:.2f}\")"; }
 echo "| configuration | ns per particle-step | speed-up over 1 process, 1 thread |"
 echo "|---|---|---|"
-# shellcheck disable=SC2046
-base=$("$bin" run $(gas 53.3 0.002 serial1) --threads 1 | ns)
+gas 53.3 0.002 serial1
+base=$("$bin" "${ARGS[@]}" --threads 1 | ns)
 echo "| 1 process, 1 thread | $base | 1.00 |"
-# shellcheck disable=SC2046
-t2=$("$bin" run $(gas 53.3 0.002 serial2) --threads 2 | ns)
+gas 53.3 0.002 serial2
+t2=$("$bin" "${ARGS[@]}" --threads 2 | ns)
 echo "| 1 process, 2 threads | $t2 | $(python3 -c "print(f'{$base/$t2:.2f}')") |"
-# shellcheck disable=SC2046
-p2=$("${mpi[@]}" -np 2 "$bin" run $(gas 53.3 0.002 np2) --threads 1 | ns)
+gas 53.3 0.002 np2
+p2=$("${mpi[@]}" -np 2 "$bin" "${ARGS[@]}" --threads 1 | ns)
 echo "| 2 processes, 1 thread each | $p2 | $(python3 -c "print(f'{$base/$p2:.2f}')") |"
 echo
 echo "| box | processes | particles per process | ghosts per process | halo B per process and step | B per process and rebuild | rebuilds per 1000 steps |"
@@ -39,8 +39,8 @@ echo "|---|---|---|---|---|---|---|"
 for w in 53.3 106.6; do
     for n in 2 4 8; do
         dur=0.0005; [ "$w" = 106.6 ] && dur=0.0002
-        # shellcheck disable=SC2046
-        "${mpi[@]}" -np "$n" "$bin" run $(gas "$w" "$dur" "t${w}_$n") --threads 1 | python3 -c "
+        gas "$w" "$dur" "t${w}_$n"
+        "${mpi[@]}" -np "$n" "$bin" "${ARGS[@]}" --threads 1 | python3 -c "
 import json,sys
 d=json.load(sys.stdin); t=d['traffic']; n=len(t); steps=d['run']['steps']
 mean=lambda k: sum(x[k] for x in t)/n

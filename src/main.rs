@@ -432,19 +432,22 @@ fn run_decomposed(a: RunArgs) -> Outcome {
     }));
     // every process checks the same input and they agree on the outcome before any of
     // them leaves, so that rank 0 alone says what is wrong and every process exits alike
-    let prepared = (|| -> Result<scene::Scene, Failure> {
-        if a.resume.is_some() {
-            return Err(Failure::Input("--resume: a dry run over several processes writes no checkpoint".into()));
-        }
+    let prepared = (|| -> Result<(scene::Scene, Option<pipeline::decomposed::DecomposedCheckpoint>), Failure> {
         if a.fluid.is_some() || a.exchange.is_some() {
             return Err(Failure::Input(
                 "--fluid/--exchange: the gas solvers run on one process; start foamdem without mpirun".into(),
             ));
         }
         set_threads(a.threads)?;
-        let s = load_scene(&a.scene, &a.set)?;
+        let (s, resume) = match &a.resume {
+            Some(dir) => {
+                let (s, c) = pipeline::decomposed::load_resume(dir, &a.set).map_err(Failure::input)?;
+                (s, Some(c))
+            }
+            None => (load_scene(&a.scene, &a.set)?, None),
+        };
         s.check_output_directory()?;
-        Ok(s)
+        Ok((s, resume))
     })();
     let code = prepared.as_ref().err().map_or(0, Failure::exit_code);
     let worst = comm.max(&[code as f64])[0] as u8;
@@ -458,12 +461,12 @@ fn run_decomposed(a: RunArgs) -> Outcome {
         comm.max(&[0.0]); // rank 0 has said it before anyone leaves
         return Err(Failure::ReportedByRoot(worst));
     }
-    let s = prepared.unwrap_or_else(|_| unreachable!("every process prepared its scene"));
+    let (s, resume) = prepared.unwrap_or_else(|_| unreachable!("every process prepared its scene"));
     if rank == 0 && !a.json {
         print!("{}", s.summary());
     }
     // from here on the processes wait for each other: one that fails stops them all
-    match pipeline::decomposed::run_dry(&s, &comm) {
+    match pipeline::decomposed::run_dry(&s, &comm, resume) {
         Ok(Some(summary)) => emit(&summary, a.json),
         Ok(None) => {}
         Err(e) => {

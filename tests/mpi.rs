@@ -28,6 +28,8 @@ fn gas_args(out: &Path) -> Vec<String> {
         "particles.temperature=0.1",
         "--set",
         "time.duration=0.0006",
+        "--set",
+        "output.series_interval=6e-6",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -152,4 +154,41 @@ fn a_process_that_dies_stops_the_others_within_seconds() {
     assert!(!status.success());
     assert!(took < Duration::from_secs(20), "the others ran on for {took:?}");
     assert!(err.to_lowercase().contains("signal") || err.contains("rank"), "mpirun names the process: {err}");
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn a_checkpoint_written_on_two_processes_is_resumed_on_three() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, split) = (dir.path().join("whole"), dir.path().join("split"));
+    let out = mpirun(2, &gas_args(&whole));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // the first 0.3 ms on 2 processes, then the rest on 3 from its checkpoint
+    let mut first = gas_args(&split);
+    first.extend(["--set".to_string(), "time.duration=0.0003".to_string()]);
+    let out = mpirun(2, &first);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rest: Vec<String> =
+        ["run", "--quiet", "--threads", "1", "--resume", &split.display().to_string(), "--set", "time.duration=0.0006"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    let out = mpirun(3, &rest);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (pa, pb) = (whole.join("series.csv"), split.join("series.csv"));
+    let (a, b) = (NumericTable::read(&pa).unwrap(), NumericTable::read(&pb).unwrap());
+    assert_eq!(a.rows.len(), b.rows.len(), "the resumed series continues where the checkpoint was");
+    let col = |name: &str| a.column(name, &pa).unwrap();
+    for (x, y) in a.rows.iter().zip(&b.rows) {
+        assert_eq!(x[col("step")], y[col("step")]);
+        assert_eq!(x[col("contacts")], y[col("contacts")], "t = {}", x[0]);
+        let (u, v) = (x[col("kinetic_energy")], y[col("kinetic_energy")]);
+        assert!((u - v).abs() <= 1e-9 * u, "t = {}: kinetic energy {u} vs {v}", x[0]);
+    }
+    // a serial resume of it says how to continue it
+    let out = Command::new(BIN).args(["run", "--resume", &split.display().to_string()]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("mpirun -np N foamdem run"), "{err}");
 }

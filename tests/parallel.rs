@@ -152,3 +152,55 @@ fn too_many_processes_for_the_box_are_refused_with_the_limit() {
     let e = err[0].clone().expect("refused");
     assert!(e.contains("40 processes") && e.contains("at most"), "{e}");
 }
+
+/// The state of a run on 2 processes (as a checkpoint holds it: every particle and every
+/// spring once, through bincode) continued on 3 and on 1 ends where the uninterrupted
+/// serial run ends.
+#[test]
+fn a_state_written_by_two_processes_continues_on_three_and_on_one() {
+    use foamdem::parallel::DecomposedState;
+    let s = gas(&[]);
+    let half = STEPS / 2;
+    let dem = serial(&s, STEPS);
+    let sync = dem.synchronized_particles();
+    let states = run_ranks(2, |c| {
+        let mut d = DecomposedDem::new(
+            c,
+            s.build_particles().unwrap(),
+            s.domain.clone(),
+            s.contact,
+            s.dem_step,
+            s.gravity,
+            s.skin,
+        )
+        .unwrap();
+        for _ in 0..half {
+            d.step();
+        }
+        d.state()
+    });
+    let bytes = bincode::serialize(states[0].as_ref().expect("rank 0 holds the state")).unwrap();
+    let state: DecomposedState = bincode::deserialize(&bytes).unwrap();
+    assert_eq!(state.particles.len(), sync.len());
+    assert!(!state.springs.is_empty(), "a frictional gas has springs to carry");
+    for n in [3, 1] {
+        let out = run_ranks(n, |c| {
+            let mut d =
+                DecomposedDem::from_state(c, &state, s.domain.clone(), s.contact, s.dem_step, s.gravity, s.skin)
+                    .unwrap();
+            for _ in half..STEPS {
+                d.step();
+            }
+            (d.gather(), d.totals(), d.dem.step_count)
+        });
+        let (all, totals, steps) = &out[0];
+        let diff = largest_difference(&s, &sync, all.as_ref().unwrap());
+        println!(
+            "2 processes for {half} steps, then {n}: largest difference {diff:.3e} d, contacts {} (serial {})",
+            totals.stats.pair_contacts, dem.stats.pair_contacts
+        );
+        assert_eq!(*steps, STEPS as u64);
+        assert!(diff < 1e-12, "continued on {n}: {diff:.3e} d from the serial run");
+        assert_eq!(totals.stats.pair_contacts, dem.stats.pair_contacts);
+    }
+}

@@ -378,6 +378,115 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         Some(wire::particles_of(&all).sorted_by_id())
     }
 
+    /// The whole state, on rank 0 (`None` elsewhere): every particle in id order with both
+    /// leapfrog levels, and every contact spring once (from the owner of its lower id),
+    /// so that any number of processes can continue it ([`Self::from_state`]).
+    pub fn state(&self) -> Option<DecomposedState> {
+        let p = &self.dem.particles;
+        let owned = self.owned();
+        let records: Vec<wire::ParticleRecord> =
+            (0..p.len()).filter(|&i| owned[i]).map(|i| wire::record(p, i)).collect();
+        let owned_ids: HashSet<u32> = records.iter().map(|r| r.id).collect();
+        let springs: Vec<SpringRecord> = self
+            .dem
+            .neighbors
+            .springs(p)
+            .into_iter()
+            .filter(|(key, _)| owned_ids.contains(&((key >> 32) as u32)))
+            .map(|(key, spring)| SpringRecord { key, spring, from_lower_owner: true })
+            .collect();
+        let parts = self.comm.gather(Parcel { particles: records, springs }.encode())?;
+        let mut all = Parcel::default();
+        for b in &parts {
+            let part = Parcel::decode(b);
+            all.particles.extend(part.particles);
+            all.springs.extend(part.springs);
+        }
+        let mut springs: Vec<(u64, Vector3<f64>)> = all.springs.iter().map(|s| (s.key, s.spring)).collect();
+        springs.sort_by_key(|s| s.0);
+        Some(DecomposedState {
+            particles: wire::particles_of(&all.particles).sorted_by_id(),
+            springs,
+            time: self.dem.time,
+            step_count: self.dem.step_count,
+            rebuilds: self.traffic.rebuilds,
+        })
+    }
+
+    /// Continue `state` (from [`Self::state`], written by any number of processes) on the
+    /// processes of `comm`: each keeps the particles of its slab, takes its ghosts, and
+    /// builds its list with the springs of the state.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_state(
+        comm: &'c C,
+        state: &DecomposedState,
+        domain: Domain,
+        params: ContactParams,
+        dt: f64,
+        gravity: Vector3<f64>,
+        skin: f64,
+    ) -> Result<Self, String> {
+        let all = &state.particles;
+        let r_max = all.radius.iter().cloned().fold(0.0, f64::max);
+        let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;
+        let rank = comm.rank();
+        let y = |i: usize| domain.wrap(all.position_next[i]).y;
+        let owner: Vec<usize> = (0..all.len()).map(|i| slabs.owner(y(i))).collect();
+        let band = |r: Option<usize>, upper: bool| -> Vec<usize> {
+            let Some(r) = r else { return vec![] };
+            (0..all.len())
+                .filter(|&i| owner[i] == r)
+                .filter(|&i| {
+                    let (down, up) = slabs.ghost_of(r, y(i));
+                    if upper {
+                        up
+                    } else {
+                        down
+                    }
+                })
+                .collect()
+        };
+        let mine: Vec<usize> = (0..all.len()).filter(|&i| owner[i] == rank).collect();
+        let (from_below, from_above) = (band(slabs.below(rank), true), band(slabs.above(rank), false));
+        let (to_below, to_above) = (
+            if slabs.below(rank).is_some() { band(Some(rank), false) } else { vec![] },
+            if slabs.above(rank).is_some() { band(Some(rank), true) } else { vec![] },
+        );
+        let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
+        let records: Vec<wire::ParticleRecord> =
+            mine.iter().chain(&from_below).chain(&from_above).map(|&i| wire::record(all, i)).collect();
+        let local = wire::particles_of(&records);
+        // a Dem of these particles, then their state as it was (not the start of a run)
+        let mut dem = Dem::new(local.clone(), domain.clone(), params, dt, gravity, skin);
+        dem.restore(crate::dem::DemCheckpoint {
+            particles: local,
+            chunks: vec![],
+            drift: 0.0,
+            builds: 0,
+            time: state.time,
+            step_count: state.step_count,
+            stats: ContactStats::default(),
+        });
+        let mut list = NeighborList::new(&domain, r_max, skin);
+        list.skip_distant = dem.neighbors.skip_distant;
+        dem.neighbors = list;
+        dem.neighbors.rebuild_with_springs(&mut dem.particles, &domain, &state.springs);
+        let mut d = Self {
+            dem,
+            comm,
+            slabs,
+            send_below: vec![],
+            send_above: vec![],
+            recv_below: vec![],
+            recv_above: vec![],
+            global_count: all.len(),
+            traffic: Traffic { rebuilds: state.rebuilds, ..Traffic::default() },
+        };
+        let owned_ids: HashSet<u32> = ids(&mine).into_iter().collect();
+        d.index(&owned_ids, &ids(&to_below), &ids(&to_above), &ids(&from_below), &ids(&from_above));
+        Ok(d)
+    }
+
     /// Owned particles on this process.
     pub fn owned_count(&self) -> usize {
         self.owned().iter().filter(|&&o| o).count()
@@ -386,6 +495,18 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     pub fn comm(&self) -> &C {
         self.comm
     }
+}
+
+/// A decomposed run's state, whatever the number of processes that held it.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct DecomposedState {
+    /// every particle, in id order, both leapfrog levels
+    pub particles: Particles,
+    /// every contact spring once: (key, spring seen from the lower id), sorted by key
+    pub springs: Vec<(u64, Vector3<f64>)>,
+    pub time: f64,
+    pub step_count: u64,
+    pub rebuilds: u64,
 }
 
 /// The sums [`DecomposedDem::totals`] gives.

@@ -4,9 +4,67 @@
 
 use super::{RunSummary, SERIES_COLUMNS};
 use crate::io::{self, series::Series};
-use crate::parallel::{Communicator, DecomposedDem, Traffic};
+use crate::parallel::{Communicator, DecomposedDem, DecomposedState, Traffic};
 use crate::scene::Scene;
+use nalgebra::Vector3;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// The state of a decomposed dry run (`DIR/checkpoint.bin`, bincode, sealed, written
+/// atomically by rank 0): the scene as run, every particle and spring once, and the
+/// run's running totals. Any number of processes can continue it.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct DecomposedCheckpoint {
+    pub version: u32,
+    pub processes: usize,
+    pub scene_source: PathBuf,
+    pub scene_text: String,
+    pub state: DecomposedState,
+    /// bytes of series.csv at the checkpoint (a resumed run truncates to it)
+    pub series_bytes: u64,
+    pub vtk_entries: Vec<(f64, String)>,
+    pub momentum_start: [f64; 3],
+    pub momentum_scale: f64,
+    pub kinetic_energy_start: f64,
+    pub max_relative_overlap: f64,
+}
+
+const DECOMPOSED_VERSION: u32 = 1;
+const DECOMPOSED_TAG: &[u8; 8] = b"FDDECK01";
+
+/// Read and check `path` as a decomposed run's checkpoint.
+pub fn read_checkpoint(path: &Path) -> anyhow::Result<DecomposedCheckpoint> {
+    let bytes =
+        std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
+    let payload = io::sealed::unseal(&bytes, DECOMPOSED_TAG, path, "checkpoint of a run over processes")
+        .map_err(anyhow::Error::msg)?;
+    let c: DecomposedCheckpoint = bincode::deserialize(payload)
+        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
+    anyhow::ensure!(
+        c.version == DECOMPOSED_VERSION,
+        "{}: checkpoint version {} (this foamdem reads {DECOMPOSED_VERSION})",
+        path.display(),
+        c.version
+    );
+    Ok(c)
+}
+
+/// `foamdem run --resume DIR` of a run over processes: its checkpoint and its scene with
+/// `overrides` (the keys a resume may change), checked before any work.
+pub fn load_resume(dir: &Path, overrides: &[String]) -> anyhow::Result<(Scene, DecomposedCheckpoint)> {
+    super::run::check_resume_overrides(overrides)?;
+    let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
+    let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
+    scene.output.directory = dir.to_path_buf();
+    anyhow::ensure!(
+        checkpoint.state.step_count < scene.steps,
+        "{}: the run is complete ({} of {} DEM steps); to go on, extend it: --set time.duration=... (or time.steps)",
+        dir.display(),
+        checkpoint.state.step_count,
+        scene.steps
+    );
+    Ok((scene, checkpoint))
+}
 
 /// What a decomposed run reports: the serial summary (on rank 0) and each process's
 /// traffic.
@@ -41,7 +99,11 @@ impl std::fmt::Display for DecomposedSummary {
 
 /// Runs the dry scene `scene` on the processes of `comm`; rank 0 writes the outputs and
 /// returns the summary, the others return `None`.
-pub fn run_dry<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<DecomposedSummary>> {
+pub fn run_dry<C: Communicator>(
+    scene: &Scene,
+    comm: &C,
+    resume: Option<DecomposedCheckpoint>,
+) -> anyhow::Result<Option<DecomposedSummary>> {
     anyhow::ensure!(
         scene.coupling.is_none(),
         "{}: a coupled scene over several processes is not supported yet: the gas solvers run on one \
@@ -50,30 +112,41 @@ pub fn run_dry<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Optio
     );
     let root = comm.rank() == 0;
     let out = &scene.output.directory;
-    let mut lock = None;
-    if root {
-        std::fs::create_dir_all(out)
-            .map_err(|e| anyhow::anyhow!("cannot create the output directory {}: {e}", out.display()))?;
-        lock = Some(io::lock::OutputLock::acquire(out)?);
-        io::atomic::write(&out.join("scene-summary.txt"), scene.summary().as_bytes())?;
+    // rank 0 takes the folder; the others learn whether it could before any waits on it
+    let setup = if root {
+        (|| -> anyhow::Result<io::lock::OutputLock> {
+            std::fs::create_dir_all(out)
+                .map_err(|e| anyhow::anyhow!("cannot create the output directory {}: {e}", out.display()))?;
+            let lock = io::lock::OutputLock::acquire(out)?;
+            io::atomic::write(&out.join("scene-summary.txt"), scene.summary().as_bytes())?;
+            Ok(lock)
+        })()
+        .map(Some)
+    } else {
+        Ok(None)
+    };
+    if comm.max(&[setup.is_err() as u8 as f64])[0] > 0.0 {
+        return Err(setup.err().unwrap_or_else(|| anyhow::anyhow!("rank 0 could not take the output directory")));
     }
-    let particles = scene.build_particles()?;
-    let mut d = DecomposedDem::new(
-        comm,
-        particles,
-        scene.domain.clone(),
-        scene.contact,
-        scene.dem_step,
-        scene.gravity,
-        scene.skin,
-    )
+    let lock = setup.unwrap_or(None);
+    let (domain, contact, dt, g, skin) =
+        (scene.domain.clone(), scene.contact, scene.dem_step, scene.gravity, scene.skin);
+    let mut d = match &resume {
+        Some(c) => DecomposedDem::from_state(comm, &c.state, domain, contact, dt, g, skin),
+        None => DecomposedDem::new(comm, scene.build_particles()?, domain, contact, dt, g, skin),
+    }
     .map_err(anyhow::Error::msg)?;
     let start_totals = d.totals();
-    let p0 = start_totals.momentum;
-    let scale = start_totals
-        .momentum_scale
-        .max(start_totals.mass * scene.gravity.norm() * scene.dem_step * scene.steps as f64)
-        .max(f64::MIN_POSITIVE);
+    let (p0, scale) = match &resume {
+        Some(c) => (Vector3::from(c.momentum_start), c.momentum_scale),
+        None => (
+            start_totals.momentum,
+            start_totals
+                .momentum_scale
+                .max(start_totals.mass * scene.gravity.norm() * scene.dem_step * scene.steps as f64)
+                .max(f64::MIN_POSITIVE),
+        ),
+    };
     let n = d.global_count;
     let row = |d: &DecomposedDem<C>| -> Vec<f64> {
         let t = d.totals();
@@ -98,10 +171,16 @@ pub fn run_dry<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Optio
             d.traffic.rebuilds as f64,
         ]
     };
-    let mut series = if root { Some(Series::create(&out.join("series.csv"), SERIES_COLUMNS)?) } else { None };
+    let series_path = out.join("series.csv");
+    let mut series = match (root, &resume) {
+        (false, _) => None,
+        (true, None) => Some(Series::create(&series_path, SERIES_COLUMNS)?),
+        (true, Some(c)) => Some(Series::resume(&series_path, c.series_bytes, SERIES_COLUMNS.len())?),
+    };
     let series_every = ((scene.output.series_interval / scene.dem_step).round() as u64).max(1);
     let vtk_every = scene.output.vtk_interval.map(|v| ((v / scene.dem_step).round() as u64).max(1));
-    let mut vtk_entries: Vec<(f64, String)> = Vec::new();
+    let checkpoint_every = ((scene.output.checkpoint_interval / scene.dem_step).round() as u64).max(1);
+    let mut vtk_entries: Vec<(f64, String)> = resume.as_ref().map(|c| c.vtk_entries.clone()).unwrap_or_default();
     let write_vtk = |d: &DecomposedDem<C>, entries: &mut Vec<(f64, String)>| -> std::io::Result<()> {
         // every process takes part in the gather; rank 0 writes
         if let Some(all) = d.gather() {
@@ -112,17 +191,25 @@ pub fn run_dry<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Optio
         }
         Ok(())
     };
-    let first = row(&d);
-    if let Some(s) = series.as_mut() {
-        s.row(&first)?;
+    if resume.is_none() {
+        let first = row(&d);
+        if let Some(s) = series.as_mut() {
+            s.row(&first)?;
+        }
+        if vtk_every.is_some() {
+            write_vtk(&d, &mut vtk_entries)?;
+        }
     }
-    if vtk_every.is_some() {
-        write_vtk(&d, &mut vtk_entries)?;
-    }
-    let ke0 = start_totals.kinetic_energy;
+    let ke0 = resume.as_ref().map_or(start_totals.kinetic_energy, |c| c.kinetic_energy_start);
     let wall = Instant::now();
-    let mut max_overlap: f64 = 0.0;
-    for step in 1..=scene.steps {
+    let mut max_overlap: f64 = resume.as_ref().map_or(0.0, |c| c.max_relative_overlap);
+    let first_step = d.dem.step_count + 1;
+    // what a resumed run keeps: the rows and files of the output grid, not those a run
+    // writes at its end between two grid points (a longer run would not have them)
+    let size = |p: &Path| std::fs::metadata(p).map_or(0, |m| m.len());
+    let mut series_kept = if root { size(&series_path) } else { 0 };
+    let mut vtk_kept = vtk_entries.len();
+    for step in first_step..=scene.steps {
         d.step();
         max_overlap = max_overlap.max(d.dem.stats.max_relative_overlap);
         if step % series_every == 0 || step == scene.steps {
@@ -130,9 +217,36 @@ pub fn run_dry<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Optio
             if let Some(s) = series.as_mut() {
                 s.row(&r)?;
             }
+            if root && step % series_every == 0 {
+                series_kept = size(&series_path);
+            }
         }
         if vtk_every.is_some_and(|every| step % every == 0 || step == scene.steps) {
             write_vtk(&d, &mut vtk_entries)?;
+            if vtk_every.is_some_and(|every| step % every == 0) {
+                vtk_kept = vtk_entries.len();
+            }
+        }
+        if step % checkpoint_every == 0 || step == scene.steps {
+            // every process gives its part; rank 0 writes
+            let max_overlap = comm.max(&[max_overlap])[0];
+            if let Some(state) = d.state() {
+                let c = DecomposedCheckpoint {
+                    version: DECOMPOSED_VERSION,
+                    processes: comm.size(),
+                    scene_source: scene.source.clone(),
+                    scene_text: scene.text.clone(),
+                    state,
+                    series_bytes: series_kept,
+                    vtk_entries: vtk_entries[..vtk_kept].to_vec(),
+                    momentum_start: p0.into(),
+                    momentum_scale: scale,
+                    kinetic_energy_start: ke0,
+                    max_relative_overlap: max_overlap,
+                };
+                let bytes = io::sealed::seal(DECOMPOSED_TAG, &bincode::serialize(&c)?);
+                io::atomic::write(&out.join("checkpoint.bin"), &bytes)?;
+            }
         }
     }
     let wall = wall.elapsed().as_secs_f64();

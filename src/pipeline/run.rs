@@ -157,6 +157,13 @@ const FILTER_TAG: &[u8; 8] = b"FDFILTR1";
 pub fn read_checkpoint(path: &Path) -> anyhow::Result<RunCheckpoint> {
     let bytes =
         std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
+    if bytes.starts_with(b"FDDECK") {
+        anyhow::bail!(
+            "{}: the checkpoint of a dry run over several processes: continue it with `mpirun -np N foamdem run \
+             --resume DIR` (any N; a foamdem built with --features mpi, docs/parallel.md)",
+            path.display()
+        );
+    }
     let payload = io::sealed::unseal(&bytes, CHECKPOINT_TAG, path, "checkpoint").map_err(anyhow::Error::msg)?;
     // the version leads the payload (bincode writes the first u32 field as 4 little-endian
     // bytes): check it before the layout it announces
@@ -179,6 +186,22 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<RunCheckpoint> {
 pub const RESUME_OVERRIDABLE: &[&str] =
     &["output.", "time.duration", "time.duration_tstar", "time.steps", "coupling.drag_update_interval"];
 
+/// Overrides of a resumed run touch only [`RESUME_OVERRIDABLE`] keys.
+pub(super) fn check_resume_overrides(overrides: &[String]) -> anyhow::Result<()> {
+    for o in overrides {
+        let key = o.split('=').next().unwrap_or("").trim();
+        let allowed = RESUME_OVERRIDABLE.iter().any(|p| if p.ends_with('.') { key.starts_with(p) } else { key == *p });
+        if !allowed || key == "output.directory" {
+            anyhow::bail!(
+                "--set {o}: a resumed run may change only output.* (not output.directory: it writes into the \
+                 folder it resumes), the run length (time.duration, time.duration_tstar, time.steps) and \
+                 coupling.drag_update_interval; other keys would change the trajectory so far"
+            );
+        }
+    }
+    Ok(())
+}
+
 /// A checkpointed run checked and ready to continue: everything that can be wrong with
 /// the folder, the checkpoint or the overrides is found here, before any work.
 pub struct ResumePlan {
@@ -191,18 +214,7 @@ impl ResumePlan {
     /// Read `dir/checkpoint.bin` and its scene with `overrides`, which may change only the
     /// keys of [`RESUME_OVERRIDABLE`] (e.g. add snapshots or extend the run).
     pub fn load(dir: &Path, overrides: &[String]) -> anyhow::Result<Self> {
-        for o in overrides {
-            let key = o.split('=').next().unwrap_or("").trim();
-            let allowed =
-                RESUME_OVERRIDABLE.iter().any(|p| if p.ends_with('.') { key.starts_with(p) } else { key == *p });
-            if !allowed || key == "output.directory" {
-                anyhow::bail!(
-                    "--set {o}: a resumed run may change only output.* (not output.directory: it writes into the \
-                     folder it resumes), the run length (time.duration, time.duration_tstar, time.steps) and \
-                     coupling.drag_update_interval; other keys would change the trajectory so far"
-                );
-            }
-        }
+        check_resume_overrides(overrides)?;
         let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
         let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
         // the run goes on where the user resumes it, not in the folder it was first written

@@ -12,13 +12,13 @@ as_root() {
     fi
 }
 missing=()
-for p in openmpi-bin libopenmpi-dev libclang-dev; do
+for p in openmpi-bin libopenmpi-dev libclang-dev pkg-config; do
     dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
 done
 if [ ${#missing[@]} -gt 0 ]; then
     echo "install-mpi: apt-get install ${missing[*]}"
     as_root apt-get update -q
-    as_root apt-get install -y -q --no-install-recommends "${missing[@]}"
+    as_root apt-get install -y -q "${missing[@]}"
 fi
 command -v mpirun >/dev/null || { echo "install-mpi: mpirun not found after the install" >&2; exit 1; }
 echo "install-mpi: $(mpirun --version 2>/dev/null | head -1)"

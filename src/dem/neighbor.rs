@@ -450,7 +450,6 @@ impl NeighborList {
         springs: &[(u64, Vector3<f64>)],
     ) {
         debug_assert!(springs.windows(2).all(|w| w[0].0 < w[1].0), "springs sorted by key, one per key");
-        self.chunks.clear();
         self.rebuild_carrying(particles, domain, false, Some(springs));
     }
 
@@ -491,7 +490,9 @@ impl NeighborList {
         crate::team::run(0, |team| {
             // 1. springs and cells
             let mut mine = Vec::new();
-            for ci in team.block(old_chunks) {
+            // given springs: the old chunks may list other particles; only their memory is reused
+            let old = if given.is_some() { 0 } else { old_chunks };
+            for ci in team.block(old) {
                 // SAFETY: the old chunks are only read until phase 4, after three barriers
                 let chunk = unsafe { chunks[ci].as_ref() };
                 for local in 0..chunk.len() {

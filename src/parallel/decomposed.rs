@@ -22,7 +22,7 @@ use super::wire::{self, Parcel, SpringRecord};
 use super::{Communicator, Slabs, Tag};
 use crate::dem::{ContactParams, ContactStats, Dem, Domain, NeighborList, Particles};
 use nalgebra::Vector3;
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 /// Bytes a process sent, by kind (docs/parallel.md).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -92,7 +92,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let pick =
             |slots: &[usize]| -> Vec<wire::ParticleRecord> { slots.iter().map(|&i| wire::record(&all, i)).collect() };
         let mut records = pick(&mine);
-        let owned_ids: HashSet<u32> = records.iter().map(|r| r.id).collect();
+        let owned_ids = IdSet::of(global_count, records.iter().map(|r| r.id));
         let below_ids: Vec<u32> = from_below.iter().map(|&i| all.id[i]).collect();
         let above_ids: Vec<u32> = from_above.iter().map(|&i| all.id[i]).collect();
         records.extend(pick(&from_below));
@@ -121,7 +121,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let sent = |band_up: bool| -> Vec<u32> {
             records
                 .iter()
-                .filter(|r| owned_ids.contains(&r.id))
+                .filter(|r| owned_ids.contains(r.id))
                 .filter(|r| {
                     let (down, up) = d.slabs.ghost_of(rank, r.position.y);
                     if band_up {
@@ -144,11 +144,14 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     }
 
     /// After a list build: the owned mask and the slots of the ghost messages.
-    fn index(&mut self, owned: &HashSet<u32>, to_below: &[u32], to_above: &[u32], below: &[u32], above: &[u32]) {
+    fn index(&mut self, owned: &IdSet, to_below: &[u32], to_above: &[u32], below: &[u32], above: &[u32]) {
         let p = &self.dem.particles;
-        let slot: HashMap<u32, usize> = p.id.iter().enumerate().map(|(s, &id)| (id, s)).collect();
-        let slots = |ids: &[u32]| -> Vec<usize> { ids.iter().map(|id| slot[id]).collect() };
-        self.dem.owned = Some(p.id.iter().map(|id| owned.contains(id)).collect());
+        let mut slot = vec![u32::MAX; self.global_count];
+        for (s, &id) in p.id.iter().enumerate() {
+            slot[id as usize] = s as u32;
+        }
+        let slots = |ids: &[u32]| -> Vec<usize> { ids.iter().map(|&id| slot[id as usize] as usize).collect() };
+        self.dem.owned = Some(p.id.iter().map(|&id| owned.contains(id)).collect());
         self.send_below = slots(to_below);
         self.send_above = slots(to_above);
         self.recv_below = slots(below);
@@ -210,7 +213,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let domain = self.dem.domain.clone();
         let p = &self.dem.particles;
         let owned = self.owned();
-        let owned_ids: HashSet<u32> = (0..p.len()).filter(|&i| owned[i]).map(|i| p.id[i]).collect();
+        let n = self.global_count;
+        let owned_ids = IdSet::of(n, (0..p.len()).filter(|&i| owned[i]).map(|i| p.id[i]));
         // springs this process is an owner for
         let mut pool: Vec<SpringRecord> = self
             .dem
@@ -219,12 +223,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             .into_iter()
             .filter_map(|(key, spring)| {
                 let (lo, hi) = ((key >> 32) as u32, key as u32);
-                let lo_owned = owned_ids.contains(&lo);
-                (lo_owned || owned_ids.contains(&hi)).then_some(SpringRecord {
-                    key,
-                    spring,
-                    from_lower_owner: lo_owned,
-                })
+                let lo_owned = owned_ids.contains(lo);
+                (lo_owned || owned_ids.contains(hi)).then_some(SpringRecord { key, spring, from_lower_owner: lo_owned })
             })
             .collect();
         // 1. migration, particles in slot order (a process alone re-sorts exactly as the
@@ -255,7 +255,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             .iter()
             .map(|&to| {
                 let particles = leaving.remove(&to).unwrap_or_default();
-                let springs = springs_of(&pool, particles.iter().map(|r| r.id));
+                let springs = springs_of(&pool, particles.iter().map(|r| r.id), n);
                 (to, Tag::Migrate, Parcel { particles, springs }.encode())
             })
             .collect();
@@ -266,7 +266,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             kept.extend(parcel.particles);
             pool.extend(parcel.springs);
         }
-        let owned_ids: HashSet<u32> = kept.iter().map(|r| r.id).collect();
+        let owned_ids = IdSet::of(n, kept.iter().map(|r| r.id));
 
         // 2. ghosts
         let (below, above) = (self.slabs.below(rank), self.slabs.above(rank));
@@ -281,8 +281,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
                 to_above.particles.push(r.clone());
             }
         }
-        to_below.springs = springs_of(&pool, to_below.particles.iter().map(|r| r.id));
-        to_above.springs = springs_of(&pool, to_above.particles.iter().map(|r| r.id));
+        to_below.springs = springs_of(&pool, to_below.particles.iter().map(|r| r.id), n);
+        to_above.springs = springs_of(&pool, to_above.particles.iter().map(|r| r.id), n);
         let ids = |parcel: &Parcel| -> Vec<u32> { parcel.particles.iter().map(|r| r.id).collect() };
         let (sent_below, sent_above) = (ids(&to_below), ids(&to_above));
         let mut outgoing = Vec::new();
@@ -386,13 +386,13 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let owned = self.owned();
         let records: Vec<wire::ParticleRecord> =
             (0..p.len()).filter(|&i| owned[i]).map(|i| wire::record(p, i)).collect();
-        let owned_ids: HashSet<u32> = records.iter().map(|r| r.id).collect();
+        let owned_ids = IdSet::of(self.global_count, records.iter().map(|r| r.id));
         let springs: Vec<SpringRecord> = self
             .dem
             .neighbors
             .springs(p)
             .into_iter()
-            .filter(|(key, _)| owned_ids.contains(&((key >> 32) as u32)))
+            .filter(|(key, _)| owned_ids.contains((key >> 32) as u32))
             .map(|(key, spring)| SpringRecord { key, spring, from_lower_owner: true })
             .collect();
         let parts = self.comm.gather(Parcel { particles: records, springs }.encode())?;
@@ -482,7 +482,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             global_count: all.len(),
             traffic: Traffic { rebuilds: state.rebuilds, ..Traffic::default() },
         };
-        let owned_ids: HashSet<u32> = ids(&mine).into_iter().collect();
+        let owned_ids = IdSet::of(all.len(), ids(&mine).into_iter());
         d.index(&owned_ids, &ids(&to_below), &ids(&to_above), &ids(&from_below), &ids(&from_above));
         Ok(d)
     }
@@ -520,8 +520,26 @@ pub struct Totals {
     pub stats: ContactStats,
 }
 
-/// The springs of `pool` that involve any of `ids`, each once.
-fn springs_of(pool: &[SpringRecord], ids: impl Iterator<Item = u32>) -> Vec<SpringRecord> {
-    let ids: HashSet<u32> = ids.collect();
-    pool.iter().filter(|s| ids.contains(&((s.key >> 32) as u32)) || ids.contains(&(s.key as u32))).copied().collect()
+/// The springs of `pool` that involve any of `ids` (of `n` particles), each once.
+fn springs_of(pool: &[SpringRecord], ids: impl Iterator<Item = u32>, n: usize) -> Vec<SpringRecord> {
+    let ids = IdSet::of(n, ids);
+    pool.iter().filter(|s| ids.contains((s.key >> 32) as u32) || ids.contains(s.key as u32)).copied().collect()
+}
+
+/// A set of particle ids 0..n as flags (the sets here hold most of a process's particles;
+/// a wall code, above every id, is in none).
+struct IdSet(Vec<bool>);
+
+impl IdSet {
+    fn of(n: usize, ids: impl Iterator<Item = u32>) -> Self {
+        let mut flags = vec![false; n];
+        for id in ids {
+            flags[id as usize] = true;
+        }
+        Self(flags)
+    }
+
+    fn contains(&self, id: u32) -> bool {
+        self.0.get(id as usize).copied().unwrap_or(false)
+    }
 }

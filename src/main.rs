@@ -195,6 +195,10 @@ enum BenchCommand {
         /// scene overrides, e.g. coupling.drag_update_interval=10
         #[arg(long = "set", value_name = "KEY.PATH=VALUE")]
         set: Vec<String>,
+        /// start from the checkpoint of a run folder (a developed state) instead of the
+        /// scaled default scene; --cells and --phi are then the run's
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["cells", "phi"])]
+        from: Option<PathBuf>,
         #[arg(long, default_value_t = 3)]
         steps: usize,
         #[arg(long, default_value_t = 1)]
@@ -567,9 +571,14 @@ fn run(a: RunArgs) -> Outcome {
 
 fn bench_command(which: BenchCommand) -> Outcome {
     match which {
-        BenchCommand::Coupled { cells, phi, set, steps, threads, json } => {
-            let input = bench::coupled::CoupledBenchInput { cells, phi, overrides: &set };
-            let r = bench::coupled::run(DEFAULT_SCENE, &input, steps, threads).map_err(Failure::of_run)?;
+        BenchCommand::Coupled { cells, phi, set, from, steps, threads, json } => {
+            let r = match from {
+                Some(dir) => bench::coupled::run_from(&dir, &set, steps, threads).map_err(Failure::of_run)?,
+                None => {
+                    let input = bench::coupled::CoupledBenchInput { cells, phi, overrides: &set };
+                    bench::coupled::run(DEFAULT_SCENE, &input, steps, threads).map_err(Failure::of_run)?
+                }
+            };
             emit_debug(&r, json);
         }
         BenchCommand::Exchange { cells, transport, round_trips, json } => {

@@ -35,21 +35,17 @@ fn serial(s: &Scene, steps: usize) -> Dem {
     dem
 }
 
+/// The scene's particles decomposed over the processes of `comm`.
+fn start<'c, C: Communicator>(comm: &'c C, s: &Scene) -> Result<DecomposedDem<'c, C>, String> {
+    DecomposedDem::new(comm, s.build_particles().unwrap(), s.domain.clone(), s.contact, s.dem_step, s.gravity, s.skin)
+}
+
 fn decomposed<C: Communicator>(
     comm: &C,
     s: &Scene,
     steps: usize,
 ) -> (Option<Particles>, foamdem::parallel::Totals, u64) {
-    let mut d = DecomposedDem::new(
-        comm,
-        s.build_particles().unwrap(),
-        s.domain.clone(),
-        s.contact,
-        s.dem_step,
-        s.gravity,
-        s.skin,
-    )
-    .unwrap();
+    let mut d = start(comm, s).unwrap();
     for _ in 0..steps {
         d.step();
     }
@@ -145,10 +141,7 @@ fn walls_along_the_cut_axis() {
 #[test]
 fn too_many_processes_for_the_box_are_refused_with_the_limit() {
     let s = gas(&[]);
-    let err = run_ranks(40, |c| {
-        DecomposedDem::new(c, s.build_particles().unwrap(), s.domain.clone(), s.contact, s.dem_step, s.gravity, s.skin)
-            .err()
-    });
+    let err = run_ranks(40, |c| start(c, &s).err());
     let e = err[0].clone().expect("refused");
     assert!(e.contains("40 processes") && e.contains("at most"), "{e}");
 }
@@ -164,16 +157,7 @@ fn a_state_written_by_two_processes_continues_on_three_and_on_one() {
     let dem = serial(&s, STEPS);
     let sync = dem.synchronized_particles();
     let states = run_ranks(2, |c| {
-        let mut d = DecomposedDem::new(
-            c,
-            s.build_particles().unwrap(),
-            s.domain.clone(),
-            s.contact,
-            s.dem_step,
-            s.gravity,
-            s.skin,
-        )
-        .unwrap();
+        let mut d = start(c, &s).unwrap();
         for _ in 0..half {
             d.step();
         }

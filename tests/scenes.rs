@@ -293,6 +293,58 @@ fn embedded_default_runs_coupled() {
     assert_eq!(foamdem::io::snapshot::Snapshot::from_bytes(&snap.to_bytes()).unwrap(), snap);
 }
 
+/// A finished run extended with `--resume --set time.steps=...`: its last fluid step was
+/// cut to 10 DEM steps to end on time, and the first step of the extension may not jump
+/// back to the full 982. Variable-step BDF2 is zero-stable only while a step is less
+/// than 1 + sqrt(2) times the last (its parasitic root is r^2 / (1 + 2r): 49 at r = 98),
+/// and the <phi> 0.05 reference run extended this way blew up (Courant number 349 in one
+/// step). The extension ramps back up by at most 2x per step: 10, 20, 40, ... 640, then
+/// the Courant limit.
+#[test]
+fn an_extended_run_grows_its_fluid_step_back_by_at_most_twice_per_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    // the run length in DEM steps (time.steps) in place of the file's duration_tstar
+    let text = DEFAULT.replace("duration_tstar = 1.0", "steps = 1");
+    assert_ne!(text, DEFAULT);
+    let set = |steps: usize| -> Vec<String> {
+        vec![
+            "domain.size_in_diameters=[20.0, 40.0, 20.0]".into(),
+            format!("time.steps={steps}"),
+            "output.series_interval=1e-9".into(),
+            "output.vtk_interval=1.0".into(),
+            format!("output.directory=\"{}\"", out.display()),
+        ]
+    };
+    let load = |steps| scene::from_str(&text, &root().join("scenes/default.toml"), &set(steps)).unwrap();
+    let n = load(1).coupling.unwrap().substeps;
+    assert!((640..1280).contains(&n), "the test assumes a fluid step of 640-1279 DEM steps, not {n}");
+    let s = load(3 * n + 10);
+    foamdem::pipeline::run_with(&s, &Default::default()).unwrap();
+    foamdem::pipeline::resume(&out, &set(12 * n)[1..2], &Default::default()).unwrap();
+    let path = out.join("series.csv");
+    let t = foamdem::io::series::NumericTable::read(&path).unwrap();
+    let (time, courant) = (t.column("time", &path).unwrap(), t.column("courant", &path).unwrap());
+    let mut last = 0.0;
+    let steps: Vec<usize> = t
+        .rows
+        .iter()
+        .map(|r| {
+            let k = ((r[time] - last) / s.dem_step).round() as usize;
+            last = r[time];
+            k
+        })
+        .collect();
+    println!("fluid steps in DEM steps: {steps:?}");
+    assert_eq!(&steps[..4], &[n, n, n, 10], "the first run ends with a short step");
+    for w in steps[3..].windows(2) {
+        assert!(w[1] <= 2 * w[0], "the fluid step grew from {} to {} DEM steps", w[0], w[1]);
+    }
+    assert_eq!(&steps[4..10], &[20, 40, 80, 160, 320, 640]);
+    let co_max = t.rows.iter().map(|r| r[courant]).fold(0.0, f64::max);
+    assert!(co_max < 0.5, "gas Courant number {co_max}");
+}
+
 /// A coupled run stopped after fluid step 2 of 4 and resumed from its checkpoint ends
 /// bitwise where the uninterrupted run ends (same thread count): same series.csv bytes,
 /// same final checkpoint state. A copy of the folder resumes into the copy; a checkpoint

@@ -13,6 +13,7 @@ pub struct CoupledBenchResult {
     pub particles: usize,
     pub cells: [usize; 3],
     pub fluid_steps: usize,
+    /// DEM substeps timed, over all fluid steps
     pub dem_substeps: usize,
     pub threads: usize,
     pub drag_update_interval: usize,
@@ -47,37 +48,87 @@ pub fn run(
     let got = scene.coupling.as_ref().map(|c| c.cells);
     anyhow::ensure!(got == Some(cells), "the scene resolved to {got:?} cells, not {cells:?}");
     let spec = scene.coupling.clone().ok_or_else(|| anyhow::anyhow!("the scene is not coupled"))?;
-    let cells = spec.cells;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    pool.install(|| {
+        let (sim, _, _) = crate::pipeline::build_simulation(&scene, &spec)?;
+        Ok(time_steps(sim, &spec, steps, threads))
+    })
+}
+
+/// The same measurement from a run's checkpoint (`--from DIR`): a developed, clustered
+/// state, so that contacts and clusters are those of a real run. `overrides` may change
+/// what a resume may (coupling.drag_update_interval, for one); a finished run is fine.
+pub fn run_from(
+    dir: &std::path::Path,
+    overrides: &[String],
+    steps: usize,
+    threads: usize,
+) -> anyhow::Result<CoupledBenchResult> {
+    let (scene, spec, checkpoint) = crate::pipeline::checkpointed_scene(dir, overrides)?;
+    anyhow::ensure!(
+        matches!(spec.fluid_solver, crate::scene::FluidChoice::Native),
+        "{}: bench coupled times the native gas solver; this run used OpenFOAM",
+        dir.display()
+    );
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     pool.install(|| {
         let (mut sim, _, _) = crate::pipeline::build_simulation(&scene, &spec)?;
-        let n = sim.dem.particles.len();
-        let t0 = Instant::now();
-        for _ in 0..steps {
+        sim.restore(checkpoint.simulation).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        // a finished run's last fluid step was cut short to end on time, and the step
+        // grows back by at most BDF2_MAX_STEP_RATIO per step: take (untimed) the steps
+        // of that ramp, so that the timed steps are as long as the run's
+        let mut previous = 0;
+        loop {
+            sim.substeps = crate::pipeline::fluid_step_substeps(&spec, &sim, sim.dem.dt);
+            if sim.substeps <= previous {
+                break;
+            }
+            previous = sim.substeps;
             sim.step();
         }
-        let wall = t0.elapsed().as_secs_f64();
-        let per = |x: f64| x / steps as f64;
-        let t = sim.timing;
-        Ok(CoupledBenchResult {
-            benchmark: "coupled",
-            particles: n,
-            cells,
-            fluid_steps: steps,
-            dem_substeps: spec.substeps,
-            threads,
-            drag_update_interval: spec.drag_update_interval,
-            seconds_per_fluid_step: wall / steps as f64,
-            ns_per_particle_substep: wall * 1e9 / (steps * spec.substeps * n) as f64,
-            split: CoupledTiming {
-                mapping: per(t.mapping),
-                fluid: per(t.fluid),
-                interpolation_and_drag: per(t.interpolation_and_drag),
-                dem: per(t.dem),
-                optional_forces: per(t.optional_forces),
-            },
-        })
+        Ok(time_steps(sim, &spec, steps, threads))
     })
+}
+
+/// Time `steps` fluid steps, each as long as a run would make it (the Courant limit and
+/// the step-growth bound of [`crate::pipeline::fluid_step_substeps`]), and the split.
+fn time_steps(
+    mut sim: crate::coupling::coupled::CoupledSimulation,
+    spec: &crate::scene::CouplingSpec,
+    steps: usize,
+    threads: usize,
+) -> CoupledBenchResult {
+    let n = sim.dem.particles.len();
+    let before = sim.timing;
+    let dem_step = sim.dem.dt;
+    let mut substeps = 0;
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        sim.substeps = crate::pipeline::fluid_step_substeps(spec, &sim, dem_step);
+        substeps += sim.substeps;
+        sim.step();
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let per = |x: f64, y: f64| (x - y) / steps as f64;
+    let (t, b) = (sim.timing, before);
+    CoupledBenchResult {
+        benchmark: "coupled",
+        particles: n,
+        cells: spec.cells,
+        fluid_steps: steps,
+        dem_substeps: substeps,
+        threads,
+        drag_update_interval: spec.drag_update_interval,
+        seconds_per_fluid_step: wall / steps as f64,
+        ns_per_particle_substep: wall * 1e9 / (substeps * n) as f64,
+        split: CoupledTiming {
+            mapping: per(t.mapping, b.mapping),
+            fluid: per(t.fluid, b.fluid),
+            interpolation_and_drag: per(t.interpolation_and_drag, b.interpolation_and_drag),
+            dem: per(t.dem, b.dem),
+            optional_forces: per(t.optional_forces, b.optional_forces),
+        },
+    }
 }
 
 /// OpenFOAM `kinematicCloudPositions` for scripts/bench-dpmfoam.sh: `particles` random,

@@ -59,6 +59,10 @@ pub trait FluidSolver {
     fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport;
     fn state(&self) -> FluidState;
     fn time(&self) -> f64;
+    /// The length of the last step taken (s), `None` before the first: the coupled loop
+    /// lets the next step grow by at most [`native::BDF2_MAX_STEP_RATIO`] over it, the
+    /// bound inside which a variable-step BDF2 (native or OpenFOAM's backward) is stable.
+    fn previous_step(&self) -> Option<f64>;
     /// Gas momentum sum rho_f eps u V (kg m/s).
     fn momentum(&self) -> Vector3<f64>;
     /// The void fraction before the first step (all stored time levels), so that the first

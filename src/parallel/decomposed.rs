@@ -69,35 +69,9 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         for x in all.position.iter_mut() {
             *x = domain.wrap(*x);
         }
-        let rank = comm.rank();
-        let global_count = all.len();
-        let mine: Vec<usize> = (0..all.len()).filter(|&i| slabs.owner(all.position[i].y) == rank).collect();
-        // ghosts of the start are the neighbours' particles within reach of this slab
-        let ghost_from = |r: Option<usize>, upper_band: bool| -> Vec<usize> {
-            let Some(r) = r.filter(|&r| r != rank || slabs.ranks == 1) else { return vec![] };
-            (0..all.len())
-                .filter(|&i| slabs.owner(all.position[i].y) == r)
-                .filter(|&i| {
-                    let (down, up) = slabs.ghost_of(r, all.position[i].y);
-                    if upper_band {
-                        up
-                    } else {
-                        down
-                    }
-                })
-                .collect()
-        };
-        // from below: what the process below sends up; from above: what it sends down
-        let (from_below, from_above) = (ghost_from(slabs.below(rank), true), ghost_from(slabs.above(rank), false));
-        let pick =
-            |slots: &[usize]| -> Vec<wire::ParticleRecord> { slots.iter().map(|&i| wire::record(&all, i)).collect() };
-        let mut records = pick(&mine);
-        let owned_ids = IdSet::of(global_count, records.iter().map(|r| r.id));
-        let below_ids: Vec<u32> = from_below.iter().map(|&i| all.id[i]).collect();
-        let above_ids: Vec<u32> = from_above.iter().map(|&i| all.id[i]).collect();
-        records.extend(pick(&from_below));
-        records.extend(pick(&from_above));
-        let mut dem = Dem::new(wire::particles_of(&records), domain.clone(), params, dt, gravity, skin);
+        let bands = Bands::of(&slabs, comm.rank(), all.len(), |i| all.position[i].y);
+        let local = bands.particles(&all);
+        let mut dem = Dem::new(local, domain.clone(), params, dt, gravity, skin);
         // one list reach on every process, whatever sizes its own particles have
         let mut list = NeighborList::new(&domain, r_max, skin);
         list.skip_distant = dem.neighbors.skip_distant;
@@ -106,6 +80,15 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         dem.neighbors.rebuild(&mut dem.particles, &domain);
         // the start's half step counts towards the next rebuild, as in the serial DEM
         dem.neighbors.drift = drift;
+        let mut d = Self::assemble(comm, slabs, dem, &bands, &all, Traffic::default());
+        // the start's half kick gave the ghosts wrong velocities: take the owners'
+        d.halo();
+        Ok(d)
+    }
+
+    /// The decomposition around a built `dem` holding `bands` of `all`: the owned mask and
+    /// the slots of the ghost messages.
+    fn assemble(comm: &'c C, slabs: Slabs, dem: Dem, bands: &Bands, all: &Particles, traffic: Traffic) -> Self {
         let mut d = Self {
             dem,
             comm,
@@ -114,33 +97,19 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             send_above: vec![],
             recv_below: vec![],
             recv_above: vec![],
-            global_count,
-            traffic: Traffic::default(),
+            global_count: all.len(),
+            traffic,
         };
-        // what this process sends: its particles in the neighbours' ghost bands
-        let sent = |band_up: bool| -> Vec<u32> {
-            records
-                .iter()
-                .filter(|r| owned_ids.contains(r.id))
-                .filter(|r| {
-                    let (down, up) = d.slabs.ghost_of(rank, r.position.y);
-                    if band_up {
-                        up
-                    } else {
-                        down
-                    }
-                })
-                .map(|r| r.id)
-                .collect()
-        };
-        let (to_below, to_above) = (
-            if d.slabs.below(rank).is_some() { sent(false) } else { vec![] },
-            if d.slabs.above(rank).is_some() { sent(true) } else { vec![] },
+        let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
+        let owned_ids = IdSet::of(all.len(), ids(&bands.mine).into_iter());
+        d.index(
+            &owned_ids,
+            &ids(&bands.to_below),
+            &ids(&bands.to_above),
+            &ids(&bands.from_below),
+            &ids(&bands.from_above),
         );
-        d.index(&owned_ids, &to_below, &to_above, &below_ids, &above_ids);
-        // the start's half kick gave the ghosts wrong velocities: take the owners'
-        d.halo();
-        Ok(d)
+        d
     }
 
     /// After a list build: the owned mask and the slots of the ghost messages.
@@ -429,33 +398,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let all = &state.particles;
         let r_max = all.radius.iter().cloned().fold(0.0, f64::max);
         let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;
-        let rank = comm.rank();
-        let y = |i: usize| domain.wrap(all.position_next[i]).y;
-        let owner: Vec<usize> = (0..all.len()).map(|i| slabs.owner(y(i))).collect();
-        let band = |r: Option<usize>, upper: bool| -> Vec<usize> {
-            let Some(r) = r else { return vec![] };
-            (0..all.len())
-                .filter(|&i| owner[i] == r)
-                .filter(|&i| {
-                    let (down, up) = slabs.ghost_of(r, y(i));
-                    if upper {
-                        up
-                    } else {
-                        down
-                    }
-                })
-                .collect()
-        };
-        let mine: Vec<usize> = (0..all.len()).filter(|&i| owner[i] == rank).collect();
-        let (from_below, from_above) = (band(slabs.below(rank), true), band(slabs.above(rank), false));
-        let (to_below, to_above) = (
-            if slabs.below(rank).is_some() { band(Some(rank), false) } else { vec![] },
-            if slabs.above(rank).is_some() { band(Some(rank), true) } else { vec![] },
-        );
-        let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
-        let records: Vec<wire::ParticleRecord> =
-            mine.iter().chain(&from_below).chain(&from_above).map(|&i| wire::record(all, i)).collect();
-        let local = wire::particles_of(&records);
+        let bands = Bands::of(&slabs, comm.rank(), all.len(), |i| domain.wrap(all.position_next[i]).y);
+        let local = bands.particles(all);
         // a Dem of these particles, then their state as it was (not the start of a run)
         let mut dem = Dem::new(local.clone(), domain.clone(), params, dt, gravity, skin);
         dem.restore(crate::dem::DemCheckpoint {
@@ -471,20 +415,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         list.skip_distant = dem.neighbors.skip_distant;
         dem.neighbors = list;
         dem.neighbors.rebuild_with_springs(&mut dem.particles, &domain, &state.springs);
-        let mut d = Self {
-            dem,
-            comm,
-            slabs,
-            send_below: vec![],
-            send_above: vec![],
-            recv_below: vec![],
-            recv_above: vec![],
-            global_count: all.len(),
-            traffic: Traffic { rebuilds: state.rebuilds, ..Traffic::default() },
-        };
-        let owned_ids = IdSet::of(all.len(), ids(&mine).into_iter());
-        d.index(&owned_ids, &ids(&to_below), &ids(&to_above), &ids(&from_below), &ids(&from_above));
-        Ok(d)
+        let traffic = Traffic { rebuilds: state.rebuilds, ..Traffic::default() };
+        Ok(Self::assemble(comm, slabs, dem, &bands, all, traffic))
     }
 
     /// Owned particles on this process.
@@ -518,6 +450,54 @@ pub struct Totals {
     pub mass: f64,
     pub momentum_scale: f64,
     pub stats: ContactStats,
+}
+
+/// Which particles of a whole state (slots of `all`) a process owns, receives as ghosts
+/// from the process below and above, and sends to them: the particles in its own slab,
+/// and those of each neighbour's slab within reach of the shared face.
+struct Bands {
+    mine: Vec<usize>,
+    from_below: Vec<usize>,
+    from_above: Vec<usize>,
+    to_below: Vec<usize>,
+    to_above: Vec<usize>,
+}
+
+impl Bands {
+    fn of(slabs: &Slabs, rank: usize, n: usize, y: impl Fn(usize) -> f64) -> Self {
+        let owner: Vec<usize> = (0..n).map(|i| slabs.owner(y(i))).collect();
+        // the particles of process r in its band towards its upper (or lower) neighbour
+        let band = |r: Option<usize>, upper: bool| -> Vec<usize> {
+            let Some(r) = r else { return vec![] };
+            (0..n)
+                .filter(|&i| owner[i] == r)
+                .filter(|&i| {
+                    let (down, up) = slabs.ghost_of(r, y(i));
+                    if upper {
+                        up
+                    } else {
+                        down
+                    }
+                })
+                .collect()
+        };
+        let (below, above) = (slabs.below(rank), slabs.above(rank));
+        Self {
+            mine: (0..n).filter(|&i| owner[i] == rank).collect(),
+            // what the process below sends up; what the one above sends down
+            from_below: band(below, true),
+            from_above: band(above, false),
+            to_below: if below.is_some() { band(Some(rank), false) } else { vec![] },
+            to_above: if above.is_some() { band(Some(rank), true) } else { vec![] },
+        }
+    }
+
+    /// This process's particles: its own, then the ghosts from below and from above.
+    fn particles(&self, all: &Particles) -> Particles {
+        let records: Vec<wire::ParticleRecord> =
+            self.mine.iter().chain(&self.from_below).chain(&self.from_above).map(|&i| wire::record(all, i)).collect();
+        wire::particles_of(&records)
+    }
 }
 
 /// The springs of `pool` that involve any of `ids` (of `n` particles), each once.

@@ -2,7 +2,7 @@
 //! the serial dry loop, written by rank 0 (series.csv from sums over the processes, the
 //! particles gathered for VTK), whatever the number of processes.
 
-use super::{RunSummary, SERIES_COLUMNS};
+use super::{DryTotals, RunSummary, SERIES_COLUMNS};
 use crate::io::{self, series::Series};
 use crate::parallel::{Communicator, DecomposedDem, DecomposedState, Traffic};
 use crate::scene::Scene;
@@ -148,29 +148,22 @@ pub fn run_dry<C: Communicator>(
         ),
     };
     let n = d.global_count;
-    let row = |d: &DecomposedDem<C>| -> Vec<f64> {
+    let dry_totals = |d: &DecomposedDem<C>| -> DryTotals {
         let t = d.totals();
-        let drift = (t.momentum - p0 - d.dem.gravity * (t.mass * d.dem.time)).norm() / scale;
-        let s = &t.stats;
-        vec![
-            d.dem.time,
-            d.dem.step_count as f64,
-            t.kinetic_energy,
-            t.rotational_energy,
-            s.elastic_energy,
-            t.momentum.x,
-            t.momentum.y,
-            t.momentum.z,
-            drift,
-            s.coordination_number(n),
-            s.pair_contacts as f64,
-            s.wall_contacts as f64,
-            s.sliding_contacts as f64,
-            s.max_relative_overlap,
-            s.mean_relative_overlap,
-            d.traffic.rebuilds as f64,
-        ]
+        DryTotals {
+            time: d.dem.time,
+            step_count: d.dem.step_count,
+            kinetic_energy: t.kinetic_energy,
+            rotational_energy: t.rotational_energy,
+            momentum: t.momentum,
+            mass: t.mass,
+            gravity: d.dem.gravity,
+            stats: t.stats,
+            particles: n,
+            builds: d.traffic.rebuilds,
+        }
     };
+    let row = |d: &DecomposedDem<C>| dry_totals(d).series_row(p0, scale);
     let series_path = out.join("series.csv");
     let mut series = match (root, &resume) {
         (false, _) => None,
@@ -250,7 +243,7 @@ pub fn run_dry<C: Communicator>(
         }
     }
     let wall = wall.elapsed().as_secs_f64();
-    let end = d.totals();
+    let end = dry_totals(&d);
     let max_overlap = comm.max(&[max_overlap])[0];
     let traffic = comm.all_gather(
         bincode::serialize(&[
@@ -283,7 +276,7 @@ pub fn run_dry<C: Communicator>(
             )
         })
         .unzip();
-    let drift = (end.momentum - p0 - d.dem.gravity * (end.mass * d.dem.time)).norm() / scale;
+    let drift = end.momentum_drift(p0, scale);
     Ok(Some(DecomposedSummary {
         processes: comm.size(),
         run: RunSummary {

@@ -9,8 +9,8 @@ pub mod decomposed;
 mod run;
 
 pub use run::{
-    build_fluid, build_simulation, read_checkpoint, resume, Interrupted, ResumePlan, RunCheckpoint, RunOptions,
-    RunTotals, RESUME_OVERRIDABLE,
+    build_fluid, build_simulation, checkpointed_scene, fluid_step_substeps, read_checkpoint, resume, Interrupted,
+    ResumePlan, RunCheckpoint, RunOptions, RunTotals, RESUME_OVERRIDABLE,
 };
 
 use crate::dem::Dem;
@@ -80,32 +80,64 @@ pub const SERIES_COLUMNS: &[&str] = &[
 
 /// Momentum change not explained by gravity, over the momentum scale. Exact
 /// conservation holds in fully periodic boxes; walls exchange momentum with the particles.
-fn momentum_drift(dem: &Dem, p0: nalgebra::Vector3<f64>, scale: f64) -> f64 {
-    let total_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
-    (dem.momentum() - p0 - dem.gravity * (total_mass * dem.time)).norm() / scale
+/// A dry run's state as series.csv reports it: one process's DEM, or the sums over the
+/// processes of a decomposed run (`decomposed::run_dry`), so both write the same row.
+pub(crate) struct DryTotals {
+    pub time: f64,
+    pub step_count: u64,
+    pub kinetic_energy: f64,
+    pub rotational_energy: f64,
+    pub momentum: nalgebra::Vector3<f64>,
+    pub mass: f64,
+    pub gravity: nalgebra::Vector3<f64>,
+    pub stats: crate::dem::ContactStats,
+    pub particles: usize,
+    pub builds: u64,
 }
 
-fn series_row(dem: &Dem, p0: nalgebra::Vector3<f64>, scale: f64) -> Vec<f64> {
-    let p = dem.momentum();
-    let s = &dem.stats;
-    vec![
-        dem.time,
-        dem.step_count as f64,
-        dem.kinetic_energy(),
-        dem.rotational_energy(),
-        s.elastic_energy,
-        p.x,
-        p.y,
-        p.z,
-        momentum_drift(dem, p0, scale),
-        s.coordination_number(dem.particles.len()),
-        s.pair_contacts as f64,
-        s.wall_contacts as f64,
-        s.sliding_contacts as f64,
-        s.max_relative_overlap,
-        s.mean_relative_overlap,
-        dem.neighbors.builds as f64,
-    ]
+impl DryTotals {
+    fn of(dem: &Dem) -> Self {
+        Self {
+            time: dem.time,
+            step_count: dem.step_count,
+            kinetic_energy: dem.kinetic_energy(),
+            rotational_energy: dem.rotational_energy(),
+            momentum: dem.momentum(),
+            mass: dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum(),
+            gravity: dem.gravity,
+            stats: dem.stats,
+            particles: dem.particles.len(),
+            builds: dem.neighbors.builds,
+        }
+    }
+
+    /// |p - p0 - M g t| / scale: the momentum not explained by gravity.
+    pub fn momentum_drift(&self, p0: nalgebra::Vector3<f64>, scale: f64) -> f64 {
+        (self.momentum - p0 - self.gravity * (self.mass * self.time)).norm() / scale
+    }
+
+    /// The row of [`SERIES_COLUMNS`].
+    pub fn series_row(&self, p0: nalgebra::Vector3<f64>, scale: f64) -> Vec<f64> {
+        let (p, s) = (self.momentum, &self.stats);
+        vec![
+            self.time,
+            self.step_count as f64,
+            self.kinetic_energy,
+            self.rotational_energy,
+            s.elastic_energy,
+            p.x,
+            p.y,
+            p.z,
+            self.momentum_drift(p0, scale),
+            s.coordination_number(self.particles),
+            s.pair_contacts as f64,
+            s.wall_contacts as f64,
+            s.sliding_contacts as f64,
+            s.max_relative_overlap,
+            s.mean_relative_overlap,
+            self.builds as f64,
+        ]
+    }
 }
 
 /// The drag law the coupling evaluates: the microscopic `fluid.drag_law`, wrapped in the
@@ -306,7 +338,7 @@ fn run_dry(scene: &Scene, options: &RunOptions) -> anyhow::Result<RunSummary> {
         entries.push((dem.time, name));
         io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(entries).as_bytes())
     };
-    series.row(&series_row(&dem, p0, scale))?;
+    series.row(&DryTotals::of(&dem).series_row(p0, scale))?;
     if vtk_every.is_some() {
         write_vtk(&dem, &mut vtk_entries)?;
     }
@@ -330,7 +362,7 @@ fn run_dry(scene: &Scene, options: &RunOptions) -> anyhow::Result<RunSummary> {
         dem.run_steps_observing(next - step, |stats| max_overlap = max_overlap.max(stats.max_relative_overlap));
         step = next;
         if step % series_every == 0 || step == scene.steps {
-            series.row(&series_row(&dem, p0, scale))?;
+            series.row(&DryTotals::of(&dem).series_row(p0, scale))?;
         }
         if let Some(every) = vtk_every {
             if step % every == 0 {
@@ -370,7 +402,7 @@ fn run_dry(scene: &Scene, options: &RunOptions) -> anyhow::Result<RunSummary> {
         kinetic_energy_start: ke0,
         kinetic_energy_end: dem.kinetic_energy(),
         rotational_energy_end: dem.rotational_energy(),
-        momentum_drift: momentum_drift(&dem, p0, scale),
+        momentum_drift: DryTotals::of(&dem).momentum_drift(p0, scale),
         max_relative_overlap: max_overlap,
         coordination_number_end: dem.stats.coordination_number(n),
         output_directory: out.clone(),

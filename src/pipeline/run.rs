@@ -4,6 +4,7 @@
 
 use super::{CoupledRunSummary, COUPLED_SERIES_COLUMNS};
 use crate::coupling::coupled::{mixture_density, CoupledSample, CoupledSimulation};
+use crate::fluid::native::BDF2_MAX_STEP_RATIO;
 use crate::io::{self, series::Series};
 use crate::mapping::Grid;
 use crate::scene::{CouplingSpec, Scene};
@@ -243,6 +244,18 @@ impl ResumePlan {
     }
 }
 
+/// A run folder's checkpoint with its scene (and `overrides` of the keys a resume may
+/// change), finished or not: what `foamdem bench coupled --from DIR` starts from.
+pub fn checkpointed_scene(dir: &Path, overrides: &[String]) -> anyhow::Result<(Scene, CouplingSpec, RunCheckpoint)> {
+    check_resume_overrides(overrides)?;
+    let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
+    let scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
+    let spec = scene.coupling.clone().ok_or_else(|| {
+        anyhow::anyhow!("{}: the checkpointed scene is not coupled", dir.join("checkpoint.bin").display())
+    })?;
+    Ok((scene, spec, checkpoint))
+}
+
 /// [`ResumePlan::load`] and [`ResumePlan::run`] in one.
 pub fn resume(dir: &Path, overrides: &[String], options: &RunOptions) -> anyhow::Result<super::RunReport> {
     ResumePlan::load(dir, overrides)?.run(options)
@@ -449,18 +462,30 @@ pub fn build_simulation(scene: &Scene, spec: &CouplingSpec) -> anyhow::Result<(C
 }
 
 /// DEM substeps of the next fluid step: the Courant limit on the gas (if set), never more
-/// than the scene's fluid step, never past the end of the run.
-fn next_substeps(scene: &Scene, spec: &CouplingSpec, sim: &CoupledSimulation, h_min: f64) -> usize {
+/// than the scene's fluid step, never more than [`BDF2_MAX_STEP_RATIO`] times the last
+/// step (a run extended after its shortened last step ramps back up: a larger jump makes
+/// variable-step BDF2 unstable), and never past the end of the run.
+fn next_substeps(scene: &Scene, spec: &CouplingSpec, sim: &CoupledSimulation) -> usize {
     let remaining = (scene.steps - sim.dem.step_count) as usize;
+    fluid_step_substeps(spec, sim, scene.dem_step).min(remaining)
+}
+
+/// [`next_substeps`] without the end of the run: what `foamdem bench coupled` steps by.
+pub fn fluid_step_substeps(spec: &CouplingSpec, sim: &CoupledSimulation, dem_step: f64) -> usize {
     let mut substeps = spec.substeps;
     if let Some(co) = spec.courant {
         let u_max = sim.fluid_state().velocity.iter().fold(0.0f64, |m, u| m.max(u.norm()));
         if u_max > 0.0 {
-            let allowed = (co * h_min / (u_max * scene.dem_step)).floor() as usize;
+            let h_min = sim.fluid.grid().cell.min();
+            let allowed = (co * h_min / (u_max * dem_step)).floor() as usize;
             substeps = substeps.min(allowed.max(1));
         }
     }
-    substeps.min(remaining)
+    if let Some(previous) = sim.fluid.previous_step() {
+        let previous_substeps = (previous / dem_step).round().max(1.0);
+        substeps = substeps.min((BDF2_MAX_STEP_RATIO * previous_substeps) as usize);
+    }
+    substeps
 }
 
 /// Why a fluid step's state cannot be continued from, if it cannot.
@@ -549,10 +574,9 @@ pub(super) fn run_coupled(
     };
     let wall_before = totals.wall_seconds;
     let start = Instant::now();
-    let h_min = grid.cell.min();
     while sim.dem.step_count < scene.steps {
         step += 1;
-        sim.substeps = next_substeps(scene, spec, &sim, h_min);
+        sim.substeps = next_substeps(scene, spec, &sim);
         let t_before = sim.dem.time;
         let s = sim.step();
         if let Some(why) = &s.fluid.failure {

@@ -411,6 +411,10 @@ impl Lap {
     }
 }
 
+/// The largest growth of the fluid step that BDF2 takes: 2, inside the zero-stability
+/// bound 1 + sqrt(2) of the variable-step scheme with a margin.
+pub const BDF2_MAX_STEP_RATIO: f64 = 2.0;
+
 /// The steps of [`FluidSolver::advance`].
 impl NativeSolver {
     /// Rotate the time levels, take the new eps and its time derivative; returns the BDF2
@@ -426,9 +430,12 @@ impl NativeSolver {
             self.u_old[d].clone_from(&self.u[d]);
         }
         // d/dt coefficients: a0 x^(n+1) + a1 x^n + a2 x^(n-1)
-        let (a0, a1, a2) = if s.bdf2 && self.steps > 0 {
-            let w = dt / self.dt_old;
-            ((1.0 + 2.0 * w) / ((1.0 + w) * dt), -(1.0 + w) / dt, w * w / ((1.0 + w) * dt))
+        // variable-step BDF2 is zero-stable only while the step grows by less than
+        // 1 + sqrt(2) per step; a longer jump (a run extended after its shortened last
+        // step) takes one Euler step instead, which is always stable
+        let r = if self.steps > 0 { dt / self.dt_old } else { f64::INFINITY };
+        let (a0, a1, a2) = if s.bdf2 && r <= BDF2_MAX_STEP_RATIO {
+            ((1.0 + 2.0 * r) / ((1.0 + r) * dt), -(1.0 + r) / dt, r * r / ((1.0 + r) * dt))
         } else {
             (1.0 / dt, -1.0 / dt, 0.0)
         };
@@ -669,6 +676,10 @@ impl FluidSolver for NativeSolver {
 
     fn time(&self) -> f64 {
         self.time
+    }
+
+    fn previous_step(&self) -> Option<f64> {
+        (self.steps > 0).then_some(self.dt_old)
     }
 
     /// One PIMPLE step (docs/fluid.md): the parts of the momentum equation fixed over the

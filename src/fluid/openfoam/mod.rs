@@ -130,6 +130,7 @@ pub struct OpenFoamSolver {
     eps: Vec<f64>,
     time: f64,
     steps: u64,
+    previous_step: Option<f64>,
     failure: Option<String>,
     buf: Vec<f64>,
     /// the last answer (its buffers reused every step)
@@ -221,6 +222,7 @@ impl OpenFoamSolver {
             eps: vec![1.0; n],
             time: 0.0,
             steps: 0,
+            previous_step: None,
             failure: None,
             buf: Vec::new(),
             reply: Message::new(Kind::Stop, 0, 0, "", Vec::new()),
@@ -323,6 +325,7 @@ impl FluidSolver for OpenFoamSolver {
         self.eps.copy_from_slice(input.void_fraction);
         self.time += dt;
         self.steps += 1;
+        self.previous_step = Some(dt);
         let h = self.grid.cell.x.min(self.grid.cell.y).min(self.grid.cell.z);
         let u_max = self.state.velocity.iter().fold(0.0f64, |a, u| a.max(u.norm()));
         let stats = self.reply.stats;
@@ -350,6 +353,10 @@ impl FluidSolver for OpenFoamSolver {
 
     fn time(&self) -> f64 {
         self.time
+    }
+
+    fn previous_step(&self) -> Option<f64> {
+        self.previous_step
     }
 
     fn momentum(&self) -> Vector3<f64> {

@@ -496,13 +496,13 @@ impl CoupledSimulation {
             self.vorticity = vorticity(&grid, &self.state.velocity);
         }
         let mut report = report;
-        for k in 0..self.substeps {
+        let one_at_a_time = self.hydrodynamic_torque || self.fluctuating_drag.is_some();
+        let mut k = 0;
+        while k < self.substeps {
             // a co-simulation peer that died meanwhile ends the step now, not at the next exchange
-            if k % 64 == 0 {
-                if let Some(why) = self.fluid.peer_failure() {
-                    report.failure = Some(why);
-                    break;
-                }
+            if let Some(why) = self.fluid.peer_failure() {
+                report.failure = Some(why);
+                break;
             }
             let t2 = std::time::Instant::now();
             let rebuilt = self.dem.update_neighbors();
@@ -516,7 +516,7 @@ impl CoupledSimulation {
             }
             self.timing.interpolation_and_drag += t3.elapsed().as_secs_f64();
             // a stage that is off is not entered, so it leaves no time in the breakdown
-            if self.hydrodynamic_torque || self.fluctuating_drag.is_some() {
+            if one_at_a_time {
                 let t = std::time::Instant::now();
                 self.optional_forces();
                 self.timing.optional_forces += t.elapsed().as_secs_f64();
@@ -530,9 +530,14 @@ impl CoupledSimulation {
                 extra_force: self.fluctuating_drag.map(|_| self.fluctuation.as_slice()),
                 torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
             };
-            self.dem.advance(Some(&forces));
+            // the substeps up to the next update of the gas at the particles with these
+            // forces, in place (the optional forces change every substep: one at a time)
+            let to_update = self.drag_update_interval - k % self.drag_update_interval;
+            let segment = if one_at_a_time { 1 } else { to_update.min(self.substeps - k) };
+            let done = self.dem.advance_with_gas(segment as u64, &forces) as usize;
             self.timing.dem += t4.elapsed().as_secs_f64();
-            self.substep_count += 1;
+            self.substep_count += done as u64;
+            k += done;
         }
         self.sample(report)
     }

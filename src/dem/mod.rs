@@ -284,7 +284,7 @@ impl Dem {
                 self.advance(None);
             } else if self.collisions && !self.neighbors.chunks.is_empty() {
                 // up to the last step, which must be double-buffered
-                k += self.in_place_steps(steps - 1 - k, &mut observe);
+                k += self.in_place_steps(steps - 1 - k, None, &mut observe);
                 continue;
             } else {
                 // no contacts: one in-place pass of the integration
@@ -309,7 +309,12 @@ impl Dem {
     /// lower blocks), once the lower threads have said so. One barrier per step, where every
     /// thread reduces the largest speed, so all advance the same drift and stop together
     /// at the same step. The per-chunk results are the ones of [`force_kick`], bitwise.
-    fn in_place_steps(&mut self, max_steps: u64, observe: &mut dyn FnMut(&ContactStats)) -> u64 {
+    fn in_place_steps(
+        &mut self,
+        max_steps: u64,
+        fluid: Option<&FluidForces>,
+        observe: &mut dyn FnMut(&ContactStats),
+    ) -> u64 {
         let t1 = std::time::Instant::now();
         let dt = self.dt;
         let (skip, skin, max_radius) =
@@ -359,7 +364,7 @@ impl Dem {
                     domain.periodic,
                     integrate_pass,
                     [_],
-                    (ci, out.chunk(ci), Some(chunk), source, scratch, &state, domain, step, None)
+                    (ci, out.chunk(ci), Some(chunk), source, scratch, &state, domain, step, fluid)
                 )
             };
             loop {
@@ -437,6 +442,27 @@ impl Dem {
         self.step_count += done;
         self.timing.contact_forces += t1.elapsed().as_secs_f64();
         done
+    }
+
+    /// Up to `max_steps` (>= 1) steps with the gas forces `fluid` (per slot, held fixed),
+    /// while the neighbour list stays valid; returns how many. As in
+    /// [`Self::run_steps_observing`], all but the last step run in place on one team of
+    /// threads, and the last is double-buffered: when all `max_steps` are taken, the state
+    /// is bitwise that of as many [`Self::advance`] calls. Fewer are taken when the
+    /// particles have moved half a skin: the buffers of the previous step are then stale
+    /// until [`Self::update_neighbors`] rebuilds (which it then does) and the next step.
+    pub fn advance_with_gas(&mut self, max_steps: u64, fluid: &FluidForces) -> u64 {
+        assert!(self.owned.is_none(), "a decomposed DEM steps one double-buffered step at a time (ghost exchange)");
+        if max_steps <= 1 || self.frozen || !self.collisions || self.neighbors.chunks.is_empty() {
+            self.advance(Some(fluid));
+            return 1;
+        }
+        let done = self.in_place_steps(max_steps - 1, Some(fluid), &mut |_| {});
+        if done < max_steps - 1 || self.neighbors.needs_rebuild() {
+            return done;
+        }
+        self.advance(Some(fluid));
+        done + 1
     }
 
     /// `steps` steps without gas forces ([`Self::run_steps_observing`]).

@@ -468,8 +468,20 @@ fn a_nan_stops_the_run_naming_where_and_what() {
     println!("{err}");
     assert!(err.contains("non-finite value after fluid step 3") && err.contains("velocity = [NaN"), "{err}");
     assert!(err.contains("particle ") && err.contains("(slot 0)"), "{err}");
+    assert!(err.contains("(after fluid step 2 of this run), is intact"), "{err}");
     let ck: foamdem::pipeline::RunCheckpoint = foamdem::pipeline::read_checkpoint(&out.join("checkpoint.bin")).unwrap();
     assert!(ck.completed_fluid_steps < 3, "checkpoint of step {}", ck.completed_fluid_steps);
+    // a failure before the first checkpoint says that there is none
+    let early = dir.path().join("early");
+    let mut set = set;
+    set[3] = format!("output.directory=\"{}\"", early.display());
+    let s =
+        foamdem::scene::from_str(include_str!("../scenes/default.toml"), std::path::Path::new("default.toml"), &set)
+            .unwrap();
+    let options = foamdem::pipeline::RunOptions { poison_after: Some(1), ..Default::default() };
+    let err = format!("{:#}", foamdem::pipeline::run_with(&s, &options).unwrap_err());
+    assert!(err.contains("no checkpoint was written before fluid step 1: the run must start again"), "{err}");
+    assert!(!early.join("checkpoint.bin").exists());
 }
 
 /// A randomly filled box at <phi> = 0.05 from rest, four-way, with long fluid steps (600

@@ -404,6 +404,8 @@ fn killed_openfoam_is_detected_within_seconds() {
     assert!(!status.success());
     assert!(took < 10.0, "took {took} s");
     assert!(err.contains("foamdemFoam exited") && err.contains("signal: 9"), "{err}");
+    // its checkpoint holds foamdem's side only, and the message says so
+    assert!(err.contains("holds foamdem's side only") && !err.contains("is intact"), "{err}");
     let failed: u64 =
         err.split("run stopped at fluid step ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
     let c = foamdem::pipeline::read_checkpoint(&ck).unwrap();

@@ -489,15 +489,15 @@ pub fn fluid_step_substeps(spec: &CouplingSpec, sim: &CoupledSimulation, dem_ste
 }
 
 /// Why a fluid step's state cannot be continued from, if it cannot.
-fn step_failure(sim: &CoupledSimulation, s: &CoupledSample, step: u64) -> Option<String> {
+fn step_failure(sim: &CoupledSimulation, s: &CoupledSample, step: u64, out: &Path) -> Option<String> {
     if let Some(why) = sim.first_non_finite().or_else(|| {
         (!(s.slip.iter().all(|v| v.is_finite()) && s.void_fraction_variance.is_finite()))
             .then(|| "domain-averaged slip or void-fraction variance".to_string())
     }) {
         return Some(format!(
-            "non-finite value after fluid step {step} (t = {:.6e} s): {why}; stopping; the last checkpoint and \
-             outputs are intact",
-            s.time
+            "non-finite value after fluid step {step} (t = {:.6e} s): {why}; stopping; {}",
+            s.time,
+            checkpoint_state(out, step)
         ));
     }
     // a fixed step, or a Courant-limited one that cannot shrink below one DEM step
@@ -592,7 +592,7 @@ pub(super) fn run_coupled(
         if options.poison_after == Some(step) {
             sim.dem.particles.velocity[0].x = f64::NAN;
         }
-        let failure = step_failure(&sim, &s, step);
+        let failure = step_failure(&sim, &s, step, out);
         if crossed(scene.output.series_interval, t_before, s.time) || last || failure.is_some() {
             outputs.series_row(&sim, &s, slip, g)?;
         }
@@ -657,6 +657,12 @@ pub(super) fn run_coupled(
 fn checkpoint_state(out: &Path, step: u64) -> String {
     let path = out.join("checkpoint.bin");
     match read_checkpoint(&path) {
+        Ok(ck) if ck.simulation.fluid == crate::fluid::openfoam::CHECKPOINT_MARKER => format!(
+            "{} (after fluid step {}) holds foamdem's side only: a run with the OpenFOAM fluid cannot be resumed \
+             yet, so it must start again",
+            path.display(),
+            ck.completed_fluid_steps
+        ),
         Ok(ck) => format!(
             "the last checkpoint, {} (after fluid step {} of this run), is intact",
             path.display(),

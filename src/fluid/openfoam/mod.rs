@@ -67,6 +67,10 @@ pub fn find_installation() -> Result<Installation, String> {
         .into())
 }
 
+/// What an OpenFOAM-coupled run's checkpoint holds of the gas: only this marker (the gas
+/// state lives in the foamdemFoam process), so such a run cannot be resumed yet.
+pub const CHECKPOINT_MARKER: &[u8] = b"OPENFOAM";
+
 #[derive(Clone, Debug)]
 pub struct OpenFoamOptions {
     pub transport: Transport,
@@ -375,7 +379,7 @@ impl FluidSolver for OpenFoamSolver {
     }
 
     fn checkpoint(&self) -> Vec<u8> {
-        b"OPENFOAM".to_vec()
+        CHECKPOINT_MARKER.to_vec()
     }
 
     fn restore(&mut self, _bytes: &[u8]) -> Result<(), String> {

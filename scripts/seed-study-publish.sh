@@ -10,6 +10,8 @@ cd "$(dirname "$0")/.."
 runs=${1:-runs/seed_study}
 bin=${FOAMDEM_BIN:-target/release/foamdem}
 [ -x "$bin" ] || bin="$runs/bin/foamdem"
+entries=$(mktemp)
+trap 'rm -f "$entries"' EXIT
 echo "| <phi> | particles | slip / u_t (t* 15-35) | homogeneous slip / u_t | ratio | eps variance | wall (s) | fluid steps |"
 echo "|---|---|---|---|---|---|---|---|"
 for dir in "$runs"/phi_*; do
@@ -37,4 +39,32 @@ phi,n,s,se,h,v,vse,w,st=sys.argv[1:]
 s,se,h,v,vse,w=map(float,(s,se,h,v,vse,w))
 print(f"| {phi} | {n} | {s:.4f} +- {se:.4f} | {h:.4f} | {s/h:.3f} +- {se/h:.3f} | {v:.3e} +- {vse:.1e} | {w:.0f} | {st} |")' \
     "$phi" "$particles" "$slip" "$slip_se" "$hom" "$var" "$var_se" "$wall" "$steps"
+  # one object of docs/data/seed_study/summary.json, read from the run's own summaries
+  python3 - "$dest" "$phi" "$particles" "$slip" "$slip_se" "$hom" "$var" "$wall" "${THREADS:-2}" >>"$entries" <<'PY'
+import json, re, sys
+dest, phi, n, s, se, h, v, w, threads = sys.argv[1:]
+scene = open(f"{dest}/scene-summary.txt").read()
+run = open(f"{dest}/run-summary.txt").read()
+box = re.search(r"\(([0-9.]+) x [0-9.]+ x [0-9.]+ d\)", scene).group(1)
+cell = re.search(r"cells of ([0-9.]+) d", scene).group(1)
+law = re.search(r"drag (\S+) ", scene).group(1)
+t_end = re.search(r"= ([0-9.]+) t\* in", run).group(1)
+print(json.dumps({
+    "box_width_d": float(box), "phi": float(phi), "drag_law": law, "cell_d": float(cell),
+    "particles": int(n), "tstar_from": 15.0, "tstar_to": float(t_end),
+    "slip_over_terminal": float(s), "slip_standard_error": float(se),
+    "homogeneous_slip_over_terminal": float(h), "void_fraction_variance": float(v),
+    "wall_seconds": float(w), "threads": int(threads), "run_dir": dest,
+}))
+PY
 done
+python3 -c '
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+rows.sort(key=lambda r: (r["box_width_d"], r["phi"]))
+tmp = sys.argv[2] + ".tmp"
+with open(tmp, "w") as f:
+    json.dump(rows, f, indent=2)
+    f.write("\n")
+import os; os.replace(tmp, sys.argv[2])
+print(f"{len(rows)} runs in {sys.argv[2]}", file=sys.stderr)' "$entries" docs/data/seed_study/summary.json

@@ -526,6 +526,51 @@ fn momentum_correction_bounds_the_long_run_drift() {
     assert!((returned - uncorrected).abs() < 0.3 * uncorrected, "returned {returned} vs drift {uncorrected}");
 }
 
+/// The substeps between two gas updates run in place on one team of threads; the result
+/// is bitwise that of one double-buffered substep at a time. A colliding, frictional
+/// suspension at <phi> = 0.1, four-way, random velocities of about 0.1 m/s, 2 threads, the
+/// gas updated every 10 substeps, 4 fluid steps of 700 substeps (so that in-place runs end
+/// both at gas updates and at neighbour rebuilds).
+#[test]
+fn in_place_substeps_equal_one_at_a_time_bitwise() {
+    let (h, cells) = (3.33 * D, [6usize, 12, 6]);
+    let pos = random_fill(cells, h, 0.1, 5);
+    let run = |in_place: bool| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        pool.install(|| {
+            let mut sim =
+                simulation(pos.clone(), cells, h, "beetstra", CouplingMode::FourWay, 3.3e-7, Vector3::zeros());
+            sim.substeps = 700;
+            sim.drag_update_interval = 10;
+            sim.in_place_substeps = in_place;
+            // random velocities of about 0.1 m/s (a fixed sequence): collisions and rebuilds
+            let mut state = 12345u64;
+            let mut next = || {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            };
+            let p = &mut sim.dem.particles;
+            for i in 0..p.len() {
+                let v = Vector3::new(next(), next(), next()) * 0.2;
+                (p.velocity[i], p.velocity_prev[i]) = (v, v);
+            }
+            for _ in 0..4 {
+                sim.step();
+            }
+            let d = &sim.dem;
+            (d.particles.clone(), d.neighbors.builds, d.stats, sim.fluid_state().velocity.clone())
+        })
+    };
+    let (a, b) = (run(true), run(false));
+    println!("{} rebuilds, {} pair contacts at the end", a.1, a.2.pair_contacts);
+    assert!(a.1 >= 2 && a.2.pair_contacts > 0, "the case must rebuild and collide");
+    assert!(a.0.position == b.0.position, "positions differ");
+    assert!(a.0.velocity == b.0.velocity, "velocities differ");
+    assert!(a.0.angular_velocity == b.0.angular_velocity, "spins differ");
+    assert_eq!((a.1, a.2), (b.1, b.2), "rebuilds or contact statistics differ");
+    assert!(a.3 == b.3, "gas velocities differ");
+}
+
 /// `coupling.drag_update_interval`: u, grad p, eps at the particles and beta re-evaluated
 /// every k DEM substeps (the implicit drag update still every substep). A suspension at
 /// <phi> = 0.05 settling from rest, two-way (collisions would make the comparison

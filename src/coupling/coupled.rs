@@ -100,6 +100,10 @@ pub struct CoupledSimulation {
     /// implicit drag update uses them at every substep with the particle's current
     /// velocity. 1: every substep
     pub drag_update_interval: usize,
+    /// the substeps between two gas updates run in place on one thread team
+    /// ([`Dem::advance_with_gas`]); false: one double-buffered substep at a time, the
+    /// reference that the in-place runs equal bitwise (tests/coupled.rs)
+    pub in_place_substeps: bool,
     /// optional: Ornstein-Uhlenbeck fluctuating drag (off by default)
     pub fluctuating_drag: Option<crate::drag::forces::FluctuatingDrag>,
     /// fluctuating force per slot (N), and its state per particle id
@@ -168,6 +172,7 @@ impl CoupledSimulation {
             correction_impulse: Vector3::zeros(),
             min_void_fraction: 0.2,
             drag_update_interval: DEFAULT_DRAG_UPDATE_INTERVAL,
+            in_place_substeps: true,
             fluctuating_drag: None,
             // allocated on first use, only when the fluctuating drag is on
             fluctuation: Vec::new(),
@@ -496,7 +501,7 @@ impl CoupledSimulation {
             self.vorticity = vorticity(&grid, &self.state.velocity);
         }
         let mut report = report;
-        let one_at_a_time = self.hydrodynamic_torque || self.fluctuating_drag.is_some();
+        let one_at_a_time = !self.in_place_substeps || self.hydrodynamic_torque || self.fluctuating_drag.is_some();
         let mut k = 0;
         while k < self.substeps {
             // a co-simulation peer that died meanwhile ends the step now, not at the next exchange

@@ -169,6 +169,72 @@ fn smooth_variable_void_fraction_flow_matches_the_native_solver() {
     assert!(order > 1.6, "the difference should fall at second order, got {order:.2}");
 }
 
+/// A void-fraction wave eps = e0 + a sin(k (y - c t)) carried through the box at speed c,
+/// as moving particles carry theirs: continuity, d(eps)/dt + d(eps u)/dy = 0, then says
+/// d(eps (u - c))/dy = 0, i.e. eps (u_y - c) is the same in every cell at every instant,
+/// whatever the drag and the momentum do to its mean. Each solver is checked against that
+/// (the spread of eps (u_y - c) over the cells, in units of the flux amplitude c a; the
+/// discretisation leaves about (k h)^2 / 6 = 1%) and the two against each other. A solver
+/// that lost d(eps)/dt would show a spread of 1 (u = const), one that took the eps of the
+/// wrong time levels a spread of order 1 as well.
+#[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
+fn moving_void_fraction_wave_displaces_the_gas_as_continuity_says() {
+    installed();
+    let dir = tempfile::tempdir().unwrap();
+    let h = 3.33 * D;
+    let cells = [2usize, 24, 2];
+    let length = Vector3::new(cells[0] as f64 * h, cells[1] as f64 * h, cells[2] as f64 * h);
+    let grid = Grid::new(length, cells, [true; 3]);
+    let settings = no_gravity();
+    let n = grid.n_cells();
+    let (e0, a, c) = (0.8, 0.1, 0.05);
+    let wave = 2.0 * PI / length.y;
+    let eps_at = |t: f64| -> Vec<f64> {
+        let mut e = vec![0.0; n];
+        for kk in 0..cells[2] {
+            for j in 0..cells[1] {
+                for i in 0..cells[0] {
+                    e[grid.index(i, j, kk)] = e0 + a * (wave * (grid.centre(i, j, kk).y - c * t)).sin();
+                }
+            }
+        }
+        e
+    };
+    let k = vec![3000.0; n];
+    let s = vec![Vector3::zeros(); n];
+    let dt = 2e-4;
+    let mut native = NativeSolver::new(grid.clone(), settings.clone());
+    let mut of = openfoam(&grid, &settings, dir.path(), Transport::Shm);
+    native.initialize_void_fraction(&eps_at(0.0));
+    of.initialize_void_fraction(&eps_at(0.0));
+    // the spread of eps (u_y - c) over the cells, over c a
+    let spread = |eps: &[f64], u: &[Vector3<f64>]| -> f64 {
+        let q: Vec<f64> = eps.iter().zip(u).map(|(e, u)| e * (u.y - c)).collect();
+        let (lo, hi) = q.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+        (hi - lo) / (c * a)
+    };
+    for step in 1..=30 {
+        let eps = eps_at(step as f64 * dt);
+        let input = FluidInput { void_fraction: &eps, implicit: &k, explicit: &s };
+        native.advance(&input, dt);
+        let r = of.advance(&input, dt);
+        assert!(r.failure.is_none(), "{:?}", r.failure);
+        if step % 10 == 0 {
+            let (un, uo) = (native.state().velocity, of.state().velocity);
+            let (sn, so) = (spread(&eps, &un), spread(&eps, &uo));
+            let diff = un.iter().zip(&uo).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max) / (c * a / e0);
+            println!(
+                "step {step}: spread of eps (u - c) / (c a): native {sn:.3e}, OpenFOAM {so:.3e}; \
+                 max |u_native - u_openfoam| / (c a / e0) {diff:.3e}"
+            );
+            assert!(sn < 0.03, "native: eps (u - c) varies by {sn:.3e} of c a at step {step}");
+            assert!(so < 0.03, "OpenFOAM: eps (u - c) varies by {so:.3e} of c a at step {step}");
+            assert!(diff < 1e-3, "the solvers differ by {diff:.3e} of c a / e0 at step {step}");
+        }
+    }
+}
+
 fn lattice(cells: [usize; 3], h: f64, per_cell: [usize; 3]) -> Vec<Vector3<f64>> {
     let mut pos = vec![];
     for k in 0..cells[2] * per_cell[2] {

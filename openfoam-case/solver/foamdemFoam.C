@@ -179,6 +179,12 @@ int main(int argc, char *argv[])
             runTime.setDeltaT(m.dt);
             ++runTime;
 
+            // Shift eps, eps^o, eps^oo down one time level *before* the new values go in:
+            // writing through operator[] does not store the old time, and the
+            // correctBoundaryConditions() below would then store the new eps as eps^o
+            // (d(eps)/dt = c00 (eps^n - eps^n+1)/dt: minus half the particles' displacement
+            // of the gas; tests/openfoam.rs, moving_void_fraction_wave...).
+            voidfraction.storeOldTimes();
             forAll(voidfraction, i)
             {
                 voidfraction[i] = m.data[i];

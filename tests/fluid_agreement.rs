@@ -110,7 +110,8 @@ fn layered_resistance_in_series_is_exact() {
 /// interpolation is within 0.1% and 0.5% of the native solver (the cell form 10.5% in the
 /// cell velocities); in the steady flow, where convection and viscosity act at the cell
 /// scale too, within 1.3% (drag), 3.1% (gas velocity) and 7% (cells), the cell form 6.6%,
-/// 13.7% and 27%.
+/// 13.7% and 27%; with viscosity and weight both scaled by 1/100 the face form comes
+/// within 0.1% (drag) and 0.3% (gas velocity).
 #[test]
 #[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn frozen_clustered_bed_agrees_cell_by_cell() {
@@ -184,9 +185,8 @@ fn frozen_clustered_bed_agrees_cell_by_cell() {
             / fields.void_fraction.iter().sum::<f64>();
         (drag, gas)
     };
-    // (steps, interpolation) -> (drag, mean gas velocity, cell-velocity L2) relative to native
-    let mut rows = vec![];
-    for steps in [1usize, 60] {
+    // (drag, mean gas velocity, cell-velocity L2) of foamdemFoam relative to native
+    let compare = |settings: &NativeSettings, steps: usize, interp: MomentumInterpolation, tag: &str| {
         let native = run(
             &mut NativeSolver::new(grid.clone(), settings.clone()),
             &fields.void_fraction,
@@ -197,20 +197,29 @@ fn frozen_clustered_bed_agrees_cell_by_cell() {
         );
         let (drag_n, gas_n) = summary(&native);
         let norm = native.velocity.iter().map(|u| u.norm_squared()).sum::<f64>().sqrt();
+        let mut of = openfoam(
+            &grid,
+            settings,
+            &dir.path().join(format!("{interp:?}{steps}{}", tag.replace(|c: char| !c.is_alphanumeric(), "_"))),
+            interp,
+        );
+        let st = run(&mut of, &fields.void_fraction, &fields.implicit, &s, steps, dt);
+        let (drag, gas) = summary(&st);
+        let du =
+            native.velocity.iter().zip(&st.velocity).map(|(a, b)| (a - b).norm_squared()).sum::<f64>().sqrt() / norm;
+        println!(
+            "{steps:>2} steps, {interp:?}{tag}: particle drag {:+.2}%, mean gas velocity {:+.2}%, cell velocities \
+             {:.2}% (relative L2) from native (native drag {drag_n:.4e} N, gas u_y {gas_n:.4e} m/s)",
+            100.0 * (drag / drag_n - 1.0),
+            100.0 * (gas / gas_n - 1.0),
+            100.0 * du
+        );
+        (drag / drag_n - 1.0, gas / gas_n - 1.0, du)
+    };
+    let mut rows = vec![];
+    for steps in [1usize, 60] {
         for interp in [MomentumInterpolation::Face, MomentumInterpolation::Cell] {
-            let mut of = openfoam(&grid, &settings, &dir.path().join(format!("{interp:?}{steps}")), interp);
-            let st = run(&mut of, &fields.void_fraction, &fields.implicit, &s, steps, dt);
-            let (drag, gas) = summary(&st);
-            let du = native.velocity.iter().zip(&st.velocity).map(|(a, b)| (a - b).norm_squared()).sum::<f64>().sqrt()
-                / norm;
-            println!(
-                "{steps:>2} steps, {interp:?}: particle drag {:+.2}%, mean gas velocity {:+.2}%, cell velocities {:.2}% \
-                 (relative L2) from native (native drag {drag_n:.4e} N, gas u_y {gas_n:.4e} m/s)",
-                100.0 * (drag / drag_n - 1.0),
-                100.0 * (gas / gas_n - 1.0),
-                100.0 * du
-            );
-            rows.push((drag / drag_n - 1.0, gas / gas_n - 1.0, du));
+            rows.push(compare(&settings, steps, interp, ""));
         }
     }
     // one step from rest: the discretisations of K, S and the pressure alone
@@ -221,4 +230,23 @@ fn frozen_clustered_bed_agrees_cell_by_cell() {
     let (face, cell) = (rows[2], rows[3]);
     assert!(face.0.abs() < 0.025 && face.1.abs() < 0.05 && face.2 < 0.1, "steady, face: {face:?}");
     assert!(cell.1 > 0.09 && cell.2 > 0.2, "steady, the cell form should differ: {cell:?}");
+
+    // What the steady difference is made of: the face form differs from the native solver
+    // only where velocities vary from cell to cell under viscosity and convection (the
+    // native solver applies both to face velocities, foamdemFoam to cell velocities
+    // interpolated to the faces). With 1/100 of the viscosity alone, convection keeps it
+    // (+3.4% in the gas velocity); with 1/100 of the weight alone (velocities 100 times
+    // smaller, convection 10^4 times weaker against the drag), viscosity keeps it (+3.2%);
+    // with both, it falls to 0.3%.
+    let scaled = |viscosity: f64, weight: f64| NativeSettings {
+        viscosity: settings.viscosity * viscosity,
+        gravity: settings.gravity * weight,
+        ..settings.clone()
+    };
+    let face = MomentumInterpolation::Face;
+    let convection = compare(&scaled(0.01, 1.0), 60, face, ", viscosity / 100");
+    let viscosity = compare(&scaled(1.0, 0.01), 60, face, ", weight / 100");
+    let neither = compare(&scaled(0.01, 0.01), 60, face, ", viscosity and weight / 100");
+    assert!(convection.1 > 0.02 && viscosity.1 > 0.02, "{convection:?} {viscosity:?}");
+    assert!(neither.0.abs() < 0.003 && neither.1.abs() < 0.01, "{neither:?}");
 }

@@ -427,25 +427,75 @@ fn file_and_shm_transports_give_identical_runs() {
     }
 }
 
+/// A coupled OpenFOAM run stopped after fluid step 2 (where the next step is the first
+/// variable-step BDF2 one, which needs the old step length and both old time levels of
+/// eps, U and the face fluxes) and resumed in a new foamdemFoam process ends bitwise where
+/// the uninterrupted run ends, with either transport: the same series.csv bytes and the
+/// same final gas state.
+#[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
+fn stopped_and_resumed_openfoam_run_equals_the_uninterrupted_one() {
+    installed();
+    let dir = tempfile::tempdir().unwrap();
+    for t in ["file", "shm"] {
+        let run = |name: &str, stop_after: Option<u64>| {
+            let out = dir.path().join(format!("{t}_{name}"));
+            let s = short_scene(
+                &out,
+                3.33,
+                0.08,
+                &[
+                    &format!("coupling.exchange=\"{t}\""),
+                    "output.checkpoint_interval=3e-4",
+                    "domain.size_in_diameters=[20.0, 40.0, 20.0]",
+                ],
+            );
+            let options = foamdem::pipeline::RunOptions { stop_after, ..Default::default() };
+            (foamdem::pipeline::run_with(&s, &options), out)
+        };
+        let (full, full_dir) = run("full", None);
+        match full.unwrap() {
+            foamdem::pipeline::RunReport::Coupled(c) => assert!(c.fluid_steps >= 4, "{c}"),
+            other => panic!("{other}"),
+        }
+        let (stopped, part_dir) = run("part", Some(2));
+        let stop = stopped.expect_err("the stop must end the run early");
+        let stop = stop.downcast_ref::<foamdem::pipeline::Interrupted>().expect("an Interrupted stop");
+        assert_eq!(stop.fluid_step, 2);
+        foamdem::pipeline::resume(&part_dir, &[], &Default::default()).unwrap();
+        let series = |d: &Path| std::fs::read_to_string(d.join("series.csv")).unwrap();
+        let (a, b) = (series(&full_dir), series(&part_dir));
+        println!("{t}: {} series rows", a.lines().count());
+        assert_eq!(a, b, "{t}: series differ after resume");
+        let ck = |d: &Path| foamdem::pipeline::read_checkpoint(&d.join("checkpoint.bin")).unwrap();
+        let (ca, cb) = (ck(&full_dir), ck(&part_dir));
+        assert_eq!(ca.completed_fluid_steps, cb.completed_fluid_steps);
+        assert!(ca.simulation.fluid == cb.simulation.fluid, "{t}: gas state differs bitwise");
+        assert!(ca.simulation.dem.particles == cb.simulation.dem.particles, "{t}: particles differ bitwise");
+    }
+}
+
 /// Killing foamdemFoam mid-run makes `foamdem run` exit non-zero within 10 s with a message
-/// that names the cause, and leaves the last checkpoint intact: it reads back and holds a
-/// step before the failed one. (A watcher thread notices the death while foamdem runs the
-/// DEM substeps: 0.09 s here.)
+/// that names the cause, and leaves the last checkpoint intact: it reads back, holds a step
+/// before the failed one, and the run resumed from it ends bitwise where an uninterrupted
+/// run ends. (A watcher thread notices the death while foamdem runs the DEM substeps: 0.09 s
+/// here.)
 #[test]
 #[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn killed_openfoam_is_detected_within_seconds() {
     installed();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
-        .args(["run", "--quiet", "--fluid", "openfoam", "--exchange", "shm", "--threads", "1"])
-        .args(["--set", "time.duration_tstar=1.0", "--set", "output.checkpoint_interval=0.0003"])
-        .args(["--set", "output.vtk_interval=1.0", "--set"])
-        .arg(format!("output.directory=\"{}\"", out.display()))
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let command = |out: &Path| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"));
+        c.args(["run", "--quiet", "--fluid", "openfoam", "--exchange", "shm", "--threads", "1"])
+            .args(["--set", "time.duration_tstar=0.15", "--set", "output.checkpoint_interval=0.0003"])
+            .args(["--set", "output.vtk_interval=1.0", "--set"])
+            .arg(format!("output.directory=\"{}\"", out.display()));
+        c
+    };
+    let mut child =
+        command(&out).stderr(std::process::Stdio::piped()).stdout(std::process::Stdio::null()).spawn().unwrap();
     // wait for a checkpoint, then find and kill the solver
     let ck = out.join("checkpoint.bin");
     let t0 = std::time::Instant::now();
@@ -470,13 +520,24 @@ fn killed_openfoam_is_detected_within_seconds() {
     assert!(!status.success());
     assert!(took < 10.0, "took {took} s");
     assert!(err.contains("foamdemFoam exited") && err.contains("signal: 9"), "{err}");
-    // its checkpoint holds foamdem's side only, and the message says so
-    assert!(err.contains("holds foamdem's side only") && !err.contains("is intact"), "{err}");
+    assert!(err.contains("is intact"), "{err}");
     let failed: u64 =
         err.split("run stopped at fluid step ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
     let c = foamdem::pipeline::read_checkpoint(&ck).unwrap();
     println!("failed at fluid step {failed}, checkpoint holds {} completed steps", c.completed_fluid_steps);
     assert!(c.completed_fluid_steps < failed && c.completed_fluid_steps > 0);
+    // resumed, it ends where the run that was not killed ends
+    let resumed = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
+        .args(["run", "--quiet", "--threads", "1", "--resume"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let full = dir.path().join("full");
+    let o = command(&full).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let series = |d: &Path| std::fs::read_to_string(d.join("series.csv")).unwrap();
+    assert_eq!(series(&out), series(&full), "the resumed run differs from the uninterrupted one");
 }
 
 /// Bad messages are refused by the solver with the cause sent back: a wrong cell count and

@@ -26,6 +26,7 @@ Usage
 #include "fvCFD.H"
 #include "pimpleControl.H"
 #include "exchange.H"
+#include "checkpoint.H"
 #include <memory>
 
 // The coefficients of the time derivative of this step, as backwardDdtScheme takes them:
@@ -137,6 +138,36 @@ int main(int argc, char *argv[])
 
         Info<< "foamdemFoam: " << nCells << " cells, transport " << transport << nl << endl;
 
+        // U, the total pressure gradient grad p_dyn + rho_mix g + G and p_dyn, as foamdem
+        // reads them after a step (and after a checkpoint is loaded)
+        auto stateMessage = [&](uint64_t step, scalar continuity, label pIterations, scalar residual, label pSolves)
+        {
+            const volVectorField gradP(fvc::grad(p)*rhoF + rhoMix*g + meanPressureGradient);
+            const size_t n = nCells;
+            foamdem::Message out;
+            out.kind = foamdem::STATE;
+            out.step = step;
+            out.time = runTime.value();
+            out.dt = runTime.deltaTValue();
+            out.cells = n;
+            out.layout = "U3,gradp3,p";
+            out.stats[0] = continuity;
+            out.stats[1] = pIterations;
+            out.stats[2] = residual;
+            out.stats[3] = pSolves;
+            out.data.resize(7*n);
+            forAll(U, i)
+            {
+                for (direction d = 0; d < 3; ++d)
+                {
+                    out.data[3*i + d] = U[i][d];
+                    out.data[3*n + 3*i + d] = gradP[i][d];
+                }
+                out.data[6*n + i] = p[i]*rhoF.value();
+            }
+            return out;
+        };
+
         for (;;)
         {
             foamdem::Message m = exchange.receive(++seqIn);
@@ -151,8 +182,14 @@ int main(int argc, char *argv[])
                     + std::to_string(m.step) + ", the mesh has " + std::to_string(nCells));
             }
             const size_t n = nCells;
-            const size_t expected = m.kind == foamdem::INIT ? n : 5*n;
-            if ((m.kind != foamdem::INIT && m.kind != foamdem::STEP) || m.data.size() != expected)
+            const size_t expected =
+                m.kind == foamdem::INIT ? n
+              : m.kind == foamdem::STEP ? 5*n
+              : m.kind == foamdem::SAVE ? 0
+              : foamdem::checkpointValues(nCells, foamdem::storedFaces(phi));
+            const bool known = m.kind == foamdem::INIT || m.kind == foamdem::STEP
+                || m.kind == foamdem::SAVE || m.kind == foamdem::LOAD;
+            if (!known || m.data.size() != expected)
             {
                 throw std::runtime_error("message kind " + std::to_string(m.kind) + " with "
                     + std::to_string(m.data.size()) + " values at step " + std::to_string(m.step)
@@ -173,6 +210,25 @@ int main(int argc, char *argv[])
                 ack.cells = n;
                 ack.layout = "ack";
                 exchange.send(ack, ++seqOut);
+                continue;
+            }
+
+            if (m.kind == foamdem::SAVE)
+            {
+                foamdem::Message out;
+                out.kind = foamdem::STATE;
+                out.step = m.step;
+                out.time = runTime.value();
+                out.cells = n;
+                out.layout = "checkpoint";
+                foamdem::saveState(out.data, runTime, voidfraction, U, p, phi);
+                exchange.send(out, ++seqOut);
+                continue;
+            }
+            if (m.kind == foamdem::LOAD)
+            {
+                foamdem::loadState(m.data, runTime, voidfraction, U, p, phi);
+                exchange.send(stateMessage(m.step, 0, 0, 0, 0), ++seqOut);
                 continue;
             }
 
@@ -210,33 +266,11 @@ int main(int argc, char *argv[])
             p -= fvc::domainIntegrate(p)/dimensionedScalar("V", dimVolume, gSum(mesh.V()));
             p.correctBoundaryConditions();
 
-            const volVectorField gradP(fvc::grad(p)*rhoF + rhoMix*g + meanPressureGradient);
             const volScalarField contErr(fvc::div(phi) + fvc::ddt(voidfraction));
             const scalar fluxScale = gSum(mag(phi.primitiveField()));
             const scalar continuity =
                 gSum(mag(contErr.primitiveField())*mesh.V().field())/max(fluxScale, SMALL);
-
-            foamdem::Message out;
-            out.kind = foamdem::STATE;
-            out.step = m.step;
-            out.time = runTime.value();
-            out.dt = m.dt;
-            out.cells = n;
-            out.layout = "U3,gradp3,p";
-            out.stats[0] = continuity;
-            out.stats[1] = pIterations;
-            out.stats[2] = lastResidual;
-            out.stats[3] = pSolves;
-            out.data.resize(7*n);
-            forAll(U, i)
-            {
-                for (direction d = 0; d < 3; ++d)
-                {
-                    out.data[3*i + d] = U[i][d];
-                    out.data[3*n + 3*i + d] = gradP[i][d];
-                }
-                out.data[6*n + i] = p[i]*rhoF.value();
-            }
+            foamdem::Message out = stateMessage(m.step, continuity, pIterations, lastResidual, pSolves);
             exchange.send(out, ++seqOut);
 
             runTime.write();

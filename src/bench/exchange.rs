@@ -25,7 +25,7 @@ fn open(transport: Transport, address: &Path, side: Side, cells: usize) -> Resul
     let t = Duration::from_secs(60);
     Ok(match (transport, side) {
         (Transport::File, s) => Box::new(FileExchange::new(address, s, t)?),
-        (Transport::Shm, Side::Foamdem) => Box::new(ShmExchange::create(address, cells, t)?),
+        (Transport::Shm, Side::Foamdem) => Box::new(ShmExchange::create(address, cells, 0, t)?),
         (Transport::Shm, Side::Fluid) => Box::new(ShmExchange::open(address, t)?),
     })
 }

@@ -305,10 +305,10 @@ impl CoupledSimulation {
     }
 
     /// Everything needed to continue exactly where the run stopped.
-    pub fn checkpoint(&self) -> CoupledCheckpoint {
-        CoupledCheckpoint {
+    pub fn checkpoint(&mut self) -> Result<CoupledCheckpoint, String> {
+        Ok(CoupledCheckpoint {
             dem: self.dem.checkpoint(),
-            fluid: self.fluid.checkpoint(),
+            fluid: self.fluid.checkpoint()?,
             state: self.state.clone(),
             fluid_velocity: self.fluid_velocity.clone(),
             pressure_gradient: self.pressure_gradient.clone(),
@@ -319,7 +319,7 @@ impl CoupledSimulation {
             substep_count: self.substep_count,
             momentum0: self.momentum0,
             correction_impulse: self.correction_impulse,
-        }
+        })
     }
 
     pub fn restore(&mut self, c: CoupledCheckpoint) -> Result<(), String> {

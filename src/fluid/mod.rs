@@ -68,8 +68,9 @@ pub trait FluidSolver {
     /// The void fraction before the first step (all stored time levels), so that the first
     /// d(eps)/dt is the particles' motion and not the switch from eps = 1.
     fn initialize_void_fraction(&mut self, eps: &[f64]);
-    /// The solver's complete time-level state, to continue a run bitwise.
-    fn checkpoint(&self) -> Vec<u8>;
+    /// The solver's complete time-level state, to continue a run bitwise (a co-simulation
+    /// peer is asked for its own, which can fail).
+    fn checkpoint(&mut self) -> Result<Vec<u8>, String>;
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String>;
     /// Seconds spent in a co-simulation exchange (moving bytes, not waiting): 0 in-process.
     fn exchange_seconds(&self) -> f64 {

@@ -381,7 +381,7 @@ impl Outputs<'_> {
     }
 
     /// The checkpoint (and the in-run filter accumulation it goes with) after `step`.
-    fn checkpoint(&self, sim: &CoupledSimulation, step: u64, totals: &mut RunTotals) -> anyhow::Result<PathBuf> {
+    fn checkpoint(&self, sim: &mut CoupledSimulation, step: u64, totals: &mut RunTotals) -> anyhow::Result<PathBuf> {
         if let Some(a) = &self.filter {
             io::atomic::write(&self.filter_path, &io::sealed::seal(FILTER_TAG, &bincode::serialize(a)?))?;
         }
@@ -391,7 +391,7 @@ impl Outputs<'_> {
             scene_source: self.scene.source.clone(),
             scene_text: self.scene.text.clone(),
             completed_fluid_steps: step,
-            simulation: sim.checkpoint(),
+            simulation: sim.checkpoint().map_err(|e| anyhow::anyhow!("checkpoint after fluid step {step}: {e}"))?,
             totals: totals.clone(),
         };
         let path = self.dir.join("checkpoint.bin");
@@ -606,7 +606,7 @@ pub(super) fn run_coupled(
         let stop = signal != 0 || options.stop_after == Some(step);
         if crossed(scene.output.checkpoint_interval, t_before, s.time) || last || stop {
             totals.wall_seconds = wall_before + start.elapsed().as_secs_f64();
-            let checkpoint = outputs.checkpoint(&sim, step, &mut totals)?;
+            let checkpoint = outputs.checkpoint(&mut sim, step, &mut totals)?;
             if stop && !last {
                 bar.finish_and_clear();
                 return Err(Interrupted {
@@ -657,12 +657,6 @@ pub(super) fn run_coupled(
 fn checkpoint_state(out: &Path, step: u64) -> String {
     let path = out.join("checkpoint.bin");
     match read_checkpoint(&path) {
-        Ok(ck) if ck.simulation.fluid == crate::fluid::openfoam::CHECKPOINT_MARKER => format!(
-            "{} (after fluid step {}) holds foamdem's side only: a run with the OpenFOAM fluid cannot be resumed \
-             yet, so it must start again",
-            path.display(),
-            ck.completed_fluid_steps
-        ),
         Ok(ck) => format!(
             "the last checkpoint, {} (after fluid step {} of this run), is intact",
             path.display(),

@@ -730,7 +730,7 @@ impl FluidSolver for NativeSolver {
         self.set_void_fraction(eps);
     }
 
-    fn checkpoint(&self) -> Vec<u8> {
+    fn checkpoint(&mut self) -> Result<Vec<u8>, String> {
         let c = NativeCheckpoint {
             u: self.u.clone(),
             u_old: self.u_old.clone(),
@@ -741,7 +741,7 @@ impl FluidSolver for NativeSolver {
             dt_old: self.dt_old,
             steps: self.steps,
         };
-        bincode::serialize(&c).expect("in-memory serialisation")
+        bincode::serialize(&c).map_err(|e| e.to_string())
     }
 
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {

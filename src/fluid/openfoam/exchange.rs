@@ -200,10 +200,11 @@ fn round_up(n: usize) -> usize {
 
 impl ShmExchange {
     /// foamdem creates the file, sized for `cells`: to-fluid slot (eps, K, S) and
-    /// from-fluid slot (U, grad p, p_dyn, or an error text).
-    pub fn create(path: &Path, cells: usize, timeout: Duration) -> Result<Self, String> {
-        let to_cap = round_up(64 + HEADER + 5 * cells * 8);
-        let from_cap = round_up(64 + HEADER + (7 * cells * 8).max(PAGE));
+    /// from-fluid slot (U, grad p, p_dyn, or an error text), each also large enough for a
+    /// checkpoint of `checkpoint_values` f64 (0: none travels).
+    pub fn create(path: &Path, cells: usize, checkpoint_values: usize, timeout: Duration) -> Result<Self, String> {
+        let to_cap = round_up(64 + HEADER + (5 * cells).max(checkpoint_values) * 8);
+        let from_cap = round_up(64 + HEADER + ((7 * cells).max(checkpoint_values) * 8).max(PAGE));
         let size = PAGE + to_cap + from_cap;
         let f = std::fs::OpenOptions::new()
             .read(true)

@@ -67,9 +67,32 @@ pub fn find_installation() -> Result<Installation, String> {
         .into())
 }
 
-/// What an OpenFOAM-coupled run's checkpoint holds of the gas: only this marker (the gas
-/// state lives in the foamdemFoam process), so such a run cannot be resumed yet.
-pub const CHECKPOINT_MARKER: &[u8] = b"OPENFOAM";
+/// The first bytes of an OpenFOAM solver's checkpoint (then its bincode).
+const CHECKPOINT_TAG: &[u8; 8] = b"FDOFCK01";
+
+/// The gas of an OpenFOAM-coupled run in foamdem's checkpoint: foamdem's view of the solver
+/// and foamdemFoam's complete time-level state (openfoam-case/solver/checkpoint.H), so a
+/// resumed run continues bitwise in a new foamdemFoam process.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct OpenFoamCheckpoint {
+    time: f64,
+    steps: u64,
+    previous_step: Option<f64>,
+    /// the void fraction of the last step (the gas momentum is weighted with it)
+    eps: Vec<f64>,
+    /// the "checkpoint" layout of foamdemFoam
+    foam: Vec<f64>,
+}
+
+/// The f64 count of foamdemFoam's checkpoint on `grid` (checkpoint.H): time, index, dt,
+/// face count, three levels of eps and U, p, three levels of the face flux. A block mesh
+/// stores (n_a + 1) faces per line of cells along each axis a, periodic or walled.
+pub fn checkpoint_values(grid: &Grid) -> usize {
+    let [nx, ny, nz] = grid.dims;
+    let n = nx * ny * nz;
+    let faces = 3 * n + ny * nz + nx * nz + nx * ny;
+    4 + 13 * n + 3 * faces
+}
 
 #[derive(Clone, Debug)]
 pub struct OpenFoamOptions {
@@ -168,7 +191,7 @@ impl OpenFoamSolver {
             Transport::Shm => {
                 let base = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { case_dir.clone() };
                 let name = format!("foamdem-{}-{:x}.shm", std::process::id(), fastrand_suffix(case_dir));
-                Box::new(ShmExchange::create(&base.join(name), grid.n_cells(), o.timeout)?)
+                Box::new(ShmExchange::create(&base.join(name), grid.n_cells(), checkpoint_values(&grid), o.timeout)?)
             }
         };
         let log = case_dir.join("log.foamdemFoam");
@@ -279,6 +302,26 @@ impl OpenFoamSolver {
         Ok(())
     }
 
+    /// U, grad p and p_dyn from the last answer.
+    fn read_state(&mut self, step: u64) -> Result<(), String> {
+        let n = self.grid.n_cells();
+        if self.reply.data.len() != 7 * n {
+            return Err(format!(
+                "fluid step {step}: {} values in the state, expected {}",
+                self.reply.data.len(),
+                7 * n
+            ));
+        }
+        let d = &self.reply.data;
+        for c in 0..n {
+            self.state.velocity[c] = Vector3::new(d[3 * c], d[3 * c + 1], d[3 * c + 2]);
+            self.state.pressure_gradient[c] =
+                Vector3::new(d[3 * n + 3 * c], d[3 * n + 3 * c + 1], d[3 * n + 3 * c + 2]);
+            self.state.pressure[c] = d[6 * n + c];
+        }
+        Ok(())
+    }
+
     fn fail(&mut self, why: String) -> StepReport {
         self.failure.get_or_insert(why.clone());
         StepReport { time: self.time, failure: Some(why), ..Default::default() }
@@ -315,16 +358,8 @@ impl FluidSolver for OpenFoamSolver {
         if let Err(e) = result {
             return self.fail(e);
         }
-        if self.reply.data.len() != 7 * n {
-            let got = self.reply.data.len();
-            return self.fail(format!("fluid step {}: {got} values in the state, expected {}", m.step, 7 * n));
-        }
-        let d = &self.reply.data;
-        for c in 0..n {
-            self.state.velocity[c] = Vector3::new(d[3 * c], d[3 * c + 1], d[3 * c + 2]);
-            self.state.pressure_gradient[c] =
-                Vector3::new(d[3 * n + 3 * c], d[3 * n + 3 * c + 1], d[3 * n + 3 * c + 2]);
-            self.state.pressure[c] = d[6 * n + c];
+        if let Err(e) = self.read_state(m.step) {
+            return self.fail(e);
         }
         self.eps.copy_from_slice(input.void_fraction);
         self.time += dt;
@@ -378,14 +413,55 @@ impl FluidSolver for OpenFoamSolver {
         }
     }
 
-    fn checkpoint(&self) -> Vec<u8> {
-        CHECKPOINT_MARKER.to_vec()
+    fn checkpoint(&mut self) -> Result<Vec<u8>, String> {
+        if let Some(f) = &self.failure {
+            return Err(f.clone());
+        }
+        let m = Message::new(Kind::Save, self.steps, self.grid.n_cells(), "", vec![]);
+        self.round_trip(&m, None)?;
+        let expected = checkpoint_values(&self.grid);
+        if self.reply.layout != "checkpoint" || self.reply.data.len() != expected {
+            return Err(format!(
+                "foamdemFoam answered the checkpoint request with {} values in layout {:?}, expected {expected} \
+                 in \"checkpoint\"",
+                self.reply.data.len(),
+                self.reply.layout
+            ));
+        }
+        let ck = OpenFoamCheckpoint {
+            time: self.time,
+            steps: self.steps,
+            previous_step: self.previous_step,
+            eps: self.eps.clone(),
+            foam: std::mem::take(&mut self.reply.data),
+        };
+        let mut bytes = CHECKPOINT_TAG.to_vec();
+        bytes.extend(bincode::serialize(&ck).map_err(|e| e.to_string())?);
+        Ok(bytes)
     }
 
-    fn restore(&mut self, _bytes: &[u8]) -> Result<(), String> {
-        Err("resuming a run with the OpenFOAM fluid is not supported yet (its state lives in the \
-             foamdemFoam process); rerun it, or use the native fluid for resumable runs"
-            .into())
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let body = bytes
+            .strip_prefix(CHECKPOINT_TAG.as_slice())
+            .ok_or("the gas state is not an OpenFOAM solver's (the run was made with another fluid solver)")?;
+        let ck: OpenFoamCheckpoint = bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
+        let n = self.grid.n_cells();
+        if ck.eps.len() != n || ck.foam.len() != checkpoint_values(&self.grid) {
+            return Err(format!(
+                "OpenFOAM gas state of {} cells and {} values, the grid has {n} cells and needs {}",
+                ck.eps.len(),
+                ck.foam.len(),
+                checkpoint_values(&self.grid)
+            ));
+        }
+        let m = Message::new(Kind::Load, ck.steps, n, "checkpoint", ck.foam);
+        self.round_trip(&m, None)?;
+        self.read_state(ck.steps)?;
+        self.time = ck.time;
+        self.steps = ck.steps;
+        self.previous_step = ck.previous_step;
+        self.eps = ck.eps;
+        Ok(())
     }
 
     fn exchange_seconds(&self) -> f64 {

@@ -33,6 +33,11 @@ pub enum Kind {
     Stop = 4,
     /// the peer failed; payload: its message
     Error = 5,
+    /// asks for the peer's complete time-level state (answered by a State in the
+    /// "checkpoint" layout of openfoam-case/solver/checkpoint.H)
+    Save = 6,
+    /// a state from Save to continue from (answered by the State U, grad p, p_dyn)
+    Load = 7,
 }
 
 impl Kind {
@@ -43,6 +48,8 @@ impl Kind {
             3 => Self::State,
             4 => Self::Stop,
             5 => Self::Error,
+            6 => Self::Save,
+            7 => Self::Load,
             _ => return None,
         })
     }

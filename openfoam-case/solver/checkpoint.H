@@ -1,0 +1,146 @@
+/*---------------------------------------------------------------------------*\
+  foamdemFoam's part of a foamdem checkpoint: every time level the next step reads,
+  so that a resumed run continues bitwise (src/fluid/openfoam/mod.rs keeps it inside
+  foamdem's checkpoint.bin, which is written atomically).
+
+  Layout "checkpoint" (f64): time, time index, deltaT, stored face values F, then
+      eps, eps^o, eps^oo                      (N each)
+      U, U^o, U^oo                            (x, y, z per cell)
+      p_dyn                                   (N)
+      phi, phi^o, phi^oo                      (F each: internal faces, then each patch's)
+  K and S are not in it: foamdem sends them with every step. pimpleControl keeps nothing
+  from step to step (prevIter fields are stored at the start of each outer loop).
+\*---------------------------------------------------------------------------*/
+
+#ifndef foamdemCheckpoint_H
+#define foamdemCheckpoint_H
+
+namespace foamdem
+{
+
+inline label storedFaces(const surfaceScalarField& f)
+{
+    label n = f.size();
+    forAll(f.boundaryField(), patchi) n += f.boundaryField()[patchi].size();
+    return n;
+}
+
+inline size_t checkpointValues(const label cells, const label faces)
+{
+    return 4 + 13*size_t(cells) + 3*size_t(faces);
+}
+
+inline void appendFaces(std::vector<double>& d, const surfaceScalarField& f)
+{
+    forAll(f, i) d.push_back(f[i]);
+    forAll(f.boundaryField(), patchi)
+    {
+        const fvsPatchScalarField& b = f.boundaryField()[patchi];
+        forAll(b, i) d.push_back(b[i]);
+    }
+}
+
+inline void saveState
+(
+    std::vector<double>& d,
+    const Time& runTime,
+    const volScalarField& voidfraction,
+    const volVectorField& U,
+    const volScalarField& p,
+    const surfaceScalarField& phi
+)
+{
+    d.clear();
+    d.reserve(checkpointValues(U.size(), storedFaces(phi)));
+    d.push_back(runTime.value());
+    d.push_back(runTime.timeIndex());
+    d.push_back(runTime.deltaTValue());
+    d.push_back(storedFaces(phi));
+    for (const volScalarField* f : {&voidfraction, &voidfraction.oldTime(), &voidfraction.oldTime().oldTime()})
+    {
+        forAll(*f, i) d.push_back((*f)[i]);
+    }
+    for (const volVectorField* f : {&U, &U.oldTime(), &U.oldTime().oldTime()})
+    {
+        forAll(*f, i) for (direction c = 0; c < 3; ++c) d.push_back((*f)[i][c]);
+    }
+    forAll(p, i) d.push_back(p[i]);
+    for (const surfaceScalarField* f : {&phi, &phi.oldTime(), &phi.oldTime().oldTime()})
+    {
+        appendFaces(d, *f);
+    }
+}
+
+inline void readFaces(const std::vector<double>& d, size_t& at, surfaceScalarField& f)
+{
+    scalarField& in = f.primitiveFieldRef();
+    forAll(in, i) in[i] = d[at++];
+    forAll(f.boundaryField(), patchi)
+    {
+        fvsPatchScalarField& b = f.boundaryFieldRef()[patchi];
+        forAll(b, i) b[i] = d[at++];
+    }
+}
+
+// Put the saved state back: the time (index and the step before, so that the next step's
+// deltaT0 is the saved deltaT, as backward's coefficients need) and every time level.
+inline void loadState
+(
+    const std::vector<double>& d,
+    Time& runTime,
+    volScalarField& voidfraction,
+    volVectorField& U,
+    volScalarField& p,
+    surfaceScalarField& phi
+)
+{
+    const label cells = U.size(), faces = storedFaces(phi);
+    if (d.size() != checkpointValues(cells, faces) || label(d[3]) != faces)
+    {
+        throw std::runtime_error("checkpoint of " + std::to_string(d.size()) + " values for "
+            + std::to_string(label(d[3])) + " faces, this mesh of " + std::to_string(cells) + " cells and "
+            + std::to_string(faces) + " faces needs " + std::to_string(checkpointValues(cells, faces)));
+    }
+    const scalar time = d[0], dt = d[2];
+    const label index = label(d[1]);
+    if (index > 0)
+    {
+        // Time::operator++ moves deltaT into deltaT0 at the next step only through the
+        // step that precedes it, so take that step again
+        runTime.setTime(time - dt, index - 1);
+        runTime.setDeltaT(dt);
+        ++runTime;
+    }
+    runTime.setTime(time, index);
+
+    // take the current time index first, so that writing the levels does not shift them
+    voidfraction.storeOldTimes();
+    U.storeOldTimes();
+    phi.storeOldTimes();
+    size_t at = 4;
+    for (volScalarField* f : {&voidfraction, &voidfraction.oldTime(), &voidfraction.oldTime().oldTime()})
+    {
+        scalarField& in = f->primitiveFieldRef();
+        forAll(in, i) in[i] = d[at++];
+        f->correctBoundaryConditions();
+    }
+    for (volVectorField* f : {&U, &U.oldTime(), &U.oldTime().oldTime()})
+    {
+        vectorField& in = f->primitiveFieldRef();
+        forAll(in, i) for (direction c = 0; c < 3; ++c) in[i][c] = d[at++];
+        f->correctBoundaryConditions();
+    }
+    {
+        scalarField& in = p.primitiveFieldRef();
+        forAll(in, i) in[i] = d[at++];
+        p.correctBoundaryConditions();
+    }
+    for (surfaceScalarField* f : {&phi, &phi.oldTime(), &phi.oldTime().oldTime()})
+    {
+        readFaces(d, at, *f);
+    }
+}
+
+} // namespace foamdem
+
+#endif

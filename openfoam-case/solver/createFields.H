@@ -77,3 +77,12 @@ const bool faceMomentum = momentumInterpolation == "face";
 const bool bdf2 = mesh.ddtScheme("default")[0].wordToken() == "backward";
 Info<< "foamdemFoam: momentum interpolation " << momentumInterpolation << ", time scheme "
     << (bdf2 ? "backward" : "Euler") << endl;
+
+// walls (no-slip patches on the non-periodic axes, case.rs): the closed box's pressure
+// source loses its mean (pEqn.H)
+bool hasWalls = false;
+forAll(mesh.boundary(), patchi)
+{
+    hasWalls = hasWalls || isA<wallFvPatch>(mesh.boundary()[patchi]);
+}
+const dimensionedScalar totalVolume("V", dimVolume, gSum(mesh.V()));

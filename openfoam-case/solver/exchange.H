@@ -4,7 +4,7 @@
 
   One message = a 128-byte header + f64 arrays (little-endian):
      0  char[8]  magic "FOAMDEMX"
-     8  u32      version (1)
+     8  u32      version (2)
     12  u32      kind: 1 init (eps), 2 step (eps, K, S), 3 state (U, grad p, p_dyn;
                  or the "checkpoint" layout of checkpoint.H), 4 stop, 5 error (payload:
                  message text), 6 save (answered by a checkpoint), 7 load (a checkpoint;
@@ -47,7 +47,7 @@ namespace foamdem
 {
 
 static const char MAGIC[8] = {'F','O','A','M','D','E','M','X'};
-static const uint32_t VERSION = 1;
+static const uint32_t VERSION = 2;   // 2: save and load (checkpoints)
 static const size_t HEADER = 128;
 enum Kind : uint32_t { INIT = 1, STEP = 2, STATE = 3, STOP = 4, ERROR = 5, SAVE = 6, LOAD = 7 };
 

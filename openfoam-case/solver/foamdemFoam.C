@@ -25,6 +25,7 @@ Usage
 
 #include "fvCFD.H"
 #include "pimpleControl.H"
+#include "wallFvPatch.H"
 #include "exchange.H"
 #include "checkpoint.H"
 #include <memory>
@@ -100,6 +101,62 @@ tmp<surfaceScalarField> faceMomentumFlux
       + rAUf*af*(phi - refFlux);
 }
 
+// No flux through a wall: the predicted face flux is set to zero there, so that with the
+// zero normal gradient of p_dyn the corrected flux is zero too (the native solver holds the
+// wall's face velocity at 0 and has no pressure coefficient across it).
+void zeroWallFlux(surfaceScalarField& flux)
+{
+    const fvMesh& mesh = flux.mesh();
+    forAll(mesh.boundary(), patchi)
+    {
+        if (isA<wallFvPatch>(mesh.boundary()[patchi]))
+        {
+            flux.boundaryFieldRef()[patchi] = 0;
+        }
+    }
+}
+
+// grad p_dyn at cells as the native solver reports it: Gauss linear (the central difference
+// of the two neighbours), and in a cell next to a wall, along the wall normal, the one-sided
+// difference across the cell's interior face opposite the wall (a zero-gradient wall value
+// would halve it; at rest under gravity the gradient must be rho g in these cells too).
+tmp<volVectorField> cellPressureGradient(const volScalarField& p)
+{
+    const fvMesh& mesh = p.mesh();
+    tmp<volVectorField> tgrad(fvc::grad(p));
+    volVectorField& grad = tgrad.ref();
+    const surfaceScalarField snGrad(fvc::snGrad(p));
+    forAll(mesh.boundary(), patchi)
+    {
+        const fvPatch& patch = mesh.boundary()[patchi];
+        if (!isA<wallFvPatch>(patch))
+        {
+            continue;
+        }
+        const vectorField n(patch.nf());
+        forAll(patch, i)
+        {
+            const label cell = patch.faceCells()[i];
+            for (const label f : mesh.cells()[cell])
+            {
+                if (f >= mesh.nInternalFaces())
+                {
+                    continue;
+                }
+                // the face opposite the wall is the cell's only interior face parallel to
+                // it; snGrad is along that face's Sf, which points along n or against it
+                const scalar along = (mesh.Sf()[f] & n[i])/mesh.magSf()[f];
+                if (mag(along) > 0.5)
+                {
+                    const scalar normal = snGrad[f]*along;
+                    grad[cell] += (normal - (grad[cell] & n[i]))*n[i];
+                }
+            }
+        }
+    }
+    return tgrad;
+}
+
 int main(int argc, char *argv[])
 {
     argList::addNote("Gas phase of foamdem's CFD-DEM co-simulation, driven through its exchange");
@@ -142,7 +199,7 @@ int main(int argc, char *argv[])
         // reads them after a step (and after a checkpoint is loaded)
         auto stateMessage = [&](uint64_t step, scalar continuity, label pIterations, scalar residual, label pSolves)
         {
-            const volVectorField gradP(fvc::grad(p)*rhoF + rhoMix*g + meanPressureGradient);
+            const volVectorField gradP(cellPressureGradient(p)*rhoF + rhoMix*g + meanPressureGradient);
             const size_t n = nCells;
             foamdem::Message out;
             out.kind = foamdem::STATE;

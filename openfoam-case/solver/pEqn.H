@@ -30,15 +30,20 @@ else
     tphiHbyA = epsf*fvc::flux(HbyA) + fvc::interpolate(voidfraction*rAU)*fvc::ddtCorr(voidfraction, U, phi);
 }
 surfaceScalarField phiHbyA("phiHbyA", tphiHbyA);
+zeroWallFlux(phiHbyA);
 surfaceScalarField Dp("Dp", epsf*epsf*trAUf());
 
 while (pimple.correctNonOrthogonal())
 {
-    fvScalarMatrix pEqn
-    (
-        fvm::laplacian(Dp, p)
-     == fvc::div(phiHbyA) + (ddtVoidfraction ? 1.0 : 0.0)*fvc::ddt(voidfraction)
-    );
+    volScalarField pSource(fvc::div(phiHbyA) + (ddtVoidfraction ? 1.0 : 0.0)*fvc::ddt(voidfraction));
+    if (hasWalls)
+    {
+        // a closed box: the source must integrate to zero for the Neumann problem to have a
+        // solution; the deposit's d(eps)/dt misses that by round-off and by what the kernel
+        // puts beyond a wall, so its mean is removed, as the native solver does
+        pSource -= fvc::domainIntegrate(pSource)/totalVolume;
+    }
+    fvScalarMatrix pEqn(fvm::laplacian(Dp, p) == pSource);
     pEqn.setReference(pRefCell, pRefValue);
     SolverPerformance<scalar> perf = pEqn.solve(mesh.solver(p.select(pimple.finalInnerIter())));
     pIterations += perf.nIterations();

@@ -58,7 +58,7 @@ pub(super) fn resolve(
             seed: fd.seed,
         }),
     };
-    let fluid_solver = fluid_solver(c, src, domain)?;
+    let fluid_solver = fluid_solver(c, src)?;
     Ok(Some(CouplingSpec {
         fluid_solver,
         mode,
@@ -243,7 +243,7 @@ fn pimple_settings(
 }
 
 /// `coupling.fluid_solver` and the keys only the OpenFOAM solver reads.
-fn fluid_solver(c: &CouplingFile, src: &Source, domain: &Domain) -> Result<FluidChoice, SceneError> {
+fn fluid_solver(c: &CouplingFile, src: &Source) -> Result<FluidChoice, SceneError> {
     let choice = match c.fluid_solver.as_deref().unwrap_or("native") {
         "native" => {
             for (key, set) in [
@@ -258,12 +258,6 @@ fn fluid_solver(c: &CouplingFile, src: &Source, domain: &Domain) -> Result<Fluid
             FluidChoice::Native
         }
         "openfoam" => {
-            if domain.periodic != [true; 3] {
-                return Err(src.error_key(
-                    "coupling.fluid_solver",
-                    "the OpenFOAM case template is for fully periodic boxes (cyclic patches on every axis)",
-                ));
-            }
             let name = c.exchange.clone().unwrap_or_else(|| "file".into());
             let transport = crate::fluid::openfoam::exchange::Transport::parse(&name)
                 .ok_or_else(|| src.error("coupling.exchange", format!("{name:?}"), "one of file, shm"))?;

@@ -30,10 +30,8 @@ pub fn write_case(
     write_interval: f64,
     interpolation: super::MomentumInterpolation,
 ) -> Result<(), String> {
-    if grid.periodic != [true; 3] {
-        return Err("the OpenFOAM case template is for fully periodic boxes (cyclic patches on every axis)".into());
-    }
     let l = grid.length();
+    let (patches, [u, p, eps]) = boundaries(grid.periodic);
     let rho_mix = s.mixture_density.unwrap_or(s.density);
     let vars: Vec<(&str, String)> = vec![
         ("NX", grid.dims[0].to_string()),
@@ -63,6 +61,10 @@ pub fn write_case(
         ("P_RELAX", num(s.pressure_relaxation)),
         ("U_RELAX", num(s.velocity_relaxation)),
         ("MOMENTUM_INTERPOLATION", interpolation.name().into()),
+        ("PATCHES", patches),
+        ("U_BOUNDARY", u),
+        ("P_BOUNDARY", p),
+        ("EPS_BOUNDARY", eps),
     ];
     for (rel, text) in TEMPLATE {
         let mut t = text.to_string();
@@ -77,6 +79,35 @@ pub fn write_case(
         crate::io::atomic::write(&path, t.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
     }
     Ok(())
+}
+
+/// The blockMeshDict patches and the boundaryField entries of U, p and voidfraction: a
+/// cyclic pair on each periodic axis, two no-slip walls on each other axis, as the native
+/// solver has them (U = 0; zero normal gradient of p_dyn, so that the wall takes no flux,
+/// foamdemFoam zeroing the predicted flux there; eps by its cell).
+fn boundaries(periodic: [bool; 3]) -> (String, [String; 3]) {
+    // the block's faces low and high along each axis (vertex numbers of the hex)
+    const FACES: [[&str; 2]; 3] = [["(0 4 7 3)", "(1 2 6 5)"], ["(0 1 5 4)", "(3 7 6 2)"], ["(0 3 2 1)", "(4 5 6 7)"]];
+    let mut patches = String::new();
+    let (mut u, mut p, mut eps) = (String::new(), String::new(), String::new());
+    for (a, axis) in ["x", "y", "z"].iter().enumerate() {
+        let (lo, hi) = (format!("{axis}min"), format!("{axis}max"));
+        let names = format!("\"({lo}|{hi})\"");
+        if periodic[a] {
+            patches += &format!("    {lo} {{ type cyclic; neighbourPatch {hi}; faces ({}); }}\n", FACES[a][0]);
+            patches += &format!("    {hi} {{ type cyclic; neighbourPatch {lo}; faces ({}); }}\n", FACES[a][1]);
+            for f in [&mut u, &mut p, &mut eps] {
+                *f += &format!("    {names} {{ type cyclic; }}\n");
+            }
+        } else {
+            patches += &format!("    {lo} {{ type wall; faces ({}); }}\n", FACES[a][0]);
+            patches += &format!("    {hi} {{ type wall; faces ({}); }}\n", FACES[a][1]);
+            u += &format!("    {names} {{ type noSlip; }}\n");
+            p += &format!("    {names} {{ type zeroGradient; }}\n");
+            eps += &format!("    {names} {{ type zeroGradient; }}\n");
+        }
+    }
+    (patches.trim_end().into(), [u.trim_end().into(), p.trim_end().into(), eps.trim_end().into()])
 }
 
 /// Run blockMesh on the case (log in DIR/log.blockMesh).

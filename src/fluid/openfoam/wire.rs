@@ -18,7 +18,8 @@
 //! Vectors are stored x, y, z per cell; cells in blockMesh order (x fastest, then y, z).
 
 pub const MAGIC: &[u8; 8] = b"FOAMDEMX";
-pub const VERSION: u32 = 1;
+/// 2: the save and load kinds (checkpoints)
+pub const VERSION: u32 = 2;
 pub const HEADER: usize = 128;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -49,6 +49,39 @@ fn run(solver: &mut dyn FluidSolver, eps: &[f64], k: &[f64], s: &[Vector3<f64>],
     solver.state()
 }
 
+/// The clustered bed of the default box: `n` particles, 60% of them in six balls of radius
+/// 10 d at random centres, the rest uniform (max cell phi 0.48 on 3.33 d cells, max K 21x
+/// the mean), from a small deterministic generator (xorshift) so it is the same everywhere.
+fn clustered_bed(length: Vector3<f64>, n: usize) -> Vec<Vector3<f64>> {
+    let mut state = 0x2545F4914F6CDD1Du64;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let centres: Vec<Vector3<f64>> =
+        (0..6).map(|_| Vector3::new(uniform() * length.x, uniform() * length.y, uniform() * length.z)).collect();
+    let radius = 10.0 * D;
+    let mut position = Vec::with_capacity(n);
+    for i in 0..n {
+        let x = if i % 5 < 3 {
+            // inside a cluster: uniform in a ball
+            let c = centres[i % 6];
+            loop {
+                let d = Vector3::new(2.0 * uniform() - 1.0, 2.0 * uniform() - 1.0, 2.0 * uniform() - 1.0);
+                if d.norm() <= 1.0 {
+                    break c + d * radius;
+                }
+            }
+        } else {
+            Vector3::new(uniform() * length.x, uniform() * length.y, uniform() * length.z)
+        };
+        position.push(Vector3::new(x.x.rem_euclid(length.x), x.y.rem_euclid(length.y), x.z.rem_euclid(length.z)));
+    }
+    position
+}
+
 /// Layers of alternating K across the flow (K_1, K_2 in successive y-layers), uniform
 /// eps = 0.8 and a uniform force S_y = 200 N/m^3, no gravity: the layers are in series, so
 /// continuity makes eps u the same in every layer and the pressure takes up the
@@ -122,33 +155,7 @@ fn frozen_clustered_bed_agrees_cell_by_cell() {
     let length = Vector3::new(10.0 * h, 40.0 * h, 10.0 * h);
     let grid = Grid::new(length, cells, [true; 3]);
     let n = 14105usize;
-    // a small deterministic generator (xorshift), so the bed is the same everywhere
-    let mut state = 0x2545F4914F6CDD1Du64;
-    let mut uniform = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
-    let centres: Vec<Vector3<f64>> =
-        (0..6).map(|_| Vector3::new(uniform() * length.x, uniform() * length.y, uniform() * length.z)).collect();
-    let radius = 10.0 * D;
-    let mut position = Vec::with_capacity(n);
-    for i in 0..n {
-        let x = if i % 5 < 3 {
-            // inside a cluster: uniform in a ball
-            let c = centres[i % 6];
-            loop {
-                let d = Vector3::new(2.0 * uniform() - 1.0, 2.0 * uniform() - 1.0, 2.0 * uniform() - 1.0);
-                if d.norm() <= 1.0 {
-                    break c + d * radius;
-                }
-            }
-        } else {
-            Vector3::new(uniform() * length.x, uniform() * length.y, uniform() * length.z)
-        };
-        position.push(Vector3::new(x.x.rem_euclid(length.x), x.y.rem_euclid(length.y), x.z.rem_euclid(length.z)));
-    }
+    let position = clustered_bed(length, n);
     let r = vec![D / 2.0; n];
     let eps =
         mapping::deposit(&grid, &Quartic, &ParticleSample { position: &position, radius: &r, beta: &[], slip: &[] })
@@ -249,4 +256,92 @@ fn frozen_clustered_bed_agrees_cell_by_cell() {
     let neither = compare(&scaled(0.01, 0.01), 60, face, ", viscosity and weight / 100");
     assert!(convection.1 > 0.02 && viscosity.1 > 0.02, "{convection:?} {viscosity:?}");
     assert!(neither.0.abs() < 0.003 && neither.1.abs() < 0.01, "{neither:?}");
+}
+
+/// The clustered bed let go: the default box's 14,105 particles in the clustered state of
+/// the frozen-bed test, four-way coupled (contacts, the clusters falling through the gas and
+/// the gas displaced by them: d(eps)/dt at the cluster edges), both gas solvers from the
+/// same state, 0.15 t* (22 fluid steps). The domain-averaged slip histories of the native
+/// solver and foamdemFoam's face interpolation agree within 1.5% (0.9% measured);
+/// pimpleFoam's cell form, which let 14% too much gas through the developed box, misses
+/// that bound (2.8%).
+#[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
+fn clustered_bed_let_go_agrees_in_the_coupled_run() {
+    use foamdem::coupling::coupled::{mixture_density, CoupledSimulation, CouplingMode};
+    use foamdem::dem::{ContactParams, Dem, Domain, Particles};
+    installed();
+    let dir = tempfile::tempdir().unwrap();
+    let h = 3.33 * D;
+    let cells = [10usize, 40, 10];
+    let length = Vector3::new(10.0 * h, 40.0 * h, 10.0 * h);
+    let n = 14105usize;
+    let position = clustered_bed(length, n);
+    let g = Vector3::new(0.0, -9.81, 0.0);
+    let law = drag::law_by_name("beetstra").unwrap();
+    let u_t = drag::terminal_velocity(law.as_ref(), D, RHO_P, &GAS, 9.81).unwrap();
+    let tstar = u_t / 9.81;
+    let run = |solver: Option<MomentumInterpolation>| -> Vec<f64> {
+        let domain = Domain::new(length, [true; 3]);
+        let p = Particles::new(position.clone(), vec![D / 2.0; n], RHO_P);
+        let dem = Dem::new(
+            p,
+            domain.clone(),
+            ContactParams { normal_stiffness: 6.0, ..Default::default() },
+            1.64e-6,
+            g,
+            0.1 * D,
+        );
+        let rho_mix = mixture_density(&dem, &GAS, domain.volume());
+        let settings = NativeSettings {
+            density: GAS.density,
+            viscosity: GAS.viscosity,
+            gravity: g,
+            mixture_density: Some(rho_mix),
+            ..Default::default()
+        };
+        let grid = Grid::new(length, cells, [true; 3]);
+        let fluid: Box<dyn FluidSolver> = match solver {
+            None => Box::new(NativeSolver::new(grid, settings)),
+            Some(i) => Box::new(openfoam(&grid, &settings, &dir.path().join(format!("{i:?}")), i)),
+        };
+        let mut sim = CoupledSimulation::new(
+            dem,
+            fluid,
+            Box::new(Quartic),
+            drag::law_by_name("beetstra").unwrap(),
+            GAS,
+            CouplingMode::FourWay,
+            100,
+            rho_mix,
+            u_t,
+        );
+        let mut slips = vec![];
+        while sim.dem.time < 0.15 * tstar {
+            let r = sim.step();
+            assert!(r.fluid.failure.is_none(), "{:?}", r.fluid.failure);
+            slips.push(r.slip.y / u_t);
+        }
+        slips
+    };
+    let native = run(None);
+    let face = run(Some(MomentumInterpolation::Face));
+    let cell = run(Some(MomentumInterpolation::Cell));
+    let largest = native.iter().fold(0.0f64, |a, s| a.max(s.abs()));
+    let worst = |other: &[f64]| native.iter().zip(other).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) / largest;
+    let (face_diff, cell_diff) = (worst(&face), worst(&cell));
+    println!(
+        "{} fluid steps, final slip/u_t: native {:.4}, face {:.4}, cell {:.4}; max difference of the history: \
+         face {:.2}%, cell {:.2}% of the largest slip {largest:.4}",
+        native.len(),
+        native.last().unwrap(),
+        face.last().unwrap(),
+        cell.last().unwrap(),
+        100.0 * face_diff,
+        100.0 * cell_diff
+    );
+    // measured: face 0.89%, cell 2.77%; the bound lies between them with a margin of 1.7x
+    // on either side, so the test would fail with the cell form
+    assert!(face_diff < 0.015, "face: slip histories differ by {:.2}%", 100.0 * face_diff);
+    assert!(cell_diff > 0.015, "the cell form should fail the bound: {:.2}%", 100.0 * cell_diff);
 }

@@ -562,7 +562,7 @@ fn bad_messages_are_refused_with_the_cause() {
     type Spoil = fn(&mut Vec<u8>);
     let cases: [(&str, usize, Spoil, &str); 4] = [
         ("cells", n + 3, |_| {}, "cell count 67 from foamdem at step 1, the mesh has 64"),
-        ("version", n, |b| b[8] = 2, "wire format version 2, this solver speaks version 1"),
+        ("version", n, |b| b[8] = 9, "wire format version 9, this solver speaks version 2"),
         ("corrupt", n, |b| b[200] ^= 0x40, "corrupted message (payload checksum mismatch)"),
         ("truncated", n, |b| b.truncate(b.len() - 80), "truncated message"),
     ];
@@ -606,7 +606,7 @@ fn wire_format_round_trip_and_refusals() {
     refuse(&c, "checksum mismatch");
     let mut v = b.clone();
     v[8] = 9;
-    refuse(&v, "wire format version 9; this foamdem speaks version 1");
+    refuse(&v, "wire format version 9; this foamdem speaks version 2");
     let mut f = b.clone();
     f[..8].copy_from_slice(b"NOTFOAMD");
     refuse(&f, "not a foamdem exchange message");

@@ -483,16 +483,18 @@ fn a_partly_filled_lattice_is_announced() {
     );
 }
 
-/// A coupled box with walls runs with the native gas solver (scenes/settling_column.toml);
+/// A coupled box with walls loads with either gas solver (scenes/settling_column.toml);
 /// what cannot work with walls is refused before any step, naming the key.
 #[test]
 fn walled_coupled_scenes() {
     let column = root().join("scenes/settling_column.toml");
     let s = scene::load(&column, &[]).unwrap_or_else(|e| panic!("{e}"));
     assert!(s.summary().contains("y walls"));
+    let of =
+        scene::load(&column, &["coupling.fluid_solver=\"openfoam\"".to_string()]).unwrap_or_else(|e| panic!("{e}"));
+    assert!(of.summary().contains("y walls") && of.summary().contains("OpenFOAM"), "{}", of.summary());
     for (set, key, words) in [
         ("coupling.mode=\"two-way\"", "coupling.mode", "particles would leave through the walls"),
-        ("coupling.fluid_solver=\"openfoam\"", "coupling.fluid_solver", "fully periodic"),
         ("filter.bins=50", "domain.periodic", "every axis must be periodic"),
     ] {
         let err = scene::load(&column, &[set.to_string()]).expect_err(set).to_string();

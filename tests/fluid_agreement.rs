@@ -7,7 +7,7 @@
 use foamdem::drag::{self, Fluid};
 use foamdem::fluid::native::{NativeSettings, NativeSolver};
 use foamdem::fluid::openfoam::exchange::Transport;
-use foamdem::fluid::openfoam::{MomentumInterpolation, OpenFoamOptions, OpenFoamSolver};
+use foamdem::fluid::openfoam::{MomentumInterpolation, OpenFoamSolver};
 use foamdem::fluid::{FluidInput, FluidSolver, FluidState};
 use foamdem::mapping::{self, Grid, ParticleSample, Quartic};
 mod common;
@@ -15,7 +15,6 @@ use common::installed;
 use nalgebra::Vector3;
 use std::f64::consts::PI;
 use std::path::Path;
-use std::time::Duration;
 
 const D: f64 = 75e-6;
 const GAS: Fluid = Fluid { density: 1.3, viscosity: 1.8e-5 };
@@ -27,15 +26,7 @@ fn openfoam(
     dir: &Path,
     interpolation: MomentumInterpolation,
 ) -> OpenFoamSolver {
-    let o = OpenFoamOptions {
-        transport: Transport::Shm,
-        case_dir: dir.to_path_buf(),
-        timeout: Duration::from_secs(120),
-        write_interval: 1e9,
-        installation: installed(),
-        momentum_interpolation: interpolation,
-    };
-    OpenFoamSolver::new(grid.clone(), settings.clone(), o).unwrap()
+    common::openfoam_solver(grid, settings, dir, Transport::Shm, interpolation)
 }
 
 /// Run a solver `steps` fluid steps of `dt` on frozen fields; its state at the end.

@@ -6,25 +6,16 @@
 
 use foamdem::fluid::native::{NativeSettings, NativeSolver};
 use foamdem::fluid::openfoam::exchange::Transport;
-use foamdem::fluid::openfoam::{OpenFoamOptions, OpenFoamSolver};
+use foamdem::fluid::openfoam::OpenFoamSolver;
 use foamdem::fluid::{FluidInput, FluidSolver, FluidState};
 use foamdem::mapping::Grid;
 mod common;
 use common::installed;
 use nalgebra::Vector3;
 use std::path::Path;
-use std::time::Duration;
 
 fn openfoam(grid: &Grid, settings: &NativeSettings, dir: &Path) -> OpenFoamSolver {
-    let o = OpenFoamOptions {
-        transport: Transport::Shm,
-        case_dir: dir.to_path_buf(),
-        timeout: Duration::from_secs(120),
-        write_interval: 1e9,
-        installation: installed(),
-        momentum_interpolation: Default::default(),
-    };
-    OpenFoamSolver::new(grid.clone(), settings.clone(), o).unwrap()
+    common::openfoam_solver(grid, settings, dir, Transport::Shm, Default::default())
 }
 
 /// `steps` steps of `dt` on frozen fields; the continuity error (relative to the flux

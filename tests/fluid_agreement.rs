@@ -336,3 +336,124 @@ fn clustered_bed_let_go_agrees_in_the_coupled_run() {
     assert!(face_diff < 0.015, "face: slip histories differ by {:.2}%", 100.0 * face_diff);
     assert!(cell_diff > 0.015, "the cell form should fail the bound: {:.2}%", 100.0 * cell_diff);
 }
+
+/// Both gas solvers from one developed, clustered checkpoint: the default box run by the
+/// native solver to t* 4 (the clusters formed, slip near its developed value), then
+/// continued 0.5 t* by the native solver and by foamdemFoam (`foamdem run --resume DIR
+/// --fluid openfoam`: foamdemFoam loads the native gas state, face velocities as the
+/// fluxes eps_f u_f A of all three time levels).
+///
+/// First the loaded state itself: foamdemFoam's cell velocities (the mean of the face
+/// velocities), p_dyn and grad p must equal the native solver's from the same checkpoint
+/// (a face put in the wrong place or with the wrong sign would show at O(1)).
+/// Then the continued runs: the slip histories of the native solver and the face
+/// interpolation stay within 3% of each other (the systematic part of the frozen bed is
+/// 1.2% in the drag); pimpleFoam's cell form, 14% off in the developed state, leaves that
+/// bound within the 0.5 t*.
+#[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
+fn developed_box_from_one_checkpoint_agrees() {
+    use foamdem::pipeline::{build_simulation, checkpointed_scene};
+    installed();
+    let tmp = tempfile::tempdir().unwrap();
+    let foamdem = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem")).args(args).output().unwrap();
+        assert!(out.status.success(), "foamdem {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    let developed = tmp.path().join("developed");
+    let dir_set = format!("output.directory={:?}", developed.to_str().unwrap());
+    foamdem(&[
+        "run",
+        "--quiet",
+        "--threads",
+        "2",
+        "--set",
+        "time.duration_tstar=4",
+        "--set",
+        "time.dem_step_fraction=0.1",
+        "--set",
+        "output.vtk_interval=1e9",
+        "--set",
+        "output.snapshot_interval=1e9",
+        "--set",
+        "output.series_interval=0.0005",
+        "--set",
+        &dir_set,
+    ]);
+
+    // the loaded state, field by field
+    let (mut scene, spec, checkpoint) = checkpointed_scene(
+        &developed,
+        &["coupling.fluid_solver=\"openfoam\"".into(), "coupling.exchange=\"shm\"".into()],
+    )
+    .unwrap();
+    scene.output.directory = tmp.path().join("loaded");
+    let (mut of, ..) = build_simulation(&scene, &spec).unwrap();
+    of.fluid.restore(&checkpoint.simulation.fluid).unwrap();
+    let (native_scene, native_spec, _) = checkpointed_scene(&developed, &[]).unwrap();
+    let (mut native, ..) = build_simulation(&native_scene, &native_spec).unwrap();
+    native.fluid.restore(&checkpoint.simulation.fluid).unwrap();
+    let (a, b) = (native.fluid.state(), of.fluid.state());
+    let relative = |x: &[Vector3<f64>], y: &[Vector3<f64>]| {
+        x.iter().zip(y).map(|(p, q)| (p - q).norm_squared()).sum::<f64>().sqrt()
+            / x.iter().map(|p| p.norm_squared()).sum::<f64>().sqrt()
+    };
+    let du = relative(&a.velocity, &b.velocity);
+    let dg = relative(&a.pressure_gradient, &b.pressure_gradient);
+    let dp = a.pressure.iter().zip(&b.pressure).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max)
+        / a.pressure.iter().fold(0.0f64, |m, p| m.max(p.abs()));
+    println!("loaded state, foamdemFoam against native: velocity {du:.1e}, grad p {dg:.1e} (relative L2), p_dyn {dp:.1e} (max)");
+    // measured: velocity 5.8e-9 (the x components to 1e-16; y and z to about 1e-7 of the
+    // largest velocity, in most cells: a rounding in foamdemFoam's reconstruction from the
+    // fluxes that this test does not resolve), grad p 1.3e-15, p_dyn 1e-16; a face read
+    // from the wrong cell or with the wrong sign changes a cell velocity by O(1)
+    assert!(du < 1e-6 && dg < 1e-10 && dp < 1e-10, "the loaded gas state differs: {du:e} {dg:e} {dp:e}");
+    drop(of);
+
+    // the continued runs
+    let slips = |name: &str, extra: &[&str]| -> Vec<(f64, f64)> {
+        let dir = tmp.path().join(name);
+        let cp = std::process::Command::new("cp").arg("-r").arg(&developed).arg(&dir).status().unwrap();
+        assert!(cp.success());
+        let mut args = vec!["run", "--quiet", "--threads", "2", "--resume", dir.to_str().unwrap()];
+        args.extend(["--set", "time.duration_tstar=4.5"]);
+        args.extend(extra);
+        foamdem(&args);
+        let text = std::fs::read_to_string(dir.join("series.csv")).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
+        let (t, s) = (col("tstar"), col("slip_along_gravity_over_terminal"));
+        lines
+            .map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap()).collect::<Vec<_>>())
+            .filter(|v| v[t] > 4.0 + 1e-9)
+            .map(|v| (v[t], v[s]))
+            .collect()
+    };
+    let native = slips("native", &[]);
+    let face = slips("face", &["--fluid", "openfoam", "--exchange", "shm"]);
+    let cell = slips(
+        "cell",
+        &["--fluid", "openfoam", "--exchange", "shm", "--set", "coupling.openfoam_momentum_interpolation=\"cell\""],
+    );
+    let compare = |other: &[(f64, f64)]| {
+        assert_eq!(other.len(), native.len(), "series rows");
+        let worst = native.iter().zip(other).map(|(a, b)| (b.1 / a.1 - 1.0).abs()).fold(0.0, f64::max);
+        let mean = |v: &[(f64, f64)]| v.iter().map(|r| r.1).sum::<f64>() / v.len() as f64;
+        (worst, mean(other) / mean(&native) - 1.0)
+    };
+    let ((face_worst, face_mean), (cell_worst, cell_mean)) = (compare(&face), compare(&cell));
+    println!(
+        "{} series rows over t* 4-4.5; slip/u_t native {:.4} -> {:.4}; from native: face largest {:.2}%, mean \
+         {:+.2}%; cell largest {:.2}%, mean {:+.2}%",
+        native.len(),
+        native[0].1,
+        native.last().unwrap().1,
+        100.0 * face_worst,
+        100.0 * face_mean,
+        100.0 * cell_worst,
+        100.0 * cell_mean
+    );
+    assert!(face_worst < 0.03, "face: the slip histories differ by {:.2}%", 100.0 * face_worst);
+    assert!(cell_worst > 0.06, "the cell form should leave the bound: {:.2}%", 100.0 * cell_worst);
+}

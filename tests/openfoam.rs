@@ -431,7 +431,7 @@ fn file_and_shm_transports_give_identical_runs() {
 /// variable-step BDF2 one, which needs the old step length and both old time levels of
 /// eps, U and the face fluxes) and resumed in a new foamdemFoam process ends bitwise where
 /// the uninterrupted run ends, with either transport: the same series.csv bytes and the
-/// same final gas state.
+/// same final gas state. Resuming it with the native solver is refused before any work.
 #[test]
 #[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn stopped_and_resumed_openfoam_run_equals_the_uninterrupted_one() {
@@ -472,6 +472,12 @@ fn stopped_and_resumed_openfoam_run_equals_the_uninterrupted_one() {
         assert_eq!(ca.completed_fluid_steps, cb.completed_fluid_steps);
         assert!(ca.simulation.fluid == cb.simulation.fluid, "{t}: gas state differs bitwise");
         assert!(ca.simulation.dem.particles == cb.simulation.dem.particles, "{t}: particles differ bitwise");
+        // the native solver cannot continue from foamdemFoam's state: refused before any work
+        let refused = foamdem::pipeline::ResumePlan::load(&part_dir, &["coupling.fluid_solver=\"native\"".into()])
+            .err()
+            .expect("a native resume of an OpenFOAM checkpoint must be refused")
+            .to_string();
+        assert!(refused.contains("gas state is foamdemFoam's") && refused.contains("--fluid openfoam"), "{refused}");
     }
 }
 

@@ -10,6 +10,17 @@
       phi, phi^o, phi^oo                      (F each: internal faces, then each patch's)
   K and S are not in it: foamdem sends them with every step. pimpleControl keeps nothing
   from step to step (prevIter fields are stored at the start of each outer loop).
+
+  Layout "staggered" (f64, load only): the native solver's gas state, so that a run made
+  with it continues in foamdemFoam from the same state (src/fluid/openfoam/mod.rs):
+      time, time index, deltaT
+      eps, eps^o, eps^oo                      (N each)
+      u, u^o, u^oo                            (3N each: component d of every cell's
+                                               low face along d, cells x fastest)
+      p_dyn in Pa                             (N)
+  The face fluxes of each level are eps_f u_f . S_f with eps_f the linear interpolate of
+  that level's eps (the native solver's face void fraction), and the cell velocities are
+  reconstructed from them, as the face momentum interpolation does after each corrector.
 \*---------------------------------------------------------------------------*/
 
 #ifndef foamdemCheckpoint_H
@@ -139,6 +150,117 @@ inline void loadState
     {
         readFaces(d, at, *f);
     }
+}
+
+inline size_t staggeredValues(const label cells)
+{
+    return 3 + 13*size_t(cells);
+}
+
+// The component of a face's area vector that carries it (a block mesh's faces are normal
+// to one axis).
+inline direction faceAxis(const vector& Sf)
+{
+    direction d = 0;
+    for (direction c = 1; c < 3; ++c)
+    {
+        if (mag(Sf[c]) > mag(Sf[d])) d = c;
+    }
+    return d;
+}
+
+// One level's face fluxes from native face velocities u (3N: u[d N + c] on the low face of
+// cell c along d): the face between lo and hi along d is the low face of hi.
+inline void staggeredFluxes
+(
+    const double* u,
+    const volScalarField& eps,
+    surfaceScalarField& phi
+)
+{
+    const fvMesh& mesh = phi.mesh();
+    const label n = mesh.nCells();
+    const surfaceScalarField epsf(fvc::interpolate(eps));
+    scalarField& in = phi.primitiveFieldRef();
+    forAll(in, f)
+    {
+        const vector& S = mesh.Sf()[f];
+        const direction d = faceAxis(S);
+        const label hi = S[d] > 0 ? mesh.faceNeighbour()[f] : mesh.faceOwner()[f];
+        in[f] = epsf[f]*u[d*n + hi]*S[d];
+    }
+    forAll(mesh.boundary(), patchi)
+    {
+        const fvPatch& patch = mesh.boundary()[patchi];
+        fvsPatchScalarField& b = phi.boundaryFieldRef()[patchi];
+        if (!patch.coupled())
+        {
+            b = 0;    // a wall: the native solver holds its face velocity at zero
+            continue;
+        }
+        const labelUList& inside = patch.faceCells();
+        const labelUList& across = refCast<const cyclicFvPatch>(patch).neighbFvPatch().faceCells();
+        forAll(b, i)
+        {
+            const vector& S = patch.Sf()[i];
+            const direction d = faceAxis(S);
+            const label hi = S[d] > 0 ? across[i] : inside[i];
+            b[i] = epsf.boundaryField()[patchi][i]*u[d*n + hi]*S[d];
+        }
+    }
+}
+
+// Load a native solver's gas state (layout "staggered" above).
+inline void loadStaggered
+(
+    const std::vector<double>& d,
+    Time& runTime,
+    volScalarField& voidfraction,
+    volVectorField& U,
+    volScalarField& p,
+    surfaceScalarField& phi,
+    const dimensionedScalar& rhoF
+)
+{
+    const label n = U.size();
+    if (d.size() != staggeredValues(n))
+    {
+        throw std::runtime_error("native gas state of " + std::to_string(d.size()) + " values, this mesh of "
+            + std::to_string(n) + " cells needs " + std::to_string(staggeredValues(n)));
+    }
+    const scalar time = d[0], dt = d[2];
+    const label index = label(d[1]);
+    if (index > 0)
+    {
+        runTime.setTime(time - dt, index - 1);
+        runTime.setDeltaT(dt);
+        ++runTime;
+    }
+    runTime.setTime(time, index);
+
+    voidfraction.storeOldTimes();
+    U.storeOldTimes();
+    phi.storeOldTimes();
+    volScalarField* eps[3] = {&voidfraction, &voidfraction.oldTime(), &voidfraction.oldTime().oldTime()};
+    volVectorField* vel[3] = {&U, &U.oldTime(), &U.oldTime().oldTime()};
+    surfaceScalarField* flux[3] = {&phi, &phi.oldTime(), &phi.oldTime().oldTime()};
+    size_t at = 3;
+    for (volScalarField* f : eps)
+    {
+        scalarField& in = f->primitiveFieldRef();
+        forAll(in, i) in[i] = d[at++];
+        f->correctBoundaryConditions();
+    }
+    for (int level = 0; level < 3; ++level)
+    {
+        staggeredFluxes(d.data() + at, *eps[level], *flux[level]);
+        at += 3*size_t(n);
+        *vel[level] = fvc::reconstruct(*flux[level]/fvc::interpolate(*eps[level]));
+        vel[level]->correctBoundaryConditions();
+    }
+    scalarField& in = p.primitiveFieldRef();
+    forAll(in, i) in[i] = d[at++]/rhoF.value();
+    p.correctBoundaryConditions();
 }
 
 } // namespace foamdem

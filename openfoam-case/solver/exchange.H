@@ -7,8 +7,9 @@
      8  u32      version (2)
     12  u32      kind: 1 init (eps), 2 step (eps, K, S), 3 state (U, grad p, p_dyn;
                  or the "checkpoint" layout of checkpoint.H), 4 stop, 5 error (payload:
-                 message text), 6 save (answered by a checkpoint), 7 load (a checkpoint;
-                 answered by the state)
+                 message text), 6 save (answered by a checkpoint), 7 load (a checkpoint,
+                 or a native solver's gas state in the "staggered" layout; answered by
+                 the state)
     16  u64      step
     24  f64      time (s)
     32  f64      dt (s)

@@ -26,6 +26,7 @@ Usage
 #include "fvCFD.H"
 #include "pimpleControl.H"
 #include "wallFvPatch.H"
+#include "cyclicFvPatch.H"
 #include "exchange.H"
 #include "checkpoint.H"
 #include <memory>
@@ -243,6 +244,7 @@ int main(int argc, char *argv[])
                 m.kind == foamdem::INIT ? n
               : m.kind == foamdem::STEP ? 5*n
               : m.kind == foamdem::SAVE ? 0
+              : m.layout == "staggered" ? foamdem::staggeredValues(nCells)
               : foamdem::checkpointValues(nCells, foamdem::storedFaces(phi));
             const bool known = m.kind == foamdem::INIT || m.kind == foamdem::STEP
                 || m.kind == foamdem::SAVE || m.kind == foamdem::LOAD;
@@ -284,7 +286,14 @@ int main(int argc, char *argv[])
             }
             if (m.kind == foamdem::LOAD)
             {
-                foamdem::loadState(m.data, runTime, voidfraction, U, p, phi);
+                if (m.layout == "staggered")
+                {
+                    foamdem::loadStaggered(m.data, runTime, voidfraction, U, p, phi, rhoF);
+                }
+                else
+                {
+                    foamdem::loadState(m.data, runTime, voidfraction, U, p, phi);
+                }
                 exchange.send(stateMessage(m.step, 0, 0, 0, 0), ++seqOut);
                 continue;
             }

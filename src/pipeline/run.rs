@@ -184,8 +184,18 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<RunCheckpoint> {
 /// length, which leave the trajectory so far (and its bitwise continuation) untouched, and
 /// the drag update interval, which changes only what follows (a developed state continued
 /// at several intervals is how their error is measured, docs/study.md).
-pub const RESUME_OVERRIDABLE: &[&str] =
-    &["output.", "time.duration", "time.duration_tstar", "time.steps", "coupling.drag_update_interval"];
+pub const RESUME_OVERRIDABLE: &[&str] = &[
+    "output.",
+    "time.duration",
+    "time.duration_tstar",
+    "time.steps",
+    "coupling.drag_update_interval",
+    // a native run may continue in foamdemFoam from its gas state (not the other way)
+    "coupling.fluid_solver",
+    "coupling.exchange",
+    "coupling.exchange_timeout",
+    "coupling.openfoam_momentum_interpolation",
+];
 
 /// Overrides of a resumed run touch only [`RESUME_OVERRIDABLE`] keys.
 pub(super) fn check_resume_overrides(overrides: &[String]) -> anyhow::Result<()> {
@@ -195,8 +205,9 @@ pub(super) fn check_resume_overrides(overrides: &[String]) -> anyhow::Result<()>
         if !allowed || key == "output.directory" {
             anyhow::bail!(
                 "--set {o}: a resumed run may change only output.* (not output.directory: it writes into the \
-                 folder it resumes), the run length (time.duration, time.duration_tstar, time.steps) and \
-                 coupling.drag_update_interval; other keys would change the trajectory so far"
+                 folder it resumes), the run length (time.duration, time.duration_tstar, time.steps), \
+                 coupling.drag_update_interval and the gas solver (coupling.fluid_solver and the OpenFOAM keys: a \
+                 native run may go on in OpenFOAM); other keys would change the trajectory so far"
             );
         }
     }
@@ -217,6 +228,18 @@ impl ResumePlan {
     pub fn load(dir: &Path, overrides: &[String]) -> anyhow::Result<Self> {
         check_resume_overrides(overrides)?;
         let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
+        // (before the scene is read: its OpenFOAM keys would be refused first, less clearly)
+        let asks_native = overrides.iter().any(|o| {
+            o.split_once('=')
+                .is_some_and(|(k, v)| k.trim() == "coupling.fluid_solver" && v.trim().trim_matches('"') == "native")
+        });
+        if asks_native && crate::fluid::openfoam::is_openfoam_gas_state(&checkpoint.simulation.fluid) {
+            anyhow::bail!(
+                "{}: the checkpoint's gas state is foamdemFoam's; the native solver cannot continue from it \
+                 (resume with --fluid openfoam, or without --fluid/--set coupling.fluid_solver)",
+                dir.join("checkpoint.bin").display()
+            );
+        }
         let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
         // the run goes on where the user resumes it, not in the folder it was first written
         // to (a copied run folder continues in the copy)

@@ -86,15 +86,27 @@ impl Default for NativeSettings {
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
-struct NativeCheckpoint {
-    u: [Vec<f64>; 3],
-    u_old: [Vec<f64>; 3],
-    u_old2: [Vec<f64>; 3],
-    eps: [Vec<f64>; 3],
-    p: Vec<f64>,
-    time: f64,
-    dt_old: f64,
-    steps: u64,
+pub(crate) struct NativeCheckpoint {
+    /// face velocities (m/s) of this and the two previous steps, u[d][c] on the low face of
+    /// cell c along d
+    pub u: [Vec<f64>; 3],
+    pub u_old: [Vec<f64>; 3],
+    pub u_old2: [Vec<f64>; 3],
+    /// eps, eps^o, eps^oo
+    pub eps: [Vec<f64>; 3],
+    /// p_dyn (Pa)
+    pub p: Vec<f64>,
+    pub time: f64,
+    pub dt_old: f64,
+    pub steps: u64,
+}
+
+impl NativeCheckpoint {
+    /// A native solver's gas state from [`FluidSolver::checkpoint`]'s bytes (another solver
+    /// continues from it: foamdemFoam's "staggered" load).
+    pub(crate) fn read(bytes: &[u8]) -> Result<Self, String> {
+        bincode::deserialize(bytes).map_err(|e| e.to_string())
+    }
 }
 
 pub struct NativeSolver {
@@ -745,7 +757,7 @@ impl FluidSolver for NativeSolver {
     }
 
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        let c: NativeCheckpoint = bincode::deserialize(bytes).map_err(|e| e.to_string())?;
+        let c = NativeCheckpoint::read(bytes)?;
         if c.p.len() != self.p.len() {
             return Err(format!("checkpoint has {} cells, the scene {}", c.p.len(), self.p.len()));
         }

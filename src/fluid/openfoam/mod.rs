@@ -13,7 +13,7 @@ pub mod case;
 pub mod exchange;
 pub mod wire;
 
-use super::native::NativeSettings;
+use super::native::{NativeCheckpoint, NativeSettings};
 use super::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::Grid;
 use exchange::{Exchange, FileExchange, ShmExchange, Side, Transport};
@@ -440,10 +440,31 @@ impl FluidSolver for OpenFoamSolver {
         Ok(bytes)
     }
 
+    /// Either solver's gas state: foamdemFoam's own checkpoint (the run continues bitwise)
+    /// or the native solver's (the run continues from the same gas state in foamdemFoam).
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        let body = bytes
-            .strip_prefix(CHECKPOINT_TAG.as_slice())
-            .ok_or("the gas state is not an OpenFOAM solver's (the run was made with another fluid solver)")?;
+        match bytes.strip_prefix(CHECKPOINT_TAG.as_slice()) {
+            Some(body) => self.restore_own(body),
+            None => self.restore_native(bytes),
+        }
+    }
+
+    fn exchange_seconds(&self) -> f64 {
+        self.exchange.busy_seconds()
+    }
+
+    fn peer_failure(&self) -> Option<String> {
+        self.died.lock().unwrap().clone()
+    }
+}
+
+/// Is `bytes` (a gas state from [`FluidSolver::checkpoint`]) an OpenFOAM solver's?
+pub fn is_openfoam_gas_state(bytes: &[u8]) -> bool {
+    bytes.starts_with(CHECKPOINT_TAG.as_slice())
+}
+
+impl OpenFoamSolver {
+    fn restore_own(&mut self, body: &[u8]) -> Result<(), String> {
         let ck: OpenFoamCheckpoint = bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
         let n = self.grid.n_cells();
         if ck.eps.len() != n || ck.foam.len() != checkpoint_values(&self.grid) {
@@ -464,12 +485,40 @@ impl FluidSolver for OpenFoamSolver {
         Ok(())
     }
 
-    fn exchange_seconds(&self) -> f64 {
-        self.exchange.busy_seconds()
-    }
-
-    fn peer_failure(&self) -> Option<String> {
-        self.died.lock().unwrap().clone()
+    /// The native solver's staggered state in foamdemFoam's "staggered" load layout
+    /// (openfoam-case/solver/checkpoint.H): its face velocities become the face fluxes
+    /// eps_f u_f A of all three time levels, so the next step's time derivative and the
+    /// face momentum interpolation see the same state the native solver would.
+    fn restore_native(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let c = NativeCheckpoint::read(bytes)
+            .map_err(|e| format!("the gas state is neither an OpenFOAM solver's nor the native solver's: {e}"))?;
+        let n = self.grid.n_cells();
+        let fits = c.p.len() == n
+            && c.eps.iter().all(|e| e.len() == n)
+            && [&c.u, &c.u_old, &c.u_old2].iter().all(|u| u.iter().all(|f| f.len() == n));
+        if !fits {
+            return Err(format!("native gas state of {} cells, the grid has {n}", c.p.len()));
+        }
+        let mut data = Vec::with_capacity(3 + 13 * n);
+        data.extend([c.time, c.steps as f64, c.dt_old]);
+        for e in &c.eps {
+            data.extend_from_slice(e);
+        }
+        for level in [&c.u, &c.u_old, &c.u_old2] {
+            for component in level {
+                data.extend_from_slice(component);
+            }
+        }
+        data.extend_from_slice(&c.p);
+        let m = Message::new(Kind::Load, c.steps, n, "staggered", data);
+        self.round_trip(&m, None)?;
+        self.read_state(c.steps)?;
+        self.time = c.time;
+        self.steps = c.steps;
+        self.previous_step = (c.steps > 0).then_some(c.dt_old);
+        let [eps, _, _] = c.eps;
+        self.eps = eps;
+        Ok(())
     }
 }
 

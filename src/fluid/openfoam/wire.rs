@@ -37,7 +37,8 @@ pub enum Kind {
     /// asks for the peer's complete time-level state (answered by a State in the
     /// "checkpoint" layout of openfoam-case/solver/checkpoint.H)
     Save = 6,
-    /// a state from Save to continue from (answered by the State U, grad p, p_dyn)
+    /// a state to continue from, answered by the State U, grad p, p_dyn: a Save answer
+    /// (layout "checkpoint") or a native solver's gas state (layout "staggered")
     Load = 7,
 }
 

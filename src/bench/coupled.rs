@@ -21,6 +21,10 @@ pub struct CoupledBenchResult {
     pub ns_per_particle_substep: f64,
     /// seconds per fluid step by stage
     pub split: CoupledTiming,
+    /// with `--from`: the same particles from the same state, as many DEM steps without the
+    /// gas (contacts, gravity, drift: the dry DEM of the clustered state, the baseline of
+    /// the coupled figure)
+    pub dry_dem_ns_per_particle_step: Option<f64>,
 }
 
 /// What to run: the default scene scaled to `cells` at `phi`, with `overrides` (`--set`).
@@ -51,7 +55,7 @@ pub fn run(
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     pool.install(|| {
         let (sim, _, _) = crate::pipeline::build_simulation(&scene, &spec)?;
-        Ok(time_steps(sim, &spec, steps, threads))
+        Ok(time_steps(sim, &spec, steps, threads, false))
     })
 }
 
@@ -86,7 +90,7 @@ pub fn run_from(
             previous = sim.substeps;
             sim.step();
         }
-        Ok(time_steps(sim, &spec, steps, threads))
+        Ok(time_steps(sim, &spec, steps, threads, true))
     })
 }
 
@@ -97,8 +101,10 @@ fn time_steps(
     spec: &crate::scene::CouplingSpec,
     steps: usize,
     threads: usize,
+    dry_baseline: bool,
 ) -> CoupledBenchResult {
     let n = sim.dem.particles.len();
+    let dry = dry_baseline.then(|| sim.dem.clone());
     let before = sim.timing;
     let dem_step = sim.dem.dt;
     let mut substeps = 0;
@@ -111,6 +117,11 @@ fn time_steps(
     let wall = t0.elapsed().as_secs_f64();
     let per = |x: f64, y: f64| (x - y) / steps as f64;
     let (t, b) = (sim.timing, before);
+    let dry_dem_ns_per_particle_step = dry.map(|mut dem| {
+        let t0 = Instant::now();
+        dem.run_steps(substeps as u64);
+        t0.elapsed().as_secs_f64() * 1e9 / (substeps * n) as f64
+    });
     CoupledBenchResult {
         benchmark: "coupled",
         particles: n,
@@ -127,7 +138,10 @@ fn time_steps(
             interpolation_and_drag: per(t.interpolation_and_drag, b.interpolation_and_drag),
             dem: per(t.dem, b.dem),
             optional_forces: per(t.optional_forces, b.optional_forces),
+            // per fluid step, rounded down
+            gas_evaluations: (t.gas_evaluations - b.gas_evaluations) / steps.max(1) as u64,
         },
+        dry_dem_ns_per_particle_step,
     }
 }
 

@@ -129,6 +129,9 @@ pub struct CoupledTiming {
     pub dem: f64,
     /// the optional hydrodynamic torque and fluctuating drag (0 when both are off)
     pub optional_forces: f64,
+    /// how many times the gas was interpolated to the particles and beta evaluated (the
+    /// first substep of each fluid step and every drag_update_interval substeps)
+    pub gas_evaluations: u64,
 }
 
 impl CoupledSimulation {
@@ -361,6 +364,7 @@ impl CoupledSimulation {
         self.fluid_velocity.resize(n, Vector3::zeros());
         self.pressure_gradient.resize(n, Vector3::zeros());
         self.beta.resize(n, 0.0);
+        self.timing.gas_evaluations += 1;
         let (table, law, gas) = (&self.gas_table, self.law.as_ref(), &self.gas);
         self.fluid_velocity
             .par_iter_mut()
@@ -375,6 +379,18 @@ impl CoupledSimulation {
                 // beta at the slip of the previous step (the leapfrog velocity)
                 *beta = law.beta(1.0 - e, (uu - p.velocity[i]).norm(), 2.0 * p.radius[i], gas);
             });
+    }
+
+    /// The gas values at the particles after a re-sort (`order[new slot] = old slot`),
+    /// moved to their particles' new slots.
+    fn carry_gas_values(&mut self, order: &[u32]) {
+        use rayon::prelude::*;
+        fn follow<T: Copy + Send + Sync>(values: &mut Vec<T>, order: &[u32]) {
+            *values = order.par_iter().with_min_len(4096).map(|&old| values[old as usize]).collect();
+        }
+        follow(&mut self.fluid_velocity, order);
+        follow(&mut self.pressure_gradient, order);
+        follow(&mut self.beta, order);
     }
 
     /// The optional torque and fluctuating drag at the particles (slot order). The OU state
@@ -510,14 +526,17 @@ impl CoupledSimulation {
                 break;
             }
             let t2 = std::time::Instant::now();
-            let rebuilt = self.dem.update_neighbors();
+            let reordered = self.dem.update_neighbors_reordered();
             let t3 = std::time::Instant::now();
             // the gas at the particles and beta at the first substep of the fluid step (the
-            // gas has just changed), every drag_update_interval substeps after it, and after
-            // a rebuild (which may re-sort the particles: the values are per slot); the
-            // implicit drag update uses them at every substep with the current velocity
-            if rebuilt || k % self.drag_update_interval == 0 {
+            // gas has just changed) and every drag_update_interval substeps after it; the
+            // implicit drag update uses them at every substep with the current velocity. A
+            // rebuild in between re-sorts the particles: their values follow them to their
+            // new slots (a copy, not a new evaluation)
+            if k % self.drag_update_interval == 0 {
                 self.gas_at_particles();
+            } else if let Some(order) = reordered {
+                self.carry_gas_values(&order);
             }
             self.timing.interpolation_and_drag += t3.elapsed().as_secs_f64();
             // a stage that is off is not entered, so it leaves no time in the breakdown
@@ -639,4 +658,78 @@ pub fn vorticity(grid: &Grid, u: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::{insertion, ContactParams, Domain, Particles};
+    use crate::fluid::native::{NativeSettings, NativeSolver};
+
+    /// After a re-sort the carried gas values are, particle by particle, what a new
+    /// evaluation at the same state gives (bitwise: the same positions, velocities and gas),
+    /// and the re-sort did move particles to other slots.
+    #[test]
+    fn carried_gas_values_follow_their_particles() {
+        let d = 75e-6;
+        let gas = Fluid { density: 1.3, viscosity: 1.8e-5 };
+        let h = 3.33 * d;
+        let cells = [4usize, 8, 4];
+        let length = Vector3::new(4.0 * h, 8.0 * h, 4.0 * h);
+        let domain = Domain::new(length, [true; 3]);
+        let radii = vec![d / 2.0; 150];
+        let positions = insertion::random_positions(&domain, &radii, 3).unwrap();
+        let mut p = Particles::new(positions, radii, 1500.0);
+        // about 1 m/s: over the step they cross cells, so the final re-sort moves some
+        p.velocity = insertion::thermal_velocities(p.len(), 1.0 / 3.0, 4);
+        let g = Vector3::new(0.0, -9.81, 0.0);
+        let dem = Dem::new(
+            p,
+            domain.clone(),
+            ContactParams { normal_stiffness: 6.0, ..Default::default() },
+            3e-7,
+            g,
+            0.1 * d,
+        );
+        let rho_mix = mixture_density(&dem, &gas, domain.volume());
+        let grid = Grid::new(length, cells, [true; 3]);
+        let settings = NativeSettings {
+            density: gas.density,
+            viscosity: gas.viscosity,
+            gravity: g,
+            mixture_density: Some(rho_mix),
+            ..Default::default()
+        };
+        let law = crate::drag::law_by_name("beetstra").unwrap();
+        let mut sim = CoupledSimulation::new(
+            dem,
+            Box::new(NativeSolver::new(grid, settings)),
+            Box::new(mapping::Quartic),
+            law,
+            gas,
+            CouplingMode::FourWay,
+            500,
+            rho_mix,
+            0.23,
+        );
+        sim.drag_update_interval = 1;
+        sim.step(); // a developed gas field, values fresh at the last substep
+        sim.gas_at_particles();
+        let ids_before = sim.dem.particles.id.clone();
+        let before: Vec<_> =
+            (0..ids_before.len()).map(|i| (sim.fluid_velocity[i], sim.pressure_gradient[i], sim.beta[i])).collect();
+        let dem = &mut sim.dem;
+        let order = dem.neighbors.rebuild_live(&mut dem.particles, &dem.domain, false);
+        let moved = order.iter().enumerate().filter(|(new, &old)| *new != old as usize).count();
+        assert!(moved > 0, "the re-sort should move particles");
+        sim.carry_gas_values(&order);
+        for (i, &id) in sim.dem.particles.id.iter().enumerate() {
+            let was = ids_before.iter().position(|&x| x == id).unwrap();
+            assert_eq!((sim.fluid_velocity[i], sim.pressure_gradient[i], sim.beta[i]), before[was], "slot {i}");
+        }
+        let carried = (sim.fluid_velocity.clone(), sim.pressure_gradient.clone(), sim.beta.clone());
+        sim.gas_at_particles();
+        assert!(carried == (sim.fluid_velocity.clone(), sim.pressure_gradient.clone(), sim.beta.clone()));
+        println!("{moved} of {} particles changed slot", order.len());
+    }
 }

@@ -225,19 +225,24 @@ impl Dem {
         self.advance(None);
     }
 
-    /// Rebuild the neighbour list if the particles may have moved half a skin (this
-    /// re-sorts the particles: call it before reading slot-ordered arrays for `advance`).
-    /// Rebuild the neighbour lists if a particle may have moved a skin; true when it did
-    /// (the rebuild may re-sort the particles, so per-slot arrays of the caller are stale).
+    /// Rebuild the neighbour lists if a particle may have moved half a skin; true when it
+    /// did. A rebuild re-sorts the particles by cell: call it before reading slot-ordered
+    /// arrays for `advance` (or use [`Self::update_neighbors_reordered`] to carry them).
     pub fn update_neighbors(&mut self) -> bool {
+        self.update_neighbors_reordered().is_some()
+    }
+
+    /// [`Self::update_neighbors`], returning the re-sort of a rebuild (`order[new slot] =
+    /// old slot`), so that a caller's per-slot arrays can follow their particles.
+    pub fn update_neighbors_reordered(&mut self) -> Option<Vec<u32>> {
         if self.collisions && self.neighbors.needs_rebuild() {
             assert!(self.owned.is_none(), "a decomposed DEM is rebuilt by crate::parallel, which knows the ghosts");
             let t0 = std::time::Instant::now();
-            self.neighbors.rebuild_live(&mut self.particles, &self.domain, self.previous_stale);
+            let order = self.neighbors.rebuild_live(&mut self.particles, &self.domain, self.previous_stale);
             self.timing.neighbor_rebuild += t0.elapsed().as_secs_f64();
-            return true;
+            return Some(order);
         }
-        false
+        None
     }
 
     /// The contact and integration stages and the buffer swap, with the gas forces if

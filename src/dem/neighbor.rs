@@ -412,8 +412,10 @@ impl NeighborList {
     ///    skips half the scan. (Fixed blocks, not chunks handed to whichever thread is
     ///    free: the lists read what the thread has just gathered, and 2 threads took
     ///    0.25 s for what fixed blocks do in 0.21, 50k particles, phi 0.1.)
-    pub fn rebuild_live(&mut self, particles: &mut Particles, domain: &Domain, previous_stale: bool) {
-        self.rebuild_carrying(particles, domain, previous_stale, None);
+    ///
+    /// Returns the re-sort: `order[new slot] = old slot`.
+    pub fn rebuild_live(&mut self, particles: &mut Particles, domain: &Domain, previous_stale: bool) -> Vec<u32> {
+        self.rebuild_carrying(particles, domain, previous_stale, None)
     }
 
     /// The springs of the contacts in the list, keyed by particle ids: ((lower id << 32) |
@@ -459,7 +461,7 @@ impl NeighborList {
         domain: &Domain,
         previous_stale: bool,
         given: Option<&[Carried]>,
-    ) {
+    ) -> Vec<u32> {
         let n = particles.len();
         debug_assert!(particles.radius.iter().all(|&r| r <= self.max_radius));
         assert!(n < IMAGE as usize, "at most 2^31 particles");
@@ -619,9 +621,11 @@ impl NeighborList {
             trim(&mut chunk.sources, s);
         }
         // the cells are only needed while building: do not hold their memory between builds
-        drop((cell_of, order_w, start_w));
+        drop((cell_of, start_w));
         self.drift = 0.0;
         self.builds += 1;
+        // SAFETY: every slot of the order was written in phase 2
+        unsafe { order_w.into_vec() }
     }
 }
 

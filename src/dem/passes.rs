@@ -559,9 +559,7 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
     let (v_out, w_out, x_out) = (&out.velocity[..n_local], &out.spin[..n_local], &out.position[..n_local]);
     let kick = step.kick;
     let gravity_kick = step.gravity * kick;
-    // with the gas the drift bound is the same, but a coupled step is dominated by the gas
-    // and every position is simply wrapped
-    let faces = if fluid.is_none() { chunk.and_then(|c| c.near_face.as_deref()) } else { None };
+    let faces = chunk.and_then(|c| c.near_face.as_deref());
 
     // the contact kicks of the touched particles, in place of their summed force and
     // torque: dv = F m^-1 dt, dw = T I^-1 dt; zero for everyone else
@@ -574,11 +572,9 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
     let (dv, dw) = (&scratch.force[..n_local], &scratch.torque[..n_local]);
     let mut max_speed2 = 0.0f64;
     if let Some(fl) = fluid {
-        for local in 0..n_local {
-            v_out[local].set(vel_c[local].get() + dv[local] + gravity_kick);
-            w_out[local].set(spin_c[local].get() + dw[local]);
-        }
-        // the gas: implicit drag, pressure gradient, extra force and torque
+        // the gas: implicit drag, pressure gradient, extra force and torque, fused with the
+        // contact kick and the drift in one sweep (the operations of separate sweeps, so
+        // the same bits)
         let (u_c, gp_c, beta_c) =
             (&fl.fluid_velocity[own.clone()], &fl.pressure_gradient[own.clone()], &fl.beta[own.clone()]);
         let extra_c = fl.extra_force.map(|e| &e[own.clone()]);
@@ -589,17 +585,32 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
             let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
             let rate = beta_c[local] * volume_over_mass;
             let extra = extra_c.map(|e| e[local] * mi).unwrap_or_else(Vector3::zeros);
-            let v = v_out[local].get();
-            v_out[local]
-                .set((v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate));
-            if let Some(tq) = torque_c {
-                w_out[local].set(w_out[local].get() + tq[local] * (2.5 * mi / (ri * ri) * kick));
-            }
-        }
-        for ((x, xi), v) in x_out.iter().zip(pos_c).zip(v_out.iter()) {
-            let v = v.get();
-            x.set(xi.get() + v * step.drift_dt);
+            let v = vel_c[local].get() + dv[local] + gravity_kick;
+            let v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
+            v_out[local].set(v);
+            x_out[local].set(pos_c[local].get() + v * step.drift_dt);
             max_speed2 = max_speed2.max(v.norm_squared());
+        }
+        // spins: in place without a torque only the touched particles' change
+        match torque_c {
+            Some(tq) => {
+                for local in 0..n_local {
+                    let ri = rad_c[local];
+                    let w = spin_c[local].get() + dw[local];
+                    w_out[local].set(w + tq[local] * (2.5 * im_c[local] / (ri * ri) * kick));
+                }
+            }
+            None if step.in_place => {
+                for &local in &scratch.touched {
+                    let local = local as usize;
+                    w_out[local].set(spin_c[local].get() + dw[local]);
+                }
+            }
+            None => {
+                for local in 0..n_local {
+                    w_out[local].set(spin_c[local].get() + dw[local]);
+                }
+            }
         }
     } else if step.in_place {
         // Only the touched particles change spin, and, without gravity, velocity: the

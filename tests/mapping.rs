@@ -180,3 +180,40 @@ fn coupling_fields_sums_and_thread_independence() {
     let solid: f64 = rad.iter().map(|&r| volume(r)).sum::<f64>() / 4.0;
     assert!((mean_eps - (1.0 - solid)).abs() < 1e-12);
 }
+
+/// The packed gas table the coupled substeps read (one record per cell) gives, at every
+/// position, bitwise what the three separate trilinear interpolations of u, grad p and eps
+/// give: periodic and walled axes, positions anywhere in the box and on its faces.
+#[test]
+fn packed_gas_table_equals_the_separate_interpolations_bitwise() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+    for periodic in [[true; 3], [false, true, false]] {
+        let length = Vector3::new(1.0, 2.0, 0.8);
+        let grid = Grid::new(length, [5, 12, 4], periodic);
+        let n = grid.n_cells();
+        let mut vector = || -> Vec<Vector3<f64>> {
+            (0..n)
+                .map(|_| Vector3::new(rng.gen::<f64>() - 0.5, rng.gen::<f64>() - 0.5, rng.gen::<f64>() - 0.5))
+                .collect()
+        };
+        let (u, g) = (vector(), vector());
+        let eps: Vec<f64> = (0..n).map(|_| 0.4 + 0.6 * rng.gen::<f64>()).collect();
+        let mut x: Vec<Vector3<f64>> = (0..20_000)
+            .map(|_| {
+                Vector3::new(rng.gen::<f64>() * length.x, rng.gen::<f64>() * length.y, rng.gen::<f64>() * length.z)
+            })
+            .collect();
+        x.extend([Vector3::zeros(), length, Vector3::new(0.0, length.y, 0.5 * length.z)]);
+        let mut table = CornerTable::default();
+        table.fill(&grid, &u, &g, &eps);
+        let (iu, ig, ie) = (
+            interpolate_vectors(&grid, &u, &x),
+            interpolate_vectors(&grid, &g, &x),
+            interpolate_scalars(&grid, &eps, &x),
+        );
+        for k in 0..x.len() {
+            let (su, sg, se) = table.sample(&grid, &x[k]);
+            assert!(su == iu[k] && sg == ig[k] && se == ie[k], "{periodic:?}, position {:?}", x[k]);
+        }
+    }
+}

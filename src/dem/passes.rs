@@ -589,7 +589,12 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
             let v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
             v_out[local].set(v);
             x_out[local].set(pos_c[local].get() + v * step.drift_dt);
-            max_speed2 = max_speed2.max(v.norm_squared());
+            // a compare, not f64::max (whose NaN handling made this a serial chain, 13% of
+            // the coupled step); the same result, NaN included (neither takes it)
+            let speed2 = v.norm_squared();
+            if speed2 > max_speed2 {
+                max_speed2 = speed2;
+            }
         }
         // spins: in place without a torque only the touched particles' change
         match torque_c {

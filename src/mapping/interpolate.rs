@@ -73,18 +73,24 @@ pub fn interpolate_scalars(grid: &Grid, field: &[f64], positions: &[Vector3<f64>
         .collect()
 }
 
-/// The gas at the particles during a fluid step: the corner values of every trilinear
-/// stencil, u, grad p and eps of the 8 cells around each dual cell, packed in one block
-/// of 56 values. The gas is frozen for the step's DEM substeps, so the table is built
-/// once and each particle then reads one contiguous block instead of 24 scattered
-/// values; the sums run in the corner order of `stencil`, so the results are bitwise
-/// those of three separate interpolations.
+/// The gas at the particles during a fluid step: u, grad p and eps of every cell packed
+/// in one cache line (7 values and a pad), so a trilinear stencil reads 8 lines instead of
+/// 24 scattered values. The gas is frozen for the step's DEM substeps, so the table is
+/// built once per fluid step. One record per cell keeps it small (64 B per cell: 1 MB for
+/// the reference box), so it stays in cache between the DEM substeps that separate two
+/// evaluations; a record per stencil (the 56 corner values of each dual cell) was 7 times
+/// larger and was read from memory each time. The sums run in the corner order of
+/// `stencil`, so the results are bitwise those of three separate interpolations.
 #[derive(Clone, Debug, Default)]
 pub struct CornerTable {
-    /// per dual cell (keyed by the folded lower corner, x fastest): for each of the 8
-    /// corners u_x, u_y, u_z, (grad p)_x, (grad p)_y, (grad p)_z, eps
-    values: Vec<[f64; 56]>,
+    /// per cell (x fastest): u_x, u_y, u_z, (grad p)_x, (grad p)_y, (grad p)_z, eps, 0
+    values: Vec<GasCell>,
 }
+
+/// One cell's gas values on a cache line of its own.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct GasCell([f64; 8]);
 
 impl CornerTable {
     /// Refill the table for `grid` from cell-centred u, grad p and eps.
@@ -92,24 +98,10 @@ impl CornerTable {
         let [nx, ny, nz] = grid.dims;
         let n = nx * ny * nz;
         assert!(velocity.len() == n && pressure_gradient.len() == n && eps.len() == n);
-        self.values.resize(n, [0.0; 56]);
-        let nxy = nx * ny;
-        self.values.par_iter_mut().with_min_len(256).enumerate().for_each(|(key, block)| {
-            let (i, j, k) = (key % nx, (key / nx) % ny, key / nxy);
-            let idx =
-                [[i, grid.fold(0, i as i64 + 1)], [j, grid.fold(1, j as i64 + 1)], [k, grid.fold(2, k as i64 + 1)]];
-            for corner in 0..8 {
-                let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
-                let c = idx[0][dx] + nx * idx[1][dy] + nxy * idx[2][dz];
-                let b = &mut block[7 * corner..7 * corner + 7];
-                b[0] = velocity[c].x;
-                b[1] = velocity[c].y;
-                b[2] = velocity[c].z;
-                b[3] = pressure_gradient[c].x;
-                b[4] = pressure_gradient[c].y;
-                b[5] = pressure_gradient[c].z;
-                b[6] = eps[c];
-            }
+        self.values.resize(n, GasCell::default());
+        self.values.par_iter_mut().with_min_len(1024).enumerate().for_each(|(c, cell)| {
+            let (u, g) = (velocity[c], pressure_gradient[c]);
+            cell.0 = [u.x, u.y, u.z, g.x, g.y, g.z, eps[c], 0.0];
         });
     }
 
@@ -118,8 +110,9 @@ impl CornerTable {
     #[inline]
     pub fn sample(&self, grid: &Grid, x: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
         let (l, f) = lower_corner(grid, x);
-        let lo: [usize; 3] = std::array::from_fn(|k| grid.fold(k, l[k]));
-        let block = &self.values[lo[0] + grid.dims[0] * (lo[1] + grid.dims[1] * lo[2])];
+        let idx: [[usize; 2]; 3] = std::array::from_fn(|k| [grid.fold(k, l[k]), grid.fold(k, l[k] + 1)]);
+        let nx = grid.dims[0];
+        let nxy = nx * grid.dims[1];
         let (mut u, mut g, mut e) = (Vector3::zeros(), Vector3::zeros(), 0.0);
         for corner in 0..8 {
             let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
@@ -127,7 +120,7 @@ impl CornerTable {
             let wy = if dy == 1 { f[1] } else { 1.0 - f[1] };
             let wz = if dz == 1 { f[2] } else { 1.0 - f[2] };
             let w = wx * wy * wz;
-            let b = &block[7 * corner..7 * corner + 7];
+            let b = &self.values[idx[0][dx] + nx * idx[1][dy] + nxy * idx[2][dz]].0;
             u += Vector3::new(b[0], b[1], b[2]) * w;
             g += Vector3::new(b[3], b[4], b[5]) * w;
             e += b[6] * w;
@@ -137,6 +130,6 @@ impl CornerTable {
 
     /// Heap bytes held.
     pub fn bytes(&self) -> usize {
-        self.values.capacity() * std::mem::size_of::<[f64; 56]>()
+        self.values.capacity() * std::mem::size_of::<GasCell>()
     }
 }

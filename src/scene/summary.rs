@@ -162,7 +162,7 @@ impl Scene {
                 "beta at every DEM step".to_string()
             } else {
                 format!(
-                    "gas at the particles and beta every {} DEM steps and at neighbour rebuilds",
+                    "gas at the particles and beta every {} DEM steps and at each fluid step",
                     c.drag_update_interval
                 )
             },

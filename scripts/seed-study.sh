@@ -8,7 +8,7 @@
 #
 # Environment: FOAMDEM_BIN (default target/release/foamdem, copied into RUNS_DIR/bin),
 # THREADS (default 1), DURATION_TSTAR (default 35), DRAG_UPDATE_INTERVAL (default: the
-# scene default). Each run writes RUNS_DIR/phi_X/ (series.csv, checkpoint.bin, the in-run
+# scene default), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3). Each run writes RUNS_DIR/phi_X/ (series.csv, checkpoint.bin, the in-run
 # filtered statistics from t* 15 under filter/), and RUNS_DIR/phi_X/done when finished.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,6 +30,9 @@ duration=${DURATION_TSTAR:-35}
 extra=()
 if [ -n "${DRAG_UPDATE_INTERVAL:-}" ]; then
   extra+=(--set "coupling.drag_update_interval=$DRAG_UPDATE_INTERVAL")
+fi
+if [ -n "${DRAG_LAW:-}" ]; then
+  extra+=(--set "fluid.drag_law=\"$DRAG_LAW\"")
 fi
 for phi in "${phis[@]}"; do
   dir="$runs/phi_$phi"

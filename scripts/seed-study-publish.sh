@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Collect the finished runs of the seed study (scripts/seed-study.sh) into
-# docs/data/seed_study/phi_X/ (series, summary, in-run filtered tables; no checkpoints)
-# and print the rows of the table in docs/seed_study.md, each from `foamdem average` over
-# t* >= 15 (10 blocks) and the run's own summary.
+# docs/data/seed_study/ (series, summaries, in-run filtered tables; no checkpoints) and
+# print the rows of the table in docs/seed_study.md, each from `foamdem average` over
+# t* >= 15 (10 blocks) and the run's own summary. A Beetstra run of <phi> X goes to phi_X,
+# a run with another drag law L to L_phi_X (e.g. wen-yu_phi_0.05). summary.json is rebuilt
+# from every run folder under docs/data/seed_study/, so publishing one study folder keeps
+# the rows of the others.
 #
 #   scripts/seed-study-publish.sh [RUNS_DIR]      (default runs/seed_study)
 set -euo pipefail
@@ -10,20 +13,35 @@ cd "$(dirname "$0")/.."
 runs=${1:-runs/seed_study}
 bin=${FOAMDEM_BIN:-target/release/foamdem}
 [ -x "$bin" ] || bin="$runs/bin/foamdem"
+data=docs/data/seed_study
 entries=$(mktemp)
 trap 'rm -f "$entries"' EXIT
-echo "| <phi> | particles | slip / u_t (t* 15-35) | homogeneous slip / u_t | ratio | eps variance | wall (s) | fluid steps |"
-echo "|---|---|---|---|---|---|---|---|"
+
+# the drag law a run used, from its scene summary ("drag beetstra (...")
+law_of() { grep -oE 'drag [a-z-]+ \(' "$1/scene-summary.txt" | head -1 | cut -d' ' -f2; }
+
 for dir in "$runs"/phi_*; do
   [ -f "$dir/done" ] || continue
   phi=${dir##*/phi_}
-  dest=docs/data/seed_study/phi_$phi
+  law=$(law_of "$dir")
+  name=phi_$phi
+  [ "$law" = beetstra ] || name=${law}_phi_$phi
+  dest=$data/$name
   mkdir -p "$dest/filter" docs/img
   cp "$dir/series.csv" "$dir/scene-summary.txt" "$dest/"
   sed -n '/^run summary/,$p' "$dir/log" > "$dest/run-summary.txt"
   cp "$dir"/filter/*.csv "$dir"/filter/*.json "$dest/filter/"
-  for p in slip drag clusters; do cp "$dir/filter/$p.png" "docs/img/seed_study_phi_${phi}_$p.png"; done
-  json=$("$bin" average "$dir" --from-tstar 15 --json)
+  for p in slip drag clusters; do cp "$dir/filter/$p.png" "docs/img/seed_study_${name}_$p.png"; done
+done
+
+echo "| run | <phi> | drag law | particles | slip / u_t (t* 15-35) | homogeneous slip / u_t | ratio | eps variance | wall (s) | fluid steps |"
+echo "|---|---|---|---|---|---|---|---|---|---|"
+for dest in "$data"/*/; do
+  dest=${dest%/}
+  [ -f "$dest/run-summary.txt" ] || continue
+  name=${dest##*/}
+  phi=${name##*phi_}
+  json=$("$bin" average "$dest" --from-tstar 15 --json)
   read -r slip slip_se var var_se < <(python3 -c '
 import json,sys
 a=json.loads(sys.argv[1])[0]["averages"]
@@ -33,12 +51,13 @@ print(a[0]["mean"], a[0]["standard_error"], a[1]["mean"], a[1]["standard_error"]
   hom=$(grep -oE 'homogeneous-suspension value [0-9.]+' "$summary" | grep -oE '[0-9.]+$')
   wall=$(grep -oE 'in [0-9.]+ s wall' "$summary" | grep -oE '[0-9.]+')
   steps=$(grep -oE '[0-9]+ fluid steps' "$summary" | grep -oE '^[0-9]+')
+  law=$(law_of "$dest")
   python3 -c '
 import sys
-phi,n,s,se,h,v,vse,w,st=sys.argv[1:]
+name,phi,law,n,s,se,h,v,vse,w,st=sys.argv[1:]
 s,se,h,v,vse,w=map(float,(s,se,h,v,vse,w))
-print(f"| {phi} | {n} | {s:.4f} +- {se:.4f} | {h:.4f} | {s/h:.3f} +- {se/h:.3f} | {v:.3e} +- {vse:.1e} | {w:.0f} | {st} |")' \
-    "$phi" "$particles" "$slip" "$slip_se" "$hom" "$var" "$var_se" "$wall" "$steps"
+print(f"| {name} | {phi} | {law} | {n} | {s:.4f} +- {se:.4f} | {h:.4f} | {s/h:.3f} +- {se/h:.3f} | {v:.3e} +- {vse:.1e} | {w:.0f} | {st} |")' \
+    "$name" "$phi" "$law" "$particles" "$slip" "$slip_se" "$hom" "$var" "$var_se" "$wall" "$steps"
   # one object of docs/data/seed_study/summary.json, read from the run's own summaries
   python3 - "$dest" "$phi" "$particles" "$slip" "$slip_se" "$hom" "$var" "$wall" "${THREADS:-2}" >>"$entries" <<'PY'
 import json, re, sys
@@ -61,10 +80,10 @@ done
 python3 -c '
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-rows.sort(key=lambda r: (r["box_width_d"], r["phi"]))
+rows.sort(key=lambda r: (r["box_width_d"], r["drag_law"], r["phi"]))
 tmp = sys.argv[2] + ".tmp"
 with open(tmp, "w") as f:
     json.dump(rows, f, indent=2)
     f.write("\n")
 import os; os.replace(tmp, sys.argv[2])
-print(f"{len(rows)} runs in {sys.argv[2]}", file=sys.stderr)' "$entries" docs/data/seed_study/summary.json
+print(f"{len(rows)} runs in {sys.argv[2]}", file=sys.stderr)' "$entries" "$data/summary.json"

@@ -12,6 +12,11 @@
 # filtered statistics from t* 15 under filter/), and RUNS_DIR/phi_X/done when finished.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# Low priority for real: a process started with setsid (as a background study is) has an
+# autogroup of its own, and the scheduler shares the cores between autogroups before it
+# looks at nice values, so `nice -n 19` alone still takes a full share from the work in
+# the foreground. The autogroup's own nice value fixes that (Linux; ignored elsewhere).
+echo 19 > /proc/self/autogroup 2>/dev/null || true
 root=$(pwd)
 runs=${1:-runs/seed_study}
 shift || true

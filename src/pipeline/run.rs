@@ -629,7 +629,11 @@ pub(super) fn run_coupled(
         let stop = signal != 0 || options.stop_after == Some(step);
         if crossed(scene.output.checkpoint_interval, t_before, s.time) || last || stop {
             totals.wall_seconds = wall_before + start.elapsed().as_secs_f64();
-            let checkpoint = outputs.checkpoint(&mut sim, step, &mut totals)?;
+            // a checkpoint that fails (foamdemFoam dying while it saves, a full disk)
+            // leaves the previous one in place: the atomic write never started
+            let checkpoint = outputs.checkpoint(&mut sim, step, &mut totals).map_err(|e| {
+                anyhow::anyhow!("{e}\nthe run stopped at fluid step {step}; {}", checkpoint_state(out, step))
+            })?;
             if stop && !last {
                 bar.finish_and_clear();
                 return Err(Interrupted {

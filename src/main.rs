@@ -159,6 +159,20 @@ enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+    /// The filtered statistics of several runs side by side (their RUN/filter/ tables):
+    /// normalised filtered drag and filtered slip against filtered phi in one plot each,
+    /// and every bin in STEM.csv.
+    FilterCompare {
+        /// two or more run folders (each with filter/summary.json and bins_Ncells.csv)
+        #[arg(required = true, num_args = 1..)]
+        run_dirs: Vec<PathBuf>,
+        /// comma-separated filter sizes in cells
+        #[arg(long, value_delimiter = ',', default_values_t = vec![3usize, 5])]
+        filters: Vec<usize>,
+        /// writes STEM.csv, STEM_drag.png/.svg and STEM_slip.png/.svg
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// A PNG (and SVG) picture of a snapshot: the z-averaged solid fraction and the particles
     /// of a one-cell slab, to see clusters.
     Picture {
@@ -841,6 +855,13 @@ fn main() -> ExitCode {
         Command::Average { run_dirs, from_tstar, blocks, columns, json, plot } => {
             average(&run_dirs, from_tstar, blocks, &columns, json, plot)
         }
+        Command::FilterCompare { run_dirs, filters, out } => post::compare::write(&run_dirs, &filters, &out)
+            .map(|files| {
+                for f in files {
+                    println!("wrote {}", f.display());
+                }
+            })
+            .map_err(Failure::Input),
         Command::Picture { snapshot, out } => picture(&snapshot, out),
         Command::Drag { law, phi, scene, json } => drag_table(&law, &phi, &scene, json),
     };

@@ -7,6 +7,7 @@
 //! [`report`] writes CSV, JSON and the [`plot`]s.
 
 pub mod box_filter;
+pub mod compare;
 pub mod fit;
 pub mod plot;
 pub mod report;

@@ -527,8 +527,15 @@ fn killed_openfoam_is_detected_within_seconds() {
     assert!(took < 10.0, "took {took} s");
     assert!(err.contains("foamdemFoam exited") && err.contains("signal: 9"), "{err}");
     assert!(err.contains("is intact"), "{err}");
-    let failed: u64 =
-        err.split("run stopped at fluid step ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    let failed: u64 = err
+        .split("run stopped at fluid step ")
+        .nth(1)
+        .unwrap()
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
     let c = foamdem::pipeline::read_checkpoint(&ck).unwrap();
     println!("failed at fluid step {failed}, checkpoint holds {} completed steps", c.completed_fluid_steps);
     assert!(c.completed_fluid_steps < failed && c.completed_fluid_steps > 0);

@@ -632,7 +632,11 @@ pub(super) fn run_coupled(
             // a checkpoint that fails (foamdemFoam dying while it saves, a full disk)
             // leaves the previous one in place: the atomic write never started
             let checkpoint = outputs.checkpoint(&mut sim, step, &mut totals).map_err(|e| {
-                anyhow::anyhow!("{e}\nthe run stopped at fluid step {step}; {}", checkpoint_state(out, step))
+                anyhow::anyhow!(
+                    "{e}\nthe run stopped at fluid step {step} (t = {:.6e} s); {}",
+                    s.time,
+                    checkpoint_state(out, step)
+                )
             })?;
             if stop && !last {
                 bar.finish_and_clear();

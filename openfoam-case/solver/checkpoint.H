@@ -93,8 +93,24 @@ inline void readFaces(const std::vector<double>& d, size_t& at, surfaceScalarFie
     }
 }
 
-// Put the saved state back: the time (index and the step before, so that the next step's
-// deltaT0 is the saved deltaT, as backward's coefficients need) and every time level.
+// The saved time (d[0]), time index (d[1]) and step length (d[2]) of either load layout.
+// Time::operator++ moves deltaT into deltaT0 at the next step only through the step that
+// precedes it, so that step is taken again: the next step's deltaT0 is then the saved
+// deltaT, as backward's coefficients need.
+inline void setSavedTime(Time& runTime, const std::vector<double>& d)
+{
+    const scalar time = d[0], dt = d[2];
+    const label index = label(d[1]);
+    if (index > 0)
+    {
+        runTime.setTime(time - dt, index - 1);
+        runTime.setDeltaT(dt);
+        ++runTime;
+    }
+    runTime.setTime(time, index);
+}
+
+// Put the saved state back: the time and every time level.
 inline void loadState
 (
     const std::vector<double>& d,
@@ -112,17 +128,7 @@ inline void loadState
             + std::to_string(label(d[3])) + " faces, this mesh of " + std::to_string(cells) + " cells and "
             + std::to_string(faces) + " faces needs " + std::to_string(checkpointValues(cells, faces)));
     }
-    const scalar time = d[0], dt = d[2];
-    const label index = label(d[1]);
-    if (index > 0)
-    {
-        // Time::operator++ moves deltaT into deltaT0 at the next step only through the
-        // step that precedes it, so take that step again
-        runTime.setTime(time - dt, index - 1);
-        runTime.setDeltaT(dt);
-        ++runTime;
-    }
-    runTime.setTime(time, index);
+    setSavedTime(runTime, d);
 
     // take the current time index first, so that writing the levels does not shift them
     voidfraction.storeOldTimes();
@@ -228,15 +234,7 @@ inline void loadStaggered
         throw std::runtime_error("native gas state of " + std::to_string(d.size()) + " values, this mesh of "
             + std::to_string(n) + " cells needs " + std::to_string(staggeredValues(n)));
     }
-    const scalar time = d[0], dt = d[2];
-    const label index = label(d[1]);
-    if (index > 0)
-    {
-        runTime.setTime(time - dt, index - 1);
-        runTime.setDeltaT(dt);
-        ++runTime;
-    }
-    runTime.setTime(time, index);
+    setSavedTime(runTime, d);
 
     voidfraction.storeOldTimes();
     U.storeOldTimes();

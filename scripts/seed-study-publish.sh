@@ -3,7 +3,8 @@
 # docs/data/seed_study/ (series, summaries, in-run filtered tables; no checkpoints) and
 # print the rows of the table in docs/seed_study.md, each from `foamdem average` over
 # t* >= 15 (10 blocks) and the run's own summary. A Beetstra run of <phi> X goes to phi_X,
-# a run with another drag law L to L_phi_X (e.g. wen-yu_phi_0.05). summary.json is rebuilt
+# a run with another drag law L to L_phi_X (e.g. wen-yu_phi_0.05), a run on another grid
+# to phi_X_cells_NXxNYxNZ. summary.json is rebuilt
 # from every run folder under docs/data/seed_study/, so publishing one study folder keeps
 # the rows of the others.
 #
@@ -41,6 +42,7 @@ for dest in "$data"/*/; do
   [ -f "$dest/run-summary.txt" ] || continue
   name=${dest##*/}
   phi=${name##*phi_}
+  phi=${phi%%_cells_*}
   json=$("$bin" average "$dest" --from-tstar 15 --json)
   read -r slip slip_se var var_se < <(python3 -c '
 import json,sys
@@ -80,7 +82,7 @@ done
 python3 -c '
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-rows.sort(key=lambda r: (r["box_width_d"], r["drag_law"], r["phi"]))
+rows.sort(key=lambda r: (r["box_width_d"], r["drag_law"], r["cell_d"], r["phi"]))
 tmp = sys.argv[2] + ".tmp"
 with open(tmp, "w") as f:
     json.dump(rows, f, indent=2)

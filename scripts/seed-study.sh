@@ -8,8 +8,12 @@
 #
 # Environment: FOAMDEM_BIN (default target/release/foamdem, copied into RUNS_DIR/bin),
 # THREADS (default 1), DURATION_TSTAR (default 35), DRAG_UPDATE_INTERVAL (default: the
-# scene default), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3). Each run writes RUNS_DIR/phi_X/ (series.csv, checkpoint.bin, the in-run
-# filtered statistics from t* 15 under filter/), and RUNS_DIR/phi_X/done when finished.
+# scene default), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3), CELLS
+# (default: the scene's 16x64x16 = 3.33 d; e.g. 8x32x8 for the 6.66 d grid of item 4).
+# Each run writes RUNS_DIR/phi_X/ (RUNS_DIR/phi_X_cells_CELLS/ with CELLS) holding
+# series.csv, checkpoint.bin and the in-run filtered statistics from t* 15 under filter/,
+# and a file `done` when finished. With CELLS the filters are given in diameters (10, 16.7,
+# 26.7 and 53.3 d, the widths of 3, 5, 8 and 16 cells of the 3.33 d grid).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # Low priority for real: a process started with setsid (as a background study is) has an
@@ -39,8 +43,16 @@ fi
 if [ -n "${DRAG_LAW:-}" ]; then
   extra+=(--set "fluid.drag_law=\"$DRAG_LAW\"")
 fi
+filters='["3", "5", "8", "16"]'
+suffix=
+if [ -n "${CELLS:-}" ]; then
+  [[ $CELLS =~ ^[0-9]+x[0-9]+x[0-9]+$ ]] || { echo "seed-study: CELLS=$CELLS: expected NXxNYxNZ, e.g. 8x32x8" >&2; exit 2; }
+  extra+=(--set "coupling.cells=[${CELLS//x/, }]")
+  filters='["10d", "16.7d", "26.7d", "53.3d"]'
+  suffix=_cells_$CELLS
+fi
 for phi in "${phis[@]}"; do
-  dir="$runs/phi_$phi"
+  dir="$runs/phi_$phi$suffix"
   if [ -f "$dir/done" ]; then
     echo "seed-study: phi $phi done"
     continue
@@ -58,7 +70,7 @@ for phi in "${phis[@]}"; do
       --set "output.vtk_interval=1e9" \
       --set "output.checkpoint_interval=0.0118" \
       --set "filter.from_tstar=15" \
-      --set 'filter.filters=["3", "5", "8", "16"]' \
+      --set "filter.filters=$filters" \
       "${extra[@]}" > "$dir/log" 2>&1
   fi
   touch "$dir/done"

@@ -118,6 +118,60 @@ fn finite_everywhere() {
     }
 }
 
+/// Every law evaluated for many particles at once (the coupled substeps' path, SIMD lanes
+/// with their own exp and ln for Beetstra) agrees with the one-at-a-time `beta` within
+/// `MANY_TOLERANCE` over phi 0-0.7 and Re 1e-12 to 1e5 (slips from 0 to 2000 m/s), with the
+/// inputs that clamp (phi < 0 or NaN, zero and NaN slip), in batches of every length 1-9
+/// (so the padded last group of four is covered), and a particle's value does not depend
+/// on the batch it is in: bitwise the same alone and among others.
+#[test]
+fn many_at_once_agrees_with_one_at_a_time() {
+    let mut phi = Vec::new();
+    let mut slip = Vec::new();
+    for k in 0..=70 {
+        for w in [0.0, 1e-9, 1e-6, 1e-3, 0.01, 0.05, 0.1, 0.23, 0.5, 1.0, 3.0, 10.0, 100.0, 2000.0] {
+            phi.push(k as f64 * 0.01);
+            slip.push(w);
+        }
+    }
+    phi.extend([-0.5, f64::NAN, 0.9, 0.3, 0.3]);
+    slip.extend([0.2, 0.2, 0.2, f64::NAN, -0.4]);
+    let diameter: Vec<f64> = (0..phi.len()).map(|i| D * (1.0 + 0.1 * (i % 3) as f64)).collect();
+    let (mut worst, mut worst_gas_solid): (f64, f64) = (0.0, 0.0);
+    for law in all_laws() {
+        let mut many = vec![0.0; phi.len()];
+        law.beta_many(&phi, &slip, &diameter, &GAS, &mut many);
+        for i in 0..phi.len() {
+            let one = law.beta(phi[i], slip[i], diameter[i], &GAS);
+            let rel = (many[i] - one).abs() / one;
+            worst = worst.max(rel);
+            if (0.01..=1.0).contains(&slip[i]) {
+                worst_gas_solid = worst_gas_solid.max(rel);
+            }
+            assert!(
+                rel <= drag::MANY_TOLERANCE,
+                "{}: phi {} slip {}: many {} one {} (relative {rel:e})",
+                law.name(),
+                phi[i],
+                slip[i],
+                many[i],
+                one
+            );
+        }
+        for len in 1..=9 {
+            for start in [0, 3, 101] {
+                let mut part = vec![0.0; len];
+                let r = start..start + len;
+                law.beta_many(&phi[r.clone()], &slip[r.clone()], &diameter[r.clone()], &GAS, &mut part);
+                for (k, i) in r.enumerate() {
+                    assert_eq!(part[k].to_bits(), many[i].to_bits(), "{}: batch of {len} at {start}", law.name());
+                }
+            }
+        }
+    }
+    println!("largest relative difference, many at once vs one at a time: {worst:e} ({worst_gas_solid:e} at slips 0.01-1 m/s)");
+}
+
 /// The homogeneous-suspension solver satisfies beta w = (1 - phi)(rho_p - rho_f) g to
 /// round-off, and slip falls monotonically with phi (hindered settling).
 #[test]

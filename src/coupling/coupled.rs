@@ -3,7 +3,7 @@
 //! substeps the fluid step spans, each interpolating u and grad p to the particles,
 //! re-evaluating beta at the current slip and applying the implicit drag update.
 
-use crate::dem::{Dem, FluidForces};
+use crate::dem::{Dem, FluidForces, GasPull};
 use crate::drag::{DragLaw, Fluid};
 use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::{self, Grid, Kernel, ParticleSample};
@@ -66,6 +66,8 @@ pub struct CoupledSimulation {
     fluid_velocity: Vec<Vector3<f64>>,
     pressure_gradient: Vec<Vector3<f64>>,
     beta: Vec<f64>,
+    /// the same values as the substep reads them (derived: rebuilt with the three above)
+    gas_pull: Vec<GasPull>,
     state: FluidState,
     void_fraction: Vec<f64>,
     /// u, grad p and eps packed per trilinear stencil, rebuilt when the gas changes
@@ -165,6 +167,7 @@ impl CoupledSimulation {
             fluid_velocity: vec![Vector3::zeros(); n],
             pressure_gradient: vec![Vector3::zeros(); n],
             beta: vec![0.0; n],
+            gas_pull: vec![GasPull::default(); n],
             void_fraction: vec![1.0; cells],
             gas_table: mapping::CornerTable::default(),
             gas_table_stale: true,
@@ -202,13 +205,7 @@ impl CoupledSimulation {
         // the first half kick of the leapfrog with the drag in it, at x^0 and v^0
         sim.dem.rewind_to_start();
         sim.gas_at_particles();
-        let forces = FluidForces {
-            fluid_velocity: &sim.fluid_velocity,
-            pressure_gradient: &sim.pressure_gradient,
-            beta: &sim.beta,
-            extra_force: None,
-            torque: None,
-        };
+        let forces = FluidForces { pull: &sim.gas_pull, extra_force: None, torque: None };
         sim.dem.restart_leapfrog(&forces);
         sim.gas_at_particles();
         sim.momentum0 = sim.total_momentum();
@@ -339,6 +336,7 @@ impl CoupledSimulation {
         self.fluid_velocity = c.fluid_velocity;
         self.pressure_gradient = c.pressure_gradient;
         self.beta = c.beta;
+        self.refresh_gas_pull();
         self.void_fraction = c.void_fraction;
         self.gas_table_stale = true;
         self.fluctuation = c.fluctuation;
@@ -364,21 +362,39 @@ impl CoupledSimulation {
         self.fluid_velocity.resize(n, Vector3::zeros());
         self.pressure_gradient.resize(n, Vector3::zeros());
         self.beta.resize(n, 0.0);
+        self.gas_pull.resize(n, GasPull::default());
         self.timing.gas_evaluations += 1;
         let (table, law, gas) = (&self.gas_table, self.law.as_ref(), &self.gas);
+        // blocks of particles, so the drag law runs over many at once (in SIMD lanes: the
+        // logarithm and exponentials of Beetstra were half the evaluation one by one)
+        const BLOCK: usize = 64;
         self.fluid_velocity
-            .par_iter_mut()
-            .zip(self.pressure_gradient.par_iter_mut())
-            .zip(self.beta.par_iter_mut())
+            .par_chunks_mut(BLOCK)
+            .zip(self.pressure_gradient.par_chunks_mut(BLOCK))
+            .zip(self.beta.par_chunks_mut(BLOCK))
+            .zip(self.gas_pull.par_chunks_mut(BLOCK))
             .enumerate()
-            .with_min_len(1024)
-            .for_each(|(i, ((u, gp), beta))| {
-                let (uu, gg, e) = table.sample(grid, &p.position_next[i]);
-                *u = uu;
-                *gp = gg;
-                // beta at the slip of the previous step (the leapfrog velocity)
-                *beta = law.beta(1.0 - e, (uu - p.velocity[i]).norm(), 2.0 * p.radius[i], gas);
+            .with_min_len(16)
+            .for_each(|(b, (((u, gp), beta), pull))| {
+                let out = GasAtParticles { fluid_velocity: u, pressure_gradient: gp, beta, pull };
+                evaluate_block::<BLOCK>(b * BLOCK, out, table, grid, p, law, gas)
             });
+    }
+
+    /// The substeps' view of the gas values, from the values themselves (after a restore).
+    fn refresh_gas_pull(&mut self) {
+        let p = &self.dem.particles;
+        self.gas_pull = (0..self.beta.len())
+            .map(|i| {
+                GasPull::new(
+                    self.fluid_velocity[i],
+                    self.pressure_gradient[i],
+                    self.beta[i],
+                    p.radius[i],
+                    p.inv_mass[i],
+                )
+            })
+            .collect();
     }
 
     /// The gas values at the particles after a re-sort (`order[new slot] = old slot`),
@@ -391,6 +407,7 @@ impl CoupledSimulation {
         follow(&mut self.fluid_velocity, order);
         follow(&mut self.pressure_gradient, order);
         follow(&mut self.beta, order);
+        follow(&mut self.gas_pull, order);
     }
 
     /// The optional torque and fluctuating drag at the particles (slot order). The OU state
@@ -548,9 +565,7 @@ impl CoupledSimulation {
             let t4 = std::time::Instant::now();
             self.timing.dem += (t3 - t2).as_secs_f64();
             let forces = FluidForces {
-                fluid_velocity: &self.fluid_velocity,
-                pressure_gradient: &self.pressure_gradient,
-                beta: &self.beta,
+                pull: &self.gas_pull,
                 extra_force: self.fluctuating_drag.map(|_| self.fluctuation.as_slice()),
                 torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
             };
@@ -593,6 +608,46 @@ impl CoupledSimulation {
             momentum_correction: self.momentum_returned(),
             fluid,
         }
+    }
+}
+
+/// One block's slices of the per-particle gas values.
+struct GasAtParticles<'a> {
+    fluid_velocity: &'a mut [Vector3<f64>],
+    pressure_gradient: &'a mut [Vector3<f64>],
+    beta: &'a mut [f64],
+    pull: &'a mut [GasPull],
+}
+
+/// The gas at the particles `start..start + out.len()` and their beta, the drag law run
+/// over the whole block at once.
+#[inline(never)]
+fn evaluate_block<const BLOCK: usize>(
+    start: usize,
+    out: GasAtParticles,
+    table: &mapping::CornerTable,
+    grid: &Grid,
+    p: &crate::dem::Particles,
+    law: &dyn DragLaw,
+    gas: &Fluid,
+) {
+    let m = out.beta.len();
+    let (mut phi, mut slip, mut diameter) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
+    for k in 0..m {
+        let i = start + k;
+        let (u, gp, e) = table.sample(grid, &p.position_next[i]);
+        out.fluid_velocity[k] = u;
+        out.pressure_gradient[k] = gp;
+        phi[k] = 1.0 - e;
+        // beta at the slip of the previous step (the leapfrog velocity)
+        slip[k] = (u - p.velocity[i]).norm();
+        diameter[k] = 2.0 * p.radius[i];
+    }
+    law.beta_many(&phi[..m], &slip[..m], &diameter[..m], gas, out.beta);
+    for k in 0..m {
+        let i = start + k;
+        out.pull[k] =
+            GasPull::new(out.fluid_velocity[k], out.pressure_gradient[k], out.beta[k], p.radius[i], p.inv_mass[i]);
     }
 }
 

@@ -55,16 +55,39 @@ use rayon::prelude::*;
 /// / (1 + dt beta / rho_p).
 #[derive(Clone, Copy, Debug)]
 pub struct FluidForces<'a> {
-    /// u at the particle (m/s)
-    pub fluid_velocity: &'a [Vector3<f64>],
-    /// grad p at the particle, total (Pa/m)
-    pub pressure_gradient: &'a [Vector3<f64>],
-    /// beta_p (kg m^-3 s^-1)
-    pub beta: &'a [f64],
+    /// the drag rate and gas acceleration of each particle, from its last gas evaluation
+    pub pull: &'a [GasPull],
     /// optional explicit extra force (N), e.g. the fluctuating drag
     pub extra_force: Option<&'a [Vector3<f64>]>,
     /// optional hydrodynamic torque (N m)
     pub torque: Option<&'a [Vector3<f64>]>,
+}
+
+/// What the frozen gas does to one particle over the substeps up to its next evaluation:
+/// the drag relaxation rate beta/rho_p (1/s) and the gas acceleration
+/// beta u/rho_p - grad p/rho_p (m/s^2), so the substep reads 32 bytes per particle instead
+/// of u, grad p, beta, radius and mass (72) and does not redo their arithmetic. The
+/// products are the ones the substep formed before, in the same order, so the results are
+/// bitwise the same.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(32))]
+pub struct GasPull {
+    /// beta u/rho_p - grad p/rho_p (m/s^2)
+    pub acceleration: Vector3<f64>,
+    /// beta/rho_p (1/s)
+    pub rate: f64,
+}
+
+impl GasPull {
+    /// From the gas velocity `u` (m/s), the pressure gradient `grad_p` (Pa/m) and beta
+    /// (kg m^-3 s^-1) at a particle of radius `radius` (m) and inverse mass `inv_mass`.
+    #[inline]
+    pub fn new(u: Vector3<f64>, grad_p: Vector3<f64>, beta: f64, radius: f64, inv_mass: f64) -> Self {
+        // 1/rho_p = V/m
+        let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * radius * radius * radius * inv_mass;
+        let rate = beta * volume_over_mass;
+        Self { acceleration: u * rate - grad_p * volume_over_mass, rate }
+    }
 }
 
 /// The DEM stage.

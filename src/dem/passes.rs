@@ -575,18 +575,14 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
         // the gas: implicit drag, pressure gradient, extra force and torque, fused with the
         // contact kick and the drift in one sweep (the operations of separate sweeps, so
         // the same bits)
-        let (u_c, gp_c, beta_c) =
-            (&fl.fluid_velocity[own.clone()], &fl.pressure_gradient[own.clone()], &fl.beta[own.clone()]);
+        let pull_c = &fl.pull[own.clone()];
         let extra_c = fl.extra_force.map(|e| &e[own.clone()]);
         let torque_c = fl.torque.map(|t| &t[own]);
         for local in 0..n_local {
-            // 1/rho_p = V / m: the drag relaxation rate beta/rho_p and the buoyancy
-            let (ri, mi) = (rad_c[local], im_c[local]);
-            let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * ri * ri * ri * mi;
-            let rate = beta_c[local] * volume_over_mass;
-            let extra = extra_c.map(|e| e[local] * mi).unwrap_or_else(Vector3::zeros);
+            let pull = &pull_c[local];
+            let extra = extra_c.map(|e| e[local] * im_c[local]).unwrap_or_else(Vector3::zeros);
             let v = vel_c[local].get() + dv[local] + gravity_kick;
-            let v = (v + (u_c[local] * rate - gp_c[local] * volume_over_mass + extra) * kick) / (1.0 + kick * rate);
+            let v = (v + (pull.acceleration + extra) * kick) / (1.0 + kick * pull.rate);
             v_out[local].set(v);
             x_out[local].set(pos_c[local].get() + v * step.drift_dt);
             // a compare, not f64::max (whose NaN handling made this a serial chain, 13% of

@@ -38,6 +38,11 @@ pub const PHI_EVAL_MAX: f64 = 0.70;
 /// floor keeps negative powers of Re finite at exactly zero slip.
 pub const RE_FLOOR: f64 = 1e-12;
 
+/// How far (relative) [`DragLaw::beta_many`] may be from [`DragLaw::beta`]: the round-off of
+/// a vectorised exp and ln. Measured (tests/drag.rs): 5.5e-15 at most at slips of 0.01-1 m/s,
+/// 6.9e-14 over the whole range of Re (the logarithm splits ln 2 less finely than libm).
+pub const MANY_TOLERANCE: f64 = 1e-13;
+
 /// A microscopic drag law: beta_p from the local volume fraction and slip.
 pub trait DragLaw: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &str;
@@ -51,6 +56,18 @@ pub trait DragLaw: Send + Sync + std::fmt::Debug {
     /// Finite for every finite input: phi is clamped to [0, PHI_EVAL_MAX], Re floored at
     /// RE_FLOOR; callers that care count the clamped evaluations via `in_range`.
     fn beta(&self, phi: f64, slip: f64, diameter: f64, fluid: &Fluid) -> f64;
+
+    /// beta for many particles at once: `out[i]` for `phi[i]`, `slip[i]`, `diameter[i]` (all
+    /// of one length). A law may evaluate it in SIMD lanes with its own exp and ln, within
+    /// [`MANY_TOLERANCE`] (relative) of [`Self::beta`]; each value depends on its own inputs
+    /// alone, never on how the particles are batched, so results do not depend on the
+    /// threads. The default calls `beta` one by one.
+    fn beta_many(&self, phi: &[f64], slip: &[f64], diameter: &[f64], fluid: &Fluid, out: &mut [f64]) {
+        assert!(phi.len() == out.len() && slip.len() == out.len() && diameter.len() == out.len());
+        for i in 0..out.len() {
+            out[i] = self.beta(phi[i], slip[i], diameter[i], fluid);
+        }
+    }
 
     fn in_range(&self, phi: f64, slip: f64, diameter: f64, fluid: &Fluid) -> bool {
         let v = self.validity();

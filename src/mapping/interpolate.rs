@@ -5,6 +5,7 @@
 use super::grid::{floor_i64, Grid};
 use nalgebra::Vector3;
 use rayon::prelude::*;
+use wide::f64x4;
 
 /// Per axis the lower cell of the trilinear stencil around `x` (not folded) and the weight
 /// of the upper one; next to a wall the boundary cell is held (weight 0 for its neighbour).
@@ -113,19 +114,21 @@ impl CornerTable {
         let idx: [[usize; 2]; 3] = std::array::from_fn(|k| [grid.fold(k, l[k]), grid.fold(k, l[k] + 1)]);
         let nx = grid.dims[0];
         let nxy = nx * grid.dims[1];
-        let (mut u, mut g, mut e) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+        // the record as two four-lane halves: the same product and sum per component as
+        // the scalar interpolations, four components at a time
+        let (mut lo, mut hi) = (f64x4::ZERO, f64x4::ZERO);
         for corner in 0..8 {
             let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
             let wx = if dx == 1 { f[0] } else { 1.0 - f[0] };
             let wy = if dy == 1 { f[1] } else { 1.0 - f[1] };
             let wz = if dz == 1 { f[2] } else { 1.0 - f[2] };
-            let w = wx * wy * wz;
+            let w = f64x4::splat(wx * wy * wz);
             let b = &self.values[idx[0][dx] + nx * idx[1][dy] + nxy * idx[2][dz]].0;
-            u += Vector3::new(b[0], b[1], b[2]) * w;
-            g += Vector3::new(b[3], b[4], b[5]) * w;
-            e += b[6] * w;
+            lo += f64x4::new([b[0], b[1], b[2], b[3]]) * w;
+            hi += f64x4::new([b[4], b[5], b[6], b[7]]) * w;
         }
-        (u, g, e)
+        let (lo, hi) = (lo.to_array(), hi.to_array());
+        (Vector3::new(lo[0], lo[1], lo[2]), Vector3::new(lo[3], hi[0], hi[1]), hi[2])
     }
 
     /// Heap bytes held.

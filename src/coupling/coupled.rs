@@ -3,7 +3,7 @@
 //! substeps the fluid step spans, each interpolating u and grad p to the particles,
 //! re-evaluating beta at the current slip and applying the implicit drag update.
 
-use crate::dem::{Dem, FluidForces, GasPull};
+use crate::dem::{Dem, FluidForces, GasPull, GasRefresh, ParticlesAt};
 use crate::drag::{DragLaw, Fluid};
 use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::{self, Grid, Kernel, ParticleSample};
@@ -68,6 +68,9 @@ pub struct CoupledSimulation {
     beta: Vec<f64>,
     /// the same values as the substep reads them (derived: rebuilt with the three above)
     gas_pull: Vec<GasPull>,
+    /// whether the three above are those of the last evaluation (not skipped by one that
+    /// wrote only `gas_pull`)
+    gas_values_current: bool,
     state: FluidState,
     void_fraction: Vec<f64>,
     /// u, grad p and eps packed per trilinear stencil, rebuilt when the gas changes
@@ -168,6 +171,7 @@ impl CoupledSimulation {
             pressure_gradient: vec![Vector3::zeros(); n],
             beta: vec![0.0; n],
             gas_pull: vec![GasPull::default(); n],
+            gas_values_current: true,
             void_fraction: vec![1.0; cells],
             gas_table: mapping::CornerTable::default(),
             gas_table_stale: true,
@@ -336,6 +340,7 @@ impl CoupledSimulation {
         self.fluid_velocity = c.fluid_velocity;
         self.pressure_gradient = c.pressure_gradient;
         self.beta = c.beta;
+        self.gas_values_current = true;
         self.refresh_gas_pull();
         self.void_fraction = c.void_fraction;
         self.gas_table_stale = true;
@@ -351,6 +356,14 @@ impl CoupledSimulation {
     /// in one parallel pass (one trilinear stencil per particle for u, grad p and eps, read
     /// from the packed corner table of the current gas).
     fn gas_at_particles(&mut self) {
+        self.evaluate_gas(true);
+    }
+
+    /// The gas at the particles and beta: with `values` into the per-particle u, grad p and
+    /// beta that the momentum exchange, snapshots and checkpoints read, as well as into the
+    /// substeps' view of them; without, only into the latter (the evaluations inside a
+    /// fluid step that a later one overwrites before anything else reads them).
+    fn evaluate_gas(&mut self, values: bool) {
         use rayon::prelude::*;
         let grid = self.fluid.grid();
         if self.gas_table_stale {
@@ -363,22 +376,66 @@ impl CoupledSimulation {
         self.pressure_gradient.resize(n, Vector3::zeros());
         self.beta.resize(n, 0.0);
         self.gas_pull.resize(n, GasPull::default());
+        self.gas_values_current = values;
         self.timing.gas_evaluations += 1;
         let (table, law, gas) = (&self.gas_table, self.law.as_ref(), &self.gas);
-        // blocks of particles, so the drag law runs over many at once (in SIMD lanes: the
-        // logarithm and exponentials of Beetstra were half the evaluation one by one)
-        const BLOCK: usize = 64;
-        self.fluid_velocity
-            .par_chunks_mut(BLOCK)
-            .zip(self.pressure_gradient.par_chunks_mut(BLOCK))
-            .zip(self.beta.par_chunks_mut(BLOCK))
-            .zip(self.gas_pull.par_chunks_mut(BLOCK))
-            .enumerate()
-            .with_min_len(16)
-            .for_each(|(b, (((u, gp), beta), pull))| {
-                let out = GasAtParticles { fluid_velocity: u, pressure_gradient: gp, beta, pull };
-                evaluate_block::<BLOCK>(b * BLOCK, out, table, grid, p, law, gas)
+        // blocks of particles, so the drag law runs over many at once
+        let blocks = self.gas_pull.par_chunks_mut(GAS_BLOCK).enumerate().with_min_len(16);
+        let range = |b: usize, len: usize| b * GAS_BLOCK..b * GAS_BLOCK + len;
+        if values {
+            blocks
+                .zip(self.fluid_velocity.par_chunks_mut(GAS_BLOCK))
+                .zip(self.pressure_gradient.par_chunks_mut(GAS_BLOCK))
+                .zip(self.beta.par_chunks_mut(GAS_BLOCK))
+                .for_each(|((((b, pull), u), gp), beta)| {
+                    let at = particles_at(p, range(b, pull.len()));
+                    let out = GasAtParticles { values: Some((u, gp, beta)), pull };
+                    evaluate_block::<GAS_BLOCK>(&at, out, table, grid, law, gas)
+                });
+        } else {
+            blocks.for_each(|(b, pull)| {
+                let at = particles_at(p, range(b, pull.len()));
+                evaluate_block::<GAS_BLOCK>(&at, GasAtParticles { values: None, pull }, table, grid, law, gas)
             });
+        }
+    }
+
+    /// The substeps from `k` on up to `end` with the gas re-evaluated every
+    /// `drag_update_interval` substeps inside the run (only the substeps' view of it); the
+    /// number taken.
+    fn substeps_refreshing(&mut self, k: usize, end: usize) -> usize {
+        let grid = self.fluid.grid();
+        let (table, law, gas) = (&self.gas_table, self.law.as_ref(), &self.gas);
+        // thread-seconds spent evaluating, for the time split
+        let nanos = std::sync::atomic::AtomicU64::new(0);
+        let evaluate = |at: &ParticlesAt, pull: &mut [GasPull]| {
+            let t = std::time::Instant::now();
+            for (b, pull) in pull.chunks_mut(GAS_BLOCK).enumerate() {
+                let r = b * GAS_BLOCK..b * GAS_BLOCK + pull.len();
+                let block = ParticlesAt {
+                    first: at.first + r.start,
+                    position: &at.position[r.clone()],
+                    velocity: &at.velocity[r.clone()],
+                    radius: &at.radius[r.clone()],
+                    inv_mass: &at.inv_mass[r],
+                };
+                evaluate_block::<GAS_BLOCK>(&block, GasAtParticles { values: None, pull }, table, grid, law, gas);
+            }
+            nanos.fetch_add(t.elapsed().as_nanos() as u64, std::sync::atomic::Ordering::Relaxed);
+        };
+        let refresh = GasRefresh { every: self.drag_update_interval, phase: k, evaluate: &evaluate };
+        let done = self.dem.advance_refreshing((end - k) as u64, &mut self.gas_pull, &refresh) as usize;
+        // evaluations inside the run, counted, and their time moved from the DEM's to
+        // theirs (the threads evaluate side by side: their mean time)
+        let inside = (k + 1..k + done).filter(|s| s % self.drag_update_interval == 0).count();
+        self.timing.gas_evaluations += inside as u64;
+        let seconds = nanos.into_inner() as f64 * 1e-9 / rayon::current_num_threads().max(1) as f64;
+        self.timing.interpolation_and_drag += seconds;
+        self.timing.dem -= seconds;
+        if inside > 0 {
+            self.gas_values_current = false;
+        }
+        done
     }
 
     /// The substeps' view of the gas values, from the values themselves (after a restore).
@@ -404,9 +461,11 @@ impl CoupledSimulation {
         fn follow<T: Copy + Send + Sync>(values: &mut Vec<T>, order: &[u32]) {
             *values = order.par_iter().with_min_len(4096).map(|&old| values[old as usize]).collect();
         }
-        follow(&mut self.fluid_velocity, order);
-        follow(&mut self.pressure_gradient, order);
-        follow(&mut self.beta, order);
+        if self.gas_values_current {
+            follow(&mut self.fluid_velocity, order);
+            follow(&mut self.pressure_gradient, order);
+            follow(&mut self.beta, order);
+        }
         follow(&mut self.gas_pull, order);
     }
 
@@ -551,7 +610,9 @@ impl CoupledSimulation {
             // rebuild in between re-sorts the particles: their values follow them to their
             // new slots (a copy, not a new evaluation)
             if k % self.drag_update_interval == 0 {
-                self.gas_at_particles();
+                // the values the step's end reads are the last evaluation's; the optional
+                // forces read them at every substep
+                self.evaluate_gas(one_at_a_time || k + self.drag_update_interval >= self.substeps);
             } else if let Some(order) = reordered {
                 self.carry_gas_values(&order);
             }
@@ -564,16 +625,21 @@ impl CoupledSimulation {
             }
             let t4 = std::time::Instant::now();
             self.timing.dem += (t3 - t2).as_secs_f64();
-            let forces = FluidForces {
-                pull: &self.gas_pull,
-                extra_force: self.fluctuating_drag.map(|_| self.fluctuation.as_slice()),
-                torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
+            let done = if one_at_a_time {
+                // the optional forces change every substep: one at a time
+                let forces = FluidForces {
+                    pull: &self.gas_pull,
+                    extra_force: self.fluctuating_drag.map(|_| self.fluctuation.as_slice()),
+                    torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
+                };
+                self.dem.advance_with_gas(1, &forces) as usize
+            } else {
+                // in place up to the fluid step's last evaluation (which also writes the
+                // values that the step's end reads) or its end, re-evaluating inside
+                let last_evaluation = (self.substeps - 1) / self.drag_update_interval * self.drag_update_interval;
+                let end = if k < last_evaluation { last_evaluation } else { self.substeps };
+                self.substeps_refreshing(k, end)
             };
-            // the substeps up to the next update of the gas at the particles with these
-            // forces, in place (the optional forces change every substep: one at a time)
-            let to_update = self.drag_update_interval - k % self.drag_update_interval;
-            let segment = if one_at_a_time { 1 } else { to_update.min(self.substeps - k) };
-            let done = self.dem.advance_with_gas(segment as u64, &forces) as usize;
             self.timing.dem += t4.elapsed().as_secs_f64();
             self.substep_count += done as u64;
             k += done;
@@ -611,45 +677,63 @@ impl CoupledSimulation {
     }
 }
 
-/// One block's slices of the per-particle gas values.
+/// One block's slices of the per-particle gas values; without the first three only the
+/// substeps' view of them is written.
 struct GasAtParticles<'a> {
-    fluid_velocity: &'a mut [Vector3<f64>],
-    pressure_gradient: &'a mut [Vector3<f64>],
-    beta: &'a mut [f64],
+    values: Option<GasValues<'a>>,
     pull: &'a mut [GasPull],
 }
 
-/// The gas at the particles `start..start + out.len()` and their beta, the drag law run
-/// over the whole block at once.
+/// u, grad p and beta of a block of particles.
+type GasValues<'a> = (&'a mut [Vector3<f64>], &'a mut [Vector3<f64>], &'a mut [f64]);
+
+/// The gas at the particles `at` and their beta, the drag law run over the whole block at
+/// once (at most `BLOCK` particles).
 #[inline(never)]
 fn evaluate_block<const BLOCK: usize>(
-    start: usize,
+    at: &ParticlesAt,
     out: GasAtParticles,
     table: &mapping::CornerTable,
     grid: &Grid,
-    p: &crate::dem::Particles,
     law: &dyn DragLaw,
     gas: &Fluid,
 ) {
-    let m = out.beta.len();
-    let (mut phi, mut slip, mut diameter) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
+    let m = out.pull.len();
+    debug_assert!(m <= BLOCK && at.position.len() == m);
+    let (mut u, mut gp) = ([Vector3::zeros(); BLOCK], [Vector3::zeros(); BLOCK]);
+    let (mut phi, mut slip, mut diameter, mut beta) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
     for k in 0..m {
-        let i = start + k;
-        let (u, gp, e) = table.sample(grid, &p.position_next[i]);
-        out.fluid_velocity[k] = u;
-        out.pressure_gradient[k] = gp;
+        let e;
+        (u[k], gp[k], e) = table.sample(grid, &at.position[k]);
         phi[k] = 1.0 - e;
         // beta at the slip of the previous step (the leapfrog velocity)
-        slip[k] = (u - p.velocity[i]).norm();
-        diameter[k] = 2.0 * p.radius[i];
+        slip[k] = (u[k] - at.velocity[k]).norm();
+        diameter[k] = 2.0 * at.radius[k];
     }
-    law.beta_many(&phi[..m], &slip[..m], &diameter[..m], gas, out.beta);
+    law.beta_many(&phi[..m], &slip[..m], &diameter[..m], gas, &mut beta[..m]);
     for k in 0..m {
-        let i = start + k;
-        out.pull[k] =
-            GasPull::new(out.fluid_velocity[k], out.pressure_gradient[k], out.beta[k], p.radius[i], p.inv_mass[i]);
+        out.pull[k] = GasPull::new(u[k], gp[k], beta[k], at.radius[k], at.inv_mass[k]);
+    }
+    if let Some((u_out, gp_out, beta_out)) = out.values {
+        u_out.copy_from_slice(&u[..m]);
+        gp_out.copy_from_slice(&gp[..m]);
+        beta_out.copy_from_slice(&beta[..m]);
     }
 }
+
+/// The particles `range` of `p` as an evaluation reads them.
+fn particles_at<'a>(p: &'a crate::dem::Particles, range: std::ops::Range<usize>) -> ParticlesAt<'a> {
+    ParticlesAt {
+        first: range.start,
+        position: &p.position_next[range.clone()],
+        velocity: &p.velocity[range.clone()],
+        radius: &p.radius[range.clone()],
+        inv_mass: &p.inv_mass[range],
+    }
+}
+
+/// Particles per block of an evaluation.
+const GAS_BLOCK: usize = 64;
 
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct CoupledCheckpoint {

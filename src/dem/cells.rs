@@ -97,6 +97,23 @@ pub(super) unsafe fn coordinates_mut(cells: &[ChunkCell<nalgebra::Vector3<f64>>]
     std::slice::from_raw_parts_mut(cells.as_ptr() as *mut f64, cells.len() * 3)
 }
 
+/// The values of a run of cells as a plain slice, to read.
+///
+/// # Safety
+/// Nobody writes any of the cells' values while the returned slice is in use.
+pub(super) unsafe fn values<T>(cells: &[ChunkCell<T>]) -> &[T] {
+    std::slice::from_raw_parts(cells.as_ptr() as *const T, cells.len())
+}
+
+/// [`values`], to write.
+///
+/// # Safety
+/// No other reference to any of the cells' values is in use while the returned slice is.
+#[allow(clippy::mut_from_ref)]
+pub(super) unsafe fn values_mut<T>(cells: &[ChunkCell<T>]) -> &mut [T] {
+    std::slice::from_raw_parts_mut(cells.as_ptr() as *mut T, cells.len())
+}
+
 /// [`coordinates_mut`], to read.
 ///
 /// # Safety

@@ -90,6 +90,64 @@ impl GasPull {
     }
 }
 
+/// The particles a gas evaluation reads: slots `first..first + position.len()`, at the
+/// positions where the next forces act and with their leapfrog velocities.
+pub struct ParticlesAt<'a> {
+    pub first: usize,
+    pub position: &'a [Vector3<f64>],
+    pub velocity: &'a [Vector3<f64>],
+    pub radius: &'a [f64],
+    pub inv_mass: &'a [f64],
+}
+
+/// The gas's pull refreshed inside a run of substeps ([`Dem::advance_refreshing`]): before
+/// every substep whose index `phase + s` (s = 1, 2, ... within the run) is a multiple of
+/// `every`, `evaluate` writes the pulls of the particles it is given from their current
+/// state. Each particle's value may depend on its own state alone (the run hands each
+/// thread its own particles).
+pub struct GasRefresh<'a> {
+    pub every: usize,
+    pub phase: usize,
+    pub evaluate: &'a (dyn Fn(&ParticlesAt, &mut [GasPull]) + Sync),
+}
+
+impl GasRefresh<'_> {
+    fn due(&self, s: u64) -> bool {
+        (self.phase as u64 + s).is_multiple_of(self.every.max(1) as u64)
+    }
+}
+
+/// The gas forces as the passes read them: the pulls of a chunk from a shared slice, or,
+/// in an in-place run that refreshes them, from cells that only the chunk's thread touches
+/// (module `cells`).
+pub(super) struct GasView<'a> {
+    pull: Pulls<'a>,
+    extra_force: Option<&'a [Vector3<f64>]>,
+    torque: Option<&'a [Vector3<f64>]>,
+}
+
+enum Pulls<'a> {
+    Shared(&'a [GasPull]),
+    Cells(&'a [ChunkCell<GasPull>]),
+}
+
+impl<'a> GasView<'a> {
+    fn of(f: &FluidForces<'a>) -> Self {
+        Self { pull: Pulls::Shared(f.pull), extra_force: f.extra_force, torque: f.torque }
+    }
+
+    /// The pulls of the particles `own` (one chunk's, integrated by the thread that owns them).
+    #[inline]
+    fn pulls(&self, own: std::ops::Range<usize>) -> &[GasPull] {
+        match self.pull {
+            Pulls::Shared(p) => &p[own],
+            // SAFETY: only the thread integrating these particles writes their pulls (a
+            // refresh between its steps), never while it integrates them
+            Pulls::Cells(c) => unsafe { cells::values(&c[own]) },
+        }
+    }
+}
+
 /// The DEM stage.
 ///
 /// Time integration is velocity Verlet in its leapfrog form: per chunk of the neighbour
@@ -221,6 +279,7 @@ impl Dem {
     /// `position_next` themselves); `history_dt` advances the tangential springs.
     /// Double buffers are swapped by the caller.
     fn force_kick(&mut self, kick: f64, history_dt: f64, fluid: Option<&FluidForces>, in_place: bool) {
+        let gas = fluid.map(GasView::of);
         let (stats, max_speed) = force_kick(
             &mut self.particles,
             &mut self.neighbors,
@@ -231,7 +290,7 @@ impl Dem {
             kick,
             history_dt,
             self.dt,
-            fluid,
+            gas.as_ref(),
             self.collisions,
             in_place,
             self.owned.as_deref(),
@@ -312,7 +371,7 @@ impl Dem {
                 self.advance(None);
             } else if self.collisions && !self.neighbors.chunks.is_empty() {
                 // up to the last step, which must be double-buffered
-                k += self.in_place_steps(steps - 1 - k, None, &mut observe);
+                k += self.in_place_steps(steps - 1 - k, None, None, &mut observe);
                 continue;
             } else {
                 // no contacts: one in-place pass of the integration
@@ -340,7 +399,8 @@ impl Dem {
     fn in_place_steps(
         &mut self,
         max_steps: u64,
-        fluid: Option<&FluidForces>,
+        fluid: Option<&GasView>,
+        refresh: Option<(&[ChunkCell<GasPull>], &GasRefresh)>,
         observe: &mut dyn FnMut(&ContactStats),
     ) -> u64 {
         let t1 = std::time::Instant::now();
@@ -356,6 +416,7 @@ impl Dem {
         let state = State { position, velocity, spin, radius, inv_mass, counted: None };
         let out = Out { velocity, spin, position };
         let n_chunks = neighbors.chunks.len();
+        let n_particles = position.len();
         let threads = rayon::current_num_threads().max(1);
         let chunks = ChunkCell::from_mut(&mut neighbors.chunks[..]);
         // per chunk, one set for even and one for odd steps: a thread may write the next
@@ -454,6 +515,24 @@ impl Dem {
                 if last {
                     break;
                 }
+                if let Some((pulls, refresh)) = refresh.filter(|(_, r)| r.due(done)) {
+                    // the gas at this thread's own particles, which only its own
+                    // integrations read and write (the others only read their positions
+                    // and velocities, in their contact stages)
+                    let block = team.block(n_chunks);
+                    let own = (block.start * CHUNK).min(n_particles)..(block.end * CHUNK).min(n_particles);
+                    // SAFETY: as said; the step's integrations are past the barrier above
+                    let at = unsafe {
+                        ParticlesAt {
+                            first: own.start,
+                            position: cells::values(&position[own.clone()]),
+                            velocity: cells::values(&velocity[own.clone()]),
+                            radius: &radius[own.clone()],
+                            inv_mass: &inv_mass[own.clone()],
+                        }
+                    };
+                    (refresh.evaluate)(&at, unsafe { cells::values_mut(&pulls[own]) });
+                }
             }
         });
         let (done, drift) = result.get();
@@ -485,11 +564,48 @@ impl Dem {
             self.advance(Some(fluid));
             return 1;
         }
-        let done = self.in_place_steps(max_steps - 1, Some(fluid), &mut |_| {});
+        let done = self.in_place_steps(max_steps - 1, Some(&GasView::of(fluid)), None, &mut |_| {});
         if done < max_steps - 1 || self.neighbors.needs_rebuild() {
             return done;
         }
         self.advance(Some(fluid));
+        done + 1
+    }
+
+    /// [`Self::advance_with_gas`] with the pulls refreshed by `refresh` inside the run (no
+    /// extra force or torque), so the run is not cut into one in-place run per gas
+    /// evaluation, each ending on a double-buffered step. The evaluations read what they
+    /// would read between separate runs, so the results are the same, bitwise.
+    pub fn advance_refreshing(&mut self, max_steps: u64, pull: &mut [GasPull], refresh: &GasRefresh) -> u64 {
+        assert!(self.owned.is_none(), "a decomposed DEM steps one double-buffered step at a time (ghost exchange)");
+        let simple = max_steps <= 1 || self.frozen || !self.collisions || self.neighbors.chunks.is_empty();
+        let done = if simple {
+            0
+        } else {
+            let cells = ChunkCell::from_mut(pull);
+            let view = GasView { pull: Pulls::Cells(cells), extra_force: None, torque: None };
+            let done = self.in_place_steps(max_steps - 1, Some(&view), Some((cells, refresh)), &mut |_| {});
+            if done < max_steps - 1 || self.neighbors.needs_rebuild() {
+                return done;
+            }
+            done
+        };
+        // the last step double-buffered, after the gas if it is due there
+        if done > 0 && refresh.due(done) {
+            let p = &self.particles;
+            pull.par_chunks_mut(4096).enumerate().for_each(|(b, pull)| {
+                let own = b * 4096..b * 4096 + pull.len();
+                let at = ParticlesAt {
+                    first: own.start,
+                    position: &p.position_next[own.clone()],
+                    velocity: &p.velocity[own.clone()],
+                    radius: &p.radius[own.clone()],
+                    inv_mass: &p.inv_mass[own],
+                };
+                (refresh.evaluate)(&at, pull)
+            });
+        }
+        self.advance(Some(&FluidForces { pull, extra_force: None, torque: None }));
         done + 1
     }
 

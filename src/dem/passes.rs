@@ -20,7 +20,7 @@ pub(super) fn force_kick(
     kick: f64,
     dt: f64,
     drift_dt: f64,
-    fluid: Option<&FluidForces>,
+    fluid: Option<&GasView>,
     collisions: bool,
     in_place: bool,
     owned: Option<&[bool]>,
@@ -97,7 +97,7 @@ pub(super) fn passes<const PX: bool, const PY: bool, const PZ: bool>(
     law: &ContactLaw,
     rolling: Option<&RollingResistance>,
     step: &Kick,
-    fluid: Option<&FluidForces>,
+    fluid: Option<&GasView>,
     collisions: bool,
 ) -> (ChunkTally, f64) {
     let mut t = ChunkTally::default();
@@ -179,7 +179,7 @@ pub(super) fn integrate_selected<const PX: bool, const PY: bool, const PZ: bool>
     state: &State,
     domain: &Domain,
     step: &Kick,
-    fluid: Option<&FluidForces>,
+    fluid: Option<&GasView>,
 ) -> f64 {
     (0..out.velocity.len().div_ceil(CHUNK))
         .into_par_iter()
@@ -535,7 +535,7 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
     s: &State,
     domain: &Domain,
     step: &Kick,
-    fluid: Option<&FluidForces>,
+    fluid: Option<&GasView>,
 ) -> f64 {
     let n_local = out.velocity.len();
     let start = ci * CHUNK;
@@ -575,7 +575,7 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
         // the gas: implicit drag, pressure gradient, extra force and torque, fused with the
         // contact kick and the drift in one sweep (the operations of separate sweeps, so
         // the same bits)
-        let pull_c = &fl.pull[own.clone()];
+        let pull_c = fl.pulls(own.clone());
         let extra_c = fl.extra_force.map(|e| &e[own.clone()]);
         let torque_c = fl.torque.map(|t| &t[own]);
         for local in 0..n_local {

@@ -173,6 +173,24 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The filtered statistics of several runs pooled bin by bin (the master curve): their
+    /// RUN/filter/summary.json tables summed per bin of filtered phi for each filter width
+    /// they share (matched in diameters), fitted to the Radl-Sundaresan form; writes
+    /// summary.json (the runs pooled, every bin, the critical phi per filter),
+    /// bins_<W>d.csv, fit.csv, fitted_radl_sundaresan.json and drag/slip plots into OUT.
+    FilterPool {
+        /// two or more run folders of one drag law and particle (each with filter/summary.json)
+        #[arg(required = true, num_args = 2..)]
+        run_dirs: Vec<PathBuf>,
+        /// comma-separated filter widths in particle diameters (default: those all runs have)
+        #[arg(long, value_delimiter = ',')]
+        widths: Option<Vec<f64>>,
+        /// pooled bins with fewer samples are marked sparse and not fitted
+        #[arg(long, default_value_t = 100)]
+        min_samples: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// A PNG (and SVG) picture of a snapshot: the z-averaged solid fraction and the particles
     /// of a one-cell slab, to see clusters.
     Picture {
@@ -862,6 +880,23 @@ fn main() -> ExitCode {
                 }
             })
             .map_err(Failure::Input),
+        Command::FilterPool { run_dirs, widths, min_samples, out } => {
+            post::pool::pool(&run_dirs, widths.as_deref(), min_samples)
+                .and_then(|r| post::pool::write(&r, &out).map(|files| (r, files)))
+                .map(|(r, files)| {
+                    for f in &r.filters {
+                        let crit = f.critical_phi.map_or("not within the data".to_string(), |p| format!("{p:.4}"));
+                        println!(
+                            "{:.1} d: the normalised drag rises through 1 at filtered phi {crit}",
+                            f.width_diameters
+                        );
+                    }
+                    for f in files {
+                        println!("wrote {}", f.display());
+                    }
+                })
+                .map_err(Failure::Input)
+        }
         Command::Picture { snapshot, out } => picture(&snapshot, out),
         Command::Drag { law, phi, scene, json } => drag_table(&law, &phi, &scene, json),
     };

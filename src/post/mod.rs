@@ -10,6 +10,7 @@ pub mod box_filter;
 pub mod compare;
 pub mod fit;
 pub mod plot;
+pub mod pool;
 pub mod report;
 pub mod series;
 pub mod statistics;

@@ -46,21 +46,7 @@ pub fn build(acc: &Accumulated) -> Result<FilterReport, String> {
     )
     .map_err(|e| e.to_string())?;
     let length_scale = length_scale(acc)?;
-    // per bin, the filters whose bin is populated enough
-    let mut fits = Vec::new();
-    for k in 0..acc.settings.bins {
-        let used: Vec<&FilterResult> =
-            filters.iter().filter(|f| !f.bins[k].sparse && f.bins[k].normalised_drag.is_finite()).collect();
-        let pts: Vec<(f64, f64)> =
-            used.iter().map(|f| (length_scale / f.width, 1.0 - f.bins[k].normalised_drag)).collect();
-        if pts.len() >= 2 {
-            if let Some((h, a, rms)) = fit::fit_bin(&pts) {
-                let phi = used.iter().map(|f| f.bins[k].phi_mean).sum::<f64>() / used.len() as f64;
-                let at_bound = a <= 0.0 || a >= fit::A_MAX * 0.999 || h >= fit::H_MAX;
-                fits.push(BinFit { phi, h, a, rms_residual: rms, filters_used: pts.len(), at_bound });
-            }
-        }
-    }
+    let fits = fit_bins(&filters, length_scale);
     // the table takes bins fitted from at least three filter sizes, away from the bounds
     let reliable: Vec<BinFit> = fits.iter().filter(|f| !f.at_bound && f.filters_used >= 3).cloned().collect();
     let fitted = fit::coefficients(
@@ -90,6 +76,26 @@ pub fn build(acc: &Accumulated) -> Result<FilterReport, String> {
         fit: fits,
         fitted_coefficients: fitted,
     })
+}
+
+/// The Radl-Sundaresan fit of every bin that at least two filters populate enough
+/// (sparse bins and undefined drags left out), with the length scale L_c.
+pub fn fit_bins(filters: &[FilterResult], length_scale: f64) -> Vec<BinFit> {
+    let mut fits = Vec::new();
+    for k in 0..filters.first().map_or(0, |f| f.bins.len()) {
+        let used: Vec<&FilterResult> =
+            filters.iter().filter(|f| !f.bins[k].sparse && f.bins[k].normalised_drag.is_finite()).collect();
+        let pts: Vec<(f64, f64)> =
+            used.iter().map(|f| (length_scale / f.width, 1.0 - f.bins[k].normalised_drag)).collect();
+        if pts.len() >= 2 {
+            if let Some((h, a, rms)) = fit::fit_bin(&pts) {
+                let phi = used.iter().map(|f| f.bins[k].phi_mean).sum::<f64>() / used.len() as f64;
+                let at_bound = a <= 0.0 || a >= fit::A_MAX * 0.999 || h >= fit::H_MAX;
+                fits.push(BinFit { phi, h, a, rms_residual: rms, filters_used: pts.len(), at_bound });
+            }
+        }
+    }
+    fits
 }
 
 /// L_c = d_p Fr_p^(1/3), Fr_p = u_t^2 / (g d_p) with the Wen-Yu terminal velocity.

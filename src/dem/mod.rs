@@ -233,7 +233,10 @@ impl Dem {
             p.position[i] = dem.domain.wrap(p.position[i]);
         }
         p.position_next.clone_from(&p.position);
-        dem.neighbors.rebuild(&mut dem.particles, &dem.domain);
+        // the previous step's buffers are written by the first half kick before anything
+        // reads them, so the re-sort leaves them stale and reuses their storage: 72 bytes
+        // per particle less at the peak of a run's memory
+        dem.neighbors.rebuild_live(&mut dem.particles, &dem.domain, true);
         dem.start_leapfrog(None);
         dem
     }

@@ -5,7 +5,7 @@
 
 use foamdem::dem::{Dem, Particles};
 use foamdem::parallel::threads::run_ranks;
-use foamdem::parallel::{Communicator, DecomposedDem, Single};
+use foamdem::parallel::{Communicator, DecomposedDem, DemSettings, Single};
 use foamdem::scene::{self, Scene};
 use std::path::Path;
 
@@ -36,8 +36,13 @@ fn serial(s: &Scene, steps: usize) -> Dem {
 }
 
 /// The scene's particles decomposed over the processes of `comm`.
+/// The DEM settings of scene `s`, as every process builds its DEM with them.
+fn settings(s: &Scene) -> DemSettings {
+    DemSettings { domain: s.domain.clone(), contact: s.contact, dt: s.dem_step, gravity: s.gravity, skin: s.skin }
+}
+
 fn start<'c, C: Communicator>(comm: &'c C, s: &Scene) -> Result<DecomposedDem<'c, C>, String> {
-    DecomposedDem::new(comm, s.build_particles().unwrap(), s.domain.clone(), s.contact, s.dem_step, s.gravity, s.skin)
+    DecomposedDem::new(comm, s.build_particles().unwrap(), settings(s))
 }
 
 fn decomposed<C: Communicator>(
@@ -169,9 +174,7 @@ fn a_state_written_by_two_processes_continues_on_three_and_on_one() {
     assert!(!state.springs.is_empty(), "a frictional gas has springs to carry");
     for n in [3, 1] {
         let out = run_ranks(n, |c| {
-            let mut d =
-                DecomposedDem::from_state(c, &state, s.domain.clone(), s.contact, s.dem_step, s.gravity, s.skin)
-                    .unwrap();
+            let mut d = DecomposedDem::from_state(c, &state, settings(&s)).unwrap();
             for _ in half..STEPS {
                 d.step();
             }

@@ -52,18 +52,23 @@ pub struct DecomposedDem<'c, C: Communicator> {
     pub traffic: Traffic,
 }
 
+/// What every process's DEM is built with (the resolved scene's, the same on every rank).
+#[derive(Clone, Debug)]
+pub struct DemSettings {
+    pub domain: Domain,
+    pub contact: ContactParams,
+    /// DEM step (s)
+    pub dt: f64,
+    pub gravity: Vector3<f64>,
+    /// Verlet skin (m)
+    pub skin: f64,
+}
+
 impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// Every process passes the same `all` particles (the scene builds them identically
     /// everywhere) and keeps those of its slab.
-    pub fn new(
-        comm: &'c C,
-        mut all: Particles,
-        domain: Domain,
-        params: ContactParams,
-        dt: f64,
-        gravity: Vector3<f64>,
-        skin: f64,
-    ) -> Result<Self, String> {
+    pub fn new(comm: &'c C, mut all: Particles, settings: DemSettings) -> Result<Self, String> {
+        let DemSettings { domain, contact: params, dt, gravity, skin } = settings;
         let r_max = all.radius.iter().cloned().fold(0.0, f64::max);
         let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;
         for x in all.position.iter_mut() {
@@ -386,15 +391,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// processes of `comm`: each keeps the particles of its slab, takes its ghosts, and
     /// builds its list with the springs of the state.
     #[allow(clippy::too_many_arguments)]
-    pub fn from_state(
-        comm: &'c C,
-        state: &DecomposedState,
-        domain: Domain,
-        params: ContactParams,
-        dt: f64,
-        gravity: Vector3<f64>,
-        skin: f64,
-    ) -> Result<Self, String> {
+    pub fn from_state(comm: &'c C, state: &DecomposedState, settings: DemSettings) -> Result<Self, String> {
+        let DemSettings { domain, contact: params, dt, gravity, skin } = settings;
         let all = &state.particles;
         let r_max = all.radius.iter().cloned().fold(0.0, f64::max);
         let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;

@@ -4,7 +4,7 @@
 
 use super::{DryTotals, RunSummary, SERIES_COLUMNS};
 use crate::io::{self, series::Series};
-use crate::parallel::{Communicator, DecomposedDem, DecomposedState, Traffic};
+use crate::parallel::{Communicator, DecomposedDem, DecomposedState, DemSettings, Traffic};
 use crate::scene::Scene;
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
@@ -129,11 +129,16 @@ pub fn run_dry<C: Communicator>(
         return Err(setup.err().unwrap_or_else(|| anyhow::anyhow!("rank 0 could not take the output directory")));
     }
     let lock = setup.unwrap_or(None);
-    let (domain, contact, dt, g, skin) =
-        (scene.domain.clone(), scene.contact, scene.dem_step, scene.gravity, scene.skin);
+    let settings = DemSettings {
+        domain: scene.domain.clone(),
+        contact: scene.contact,
+        dt: scene.dem_step,
+        gravity: scene.gravity,
+        skin: scene.skin,
+    };
     let mut d = match &resume {
-        Some(c) => DecomposedDem::from_state(comm, &c.state, domain, contact, dt, g, skin),
-        None => DecomposedDem::new(comm, scene.build_particles()?, domain, contact, dt, g, skin),
+        Some(c) => DecomposedDem::from_state(comm, &c.state, settings),
+        None => DecomposedDem::new(comm, scene.build_particles()?, settings),
     }
     .map_err(anyhow::Error::msg)?;
     let start_totals = d.totals();

@@ -188,6 +188,9 @@ enum Command {
         /// pooled bins with fewer samples are marked sparse and not fitted
         #[arg(long, default_value_t = 100)]
         min_samples: u64,
+        /// leave out a run's bin whose normalised drag has a larger standard error
+        #[arg(long)]
+        max_error: Option<f64>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -880,8 +883,8 @@ fn main() -> ExitCode {
                 }
             })
             .map_err(Failure::Input),
-        Command::FilterPool { run_dirs, widths, min_samples, out } => {
-            post::pool::pool(&run_dirs, widths.as_deref(), min_samples)
+        Command::FilterPool { run_dirs, widths, min_samples, max_error, out } => {
+            post::pool::pool(&run_dirs, widths.as_deref(), min_samples, max_error)
                 .and_then(|r| post::pool::write(&r, &out).map(|files| (r, files)))
                 .map(|(r, files)| {
                     for f in &r.filters {

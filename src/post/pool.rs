@@ -147,7 +147,8 @@ pub struct PooledRun {
     pub law: String,
     /// its populated bins, over the filters pooled
     pub bins: usize,
-    /// populated bins whose estimators did not give the sums back (left out)
+    /// populated bins left out: their estimators did not give the sums back, or their
+    /// normalised drag's error was above the limit asked for
     pub bins_left_out: usize,
 }
 
@@ -167,6 +168,8 @@ pub struct PoolReport {
     pub law: String,
     pub length_scale: f64,
     pub terminal_velocity: f64,
+    /// a run's bins with a larger normalised-drag error were left out (None: none were)
+    pub max_error: Option<f64>,
     pub runs: Vec<PooledRun>,
     pub filters: Vec<PooledFilter>,
     pub fit: Vec<BinFit>,
@@ -174,10 +177,20 @@ pub struct PoolReport {
     pub fitted_coefficients: Option<RadlSundaresanCoefficients>,
 }
 
-/// Pool the runs' tables for the filter widths (d) they share, or those of `widths`.
-pub fn pool(runs: &[PathBuf], widths: Option<&[f64]>, min_samples: u64) -> Result<PoolReport, String> {
+/// Pool the runs' tables for the filter widths (d) they share, or those of `widths`; a
+/// run's bin whose normalised drag has a standard error above `max_error` is left out (and
+/// counted in its `bins_left_out`).
+pub fn pool(
+    runs: &[PathBuf],
+    widths: Option<&[f64]>,
+    min_samples: u64,
+    max_error: Option<f64>,
+) -> Result<PoolReport, String> {
     if runs.len() < 2 {
         return Err("filter-pool: give at least two run folders".into());
+    }
+    if let Some(m) = max_error.filter(|m| m.is_nan() || *m <= 0.0) {
+        return Err(format!("filter-pool --max-error {m}: must be a standard error > 0"));
     }
     let mut read = Vec::new();
     for r in runs {
@@ -260,7 +273,8 @@ pub fn pool(runs: &[PathBuf], widths: Option<&[f64]>, min_samples: u64) -> Resul
                     continue;
                 }
                 runs_out[ri].bins += 1;
-                match Sums::of(b) {
+                let too_uncertain = max_error.is_some_and(|m| b.normalised_drag_uncertainty.is_some_and(|e| e > m));
+                match Sums::of(b).filter(|_| !too_uncertain) {
                     Some(sums) => p.2.add(&sums),
                     None => runs_out[ri].bins_left_out += 1,
                 }
@@ -287,6 +301,7 @@ pub fn pool(runs: &[PathBuf], widths: Option<&[f64]>, min_samples: u64) -> Resul
         law: first.law.clone(),
         length_scale: first.length_scale,
         terminal_velocity: first.terminal_velocity,
+        max_error,
         runs: runs_out,
         filters,
         fit: fits,
@@ -515,7 +530,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let a = run(dir.path(), "a", 0.05, vec![bin(100, 0.04, 20.0, 50.0, 200.0, 0.001, 0.02)], 10.0);
         let b = run(dir.path(), "b", 0.10, vec![bin(300, 0.06, 90.0, 240.0, 300.0, 0.002, 0.01)], 10.02);
-        let r = pool(&[a.clone(), b.clone()], None, 100).unwrap();
+        let r = pool(&[a.clone(), b.clone()], None, 100, None).unwrap();
         let p = &r.filters[0].result.bins[0];
         approx::assert_relative_eq!(p.phi_mean, 0.055, max_relative = 1e-14);
         approx::assert_relative_eq!(p.slip_mean, 0.275, max_relative = 1e-14);
@@ -526,10 +541,15 @@ mod tests {
         approx::assert_relative_eq!(p.slip_uncertainty, 0.37f64.sqrt() / 400.0, max_relative = 1e-12);
         assert_eq!((p.count, r.runs[0].bins, r.runs[1].bins), (400, 1, 1));
         let c = run(dir.path(), "c", 0.1, vec![bin(10, 0.05, 1.0, 1.0, 1.0, 0.0, 0.0)], 16.7);
-        let e = pool(&[a.clone(), c], None, 100).unwrap_err();
+        let e = pool(&[a.clone(), c], None, 100, None).unwrap_err();
         assert!(e.contains("share no filter width"), "{e}");
-        let e = pool(&[a, b], Some(&[16.7]), 100).unwrap_err();
+        let e = pool(&[a.clone(), b.clone()], Some(&[16.7]), 100, None).unwrap_err();
         assert!(e.contains("no filter 16.7 d wide"), "{e}");
+        // with an error limit of 0.015 run A's bin (error 0.02) is left out: B's 0.8 alone
+        let r = pool(&[a, b], None, 100, Some(0.015)).unwrap();
+        let p = &r.filters[0].result.bins[0];
+        approx::assert_relative_eq!(p.normalised_drag, 0.8, max_relative = 1e-14);
+        assert_eq!((p.count, r.runs[0].bins_left_out, r.runs[1].bins_left_out), (300, 1, 0));
     }
 
     /// The critical phi: normalised drag 1.05, 0.6, 0.8, 0.95, 1.15 at phi 0.01-0.05 rises

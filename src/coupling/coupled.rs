@@ -413,7 +413,6 @@ impl CoupledSimulation {
             for (b, pull) in pull.chunks_mut(GAS_BLOCK).enumerate() {
                 let r = b * GAS_BLOCK..b * GAS_BLOCK + pull.len();
                 let block = ParticlesAt {
-                    first: at.first + r.start,
                     position: &at.position[r.clone()],
                     velocity: &at.velocity[r.clone()],
                     radius: &at.radius[r.clone()],
@@ -724,7 +723,6 @@ fn evaluate_block<const BLOCK: usize>(
 /// The particles `range` of `p` as an evaluation reads them.
 fn particles_at<'a>(p: &'a crate::dem::Particles, range: std::ops::Range<usize>) -> ParticlesAt<'a> {
     ParticlesAt {
-        first: range.start,
         position: &p.position_next[range.clone()],
         velocity: &p.velocity[range.clone()],
         radius: &p.radius[range.clone()],

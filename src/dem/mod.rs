@@ -90,10 +90,9 @@ impl GasPull {
     }
 }
 
-/// The particles a gas evaluation reads: slots `first..first + position.len()`, at the
-/// positions where the next forces act and with their leapfrog velocities.
+/// The particles a gas evaluation reads (a run of slots), at the positions where the next
+/// forces act and with their leapfrog velocities.
 pub struct ParticlesAt<'a> {
-    pub first: usize,
     pub position: &'a [Vector3<f64>],
     pub velocity: &'a [Vector3<f64>],
     pub radius: &'a [f64],
@@ -527,7 +526,6 @@ impl Dem {
                     // SAFETY: as said; the step's integrations are past the barrier above
                     let at = unsafe {
                         ParticlesAt {
-                            first: own.start,
                             position: cells::values(&position[own.clone()]),
                             velocity: cells::values(&velocity[own.clone()]),
                             radius: &radius[own.clone()],
@@ -599,7 +597,6 @@ impl Dem {
             pull.par_chunks_mut(4096).enumerate().for_each(|(b, pull)| {
                 let own = b * 4096..b * 4096 + pull.len();
                 let at = ParticlesAt {
-                    first: own.start,
                     position: &p.position_next[own.clone()],
                     velocity: &p.velocity[own.clone()],
                     radius: &p.radius[own.clone()],

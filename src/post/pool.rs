@@ -15,6 +15,8 @@
 
 use super::fit::{self, BinFit};
 use super::plot::{Plot, Series, Style};
+use super::report::BinRow;
+use super::statistics::BinSums;
 use super::{BinResult, FilterResult};
 use crate::drag::filtered::{RadlSundaresan, RadlSundaresanCoefficients, RadlSundaresanVariant};
 use serde::{Deserialize, Serialize};
@@ -59,14 +61,7 @@ struct RunBin {
 /// The sums behind one run's bin, and its errors with their weights.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct Sums {
-    count: f64,
-    phi: f64,
-    slip: f64,
-    slip_sq: f64,
-    force: f64,
-    micro_force: f64,
-    ratio: f64,
-    ratio_sq: f64,
+    sums: BinSums,
     /// sum of (count x slip error)^2 and of (micro force x drag error)^2
     slip_var: f64,
     drag_var: f64,
@@ -91,8 +86,8 @@ impl Sums {
         // an error a run could not estimate (too few blocks) stays undefined in the pool
         let (slip_err, drag_err) =
             (b.slip_uncertainty.unwrap_or(f64::NAN), b.normalised_drag_uncertainty.unwrap_or(f64::NAN));
-        Some(Self {
-            count: n,
+        let sums = BinSums {
+            count: b.count,
             phi: phi * n,
             slip: slip * n,
             slip_sq: (slip_std * slip_std + slip * slip) * n,
@@ -100,41 +95,34 @@ impl Sums {
             micro_force,
             ratio: ratio * n,
             ratio_sq: (ratio_std * ratio_std + ratio * ratio) * n,
-            slip_var: (n * slip_err).powi(2),
-            drag_var: (micro_force * drag_err).powi(2),
-        })
+        };
+        Some(Self { sums, slip_var: (n * slip_err).powi(2), drag_var: (micro_force * drag_err).powi(2) })
     }
 
     fn add(&mut self, o: &Self) {
-        self.count += o.count;
-        self.phi += o.phi;
-        self.slip += o.slip;
-        self.slip_sq += o.slip_sq;
-        self.force += o.force;
-        self.micro_force += o.micro_force;
-        self.ratio += o.ratio;
-        self.ratio_sq += o.ratio_sq;
+        self.sums.merge(&o.sums);
         self.slip_var += o.slip_var;
         self.drag_var += o.drag_var;
     }
 
     fn result(&self, lo: f64, hi: f64, min_samples: u64) -> BinResult {
-        let n = self.count;
-        let (slip_mean, ratio_mean) = (self.slip / n, self.ratio / n);
+        let t = &self.sums;
+        let n = t.count as f64;
+        let (slip_mean, ratio_mean) = (t.slip / n, t.ratio / n);
         BinResult {
             phi_lo: lo,
             phi_hi: hi,
-            count: n as u64,
-            sparse: (n as u64) < min_samples,
-            phi_mean: self.phi / n,
+            count: t.count,
+            sparse: t.count < min_samples,
+            phi_mean: t.phi / n,
             slip_mean,
-            slip_std: (self.slip_sq / n - slip_mean * slip_mean).max(0.0).sqrt(),
+            slip_std: (t.slip_sq / n - slip_mean * slip_mean).max(0.0).sqrt(),
             slip_uncertainty: self.slip_var.sqrt() / n,
-            filtered_beta: self.force / self.slip,
-            normalised_drag: self.force / self.micro_force,
-            normalised_drag_uncertainty: self.drag_var.sqrt() / self.micro_force,
+            filtered_beta: t.force / t.slip,
+            normalised_drag: t.force / t.micro_force,
+            normalised_drag_uncertainty: self.drag_var.sqrt() / t.micro_force,
             mean_ratio: ratio_mean,
-            ratio_std: (self.ratio_sq / n - ratio_mean * ratio_mean).max(0.0).sqrt(),
+            ratio_std: (t.ratio_sq / n - ratio_mean * ratio_mean).max(0.0).sqrt(),
         }
     }
 }
@@ -283,7 +271,7 @@ pub fn pool(
         let bins: Vec<BinResult> = pooled
             .unwrap_or_default()
             .iter()
-            .map(|(lo, hi, s)| if s.count > 0.0 { s.result(*lo, *hi, min_samples) } else { empty_bin(*lo, *hi) })
+            .map(|(lo, hi, s)| if s.sums.count > 0 { s.result(*lo, *hi, min_samples) } else { empty_bin(*lo, *hi) })
             .collect();
         let result =
             FilterResult { width, width_cells: f64::NAN, width_diameters: w, out_of_range: 0, undefined: 0, bins };
@@ -352,27 +340,6 @@ fn label(width_diameters: f64) -> String {
     format!("{}d", n.trim_end_matches('0').trim_end_matches('.'))
 }
 
-/// One row of bins_<W>d.csv: the columns of a run's table, then the curves.
-#[derive(Serialize)]
-struct BinRow {
-    phi_lo: f64,
-    phi_hi: f64,
-    count: u64,
-    sparse: u8,
-    phi_mean: f64,
-    slip_mean: f64,
-    slip_std: f64,
-    slip_uncertainty: f64,
-    filtered_beta: f64,
-    normalised_drag: f64,
-    normalised_drag_uncertainty: f64,
-    mean_ratio: f64,
-    ratio_std: f64,
-    /// 1 - H of the fit and of the published Radl-Sundaresan correction at the bin's phi
-    fitted: f64,
-    published_radl_sundaresan: f64,
-}
-
 /// Writes summary.json (which runs were pooled, every bin, the critical phi per filter),
 /// bins_<W>d.csv, fit.csv, fitted_radl_sundaresan.json and drag.{png,svg} and
 /// slip.{png,svg} into `out`; returns the files written.
@@ -397,23 +364,8 @@ pub fn write(report: &PoolReport, out: &Path) -> Result<Vec<PathBuf>, String> {
         let (fitted, publ) = (curve(f, report.fitted_coefficients.as_ref()), curve(f, Some(&published)).unwrap());
         let rows = f.result.bins.iter().map(|b| {
             let phi = if b.phi_mean.is_finite() { b.phi_mean } else { 0.5 * (b.phi_lo + b.phi_hi) };
-            BinRow {
-                phi_lo: b.phi_lo,
-                phi_hi: b.phi_hi,
-                count: b.count,
-                sparse: b.sparse as u8,
-                phi_mean: b.phi_mean,
-                slip_mean: b.slip_mean,
-                slip_std: b.slip_std,
-                slip_uncertainty: b.slip_uncertainty,
-                filtered_beta: b.filtered_beta,
-                normalised_drag: b.normalised_drag,
-                normalised_drag_uncertainty: b.normalised_drag_uncertainty,
-                mean_ratio: b.mean_ratio,
-                ratio_std: b.ratio_std,
-                fitted: fitted.as_ref().map_or(f64::NAN, |r| 1.0 - r.h_total(phi)),
-                published_radl_sundaresan: 1.0 - publ.h_total(phi),
-            }
+            let fit = fitted.as_ref().map_or(f64::NAN, |r| 1.0 - r.h_total(phi));
+            BinRow::new(b, Some(fit), 1.0 - publ.h_total(phi))
         });
         let t = crate::io::series::records_to_csv(rows)?;
         let p = out.join(format!("bins_{}.csv", label(f.width_diameters)));

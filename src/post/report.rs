@@ -3,7 +3,7 @@
 
 use super::fit::{self, BinFit};
 use super::plot::{Plot, Series, Style};
-use super::{block_ratio, estimate, Accumulated, FilterResult};
+use super::{block_ratio, estimate, Accumulated, BinResult, FilterResult};
 use crate::drag::filtered::{RadlSundaresan, RadlSundaresanCoefficients, RadlSundaresanVariant};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -124,9 +124,10 @@ pub fn label(f: &FilterResult) -> String {
     format!("{}cells", n.trim_end_matches('0').trim_end_matches('.'))
 }
 
-/// One row of bins_<filter>.csv (the columns are the field names; docs/filtered.md).
+/// One row of bins_<filter>.csv (the columns are the field names; docs/filtered.md), and
+/// of `foamdem filter-pool`'s bins_<W>d.csv, which adds the fit's value.
 #[derive(Serialize)]
-struct BinRow {
+pub(super) struct BinRow {
     phi_lo: f64,
     phi_hi: f64,
     count: u64,
@@ -141,8 +142,33 @@ struct BinRow {
     normalised_drag_uncertainty: f64,
     mean_ratio: f64,
     ratio_std: f64,
-    /// 1 - H of the published Radl-Sundaresan fit at the bin centre
+    /// 1 - H of a fit at the bin (a pool's own; no column without one)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fitted: Option<f64>,
+    /// 1 - H of the published Radl-Sundaresan fit at the bin
     published_radl_sundaresan: f64,
+}
+
+impl BinRow {
+    pub(super) fn new(b: &BinResult, fitted: Option<f64>, published_radl_sundaresan: f64) -> Self {
+        Self {
+            phi_lo: b.phi_lo,
+            phi_hi: b.phi_hi,
+            count: b.count,
+            sparse: b.sparse as u8,
+            phi_mean: b.phi_mean,
+            slip_mean: b.slip_mean,
+            slip_std: b.slip_std,
+            slip_uncertainty: b.slip_uncertainty,
+            filtered_beta: b.filtered_beta,
+            normalised_drag: b.normalised_drag,
+            normalised_drag_uncertainty: b.normalised_drag_uncertainty,
+            mean_ratio: b.mean_ratio,
+            ratio_std: b.ratio_std,
+            fitted,
+            published_radl_sundaresan,
+        }
+    }
 }
 
 /// One row of fit.csv.
@@ -171,22 +197,7 @@ pub fn write(report: &FilterReport, acc: &Accumulated, out: &Path) -> Result<Vec
     files.push(summary);
     for f in &report.filters {
         let rs = published(report, f.width, acc.diameter);
-        let rows = f.bins.iter().map(|b| BinRow {
-            phi_lo: b.phi_lo,
-            phi_hi: b.phi_hi,
-            count: b.count,
-            sparse: b.sparse as u8,
-            phi_mean: b.phi_mean,
-            slip_mean: b.slip_mean,
-            slip_std: b.slip_std,
-            slip_uncertainty: b.slip_uncertainty,
-            filtered_beta: b.filtered_beta,
-            normalised_drag: b.normalised_drag,
-            normalised_drag_uncertainty: b.normalised_drag_uncertainty,
-            mean_ratio: b.mean_ratio,
-            ratio_std: b.ratio_std,
-            published_radl_sundaresan: 1.0 - rs.h_total(0.5 * (b.phi_lo + b.phi_hi)),
-        });
+        let rows = f.bins.iter().map(|b| BinRow::new(b, None, 1.0 - rs.h_total(0.5 * (b.phi_lo + b.phi_hi))));
         let t = crate::io::series::records_to_csv(rows)?;
         let p = out.join(format!("bins_{}.csv", label(f)));
         crate::io::atomic::write(&p, &t).map_err(|e| io(&p, e))?;

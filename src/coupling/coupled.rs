@@ -208,7 +208,7 @@ impl CoupledSimulation {
         sim.gas_table_stale = true;
         // the first half kick of the leapfrog with the drag in it, at x^0 and v^0
         sim.dem.rewind_to_start();
-        sim.gas_at_particles();
+        sim.evaluate_gas(true, 0.5 * sim.dem.dt);
         let forces = FluidForces { pull: &sim.gas_pull, extra_force: None, torque: None };
         sim.dem.restart_leapfrog(&forces);
         sim.gas_at_particles();
@@ -356,14 +356,16 @@ impl CoupledSimulation {
     /// in one parallel pass (one trilinear stencil per particle for u, grad p and eps, read
     /// from the packed corner table of the current gas).
     fn gas_at_particles(&mut self) {
-        self.evaluate_gas(true);
+        self.evaluate_gas(true, self.dem.dt);
     }
 
     /// The gas at the particles and beta: with `values` into the per-particle u, grad p and
     /// beta that the momentum exchange, snapshots and checkpoints read, as well as into the
     /// substeps' view of them; without, only into the latter (the evaluations inside a
     /// fluid step that a later one overwrites before anything else reads them).
-    fn evaluate_gas(&mut self, values: bool) {
+    /// `kick` is the velocity step the pulls are formed for (the DEM step but for the first
+    /// half kick).
+    fn evaluate_gas(&mut self, values: bool, kick: f64) {
         use rayon::prelude::*;
         let grid = self.fluid.grid();
         if self.gas_table_stale {
@@ -390,12 +392,12 @@ impl CoupledSimulation {
                 .for_each(|((((b, pull), u), gp), beta)| {
                     let at = particles_at(p, range(b, pull.len()));
                     let out = GasAtParticles { values: Some((u, gp, beta)), pull };
-                    evaluate_block::<GAS_BLOCK>(&at, out, table, grid, law, gas)
+                    evaluate_block::<GAS_BLOCK>(&at, out, table, grid, law, gas, kick)
                 });
         } else {
             blocks.for_each(|(b, pull)| {
                 let at = particles_at(p, range(b, pull.len()));
-                evaluate_block::<GAS_BLOCK>(&at, GasAtParticles { values: None, pull }, table, grid, law, gas)
+                evaluate_block::<GAS_BLOCK>(&at, GasAtParticles { values: None, pull }, table, grid, law, gas, kick)
             });
         }
     }
@@ -405,7 +407,7 @@ impl CoupledSimulation {
     /// number taken.
     fn substeps_refreshing(&mut self, k: usize, end: usize) -> usize {
         let grid = self.fluid.grid();
-        let (table, law, gas) = (&self.gas_table, self.law.as_ref(), &self.gas);
+        let (table, law, gas, kick) = (&self.gas_table, self.law.as_ref(), &self.gas, self.dem.dt);
         // thread-seconds spent evaluating, for the time split
         let nanos = std::sync::atomic::AtomicU64::new(0);
         let evaluate = |at: &ParticlesAt, pull: &mut [GasPull]| {
@@ -418,7 +420,7 @@ impl CoupledSimulation {
                     radius: &at.radius[r.clone()],
                     inv_mass: &at.inv_mass[r],
                 };
-                evaluate_block::<GAS_BLOCK>(&block, GasAtParticles { values: None, pull }, table, grid, law, gas);
+                evaluate_block::<GAS_BLOCK>(&block, GasAtParticles { values: None, pull }, table, grid, law, gas, kick);
             }
             nanos.fetch_add(t.elapsed().as_nanos() as u64, std::sync::atomic::Ordering::Relaxed);
         };
@@ -448,6 +450,7 @@ impl CoupledSimulation {
                     self.beta[i],
                     p.radius[i],
                     p.inv_mass[i],
+                    self.dem.dt,
                 )
             })
             .collect();
@@ -611,7 +614,7 @@ impl CoupledSimulation {
             if k % self.drag_update_interval == 0 {
                 // the values the step's end reads are the last evaluation's; the optional
                 // forces read them at every substep
-                self.evaluate_gas(one_at_a_time || k + self.drag_update_interval >= self.substeps);
+                self.evaluate_gas(one_at_a_time || k + self.drag_update_interval >= self.substeps, self.dem.dt);
             } else if let Some(order) = reordered {
                 self.carry_gas_values(&order);
             }
@@ -696,6 +699,7 @@ fn evaluate_block<const BLOCK: usize>(
     grid: &Grid,
     law: &dyn DragLaw,
     gas: &Fluid,
+    kick: f64,
 ) {
     let m = out.pull.len();
     debug_assert!(m <= BLOCK && at.position.len() == m);
@@ -711,7 +715,7 @@ fn evaluate_block<const BLOCK: usize>(
     }
     law.beta_many(&phi[..m], &slip[..m], &diameter[..m], gas, &mut beta[..m]);
     for k in 0..m {
-        out.pull[k] = GasPull::new(u[k], gp[k], beta[k], at.radius[k], at.inv_mass[k]);
+        out.pull[k] = GasPull::new(u[k], gp[k], beta[k], at.radius[k], at.inv_mass[k], kick);
     }
     if let Some((u_out, gp_out, beta_out)) = out.values {
         u_out.copy_from_slice(&u[..m]);

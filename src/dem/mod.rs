@@ -63,30 +63,42 @@ pub struct FluidForces<'a> {
     pub torque: Option<&'a [Vector3<f64>]>,
 }
 
-/// What the frozen gas does to one particle over the substeps up to its next evaluation:
-/// the drag relaxation rate beta/rho_p (1/s) and the gas acceleration
-/// beta u/rho_p - grad p/rho_p (m/s^2), so the substep reads 32 bytes per particle instead
-/// of u, grad p, beta, radius and mass (72) and does not redo their arithmetic. The
-/// products are the ones the substep formed before, in the same order, so the results are
-/// bitwise the same.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// What the frozen gas does to one particle over the substeps up to its next evaluation,
+/// for the velocity step `kick` it was formed for (the DEM step; half of it for the first
+/// half kick of [`Dem::restart_leapfrog`]): the gas acceleration
+/// beta u/rho_p - grad p/rho_p (m/s^2) and the implicit drag's damping factor
+/// 1/(1 + kick beta/rho_p). The substep reads 32 bytes per particle instead of u, grad p,
+/// beta, radius and mass (72), and multiplies by the damping instead of dividing (a
+/// division per coordinate was the substep's costliest instruction): the update differs
+/// from the division by at most one rounding of the velocity.
+#[derive(Clone, Copy, Debug, PartialEq)]
 #[repr(C, align(32))]
 pub struct GasPull {
     /// beta u/rho_p - grad p/rho_p (m/s^2)
     pub acceleration: Vector3<f64>,
-    /// beta/rho_p (1/s)
-    pub rate: f64,
+    /// 1/(1 + kick beta/rho_p)
+    pub damping: f64,
 }
 
 impl GasPull {
     /// From the gas velocity `u` (m/s), the pressure gradient `grad_p` (Pa/m) and beta
-    /// (kg m^-3 s^-1) at a particle of radius `radius` (m) and inverse mass `inv_mass`.
+    /// (kg m^-3 s^-1) at a particle of radius `radius` (m) and inverse mass `inv_mass`, for
+    /// velocity steps of `kick` (s).
     #[inline]
-    pub fn new(u: Vector3<f64>, grad_p: Vector3<f64>, beta: f64, radius: f64, inv_mass: f64) -> Self {
+    pub fn new(u: Vector3<f64>, grad_p: Vector3<f64>, beta: f64, radius: f64, inv_mass: f64, kick: f64) -> Self {
         // 1/rho_p = V/m
         let volume_over_mass = 4.0 / 3.0 * std::f64::consts::PI * radius * radius * radius * inv_mass;
         let rate = beta * volume_over_mass;
-        Self { acceleration: u * rate - grad_p * volume_over_mass, rate }
+        Self { acceleration: u * rate - grad_p * volume_over_mass, damping: 1.0 / (1.0 + kick * rate) }
+    }
+
+    /// No gas: no acceleration, no damping.
+    pub const NONE: GasPull = GasPull { acceleration: Vector3::new(0.0, 0.0, 0.0), damping: 1.0 };
+}
+
+impl Default for GasPull {
+    fn default() -> Self {
+        Self::NONE
     }
 }
 

@@ -582,7 +582,7 @@ pub(super) fn integrate_pass<'c, const PX: bool, const PY: bool, const PZ: bool,
             let pull = &pull_c[local];
             let extra = extra_c.map(|e| e[local] * im_c[local]).unwrap_or_else(Vector3::zeros);
             let v = vel_c[local].get() + dv[local] + gravity_kick;
-            let v = (v + (pull.acceleration + extra) * kick) / (1.0 + kick * pull.rate);
+            let v = (v + (pull.acceleration + extra) * kick) * pull.damping;
             v_out[local].set(v);
             x_out[local].set(pos_c[local].get() + v * step.drift_dt);
             // a compare, not f64::max (whose NaN handling made this a serial chain, 13% of

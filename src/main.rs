@@ -486,6 +486,11 @@ fn run_decomposed(a: RunArgs) -> Outcome {
             None => (load_scene(&a.scene, &a.set)?, None),
         };
         s.check_output_directory()?;
+        if s.coupling.is_some() {
+            if let Some(why) = pipeline::decomposed_coupled::refusal(&s) {
+                return Err(Failure::Input(why));
+            }
+        }
         Ok((s, resume))
     })();
     let code = prepared.as_ref().err().map_or(0, Failure::exit_code);
@@ -504,10 +509,17 @@ fn run_decomposed(a: RunArgs) -> Outcome {
     if rank == 0 && !a.json {
         print!("{}", s.summary());
     }
+    if rank == 0 && s.coupling.is_some() && !a.json {
+        println!("note         a coupled run over processes writes no checkpoints yet (docs/parallel.md)");
+    }
     // from here on the processes wait for each other: one that fails stops them all
-    match pipeline::decomposed::run_dry(&s, &comm, resume) {
-        Ok(Some(summary)) => emit(&summary, a.json),
-        Ok(None) => {}
+    let outcome = if s.coupling.is_some() {
+        pipeline::decomposed_coupled::run(&s, &comm).map(|r| r.map(|summary| emit(&summary, a.json)))
+    } else {
+        pipeline::decomposed::run_dry(&s, &comm, resume).map(|r| r.map(|summary| emit(&summary, a.json)))
+    };
+    match outcome {
+        Ok(_) => {}
         Err(e) => {
             let f = Failure::of_run(e);
             if let Failure::Input(m) | Failure::Run(m) = &f {

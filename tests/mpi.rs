@@ -192,3 +192,110 @@ fn a_checkpoint_written_on_two_processes_is_resumed_on_three() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("mpirun -np N foamdem run"), "{err}");
 }
+
+/// The embedded default (four-way coupled, native gas) for 0.3 t* with the in-run filtered
+/// statistics from the start.
+fn coupled_args(out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = [
+        "run",
+        "--quiet",
+        "--threads",
+        "1",
+        "--set",
+        "time.duration_tstar=0.3",
+        "--set",
+        "output.series_interval=1e-4",
+        "--set",
+        "output.snapshot_interval=1e-3",
+        "--set",
+        "filter.interval=2e-4",
+        "--set",
+        "filter.from_tstar=0",
+        "--set",
+        "filter.filters=[\"3\", \"5\"]",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    v.extend(extra.iter().map(|s| s.to_string()));
+    v.extend(["--set".to_string(), format!("output.directory={:?}", out.display().to_string())]);
+    v
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn a_coupled_run_over_two_and_three_processes_writes_the_serial_outputs() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let serial = dir.path().join("serial");
+    let out = Command::new(BIN).args(coupled_args(&serial, &[])).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let path = serial.join("series.csv");
+    let reference = NumericTable::read(&path).unwrap();
+    let col = |name: &str| reference.column(name, &path).unwrap();
+    let bins = |d: &Path| NumericTable::read(&d.join("filter/bins_3cells.csv")).unwrap();
+    let reference_bins = bins(&serial);
+    let snapshots = |d: &Path| {
+        std::fs::read_dir(d)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "fdsnap"))
+            .count()
+    };
+    for n in [2, 3] {
+        let run = dir.path().join(format!("np{n}"));
+        let out = mpirun(n, &coupled_args(&run, &[]));
+        assert!(out.status.success(), "{n} processes: {}", String::from_utf8_lossy(&out.stderr));
+        let p = run.join("series.csv");
+        let got = NumericTable::read(&p).unwrap();
+        assert_eq!(got.header, reference.header);
+        assert_eq!(got.rows.len(), reference.rows.len(), "{n} processes: rows");
+        // the particles move as in the serial run to round-off (tests/parallel.rs); the
+        // sums differ by the order of the processes' parts
+        for (a, b) in reference.rows.iter().zip(&got.rows) {
+            assert_eq!(a[col("time")], b[col("time")], "{n} processes: the same fluid steps");
+            let scale = ["slip_x", "slip_y", "slip_z"].iter().fold(0.0f64, |m, c| m.max(a[col(c)].abs()));
+            for c in ["slip_x", "slip_y", "slip_z", "particle_velocity_y", "gas_velocity_y"] {
+                let (x, y) = (a[col(c)], b[col(c)]);
+                assert!((x - y).abs() <= 1e-8 * scale, "{n} processes, t = {}: {c} {x} vs {y}", a[0]);
+            }
+            for c in ["void_fraction_variance", "coordination_number"] {
+                let (x, y) = (a[col(c)], b[col(c)]);
+                assert!((x - y).abs() <= 1e-8 * x.abs().max(1e-30), "{n} processes, t = {}: {c} {x} vs {y}", a[0]);
+            }
+        }
+        assert_eq!(snapshots(&run), snapshots(&serial), "{n} processes: snapshots");
+        assert!(snapshots(&run) >= 3);
+        // the in-run filtered statistics from the gathered particles: the same samples
+        let (a, b) = (&reference_bins, bins(&run));
+        let c = |name: &str| a.header.iter().position(|h| h == name).unwrap();
+        assert_eq!(a.rows.len(), b.rows.len());
+        let mut filled = 0;
+        for (x, y) in a.rows.iter().zip(&b.rows) {
+            assert_eq!(x[c("count")], y[c("count")], "{n} processes: bin at phi {}", x[0]);
+            if x[c("count")] > 0.0 {
+                filled += 1;
+                let (u, v) = (x[c("normalised_drag")], y[c("normalised_drag")]);
+                assert!(
+                    (u - v).abs() <= 1e-9 * u.abs(),
+                    "{n} processes, bin at phi {}: normalised drag {u} vs {v}",
+                    x[0]
+                );
+            }
+        }
+        assert!(filled >= 3, "{filled} filled bins");
+    }
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn a_coupled_scene_with_what_processes_cannot_do_yet_is_refused_once() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("torque");
+    let out = mpirun(2, &coupled_args(&run, &["--set", "coupling.hydrodynamic_torque=true"]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.matches("coupling.hydrodynamic_torque").count(), 1, "said once, by rank 0: {err}");
+    assert!(err.contains("not supported over several processes"), "{err}");
+    assert!(!run.exists(), "nothing written");
+}

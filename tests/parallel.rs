@@ -191,3 +191,103 @@ fn a_state_written_by_two_processes_continues_on_three_and_on_one() {
         assert_eq!(totals.stats.pair_contacts, dem.stats.pair_contacts);
     }
 }
+
+/// A small four-way coupled box (the embedded default's physics in 20 x 80 x 20 d, 6 x 24 x
+/// 6 cells, about 3,000 particles) with a granular temperature, so that the lists rebuild
+/// and particles migrate between slabs while the gas acts on them.
+fn coupled_box() -> Scene {
+    let text = std::fs::read_to_string("scenes/default.toml").unwrap();
+    let set: Vec<String> = [
+        "domain.size_in_diameters=[20.0, 80.0, 20.0]",
+        "particles.velocity=\"random\"",
+        "particles.temperature=0.01",
+        "output.snapshot_interval=1e9",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    scene::from_str(&text, Path::new("scenes/default.toml"), &set).unwrap()
+}
+
+const FLUID_STEPS: usize = 4;
+const SUBSTEPS: usize = 150;
+
+/// Per fluid step the slip and the momentum drift, and the particles at the end (synchronized
+/// velocities, id order).
+type CoupledTrace = (Vec<[f64; 4]>, Option<Particles>, u64);
+
+fn trace(s: &foamdem::coupling::coupled::CoupledSample) -> [f64; 4] {
+    [s.slip.x, s.slip.y, s.slip.z, s.momentum_drift]
+}
+
+fn serial_coupled(s: &Scene) -> CoupledTrace {
+    let spec = s.coupling.as_ref().unwrap();
+    let (mut sim, _, _) = foamdem::pipeline::build_simulation(s, spec).unwrap();
+    sim.substeps = SUBSTEPS;
+    let rows = (0..FLUID_STEPS).map(|_| trace(&sim.step())).collect();
+    (rows, Some(sim.dem.synchronized_particles().sorted_by_id()), sim.dem.neighbors.builds)
+}
+
+fn decomposed_coupled<C: Communicator>(comm: &C, s: &Scene) -> CoupledTrace {
+    let spec = s.coupling.as_ref().unwrap();
+    let (mut sim, _) = foamdem::pipeline::decomposed_coupled::build(s, spec, comm).unwrap();
+    sim.substeps = SUBSTEPS;
+    let rows = (0..FLUID_STEPS).map(|_| trace(&sim.step())).collect();
+    (rows, sim.dd.gather(), sim.dd.traffic.rebuilds)
+}
+
+/// The coupled loop over processes (the DEM in slabs, the gas replicated on each) against
+/// the serial loop: on one process the positions are bitwise the serial ones and the
+/// velocities and domain averages within round-off (the process sums the momentum that the
+/// correction returns to the gas over its own slot order); on 2 and 3 within round-off of
+/// the sums' order (1e-14 d here). A particle whose gas values were lost at a migration
+/// (arriving as zeros, as a ghost's are: no drag until the next evaluation) puts the run
+/// 1e-4 d off after these 4 fluid steps.
+#[test]
+fn coupled_loop_over_processes_matches_the_serial_loop() {
+    let s = coupled_box();
+    let (rows, particles, builds) = serial_coupled(&s);
+    let particles = particles.unwrap();
+    assert!(builds >= 3, "{builds} list builds: the test must cross several");
+    let speed = particles.velocity.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let (one_rows, one_particles, _) = decomposed_coupled(&Single, &s);
+    let one_particles = one_particles.unwrap();
+    assert_eq!(largest_difference(&s, &particles, &one_particles), 0.0, "one process: positions bitwise");
+    let dv = largest_velocity_difference(&particles, &one_particles);
+    println!("one process: velocities {:.3e} of the fastest from the serial run", dv / speed);
+    assert!(dv < 1e-12 * speed, "one process: velocities {dv:.3e} m/s from the serial run");
+    close(&rows, &one_rows, "one process");
+    for n in [2, 3] {
+        let out = run_ranks(n, |c| decomposed_coupled(c, &s));
+        let (got, all, rebuilds) = &out[0];
+        let all = all.as_ref().unwrap();
+        let diff = largest_difference(&s, &particles, all);
+        let dv = largest_velocity_difference(&particles, all);
+        println!(
+            "{n} processes: {rebuilds} rebuilds, largest difference {diff:.3e} d, velocity {:.3e} of the fastest",
+            dv / speed
+        );
+        assert!(*rebuilds >= 3, "{n} processes: {rebuilds} rebuilds");
+        assert!(diff < 1e-10, "{n} processes: positions {diff:.3e} d from the serial run");
+        assert!(dv < 1e-9 * speed, "{n} processes: velocities {dv:.3e} m/s from the serial run");
+        close(&rows, got, &format!("{n} processes"));
+    }
+}
+
+/// Largest |v_a - v_b| over particles in id order (both sorted by id) (m/s).
+fn largest_velocity_difference(a: &Particles, b: &Particles) -> f64 {
+    assert_eq!(a.id, b.id, "the same particles in id order");
+    a.velocity.iter().zip(&b.velocity).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max)
+}
+
+/// Slips within 1e-9 of the largest component and drifts within 1e-9 of M_p u_t: the
+/// domain sums run over each process's slots in its own order.
+fn close(a: &[[f64; 4]], b: &[[f64; 4]], who: &str) {
+    for (step, (a, b)) in a.iter().zip(b).enumerate() {
+        let scale = a[..3].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for c in 0..3 {
+            assert!((a[c] - b[c]).abs() <= 1e-9 * scale, "{who}, fluid step {step}: slip {a:?} vs {b:?}");
+        }
+        assert!((a[3] - b[3]).abs() <= 1e-9, "{who}, fluid step {step}: drift {} vs {}", a[3], b[3]);
+    }
+}

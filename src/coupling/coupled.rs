@@ -681,18 +681,18 @@ impl CoupledSimulation {
 
 /// One block's slices of the per-particle gas values; without the first three only the
 /// substeps' view of them is written.
-struct GasAtParticles<'a> {
-    values: Option<GasValues<'a>>,
-    pull: &'a mut [GasPull],
+pub(crate) struct GasAtParticles<'a> {
+    pub(crate) values: Option<GasValues<'a>>,
+    pub(crate) pull: &'a mut [GasPull],
 }
 
 /// u, grad p and beta of a block of particles.
-type GasValues<'a> = (&'a mut [Vector3<f64>], &'a mut [Vector3<f64>], &'a mut [f64]);
+pub(crate) type GasValues<'a> = (&'a mut [Vector3<f64>], &'a mut [Vector3<f64>], &'a mut [f64]);
 
 /// The gas at the particles `at` and their beta, the drag law run over the whole block at
 /// once (at most `BLOCK` particles).
 #[inline(never)]
-fn evaluate_block<const BLOCK: usize>(
+pub(crate) fn evaluate_block<const BLOCK: usize>(
     at: &ParticlesAt,
     out: GasAtParticles,
     table: &mapping::CornerTable,
@@ -725,7 +725,7 @@ fn evaluate_block<const BLOCK: usize>(
 }
 
 /// The particles `range` of `p` as an evaluation reads them.
-fn particles_at<'a>(p: &'a crate::dem::Particles, range: std::ops::Range<usize>) -> ParticlesAt<'a> {
+pub(crate) fn particles_at<'a>(p: &'a crate::dem::Particles, range: std::ops::Range<usize>) -> ParticlesAt<'a> {
     ParticlesAt {
         position: &p.position_next[range.clone()],
         velocity: &p.velocity[range.clone()],
@@ -735,7 +735,7 @@ fn particles_at<'a>(p: &'a crate::dem::Particles, range: std::ops::Range<usize>)
 }
 
 /// Particles per block of an evaluation.
-const GAS_BLOCK: usize = 64;
+pub(crate) const GAS_BLOCK: usize = 64;
 
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct CoupledCheckpoint {

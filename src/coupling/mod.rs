@@ -4,3 +4,4 @@
 //! scene; `crate::pipeline` builds it from a resolved scene and owns the run loop.
 
 pub mod coupled;
+pub mod decomposed;

@@ -20,7 +20,7 @@
 
 use super::wire::{self, Parcel, SpringRecord};
 use super::{Communicator, Slabs, Tag};
-use crate::dem::{ContactParams, ContactStats, Dem, Domain, NeighborList, Particles};
+use crate::dem::{ContactParams, ContactStats, Dem, Domain, FluidForces, NeighborList, Particles};
 use nalgebra::Vector3;
 use std::collections::HashMap;
 
@@ -50,6 +50,16 @@ pub struct DecomposedDem<'c, C: Communicator> {
     /// particles over all processes
     pub global_count: usize,
     pub traffic: Traffic,
+}
+
+/// Values a caller keeps per slot (`width` per slot, slot order) that must follow their
+/// particles through a rebuild, migrations included: the coupling's gas values at the
+/// particles. An owned particle's values are carried to its new slot, on its new process
+/// if it migrates; a ghost's are zero (its owner's are the ones that count).
+#[derive(Clone, Debug, Default)]
+pub struct Carried {
+    pub width: usize,
+    pub values: Vec<f64>,
 }
 
 /// What every process's DEM is built with (the resolved scene's, the same on every rank).
@@ -133,7 +143,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.traffic.ghosts = below.len() + above.len();
     }
 
-    fn owned(&self) -> &[bool] {
+    /// Which slots this process owns (the others are ghosts).
+    pub fn owned(&self) -> &[bool] {
         self.dem.owned.as_deref().expect("set at every build")
     }
 
@@ -171,18 +182,50 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// One step of every process: a rebuild where any list needs one, the forces and the
     /// kick-drift (`Dem::advance`), the ghosts' new state.
     pub fn step(&mut self) {
+        self.update_neighbors(None);
+        self.advance(None);
+    }
+
+    /// The distributed rebuild where any process's list needs one (every process takes
+    /// part); true when it ran. `carried` values follow their particles.
+    pub fn update_neighbors(&mut self, carried: Option<&mut Carried>) -> bool {
+        let due = self.rebuild_due();
+        if due {
+            self.rebuild(carried);
+        }
+        due
+    }
+
+    /// Whether any process's list needs a rebuild now (every process takes part, and each
+    /// takes the largest drift as its own so they agree on the next one too).
+    pub fn rebuild_due(&mut self) -> bool {
         let need = (self.dem.collisions && self.dem.neighbors.needs_rebuild()) as u8 as f64;
         let m = self.comm.max(&[self.dem.neighbors.drift, need]);
         self.dem.neighbors.drift = m[0];
-        if self.dem.collisions && (m[1] > 0.0 || self.dem.neighbors.needs_rebuild()) {
-            self.rebuild();
-        }
-        self.dem.advance(None);
+        self.dem.collisions && (m[1] > 0.0 || self.dem.neighbors.needs_rebuild())
+    }
+
+    /// The distributed rebuild, now, on every process (after [`Self::rebuild_due`] said so
+    /// on every one); `carried` values follow their particles.
+    pub fn rebuild_carrying(&mut self, carried: Option<&mut Carried>) {
+        self.rebuild(carried);
+    }
+
+    /// The forces and the kick-drift of every slot (`Dem::advance`, with the gas's if
+    /// given, in slot order), then the ghosts' new state from their owners.
+    pub fn advance(&mut self, fluid: Option<&FluidForces>) {
+        self.dem.advance(fluid);
+        self.halo();
+    }
+
+    /// The ghosts' state (position_next, velocity, angular velocity) from their owners,
+    /// after a caller changed the owned particles' (the coupling's rewind to the start).
+    pub fn refresh_ghosts(&mut self) {
         self.halo();
     }
 
     /// The distributed rebuild (module docs).
-    fn rebuild(&mut self) {
+    fn rebuild(&mut self, carried: Option<&mut Carried>) {
         let rank = self.comm.rank();
         let domain = self.dem.domain.clone();
         let p = &self.dem.particles;
@@ -211,11 +254,16 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         };
         let mut kept = Vec::new();
         let mut leaving: HashMap<usize, Vec<wire::ParticleRecord>> = HashMap::new();
+        let width = carried.as_ref().map_or(0, |c| c.width);
+        let values_of = |i: usize| carried.as_ref().map_or(&[][..], |c| &c.values[i * width..(i + 1) * width]);
+        let mut kept_values: Vec<f64> = Vec::new();
+        let mut leaving_values: HashMap<usize, Vec<f64>> = HashMap::new();
         for i in (0..p.len()).filter(|&i| owned[i]) {
             let y = domain.wrap(p.position_next[i]).y;
             let to = self.slabs.owner(y);
             if to == rank {
                 kept.push(wire::record(p, i));
+                kept_values.extend_from_slice(values_of(i));
             } else {
                 assert!(
                     neighbours.contains(&to),
@@ -223,6 +271,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
                     p.id[i]
                 );
                 leaving.entry(to).or_default().push(wire::record(p, i));
+                leaving_values.entry(to).or_default().extend_from_slice(values_of(i));
             }
         }
         let outgoing: Vec<(usize, Tag, Vec<u8>)> = neighbours
@@ -230,7 +279,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             .map(|&to| {
                 let particles = leaving.remove(&to).unwrap_or_default();
                 let springs = springs_of(&pool, particles.iter().map(|r| r.id), n);
-                (to, Tag::Migrate, Parcel { particles, springs }.encode())
+                let carried = leaving_values.remove(&to).unwrap_or_default();
+                (to, Tag::Migrate, Parcel { particles, springs, carried }.encode())
             })
             .collect();
         self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
@@ -239,7 +289,9 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             let parcel = Parcel::decode(&bytes);
             kept.extend(parcel.particles);
             pool.extend(parcel.springs);
+            kept_values.extend(parcel.carried);
         }
+        let kept_count = kept.len();
         let owned_ids = IdSet::of(n, kept.iter().map(|r| r.id));
 
         // 2. ghosts
@@ -289,6 +341,24 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.dem.neighbors.rebuild_with_springs(&mut self.dem.particles, &domain, &springs);
         self.index(&owned_ids, &sent_below, &sent_above, &got_below, &got_above);
         self.traffic.rebuilds += 1;
+        // the carried values to the particles' new slots (the list build re-sorted them)
+        if let Some(c) = carried {
+            let mut kept_at = vec![u32::MAX; n];
+            for (k, r) in local[..kept_count].iter().enumerate() {
+                kept_at[r.id as usize] = k as u32;
+            }
+            let p = &self.dem.particles;
+            c.values.clear();
+            c.values.resize(p.len() * width, 0.0);
+            for (slot, &id) in p.id.iter().enumerate() {
+                let k = kept_at[id as usize];
+                if k != u32::MAX {
+                    let k = k as usize;
+                    c.values[slot * width..(slot + 1) * width]
+                        .copy_from_slice(&kept_values[k * width..(k + 1) * width]);
+                }
+            }
+        }
     }
 
     /// Sums over the processes of the owned particles' kinetic and rotational energy (J),
@@ -347,7 +417,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let owned = self.owned();
         let records: Vec<wire::ParticleRecord> =
             (0..sync.len()).filter(|&i| owned[i]).map(|i| wire::record(&sync, i)).collect();
-        let parts = self.comm.gather(Parcel { particles: records, springs: vec![] }.encode())?;
+        let parts = self.comm.gather(Parcel { particles: records, ..Parcel::default() }.encode())?;
         let all: Vec<wire::ParticleRecord> = parts.iter().flat_map(|b| Parcel::decode(b).particles).collect();
         Some(wire::particles_of(&all).sorted_by_id())
     }
@@ -369,7 +439,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             .filter(|(key, _)| owned_ids.contains((key >> 32) as u32))
             .map(|(key, spring)| SpringRecord { key, spring, from_lower_owner: true })
             .collect();
-        let parts = self.comm.gather(Parcel { particles: records, springs }.encode())?;
+        let parts = self.comm.gather(Parcel { particles: records, springs, carried: vec![] }.encode())?;
         let mut all = Parcel::default();
         for b in &parts {
             let part = Parcel::decode(b);

@@ -14,7 +14,7 @@ mod slabs;
 pub mod threads;
 mod wire;
 
-pub use decomposed::{DecomposedDem, DecomposedState, DemSettings, Totals, Traffic};
+pub use decomposed::{Carried, DecomposedDem, DecomposedState, DemSettings, Totals, Traffic};
 pub use slabs::Slabs;
 
 /// Message tags: what a message is, so that two messages between the same pair of

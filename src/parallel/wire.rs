@@ -28,11 +28,14 @@ pub struct SpringRecord {
     pub from_lower_owner: bool,
 }
 
-/// Particles with the springs of their contacts, as a rebuild moves them.
+/// Particles with the springs of their contacts, as a rebuild moves them, and the values
+/// a caller keeps per particle (`super::Carried`: `width` of them per particle, in the
+/// particles' order; empty when nothing is carried or for ghosts).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Parcel {
     pub particles: Vec<ParticleRecord>,
     pub springs: Vec<SpringRecord>,
+    pub carried: Vec<f64>,
 }
 
 impl Parcel {

@@ -106,8 +106,7 @@ pub fn run_dry<C: Communicator>(
 ) -> anyhow::Result<Option<DecomposedSummary>> {
     anyhow::ensure!(
         scene.coupling.is_none(),
-        "{}: a coupled scene over several processes is not supported yet: the gas solvers run on one \
-         process (run it without mpirun; docs/parallel.md)",
+        "{}: a coupled scene runs over processes in pipeline::decomposed_coupled, not here",
         scene.source.display()
     );
     let root = comm.rank() == 0;

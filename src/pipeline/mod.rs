@@ -6,6 +6,7 @@
 
 pub mod compare;
 pub mod decomposed;
+pub mod decomposed_coupled;
 mod run;
 
 pub use run::{

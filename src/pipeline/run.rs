@@ -313,7 +313,7 @@ pub fn build_fluid(
 }
 
 /// An output is due when a step crossed a multiple of its interval.
-fn crossed(interval: f64, before: f64, after: f64) -> bool {
+pub(super) fn crossed(interval: f64, before: f64, after: f64) -> bool {
     ((after / interval) + 1e-9).floor() > ((before / interval) + 1e-9).floor()
 }
 
@@ -495,16 +495,26 @@ fn next_substeps(scene: &Scene, spec: &CouplingSpec, sim: &CoupledSimulation) ->
 
 /// [`next_substeps`] without the end of the run: what `foamdem bench coupled` steps by.
 pub fn fluid_step_substeps(spec: &CouplingSpec, sim: &CoupledSimulation, dem_step: f64) -> usize {
+    substeps_for(spec, sim.fluid.as_ref(), &sim.fluid_state().velocity, dem_step)
+}
+
+/// [`fluid_step_substeps`] of a gas solver and its velocity field (any coupled loop's).
+pub(super) fn substeps_for(
+    spec: &CouplingSpec,
+    fluid: &dyn crate::fluid::FluidSolver,
+    velocity: &[nalgebra::Vector3<f64>],
+    dem_step: f64,
+) -> usize {
     let mut substeps = spec.substeps;
     if let Some(co) = spec.courant {
-        let u_max = sim.fluid_state().velocity.iter().fold(0.0f64, |m, u| m.max(u.norm()));
+        let u_max = velocity.iter().fold(0.0f64, |m, u| m.max(u.norm()));
         if u_max > 0.0 {
-            let h_min = sim.fluid.grid().cell.min();
+            let h_min = fluid.grid().cell.min();
             let allowed = (co * h_min / (u_max * dem_step)).floor() as usize;
             substeps = substeps.min(allowed.max(1));
         }
     }
-    if let Some(previous) = sim.fluid.previous_step() {
+    if let Some(previous) = fluid.previous_step() {
         let previous_substeps = (previous / dem_step).round().max(1.0);
         substeps = substeps.min((BDF2_MAX_STEP_RATIO * previous_substeps) as usize);
     }

@@ -1,0 +1,435 @@
+//! The coupled loop of [`super::coupled`] over the processes of a communicator: the DEM
+//! decomposed into slabs ([`DecomposedDem`]), the gas replicated. Every process deposits
+//! its own particles onto the whole grid; the deposits are summed over the processes in
+//! rank order, so every process holds the same eps, K and S to the bit, advances the same
+//! gas with the same solver, and gets the same gas back, which it interpolates to its own
+//! particles. The sums of the deposit and of the particle momenta are the only places
+//! where the result differs from the serial loop's (by the order of the processes' parts,
+//! at round-off); the schedule of gas evaluations, the implicit drag update, the momentum
+//! correction and the per-step sample are the serial loop's.
+//!
+//! The gas is not decomposed: each process holds the whole grid and solves it, which costs
+//! the serial solve on every process. That is cheap next to the DEM for the study's boxes
+//! (a fluid step costs about as much as 2 ns per particle-substep of the reference box),
+//! and it is what decomposing the native solver (halo exchange, global CG reductions) will
+//! replace. Not here yet: the optional hydrodynamic torque and fluctuating drag, and
+//! OpenFOAM, which the pipeline refuses over processes.
+
+use super::coupled::{
+    add_distributed_force, evaluate_block, particles_at, CoupledSample, CoupledTiming, CouplingMode, GasAtParticles,
+    DEFAULT_DRAG_UPDATE_INTERVAL, GAS_BLOCK,
+};
+use crate::dem::{FluidForces, GasPull};
+use crate::drag::{DragLaw, Fluid};
+use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};
+use crate::mapping::{self, CouplingFields, Kernel, ParticleSample};
+use crate::parallel::{Carried, Communicator, DecomposedDem};
+use nalgebra::Vector3;
+
+/// Doubles per particle that follow it through a rebuild: u, grad p, beta, and the pull
+/// (acceleration, damping).
+const CARRIED_WIDTH: usize = 11;
+
+pub struct DecomposedCoupled<'c, C: Communicator> {
+    pub dd: DecomposedDem<'c, C>,
+    pub fluid: Box<dyn FluidSolver>,
+    pub kernel: Box<dyn Kernel>,
+    pub law: Box<dyn DragLaw>,
+    pub gas: Fluid,
+    pub mode: CouplingMode,
+    pub substeps: usize,
+    /// as [`super::coupled::CoupledSimulation::drag_update_interval`]
+    pub drag_update_interval: usize,
+    /// as [`super::coupled::CoupledSimulation::momentum_correction`]
+    pub momentum_correction: bool,
+    /// as [`super::coupled::CoupledSimulation::min_void_fraction`]
+    pub min_void_fraction: f64,
+    /// per slot (owned and ghost; a ghost's values are never summed): gas velocity,
+    /// pressure gradient and beta at the last evaluation, and the substeps' pull
+    fluid_velocity: Vec<Vector3<f64>>,
+    pressure_gradient: Vec<Vector3<f64>>,
+    beta: Vec<f64>,
+    gas_pull: Vec<GasPull>,
+    state: FluidState,
+    void_fraction: Vec<f64>,
+    gas_table: mapping::CornerTable,
+    gas_table_stale: bool,
+    momentum0: Vector3<f64>,
+    momentum_scale: f64,
+    correction_impulse: Vector3<f64>,
+    pub timing: CoupledTiming,
+}
+
+impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
+    /// The serial loop's start on every process: the gas from the summed void fraction,
+    /// the first half kick with the drag in it. `velocity_scale` (m/s, e.g. u_t) sets the
+    /// momentum scale M_p u_t of the drift.
+    pub fn new(
+        dd: DecomposedDem<'c, C>,
+        fluid: Box<dyn FluidSolver>,
+        kernel: Box<dyn Kernel>,
+        law: Box<dyn DragLaw>,
+        gas: Fluid,
+        mode: CouplingMode,
+        velocity_scale: f64,
+    ) -> Self {
+        let cells = fluid.grid().n_cells();
+        let mut dd = dd;
+        dd.dem.collisions = mode.collisions();
+        let own_mass: f64 = {
+            let p = &dd.dem.particles;
+            let owned = dd.owned();
+            (0..p.len()).filter(|&i| owned[i]).map(|i| 1.0 / p.inv_mass[i]).sum()
+        };
+        let particle_mass = dd.comm().sum(&[own_mass])[0];
+        let mut sim = Self {
+            state: fluid.state(),
+            fluid,
+            kernel,
+            law,
+            gas,
+            mode,
+            substeps: 1,
+            drag_update_interval: DEFAULT_DRAG_UPDATE_INTERVAL,
+            momentum_correction: true,
+            min_void_fraction: 0.2,
+            fluid_velocity: Vec::new(),
+            pressure_gradient: Vec::new(),
+            beta: Vec::new(),
+            gas_pull: Vec::new(),
+            void_fraction: vec![1.0; cells],
+            gas_table: mapping::CornerTable::default(),
+            gas_table_stale: true,
+            momentum0: Vector3::zeros(),
+            momentum_scale: particle_mass * velocity_scale,
+            correction_impulse: Vector3::zeros(),
+            timing: CoupledTiming::default(),
+            dd,
+        };
+        let fields = sim.deposit(false);
+        if sim.mode.feeds_back() {
+            sim.fluid.initialize_void_fraction(&fields.void_fraction);
+        }
+        sim.void_fraction = fields.void_fraction;
+        // the first half kick with the drag in it, at x^0 and v^0, as the serial loop; the
+        // ghosts take their owners' rewound state before any force reads them
+        sim.dd.dem.rewind_to_start();
+        sim.dd.refresh_ghosts();
+        sim.evaluate_gas(0.5 * sim.dd.dem.dt);
+        let forces = FluidForces { pull: &sim.gas_pull, extra_force: None, torque: None };
+        sim.dd.dem.restart_leapfrog(&forces);
+        sim.dd.refresh_ghosts();
+        sim.evaluate_gas(sim.dd.dem.dt);
+        sim.momentum0 = sim.total_momentum();
+        sim
+    }
+
+    pub fn fluid_state(&self) -> &FluidState {
+        &self.state
+    }
+
+    pub fn void_fraction(&self) -> &[f64] {
+        &self.void_fraction
+    }
+
+    /// What the momentum correction has returned to the gas so far, over M_p u_t.
+    pub fn momentum_returned(&self) -> f64 {
+        self.correction_impulse.norm() / self.momentum_scale.max(f64::MIN_POSITIVE)
+    }
+
+    /// Gas plus particle momentum over every process (kg m/s).
+    pub fn total_momentum(&self) -> Vector3<f64> {
+        let m = self.own_sum(|d, i| d.dem.synchronized_velocity(i) * d.dem.particles.mass(i));
+        m + self.fluid.momentum()
+    }
+
+    /// The sum over every process's owned particles of `f`.
+    fn own_sum(&self, f: impl Fn(&DecomposedDem<'c, C>, usize) -> Vector3<f64>) -> Vector3<f64> {
+        let owned = self.dd.owned();
+        let local = (0..owned.len()).filter(|&i| owned[i]).fold(Vector3::zeros(), |a, i| a + f(&self.dd, i));
+        Vector3::from_column_slice(&self.dd.comm().sum(local.as_slice()))
+    }
+
+    /// The state the filtered statistics need, as the serial loop's
+    /// [`super::coupled::CoupledSimulation::snapshot`] with the particles in id order, on
+    /// rank 0 (`None` elsewhere; every process takes part).
+    pub fn snapshot(&self, terminal_velocity: f64) -> Option<crate::io::snapshot::Snapshot> {
+        const W: usize = 17;
+        let p = &self.dd.dem.particles;
+        let owned = self.dd.owned();
+        let mut rows: Vec<f64> = Vec::new();
+        for i in (0..p.len()).filter(|&i| owned[i]) {
+            let (x, v, u, gp) = (
+                p.position[i],
+                self.dd.dem.synchronized_velocity(i),
+                self.fluid_velocity[i],
+                self.pressure_gradient[i],
+            );
+            rows.push(p.id[i] as f64);
+            rows.extend_from_slice(&[x.x, x.y, x.z, v.x, v.y, v.z, 2.0 * p.radius[i], self.beta[i]]);
+            rows.extend_from_slice(&[u.x, u.y, u.z, gp.x, gp.y, gp.z, p.inv_mass[i]]);
+            rows.push(p.radius[i]);
+        }
+        let parts = self.dd.comm().gather(crate::parallel::bytes_of(&rows))?;
+        let all: Vec<f64> = parts.iter().flat_map(|b| crate::parallel::f64s_of(b).collect::<Vec<_>>()).collect();
+        let mut order: Vec<usize> = (0..all.len() / W).collect();
+        order.sort_by(|&a, &b| all[a * W].total_cmp(&all[b * W]));
+        let row = |k: usize| &all[order[k] * W..order[k] * W + W];
+        let n = order.len();
+        let v3 = |r: &[f64], o: usize| Vector3::new(r[o], r[o + 1], r[o + 2]);
+        let grid = self.fluid.grid();
+        let density = (n > 0).then(|| {
+            let r = row(0);
+            1.0 / (r[15] * crate::dem::particles::sphere_volume(r[16]))
+        });
+        let snapshot = crate::io::snapshot::Snapshot {
+            time: self.dd.dem.time,
+            dims: grid.dims,
+            cell: [grid.cell.x, grid.cell.y, grid.cell.z],
+            gravity: [self.dd.dem.gravity.x, self.dd.dem.gravity.y, self.dd.dem.gravity.z],
+            terminal_velocity,
+            particle_density: density.unwrap_or(1.0),
+            gas_density: self.gas.density,
+            gas_viscosity: self.gas.viscosity,
+            uniform_pressure_gradient: {
+                let m = self.state.pressure_gradient.iter().sum::<Vector3<f64>>()
+                    / self.state.pressure_gradient.len().max(1) as f64;
+                Some([m.x, m.y, m.z])
+            },
+            drag_law: Some(self.law.microscopic_name().to_string()),
+            position: (0..n).map(|k| v3(row(k), 1)).collect(),
+            velocity: (0..n).map(|k| v3(row(k), 4)).collect(),
+            diameter: (0..n).map(|k| row(k)[7]).collect(),
+            beta: (0..n).map(|k| row(k)[8]).collect(),
+            gas_velocity_at_particle: (0..n).map(|k| v3(row(k), 9)).collect(),
+            pressure_gradient_at_particle: (0..n).map(|k| v3(row(k), 12)).collect(),
+            void_fraction: self.void_fraction.clone(),
+            gas_velocity: self.state.velocity.clone(),
+            pressure: self.state.pressure.clone(),
+        };
+        Some(snapshot)
+    }
+
+    /// The name of the first non-finite particle value on any process, if one is.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let p = &self.dd.dem.particles;
+        let owned = self.dd.owned();
+        let bad = (0..p.len())
+            .find(|&i| owned[i] && !(p.position[i].iter().chain(p.velocity[i].iter()).all(|v| v.is_finite())));
+        let id = bad.map_or(-1.0, |i| p.id[i] as f64);
+        let worst = self.dd.comm().max(&[id])[0];
+        (worst >= 0.0).then(|| format!("particle {worst} (position or velocity)"))
+    }
+
+    /// eps, K and A of every process's owned particles, summed over the processes in rank
+    /// order (`with_drag`: K and A too, from the last evaluation's beta and slip).
+    fn deposit(&self, with_drag: bool) -> CouplingFields {
+        let p = &self.dd.dem.particles;
+        let owned = self.dd.owned();
+        let mine: Vec<usize> = (0..p.len()).filter(|&i| owned[i]).collect();
+        let position: Vec<Vector3<f64>> = mine.iter().map(|&i| p.position_next[i]).collect();
+        let radius: Vec<f64> = mine.iter().map(|&i| p.radius[i]).collect();
+        let (beta, slip): (Vec<f64>, Vec<Vector3<f64>>) = if with_drag {
+            mine.iter().map(|&i| (self.beta[i], p.velocity[i] - self.fluid_velocity[i])).unzip()
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        let grid = self.fluid.grid();
+        let local = mapping::deposit(
+            grid,
+            self.kernel.as_ref(),
+            &ParticleSample { position: &position, radius: &radius, beta: &beta, slip: &slip },
+        );
+        // one message: solid fraction, then K and A per cell
+        let cells = grid.n_cells();
+        let mut flat = local.solid_fraction;
+        if with_drag {
+            flat.extend_from_slice(&local.implicit);
+            flat.extend(local.explicit_slip.iter().flat_map(|a| [a.x, a.y, a.z]));
+        }
+        let total = self.dd.comm().sum(&flat);
+        let solid = total[..cells].to_vec();
+        let (implicit, explicit_slip) = if with_drag {
+            let a = &total[2 * cells..];
+            (
+                total[cells..2 * cells].to_vec(),
+                (0..cells).map(|c| Vector3::new(a[3 * c], a[3 * c + 1], a[3 * c + 2])).collect(),
+            )
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        CouplingFields {
+            void_fraction: solid.iter().map(|s| 1.0 - s).collect(),
+            solid_fraction: solid,
+            implicit,
+            explicit_slip,
+        }
+    }
+
+    /// The gas at every slot's particle and its beta, with the pulls for velocity steps
+    /// of `kick` (what the serial loop's evaluation computes, particle by particle).
+    fn evaluate_gas(&mut self, kick: f64) {
+        use rayon::prelude::*;
+        let t = std::time::Instant::now();
+        let grid = self.fluid.grid();
+        if self.gas_table_stale {
+            self.gas_table.fill(grid, &self.state.velocity, &self.state.pressure_gradient, &self.void_fraction);
+            self.gas_table_stale = false;
+        }
+        let p = &self.dd.dem.particles;
+        let n = p.len();
+        self.fluid_velocity.resize(n, Vector3::zeros());
+        self.pressure_gradient.resize(n, Vector3::zeros());
+        self.beta.resize(n, 0.0);
+        self.gas_pull.resize(n, GasPull::NONE);
+        let (table, law, gas) = (&self.gas_table, self.law.as_ref(), &self.gas);
+        self.gas_pull
+            .par_chunks_mut(GAS_BLOCK)
+            .enumerate()
+            .with_min_len(16)
+            .zip(self.fluid_velocity.par_chunks_mut(GAS_BLOCK))
+            .zip(self.pressure_gradient.par_chunks_mut(GAS_BLOCK))
+            .zip(self.beta.par_chunks_mut(GAS_BLOCK))
+            .for_each(|((((b, pull), u), gp), beta)| {
+                let at = particles_at(p, b * GAS_BLOCK..b * GAS_BLOCK + pull.len());
+                let out = GasAtParticles { values: Some((u, gp, beta)), pull };
+                evaluate_block::<GAS_BLOCK>(&at, out, table, grid, law, gas, kick)
+            });
+        self.timing.gas_evaluations += 1;
+        self.timing.interpolation_and_drag += t.elapsed().as_secs_f64();
+    }
+
+    /// The per-slot gas values as one carried block, and back after a rebuild.
+    fn pack(&self) -> Carried {
+        let mut values = Vec::with_capacity(self.beta.len() * CARRIED_WIDTH);
+        for i in 0..self.beta.len() {
+            let (u, gp, pull) = (self.fluid_velocity[i], self.pressure_gradient[i], self.gas_pull[i]);
+            values.extend_from_slice(&[u.x, u.y, u.z, gp.x, gp.y, gp.z, self.beta[i]]);
+            values.extend_from_slice(&[pull.acceleration.x, pull.acceleration.y, pull.acceleration.z, pull.damping]);
+        }
+        Carried { width: CARRIED_WIDTH, values }
+    }
+
+    fn unpack(&mut self, c: &Carried) {
+        let n = c.values.len() / CARRIED_WIDTH;
+        let rows = c.values.chunks_exact(CARRIED_WIDTH);
+        self.fluid_velocity = rows.clone().map(|r| Vector3::new(r[0], r[1], r[2])).collect();
+        self.pressure_gradient = rows.clone().map(|r| Vector3::new(r[3], r[4], r[5])).collect();
+        self.beta = rows.clone().map(|r| r[6]).collect();
+        // a ghost's row is zero: no pull (its state comes from its owner after the step)
+        self.gas_pull = rows
+            .map(|r| {
+                if r[10] == 0.0 {
+                    GasPull::NONE
+                } else {
+                    GasPull { acceleration: Vector3::new(r[7], r[8], r[9]), damping: r[10] }
+                }
+            })
+            .collect();
+        debug_assert_eq!(self.beta.len(), n);
+    }
+
+    /// One fluid step and its DEM substeps (the serial loop's, one substep at a time).
+    pub fn step(&mut self) -> CoupledSample {
+        let dt_f = self.dd.dem.dt * self.substeps as f64;
+        let t0 = std::time::Instant::now();
+        let fields = self.deposit(self.mode.feeds_back());
+        self.void_fraction = fields.void_fraction.clone();
+        self.gas_table_stale = true;
+        let grid = self.fluid.grid().clone();
+        let cells = grid.n_cells();
+        if let Some((c, e)) = fields
+            .void_fraction
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.is_nan() || **e < self.min_void_fraction)
+            .min_by(|a, b| a.1.total_cmp(b.1))
+        {
+            let [nx, ny, _] = grid.dims;
+            let report = StepReport {
+                failure: Some(format!(
+                    "cell ({}, {}, {}): mapped void fraction {e:.4} is below coupling.min_void_fraction = {} \
+                     (particles overlap there or are larger than the cells; use larger cells, a wider kernel or a \
+                     softer packing)",
+                    c % nx,
+                    (c / nx) % ny,
+                    c / (nx * ny),
+                    self.min_void_fraction
+                )),
+                ..Default::default()
+            };
+            return self.sample(report);
+        }
+        let t1 = std::time::Instant::now();
+        self.timing.mapping += (t1 - t0).as_secs_f64();
+        let report = if self.mode.feeds_back() {
+            let mut source = fields.explicit_source(&self.state.velocity);
+            if self.momentum_correction && !self.dd.dem.frozen && grid.periodic.iter().all(|&p| p) {
+                let owed = self.momentum0 - self.total_momentum();
+                add_distributed_force(&mut source, &fields.implicit, owed / (grid.cell_volume() * dt_f));
+                self.correction_impulse += owed;
+            }
+            self.fluid.advance(
+                &FluidInput { void_fraction: &fields.void_fraction, implicit: &fields.implicit, explicit: &source },
+                dt_f,
+            )
+        } else {
+            let ones = vec![1.0; cells];
+            self.fluid.advance(
+                &FluidInput {
+                    void_fraction: &ones,
+                    implicit: &vec![0.0; cells],
+                    explicit: &vec![Vector3::zeros(); cells],
+                },
+                dt_f,
+            )
+        };
+        self.state = self.fluid.state();
+        self.gas_table_stale = true;
+        self.timing.fluid += t1.elapsed().as_secs_f64();
+        for k in 0..self.substeps {
+            let t2 = std::time::Instant::now();
+            if self.dd.rebuild_due() {
+                let mut carried = self.pack();
+                self.dd.rebuild_carrying(Some(&mut carried));
+                self.unpack(&carried);
+            }
+            self.timing.dem += t2.elapsed().as_secs_f64();
+            if k % self.drag_update_interval == 0 {
+                self.evaluate_gas(self.dd.dem.dt);
+            }
+            let t3 = std::time::Instant::now();
+            let forces = FluidForces { pull: &self.gas_pull, extra_force: None, torque: None };
+            self.dd.advance(Some(&forces));
+            self.timing.dem += t3.elapsed().as_secs_f64();
+        }
+        self.sample(report)
+    }
+
+    /// The serial loop's domain averages, over every process.
+    fn sample(&self, fluid: StepReport) -> CoupledSample {
+        let n = self.dd.global_count.max(1);
+        let vp = self.own_sum(|d, i| d.dem.synchronized_velocity(i)) / n as f64;
+        let eps_sum: f64 = self.void_fraction.iter().sum();
+        let ug = self.state.velocity.iter().zip(&self.void_fraction).fold(Vector3::zeros(), |a, (u, e)| a + u * *e)
+            / eps_sum;
+        let mean_eps = eps_sum / self.void_fraction.len() as f64;
+        let var =
+            self.void_fraction.iter().map(|e| (e - mean_eps).powi(2)).sum::<f64>() / self.void_fraction.len() as f64;
+        let drift = if self.fluid.grid().periodic.iter().all(|&p| p) {
+            (self.total_momentum() - self.momentum0).norm() / self.momentum_scale.max(f64::MIN_POSITIVE)
+        } else {
+            f64::NAN
+        };
+        CoupledSample {
+            time: self.dd.dem.time,
+            slip: ug - vp,
+            particle_velocity: vp,
+            gas_velocity: ug,
+            void_fraction_variance: var,
+            momentum_drift: drift,
+            momentum_correction: self.momentum_returned(),
+            fluid,
+        }
+    }
+}

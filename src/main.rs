@@ -471,7 +471,7 @@ fn run_decomposed(a: RunArgs) -> Outcome {
     }));
     // every process checks the same input and they agree on the outcome before any of
     // them leaves, so that rank 0 alone says what is wrong and every process exits alike
-    let prepared = (|| -> Result<(scene::Scene, Option<pipeline::decomposed::DecomposedCheckpoint>), Failure> {
+    let prepared = (|| -> Result<(scene::Scene, Option<ResumeOverProcesses>), Failure> {
         if a.fluid.is_some() || a.exchange.is_some() {
             return Err(Failure::Input(
                 "--fluid/--exchange: the gas solvers run on one process; start foamdem without mpirun".into(),
@@ -479,9 +479,13 @@ fn run_decomposed(a: RunArgs) -> Outcome {
         }
         set_threads(a.threads)?;
         let (s, resume) = match &a.resume {
+            Some(dir) if pipeline::decomposed_coupled::is_checkpoint(&dir.join("checkpoint.bin")) => {
+                let (s, c) = pipeline::decomposed_coupled::load_resume(dir, &a.set).map_err(Failure::input)?;
+                (s, Some(ResumeOverProcesses::Coupled(Box::new(c))))
+            }
             Some(dir) => {
                 let (s, c) = pipeline::decomposed::load_resume(dir, &a.set).map_err(Failure::input)?;
-                (s, Some(c))
+                (s, Some(ResumeOverProcesses::Dry(Box::new(c))))
             }
             None => (load_scene(&a.scene, &a.set)?, None),
         };
@@ -506,20 +510,32 @@ fn run_decomposed(a: RunArgs) -> Outcome {
         return Err(Failure::ReportedByRoot(worst));
     }
     let (s, resume) = prepared.unwrap_or_else(|_| unreachable!("every process prepared its scene"));
+    let interrupt = interrupt_flag()?;
     if rank == 0 && !a.json {
         print!("{}", s.summary());
     }
-    if rank == 0 && s.coupling.is_some() && !a.json {
-        println!("note         a coupled run over processes writes no checkpoints yet (docs/parallel.md)");
-    }
     // from here on the processes wait for each other: one that fails stops them all
-    let outcome = if s.coupling.is_some() {
-        pipeline::decomposed_coupled::run(&s, &comm).map(|r| r.map(|summary| emit(&summary, a.json)))
-    } else {
-        pipeline::decomposed::run_dry(&s, &comm, resume).map(|r| r.map(|summary| emit(&summary, a.json)))
+    let outcome = match resume {
+        _ if s.coupling.is_some() => {
+            let resume = match resume {
+                Some(ResumeOverProcesses::Coupled(c)) => Some(*c),
+                _ => None,
+            };
+            pipeline::decomposed_coupled::run(&s, &comm, resume, Some(&interrupt))
+                .map(|r| r.map(|summary| emit(&summary, a.json)))
+        }
+        Some(ResumeOverProcesses::Dry(c)) => {
+            pipeline::decomposed::run_dry(&s, &comm, Some(*c)).map(|r| r.map(|summary| emit(&summary, a.json)))
+        }
+        _ => pipeline::decomposed::run_dry(&s, &comm, None).map(|r| r.map(|summary| emit(&summary, a.json))),
     };
     match outcome {
         Ok(_) => {}
+        // a stop every process agreed on: rank 0 says how to go on
+        Err(e) if e.is::<pipeline::Interrupted>() => {
+            let f = Failure::of_run(e);
+            return Err(if rank == 0 { f } else { Failure::ReportedByRoot(f.exit_code()) });
+        }
         Err(e) => {
             let f = Failure::of_run(e);
             if let Failure::Input(m) | Failure::Run(m) = &f {
@@ -531,6 +547,13 @@ fn run_decomposed(a: RunArgs) -> Outcome {
     Ok(())
 }
 
+/// The checkpoint a run over processes resumes from.
+#[cfg(feature = "mpi")]
+enum ResumeOverProcesses {
+    Dry(Box<pipeline::decomposed::DecomposedCheckpoint>),
+    Coupled(Box<pipeline::decomposed_coupled::CoupledProcessesCheckpoint>),
+}
+
 #[cfg(not(feature = "mpi"))]
 fn run_decomposed(_: RunArgs) -> Outcome {
     Err(Failure::Input(format!(
@@ -540,10 +563,12 @@ fn run_decomposed(_: RunArgs) -> Outcome {
     )))
 }
 
-/// SIGINT and SIGTERM ask a run to stop at the end of its fluid step with a checkpoint; a
-/// second SIGINT ends the process at once.
+/// SIGINT, SIGTERM and SIGUSR1 ask a run to stop at the end of its fluid step with a
+/// checkpoint; a second SIGINT or SIGTERM ends the process at once. (mpirun forwards
+/// SIGUSR1 to every process of a run and lets it finish; on SIGTERM it sends SIGKILL soon
+/// after, unless `--mca odls_base_sigkill_timeout` gives the processes longer.)
 fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize>, Failure> {
-    use signal_hook::consts::{SIGINT, SIGTERM};
+    use signal_hook::consts::{SIGINT, SIGTERM, SIGUSR1};
     let flag = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let fail = |e: std::io::Error| Failure::Run(format!("cannot install the signal handlers: {e}"));
     for sig in [SIGINT, SIGTERM] {
@@ -552,6 +577,7 @@ fn interrupt_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize>, Fa
         signal_hook::flag::register(sig, seen).map_err(fail)?;
         signal_hook::flag::register_usize(sig, flag.clone(), sig as usize).map_err(fail)?;
     }
+    signal_hook::flag::register_usize(SIGUSR1, flag.clone(), SIGUSR1 as usize).map_err(fail)?;
     Ok(flag)
 }
 

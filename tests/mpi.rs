@@ -299,3 +299,124 @@ fn a_coupled_scene_with_what_processes_cannot_do_yet_is_refused_once() {
     assert!(err.contains("not supported over several processes"), "{err}");
     assert!(!run.exists(), "nothing written");
 }
+
+/// Series rows of two runs of one scene: the same fluid steps, slips within `tolerance` of
+/// the largest slip component.
+fn same_coupled_series(a: &Path, b: &Path, tolerance: f64, who: &str) {
+    let (pa, pb) = (a.join("series.csv"), b.join("series.csv"));
+    let (x, y) = (NumericTable::read(&pa).unwrap(), NumericTable::read(&pb).unwrap());
+    assert_eq!(x.rows.len(), y.rows.len(), "{who}: rows");
+    let col = |name: &str| x.column(name, &pa).unwrap();
+    for (r, s) in x.rows.iter().zip(&y.rows) {
+        assert_eq!(r[col("time")], s[col("time")], "{who}: the same fluid steps");
+        let scale = ["slip_x", "slip_y", "slip_z"].iter().fold(0.0f64, |m, c| m.max(r[col(c)].abs()));
+        for c in ["slip_x", "slip_y", "slip_z", "particle_velocity_y"] {
+            let (u, v) = (r[col(c)], s[col(c)]);
+            assert!((u - v).abs() <= tolerance * scale, "{who}, t = {}: {c} {u} vs {v}", r[0]);
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn a_coupled_checkpoint_written_on_two_processes_is_resumed_on_three() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, split) = (dir.path().join("whole"), dir.path().join("split"));
+    let out = mpirun(2, &coupled_args(&whole, &[]));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // stop the first part at one of the whole run's fluid-step ends, so both runs take the
+    // same fluid steps (a run shortens its last step to end on time)
+    let path = whole.join("series.csv");
+    let table = NumericTable::read(&path).unwrap();
+    // (t* to 11 digits: its DEM step count rounds to the row's)
+    let middle = table.rows[table.rows.len() / 2][table.column("tstar", &path).unwrap()];
+    let out = mpirun(2, &coupled_args(&split, &["--set", &format!("time.duration_tstar={middle}")]));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rest: Vec<String> = [
+        "run",
+        "--quiet",
+        "--threads",
+        "1",
+        "--resume",
+        &split.display().to_string(),
+        "--set",
+        "time.duration_tstar=0.3",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let out = mpirun(3, &rest);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // the resumed processes rebuild their lists from the checkpoint, so the contact sums
+    // run in another order from there: round-off, not a jump
+    same_coupled_series(&whole, &split, 1e-7, "resumed on 3");
+    // the in-run filter accumulation went on from the checkpoint's
+    let bins = |d: &Path| NumericTable::read(&d.join("filter/bins_3cells.csv")).unwrap();
+    let (a, b) = (bins(&whole), bins(&split));
+    let c = |name: &str| a.header.iter().position(|h| h == name).unwrap();
+    let total = |t: &NumericTable| t.rows.iter().map(|r| r[c("count")]).sum::<f64>();
+    assert_eq!(total(&a), total(&b), "the resumed run's filter samples all the particles at every sample time");
+    for (x, y) in a.rows.iter().zip(&b.rows).filter(|(x, _)| x[c("count")] > 1000.0) {
+        let (u, v) = (x[c("normalised_drag")], y[c("normalised_drag")]);
+        assert!((u - v).abs() <= 1e-6 * u.abs(), "bin at phi {}: normalised drag {u} vs {v}", x[0]);
+    }
+    // a serial resume says to use mpirun
+    let out = Command::new(BIN).args(["run", "--resume", &split.display().to_string()]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("coupled run over several processes") && err.contains("mpirun -np N foamdem run"), "{err}");
+}
+
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn sigusr1_to_mpirun_stops_a_coupled_run_with_a_checkpoint() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("stopped");
+    let mut child = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN])
+        .args(coupled_args(&run, &["--set", "time.duration_tstar=10", "--set", "filter.from_tstar=100"]))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let rows = || std::fs::read_to_string(run.join("series.csv")).map_or(0, |t| t.lines().count());
+    while rows() < 4 {
+        assert!(start.elapsed() < Duration::from_secs(120), "the run did not start");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Command::new("kill").args(["-USR1", &child.id().to_string()]).status().unwrap();
+    let signalled = Instant::now();
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    println!("stopped {:?} after the signal, {status:?}\n{err}", signalled.elapsed());
+    assert!(!status.success(), "a stopped run is not a finished one");
+    assert_eq!(err.matches("stopped (SIGUSR1)").count(), 1, "said once, by rank 0: {err}");
+    assert!(err.contains("resume with: mpirun -np N foamdem run --resume"), "{err}");
+    // the checkpoint is that of the last fluid step in the series: resume it a little further
+    let path = run.join("series.csv");
+    let table = NumericTable::read(&path).unwrap();
+    let t_end = table.rows.last().unwrap()[table.column("tstar", &path).unwrap()];
+    let rest: Vec<String> = [
+        "run",
+        "--quiet",
+        "--threads",
+        "1",
+        "--resume",
+        &run.display().to_string(),
+        "--set",
+        &format!("time.duration_tstar={}", t_end + 0.02),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let out = mpirun(3, &rest);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = NumericTable::read(&path).unwrap();
+    let t_resumed = table.rows.last().unwrap()[table.column("tstar", &path).unwrap()];
+    // (to the DEM step nearest the requested end)
+    assert!(t_resumed > t_end + 0.015, "resumed from t* {t_end} to {t_resumed}");
+}

@@ -23,12 +23,28 @@ use crate::dem::{FluidForces, GasPull};
 use crate::drag::{DragLaw, Fluid};
 use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::{self, CouplingFields, Kernel, ParticleSample};
-use crate::parallel::{Carried, Communicator, DecomposedDem};
+use crate::parallel::{Carried, Communicator, DecomposedDem, DecomposedState, DemSettings};
 use nalgebra::Vector3;
 
 /// Doubles per particle that follow it through a rebuild: u, grad p, beta, and the pull
 /// (acceleration, damping).
 const CARRIED_WIDTH: usize = 11;
+
+/// The coupled loop's state, whatever the number of processes that held it (gathered on
+/// rank 0 by [`DecomposedCoupled::state`]); any number of processes continues it.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct DecomposedCoupledState {
+    pub dem: DecomposedState,
+    /// per particle in id order: u, grad p, beta at the last evaluation and the pull
+    /// (acceleration, damping) the substeps read, 11 values each
+    pub gas_at_particles: Vec<f64>,
+    /// the gas solver's own checkpoint (the same on every process)
+    pub fluid: Vec<u8>,
+    pub fluid_state: FluidState,
+    pub void_fraction: Vec<f64>,
+    pub momentum0: Vector3<f64>,
+    pub correction_impulse: Vector3<f64>,
+}
 
 pub struct DecomposedCoupled<'c, C: Communicator> {
     pub dd: DecomposedDem<'c, C>,
@@ -148,6 +164,64 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         let owned = self.dd.owned();
         let local = (0..owned.len()).filter(|&i| owned[i]).fold(Vector3::zeros(), |a, i| a + f(&self.dd, i));
         Vector3::from_column_slice(&self.dd.comm().sum(local.as_slice()))
+    }
+
+    /// Everything needed to continue exactly where the loop is, on rank 0 (`None`
+    /// elsewhere; every process takes part). Call it between fluid steps.
+    pub fn state(&mut self) -> Result<Option<DecomposedCoupledState>, String> {
+        let carried = self.pack();
+        let p = &self.dd.dem.particles;
+        let owned = self.dd.owned();
+        let mut rows: Vec<f64> = Vec::new();
+        for i in (0..p.len()).filter(|&i| owned[i]) {
+            rows.push(p.id[i] as f64);
+            rows.extend_from_slice(&carried.values[i * CARRIED_WIDTH..(i + 1) * CARRIED_WIDTH]);
+        }
+        let fluid = self.fluid.checkpoint()?;
+        let dem = self.dd.state();
+        let Some(parts) = self.dd.comm().gather(crate::parallel::bytes_of(&rows)) else { return Ok(None) };
+        let all: Vec<f64> = parts.iter().flat_map(|b| crate::parallel::f64s_of(b).collect::<Vec<_>>()).collect();
+        let w = CARRIED_WIDTH + 1;
+        let mut order: Vec<usize> = (0..all.len() / w).collect();
+        order.sort_by(|&a, &b| all[a * w].total_cmp(&all[b * w]));
+        let gas_at_particles = order.iter().flat_map(|&k| all[k * w + 1..(k + 1) * w].iter().copied()).collect();
+        Ok(Some(DecomposedCoupledState {
+            dem: dem.expect("rank 0 gathers the DEM too"),
+            gas_at_particles,
+            fluid,
+            fluid_state: self.state.clone(),
+            void_fraction: self.void_fraction.clone(),
+            momentum0: self.momentum0,
+            correction_impulse: self.correction_impulse,
+        }))
+    }
+
+    /// Continue `c` (from [`Self::state`], on any number of processes): each process takes
+    /// its slab's particles with their gas values, and every process the gas.
+    pub fn restore(&mut self, c: &DecomposedCoupledState, settings: DemSettings) -> Result<(), String> {
+        let n = c.dem.particles.len();
+        if c.gas_at_particles.len() != n * CARRIED_WIDTH {
+            return Err(format!("{} gas values for {n} particles", c.gas_at_particles.len() / CARRIED_WIDTH));
+        }
+        let comm = self.dd.comm();
+        let mut dd = DecomposedDem::from_state(comm, &c.dem, settings)?;
+        dd.dem.collisions = self.mode.collisions();
+        // the state's particles are in id order, ids 0..n
+        let p = &dd.dem.particles;
+        let mut values = Vec::with_capacity(p.len() * CARRIED_WIDTH);
+        for &id in &p.id {
+            let id = id as usize;
+            values.extend_from_slice(&c.gas_at_particles[id * CARRIED_WIDTH..(id + 1) * CARRIED_WIDTH]);
+        }
+        self.dd = dd;
+        self.unpack(&Carried { width: CARRIED_WIDTH, values });
+        self.fluid.restore(&c.fluid)?;
+        self.state = c.fluid_state.clone();
+        self.void_fraction = c.void_fraction.clone();
+        self.gas_table_stale = true;
+        self.momentum0 = c.momentum0;
+        self.correction_impulse = c.correction_impulse;
+        Ok(())
     }
 
     /// The state the filtered statistics need, as the serial loop's

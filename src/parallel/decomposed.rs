@@ -492,7 +492,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.owned().iter().filter(|&&o| o).count()
     }
 
-    pub fn comm(&self) -> &C {
+    pub fn comm(&self) -> &'c C {
         self.comm
     }
 }

@@ -5,19 +5,106 @@
 //! Snapshots and the in-run filtered statistics gather the particles to rank 0, which
 //! writes them as a serial run does.
 //!
+//! Checkpoints (`DIR/checkpoint.bin`, written by rank 0, sealed and atomic) hold every
+//! particle once with its gas values, the gas, the run's totals and the in-run filter
+//! accumulation: `mpirun -np M foamdem run --resume DIR` continues on any M. SIGINT or
+//! SIGTERM on any process stops every process after the fluid step, with a checkpoint.
+//!
 //! Not yet over processes, and refused before any work with the key that asks for it
-//! ([`refusal`]): OpenFOAM, the hydrodynamic torque and the fluctuating drag. Checkpoints
-//! are not written either (the run says so at its start): a coupled run over processes
-//! cannot be resumed yet.
+//! ([`refusal`]): OpenFOAM, the hydrodynamic torque and the fluctuating drag.
 
-use super::run::substeps_for;
+use super::run::{substeps_for, Interrupted};
 use super::{coupling_drag_law, CoupledRunSummary, COUPLED_SERIES_COLUMNS};
-use crate::coupling::decomposed::DecomposedCoupled;
+use crate::coupling::decomposed::{DecomposedCoupled, DecomposedCoupledState};
 use crate::io::{self, series::Series};
 use crate::mapping::Grid;
 use crate::parallel::{Communicator, DecomposedDem, DemSettings};
 use crate::scene::{CouplingSpec, FluidChoice, Scene};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
+
+/// A coupled run over processes at a fluid-step boundary (`DIR/checkpoint.bin`, bincode,
+/// sealed): the scene as run, the loop's state, the totals.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct CoupledProcessesCheckpoint {
+    pub version: u32,
+    /// processes that wrote it (any number resumes it)
+    pub processes: usize,
+    pub scene_source: PathBuf,
+    pub scene_text: String,
+    pub completed_fluid_steps: u64,
+    pub simulation: DecomposedCoupledState,
+    pub totals: Totals,
+    pub filter: Option<crate::post::Accumulated>,
+}
+
+const VERSION: u32 = 1;
+pub(super) const TAG: &[u8; 8] = b"FDCPCK01";
+
+/// What the run has accumulated so far (checkpointed, so a resumed run reports what the
+/// uninterrupted one would).
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct Totals {
+    pub slips: Vec<f64>,
+    pub variances: Vec<f64>,
+    pub max_drift: f64,
+    pub max_continuity: f64,
+    pub last_variance: f64,
+    pub last_correction: f64,
+    pub pressure_iterations: usize,
+    pub pressure_solves: usize,
+    pub snapshots: usize,
+    /// in-run filter samples taken (the same count on every process)
+    pub filter_samples: usize,
+    pub filter_seconds: f64,
+    pub vtk_entries: Vec<(f64, String)>,
+    pub gas_entries: Vec<(f64, String)>,
+    /// bytes of series.csv at the checkpoint (a resumed run truncates to it)
+    pub series_bytes: u64,
+    pub wall_seconds: f64,
+}
+
+/// Read and check `path` as a coupled run's checkpoint over processes.
+pub fn read_checkpoint(path: &Path) -> anyhow::Result<CoupledProcessesCheckpoint> {
+    let bytes =
+        std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
+    let payload = io::sealed::unseal(&bytes, TAG, path, "checkpoint of a coupled run over processes")
+        .map_err(anyhow::Error::msg)?;
+    let c: CoupledProcessesCheckpoint = bincode::deserialize(payload)
+        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
+    anyhow::ensure!(
+        c.version == VERSION,
+        "{}: checkpoint version {} (this foamdem reads {VERSION})",
+        path.display(),
+        c.version
+    );
+    Ok(c)
+}
+
+/// Whether `path` is sealed as a coupled run's checkpoint over processes (its tag alone).
+pub fn is_checkpoint(path: &Path) -> bool {
+    use std::io::Read;
+    let mut tag = [0u8; 8];
+    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut tag)).is_ok() && &tag == TAG
+}
+
+/// `mpirun ... foamdem run --resume DIR` of a coupled run over processes: its checkpoint
+/// and its scene with `overrides` (the keys a resume may change), checked before any work.
+pub fn load_resume(dir: &Path, overrides: &[String]) -> anyhow::Result<(Scene, CoupledProcessesCheckpoint)> {
+    super::run::check_resume_overrides(overrides)?;
+    let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
+    let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
+    scene.output.directory = dir.to_path_buf();
+    anyhow::ensure!(
+        checkpoint.simulation.dem.step_count < scene.steps,
+        "{}: the run is complete ({} of {} DEM steps); to go on, extend it: --set time.duration=... (or time.steps)",
+        dir.display(),
+        checkpoint.simulation.dem.step_count,
+        scene.steps
+    );
+    Ok((scene, checkpoint))
+}
 
 /// What a coupled scene asks for that a run over processes cannot do yet, said with the
 /// key; `None` if it can run.
@@ -57,14 +144,7 @@ pub fn build<'c, C: Communicator>(
     let box_volume = scene.domain.volume();
     let particle_mass: f64 = all.inv_mass.iter().map(|im| 1.0 / im).sum();
     let rho_mix = (gas.fluid.density * (box_volume - all.solid_volume()) + particle_mass) / box_volume;
-    let settings = DemSettings {
-        domain: scene.domain.clone(),
-        contact: scene.contact,
-        dt: scene.dem_step,
-        gravity: scene.gravity,
-        skin: scene.skin,
-    };
-    let dd = DecomposedDem::new(comm, all, settings).map_err(anyhow::Error::msg)?;
+    let dd = DecomposedDem::new(comm, all, dem_settings(scene)).map_err(anyhow::Error::msg)?;
     let grid = Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
     let native = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
     let fluid = Box::new(crate::fluid::native::NativeSolver::new(grid.clone(), native));
@@ -77,9 +157,16 @@ pub fn build<'c, C: Communicator>(
     Ok((sim, grid))
 }
 
-/// Runs the coupled scene `scene` on the processes of `comm`; rank 0 writes the outputs
-/// and returns the summary, the others return `None`.
-pub fn run<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<CoupledRunSummary>> {
+/// Runs the coupled scene `scene` on the processes of `comm` (from `resume` if given);
+/// rank 0 writes the outputs and returns the summary, the others return `None`. A signal
+/// number in `interrupt` on any process stops every process after its fluid step with a
+/// checkpoint ([`Interrupted`]).
+pub fn run<C: Communicator>(
+    scene: &Scene,
+    comm: &C,
+    resume: Option<CoupledProcessesCheckpoint>,
+    interrupt: Option<&AtomicUsize>,
+) -> anyhow::Result<Option<CoupledRunSummary>> {
     let spec = scene.coupling.as_ref().expect("a coupled scene");
     let root = comm.rank() == 0;
     let out = &scene.output.directory;
@@ -112,16 +199,28 @@ pub fn run<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<Co
         &gas.fluid,
         g,
     )?;
-    let mut series = if root { Some(Series::create(&out.join("series.csv"), COUPLED_SERIES_COLUMNS)?) } else { None };
-    let (mut vtk_entries, mut gas_entries) = (Vec::new(), Vec::new());
-    let mut write_vtk = |sim: &DecomposedCoupled<C>| -> std::io::Result<()> {
+    let series_path = out.join("series.csv");
+    let (mut totals, mut filter, mut step) = match resume {
+        Some(c) => {
+            sim.restore(&c.simulation, dem_settings(scene))
+                .map_err(|e| anyhow::anyhow!("checkpoint does not fit the scene: {e}"))?;
+            (c.totals, c.filter, c.completed_fluid_steps)
+        }
+        None => (Totals::default(), None, 0),
+    };
+    let mut series = match (root, step) {
+        (false, _) => None,
+        (true, 0) => Some(Series::create(&series_path, COUPLED_SERIES_COLUMNS)?),
+        (true, _) => Some(Series::resume(&series_path, totals.series_bytes, COUPLED_SERIES_COLUMNS.len())?),
+    };
+    let write_vtk = |sim: &DecomposedCoupled<C>, totals: &mut Totals| -> std::io::Result<()> {
         // every process takes part in the gather; rank 0 writes
         let Some(all) = sim.dd.gather() else { return Ok(()) };
         let time = sim.dd.dem.time;
-        let name = format!("particles_{:06}.vtu", vtk_entries.len());
+        let name = format!("particles_{:06}.vtu", totals.vtk_entries.len());
         io::vtk::write_particles(&out.join(&name), &all)?;
-        vtk_entries.push((time, name));
-        let gname = format!("gas_{:06}.vti", gas_entries.len());
+        totals.vtk_entries.push((time, name));
+        let gname = format!("gas_{:06}.vti", totals.gas_entries.len());
         let st = sim.fluid_state();
         let h = grid.cell;
         let bytes = io::vtk::grid_vti(
@@ -131,21 +230,15 @@ pub fn run<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<Co
             &[("U", &st.velocity), ("grad_p", &st.pressure_gradient)],
         );
         io::atomic::write(&out.join(&gname), &bytes)?;
-        gas_entries.push((time, gname));
-        io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(&vtk_entries).as_bytes())?;
-        io::atomic::write(&out.join("gas.pvd"), io::vtk::pvd(&gas_entries).as_bytes())
+        totals.gas_entries.push((time, gname));
+        io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(&totals.vtk_entries).as_bytes())?;
+        io::atomic::write(&out.join("gas.pvd"), io::vtk::pvd(&totals.gas_entries).as_bytes())
     };
-    if scene.output.vtk_interval.is_some() {
-        write_vtk(&sim)?;
+    if step == 0 && scene.output.vtk_interval.is_some() {
+        write_vtk(&sim, &mut totals)?;
     }
-    let (mut slips, mut variances) = (Vec::new(), Vec::new());
-    let (mut max_drift, mut max_continuity, mut last_variance, mut last_correction) = (0.0f64, 0.0f64, 0.0, 0.0);
-    let (mut pressure_iterations, mut pressure_solves) = (0usize, 0usize);
-    let (mut snapshots, mut filter, mut filter_seconds) = (0usize, None::<crate::post::Accumulated>, 0.0);
-    // samples taken: the same count on every process (only rank 0 holds them)
-    let mut filter_samples = 0usize;
+    let wall_before = totals.wall_seconds;
     let start = Instant::now();
-    let mut step = 0u64;
     while sim.dd.dem.step_count < scene.steps {
         step += 1;
         let remaining = (scene.steps - sim.dd.dem.step_count) as usize;
@@ -158,14 +251,14 @@ pub fn run<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<Co
         }
         let last = sim.dd.dem.step_count >= scene.steps;
         let slip = -s.slip.dot(&g_dir) / u_t;
-        slips.push(slip);
-        variances.push(s.void_fraction_variance);
-        max_drift = if s.momentum_drift.is_nan() { f64::NAN } else { max_drift.max(s.momentum_drift) };
-        max_continuity = max_continuity.max(s.fluid.continuity_error);
-        pressure_iterations += s.fluid.pressure_iterations.iter().sum::<usize>();
-        pressure_solves += s.fluid.pressure_iterations.len();
-        last_variance = s.void_fraction_variance;
-        last_correction = s.momentum_correction;
+        totals.slips.push(slip);
+        totals.variances.push(s.void_fraction_variance);
+        totals.max_drift = if s.momentum_drift.is_nan() { f64::NAN } else { totals.max_drift.max(s.momentum_drift) };
+        totals.max_continuity = totals.max_continuity.max(s.fluid.continuity_error);
+        totals.pressure_iterations += s.fluid.pressure_iterations.iter().sum::<usize>();
+        totals.pressure_solves += s.fluid.pressure_iterations.len();
+        totals.last_variance = s.void_fraction_variance;
+        totals.last_correction = s.momentum_correction;
         let failure = sim.first_non_finite().or_else(|| {
             (!(s.slip.iter().all(|v| v.is_finite()) && s.void_fraction_variance.is_finite()))
                 .then(|| "domain-averaged slip or void-fraction variance".to_string())
@@ -205,30 +298,64 @@ pub fn run<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<Co
             );
         }
         if scene.output.vtk_interval.is_some_and(|i| super::run::crossed(i, t_before, s.time)) {
-            write_vtk(&sim)?;
+            write_vtk(&sim, &mut totals)?;
         }
         if scene.output.snapshot_interval.is_some_and(|i| super::run::crossed(i, t_before, s.time)) {
             if let Some(snap) = sim.snapshot(u_t) {
-                snap.write(&out.join(format!("snapshot_{snapshots:06}.fdsnap")))?;
+                snap.write(&out.join(format!("snapshot_{:06}.fdsnap", totals.snapshots)))?;
             }
-            snapshots += 1;
+            totals.snapshots += 1;
         }
         if let Some((fs, interval)) = &scene.filter {
             if super::run::crossed(*interval, t_before, s.time) && s.time * g / u_t >= fs.from_tstar {
                 let started = Instant::now();
-                filter_samples += 1;
+                totals.filter_samples += 1;
                 if let Some(snap) = sim.snapshot(u_t) {
                     if filter.is_none() {
                         filter = Some(crate::post::Accumulated::start(&snap, fs).map_err(anyhow::Error::msg)?);
                     }
                     filter.as_mut().expect("started").add(&snap).map_err(anyhow::Error::msg)?;
                 }
-                filter_seconds += started.elapsed().as_secs_f64();
+                totals.filter_seconds += started.elapsed().as_secs_f64();
+            }
+        }
+        // a signal on any process stops them all, after this step
+        let signal = comm.max(&[interrupt.map_or(0, |f| f.load(Ordering::Relaxed)) as f64])[0] as usize;
+        if super::run::crossed(scene.output.checkpoint_interval, t_before, s.time) || last || signal != 0 {
+            totals.wall_seconds = wall_before + start.elapsed().as_secs_f64();
+            let state = sim.state().map_err(|e| anyhow::anyhow!("checkpoint after fluid step {step}: {e}"))?;
+            let path = out.join("checkpoint.bin");
+            if let Some(state) = state {
+                totals.series_bytes = std::fs::metadata(&series_path)?.len();
+                let c = CoupledProcessesCheckpoint {
+                    version: VERSION,
+                    processes: comm.size(),
+                    scene_source: scene.source.clone(),
+                    scene_text: scene.text.clone(),
+                    completed_fluid_steps: step,
+                    simulation: state,
+                    totals: totals.clone(),
+                    filter: filter.clone(),
+                };
+                io::atomic::write(&path, &io::sealed::seal(TAG, &bincode::serialize(&c)?))?;
+            }
+            // nobody leaves before rank 0 has written it
+            comm.max(&[0.0]);
+            if signal != 0 && !last {
+                return Err(Interrupted {
+                    signal,
+                    fluid_step: step,
+                    checkpoint: Some(path),
+                    resumable: true,
+                    output_directory: out.clone(),
+                    processes: comm.size(),
+                }
+                .into());
             }
         }
     }
     // the filtered statistics' tables and plots, as the serial run writes them
-    let end_snapshot = if filter_samples > 0 { sim.snapshot(u_t) } else { None };
+    let end_snapshot = if totals.filter_samples > 0 { sim.snapshot(u_t) } else { None };
     let filter_directory = match (&filter, &end_snapshot) {
         (Some(a), Some(snap)) => {
             let dir = out.join("filter");
@@ -241,13 +368,13 @@ pub fn run<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<Co
         }
         _ => None,
     };
-    let wall = start.elapsed().as_secs_f64();
+    let wall = wall_before + start.elapsed().as_secs_f64();
     drop(lock);
     if !root {
         return Ok(None);
     }
-    let (mean, se) = crate::util::second_half_mean(&slips, 10);
-    let (variance_mean, variance_se) = crate::util::second_half_mean(&variances, 10);
+    let (mean, se) = crate::util::second_half_mean(&totals.slips, 10);
+    let (variance_mean, variance_se) = crate::util::second_half_mean(&totals.variances, 10);
     Ok(Some(CoupledRunSummary {
         particles: sim.dd.global_count,
         cells: spec.cells,
@@ -259,20 +386,30 @@ pub fn run<C: Communicator>(scene: &Scene, comm: &C) -> anyhow::Result<Option<Co
         terminal_velocity: u_t,
         mean_slip_over_terminal: mean,
         mean_slip_standard_error: se,
-        slip_drift_in_errors: crate::util::second_half_drift(&slips, 10),
+        slip_drift_in_errors: crate::util::second_half_drift(&totals.slips, 10),
         homogeneous_slip_over_terminal: w_hom / u_t,
-        void_fraction_variance_end: last_variance,
+        void_fraction_variance_end: totals.last_variance,
         mean_void_fraction_variance: variance_mean,
         void_fraction_variance_standard_error: variance_se,
-        max_momentum_drift: max_drift,
-        momentum_correction: last_correction,
-        max_continuity_error: max_continuity,
-        mean_pressure_iterations: pressure_iterations as f64 / pressure_solves.max(1) as f64,
+        max_momentum_drift: totals.max_drift,
+        momentum_correction: totals.last_correction,
+        max_continuity_error: totals.max_continuity,
+        mean_pressure_iterations: totals.pressure_iterations as f64 / totals.pressure_solves.max(1) as f64,
         fluid_solver: format!("native (replicated on {} processes)", comm.size()),
         timing: sim.timing,
         exchange_seconds: 0.0,
-        filter_seconds,
+        filter_seconds: totals.filter_seconds,
         filter_directory,
         output_directory: out.clone(),
     }))
+}
+
+fn dem_settings(scene: &Scene) -> DemSettings {
+    DemSettings {
+        domain: scene.domain.clone(),
+        contact: scene.contact,
+        dt: scene.dem_step,
+        gravity: scene.gravity,
+        skin: scene.skin,
+    }
 }

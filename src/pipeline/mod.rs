@@ -379,6 +379,7 @@ fn run_dry(scene: &Scene, options: &RunOptions) -> anyhow::Result<RunSummary> {
                 checkpoint: None,
                 resumable: false,
                 output_directory: out.clone(),
+                processes: 1,
             }
             .into());
         }

@@ -51,6 +51,8 @@ pub struct Interrupted {
     /// false when the gas state lived in foamdemFoam (OpenFOAM-coupled runs do not resume)
     pub resumable: bool,
     pub output_directory: PathBuf,
+    /// processes the run was on (1: a serial run); a run over processes resumes under mpirun
+    pub processes: usize,
 }
 
 impl Interrupted {
@@ -71,6 +73,7 @@ impl std::fmt::Display for Interrupted {
             0 => "stopped on request".to_string(),
             2 => "interrupted (SIGINT)".to_string(),
             15 => "terminated (SIGTERM)".to_string(),
+            10 => "stopped (SIGUSR1)".to_string(),
             s => format!("stopped by signal {s}"),
         };
         match &self.checkpoint {
@@ -83,9 +86,10 @@ impl std::fmt::Display for Interrupted {
             ),
             Some(c) => write!(
                 f,
-                "{why} after fluid step {}; checkpoint written: {}\nresume with: foamdem run --resume {}",
+                "{why} after fluid step {}; checkpoint written: {}\nresume with: {}foamdem run --resume {}",
                 self.fluid_step,
                 c.display(),
+                if self.processes > 1 { "mpirun -np N " } else { "" },
                 self.output_directory.display()
             ),
             None => write!(
@@ -158,12 +162,14 @@ const FILTER_TAG: &[u8; 8] = b"FDFILTR1";
 pub fn read_checkpoint(path: &Path) -> anyhow::Result<RunCheckpoint> {
     let bytes =
         std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
-    if bytes.starts_with(b"FDDECK") {
-        anyhow::bail!(
-            "{}: the checkpoint of a dry run over several processes: continue it with `mpirun -np N foamdem run \
-             --resume DIR` (any N; a foamdem built with --features mpi, docs/parallel.md)",
-            path.display()
-        );
+    for (tag, what) in [(&b"FDDECK"[..], "a dry run"), (&super::decomposed_coupled::TAG[..6], "a coupled run")] {
+        if bytes.starts_with(tag) {
+            anyhow::bail!(
+                "{}: the checkpoint of {what} over several processes: continue it with `mpirun -np N foamdem run \
+                 --resume DIR` (any N; a foamdem built with --features mpi, docs/parallel.md)",
+                path.display()
+            );
+        }
     }
     let payload = io::sealed::unseal(&bytes, CHECKPOINT_TAG, path, "checkpoint").map_err(anyhow::Error::msg)?;
     // the version leads the payload (bincode writes the first u32 field as 4 little-endian
@@ -656,6 +662,7 @@ pub(super) fn run_coupled(
                     checkpoint: Some(checkpoint),
                     resumable: fluid_name == "native",
                     output_directory: out.clone(),
+                    processes: 1,
                 }
                 .into());
             }

@@ -85,12 +85,30 @@ fn two_three_and_four_processes_write_the_serial_series() {
                 assert!((x - y).abs() <= 1e-9 * x.abs().max(1e-30), "{n} processes, t = {}: {c} {x} vs {y}", a[0]);
             }
         }
-        // every particle gathered into the last VTK file (the values agree to round-off: a
-        // few differ from the serial ones in their last bits, as the order of a particle's
-        // contact forces in its process's list can differ)
-        let last = |d: &Path| std::fs::read(d.join("particles_000001.vtu")).unwrap().len();
-        assert_eq!(last(&serial), last(&run), "{n} processes: the final VTK file has other particles");
+        // the last VTK output as ParaView's parallel format: an index naming one piece per
+        // process, the pieces holding every particle once
+        let index = std::fs::read_to_string(run.join("particles_000001.pvtu")).unwrap();
+        assert!(index.contains("PUnstructuredGrid"), "{index}");
+        let pieces: Vec<&str> = index.split("<Piece Source=\"").skip(1).map(|r| r.split('"').next().unwrap()).collect();
+        assert_eq!(pieces.len(), n, "{n} processes: one piece each: {index}");
+        let mut ids: Vec<i64> = pieces.iter().flat_map(|f| vtu_ids(&run.join(f))).collect();
+        ids.sort_unstable();
+        let serial_ids = vtu_ids(&serial.join("particles_000001.vtu"));
+        assert_eq!(ids, serial_ids, "{n} processes: the pieces hold every particle once");
     }
+}
+
+/// The particle ids of a .vtu that foamdem wrote (its first appended array, after the
+/// `_` that starts the raw data: a u64 byte count, then Int64 ids).
+fn vtu_ids(path: &Path) -> Vec<i64> {
+    let bytes = std::fs::read(path).unwrap();
+    let marker = b"<AppendedData encoding=\"raw\">\n   _";
+    let at = bytes.windows(marker.len()).position(|w| w == marker).expect("appended data") + marker.len();
+    let len = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()) as usize;
+    let text = String::from_utf8_lossy(&bytes[..at]);
+    let n: usize = text.split("NumberOfPoints=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+    assert_eq!(len, 8 * n, "{}: the id array holds NumberOfPoints ids", path.display());
+    bytes[at + 8..at + 8 + len].chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect()
 }
 
 #[test]

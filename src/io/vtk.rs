@@ -72,6 +72,27 @@ pub fn particles_vtu(p: &Particles) -> Vec<u8> {
     out
 }
 
+/// The ParaView index (.pvtu) of particle pieces written by [`particles_vtu`], one per
+/// process of a run over processes (`pieces`: their file names, relative to the index).
+pub fn particles_pvtu(pieces: &[String]) -> String {
+    let mut s = String::from(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"PUnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" \
+         header_type=\"UInt64\">\n  <PUnstructuredGrid GhostLevel=\"0\">\n",
+    );
+    s.push_str("    <PPointData Scalars=\"diameter\" Vectors=\"velocity\">\n");
+    for (name, ty, comps) in
+        [("id", "Int64", 1), ("diameter", "Float64", 1), ("velocity", "Float64", 3), ("angular_velocity", "Float64", 3)]
+    {
+        let _ = writeln!(s, "      <PDataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{comps}\"/>");
+    }
+    s.push_str("    </PPointData>\n    <PPoints>\n      <PDataArray type=\"Float64\" Name=\"Points\" NumberOfComponents=\"3\"/>\n    </PPoints>\n");
+    for f in pieces {
+        let _ = writeln!(s, "    <Piece Source=\"{f}\"/>");
+    }
+    s.push_str("  </PUnstructuredGrid>\n</VTKFile>\n");
+    s
+}
+
 /// A ParaView collection listing (time, file) pairs.
 pub fn pvd(entries: &[(f64, String)]) -> String {
     let mut s =

@@ -422,6 +422,33 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         Some(wire::particles_of(&all).sorted_by_id())
     }
 
+    /// The particles as ParaView's parallel format: each process writes its owned
+    /// particles (velocities at the positions' time) to `dir/STEM_pRANK.vtu`, then rank 0,
+    /// once every piece is written, the index `dir/STEM.pvtu` naming them, whose file name
+    /// it returns (`None` elsewhere). Nothing is gathered.
+    pub fn write_vtk_pieces(&self, dir: &std::path::Path, stem: &str) -> std::io::Result<Option<String>> {
+        let sync = self.dem.synchronized_particles();
+        let owned = self.owned();
+        let records: Vec<wire::ParticleRecord> =
+            (0..sync.len()).filter(|&i| owned[i]).map(|i| wire::record(&sync, i)).collect();
+        let piece = |r: usize| format!("{stem}_p{r:04}.vtu");
+        let written =
+            crate::io::vtk::write_particles(&dir.join(piece(self.comm.rank())), &wire::particles_of(&records));
+        // every process says whether its piece is there before the index names it
+        let failed = self.comm.max(&[written.is_err() as u8 as f64])[0] > 0.0;
+        written?;
+        if failed {
+            return Err(std::io::Error::other("another process could not write its VTK piece"));
+        }
+        if self.comm.rank() != 0 {
+            return Ok(None);
+        }
+        let pieces: Vec<String> = (0..self.comm.size()).map(piece).collect();
+        let name = format!("{stem}.pvtu");
+        crate::io::atomic::write(&dir.join(&name), crate::io::vtk::particles_pvtu(&pieces).as_bytes())?;
+        Ok(Some(name))
+    }
+
     /// The whole state, on rank 0 (`None` elsewhere): every particle in id order with both
     /// leapfrog levels, and every contact spring once (from the owner of its lower id),
     /// so that any number of processes can continue it ([`Self::from_state`]).

@@ -179,11 +179,11 @@ pub fn run_dry<C: Communicator>(
     let checkpoint_every = ((scene.output.checkpoint_interval / scene.dem_step).round() as u64).max(1);
     let mut vtk_entries: Vec<(f64, String)> = resume.as_ref().map(|c| c.vtk_entries.clone()).unwrap_or_default();
     let write_vtk = |d: &DecomposedDem<C>, entries: &mut Vec<(f64, String)>| -> std::io::Result<()> {
-        // every process takes part in the gather; rank 0 writes
-        if let Some(all) = d.gather() {
-            let name = format!("particles_{:06}.vtu", entries.len());
-            io::vtk::write_particles(&out.join(&name), &all)?;
-            entries.push((d.dem.time, name));
+        // one piece per process, the index and the collection from rank 0
+        let stem = format!("particles_{:06}", entries.len());
+        let index = d.write_vtk_pieces(out, &stem)?;
+        entries.push((d.dem.time, format!("{stem}.pvtu")));
+        if index.is_some() {
             io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(entries).as_bytes())?;
         }
         Ok(())

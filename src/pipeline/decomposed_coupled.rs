@@ -214,13 +214,16 @@ pub fn run<C: Communicator>(
         (true, _) => Some(Series::resume(&series_path, totals.series_bytes, COUPLED_SERIES_COLUMNS.len())?),
     };
     let write_vtk = |sim: &DecomposedCoupled<C>, totals: &mut Totals| -> std::io::Result<()> {
-        // every process takes part in the gather; rank 0 writes
-        let Some(all) = sim.dd.gather() else { return Ok(()) };
+        // one piece per process; rank 0 writes the index, the gas and the collections
         let time = sim.dd.dem.time;
-        let name = format!("particles_{:06}.vtu", totals.vtk_entries.len());
-        io::vtk::write_particles(&out.join(&name), &all)?;
-        totals.vtk_entries.push((time, name));
+        let stem = format!("particles_{:06}", totals.vtk_entries.len());
+        let index = sim.dd.write_vtk_pieces(out, &stem)?;
+        totals.vtk_entries.push((time, format!("{stem}.pvtu")));
         let gname = format!("gas_{:06}.vti", totals.gas_entries.len());
+        if index.is_none() {
+            totals.gas_entries.push((time, gname));
+            return Ok(());
+        }
         let st = sim.fluid_state();
         let h = grid.cell;
         let bytes = io::vtk::grid_vti(

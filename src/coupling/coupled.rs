@@ -541,53 +541,19 @@ impl CoupledSimulation {
         );
         self.void_fraction = fields.void_fraction.clone();
         self.gas_table_stale = true;
-        let cells = grid.n_cells();
-        if let Some((c, e)) = fields
-            .void_fraction
-            .iter()
-            .enumerate()
-            .filter(|(_, e)| e.is_nan() || **e < self.min_void_fraction)
-            .min_by(|a, b| a.1.total_cmp(b.1))
-        {
-            let [nx, ny, _] = grid.dims;
-            let report = StepReport {
-                failure: Some(format!(
-                    "cell ({}, {}, {}): mapped void fraction {e:.4} is below coupling.min_void_fraction = {} \
-                     (particles overlap there or are larger than the cells; use larger cells, a wider kernel or a \
-                     softer packing)",
-                    c % nx,
-                    (c / nx) % ny,
-                    c / (nx * ny),
-                    self.min_void_fraction
-                )),
-                ..Default::default()
-            };
+        if let Some(report) = void_fraction_failure(&grid, &fields.void_fraction, self.min_void_fraction) {
             return self.sample(report);
         }
         let t1 = std::time::Instant::now();
         self.timing.mapping += (t1 - t0).as_secs_f64();
-        let report = if self.mode.feeds_back() {
-            let mut source = fields.explicit_source(&self.state.velocity);
-            if self.momentum_correction && !self.dem.frozen && grid.periodic.iter().all(|&p| p) {
-                let owed = self.momentum0 - self.total_momentum();
-                add_distributed_force(&mut source, &fields.implicit, owed / (grid.cell_volume() * dt_f));
-                self.correction_impulse += owed;
-            }
-            self.fluid.advance(
-                &FluidInput { void_fraction: &fields.void_fraction, implicit: &fields.implicit, explicit: &source },
-                dt_f,
-            )
-        } else {
-            let ones = vec![1.0; cells];
-            self.fluid.advance(
-                &FluidInput {
-                    void_fraction: &ones,
-                    implicit: &vec![0.0; cells],
-                    explicit: &vec![Vector3::zeros(); cells],
-                },
-                dt_f,
-            )
-        };
+        let owed = (self.mode.feeds_back()
+            && self.momentum_correction
+            && !self.dem.frozen
+            && grid.periodic.iter().all(|&p| p))
+        .then(|| self.momentum0 - self.total_momentum());
+        self.correction_impulse += owed.unwrap_or_else(Vector3::zeros);
+        let report =
+            advance_gas(self.fluid.as_mut(), &fields, &self.state.velocity, self.mode.feeds_back(), owed, dt_f);
         self.state = self.fluid.state();
         self.gas_table_stale = true;
         self.timing.fluid += t1.elapsed().as_secs_f64();
@@ -653,12 +619,7 @@ impl CoupledSimulation {
         let n = self.dem.particles.len().max(1);
         let vp = (0..self.dem.particles.len()).fold(Vector3::zeros(), |a, i| a + self.dem.synchronized_velocity(i))
             / n as f64;
-        let eps_sum: f64 = self.void_fraction.iter().sum();
-        let ug = self.state.velocity.iter().zip(&self.void_fraction).fold(Vector3::zeros(), |a, (u, e)| a + u * *e)
-            / eps_sum;
-        let mean_eps = eps_sum / self.void_fraction.len() as f64;
-        let var =
-            self.void_fraction.iter().map(|e| (e - mean_eps).powi(2)).sum::<f64>() / self.void_fraction.len() as f64;
+        let (ug, var) = gas_averages(&self.void_fraction, &self.state.velocity);
         // periodic box: the mixture split makes the net external force zero; with walls the
         // walls hold the weight and take momentum, so there is no balance to report (NaN)
         let drift = if self.fluid.grid().periodic.iter().all(|&p| p) {
@@ -677,6 +638,65 @@ impl CoupledSimulation {
             fluid,
         }
     }
+}
+
+/// The failure a cell whose mapped void fraction is below `min` (or NaN) makes, naming the
+/// cell with the lowest.
+pub(crate) fn void_fraction_failure(grid: &Grid, void_fraction: &[f64], min: f64) -> Option<StepReport> {
+    let (c, e) =
+        void_fraction.iter().enumerate().filter(|(_, e)| e.is_nan() || **e < min).min_by(|a, b| a.1.total_cmp(b.1))?;
+    let [nx, ny, _] = grid.dims;
+    Some(StepReport {
+        failure: Some(format!(
+            "cell ({}, {}, {}): mapped void fraction {e:.4} is below coupling.min_void_fraction = {min} (particles \
+             overlap there or are larger than the cells; use larger cells, a wider kernel or a softer packing)",
+            c % nx,
+            (c / nx) % ny,
+            c / (nx * ny),
+        )),
+        ..Default::default()
+    })
+}
+
+/// One gas step over `dt_f` from the deposited `fields`: with feedback, the explicit source
+/// at the gas velocity `velocity` plus the `owed` momentum of the correction, spread where
+/// the particles are (weighted by K); one-way, the gas alone (eps 1, no sources).
+pub(crate) fn advance_gas(
+    fluid: &mut dyn FluidSolver,
+    fields: &mapping::CouplingFields,
+    velocity: &[Vector3<f64>],
+    feeds_back: bool,
+    owed: Option<Vector3<f64>>,
+    dt_f: f64,
+) -> StepReport {
+    let cells = fluid.grid().n_cells();
+    if feeds_back {
+        let mut source = fields.explicit_source(velocity);
+        if let Some(owed) = owed {
+            let cell_volume = fluid.grid().cell_volume();
+            add_distributed_force(&mut source, &fields.implicit, owed / (cell_volume * dt_f));
+        }
+        fluid.advance(
+            &FluidInput { void_fraction: &fields.void_fraction, implicit: &fields.implicit, explicit: &source },
+            dt_f,
+        )
+    } else {
+        let ones = vec![1.0; cells];
+        fluid.advance(
+            &FluidInput { void_fraction: &ones, implicit: &vec![0.0; cells], explicit: &vec![Vector3::zeros(); cells] },
+            dt_f,
+        )
+    }
+}
+
+/// The fluid-phase-weighted mean gas velocity (m/s) and the void-fraction variance over
+/// the cells.
+pub(crate) fn gas_averages(void_fraction: &[f64], velocity: &[Vector3<f64>]) -> (Vector3<f64>, f64) {
+    let eps_sum: f64 = void_fraction.iter().sum();
+    let ug = velocity.iter().zip(void_fraction).fold(Vector3::zeros(), |a, (u, e)| a + u * *e) / eps_sum;
+    let mean_eps = eps_sum / void_fraction.len() as f64;
+    let var = void_fraction.iter().map(|e| (e - mean_eps).powi(2)).sum::<f64>() / void_fraction.len() as f64;
+    (ug, var)
 }
 
 /// One block's slices of the per-particle gas values; without the first three only the

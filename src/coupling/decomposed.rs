@@ -16,12 +16,12 @@
 //! OpenFOAM, which the pipeline refuses over processes.
 
 use super::coupled::{
-    add_distributed_force, evaluate_block, particles_at, CoupledSample, CoupledTiming, CouplingMode, GasAtParticles,
-    DEFAULT_DRAG_UPDATE_INTERVAL, GAS_BLOCK,
+    advance_gas, evaluate_block, gas_averages, particles_at, void_fraction_failure, CoupledSample, CoupledTiming,
+    CouplingMode, GasAtParticles, DEFAULT_DRAG_UPDATE_INTERVAL, GAS_BLOCK,
 };
 use crate::dem::{FluidForces, GasPull};
 use crate::drag::{DragLaw, Fluid};
-use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};
+use crate::fluid::{FluidSolver, FluidState, StepReport};
 use crate::mapping::{self, CouplingFields, Kernel, ParticleSample};
 use crate::parallel::{Carried, Communicator, DecomposedDem, DecomposedState, DemSettings};
 use nalgebra::Vector3;
@@ -411,53 +411,19 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.void_fraction = fields.void_fraction.clone();
         self.gas_table_stale = true;
         let grid = self.fluid.grid().clone();
-        let cells = grid.n_cells();
-        if let Some((c, e)) = fields
-            .void_fraction
-            .iter()
-            .enumerate()
-            .filter(|(_, e)| e.is_nan() || **e < self.min_void_fraction)
-            .min_by(|a, b| a.1.total_cmp(b.1))
-        {
-            let [nx, ny, _] = grid.dims;
-            let report = StepReport {
-                failure: Some(format!(
-                    "cell ({}, {}, {}): mapped void fraction {e:.4} is below coupling.min_void_fraction = {} \
-                     (particles overlap there or are larger than the cells; use larger cells, a wider kernel or a \
-                     softer packing)",
-                    c % nx,
-                    (c / nx) % ny,
-                    c / (nx * ny),
-                    self.min_void_fraction
-                )),
-                ..Default::default()
-            };
+        if let Some(report) = void_fraction_failure(&grid, &fields.void_fraction, self.min_void_fraction) {
             return self.sample(report);
         }
         let t1 = std::time::Instant::now();
         self.timing.mapping += (t1 - t0).as_secs_f64();
-        let report = if self.mode.feeds_back() {
-            let mut source = fields.explicit_source(&self.state.velocity);
-            if self.momentum_correction && !self.dd.dem.frozen && grid.periodic.iter().all(|&p| p) {
-                let owed = self.momentum0 - self.total_momentum();
-                add_distributed_force(&mut source, &fields.implicit, owed / (grid.cell_volume() * dt_f));
-                self.correction_impulse += owed;
-            }
-            self.fluid.advance(
-                &FluidInput { void_fraction: &fields.void_fraction, implicit: &fields.implicit, explicit: &source },
-                dt_f,
-            )
-        } else {
-            let ones = vec![1.0; cells];
-            self.fluid.advance(
-                &FluidInput {
-                    void_fraction: &ones,
-                    implicit: &vec![0.0; cells],
-                    explicit: &vec![Vector3::zeros(); cells],
-                },
-                dt_f,
-            )
-        };
+        let owed = (self.mode.feeds_back()
+            && self.momentum_correction
+            && !self.dd.dem.frozen
+            && grid.periodic.iter().all(|&p| p))
+        .then(|| self.momentum0 - self.total_momentum());
+        self.correction_impulse += owed.unwrap_or_else(Vector3::zeros);
+        let report =
+            advance_gas(self.fluid.as_mut(), &fields, &self.state.velocity, self.mode.feeds_back(), owed, dt_f);
         self.state = self.fluid.state();
         self.gas_table_stale = true;
         self.timing.fluid += t1.elapsed().as_secs_f64();
@@ -484,12 +450,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     fn sample(&self, fluid: StepReport) -> CoupledSample {
         let n = self.dd.global_count.max(1);
         let vp = self.own_sum(|d, i| d.dem.synchronized_velocity(i)) / n as f64;
-        let eps_sum: f64 = self.void_fraction.iter().sum();
-        let ug = self.state.velocity.iter().zip(&self.void_fraction).fold(Vector3::zeros(), |a, (u, e)| a + u * *e)
-            / eps_sum;
-        let mean_eps = eps_sum / self.void_fraction.len() as f64;
-        let var =
-            self.void_fraction.iter().map(|e| (e - mean_eps).powi(2)).sum::<f64>() / self.void_fraction.len() as f64;
+        let (ug, var) = gas_averages(&self.void_fraction, &self.state.velocity);
         let drift = if self.fluid.grid().periodic.iter().all(|&p| p) {
             (self.total_momentum() - self.momentum0).norm() / self.momentum_scale.max(f64::MIN_POSITIVE)
         } else {

@@ -97,22 +97,15 @@ impl std::fmt::Display for DecomposedSummary {
     }
 }
 
-/// Runs the dry scene `scene` on the processes of `comm`; rank 0 writes the outputs and
-/// returns the summary, the others return `None`.
-pub fn run_dry<C: Communicator>(
+/// Rank 0 takes the scene's output directory (creates it, locks it, writes the scene
+/// summary); every process learns whether it could before any waits on it. The lock is
+/// rank 0's (`None` elsewhere).
+pub(super) fn take_output_directory<C: Communicator>(
     scene: &Scene,
     comm: &C,
-    resume: Option<DecomposedCheckpoint>,
-) -> anyhow::Result<Option<DecomposedSummary>> {
-    anyhow::ensure!(
-        scene.coupling.is_none(),
-        "{}: a coupled scene runs over processes in pipeline::decomposed_coupled, not here",
-        scene.source.display()
-    );
-    let root = comm.rank() == 0;
+) -> anyhow::Result<Option<io::lock::OutputLock>> {
     let out = &scene.output.directory;
-    // rank 0 takes the folder; the others learn whether it could before any waits on it
-    let setup = if root {
+    let setup = if comm.rank() == 0 {
         (|| -> anyhow::Result<io::lock::OutputLock> {
             std::fs::create_dir_all(out)
                 .map_err(|e| anyhow::anyhow!("cannot create the output directory {}: {e}", out.display()))?;
@@ -127,7 +120,24 @@ pub fn run_dry<C: Communicator>(
     if comm.max(&[setup.is_err() as u8 as f64])[0] > 0.0 {
         return Err(setup.err().unwrap_or_else(|| anyhow::anyhow!("rank 0 could not take the output directory")));
     }
-    let lock = setup.unwrap_or(None);
+    Ok(setup.unwrap_or(None))
+}
+
+/// Runs the dry scene `scene` on the processes of `comm`; rank 0 writes the outputs and
+/// returns the summary, the others return `None`.
+pub fn run_dry<C: Communicator>(
+    scene: &Scene,
+    comm: &C,
+    resume: Option<DecomposedCheckpoint>,
+) -> anyhow::Result<Option<DecomposedSummary>> {
+    anyhow::ensure!(
+        scene.coupling.is_none(),
+        "{}: a coupled scene runs over processes in pipeline::decomposed_coupled, not here",
+        scene.source.display()
+    );
+    let root = comm.rank() == 0;
+    let out = &scene.output.directory;
+    let lock = take_output_directory(scene, comm)?;
     let settings = DemSettings {
         domain: scene.domain.clone(),
         contact: scene.contact,

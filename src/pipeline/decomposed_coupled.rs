@@ -43,26 +43,14 @@ const VERSION: u32 = 1;
 pub(super) const TAG: &[u8; 8] = b"FDCPCK01";
 
 /// What the run has accumulated so far (checkpointed, so a resumed run reports what the
-/// uninterrupted one would).
+/// uninterrupted one would): the serial run's totals and what only this loop counts.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct Totals {
-    pub slips: Vec<f64>,
-    pub variances: Vec<f64>,
-    pub max_drift: f64,
-    pub max_continuity: f64,
-    pub last_variance: f64,
+    pub run: super::RunTotals,
     pub last_correction: f64,
-    pub pressure_iterations: usize,
-    pub pressure_solves: usize,
-    pub snapshots: usize,
     /// in-run filter samples taken (the same count on every process)
     pub filter_samples: usize,
     pub filter_seconds: f64,
-    pub vtk_entries: Vec<(f64, String)>,
-    pub gas_entries: Vec<(f64, String)>,
-    /// bytes of series.csv at the checkpoint (a resumed run truncates to it)
-    pub series_bytes: u64,
-    pub wall_seconds: f64,
 }
 
 /// Read and check `path` as a coupled run's checkpoint over processes.
@@ -170,22 +158,7 @@ pub fn run<C: Communicator>(
     let spec = scene.coupling.as_ref().expect("a coupled scene");
     let root = comm.rank() == 0;
     let out = &scene.output.directory;
-    let setup = if root {
-        (|| -> anyhow::Result<io::lock::OutputLock> {
-            std::fs::create_dir_all(out)
-                .map_err(|e| anyhow::anyhow!("cannot create the output directory {}: {e}", out.display()))?;
-            let lock = io::lock::OutputLock::acquire(out)?;
-            io::atomic::write(&out.join("scene-summary.txt"), scene.summary().as_bytes())?;
-            Ok(lock)
-        })()
-        .map(Some)
-    } else {
-        Ok(None)
-    };
-    if comm.max(&[setup.is_err() as u8 as f64])[0] > 0.0 {
-        return Err(setup.err().unwrap_or_else(|| anyhow::anyhow!("rank 0 could not take the output directory")));
-    }
-    let lock = setup.unwrap_or(None);
+    let lock = super::decomposed::take_output_directory(scene, comm)?;
     let (mut sim, grid) = build(scene, spec, comm)?;
     let gas = scene.fluid.as_ref().expect("a coupled scene has a gas");
     let (u_t, g) = (gas.terminal_velocity, scene.gravity.norm());
@@ -211,36 +184,33 @@ pub fn run<C: Communicator>(
     let mut series = match (root, step) {
         (false, _) => None,
         (true, 0) => Some(Series::create(&series_path, COUPLED_SERIES_COLUMNS)?),
-        (true, _) => Some(Series::resume(&series_path, totals.series_bytes, COUPLED_SERIES_COLUMNS.len())?),
+        (true, _) => Some(Series::resume(&series_path, totals.run.series_bytes, COUPLED_SERIES_COLUMNS.len())?),
     };
     let write_vtk = |sim: &DecomposedCoupled<C>, totals: &mut Totals| -> std::io::Result<()> {
         // one piece per process; rank 0 writes the index, the gas and the collections
         let time = sim.dd.dem.time;
-        let stem = format!("particles_{:06}", totals.vtk_entries.len());
+        let stem = format!("particles_{:06}", totals.run.vtk_entries.len());
         let index = sim.dd.write_vtk_pieces(out, &stem)?;
-        totals.vtk_entries.push((time, format!("{stem}.pvtu")));
-        let gname = format!("gas_{:06}.vti", totals.gas_entries.len());
+        totals.run.vtk_entries.push((time, format!("{stem}.pvtu")));
         if index.is_none() {
-            totals.gas_entries.push((time, gname));
+            // the same entries on every process (a checkpoint is rank 0's)
+            totals.run.gas_entries.push((time, format!("gas_{:06}.vti", totals.run.gas_entries.len())));
             return Ok(());
         }
-        let st = sim.fluid_state();
-        let h = grid.cell;
-        let bytes = io::vtk::grid_vti(
-            grid.dims,
-            [h.x, h.y, h.z],
-            &[("void_fraction", sim.void_fraction()), ("p_dyn", &st.pressure)],
-            &[("U", &st.velocity), ("grad_p", &st.pressure_gradient)],
-        );
-        io::atomic::write(&out.join(&gname), &bytes)?;
-        totals.gas_entries.push((time, gname));
-        io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(&totals.vtk_entries).as_bytes())?;
-        io::atomic::write(&out.join("gas.pvd"), io::vtk::pvd(&totals.gas_entries).as_bytes())
+        super::run::write_gas_vti(
+            out,
+            &grid,
+            sim.void_fraction(),
+            sim.fluid_state(),
+            time,
+            &mut totals.run.gas_entries,
+        )?;
+        io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(&totals.run.vtk_entries).as_bytes())
     };
     if step == 0 && scene.output.vtk_interval.is_some() {
         write_vtk(&sim, &mut totals)?;
     }
-    let wall_before = totals.wall_seconds;
+    let wall_before = totals.run.wall_seconds;
     let start = Instant::now();
     while sim.dd.dem.step_count < scene.steps {
         step += 1;
@@ -254,13 +224,7 @@ pub fn run<C: Communicator>(
         }
         let last = sim.dd.dem.step_count >= scene.steps;
         let slip = -s.slip.dot(&g_dir) / u_t;
-        totals.slips.push(slip);
-        totals.variances.push(s.void_fraction_variance);
-        totals.max_drift = if s.momentum_drift.is_nan() { f64::NAN } else { totals.max_drift.max(s.momentum_drift) };
-        totals.max_continuity = totals.max_continuity.max(s.fluid.continuity_error);
-        totals.pressure_iterations += s.fluid.pressure_iterations.iter().sum::<usize>();
-        totals.pressure_solves += s.fluid.pressure_iterations.len();
-        totals.last_variance = s.void_fraction_variance;
+        totals.run.add(&s, slip);
         totals.last_correction = s.momentum_correction;
         let failure = sim.first_non_finite().or_else(|| {
             (!(s.slip.iter().all(|v| v.is_finite()) && s.void_fraction_variance.is_finite()))
@@ -270,23 +234,7 @@ pub fn run<C: Communicator>(
             // every process takes part in the contact sums
             let coordination = sim.dd.totals().stats.coordination_number(sim.dd.global_count);
             if let Some(series) = series.as_mut() {
-                series.row(&[
-                    s.time,
-                    s.time * g / u_t,
-                    s.slip.x,
-                    s.slip.y,
-                    s.slip.z,
-                    slip,
-                    s.particle_velocity.y,
-                    s.gas_velocity.y,
-                    s.void_fraction_variance,
-                    s.momentum_drift,
-                    s.fluid.courant,
-                    s.fluid.pressure_iterations.iter().sum::<usize>() as f64,
-                    s.fluid.continuity_error,
-                    coordination,
-                    s.momentum_correction,
-                ])?;
+                series.row(&super::run::coupled_series_row(&s, slip, g / u_t, coordination))?;
             }
         }
         if let Some(why) = failure {
@@ -305,9 +253,9 @@ pub fn run<C: Communicator>(
         }
         if scene.output.snapshot_interval.is_some_and(|i| super::run::crossed(i, t_before, s.time)) {
             if let Some(snap) = sim.snapshot(u_t) {
-                snap.write(&out.join(format!("snapshot_{:06}.fdsnap", totals.snapshots)))?;
+                snap.write(&out.join(format!("snapshot_{:06}.fdsnap", totals.run.snapshots)))?;
             }
-            totals.snapshots += 1;
+            totals.run.snapshots += 1;
         }
         if let Some((fs, interval)) = &scene.filter {
             if super::run::crossed(*interval, t_before, s.time) && s.time * g / u_t >= fs.from_tstar {
@@ -325,11 +273,11 @@ pub fn run<C: Communicator>(
         // a signal on any process stops them all, after this step
         let signal = comm.max(&[interrupt.map_or(0, |f| f.load(Ordering::Relaxed)) as f64])[0] as usize;
         if super::run::crossed(scene.output.checkpoint_interval, t_before, s.time) || last || signal != 0 {
-            totals.wall_seconds = wall_before + start.elapsed().as_secs_f64();
+            totals.run.wall_seconds = wall_before + start.elapsed().as_secs_f64();
             let state = sim.state().map_err(|e| anyhow::anyhow!("checkpoint after fluid step {step}: {e}"))?;
             let path = out.join("checkpoint.bin");
             if let Some(state) = state {
-                totals.series_bytes = std::fs::metadata(&series_path)?.len();
+                totals.run.series_bytes = std::fs::metadata(&series_path)?.len();
                 let c = CoupledProcessesCheckpoint {
                     version: VERSION,
                     processes: comm.size(),
@@ -376,8 +324,9 @@ pub fn run<C: Communicator>(
     if !root {
         return Ok(None);
     }
-    let (mean, se) = crate::util::second_half_mean(&totals.slips, 10);
-    let (variance_mean, variance_se) = crate::util::second_half_mean(&totals.variances, 10);
+    let t = &totals.run;
+    let (mean, se) = crate::util::second_half_mean(&t.slips, 10);
+    let (variance_mean, variance_se) = crate::util::second_half_mean(&t.variances, 10);
     Ok(Some(CoupledRunSummary {
         particles: sim.dd.global_count,
         cells: spec.cells,
@@ -389,15 +338,15 @@ pub fn run<C: Communicator>(
         terminal_velocity: u_t,
         mean_slip_over_terminal: mean,
         mean_slip_standard_error: se,
-        slip_drift_in_errors: crate::util::second_half_drift(&totals.slips, 10),
+        slip_drift_in_errors: crate::util::second_half_drift(&t.slips, 10),
         homogeneous_slip_over_terminal: w_hom / u_t,
-        void_fraction_variance_end: totals.last_variance,
+        void_fraction_variance_end: t.last_variance,
         mean_void_fraction_variance: variance_mean,
         void_fraction_variance_standard_error: variance_se,
-        max_momentum_drift: totals.max_drift,
+        max_momentum_drift: t.max_drift,
         momentum_correction: totals.last_correction,
-        max_continuity_error: totals.max_continuity,
-        mean_pressure_iterations: totals.pressure_iterations as f64 / totals.pressure_solves.max(1) as f64,
+        max_continuity_error: t.max_continuity,
+        mean_pressure_iterations: t.pressure_iterations as f64 / t.pressure_solves.max(1) as f64,
         fluid_solver: format!("native (replicated on {} processes)", comm.size()),
         timing: sim.timing,
         exchange_seconds: 0.0,

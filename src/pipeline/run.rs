@@ -127,7 +127,7 @@ pub struct RunTotals {
 }
 
 impl RunTotals {
-    fn add(&mut self, s: &CoupledSample, slip: f64) {
+    pub(super) fn add(&mut self, s: &CoupledSample, slip: f64) {
         self.slips.push(slip);
         self.variances.push(s.void_fraction_variance);
         self.max_drift = if s.momentum_drift.is_nan() { f64::NAN } else { self.max_drift.max(s.momentum_drift) };
@@ -318,6 +318,51 @@ pub fn build_fluid(
     })
 }
 
+/// A coupled series.csv row ([`super::COUPLED_SERIES_COLUMNS`]) of the step sample `s`, its
+/// slip along gravity over u_t, g/u_t (1/s) and the coordination number.
+pub(super) fn coupled_series_row(s: &CoupledSample, slip: f64, g_over_u_t: f64, coordination: f64) -> [f64; 15] {
+    [
+        s.time,
+        s.time * g_over_u_t,
+        s.slip.x,
+        s.slip.y,
+        s.slip.z,
+        slip,
+        s.particle_velocity.y,
+        s.gas_velocity.y,
+        s.void_fraction_variance,
+        s.momentum_drift,
+        s.fluid.courant,
+        s.fluid.pressure_iterations.iter().sum::<usize>() as f64,
+        s.fluid.continuity_error,
+        coordination,
+        s.momentum_correction,
+    ]
+}
+
+/// The gas at `time` as `dir/gas_NNNNNN.vti` (eps, p_dyn, U, grad p per cell), added to
+/// `entries` and to the collection `dir/gas.pvd`.
+pub(super) fn write_gas_vti(
+    dir: &Path,
+    grid: &Grid,
+    void_fraction: &[f64],
+    gas: &crate::fluid::FluidState,
+    time: f64,
+    entries: &mut Vec<(f64, String)>,
+) -> std::io::Result<()> {
+    let name = format!("gas_{:06}.vti", entries.len());
+    let h = grid.cell;
+    let bytes = io::vtk::grid_vti(
+        grid.dims,
+        [h.x, h.y, h.z],
+        &[("void_fraction", void_fraction), ("p_dyn", &gas.pressure)],
+        &[("U", &gas.velocity), ("grad_p", &gas.pressure_gradient)],
+    );
+    io::atomic::write(&dir.join(&name), &bytes)?;
+    entries.push((time, name));
+    io::atomic::write(&dir.join("gas.pvd"), io::vtk::pvd(entries).as_bytes())
+}
+
 /// An output is due when a step crossed a multiple of its interval.
 pub(super) fn crossed(interval: f64, before: f64, after: f64) -> bool {
     ((after / interval) + 1e-9).floor() > ((before / interval) + 1e-9).floor()
@@ -338,24 +383,8 @@ struct Outputs<'a> {
 
 impl Outputs<'_> {
     fn series_row(&mut self, sim: &CoupledSimulation, s: &CoupledSample, slip: f64, g: f64) -> std::io::Result<()> {
-        let u_t = self.terminal_velocity;
-        self.series.row(&[
-            s.time,
-            s.time * g / u_t,
-            s.slip.x,
-            s.slip.y,
-            s.slip.z,
-            slip,
-            s.particle_velocity.y,
-            s.gas_velocity.y,
-            s.void_fraction_variance,
-            s.momentum_drift,
-            s.fluid.courant,
-            s.fluid.pressure_iterations.iter().sum::<usize>() as f64,
-            s.fluid.continuity_error,
-            sim.dem.stats.coordination_number(sim.dem.particles.len()),
-            s.momentum_correction,
-        ])
+        let coordination = sim.dem.stats.coordination_number(sim.dem.particles.len());
+        self.series.row(&coupled_series_row(s, slip, g / self.terminal_velocity, coordination))
     }
 
     /// The particles (.vtu) and the gas (.vti) now, and the ParaView collections of both.
@@ -363,19 +392,15 @@ impl Outputs<'_> {
         let name = format!("particles_{:06}.vtu", totals.vtk_entries.len());
         io::vtk::write_particles(&self.dir.join(&name), &sim.dem.synchronized_particles().sorted_by_id())?;
         totals.vtk_entries.push((sim.dem.time, name));
-        let gname = format!("gas_{:06}.vti", totals.gas_entries.len());
-        let st = sim.fluid_state();
-        let h = self.grid.cell;
-        let bytes = io::vtk::grid_vti(
-            self.grid.dims,
-            [h.x, h.y, h.z],
-            &[("void_fraction", sim.void_fraction()), ("p_dyn", &st.pressure)],
-            &[("U", &st.velocity), ("grad_p", &st.pressure_gradient)],
-        );
-        io::atomic::write(&self.dir.join(&gname), &bytes)?;
-        totals.gas_entries.push((sim.dem.time, gname));
-        io::atomic::write(&self.dir.join("particles.pvd"), io::vtk::pvd(&totals.vtk_entries).as_bytes())?;
-        io::atomic::write(&self.dir.join("gas.pvd"), io::vtk::pvd(&totals.gas_entries).as_bytes())
+        write_gas_vti(
+            self.dir,
+            &self.grid,
+            sim.void_fraction(),
+            sim.fluid_state(),
+            sim.dem.time,
+            &mut totals.gas_entries,
+        )?;
+        io::atomic::write(&self.dir.join("particles.pvd"), io::vtk::pvd(&totals.vtk_entries).as_bytes())
     }
 
     /// VTK, snapshots and in-run filter samples due after a step from `t_before`.

@@ -89,3 +89,6 @@ with open(tmp, "w") as f:
     f.write("\n")
 import os; os.replace(tmp, sys.argv[2])
 print(f"{len(rows)} runs in {sys.argv[2]}", file=sys.stderr)' "$entries" "$data/summary.json"
+# item 1's plot: the slips against <phi> beside the homogeneous slip
+"$bin" plot-slips "$data/summary.json" --out docs/img/seed_study_slip_vs_phi
+rm -f docs/img/seed_study_slip_vs_phi.svg

@@ -194,6 +194,14 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The seed study's domain-averaged slip against <phi> beside the homogeneous slip, from
+    /// docs/data/seed_study/summary.json (scripts/seed-study-publish.sh writes it): OUT.png
+    /// and OUT.svg.
+    PlotSlips {
+        summary: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// A PNG (and SVG) picture of a snapshot: the z-averaged solid fraction and the particles
     /// of a one-cell slab, to see clusters.
     Picture {
@@ -920,6 +928,9 @@ fn main() -> ExitCode {
                     println!("wrote {}", f.display());
                 }
             })
+            .map_err(Failure::Input),
+        Command::PlotSlips { summary, out } => post::slips::plot_slips(&summary, &out)
+            .map(|n| println!("{n} runs: wrote {} and .svg", out.with_extension("png").display()))
             .map_err(Failure::Input),
         Command::FilterPool { run_dirs, widths, min_samples, max_error, out } => {
             post::pool::pool(&run_dirs, widths.as_deref(), min_samples, max_error)

@@ -13,6 +13,7 @@ pub mod plot;
 pub mod pool;
 pub mod report;
 pub mod series;
+pub mod slips;
 pub mod statistics;
 
 use crate::drag::Fluid;

@@ -31,6 +31,11 @@ if [ ${#missing[@]} -gt 0 ]; then
     as_root apt-get update -q
     as_root apt-get install -y -q --no-install-recommends "${missing[@]}"
 fi
+# decomposePar comes with openfoam, mpirun with its dependency mpi-default-bin (OpenMPI):
+# coupling.openfoam_processes > 1 needs both
+for tool in blockMesh decomposePar mpirun; do
+    command -v "$tool" >/dev/null || { echo "install-openfoam: $tool not on PATH after the install" >&2; exit 1; }
+done
 version="$(dpkg-query -W -f='${Version}' libopenfoam)"
 upstream="${version%%-*}"            # e.g. 1912.200626
 case "$upstream" in 1912.*) ;; *) echo "install-openfoam: libopenfoam $version is not v1912" >&2; exit 1;; esac

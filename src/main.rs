@@ -532,10 +532,10 @@ fn run_decomposed(a: RunArgs) -> Outcome {
             pipeline::decomposed_coupled::run(&s, &comm, resume, Some(&interrupt))
                 .map(|r| r.map(|summary| emit(&summary, a.json)))
         }
-        Some(ResumeOverProcesses::Dry(c)) => {
-            pipeline::decomposed::run_dry(&s, &comm, Some(*c)).map(|r| r.map(|summary| emit(&summary, a.json)))
-        }
-        _ => pipeline::decomposed::run_dry(&s, &comm, None).map(|r| r.map(|summary| emit(&summary, a.json))),
+        Some(ResumeOverProcesses::Dry(c)) => pipeline::decomposed::run_dry(&s, &comm, Some(*c), Some(&interrupt))
+            .map(|r| r.map(|summary| emit(&summary, a.json))),
+        _ => pipeline::decomposed::run_dry(&s, &comm, None, Some(&interrupt))
+            .map(|r| r.map(|summary| emit(&summary, a.json))),
     };
     match outcome {
         Ok(_) => {}

@@ -438,3 +438,67 @@ fn sigusr1_to_mpirun_stops_a_coupled_run_with_a_checkpoint() {
     // (to the DEM step nearest the requested end)
     assert!(t_resumed > t_end + 0.015, "resumed from t* {t_end} to {t_resumed}");
 }
+
+/// SIGUSR1 to mpirun stops a dry run over processes within a few seconds: every process
+/// agrees on the stop within 50 DEM steps, rank 0 writes the checkpoint and says once how
+/// to resume, the run exits 138. Resumed on as many processes, it ends where a run
+/// that was never stopped ends (kinetic energy per row within 1e-12, contacts equal).
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn sigusr1_to_mpirun_stops_a_dry_run_with_a_checkpoint() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("stopped");
+    let mut args = gas_args(&run);
+    args.extend(["--set".to_string(), "time.duration=0.5".to_string()]);
+    let mut child = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN])
+        .args(&args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let rows = || std::fs::read_to_string(run.join("series.csv")).map_or(0, |t| t.lines().count());
+    while rows() < 20 {
+        assert!(start.elapsed() < Duration::from_secs(120), "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Command::new("kill").args(["-USR1", &child.id().to_string()]).status().unwrap();
+    let signalled = Instant::now();
+    let status = child.wait().unwrap();
+    let waited = signalled.elapsed();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    println!("stopped {waited:?} after the signal, {status:?}\n{err}");
+    assert!(waited < Duration::from_secs(10), "{waited:?}");
+    assert_eq!(status.code(), Some(138), "{err}");
+    assert_eq!(err.matches("stopped (SIGUSR1) after DEM step").count(), 1, "said once, by rank 0: {err}");
+    assert!(err.contains("resume with: mpirun -np N foamdem run --resume"), "{err}");
+    // resumed a little further on 2 processes, against a run to the same end never stopped
+    let path = run.join("series.csv");
+    let table = NumericTable::read(&path).unwrap();
+    let t_stop = table.rows.last().unwrap()[0];
+    let end = format!("time.duration={:e}", t_stop + 1.2e-4);
+    let rest: Vec<String> = ["run", "--quiet", "--threads", "1", "--resume", &run.display().to_string(), "--set", &end]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let out = mpirun(2, &rest);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let whole = dir.path().join("whole");
+    let mut args = gas_args(&whole);
+    args.extend(["--set".to_string(), end]);
+    let out = mpirun(2, &args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let pw = whole.join("series.csv");
+    let (a, b) = (NumericTable::read(&pw).unwrap(), NumericTable::read(&path).unwrap());
+    assert_eq!(a.rows.len(), b.rows.len(), "the resumed series continues where the checkpoint was");
+    let col = |name: &str| a.column(name, &pw).unwrap();
+    for (x, y) in a.rows.iter().zip(&b.rows) {
+        assert_eq!(x[col("step")], y[col("step")]);
+        assert_eq!(x[col("contacts")], y[col("contacts")], "t = {}", x[0]);
+        let (u, v) = (x[col("kinetic_energy")], y[col("kinetic_energy")]);
+        assert!((u - v).abs() <= 1e-12 * u, "t = {}: kinetic energy {u} vs {v}", x[0]);
+    }
+}

@@ -41,6 +41,7 @@ fn openfoam(grid: &Grid, settings: &NativeSettings, dir: &Path, transport: Trans
         write_interval: 1e9,
         installation: installed(),
         momentum_interpolation: Default::default(),
+        processes: 1,
     };
     OpenFoamSolver::new(grid.clone(), settings.clone(), o).unwrap()
 }

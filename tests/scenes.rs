@@ -76,6 +76,26 @@ fn bad_values_are_refused_naming_key_value_and_rule() {
     }
 }
 
+/// `coupling.openfoam_processes`: only with the OpenFOAM solver, at least 1, at most the
+/// cells along the longest axis (the slabs decomposePar cuts are at least a plane thick):
+/// the default coupled box is 33.3 x 133.2 x 33.3 d, cut into 10 x 40 x 10 cells of 3.33 d, so 40 is
+/// the largest.
+#[test]
+fn openfoam_processes_is_checked_before_any_work() {
+    let coupled = root().join("scenes/default.toml");
+    let openfoam = "coupling.fluid_solver=\"openfoam\"".to_string();
+    let err = scene::load(&coupled, &["coupling.openfoam_processes=2".into()]).unwrap_err();
+    assert_eq!(err.key.as_deref(), Some("coupling.openfoam_processes"), "{err}");
+    assert!(err.to_string().contains("only with coupling.fluid_solver = \"openfoam\""), "{err}");
+    for bad in [0, 41, -3] {
+        let err = scene::load(&coupled, &[openfoam.clone(), format!("coupling.openfoam_processes={bad}")]).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("coupling.openfoam_processes"), "{err}");
+        assert!(err.to_string().contains("must be between 1 and 40"), "{bad}: {err}");
+    }
+    let s = scene::load(&coupled, &[openfoam, "coupling.openfoam_processes=40".into()]).unwrap();
+    assert!(s.summary().contains("40 processors (decomposePar, mpirun)"), "{}", s.summary());
+}
+
 #[test]
 fn errors_in_the_file_carry_line_and_column() {
     let dir = tempfile::tempdir().unwrap();

@@ -85,4 +85,6 @@ forAll(mesh.boundary(), patchi)
 {
     hasWalls = hasWalls || isA<wallFvPatch>(mesh.boundary()[patchi]);
 }
+// every processor must take the same branch (the mean removal is a global sum)
+reduce(hasWalls, orOp<bool>());
 const dimensionedScalar totalVolume("V", dimVolume, gSum(mesh.V()));

@@ -25,7 +25,12 @@
   (one memory-mapped file with two slots, each a sequence counter on its own
   cache line followed by a message; the writer publishes by storing the counter
   with release ordering after the message). Waits spin (yielding) up to 2 ms, then
-  sleep 50 us between checks, and watch that the parent foamdem is alive.
+  sleep 50 us between checks, and watch that foamdem is alive (the parent process, or
+  the pid given with -parent when mpirun stands between them).
+
+  In parallel (-parallel) every processor has its own exchange, named by the processor:
+  PATH/processorN (a folder for file, a mapped file for shm), and carries its own cells
+  in its own (local) order; foamdem maps them through the processors' cellProcAddressing.
 \*---------------------------------------------------------------------------*/
 
 #ifndef foamdemExchange_H
@@ -192,6 +197,8 @@ class Exchange
 {
     std::string transport_, dir_;
     pid_t parent_;
+    // false with an explicit foamdem pid: under mpirun, the parent is mpirun's launcher
+    bool watchParent_;
     double timeout_;
     // shm
     int fd_ = -1;
@@ -200,7 +207,7 @@ class Exchange
 
     void checkParent(unsigned long long waited_ns, const char* what) const
     {
-        if (getppid() != parent_ || kill(parent_, 0) != 0)
+        if ((watchParent_ && getppid() != parent_) || kill(parent_, 0) != 0)
             throw std::runtime_error(std::string("foamdem (pid ") + std::to_string(parent_)
                 + ") is gone while waiting for " + what);
         if (waited_ns > timeout_*1e9)
@@ -211,9 +218,11 @@ class Exchange
 public:
     // shm layout: slot "to fluid" at 0, "from fluid" at slotOut; each slot = 64-byte
     // counter line + message of at most its capacity (given by foamdem in the file header page)
-    Exchange(const std::string& transport, const std::string& path, double timeout)
+    // foamdem: its pid, or 0 for the parent process
+    Exchange(const std::string& transport, const std::string& path, double timeout, pid_t foamdem = 0)
     :
-        transport_(transport), dir_(path), parent_(getppid()), timeout_(timeout)
+        transport_(transport), dir_(path), parent_(foamdem > 0 ? foamdem : getppid()),
+        watchParent_(foamdem <= 0), timeout_(timeout)
     {
         if (transport_ == "shm")
         {

@@ -20,7 +20,8 @@ Description
     grad p_dyn + rhoMix g + G (Pa/m) and p_dyn (Pa).
 
 Usage
-    foamdemFoam -case DIR -transport file|shm -exchange PATH [-timeout S]
+    foamdemFoam -case DIR -transport file|shm -exchange PATH [-timeout S] [-parent PID]
+    mpirun -np M foamdemFoam -parallel ... -parent PID   (exchange PATH/processorN)
 \*---------------------------------------------------------------------------*/
 
 #include "fvCFD.H"
@@ -164,6 +165,7 @@ int main(int argc, char *argv[])
     argList::addOption("transport", "file|shm", "exchange transport");
     argList::addOption("exchange", "path", "exchange folder (file) or mapped file (shm)");
     argList::addOption("timeout", "s", "give up when foamdem is silent this long (default 3600)");
+    argList::addOption("parent", "pid", "foamdem's pid, watched while waiting (default: the parent process)");
 
     #include "setRootCase.H"
     #include "createTime.H"
@@ -174,8 +176,12 @@ int main(int argc, char *argv[])
     #include "createFields.H"
 
     const word transport = args.getOrDefault<word>("transport", "file");
-    const fileName exchangePath = args.get<fileName>("exchange");
+    // in parallel each processor has its own exchange, with its own cells (exchange.H)
+    const fileName exchangePath = Pstream::parRun()
+        ? args.get<fileName>("exchange")/("processor" + Foam::name(Pstream::myProcNo()))
+        : args.get<fileName>("exchange");
     const scalar timeout = args.getOrDefault<scalar>("timeout", 3600);
+    const label parent = args.getOrDefault<label>("parent", 0);
 
     std::unique_ptr<foamdem::Exchange> exchangePtr;
     uint64_t seqIn = 0, seqOut = 0;
@@ -190,11 +196,12 @@ int main(int argc, char *argv[])
     };
     try
     {
-        exchangePtr.reset(new foamdem::Exchange(transport, exchangePath, timeout));
+        exchangePtr.reset(new foamdem::Exchange(transport, exchangePath, timeout, pid_t(parent)));
         foamdem::Exchange& exchange = *exchangePtr;
         const label nCells = mesh.nCells();
 
-        Info<< "foamdemFoam: " << nCells << " cells, transport " << transport << nl << endl;
+        Info<< "foamdemFoam: " << returnReduce(nCells, sumOp<label>()) << " cells on "
+            << Pstream::nProcs() << " processor(s), transport " << transport << nl << endl;
 
         // U, the total pressure gradient grad p_dyn + rho_mix g + G and p_dyn, as foamdem
         // reads them after a step (and after a checkpoint is loaded)
@@ -288,6 +295,11 @@ int main(int argc, char *argv[])
             {
                 if (m.layout == "staggered")
                 {
+                    if (Pstream::parRun())
+                    {
+                        // the native state's faces are numbered by the whole grid's cells
+                        throw std::runtime_error("a native solver's gas state loads on one processor only");
+                    }
                     foamdem::loadStaggered(m.data, runTime, voidfraction, U, p, phi, rhoF);
                 }
                 else

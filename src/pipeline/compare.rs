@@ -140,6 +140,7 @@ pub fn compare(
             transport: crate::fluid::openfoam::exchange::Transport::File,
             timeout: 600.0,
             interpolation: Default::default(),
+            processes: 1,
         },
     };
     let base = scene.output.directory.clone();

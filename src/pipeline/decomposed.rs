@@ -123,12 +123,19 @@ pub(super) fn take_output_directory<C: Communicator>(
     Ok(setup.unwrap_or(None))
 }
 
+/// DEM steps between two looks at the interrupt flag (a max over the processes): a
+/// signal stops a dry run within this many steps.
+const SIGNAL_CHECK_STEPS: u64 = 50;
+
 /// Runs the dry scene `scene` on the processes of `comm`; rank 0 writes the outputs and
-/// returns the summary, the others return `None`.
+/// returns the summary, the others return `None`. A signal number in `interrupt` on any
+/// process stops every process within [`SIGNAL_CHECK_STEPS`] steps, with a checkpoint
+/// ([`super::Interrupted`]).
 pub fn run_dry<C: Communicator>(
     scene: &Scene,
     comm: &C,
     resume: Option<DecomposedCheckpoint>,
+    interrupt: Option<&std::sync::atomic::AtomicUsize>,
 ) -> anyhow::Result<Option<DecomposedSummary>> {
     anyhow::ensure!(
         scene.coupling.is_none(),
@@ -234,7 +241,14 @@ pub fn run_dry<C: Communicator>(
                 vtk_kept = vtk_entries.len();
             }
         }
-        if step % checkpoint_every == 0 || step == scene.steps {
+        let signal = match interrupt {
+            Some(flag) if step % SIGNAL_CHECK_STEPS == 0 => {
+                comm.max(&[flag.load(std::sync::atomic::Ordering::Relaxed) as f64])[0] as usize
+            }
+            _ => 0,
+        };
+        let stop = signal != 0 && step < scene.steps;
+        if step % checkpoint_every == 0 || step == scene.steps || stop {
             // every process gives its part; rank 0 writes
             let max_overlap = comm.max(&[max_overlap])[0];
             if let Some(state) = d.state() {
@@ -253,6 +267,19 @@ pub fn run_dry<C: Communicator>(
                 };
                 let bytes = io::sealed::seal(DECOMPOSED_TAG, &bincode::serialize(&c)?);
                 io::atomic::write(&out.join("checkpoint.bin"), &bytes)?;
+            }
+            if stop {
+                // nobody leaves before rank 0 has written it
+                comm.max(&[0.0]);
+                return Err(super::Interrupted {
+                    signal,
+                    fluid_step: step,
+                    dry: true,
+                    checkpoint: Some(out.join("checkpoint.bin")),
+                    output_directory: out.clone(),
+                    processes: comm.size(),
+                }
+                .into());
             }
         }
     }

@@ -296,8 +296,8 @@ pub fn run<C: Communicator>(
                 return Err(Interrupted {
                     signal,
                     fluid_step: step,
+                    dry: false,
                     checkpoint: Some(path),
-                    resumable: true,
                     output_directory: out.clone(),
                     processes: comm.size(),
                 }

@@ -376,8 +376,8 @@ fn run_dry(scene: &Scene, options: &RunOptions) -> anyhow::Result<RunSummary> {
             return Err(Interrupted {
                 signal,
                 fluid_step: step,
+                dry: true,
                 checkpoint: None,
-                resumable: false,
                 output_directory: out.clone(),
                 processes: 1,
             }

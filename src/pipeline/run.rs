@@ -45,11 +45,12 @@ impl RunOptions {
 #[derive(Debug, Clone)]
 pub struct Interrupted {
     pub signal: usize,
+    /// the last step done: a fluid step of a coupled run, a DEM step of a dry one
     pub fluid_step: u64,
+    /// a dry run (its steps are DEM steps)
+    pub dry: bool,
     /// the checkpoint the run can be resumed from (None: a dry run, which has none)
     pub checkpoint: Option<PathBuf>,
-    /// false when the gas state lived in foamdemFoam (OpenFOAM-coupled runs do not resume)
-    pub resumable: bool,
     pub output_directory: PathBuf,
     /// processes the run was on (1: a serial run); a run over processes resumes under mpirun
     pub processes: usize,
@@ -76,17 +77,11 @@ impl std::fmt::Display for Interrupted {
             10 => "stopped (SIGUSR1)".to_string(),
             s => format!("stopped by signal {s}"),
         };
+        let step = if self.dry { "DEM step" } else { "fluid step" };
         match &self.checkpoint {
-            Some(c) if !self.resumable => write!(
-                f,
-                "{why} after fluid step {}; checkpoint written: {}, but the gas state lived in foamdemFoam: \
-                 OpenFOAM-coupled runs cannot be resumed yet (rerun, or use the native gas solver)",
-                self.fluid_step,
-                c.display()
-            ),
             Some(c) => write!(
                 f,
-                "{why} after fluid step {}; checkpoint written: {}\nresume with: {}foamdem run --resume {}",
+                "{why} after {step} {}; checkpoint written: {}\nresume with: {}foamdem run --resume {}",
                 self.fluid_step,
                 c.display(),
                 if self.processes > 1 { "mpirun -np N " } else { "" },
@@ -201,6 +196,8 @@ pub const RESUME_OVERRIDABLE: &[&str] = &[
     "coupling.exchange",
     "coupling.exchange_timeout",
     "coupling.openfoam_momentum_interpolation",
+    // checked against the gas state below: a decomposed state resumes on as many
+    "coupling.openfoam_processes",
 ];
 
 /// Overrides of a resumed run touch only [`RESUME_OVERRIDABLE`] keys.
@@ -253,6 +250,7 @@ impl ResumePlan {
         let spec = scene.coupling.clone().ok_or_else(|| {
             anyhow::anyhow!("{}: the checkpointed scene is not coupled", dir.join("checkpoint.bin").display())
         })?;
+        check_gas_state_processes(dir, &checkpoint.simulation.fluid, &spec.fluid_solver)?;
         if checkpoint.simulation.dem.step_count >= scene.steps {
             anyhow::bail!(
                 "{}: the run is complete ({} of {} DEM steps, t = {:.6e} s); to go on, extend it: \
@@ -271,6 +269,27 @@ impl ResumePlan {
     pub fn run(self, options: &RunOptions) -> anyhow::Result<super::RunReport> {
         Ok(super::RunReport::Coupled(run_coupled(&self.scene, &self.spec, options, Some(self.checkpoint))?))
     }
+}
+
+/// foamdemFoam's state is per processor once decomposed: a resume runs it on as many
+/// processors as wrote it, and the native solver's (or a serial foamdemFoam's) state
+/// goes on in a serial foamdemFoam only.
+fn check_gas_state_processes(dir: &Path, gas: &[u8], choice: &crate::scene::FluidChoice) -> anyhow::Result<()> {
+    let crate::scene::FluidChoice::OpenFoam { processes, .. } = choice else { return Ok(()) };
+    let written = crate::fluid::openfoam::gas_state_processes(gas).unwrap_or(1);
+    if written != *processes {
+        anyhow::bail!(
+            "{}: the checkpoint's gas state was written by {}; resume it with coupling.openfoam_processes = {written} \
+             (the run asks for {processes})",
+            dir.join("checkpoint.bin").display(),
+            match crate::fluid::openfoam::gas_state_processes(gas) {
+                None => "the native solver".to_string(),
+                Some(1) => "a serial foamdemFoam".to_string(),
+                Some(p) => format!("foamdemFoam on {p} processors"),
+            }
+        );
+    }
+    Ok(())
 }
 
 /// A run folder's checkpoint with its scene (and `overrides` of the keys a resume may
@@ -302,7 +321,7 @@ pub fn build_fluid(
         crate::scene::FluidChoice::Native => {
             (Box::new(crate::fluid::native::NativeSolver::new(grid, settings)), "native".into())
         }
-        crate::scene::FluidChoice::OpenFoam { transport, timeout, interpolation } => {
+        crate::scene::FluidChoice::OpenFoam { transport, timeout, interpolation, processes } => {
             let installation = find_installation().map_err(|e| anyhow::anyhow!(e))?;
             let o = OpenFoamOptions {
                 transport: *transport,
@@ -311,9 +330,14 @@ pub fn build_fluid(
                 write_interval: scene.output.vtk_interval.unwrap_or(1e30),
                 installation,
                 momentum_interpolation: *interpolation,
+                processes: *processes,
             };
             let solver = OpenFoamSolver::new(grid, settings, o).map_err(|e| anyhow::anyhow!(e))?;
-            (Box::new(solver), format!("openfoam/{}", transport.name()))
+            let name = match processes {
+                1 => format!("openfoam/{}", transport.name()),
+                m => format!("openfoam/{} x{m}", transport.name()),
+            };
+            (Box::new(solver), name)
         }
     })
 }
@@ -684,8 +708,8 @@ pub(super) fn run_coupled(
                 return Err(Interrupted {
                     signal,
                     fluid_step: step,
+                    dry: false,
                     checkpoint: Some(checkpoint),
-                    resumable: fluid_name == "native",
                     output_directory: out.clone(),
                     processes: 1,
                 }

@@ -58,7 +58,7 @@ pub(super) fn resolve(
             seed: fd.seed,
         }),
     };
-    let fluid_solver = fluid_solver(c, src)?;
+    let fluid_solver = fluid_solver(c, src, cells)?;
     Ok(Some(CouplingSpec {
         fluid_solver,
         mode,
@@ -243,13 +243,14 @@ fn pimple_settings(
 }
 
 /// `coupling.fluid_solver` and the keys only the OpenFOAM solver reads.
-fn fluid_solver(c: &CouplingFile, src: &Source) -> Result<FluidChoice, SceneError> {
+fn fluid_solver(c: &CouplingFile, src: &Source, cells: [usize; 3]) -> Result<FluidChoice, SceneError> {
     let choice = match c.fluid_solver.as_deref().unwrap_or("native") {
         "native" => {
             for (key, set) in [
                 ("coupling.exchange", c.exchange.is_some()),
                 ("coupling.exchange_timeout", c.exchange_timeout.is_some()),
                 ("coupling.openfoam_momentum_interpolation", c.openfoam_momentum_interpolation.is_some()),
+                ("coupling.openfoam_processes", c.openfoam_processes.is_some()),
             ] {
                 if set {
                     return Err(src.error_key(key, "only with coupling.fluid_solver = \"openfoam\""));
@@ -269,7 +270,24 @@ fn fluid_solver(c: &CouplingFile, src: &Source) -> Result<FluidChoice, SceneErro
             let interpolation = crate::fluid::openfoam::MomentumInterpolation::from_name(&name).ok_or_else(|| {
                 src.error("coupling.openfoam_momentum_interpolation", format!("{name:?}"), "one of face, cell")
             })?;
-            FluidChoice::OpenFoam { transport, timeout, interpolation }
+            // slabs along the longest axis (fluid::openfoam::case::decompose): at least
+            // one plane of cells each
+            let longest = cells.iter().copied().max().unwrap_or(1);
+            let processes = match c.openfoam_processes {
+                None => 1,
+                Some(n) if n >= 1 && n as usize <= longest.min(1024) => n as usize,
+                Some(n) => {
+                    return Err(src.error(
+                        "coupling.openfoam_processes",
+                        n,
+                        format!(
+                            "must be between 1 and {} (the cells along the longest axis, at most 1024)",
+                            longest.min(1024)
+                        ),
+                    ))
+                }
+            };
+            FluidChoice::OpenFoam { transport, timeout, interpolation, processes }
         }
         other => return Err(src.error("coupling.fluid_solver", format!("{other:?}"), "one of native, openfoam")),
     };

@@ -102,6 +102,8 @@ pub struct CouplingFile {
     pub exchange_timeout: Option<f64>,
     /// foamdemFoam's momentum interpolation: "face" (default) or "cell" (pimpleFoam's)
     pub openfoam_momentum_interpolation: Option<String>,
+    /// OpenFOAM processors foamdemFoam runs on (default 1; more: decomposePar and mpirun)
+    pub openfoam_processes: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]

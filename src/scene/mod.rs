@@ -164,6 +164,8 @@ pub enum FluidChoice {
         transport: crate::fluid::openfoam::exchange::Transport,
         timeout: f64,
         interpolation: crate::fluid::openfoam::MomentumInterpolation,
+        /// `coupling.openfoam_processes`: 1 serial, more decomposed over mpirun
+        processes: usize,
     },
 }
 

@@ -140,10 +140,11 @@ impl Scene {
             "  fluid      {}, {}x{}x{} cells of {:.3} d, PIMPLE {} outer / {} pressure correctors, fluid step {}{:.4e} s = {} DEM steps{}",
             match &c.fluid_solver {
                 FluidChoice::Native => "native finite volume".to_string(),
-                FluidChoice::OpenFoam { transport, timeout, interpolation } => format!(
-                    "OpenFOAM foamdemFoam co-simulation ({} exchange, {} momentum interpolation, peer timeout {timeout} s, case in {})",
+                FluidChoice::OpenFoam { transport, timeout, interpolation, processes } => format!(
+                    "OpenFOAM foamdemFoam co-simulation ({} exchange, {} momentum interpolation, {}, peer timeout {timeout} s, case in {})",
                     transport.name(),
                     interpolation.name(),
+                    if *processes == 1 { "serial".to_string() } else { format!("{processes} processors (decomposePar, mpirun)") },
                     self.output.directory.join("openfoam").display(),
                 ),
             },

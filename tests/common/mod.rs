@@ -24,6 +24,7 @@ pub fn openfoam_solver(
         write_interval: 1e9,
         installation: installed(),
         momentum_interpolation: interpolation,
+        processes: 1,
     };
     foamdem::fluid::openfoam::OpenFoamSolver::new(grid.clone(), settings.clone(), o).unwrap()
 }

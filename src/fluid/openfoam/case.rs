@@ -128,3 +128,155 @@ pub fn block_mesh(dir: &Path, project_dir: &Path) -> Result<(), String> {
     }
     Ok(())
 }
+
+/// The axis the case is cut along over `processes` OpenFOAM processors: the one with the
+/// most cells (y, the long axis of the study's boxes, on ties), so that each processor's
+/// slab is as thick as it can be.
+pub fn decomposition_axis(grid: &Grid) -> usize {
+    let d = grid.dims;
+    if d[1] >= d[0] && d[1] >= d[2] {
+        1
+    } else if d[0] >= d[2] {
+        0
+    } else {
+        2
+    }
+}
+
+/// Decompose the meshed case over `processes` processors (decomposePar, method simple:
+/// slabs along [`decomposition_axis`]; log in DIR/log.decomposePar) and return every
+/// processor's cellProcAddressing: the whole grid's cell of each of its local cells, in
+/// its local order.
+pub fn decompose(dir: &Path, project_dir: &Path, grid: &Grid, processes: usize) -> Result<Vec<Vec<usize>>, String> {
+    let mut n = [1usize; 3];
+    n[decomposition_axis(grid)] = processes;
+    let dict = format!(
+        "FoamFile\n{{\n    version 2.0;\n    format ascii;\n    class dictionary;\n    object decomposeParDict;\n}}\n\
+         // written by foamdem (src/fluid/openfoam/case.rs): slabs along the longest axis\n\
+         numberOfSubdomains {processes};\nmethod simple;\nsimpleCoeffs\n{{\n    n ({} {} {});\n    delta 0.001;\n}}\n",
+        n[0], n[1], n[2]
+    );
+    let path = dir.join("system/decomposeParDict");
+    crate::io::atomic::write(&path, dict.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
+    let log = dir.join("log.decomposePar");
+    let out = std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?;
+    let err = out.try_clone().map_err(|e| e.to_string())?;
+    let status = Command::new("decomposePar")
+        .arg("-case")
+        .arg(dir)
+        .env("WM_PROJECT_DIR", project_dir)
+        .stdout(out)
+        .stderr(err)
+        .status()
+        .map_err(|e| format!("cannot start decomposePar ({e}): install OpenFOAM with scripts/install-openfoam.sh"))?;
+    if !status.success() {
+        return Err(format!("decomposePar failed ({status}); see {}", log.display()));
+    }
+    let n_cells = grid.n_cells();
+    let mut seen = vec![false; n_cells];
+    let mut pieces = Vec::with_capacity(processes);
+    for p in 0..processes {
+        let file = dir.join(format!("processor{p}/constant/polyMesh/cellProcAddressing"));
+        let bytes = std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+        let cells = read_label_list(&bytes).map_err(|e| format!("{}: {e}", file.display()))?;
+        for &c in &cells {
+            if c >= n_cells || std::mem::replace(&mut seen[c], true) {
+                return Err(format!("{}: cell {c} out of range or on two processors", file.display()));
+            }
+        }
+        pieces.push(cells);
+    }
+    if let Some(c) = seen.iter().position(|s| !s) {
+        return Err(format!("decomposePar left cell {c} on no processor (see {})", log.display()));
+    }
+    Ok(pieces)
+}
+
+/// An OpenFOAM labelList file (FoamFile header, then `N (a b c ...)`), ascii or binary
+/// with 32-bit labels, as `writeFormat` made it.
+pub fn read_label_list(bytes: &[u8]) -> Result<Vec<usize>, String> {
+    let text_end = bytes.len().min(4096);
+    let head = String::from_utf8_lossy(&bytes[..text_end]);
+    let start = head.find("FoamFile").ok_or("no FoamFile header")?;
+    let close = start + head[start..].find('}').ok_or("unterminated FoamFile header")?;
+    let header = &head[start..close];
+    let binary = header.contains("binary");
+    if header.contains("label=64") {
+        return Err("64-bit labels (this foamdem reads the Int32 build)".into());
+    }
+    // the count: the first number after the header that is not in a comment
+    let mut at = close + 1;
+    loop {
+        while at < bytes.len() && bytes[at].is_ascii_whitespace() {
+            at += 1;
+        }
+        if bytes[at..].starts_with(b"//") {
+            while at < bytes.len() && bytes[at] != b'\n' {
+                at += 1;
+            }
+            continue;
+        }
+        break;
+    }
+    let digits = bytes[at..].iter().take_while(|b| b.is_ascii_digit()).count();
+    let count: usize = std::str::from_utf8(&bytes[at..at + digits])
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .ok_or("no list length after the header")?;
+    at += digits;
+    while at < bytes.len() && bytes[at].is_ascii_whitespace() {
+        at += 1;
+    }
+    if bytes.get(at) != Some(&b'(') {
+        return Err(format!("expected `(` after the length {count}"));
+    }
+    at += 1;
+    let mut out = Vec::with_capacity(count);
+    if binary {
+        let body = bytes.get(at..at + 4 * count).ok_or(format!("{count} labels announced, the file is shorter"))?;
+        for c in body.chunks_exact(4) {
+            let v = i32::from_le_bytes(c.try_into().expect("4 bytes"));
+            out.push(usize::try_from(v).map_err(|_| format!("negative label {v}"))?);
+        }
+        at += 4 * count;
+        if bytes.get(at) != Some(&b')') {
+            return Err("binary list not closed by `)`".into());
+        }
+    } else {
+        let rest = std::str::from_utf8(&bytes[at..]).map_err(|_| "ascii list with non-text bytes")?;
+        let body = &rest[..rest.find(')').ok_or("list not closed by `)`")?];
+        for w in body.split_whitespace() {
+            out.push(w.parse().map_err(|_| format!("`{w}` is not a label"))?);
+        }
+        if out.len() != count {
+            return Err(format!("{count} labels announced, {} found", out.len()));
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::read_label_list;
+
+    const HEADER: &str =
+        "FoamFile\n{\n    version 2.0;\n    format FORMAT;\n    arch \"LSB;label=32;scalar=64\";\n    \
+                          class labelList;\n    object cellProcAddressing;\n}\n// * * //\n\n";
+
+    #[test]
+    fn label_lists_are_read_in_both_formats() {
+        let ascii = HEADER.replace("FORMAT", "ascii") + "4\n(\n7\n0\n12\n3\n)\n";
+        assert_eq!(read_label_list(ascii.as_bytes()).unwrap(), vec![7, 0, 12, 3]);
+        let mut binary = (HEADER.replace("FORMAT", "binary") + "3\n(").into_bytes();
+        for v in [5i32, 1, 70000] {
+            binary.extend(v.to_le_bytes());
+        }
+        binary.extend(b")\n");
+        assert_eq!(read_label_list(&binary).unwrap(), vec![5, 1, 70000]);
+        // a short file, a wrong count, a missing header are refused with the cause
+        let short = HEADER.replace("FORMAT", "ascii") + "5\n(\n1 2 3\n)\n";
+        assert!(read_label_list(short.as_bytes()).unwrap_err().contains("5 labels announced, 3 found"));
+        assert!(read_label_list(&binary[..binary.len() - 6]).is_err());
+        assert!(read_label_list(b"3(1 2 3)").unwrap_err().contains("FoamFile"));
+    }
+}

@@ -4,6 +4,11 @@
 //! ([`case`]), runs blockMesh, starts the solver, and each fluid step sends eps, K and S
 //! and receives U, grad p and p_dyn ([`wire`]).
 //!
+//! In parallel (`coupling.openfoam_processes` = M > 1) foamdem decomposes the case
+//! (decomposePar, slabs along the longest axis), starts `mpirun -np M foamdemFoam
+//! -parallel`, and talks to every processor through its own exchange, each carrying that
+//! processor's cells in its local order ([`case::decompose`] reads the addressing).
+//!
 //! Failure handling: a peer that exits, stalls past the timeout or answers in another
 //! format version makes the step report a failure naming the step and the cause (the
 //! coupled loop then stops before writing a checkpoint); OpenFOAM's log stays in the case
@@ -69,6 +74,20 @@ pub fn find_installation() -> Result<Installation, String> {
 
 /// The first bytes of an OpenFOAM solver's checkpoint (then its bincode).
 const CHECKPOINT_TAG: &[u8; 8] = b"FDOFCK01";
+/// The same for a solver run over processors: one piece of foamdemFoam's state per processor.
+const PARALLEL_CHECKPOINT_TAG: &[u8; 8] = b"FDOFPK01";
+
+/// [`OpenFoamCheckpoint`] of a decomposed case: each processor's "checkpoint" layout, in
+/// processor order. It resumes on as many processors (the decomposition is a function of
+/// the grid and that count).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ParallelCheckpoint {
+    time: f64,
+    steps: u64,
+    previous_step: Option<f64>,
+    eps: Vec<f64>,
+    pieces: Vec<Vec<f64>>,
+}
 
 /// The gas of an OpenFOAM-coupled run in foamdem's checkpoint: foamdem's view of the solver
 /// and foamdemFoam's complete time-level state (openfoam-case/solver/checkpoint.H), so a
@@ -106,6 +125,8 @@ pub struct OpenFoamOptions {
     pub installation: Installation,
     /// how foamdemFoam's face fluxes are interpolated (docs/openfoam.md, "Sub-grid forcing")
     pub momentum_interpolation: MomentumInterpolation,
+    /// OpenFOAM processors (1: serial foamdemFoam; more: decomposePar and mpirun)
+    pub processes: usize,
 }
 
 /// foamdemFoam's momentum interpolation: the face momentum of the staggered grid (the
@@ -151,7 +172,12 @@ pub struct OpenFoamSolver {
     died: Arc<Mutex<Option<String>>>,
     /// the fluid step in progress, for the watcher's message
     current_step: Arc<AtomicU64>,
-    exchange: Box<dyn Exchange>,
+    /// one per processor (one for a serial solver)
+    exchanges: Vec<Box<dyn Exchange>>,
+    /// per processor, the whole grid's cell of each local cell (None: serial)
+    pieces: Option<Vec<Vec<usize>>>,
+    /// the shared-memory folder of a parallel run, removed with the solver
+    shm_folder: Option<PathBuf>,
     log: PathBuf,
     state: FluidState,
     eps: Vec<f64>,
@@ -162,6 +188,92 @@ pub struct OpenFoamSolver {
     buf: Vec<f64>,
     /// the last answer (its buffers reused every step)
     reply: Message,
+    /// the processors' pieces of the last answer that was not a cell field (a checkpoint)
+    reply_pieces: Vec<Vec<f64>>,
+}
+
+/// Receive an answer to step `step` into `reply` and check it is a state of `cells`
+/// cells, with the peer watched while waiting.
+fn receive_checked(
+    exchange: &mut dyn Exchange,
+    child: &Mutex<Child>,
+    log: &Path,
+    step: u64,
+    cells: usize,
+    reply: &mut Message,
+) -> Result<(), String> {
+    let mut alive = || match child.lock().unwrap().try_wait() {
+        Ok(Some(status)) => Err(exit_message(status, step, log)),
+        Ok(None) => Ok(()),
+        Err(e) => Err(format!("cannot watch foamdemFoam: {e}")),
+    };
+    exchange.receive_into(&mut alive, reply).map_err(|e| format!("fluid step {step}: {e}"))?;
+    if reply.kind == Kind::Error {
+        return Err(format!("foamdemFoam failed at fluid step {step}: {}", reply.text));
+    }
+    if reply.kind != Kind::State || reply.step != step || reply.cells != cells as u64 {
+        return Err(format!(
+            "fluid step {step}: unexpected answer (kind {:?}, step {}, {} cells)",
+            reply.kind, reply.step, reply.cells
+        ));
+    }
+    Ok(())
+}
+
+/// The per-cell widths of the blocks of a message's cell fields (wire.rs layouts), checked
+/// against its length; no blocks for a message without cell fields.
+fn layout_widths(layout: &str, values: usize, n: usize) -> Result<Vec<usize>, String> {
+    let widths: Vec<usize> = match layout {
+        "eps" => vec![1],
+        "eps,K,S3" => vec![1, 1, 3],
+        "" | "checkpoint" => vec![],
+        other => return Err(format!("layout {other:?} does not split over processors")),
+    };
+    let per_cell: usize = widths.iter().sum();
+    if !widths.is_empty() && per_cell * n != values {
+        return Err(format!("layout {layout:?}: {values} values for {n} cells"));
+    }
+    Ok(widths)
+}
+
+/// The values of `cells` (whole-grid numbers, in a processor's local order) out of
+/// consecutive blocks of `widths[b]` values per cell of an `n`-cell grid.
+fn split(data: &[f64], widths: &[usize], cells: &[usize], n: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(cells.len() * widths.iter().sum::<usize>());
+    let mut offset = 0;
+    for &w in widths {
+        for &c in cells {
+            out.extend_from_slice(&data[offset + w * c..offset + w * (c + 1)]);
+        }
+        offset += w * n;
+    }
+    out
+}
+
+/// The inverse of [`split`]: a processor's blocks written back into the whole grid's.
+fn merge(part: &[f64], widths: &[usize], cells: &[usize], whole: &mut [f64]) {
+    let n = whole.len() / widths.iter().sum::<usize>();
+    let (mut offset, mut at) = (0, 0);
+    for &w in widths {
+        for &c in cells {
+            whole[offset + w * c..offset + w * (c + 1)].copy_from_slice(&part[at..at + w]);
+            at += w;
+        }
+        offset += w * n;
+    }
+}
+
+/// The first `name` on PATH.
+fn which(name: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH").and_then(|p| std::env::split_paths(&p).map(|d| d.join(name)).find(|f| f.is_file()))
+}
+
+/// OpenMPI's mpirun refuses root without --allow-run-as-root.
+fn running_as_root() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find_map(|l| l.strip_prefix("Uid:").map(|r| r.split_whitespace().next() == Some("0"))))
+        .unwrap_or(false)
 }
 
 /// The last lines of the solver's log, for error messages.
@@ -186,12 +298,60 @@ impl OpenFoamSolver {
         }
         case::write_case(case_dir, &grid, &settings, o.write_interval, o.momentum_interpolation)?;
         case::block_mesh(case_dir, &o.installation.project_dir)?;
-        let exchange: Box<dyn Exchange> = match o.transport {
-            Transport::File => Box::new(FileExchange::new(&case_dir.join("exchange"), Side::Foamdem, o.timeout)?),
-            Transport::Shm => {
-                let base = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { case_dir.clone() };
-                let name = format!("foamdem-{}-{:x}.shm", std::process::id(), fastrand_suffix(case_dir));
-                Box::new(ShmExchange::create(&base.join(name), grid.n_cells(), checkpoint_values(&grid), o.timeout)?)
+        let pieces = if o.processes > 1 {
+            if which("mpirun").is_none() {
+                return Err(format!(
+                    "coupling.openfoam_processes = {} needs mpirun, which is not on PATH: install OpenFOAM with \
+                     scripts/install-openfoam.sh (it brings OpenMPI)",
+                    o.processes
+                ));
+            }
+            Some(case::decompose(case_dir, &o.installation.project_dir, &grid, o.processes)?)
+        } else {
+            None
+        };
+        let shm_base = || {
+            let base = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { case_dir.clone() };
+            base.join(format!("foamdem-{}-{:x}.shm", std::process::id(), fastrand_suffix(case_dir)))
+        };
+        let mut exchanges: Vec<Box<dyn Exchange>> = Vec::new();
+        let mut shm_folder = None;
+        let address = match &pieces {
+            None => {
+                exchanges.push(match o.transport {
+                    Transport::File => {
+                        Box::new(FileExchange::new(&case_dir.join("exchange"), Side::Foamdem, o.timeout)?)
+                    }
+                    Transport::Shm => {
+                        Box::new(ShmExchange::create(&shm_base(), grid.n_cells(), checkpoint_values(&grid), o.timeout)?)
+                    }
+                });
+                exchanges[0].address().to_path_buf()
+            }
+            Some(pieces) => {
+                // PATH/processorN for every processor (foamdemFoam.C names them so)
+                let folder = match o.transport {
+                    Transport::File => case_dir.join("exchange"),
+                    Transport::Shm => shm_base(),
+                };
+                std::fs::create_dir_all(&folder).map_err(|e| format!("{}: {e}", folder.display()))?;
+                for (p, cells) in pieces.iter().enumerate() {
+                    let at = folder.join(format!("processor{p}"));
+                    exchanges.push(match o.transport {
+                        Transport::File => Box::new(FileExchange::new(&at, Side::Foamdem, o.timeout)?),
+                        // a processor's stored faces are at most six per cell
+                        Transport::Shm => Box::new(ShmExchange::create(
+                            &at,
+                            cells.len(),
+                            4 + 13 * cells.len() + 3 * 6 * cells.len(),
+                            o.timeout,
+                        )?),
+                    });
+                }
+                if o.transport == Transport::Shm {
+                    shm_folder = Some(folder.clone());
+                }
+                folder
             }
         };
         let log = case_dir.join("log.foamdemFoam");
@@ -200,13 +360,27 @@ impl OpenFoamSolver {
         // its own process group: a Ctrl-C at the terminal reaches foamdem only, which then
         // finishes the fluid step with its peer before it stops
         use std::os::unix::process::CommandExt;
-        let child = Command::new(&o.installation.solver)
+        let mut command = match &pieces {
+            None => Command::new(&o.installation.solver),
+            Some(_) => {
+                let mut c = Command::new("mpirun");
+                c.args(["-np", &o.processes.to_string(), "--oversubscribe"]);
+                if running_as_root() {
+                    c.arg("--allow-run-as-root");
+                }
+                c.arg(&o.installation.solver).arg("-parallel");
+                c
+            }
+        };
+        let child = command
             .process_group(0)
             .arg("-case")
             .arg(case_dir)
             .args(["-transport", o.transport.name(), "-exchange"])
-            .arg(exchange.address())
+            .arg(&address)
             .args(["-timeout", &format!("{}", o.timeout.as_secs_f64())])
+            // under mpirun foamdem is not the parent: the processors watch this pid
+            .args(["-parent", &std::process::id().to_string()])
             .env("WM_PROJECT_DIR", &o.installation.project_dir)
             .stdin(Stdio::null())
             .stdout(out)
@@ -239,7 +413,9 @@ impl OpenFoamSolver {
             stop_watching,
             died,
             current_step,
-            exchange,
+            exchanges,
+            pieces,
+            shm_folder,
             log,
             state: FluidState {
                 velocity: vec![Vector3::zeros(); n],
@@ -253,6 +429,7 @@ impl OpenFoamSolver {
             failure: None,
             buf: Vec::new(),
             reply: Message::new(Kind::Stop, 0, 0, "", Vec::new()),
+            reply_pieces: Vec::new(),
         })
     }
 
@@ -264,41 +441,100 @@ impl OpenFoamSolver {
         self.child.lock().unwrap().id()
     }
 
+    /// OpenFOAM processors (1: serial).
+    pub fn processes(&self) -> usize {
+        self.exchanges.len()
+    }
+
     /// One request and its answer, with the peer watched while waiting (the low-level
-    /// path that `advance` uses; public for the failure tests).
+    /// path that `advance` uses; public for the failure tests, serial solvers only).
     pub fn request(&mut self, m: &Message) -> Result<Message, String> {
+        self.serial_only("request")?;
         self.round_trip(m, None).map(|()| self.reply.clone())
     }
 
     /// As [`Self::request`] with the bytes on the wire replaced (corruption tests).
     pub fn request_raw(&mut self, m: &Message, bytes: &[u8]) -> Result<Message, String> {
+        self.serial_only("request_raw")?;
         self.round_trip(m, Some(bytes)).map(|()| self.reply.clone())
     }
 
-    /// Send `m` (or `raw` bytes in its place) and receive the answer into `self.reply`.
+    fn serial_only(&self, what: &str) -> Result<(), String> {
+        match self.pieces {
+            None => Ok(()),
+            Some(_) => Err(format!("{what}: a single message goes to a serial foamdemFoam only")),
+        }
+    }
+
+    /// Send `m` (or `raw` bytes in its place) and receive the answer into `self.reply`:
+    /// to the one serial solver, or split over the processors by the per-cell widths of
+    /// its layout (eps,K,S3: 1, 1, 3), and the answers' cell fields merged back into the
+    /// whole grid's order.
     fn round_trip(&mut self, m: &Message, raw: Option<&[u8]>) -> Result<(), String> {
+        if self.pieces.is_some() {
+            return self.round_trip_parallel(m);
+        }
         match raw {
-            Some(b) => self.exchange.send_bytes(b)?,
-            None => self.exchange.send(m)?,
+            Some(b) => self.exchanges[0].send_bytes(b)?,
+            None => self.exchanges[0].send(m)?,
         }
         self.current_step.store(m.step, Ordering::Relaxed);
-        let (child, log, step) = (&self.child, &self.log, m.step);
-        let mut alive = || match child.lock().unwrap().try_wait() {
-            Ok(Some(status)) => Err(exit_message(status, step, log)),
-            Ok(None) => Ok(()),
-            Err(e) => Err(format!("cannot watch foamdemFoam: {e}")),
-        };
         let reply = &mut self.reply;
-        self.exchange.receive_into(&mut alive, reply).map_err(|e| format!("fluid step {step}: {e}"))?;
-        if reply.kind == Kind::Error {
-            return Err(format!("foamdemFoam failed at fluid step {step}: {}", reply.text));
+        receive_checked(&mut *self.exchanges[0], &self.child, &self.log, m.step, m.cells as usize, reply)
+    }
+
+    /// [`Self::round_trip`] over processors. The cell fields of a message are blocks of
+    /// 1 or 3 values per cell ([`layout_widths`]); a checkpoint load carries each
+    /// processor's own piece instead (`per_processor`).
+    fn round_trip_parallel(&mut self, m: &Message) -> Result<(), String> {
+        self.round_trip_pieces(m, None)
+    }
+
+    fn round_trip_pieces(&mut self, m: &Message, per_processor: Option<Vec<Vec<f64>>>) -> Result<(), String> {
+        let pieces = self.pieces.as_ref().expect("a decomposed case");
+        let widths = layout_widths(&m.layout, m.data.len(), self.grid.n_cells())?;
+        let mut own = per_processor.map(|v| v.into_iter());
+        for (exchange, cells) in self.exchanges.iter_mut().zip(pieces) {
+            let data = match own.as_mut() {
+                Some(it) => it.next().ok_or("fewer checkpoint pieces than processors")?,
+                None => split(&m.data, &widths, cells, self.grid.n_cells()),
+            };
+            let mut part = Message::new(m.kind, m.step, cells.len(), &m.layout, data);
+            part.time = m.time;
+            part.dt = m.dt;
+            exchange.send(&part)?;
         }
-        if reply.kind != Kind::State || reply.step != m.step || reply.cells != m.cells {
-            return Err(format!(
-                "fluid step {step}: unexpected answer (kind {:?}, step {}, {} cells)",
-                reply.kind, reply.step, reply.cells
-            ));
+        self.current_step.store(m.step, Ordering::Relaxed);
+        let mut replies = Vec::with_capacity(pieces.len());
+        for (exchange, cells) in self.exchanges.iter_mut().zip(pieces) {
+            let mut reply = Message::new(Kind::Stop, 0, 0, "", Vec::new());
+            receive_checked(&mut **exchange, &self.child, &self.log, m.step, cells.len(), &mut reply)?;
+            replies.push(reply);
         }
+        let n = self.grid.n_cells();
+        let mut first = replies[0].clone();
+        first.cells = n as u64;
+        if first.layout == "U3,gradp3,p" {
+            let widths = [3, 3, 1];
+            first.data = vec![0.0; 7 * n];
+            for (reply, cells) in replies.iter().zip(pieces) {
+                if reply.data.len() != 7 * cells.len() || reply.layout != first.layout {
+                    return Err(format!(
+                        "fluid step {}: a processor answered {} values in layout {:?}, expected {}",
+                        m.step,
+                        reply.data.len(),
+                        reply.layout,
+                        7 * cells.len()
+                    ));
+                }
+                merge(&reply.data, &widths, cells, &mut first.data);
+            }
+        } else {
+            // the answers' own pieces (a checkpoint), kept in processor order
+            first.data.clear();
+            self.reply_pieces = replies.into_iter().map(|r| r.data).collect();
+        }
+        self.reply = first;
         Ok(())
     }
 
@@ -419,6 +655,9 @@ impl FluidSolver for OpenFoamSolver {
         }
         let m = Message::new(Kind::Save, self.steps, self.grid.n_cells(), "", vec![]);
         self.round_trip(&m, None)?;
+        if let Some(cells) = self.pieces.as_ref().map(|p| p.iter().map(Vec::len).collect()) {
+            return self.parallel_checkpoint(cells);
+        }
         let expected = checkpoint_values(&self.grid);
         if self.reply.layout != "checkpoint" || self.reply.data.len() != expected {
             return Err(format!(
@@ -443,6 +682,17 @@ impl FluidSolver for OpenFoamSolver {
     /// Either solver's gas state: foamdemFoam's own checkpoint (the run continues bitwise)
     /// or the native solver's (the run continues from the same gas state in foamdemFoam).
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        if let Some(body) = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG.as_slice()) {
+            return self.restore_parallel(body);
+        }
+        if self.pieces.is_some() {
+            return Err(format!(
+                "this gas state was written by {}; a run with coupling.openfoam_processes = {} resumes only \
+                 its own (resume with coupling.openfoam_processes = 1)",
+                if bytes.starts_with(CHECKPOINT_TAG.as_slice()) { "a serial foamdemFoam" } else { "the native solver" },
+                self.processes()
+            ));
+        }
         match bytes.strip_prefix(CHECKPOINT_TAG.as_slice()) {
             Some(body) => self.restore_own(body),
             None => self.restore_native(bytes),
@@ -450,7 +700,7 @@ impl FluidSolver for OpenFoamSolver {
     }
 
     fn exchange_seconds(&self) -> f64 {
-        self.exchange.busy_seconds()
+        self.exchanges.iter().map(|e| e.busy_seconds()).sum()
     }
 
     fn peer_failure(&self) -> Option<String> {
@@ -460,10 +710,72 @@ impl FluidSolver for OpenFoamSolver {
 
 /// Is `bytes` (a gas state from [`FluidSolver::checkpoint`]) an OpenFOAM solver's?
 pub fn is_openfoam_gas_state(bytes: &[u8]) -> bool {
-    bytes.starts_with(CHECKPOINT_TAG.as_slice())
+    bytes.starts_with(CHECKPOINT_TAG.as_slice()) || bytes.starts_with(PARALLEL_CHECKPOINT_TAG.as_slice())
+}
+
+/// On how many processors foamdemFoam wrote a gas state (None: not foamdemFoam's).
+pub fn gas_state_processes(bytes: &[u8]) -> Option<usize> {
+    if bytes.starts_with(CHECKPOINT_TAG.as_slice()) {
+        return Some(1);
+    }
+    let body = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG.as_slice())?;
+    let ck: ParallelCheckpoint = bincode::deserialize(body).ok()?;
+    Some(ck.pieces.len())
 }
 
 impl OpenFoamSolver {
+    /// The processors' answers to a save request, each checked against its own cell count
+    /// (its face count is the piece's own fourth value), as one gas state.
+    fn parallel_checkpoint(&mut self, cells: Vec<usize>) -> Result<Vec<u8>, String> {
+        let pieces = std::mem::take(&mut self.reply_pieces);
+        for (p, (piece, n)) in pieces.iter().zip(&cells).enumerate() {
+            let faces = piece.get(3).copied().unwrap_or(-1.0);
+            if self.reply.layout != "checkpoint" || faces < 0.0 || piece.len() != 4 + 13 * n + 3 * faces as usize {
+                return Err(format!(
+                    "processor {p} answered the checkpoint request with {} values in layout {:?}, expected \
+                     4 + 13 x {n} cells + 3 x its faces",
+                    piece.len(),
+                    self.reply.layout
+                ));
+            }
+        }
+        let ck = ParallelCheckpoint {
+            time: self.time,
+            steps: self.steps,
+            previous_step: self.previous_step,
+            eps: self.eps.clone(),
+            pieces,
+        };
+        let mut bytes = PARALLEL_CHECKPOINT_TAG.to_vec();
+        bytes.extend(bincode::serialize(&ck).map_err(|e| e.to_string())?);
+        Ok(bytes)
+    }
+
+    fn restore_parallel(&mut self, body: &[u8]) -> Result<(), String> {
+        let ck: ParallelCheckpoint =
+            bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state (processors): {e}"))?;
+        if self.pieces.is_none() || ck.pieces.len() != self.processes() {
+            return Err(format!(
+                "this gas state was written by foamdemFoam on {} processors; resume with \
+                 coupling.openfoam_processes = {} (it is {})",
+                ck.pieces.len(),
+                ck.pieces.len(),
+                self.processes()
+            ));
+        }
+        if ck.eps.len() != self.grid.n_cells() {
+            return Err(format!("OpenFOAM gas state of {} cells, the grid has {}", ck.eps.len(), self.grid.n_cells()));
+        }
+        let m = Message::new(Kind::Load, ck.steps, self.grid.n_cells(), "checkpoint", vec![]);
+        self.round_trip_pieces(&m, Some(ck.pieces))?;
+        self.read_state(ck.steps)?;
+        self.time = ck.time;
+        self.steps = ck.steps;
+        self.previous_step = ck.previous_step;
+        self.eps = ck.eps;
+        Ok(())
+    }
+
     fn restore_own(&mut self, body: &[u8]) -> Result<(), String> {
         let ck: OpenFoamCheckpoint = bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
         let n = self.grid.n_cells();
@@ -529,9 +841,15 @@ impl Drop for OpenFoamSolver {
             let _ = w.join();
         }
         let mut child = self.child.lock().unwrap();
+        if let Some(folder) = self.shm_folder.take() {
+            // the mapped files live on until the exchanges unmap them
+            let _ = std::fs::remove_dir_all(folder);
+        }
         if child.try_wait().ok().flatten().is_none() {
             let stop = Message::new(Kind::Stop, self.steps + 1, self.grid.n_cells(), "", vec![]);
-            let _ = self.exchange.send(&stop);
+            for exchange in &mut self.exchanges {
+                let _ = exchange.send(&stop);
+            }
             let t0 = std::time::Instant::now();
             while t0.elapsed() < Duration::from_secs(5) {
                 if child.try_wait().ok().flatten().is_some() {

@@ -480,11 +480,6 @@ fn run_decomposed(a: RunArgs) -> Outcome {
     // every process checks the same input and they agree on the outcome before any of
     // them leaves, so that rank 0 alone says what is wrong and every process exits alike
     let prepared = (|| -> Result<(scene::Scene, Option<ResumeOverProcesses>), Failure> {
-        if a.fluid.is_some() || a.exchange.is_some() {
-            return Err(Failure::Input(
-                "--fluid/--exchange: the gas solvers run on one process; start foamdem without mpirun".into(),
-            ));
-        }
         set_threads(a.threads)?;
         let (s, resume) = match &a.resume {
             Some(dir) if pipeline::decomposed_coupled::is_checkpoint(&dir.join("checkpoint.bin")) => {
@@ -614,17 +609,17 @@ struct RunArgs {
     resume: Option<PathBuf>,
 }
 
-fn run(a: RunArgs) -> Outcome {
+fn run(mut a: RunArgs) -> Outcome {
+    if let Some(f) = a.fluid.take() {
+        a.set.push(format!("coupling.fluid_solver=\"{f}\""));
+    }
+    if let Some(x) = a.exchange.take() {
+        a.set.push(format!("coupling.exchange=\"{x}\""));
+    }
     if launched_processes() > 1 {
         return run_decomposed(a);
     }
-    let mut set = a.set;
-    if let Some(f) = a.fluid {
-        set.push(format!("coupling.fluid_solver=\"{f}\""));
-    }
-    if let Some(x) = a.exchange {
-        set.push(format!("coupling.exchange=\"{x}\""));
-    }
+    let set = a.set;
     set_threads(a.threads)?;
     let options = pipeline::RunOptions {
         progress: !a.quiet && !a.json,

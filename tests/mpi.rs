@@ -502,3 +502,61 @@ fn sigusr1_to_mpirun_stops_a_dry_run_with_a_checkpoint() {
         assert!((u - v).abs() <= 1e-12 * u, "t = {}: kinetic energy {u} vs {v}", x[0]);
     }
 }
+
+/// A coupled run over processes with the gas in OpenFOAM: rank 0 drives one foamdemFoam
+/// (serial, and decomposed over 2 OpenFOAM processors, an mpirun inside the mpirun) and
+/// broadcasts its answers. The embedded default on cells of 6.66 d for 0.3 t*: the series
+/// of 2 processes follows the serial foamdem run with the same foamdemFoam within 1e-8 of
+/// the slip (the DEM's sums in another order, then the gas solve's tolerance); the summary
+/// says who drove the gas. A checkpoint of it (foamdemFoam's state inside) resumes on 3
+/// processes and continues the uninterrupted run's series within 1e-7.
+#[test]
+#[ignore = "needs MPI, OpenFOAM and --features mpi: scripts/test runs it"]
+fn a_coupled_run_over_processes_drives_openfoam_from_rank_0() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let of = ["--fluid", "openfoam", "--exchange", "shm", "--set", "coupling.cell_size_in_diameters=6.66"];
+    for foam_processes in [1, 2] {
+        let key = format!("coupling.openfoam_processes={foam_processes}");
+        let mut extra: Vec<&str> = of.to_vec();
+        extra.extend(["--set", &key]);
+        let serial = dir.path().join(format!("serial_{foam_processes}"));
+        let out = Command::new(BIN).args(coupled_args(&serial, &extra)).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let over = dir.path().join(format!("over2_{foam_processes}"));
+        let mut args = coupled_args(&over, &extra);
+        args.retain(|a| a != "--quiet");
+        let out = mpirun(2, &args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(stdout.contains("driven by rank 0 of 2"), "{stdout}");
+        same_coupled_series(&serial, &over, 1e-8, &format!("OpenFOAM on {foam_processes}, 2 processes"));
+    }
+    // half the run on 2 processes (to one of the whole run's fluid-step ends, so that both
+    // take the same steps), the rest on 3 from its checkpoint
+    let whole = dir.path().join("over2_1");
+    let path = whole.join("series.csv");
+    let table = NumericTable::read(&path).unwrap();
+    let middle = table.rows[table.rows.len() / 2][table.column("tstar", &path).unwrap()];
+    let split = dir.path().join("split");
+    let mut first = coupled_args(&split, &of);
+    first.extend(["--set".to_string(), format!("time.duration_tstar={middle}")]);
+    let out = mpirun(2, &first);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rest: Vec<String> = [
+        "run",
+        "--quiet",
+        "--threads",
+        "1",
+        "--resume",
+        &split.display().to_string(),
+        "--set",
+        "time.duration_tstar=0.3",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let out = mpirun(3, &rest);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    same_coupled_series(&whole, &split, 1e-7, "resumed on 3");
+}

@@ -48,7 +48,7 @@ pub struct DecomposedCoupledState {
 
 pub struct DecomposedCoupled<'c, C: Communicator> {
     pub dd: DecomposedDem<'c, C>,
-    pub fluid: Box<dyn FluidSolver>,
+    pub fluid: Box<dyn FluidSolver + 'c>,
     pub kernel: Box<dyn Kernel>,
     pub law: Box<dyn DragLaw>,
     pub gas: Fluid,
@@ -82,7 +82,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// momentum scale M_p u_t of the drift.
     pub fn new(
         dd: DecomposedDem<'c, C>,
-        fluid: Box<dyn FluidSolver>,
+        fluid: Box<dyn FluidSolver + 'c>,
         kernel: Box<dyn Kernel>,
         law: Box<dyn DragLaw>,
         gas: Fluid,

@@ -5,3 +5,4 @@
 
 pub mod coupled;
 pub mod decomposed;
+pub mod root_fluid;

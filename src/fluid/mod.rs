@@ -34,7 +34,7 @@ pub struct FluidState {
 }
 
 /// What one step did: iterations, residuals and the continuity error.
-#[derive(Clone, Debug, Default, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct StepReport {
     pub time: f64,
     pub dt: f64,

@@ -76,7 +76,12 @@ impl Communicator for MpiComm {
                 Some(d)
             })
             .collect();
-        let mut buf = vec![0u8; counts.iter().map(|&c| c as usize).sum()];
+        let total: usize = counts.iter().map(|&c| c as usize).sum();
+        if total == 0 {
+            // every process knows it from the counts; MPI refuses empty buffers here
+            return vec![Vec::new(); self.size];
+        }
+        let mut buf = vec![0u8; total];
         {
             let mut partition = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
             self.world.all_gather_varcount_into(&bytes[..], &mut partition);

@@ -1,5 +1,6 @@
 //! A coupled scene over several processes (`coupling::decomposed`: the DEM in slabs, the
-//! native gas replicated): the serial run's series.csv, VTK files and summary, written by
+//! native gas replicated, or foamdemFoam driven from rank 0 with its state broadcast,
+//! `coupling::root_fluid`): the serial run's series.csv, VTK files and summary, written by
 //! rank 0, whatever the number of processes.
 //!
 //! Snapshots and the in-run filtered statistics gather the particles to rank 0, which
@@ -11,7 +12,7 @@
 //! SIGTERM on any process stops every process after the fluid step, with a checkpoint.
 //!
 //! Not yet over processes, and refused before any work with the key that asks for it
-//! ([`refusal`]): OpenFOAM, the hydrodynamic torque and the fluctuating drag.
+//! ([`refusal`]): the hydrodynamic torque and the fluctuating drag.
 
 use super::run::{substeps_for, Interrupted};
 use super::{coupling_drag_law, CoupledRunSummary, COUPLED_SERIES_COLUMNS};
@@ -84,6 +85,9 @@ pub fn load_resume(dir: &Path, overrides: &[String]) -> anyhow::Result<(Scene, C
     let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
     let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
     scene.output.directory = dir.to_path_buf();
+    if let Some(c) = &scene.coupling {
+        super::run::check_gas_state(dir, &checkpoint.simulation.fluid, &c.fluid_solver)?;
+    }
     anyhow::ensure!(
         checkpoint.simulation.dem.step_count < scene.steps,
         "{}: the run is complete ({} of {} DEM steps); to go on, extend it: --set time.duration=... (or time.steps)",
@@ -104,9 +108,6 @@ pub fn refusal(scene: &Scene) -> Option<String> {
             scene.source.display()
         ))
     };
-    if !matches!(c.fluid_solver, FluidChoice::Native) {
-        return why("coupling.fluid_solver", "OpenFOAM");
-    }
     if c.hydrodynamic_torque {
         return why("coupling.hydrodynamic_torque", "the hydrodynamic torque");
     }
@@ -135,7 +136,16 @@ pub fn build<'c, C: Communicator>(
     let dd = DecomposedDem::new(comm, all, dem_settings(scene)).map_err(anyhow::Error::msg)?;
     let grid = Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
     let native = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
-    let fluid = Box::new(crate::fluid::native::NativeSolver::new(grid.clone(), native));
+    let fluid: Box<dyn crate::fluid::FluidSolver + 'c> = match spec.fluid_solver {
+        FluidChoice::Native => Box::new(crate::fluid::native::NativeSolver::new(grid.clone(), native)),
+        // one co-simulation peer, started by rank 0, its answers broadcast
+        FluidChoice::OpenFoam { .. } => Box::new(
+            crate::coupling::root_fluid::RootFluid::new(comm, grid.clone(), || {
+                super::run::build_fluid(scene, spec, grid.clone(), native).map(|(f, _)| f).map_err(|e| e.to_string())
+            })
+            .map_err(anyhow::Error::msg)?,
+        ),
+    };
     let law = coupling_drag_law(scene).expect("a coupled scene has a gas");
     let mut sim =
         DecomposedCoupled::new(dd, fluid, (spec.kernel.build)(), law, gas.fluid, spec.mode, gas.terminal_velocity);
@@ -347,7 +357,15 @@ pub fn run<C: Communicator>(
         momentum_correction: totals.last_correction,
         max_continuity_error: t.max_continuity,
         mean_pressure_iterations: t.pressure_iterations as f64 / t.pressure_solves.max(1) as f64,
-        fluid_solver: format!("native (replicated on {} processes)", comm.size()),
+        fluid_solver: match &spec.fluid_solver {
+            FluidChoice::Native => format!("native (replicated on {} processes)", comm.size()),
+            FluidChoice::OpenFoam { transport, processes, .. } => format!(
+                "openfoam/{}{} (driven by rank 0 of {})",
+                transport.name(),
+                if *processes > 1 { format!(" x{processes}") } else { String::new() },
+                comm.size()
+            ),
+        },
         timing: sim.timing,
         exchange_seconds: 0.0,
         filter_seconds: totals.filter_seconds,

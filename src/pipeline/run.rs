@@ -250,7 +250,7 @@ impl ResumePlan {
         let spec = scene.coupling.clone().ok_or_else(|| {
             anyhow::anyhow!("{}: the checkpointed scene is not coupled", dir.join("checkpoint.bin").display())
         })?;
-        check_gas_state_processes(dir, &checkpoint.simulation.fluid, &spec.fluid_solver)?;
+        check_gas_state(dir, &checkpoint.simulation.fluid, &spec.fluid_solver)?;
         if checkpoint.simulation.dem.step_count >= scene.steps {
             anyhow::bail!(
                 "{}: the run is complete ({} of {} DEM steps, t = {:.6e} s); to go on, extend it: \
@@ -271,11 +271,21 @@ impl ResumePlan {
     }
 }
 
-/// foamdemFoam's state is per processor once decomposed: a resume runs it on as many
-/// processors as wrote it, and the native solver's (or a serial foamdemFoam's) state
-/// goes on in a serial foamdemFoam only.
-fn check_gas_state_processes(dir: &Path, gas: &[u8], choice: &crate::scene::FluidChoice) -> anyhow::Result<()> {
-    let crate::scene::FluidChoice::OpenFoam { processes, .. } = choice else { return Ok(()) };
+/// Whether the checkpoint's gas state can go on in the solver `choice`: foamdemFoam's
+/// state is per processor once decomposed, so a resume runs it on as many processors as
+/// wrote it, and the native solver's (or a serial foamdemFoam's) state goes on in a
+/// serial foamdemFoam only; the native solver cannot take foamdemFoam's.
+pub(super) fn check_gas_state(dir: &Path, gas: &[u8], choice: &crate::scene::FluidChoice) -> anyhow::Result<()> {
+    let crate::scene::FluidChoice::OpenFoam { processes, .. } = choice else {
+        if crate::fluid::openfoam::is_openfoam_gas_state(gas) {
+            anyhow::bail!(
+                "{}: the checkpoint's gas state is foamdemFoam's; the native solver cannot continue from it \
+                 (resume with --fluid openfoam, or without --fluid/--set coupling.fluid_solver)",
+                dir.join("checkpoint.bin").display()
+            );
+        }
+        return Ok(());
+    };
     let written = crate::fluid::openfoam::gas_state_processes(gas).unwrap_or(1);
     if written != *processes {
         anyhow::bail!(

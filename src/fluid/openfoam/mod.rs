@@ -263,6 +263,13 @@ fn merge(part: &[f64], widths: &[usize], cells: &[usize], whole: &mut [f64]) {
     }
 }
 
+/// The variables by which OpenMPI's launcher (and PMIx) tell a process it is part of a
+/// job, e.g. OMPI_COMM_WORLD_RANK, PMIX_RANK.
+fn is_mpi_launch_variable(name: &std::ffi::OsStr) -> bool {
+    let n = name.to_string_lossy();
+    ["OMPI_", "PMIX_", "OPAL_", "PRTE_", "ORTE_"].iter().any(|p| n.starts_with(p))
+}
+
 /// The first `name` on PATH.
 fn which(name: &str) -> Option<PathBuf> {
     std::env::var_os("PATH").and_then(|p| std::env::split_paths(&p).map(|d| d.join(name)).find(|f| f.is_file()))
@@ -381,6 +388,10 @@ impl OpenFoamSolver {
             .args(["-timeout", &format!("{}", o.timeout.as_secs_f64())])
             // under mpirun foamdem is not the parent: the processors watch this pid
             .args(["-parent", &std::process::id().to_string()])
+            // foamdem may itself be an MPI process (rank 0 of a run over processes): its
+            // launcher's variables would make foamdemFoam's mpirun a part of that job
+            .env_clear()
+            .envs(std::env::vars_os().filter(|(k, _)| !is_mpi_launch_variable(k)))
             .env("WM_PROJECT_DIR", &o.installation.project_dir)
             .stdin(Stdio::null())
             .stdout(out)

@@ -176,3 +176,75 @@ impl<C: Communicator> FluidSolver for RootFluid<'_, C> {
         self.inner.as_ref().and_then(|s| s.peer_failure())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::RootFluid;
+    use crate::fluid::native::{NativeSettings, NativeSolver};
+    use crate::fluid::{FluidInput, FluidSolver};
+    use crate::mapping::Grid;
+    use crate::parallel::threads::run_ranks;
+    use crate::parallel::Communicator;
+    use nalgebra::Vector3;
+
+    fn grid() -> Grid {
+        Grid::new(Vector3::new(1e-3, 2e-3, 1e-3), [4, 8, 4], [true; 3])
+    }
+
+    /// A varying eps, K and S: the gas moves, so a state that did not reach a process
+    /// would show.
+    fn input(n: usize) -> (Vec<f64>, Vec<f64>, Vec<Vector3<f64>>) {
+        let eps: Vec<f64> = (0..n).map(|c| 0.6 + 0.3 * ((c * 7 % 13) as f64 / 13.0)).collect();
+        let k = eps.iter().map(|e| 2000.0 * (1.0 - e)).collect();
+        let s = (0..n).map(|c| Vector3::new(0.0, 50.0 + (c % 5) as f64, 0.0)).collect();
+        (eps, k, s)
+    }
+
+    /// Three processes, the native solver on rank 0 only: every process sees bitwise the
+    /// state, time, momentum and report of the same solver stepping alone, and a restore
+    /// from its checkpoint; a solver that cannot be built is every process's error.
+    #[test]
+    fn every_process_sees_the_solver_of_rank_0() {
+        let n = grid().n_cells();
+        let (eps, k, s) = input(n);
+        let mut alone = NativeSolver::new(grid(), NativeSettings::default());
+        alone.initialize_void_fraction(&eps);
+        let mut reports = vec![];
+        for _ in 0..3 {
+            reports.push(alone.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &s }, 1e-4));
+        }
+        let seen = run_ranks(3, |comm| {
+            let mut f = RootFluid::new(comm, grid(), || {
+                Ok(Box::new(NativeSolver::new(grid(), NativeSettings::default())) as Box<dyn FluidSolver>)
+            })
+            .unwrap();
+            f.initialize_void_fraction(&eps);
+            let mut last = None;
+            for _ in 0..3 {
+                last = Some(f.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &s }, 1e-4));
+            }
+            let saved = f.checkpoint().unwrap();
+            assert_eq!(saved.is_empty(), comm.rank() != 0, "the bytes are rank 0's");
+            let at_save = (f.state(), f.time());
+            // a step further, then back: every process takes rank 0's restored state
+            f.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &s }, 1e-4);
+            assert!(f.time() > at_save.1);
+            f.restore(&saved).unwrap();
+            assert!(f.state().velocity == at_save.0.velocity && f.time() == at_save.1, "rank {}", comm.rank());
+            (f.state(), f.time(), f.momentum(), f.previous_step(), last.unwrap().pressure_iterations)
+        });
+        let last = reports.last().unwrap();
+        for (rank, (state, time, momentum, previous, iterations)) in seen.into_iter().enumerate() {
+            assert!(state.velocity == alone.state().velocity, "rank {rank}: velocity");
+            assert!(state.pressure_gradient == alone.state().pressure_gradient, "rank {rank}: grad p");
+            assert_eq!(time, alone.time(), "rank {rank}");
+            assert_eq!(momentum, alone.momentum(), "rank {rank}");
+            assert_eq!(previous, Some(1e-4));
+            assert_eq!(iterations, last.pressure_iterations, "rank {rank}: the step's report");
+        }
+        let errors = run_ranks(3, |comm| RootFluid::new(comm, grid(), || Err("no solver here".into())).err());
+        for (rank, e) in errors.into_iter().enumerate() {
+            assert_eq!(e.as_deref(), Some("rank 0: no solver here"), "rank {rank}");
+        }
+    }
+}

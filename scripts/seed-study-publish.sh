@@ -30,7 +30,9 @@ for dir in "$runs"/phi_*; do
   dest=$data/$name
   mkdir -p "$dest/filter" docs/img
   cp "$dir/series.csv" "$dir/scene-summary.txt" "$dest/"
-  sed -n '/^run summary/,$p' "$dir/log" > "$dest/run-summary.txt"
+  # the last run summary of the log (a run extended by a resume has one per part)
+  awk '/^run summary/ { found = 1; text = "" } found { text = text $0 ORS } END { printf "%s", text }' \
+    "$dir/log" > "$dest/run-summary.txt"
   cp "$dir"/filter/*.csv "$dir"/filter/*.json "$dest/filter/"
   for p in slip drag clusters; do cp "$dir/filter/$p.png" "docs/img/seed_study_${name}_$p.png"; done
 done

@@ -166,8 +166,8 @@ pub struct PoolReport {
 }
 
 /// Pool the runs' tables for the filter widths (d) they share, or those of `widths`; a
-/// run's bin whose normalised drag has a standard error above `max_error` is left out (and
-/// counted in its `bins_left_out`).
+/// run's bin whose normalised drag has a standard error above `max_error`, or none that is
+/// known, is left out (and counted in its `bins_left_out`).
 pub fn pool(
     runs: &[PathBuf],
     widths: Option<&[f64]>,
@@ -261,7 +261,9 @@ pub fn pool(
                     continue;
                 }
                 runs_out[ri].bins += 1;
-                let too_uncertain = max_error.is_some_and(|m| b.normalised_drag_uncertainty.is_some_and(|e| e > m));
+                // an error that is not known (too few blocks: NaN, or none) is not below
+                // the limit either
+                let too_uncertain = max_error.is_some_and(|m| !b.normalised_drag_uncertainty.is_some_and(|e| e <= m));
                 match Sums::of(b).filter(|_| !too_uncertain) {
                     Some(sums) => p.2.add(&sums),
                     None => runs_out[ri].bins_left_out += 1,
@@ -498,10 +500,21 @@ mod tests {
         let e = pool(&[a.clone(), b.clone()], Some(&[16.7]), 100, None).unwrap_err();
         assert!(e.contains("no filter 16.7 d wide"), "{e}");
         // with an error limit of 0.015 run A's bin (error 0.02) is left out: B's 0.8 alone
-        let r = pool(&[a, b], None, 100, Some(0.015)).unwrap();
+        let r = pool(&[a, b.clone()], None, 100, Some(0.015)).unwrap();
         let p = &r.filters[0].result.bins[0];
         approx::assert_relative_eq!(p.normalised_drag, 0.8, max_relative = 1e-14);
         assert_eq!((p.count, r.runs[0].bins_left_out, r.runs[1].bins_left_out), (300, 1, 0));
+        // a bin whose error is unknown (NaN in the table: too few blocks) is left out too,
+        // and the pooled error stays known
+        let mut unknown = bin(17, 0.05, 5.0, 60.0, 20.0, 0.001, 0.0);
+        unknown["normalised_drag_uncertainty"] = serde_json::Value::Null;
+        let d = run(dir.path(), "d", 0.05, vec![unknown], 10.0);
+        let r = pool(&[d.clone(), b.clone()], None, 100, Some(0.015)).unwrap();
+        let p = &r.filters[0].result.bins[0];
+        assert_eq!((p.count, r.runs[0].bins_left_out), (300, 1));
+        assert!(p.normalised_drag_uncertainty.is_finite());
+        let r = pool(&[d, b], None, 100, None).unwrap();
+        assert_eq!(r.filters[0].result.bins[0].count, 317, "kept without a limit");
     }
 
     /// The critical phi: normalised drag 1.05, 0.6, 0.8, 0.95, 1.15 at phi 0.01-0.05 rises

@@ -45,6 +45,39 @@ fn mpirun(n: usize, args: &[String]) -> Output {
         .expect("mpirun (scripts/install-mpi.sh installs it)")
 }
 
+/// `run --resume DIR --set SET` on one thread each, quietly.
+fn resume_args(dir: &Path, set: String) -> Vec<String> {
+    let dir = dir.display().to_string();
+    ["run", "--quiet", "--threads", "1", "--resume", &dir, "--set", &set].iter().map(|s| s.to_string()).collect()
+}
+
+/// Start `mpirun -np 2 foamdem ARGS`, wait until RUN/series.csv has `rows` lines, send
+/// SIGUSR1 to mpirun and wait for it: its exit status, its stderr and how long it took
+/// after the signal.
+fn stop_with_sigusr1(args: &[String], run: &Path, rows: usize) -> (std::process::ExitStatus, String, Duration) {
+    let mut child = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN])
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let count = || std::fs::read_to_string(run.join("series.csv")).map_or(0, |t| t.lines().count());
+    while count() < rows {
+        assert!(start.elapsed() < Duration::from_secs(120), "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Command::new("kill").args(["-USR1", &child.id().to_string()]).status().unwrap();
+    let signalled = Instant::now();
+    let status = child.wait().unwrap();
+    let waited = signalled.elapsed();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    println!("stopped {waited:?} after the signal, {status:?}\n{err}");
+    (status, err, waited)
+}
+
 fn require_mpi_build() {
     let probe = Command::new("mpirun")
         .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN, "run", "--help"])
@@ -187,11 +220,7 @@ fn a_checkpoint_written_on_two_processes_is_resumed_on_three() {
     first.extend(["--set".to_string(), "time.duration=0.0003".to_string()]);
     let out = mpirun(2, &first);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let rest: Vec<String> =
-        ["run", "--quiet", "--threads", "1", "--resume", &split.display().to_string(), "--set", "time.duration=0.0006"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+    let rest = resume_args(&split, "time.duration=0.0006".to_string());
     let out = mpirun(3, &rest);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let (pa, pb) = (whole.join("series.csv"), split.join("series.csv"));
@@ -351,19 +380,7 @@ fn a_coupled_checkpoint_written_on_two_processes_is_resumed_on_three() {
     let middle = table.rows[table.rows.len() / 2][table.column("tstar", &path).unwrap()];
     let out = mpirun(2, &coupled_args(&split, &["--set", &format!("time.duration_tstar={middle}")]));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let rest: Vec<String> = [
-        "run",
-        "--quiet",
-        "--threads",
-        "1",
-        "--resume",
-        &split.display().to_string(),
-        "--set",
-        "time.duration_tstar=0.3",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let rest = resume_args(&split, "time.duration_tstar=0.3".to_string());
     let out = mpirun(3, &rest);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     // the resumed processes rebuild their lists from the checkpoint, so the contact sums
@@ -392,25 +409,8 @@ fn sigusr1_to_mpirun_stops_a_coupled_run_with_a_checkpoint() {
     require_mpi_build();
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("stopped");
-    let mut child = Command::new("mpirun")
-        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN])
-        .args(coupled_args(&run, &["--set", "time.duration_tstar=10", "--set", "filter.from_tstar=100"]))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    let rows = || std::fs::read_to_string(run.join("series.csv")).map_or(0, |t| t.lines().count());
-    while rows() < 4 {
-        assert!(start.elapsed() < Duration::from_secs(120), "the run did not start");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    Command::new("kill").args(["-USR1", &child.id().to_string()]).status().unwrap();
-    let signalled = Instant::now();
-    let status = child.wait().unwrap();
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-    println!("stopped {:?} after the signal, {status:?}\n{err}", signalled.elapsed());
+    let args = coupled_args(&run, &["--set", "time.duration_tstar=10", "--set", "filter.from_tstar=100"]);
+    let (status, err, _) = stop_with_sigusr1(&args, &run, 4);
     assert!(!status.success(), "a stopped run is not a finished one");
     assert_eq!(err.matches("stopped (SIGUSR1)").count(), 1, "said once, by rank 0: {err}");
     assert!(err.contains("resume with: mpirun -np N foamdem run --resume"), "{err}");
@@ -418,19 +418,7 @@ fn sigusr1_to_mpirun_stops_a_coupled_run_with_a_checkpoint() {
     let path = run.join("series.csv");
     let table = NumericTable::read(&path).unwrap();
     let t_end = table.rows.last().unwrap()[table.column("tstar", &path).unwrap()];
-    let rest: Vec<String> = [
-        "run",
-        "--quiet",
-        "--threads",
-        "1",
-        "--resume",
-        &run.display().to_string(),
-        "--set",
-        &format!("time.duration_tstar={}", t_end + 0.02),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let rest = resume_args(&run, format!("time.duration_tstar={}", t_end + 0.02));
     let out = mpirun(3, &rest);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let table = NumericTable::read(&path).unwrap();
@@ -451,26 +439,7 @@ fn sigusr1_to_mpirun_stops_a_dry_run_with_a_checkpoint() {
     let run = dir.path().join("stopped");
     let mut args = gas_args(&run);
     args.extend(["--set".to_string(), "time.duration=0.5".to_string()]);
-    let mut child = Command::new("mpirun")
-        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN])
-        .args(&args)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    let rows = || std::fs::read_to_string(run.join("series.csv")).map_or(0, |t| t.lines().count());
-    while rows() < 20 {
-        assert!(start.elapsed() < Duration::from_secs(120), "the run did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    Command::new("kill").args(["-USR1", &child.id().to_string()]).status().unwrap();
-    let signalled = Instant::now();
-    let status = child.wait().unwrap();
-    let waited = signalled.elapsed();
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-    println!("stopped {waited:?} after the signal, {status:?}\n{err}");
+    let (status, err, waited) = stop_with_sigusr1(&args, &run, 20);
     assert!(waited < Duration::from_secs(10), "{waited:?}");
     assert_eq!(status.code(), Some(138), "{err}");
     assert_eq!(err.matches("stopped (SIGUSR1) after DEM step").count(), 1, "said once, by rank 0: {err}");
@@ -480,10 +449,7 @@ fn sigusr1_to_mpirun_stops_a_dry_run_with_a_checkpoint() {
     let table = NumericTable::read(&path).unwrap();
     let t_stop = table.rows.last().unwrap()[0];
     let end = format!("time.duration={:e}", t_stop + 1.2e-4);
-    let rest: Vec<String> = ["run", "--quiet", "--threads", "1", "--resume", &run.display().to_string(), "--set", &end]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let rest = resume_args(&run, end.clone());
     let out = mpirun(2, &rest);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let whole = dir.path().join("whole");
@@ -543,19 +509,7 @@ fn a_coupled_run_over_processes_drives_openfoam_from_rank_0() {
     first.extend(["--set".to_string(), format!("time.duration_tstar={middle}")]);
     let out = mpirun(2, &first);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let rest: Vec<String> = [
-        "run",
-        "--quiet",
-        "--threads",
-        "1",
-        "--resume",
-        &split.display().to_string(),
-        "--set",
-        "time.duration_tstar=0.3",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let rest = resume_args(&split, "time.duration_tstar=0.3".to_string());
     let out = mpirun(3, &rest);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     same_coupled_series(&whole, &split, 1e-7, "resumed on 3");

@@ -112,19 +112,24 @@ fn boundaries(periodic: [bool; 3]) -> (String, [String; 3]) {
 
 /// Run blockMesh on the case (log in DIR/log.blockMesh).
 pub fn block_mesh(dir: &Path, project_dir: &Path) -> Result<(), String> {
-    let log = dir.join("log.blockMesh");
+    run_utility("blockMesh", dir, project_dir)
+}
+
+/// Run the OpenFOAM utility `name` on the case, its output in DIR/log.NAME.
+fn run_utility(name: &str, dir: &Path, project_dir: &Path) -> Result<(), String> {
+    let log = dir.join(format!("log.{name}"));
     let out = std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?;
     let err = out.try_clone().map_err(|e| e.to_string())?;
-    let status = Command::new("blockMesh")
+    let status = Command::new(name)
         .arg("-case")
         .arg(dir)
         .env("WM_PROJECT_DIR", project_dir)
         .stdout(out)
         .stderr(err)
         .status()
-        .map_err(|e| format!("cannot start blockMesh ({e}): install OpenFOAM with scripts/install-openfoam.sh"))?;
+        .map_err(|e| format!("cannot start {name} ({e}): install OpenFOAM with scripts/install-openfoam.sh"))?;
     if !status.success() {
-        return Err(format!("blockMesh failed ({status}); see {}", log.display()));
+        return Err(format!("{name} failed ({status}); see {}", log.display()));
     }
     Ok(())
 }
@@ -158,20 +163,7 @@ pub fn decompose(dir: &Path, project_dir: &Path, grid: &Grid, processes: usize) 
     );
     let path = dir.join("system/decomposeParDict");
     crate::io::atomic::write(&path, dict.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
-    let log = dir.join("log.decomposePar");
-    let out = std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?;
-    let err = out.try_clone().map_err(|e| e.to_string())?;
-    let status = Command::new("decomposePar")
-        .arg("-case")
-        .arg(dir)
-        .env("WM_PROJECT_DIR", project_dir)
-        .stdout(out)
-        .stderr(err)
-        .status()
-        .map_err(|e| format!("cannot start decomposePar ({e}): install OpenFOAM with scripts/install-openfoam.sh"))?;
-    if !status.success() {
-        return Err(format!("decomposePar failed ({status}); see {}", log.display()));
-    }
+    run_utility("decomposePar", dir, project_dir)?;
     let n_cells = grid.n_cells();
     let mut seen = vec![false; n_cells];
     let mut pieces = Vec::with_capacity(processes);
@@ -187,7 +179,10 @@ pub fn decompose(dir: &Path, project_dir: &Path, grid: &Grid, processes: usize) 
         pieces.push(cells);
     }
     if let Some(c) = seen.iter().position(|s| !s) {
-        return Err(format!("decomposePar left cell {c} on no processor (see {})", log.display()));
+        return Err(format!(
+            "decomposePar left cell {c} on no processor (see {})",
+            dir.join("log.decomposePar").display()
+        ));
     }
     Ok(pieces)
 }

@@ -779,11 +779,16 @@ impl OpenFoamSolver {
         }
         let m = Message::new(Kind::Load, ck.steps, self.grid.n_cells(), "checkpoint", vec![]);
         self.round_trip_pieces(&m, Some(ck.pieces))?;
-        self.read_state(ck.steps)?;
-        self.time = ck.time;
-        self.steps = ck.steps;
-        self.previous_step = ck.previous_step;
-        self.eps = ck.eps;
+        self.loaded(ck.steps, ck.time, ck.previous_step, ck.eps)
+    }
+
+    /// After a load: the state it answered with, and foamdem's view of the solver.
+    fn loaded(&mut self, steps: u64, time: f64, previous_step: Option<f64>, eps: Vec<f64>) -> Result<(), String> {
+        self.read_state(steps)?;
+        self.time = time;
+        self.steps = steps;
+        self.previous_step = previous_step;
+        self.eps = eps;
         Ok(())
     }
 
@@ -800,12 +805,7 @@ impl OpenFoamSolver {
         }
         let m = Message::new(Kind::Load, ck.steps, n, "checkpoint", ck.foam);
         self.round_trip(&m, None)?;
-        self.read_state(ck.steps)?;
-        self.time = ck.time;
-        self.steps = ck.steps;
-        self.previous_step = ck.previous_step;
-        self.eps = ck.eps;
-        Ok(())
+        self.loaded(ck.steps, ck.time, ck.previous_step, ck.eps)
     }
 
     /// The native solver's staggered state in foamdemFoam's "staggered" load layout
@@ -835,13 +835,8 @@ impl OpenFoamSolver {
         data.extend_from_slice(&c.p);
         let m = Message::new(Kind::Load, c.steps, n, "staggered", data);
         self.round_trip(&m, None)?;
-        self.read_state(c.steps)?;
-        self.time = c.time;
-        self.steps = c.steps;
-        self.previous_step = (c.steps > 0).then_some(c.dt_old);
         let [eps, _, _] = c.eps;
-        self.eps = eps;
-        Ok(())
+        self.loaded(c.steps, c.time, (c.steps > 0).then_some(c.dt_old), eps)
     }
 }
 

@@ -588,10 +588,15 @@ fn check(scene: &Option<PathBuf>, set: &[String]) -> Outcome {
     let s = load_scene(scene, set)?;
     s.check_output_directory()?;
     print!("{}", s.summary());
-    if let Some(scene::FluidChoice::OpenFoam { .. }) = s.coupling.as_ref().map(|c| &c.fluid_solver) {
-        match foamdem::fluid::openfoam::find_installation() {
-            Ok(i) => println!("openfoam     solver {}", i.solver.display()),
-            Err(e) => println!("openfoam     NOT READY: {e}"),
+    if let Some(scene::FluidChoice::OpenFoam { processes, .. }) = s.coupling.as_ref().map(|c| &c.fluid_solver) {
+        let tools = (*processes > 1).then(|| foamdem::fluid::openfoam::missing_parallel_tools(*processes)).flatten();
+        match (foamdem::fluid::openfoam::find_installation(), tools) {
+            (Err(e), _) => println!("openfoam     NOT READY: {e}"),
+            (Ok(_), Some(why)) => println!("openfoam     NOT READY: {why}"),
+            (Ok(i), None) if *processes > 1 => {
+                println!("openfoam     solver {} on {processes} processors (decomposePar, mpirun)", i.solver.display())
+            }
+            (Ok(i), None) => println!("openfoam     solver {}", i.solver.display()),
         }
     }
     println!("ok");

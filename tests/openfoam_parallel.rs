@@ -296,3 +296,31 @@ fn a_killed_processor_stops_the_decomposed_solver_within_seconds() {
     std::thread::sleep(Duration::from_millis(500));
     assert!(processors_of(&case).is_empty(), "processors left: {:?}", processors_of(&case));
 }
+
+/// `foamdem check` says whether a scene asking for OpenFOAM processors can run here: with
+/// the tools on PATH it names the solver and the processors, without decomposePar and
+/// mpirun it says what is missing and how to install it (the run itself refuses before
+/// any work with the same words).
+#[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
+fn check_says_whether_the_openfoam_processors_can_start() {
+    installed();
+    let check = |path: &str| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_foamdem"))
+            .args(["check", concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/default.toml")])
+            .args(["--set", "coupling.fluid_solver=\"openfoam\"", "--set", "coupling.openfoam_processes=2"])
+            .env("PATH", path)
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let ready = check(&std::env::var("PATH").unwrap());
+    assert!(ready.contains("on 2 processors (decomposePar, mpirun)"), "{ready}");
+    let bare = check("/nonexistent");
+    assert!(
+        bare.contains("NOT READY: coupling.openfoam_processes = 2 needs decomposePar and mpirun")
+            && bare.contains("scripts/install-openfoam.sh"),
+        "{bare}"
+    );
+}

@@ -270,6 +270,19 @@ fn is_mpi_launch_variable(name: &std::ffi::OsStr) -> bool {
     ["OMPI_", "PMIX_", "OPAL_", "PRTE_", "ORTE_"].iter().any(|p| n.starts_with(p))
 }
 
+/// What a foamdemFoam on `processes` processors needs and does not find on PATH
+/// (decomposePar, mpirun), said with the key and the fix; `None` when all is there.
+pub fn missing_parallel_tools(processes: usize) -> Option<String> {
+    let missing: Vec<&str> = ["decomposePar", "mpirun"].into_iter().filter(|t| which(t).is_none()).collect();
+    (!missing.is_empty()).then(|| {
+        format!(
+            "coupling.openfoam_processes = {processes} needs {}, not on PATH: install OpenFOAM with \
+             scripts/install-openfoam.sh (it brings OpenMPI)",
+            missing.join(" and ")
+        )
+    })
+}
+
 /// The first `name` on PATH.
 fn which(name: &str) -> Option<PathBuf> {
     std::env::var_os("PATH").and_then(|p| std::env::split_paths(&p).map(|d| d.join(name)).find(|f| f.is_file()))
@@ -306,12 +319,8 @@ impl OpenFoamSolver {
         case::write_case(case_dir, &grid, &settings, o.write_interval, o.momentum_interpolation)?;
         case::block_mesh(case_dir, &o.installation.project_dir)?;
         let pieces = if o.processes > 1 {
-            if which("mpirun").is_none() {
-                return Err(format!(
-                    "coupling.openfoam_processes = {} needs mpirun, which is not on PATH: install OpenFOAM with \
-                     scripts/install-openfoam.sh (it brings OpenMPI)",
-                    o.processes
-                ));
+            if let Some(why) = missing_parallel_tools(o.processes) {
+                return Err(why);
             }
             Some(case::decompose(case_dir, &o.installation.project_dir, &grid, o.processes)?)
         } else {

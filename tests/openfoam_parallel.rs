@@ -96,15 +96,17 @@ fn run(of: &mut OpenFoamSolver, grid: &Grid, steps: std::ops::Range<u64>) {
 ///   converged flow within a factor 5 (measured: 2 processors 0.34%, 3 processors 0.98%,
 ///   whose 4-plane slabs precondition worst).
 ///
-/// A box walled along x and cut along y checks that walls and processor patches meet
-/// (cells of 3.33 d).
+/// Boxes walled along x (cut along y: walls and processor patches meet) and along y (the
+/// cut axis: the first and last processors hold the walls), cells of 3.33 d.
 #[test]
 #[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn a_case_on_two_and_three_processors_gives_the_serial_flow() {
     installed();
     let dir = tempfile::tempdir().unwrap();
     let h = 3.33 * D;
-    for (name, periodic) in [("periodic", [true; 3]), ("walled", [false, true, true])] {
+    let boxes =
+        [("periodic", [true; 3]), ("walled", [false, true, true]), ("walled along the cut", [true, false, true])];
+    for (name, periodic) in boxes {
         let grid = Grid::new(Vector3::new(6.0 * h, 12.0 * h, 6.0 * h), [6, 12, 6], periodic);
         let mut serial = vec![];
         for (tolerance, strict) in [("converged", true), ("default", false)] {
@@ -116,7 +118,8 @@ fn a_case_on_two_and_three_processors_gives_the_serial_flow() {
             };
             let mut states = vec![];
             for processes in [1, 2, 3] {
-                let case = dir.path().join(format!("{name}_{tolerance}_{processes}"));
+                // (OpenFOAM drops spaces from case paths: the folder is named without them)
+                let case = dir.path().join(format!("{}_{tolerance}_{processes}", name.replace(' ', "_")));
                 let mut of = solver(&grid, &settings, &case, Transport::Shm, processes);
                 assert_eq!(of.processes(), processes);
                 run(&mut of, &grid, 0..12);

@@ -96,6 +96,22 @@ fn openfoam_processes_is_checked_before_any_work() {
     assert!(s.summary().contains("40 processors (decomposePar, mpirun)"), "{}", s.summary());
 }
 
+/// OpenFOAM drops whitespace, quotes and its dictionary syntax from file names, so a case
+/// under such a folder cannot be meshed: refused with the key before any work, and only
+/// for the OpenFOAM solver.
+#[test]
+fn an_openfoam_run_in_a_folder_with_spaces_is_refused() {
+    let coupled = root().join("scenes/default.toml");
+    for bad in ["/tmp/my runs/a", "/tmp/x;y", "/tmp/tab\there"] {
+        let set = vec!["coupling.fluid_solver=\"openfoam\"".to_string(), format!("output.directory=\"{bad}\"")];
+        let err = scene::load(&coupled, &set).unwrap_err();
+        assert_eq!(err.key.as_deref(), Some("output.directory"), "{err}");
+        assert!(err.to_string().contains("OpenFOAM") && err.to_string().contains("whitespace"), "{err}");
+    }
+    scene::load(&coupled, &["output.directory=\"/tmp/my runs/a\"".to_string()])
+        .expect("the native solver does not mind");
+}
+
 #[test]
 fn errors_in_the_file_carry_line_and_column() {
     let dir = tempfile::tempdir().unwrap();

@@ -325,6 +325,18 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
             coupling::resolve(c, src, gas.fluid.as_ref(), &dom.domain, mean_diameter, d_max, time.dem_step, gravity)?
         }
     };
+    if coupling.as_ref().is_some_and(|c| matches!(c.fluid_solver, FluidChoice::OpenFoam { .. })) {
+        if let Some(bad) = crate::fluid::openfoam::case::unusable_path_character(&output.directory) {
+            return Err(src.error(
+                "output.directory",
+                format!("{:?}", output.directory.display().to_string()),
+                format!(
+                    "has {bad:?}: OpenFOAM (coupling.fluid_solver = \"openfoam\") cannot work in a folder whose \
+                     path has whitespace, quotes, ';', '{{', '}}' or '$' (it drops them from the case path)"
+                ),
+            ));
+        }
+    }
     let filter = match &raw.filter {
         None => None,
         Some(f) => {

@@ -17,6 +17,13 @@ const TEMPLATE: &[(&str, &str)] = &[
     ("0/voidfraction", include_str!("../../../openfoam-case/template/0/voidfraction")),
 ];
 
+/// The first character of `path` that OpenFOAM's file names drop or misread (whitespace,
+/// quotes and the dictionary syntax: `;`, `{`, `}`, `$`); a case there would not be found
+/// by its own utilities.
+pub fn unusable_path_character(path: &Path) -> Option<char> {
+    path.to_string_lossy().chars().find(|c| c.is_whitespace() || matches!(c, '"' | '\'' | ';' | '{' | '}' | '$'))
+}
+
 fn num(v: f64) -> String {
     format!("{v:.17e}")
 }

@@ -313,6 +313,14 @@ impl OpenFoamSolver {
     /// step when OpenFOAM is missing or the case does not mesh.
     pub fn new(grid: Grid, settings: NativeSettings, o: OpenFoamOptions) -> Result<Self, String> {
         let case_dir = &o.case_dir;
+        let absolute = std::path::absolute(case_dir).unwrap_or_else(|_| case_dir.clone());
+        if let Some(bad) = case::unusable_path_character(&absolute) {
+            return Err(format!(
+                "{}: the OpenFOAM case would be in a folder whose path has {bad:?}, which OpenFOAM drops from \
+                 file names; choose an output.directory without whitespace, quotes, ';', '{{', '}}' or '$'",
+                absolute.display()
+            ));
+        }
         if case_dir.exists() {
             std::fs::remove_dir_all(case_dir).map_err(|e| format!("{}: {e}", case_dir.display()))?;
         }

@@ -41,7 +41,7 @@ echo "| run | <phi> | drag law | particles | slip / u_t (t* 15-35) | homogeneous
 echo "|---|---|---|---|---|---|---|---|---|---|"
 for dest in "$data"/*/; do
   dest=${dest%/}
-  [ -f "$dest/run-summary.txt" ] || continue
+  [ -f "$dest/series.csv" ] || continue
   name=${dest##*/}
   phi=${name##*phi_}
   phi=${phi%%_cells_*}
@@ -51,33 +51,49 @@ import json,sys
 a=json.loads(sys.argv[1])[0]["averages"]
 print(a[0]["mean"], a[0]["standard_error"], a[1]["mean"], a[1]["standard_error"])' "$json")
   summary="$dest/run-summary.txt"
-  particles=$(grep -oE '^  [0-9]+ particles' "$summary" | grep -oE '[0-9]+')
-  hom=$(grep -oE 'homogeneous-suspension value [0-9.]+' "$summary" | grep -oE '[0-9.]+$')
-  wall=$(grep -oE 'in [0-9.]+ s wall' "$summary" | grep -oE '[0-9.]+')
-  steps=$(grep -oE '[0-9]+ fluid steps' "$summary" | grep -oE '^[0-9]+')
   law=$(law_of "$dest")
+  if [ -f "$summary" ]; then
+    particles=$(grep -oE '^  [0-9]+ particles' "$summary" | grep -oE '[0-9]+')
+    hom=$(grep -oE 'homogeneous-suspension value [0-9.]+' "$summary" | grep -oE '[0-9.]+$')
+    wall=$(grep -oE 'in [0-9.]+ s wall' "$summary" | grep -oE '[0-9.]+')
+    steps=$(grep -oE '[0-9]+ fluid steps' "$summary" | grep -oE '^[0-9]+')
+  else
+    # a run whose summary was lost (docs/seed_study.md says which): the particles from its
+    # scene summary, the homogeneous slip from the drag law itself, the cost not known
+    particles=$(grep -oE '^particles +[0-9]+' "$dest/scene-summary.txt" | grep -oE '[0-9]+$')
+    hom=$("$bin" drag --law "$law" --phi "$phi" --json | python3 -c 'import json,sys; print(json.load(sys.stdin)["rows"][0]["slip_over_terminal"])')
+    wall=nan
+    steps="not known"
+  fi
   python3 -c '
 import sys
 name,phi,law,n,s,se,h,v,vse,w,st=sys.argv[1:]
 s,se,h,v,vse,w=map(float,(s,se,h,v,vse,w))
-print(f"| {name} | {phi} | {law} | {n} | {s:.4f} +- {se:.4f} | {h:.4f} | {s/h:.3f} +- {se/h:.3f} | {v:.3e} +- {vse:.1e} | {w:.0f} | {st} |")' \
+wall = "not known" if w != w else f"{w:.0f}"
+print(f"| {name} | {phi} | {law} | {n} | {s:.4f} +- {se:.4f} | {h:.4f} | {s/h:.3f} +- {se/h:.3f} | {v:.3e} +- {vse:.1e} | {wall} | {st} |")' \
     "$name" "$phi" "$law" "$particles" "$slip" "$slip_se" "$hom" "$var" "$var_se" "$wall" "$steps"
   # one object of docs/data/seed_study/summary.json, read from the run's own summaries
   python3 - "$dest" "$phi" "$particles" "$slip" "$slip_se" "$hom" "$var" "$wall" "${THREADS:-2}" >>"$entries" <<'PY'
 import json, re, sys
 dest, phi, n, s, se, h, v, w, threads = sys.argv[1:]
 scene = open(f"{dest}/scene-summary.txt").read()
-run = open(f"{dest}/run-summary.txt").read()
 box = re.search(r"\(([0-9.]+) x [0-9.]+ x [0-9.]+ d\)", scene).group(1)
 cell = re.search(r"cells of ([0-9.]+) d", scene).group(1)
 law = re.search(r"drag (\S+) ", scene).group(1)
-t_end = re.search(r"= ([0-9.]+) t\* in", run).group(1)
+try:
+    run = open(f"{dest}/run-summary.txt").read()
+    t_end = re.search(r"= ([0-9.]+) t\* in", run).group(1)
+except FileNotFoundError:
+    # the last t* of the series
+    rows = open(f"{dest}/series.csv").read().split()
+    t_end = rows[-1].split(",")[1]
 print(json.dumps({
     "box_width_d": float(box), "phi": float(phi), "drag_law": law, "cell_d": float(cell),
-    "particles": int(n), "tstar_from": 15.0, "tstar_to": float(t_end),
+    "particles": int(n), "tstar_from": 15.0, "tstar_to": round(float(t_end), 2),
     "slip_over_terminal": float(s), "slip_standard_error": float(se),
     "homogeneous_slip_over_terminal": float(h), "void_fraction_variance": float(v),
-    "wall_seconds": float(w), "threads": int(threads), "run_dir": dest,
+    # null: not known (the run's summary was lost)
+    "wall_seconds": None if w == "nan" else float(w), "threads": int(threads), "run_dir": dest,
 }))
 PY
 done

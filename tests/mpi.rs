@@ -514,3 +514,41 @@ fn a_coupled_run_over_processes_drives_openfoam_from_rank_0() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     same_coupled_series(&whole, &split, 1e-7, "resumed on 3");
 }
+
+/// The homogeneous suspension (scenes/homogeneous_suspension.toml: 4,000 particles on a
+/// lattice, two-way, starting at Beetstra's force-balance slip 0.607 u_t under a gas at
+/// rest) for 0.3 t* over 2, 3 and 4 processes: the series follows the serial run within
+/// 1e-8 of the slip, and the slip stays at the analytic value (`foamdem drag --law
+/// beetstra --phi 0.05`: 0.60682 u_t) within 0.5%, as the serial run's does.
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn the_homogeneous_suspension_over_two_to_four_processes_keeps_the_analytic_slip() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let args = |out: &Path| -> Vec<String> {
+        ["run", "scenes/homogeneous_suspension.toml", "--quiet", "--threads", "1", "--set", "time.duration_tstar=0.3"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain(["--set".to_string(), format!("output.directory={:?}", out.display().to_string())])
+            .collect()
+    };
+    let serial = dir.path().join("serial");
+    let out = Command::new(BIN).args(args(&serial)).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let analytic = 0.6068201977445494;
+    let path = serial.join("series.csv");
+    let table = NumericTable::read(&path).unwrap();
+    let slip = table.column("slip_along_gravity_over_terminal", &path).unwrap();
+    let last = table.rows.last().unwrap()[slip];
+    assert!((last - analytic).abs() < 5e-3 * analytic, "serial: slip {last} against {analytic}");
+    for n in [2, 3, 4] {
+        let run = dir.path().join(format!("np{n}"));
+        let out = mpirun(n, &args(&run));
+        assert!(out.status.success(), "{n} processes: {}", String::from_utf8_lossy(&out.stderr));
+        same_coupled_series(&serial, &run, 1e-8, &format!("{n} processes"));
+        let p = run.join("series.csv");
+        let t = NumericTable::read(&p).unwrap();
+        let got = t.rows.last().unwrap()[slip];
+        assert!((got - analytic).abs() < 5e-3 * analytic, "{n} processes: slip {got} against {analytic}");
+    }
+}

@@ -236,12 +236,8 @@ impl ResumePlan {
             o.split_once('=')
                 .is_some_and(|(k, v)| k.trim() == "coupling.fluid_solver" && v.trim().trim_matches('"') == "native")
         });
-        if asks_native && crate::fluid::openfoam::is_openfoam_gas_state(&checkpoint.simulation.fluid) {
-            anyhow::bail!(
-                "{}: the checkpoint's gas state is foamdemFoam's; the native solver cannot continue from it \
-                 (resume with --fluid openfoam, or without --fluid/--set coupling.fluid_solver)",
-                dir.join("checkpoint.bin").display()
-            );
+        if asks_native {
+            check_gas_state(dir, &checkpoint.simulation.fluid, &crate::scene::FluidChoice::Native)?;
         }
         let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
         // the run goes on where the user resumes it, not in the folder it was first written
@@ -286,13 +282,14 @@ pub(super) fn check_gas_state(dir: &Path, gas: &[u8], choice: &crate::scene::Flu
         }
         return Ok(());
     };
-    let written = crate::fluid::openfoam::gas_state_processes(gas).unwrap_or(1);
+    let by = crate::fluid::openfoam::gas_state_processes(gas);
+    let written = by.unwrap_or(1);
     if written != *processes {
         anyhow::bail!(
             "{}: the checkpoint's gas state was written by {}; resume it with coupling.openfoam_processes = {written} \
              (the run asks for {processes})",
             dir.join("checkpoint.bin").display(),
-            match crate::fluid::openfoam::gas_state_processes(gas) {
+            match by {
                 None => "the native solver".to_string(),
                 Some(1) => "a serial foamdemFoam".to_string(),
                 Some(p) => format!("foamdemFoam on {p} processors"),

@@ -500,7 +500,7 @@ impl OpenFoamSolver {
     /// whole grid's order.
     fn round_trip(&mut self, m: &Message, raw: Option<&[u8]>) -> Result<(), String> {
         if self.pieces.is_some() {
-            return self.round_trip_parallel(m);
+            return self.round_trip_pieces(m, None);
         }
         match raw {
             Some(b) => self.exchanges[0].send_bytes(b)?,
@@ -514,10 +514,6 @@ impl OpenFoamSolver {
     /// [`Self::round_trip`] over processors. The cell fields of a message are blocks of
     /// 1 or 3 values per cell ([`layout_widths`]); a checkpoint load carries each
     /// processor's own piece instead (`per_processor`).
-    fn round_trip_parallel(&mut self, m: &Message) -> Result<(), String> {
-        self.round_trip_pieces(m, None)
-    }
-
     fn round_trip_pieces(&mut self, m: &Message, per_processor: Option<Vec<Vec<f64>>>) -> Result<(), String> {
         let pieces = self.pieces.as_ref().expect("a decomposed case");
         let widths = layout_widths(&m.layout, m.data.len(), self.grid.n_cells())?;
@@ -540,13 +536,12 @@ impl OpenFoamSolver {
             replies.push(reply);
         }
         let n = self.grid.n_cells();
-        let mut first = replies[0].clone();
-        first.cells = n as u64;
-        if first.layout == "U3,gradp3,p" {
+        let layout = replies[0].layout.clone();
+        let data = if layout == "U3,gradp3,p" {
             let widths = [3, 3, 1];
-            first.data = vec![0.0; 7 * n];
+            let mut whole = vec![0.0; 7 * n];
             for (reply, cells) in replies.iter().zip(pieces) {
-                if reply.data.len() != 7 * cells.len() || reply.layout != first.layout {
+                if reply.data.len() != 7 * cells.len() || reply.layout != layout {
                     return Err(format!(
                         "fluid step {}: a processor answered {} values in layout {:?}, expected {}",
                         m.step,
@@ -555,13 +550,17 @@ impl OpenFoamSolver {
                         7 * cells.len()
                     ));
                 }
-                merge(&reply.data, &widths, cells, &mut first.data);
+                merge(&reply.data, &widths, cells, &mut whole);
             }
+            whole
         } else {
             // the answers' own pieces (a checkpoint), kept in processor order
-            first.data.clear();
-            self.reply_pieces = replies.into_iter().map(|r| r.data).collect();
-        }
+            self.reply_pieces = replies.iter_mut().map(|r| std::mem::take(&mut r.data)).collect();
+            Vec::new()
+        };
+        let mut first = replies.swap_remove(0);
+        first.cells = n as u64;
+        first.data = data;
         self.reply = first;
         Ok(())
     }
@@ -683,8 +682,8 @@ impl FluidSolver for OpenFoamSolver {
         }
         let m = Message::new(Kind::Save, self.steps, self.grid.n_cells(), "", vec![]);
         self.round_trip(&m, None)?;
-        if let Some(cells) = self.pieces.as_ref().map(|p| p.iter().map(Vec::len).collect()) {
-            return self.parallel_checkpoint(cells);
+        if self.pieces.is_some() {
+            return self.parallel_checkpoint();
         }
         let expected = checkpoint_values(&self.grid);
         if self.reply.layout != "checkpoint" || self.reply.data.len() != expected {
@@ -754,9 +753,10 @@ pub fn gas_state_processes(bytes: &[u8]) -> Option<usize> {
 impl OpenFoamSolver {
     /// The processors' answers to a save request, each checked against its own cell count
     /// (its face count is the piece's own fourth value), as one gas state.
-    fn parallel_checkpoint(&mut self, cells: Vec<usize>) -> Result<Vec<u8>, String> {
+    fn parallel_checkpoint(&mut self) -> Result<Vec<u8>, String> {
         let pieces = std::mem::take(&mut self.reply_pieces);
-        for (p, (piece, n)) in pieces.iter().zip(&cells).enumerate() {
+        let cells = self.pieces.as_ref().expect("a decomposed case").iter().map(Vec::len);
+        for (p, (piece, n)) in pieces.iter().zip(cells).enumerate() {
             let faces = piece.get(3).copied().unwrap_or(-1.0);
             if self.reply.layout != "checkpoint" || faces < 0.0 || piece.len() != 4 + 13 * n + 3 * faces as usize {
                 return Err(format!(

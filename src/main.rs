@@ -550,6 +550,28 @@ fn run_decomposed(a: RunArgs) -> Outcome {
     Ok(())
 }
 
+/// `mpirun -np N foamdem bench fluid`: the native gas with its linear solvers split over
+/// the N processes; rank 0 reports (its own timing).
+#[cfg(feature = "mpi")]
+fn bench_fluid_over_processes(cells: [usize; 3], steps: usize, threads: usize, json: bool) -> Outcome {
+    use foamdem::parallel::{mpi as mpi_run, Communicator};
+    let (_universe, comm) = mpi_run::initialize().ok_or_else(|| Failure::Run("MPI is already initialised".into()))?;
+    if threads > 1 && !comm.threads_may_call() {
+        return Err(Failure::Run("this MPI does not provide MPI_THREAD_SERIALIZED: use --threads 1".into()));
+    }
+    set_threads(Some(threads))?;
+    let r = bench::fluid::run_spread(cells, steps, Some(&comm));
+    if comm.rank() == 0 {
+        emit_debug(&r, json);
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "mpi"))]
+fn bench_fluid_over_processes(_: [usize; 3], _: usize, _: usize, _: bool) -> Outcome {
+    Err(without_mpi())
+}
+
 /// The checkpoint a run over processes resumes from.
 #[cfg(feature = "mpi")]
 enum ResumeOverProcesses {
@@ -559,11 +581,16 @@ enum ResumeOverProcesses {
 
 #[cfg(not(feature = "mpi"))]
 fn run_decomposed(_: RunArgs) -> Outcome {
-    Err(Failure::Input(format!(
+    Err(without_mpi())
+}
+
+#[cfg(not(feature = "mpi"))]
+fn without_mpi() -> Failure {
+    Failure::Input(format!(
         "started as one of {} processes (mpirun), but this foamdem was built without MPI: build it with \
          `cargo build --release --features mpi` (docs/parallel.md)",
         launched_processes()
-    )))
+    ))
 }
 
 /// SIGINT, SIGTERM and SIGUSR1 ask a run to stop at the end of its fluid step with a
@@ -676,6 +703,9 @@ fn bench_command(which: BenchCommand) -> Outcome {
         }
         BenchCommand::Filter { particles, cells, filters, threads, repeats, json } => {
             emit_debug(&bench::filter::run(particles, cells, filters, threads, repeats).map_err(Failure::input)?, json);
+        }
+        BenchCommand::Fluid { cells, steps, threads, json } if launched_processes() > 1 => {
+            bench_fluid_over_processes(cells, steps, threads, json)?
         }
         BenchCommand::Fluid { cells, steps, threads, json } => {
             emit_debug(&bench::fluid::run(cells, steps, threads), json)

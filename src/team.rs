@@ -16,6 +16,7 @@
 //! Results never depend on the thread count: inner products are summed per plane (in a
 //! fixed order within the plane) and the plane sums added in plane order by every thread.
 
+use crate::parallel::{bytes_of, f64s_of, Communicator, Tag};
 use std::cell::{Cell, UnsafeCell};
 use std::marker::PhantomData;
 use std::mem::MaybeUninit;
@@ -96,6 +97,25 @@ struct Partials(Vec<UnsafeCell<[f64; MAX_SUMS]>>);
 // (`Team::sum_planes`), and read by all only after the barrier that follows.
 unsafe impl Sync for Partials {}
 
+/// The processes a team region spans besides this process's threads (the native gas
+/// decomposed in z-slabs over the processes of a run, docs/parallel.md): each process
+/// owns a block of the planes, its threads split that block, and thread 0 of each process
+/// speaks for it between two barriers.
+struct Spread<'a> {
+    comm: &'a dyn Communicator,
+}
+
+// SAFETY: only thread 0 of a team calls the communicator, while every other thread of the
+// team waits at a barrier, so the calls are serialised (MPI_THREAD_SERIALIZED, which
+// `parallel::mpi::initialize` asks for)
+unsafe impl Sync for Spread<'_> {}
+
+/// Whether a grid of `planes` z-planes is worth spreading over `ranks` processes: at least
+/// two planes each, so a halo is one plane of a neighbour.
+pub fn spreads(planes: usize, ranks: usize) -> bool {
+    ranks > 1 && planes >= 2 * ranks
+}
+
 /// One thread's handle inside `run`.
 pub struct Team<'a> {
     pub index: usize,
@@ -104,6 +124,7 @@ pub struct Team<'a> {
     /// two buffers, used alternately: a thread can be at most one reduction ahead
     partials: &'a [Partials; 2],
     round: Cell<usize>,
+    spread: Option<&'a Spread<'a>>,
 }
 
 impl Team<'_> {
@@ -113,7 +134,87 @@ impl Team<'_> {
 
     /// This thread's contiguous block of 0..count.
     pub fn block(&self, count: usize) -> Range<usize> {
-        count * self.index / self.size..count * (self.index + 1) / self.size
+        self.block_of(0..count)
+    }
+
+    /// This thread's contiguous block of `range`.
+    pub fn block_of(&self, range: Range<usize>) -> Range<usize> {
+        let n = range.len();
+        range.start + n * self.index / self.size..range.start + n * (self.index + 1) / self.size
+    }
+
+    /// Whether the region spans several processes.
+    pub fn spread(&self) -> bool {
+        self.spread.is_some()
+    }
+
+    /// This process's contiguous block of 0..count (all of it in a region of one process).
+    pub fn rank_block(&self, count: usize) -> Range<usize> {
+        match self.spread {
+            None => 0..count,
+            Some(s) => {
+                let (r, n) = (s.comm.rank(), s.comm.size());
+                count * r / n..count * (r + 1) / n
+            }
+        }
+    }
+
+    /// This thread's block of this process's block of 0..count: the planes it owns in a
+    /// region over processes.
+    pub fn own_block(&self, count: usize) -> Range<usize> {
+        self.block_of(self.rank_block(count))
+    }
+
+    /// Bring the planes just below and above this process's block of `v` (a grid of `nz`
+    /// planes of `plane` values, periodic along z) from the processes that own them, after
+    /// every thread has written its own planes; a barrier in a region of one process.
+    /// Every thread of every process calls it.
+    pub fn halo(&self, v: &Shared, plane: usize, nz: usize) {
+        self.barrier();
+        if let (Some(s), 0) = (self.spread, self.index) {
+            let (r, n) = (s.comm.rank(), s.comm.size());
+            let mine = self.rank_block(nz);
+            let (below, above) = ((r + n - 1) % n, (r + 1) % n);
+            // SAFETY: the other threads wait at the barrier below; the planes sent are this
+            // process's, written before the barrier above
+            let (low, high) = unsafe {
+                (
+                    v.read_part(mine.start * plane..(mine.start + 1) * plane).to_vec(),
+                    v.read_part((mine.end - 1) * plane..mine.end * plane).to_vec(),
+                )
+            };
+            let got = s.comm.exchange(
+                vec![(below, Tag::GasHaloDown, bytes_of(&low)), (above, Tag::GasHaloUp, bytes_of(&high))],
+                &[(above, Tag::GasHaloDown), (below, Tag::GasHaloUp)],
+            );
+            for (k, bytes) in [(mine.end % nz, &got[0]), ((mine.start + nz - 1) % nz, &got[1])] {
+                // SAFETY: the halo planes belong to other processes; no thread of this one
+                // reads them before the barrier below
+                let dst = unsafe { v.write(k * plane..(k + 1) * plane) };
+                for (d, x) in dst.iter_mut().zip(f64s_of(bytes)) {
+                    *d = x;
+                }
+            }
+        }
+        self.barrier();
+    }
+
+    /// Every process's block of `v` (a grid of `nz` planes of `plane` values) on every
+    /// process, after every thread has written its own planes; a barrier in a region of
+    /// one process. Every thread of every process calls it.
+    pub fn gather_planes(&self, v: &Shared, plane: usize, nz: usize) {
+        self.barrier();
+        if let (Some(s), 0) = (self.spread, self.index) {
+            let mine = self.rank_block(nz);
+            // SAFETY: as in `halo`
+            let part = unsafe { v.read_part(mine.start * plane..mine.end * plane) };
+            let all = s.comm.all_gather(bytes_of(part));
+            let dst = unsafe { v.write(0..nz * plane) };
+            for (d, x) in dst.iter_mut().zip(all.iter().flat_map(|b| f64s_of(b))) {
+                *d = x;
+            }
+        }
+        self.barrier();
     }
 
     /// Sums over the planes 0..planes of K values per plane: `mine(k)` gives plane k's
@@ -125,7 +226,7 @@ impl Team<'_> {
         self.round.set(round + 1);
         let buf = &self.partials[round % 2].0;
         assert!(planes <= buf.len());
-        for k in self.block(planes) {
+        for k in self.own_block(planes) {
             let v = mine(k);
             // SAFETY: plane k belongs to this thread's block: no other thread writes this
             // slot, and nobody reads it before the barrier below
@@ -133,6 +234,23 @@ impl Team<'_> {
             slot[..K].copy_from_slice(&v);
         }
         self.barrier();
+        if let Some(s) = self.spread {
+            // every process's plane sums on every process, so that all add every plane in
+            // plane order: the bits of a region of one process
+            if self.index == 0 {
+                let mine = self.rank_block(planes);
+                // SAFETY: the slots of this round are complete (the barrier above) and the
+                // other threads wait at the barrier below
+                let part: Vec<f64> = mine.clone().flat_map(|k| unsafe { (&*buf[k].get())[..K].to_vec() }).collect();
+                let all = s.comm.all_gather(bytes_of(&part));
+                let values: Vec<f64> = all.iter().flat_map(|b| f64s_of(b)).collect();
+                for (k, v) in values.chunks_exact(K).enumerate() {
+                    let slot = unsafe { &mut *buf[k].get() };
+                    slot[..K].copy_from_slice(v);
+                }
+            }
+            self.barrier();
+        }
         let mut total = [0.0; K];
         for cell in &buf[..planes] {
             // SAFETY: all writes of this round happened before the barrier; the next writes
@@ -150,13 +268,23 @@ impl Team<'_> {
 /// Run `f` on every thread of the current rayon pool at once, each with its `Team`
 /// handle; `planes` bounds the planes any reduction inside sums over.
 pub fn run(planes: usize, f: impl Fn(&Team) + Sync) {
+    run_spread(planes, None, f)
+}
+
+/// As [`run`], over the processes of `comm` as well when it spans more than one: each
+/// process runs `f` on its threads, and the reductions and [`Team::halo`] /
+/// [`Team::gather_planes`] reach across processes. Every process calls it.
+pub fn run_spread(planes: usize, comm: Option<&dyn Communicator>, f: impl Fn(&Team) + Sync) {
+    let spread = comm.filter(|c| c.size() > 1).map(|comm| Spread { comm });
+    let spread = spread.as_ref();
     let size = rayon::current_num_threads().max(1);
     let barrier = SpinBarrier { arrived: AtomicUsize::new(0), generation: AtomicUsize::new(0), size };
     let partials = [
         Partials((0..planes).map(|_| UnsafeCell::new([0.0; MAX_SUMS])).collect()),
         Partials((0..planes).map(|_| UnsafeCell::new([0.0; MAX_SUMS])).collect()),
     ];
-    let handle = |index: usize| Team { index, size, barrier: &barrier, partials: &partials, round: Cell::new(0) };
+    let handle =
+        |index: usize| Team { index, size, barrier: &barrier, partials: &partials, round: Cell::new(0), spread };
     if size == 1 {
         f(&handle(0));
     } else {

@@ -291,3 +291,73 @@ fn close(a: &[[f64; 4]], b: &[[f64; 4]], who: &str) {
         assert!((a[3] - b[3]).abs() <= 1e-9, "{who}, fluid step {step}: drift {} vs {}", a[3], b[3]);
     }
 }
+
+/// A clustered gas problem on `cells` (eps 0.45-0.99 from cell to cell, a drag K and a
+/// source S that vary with it, a swirl to start from), `steps` fluid steps of the real gas
+/// (air, 75 um particles' scales: h = 0.25 mm, dt = 1e-4 s) with the default PIMPLE
+/// settings: the velocities and pressure after them, and the iteration counts.
+fn clustered_gas(
+    cells: [usize; 3],
+    periodic: [bool; 3],
+    steps: usize,
+    spread: Option<&dyn Communicator>,
+) -> (Vec<Vec<f64>>, Vec<usize>) {
+    use foamdem::fluid::native::{NativeSettings, NativeSolver};
+    use foamdem::fluid::FluidInput;
+    use foamdem::mapping::Grid;
+    use nalgebra::Vector3;
+    let h = 2.5e-4;
+    let length = Vector3::new(cells[0] as f64 * h, cells[1] as f64 * h, cells[2] as f64 * h);
+    let grid = Grid::new(length, cells, periodic);
+    let n = grid.n_cells();
+    let mut solver =
+        NativeSolver::new(grid, NativeSettings { mixture_density: Some(30.0), ..NativeSettings::default() });
+    let mut seed = 7u64;
+    let mut rnd = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let eps: Vec<f64> = (0..n).map(|_| 0.45 + 0.54 * rnd()).collect();
+    let k: Vec<f64> = eps.iter().map(|e| 2.0e4 * (1.0 - e) / e).collect();
+    let s: Vec<Vector3<f64>> = eps.iter().map(|e| Vector3::new(0.0, 40.0 * (1.0 - e), 5.0 * (0.7 - e))).collect();
+    solver.set_void_fraction(&eps);
+    solver.set_face_velocity(|d, x| match d {
+        0 => 0.05 * (x.y / length.y * std::f64::consts::TAU).sin(),
+        1 => 0.1 * (x.z / length.z * std::f64::consts::TAU).cos(),
+        _ => 0.05 * (x.x / length.x * std::f64::consts::TAU).sin(),
+    });
+    let mut iterations = Vec::new();
+    for _ in 0..steps {
+        let r = solver.step(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &s }, 1e-4, spread);
+        iterations.extend(r.pressure_iterations);
+        iterations.extend(r.momentum_iterations);
+    }
+    let mut out: Vec<Vec<f64>> = solver.u.to_vec();
+    out.push(solver.p.clone());
+    (out, iterations)
+}
+
+/// The native gas with its two linear solvers split over 2, 3 and 4 processes (each with
+/// one thread, and 2 processes of 2 threads) against the same solve on one: bitwise the
+/// same velocities, pressure and iteration counts, on a periodic box and on one walled
+/// along z, the cut axis. On 16 x 32 x 16 cells the fine level and the first coarse one
+/// (8 x 16 x 8) are split, the coarser ones run whole on every process.
+#[test]
+fn the_native_gas_spread_over_processes_is_the_one_process_solve_bitwise() {
+    for periodic in [[true; 3], [true, true, false]] {
+        let (serial, its) = clustered_gas([16, 32, 16], periodic, 3, None);
+        assert!(its.iter().all(|&i| i > 0), "every solve iterated: {its:?}");
+        for (n, threads) in [(2, 1), (3, 1), (4, 1), (2, 2)] {
+            let out = foamdem::parallel::threads::run_ranks_threaded(n, threads, |c| {
+                clustered_gas([16, 32, 16], periodic, 3, Some(c as &dyn Communicator))
+            });
+            for (rank, (fields, its_r)) in out.iter().enumerate() {
+                assert_eq!(its_r, &its, "{n} processes x {threads} threads, rank {rank}, walls {periodic:?}");
+                for (f, (a, b)) in fields.iter().zip(&serial).enumerate() {
+                    let differ = a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+                    assert_eq!(differ, 0, "{n} x {threads}, rank {rank}, field {f}: {differ} values differ");
+                }
+            }
+        }
+    }
+}

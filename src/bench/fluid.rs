@@ -5,7 +5,7 @@
 //! amplitude, fixed step at Courant 0.3. scripts/bench-pimplefoam.sh runs the same case.
 
 use crate::fluid::native::{NativeSettings, NativeSolver};
-use crate::fluid::{FluidInput, FluidSolver};
+use crate::fluid::FluidInput;
 use crate::mapping::Grid;
 use nalgebra::Vector3;
 use std::f64::consts::PI;
@@ -20,6 +20,8 @@ pub struct FluidBenchResult {
     pub cells: [usize; 3],
     pub steps: usize,
     pub threads: usize,
+    /// processes the linear solvers were split over (`mpirun -np N foamdem bench fluid`)
+    pub processes: usize,
     pub dt: f64,
     pub seconds_per_step: f64,
     pub microseconds_per_cell_step: f64,
@@ -44,7 +46,19 @@ pub fn initial_velocity(d: usize, x: Vector3<f64>, l: Vector3<f64>) -> f64 {
 
 pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
-    pool.install(|| {
+    pool.install(|| run_spread(cells, steps, None))
+}
+
+/// As `run` on the current rayon pool, with the linear solvers split over the processes
+/// of `spread` (`fluid::native::spread`); every process returns the same figures but its
+/// own timing.
+pub fn run_spread(
+    cells: [usize; 3],
+    steps: usize,
+    spread: Option<&dyn crate::parallel::Communicator>,
+) -> FluidBenchResult {
+    let threads = rayon::current_num_threads();
+    {
         let l = Vector3::new(cells[0] as f64 * CELL, cells[1] as f64 * CELL, cells[2] as f64 * CELL);
         let grid = Grid::new(l, cells, [true; 3]);
         let n = grid.n_cells();
@@ -59,7 +73,7 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
         let mut cont: f64 = 0.0;
         let t0 = Instant::now();
         for _ in 0..steps {
-            let r = s.advance(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &src }, dt);
+            let r = s.step(&FluidInput { void_fraction: &eps, implicit: &k, explicit: &src }, dt, spread);
             iterations += r.pressure_iterations.iter().sum::<usize>();
             solves += r.pressure_iterations.len();
             m_iterations += r.momentum_iterations.iter().sum::<usize>();
@@ -73,6 +87,7 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
             cells,
             steps,
             threads,
+            processes: spread.map_or(1, |c| c.size()),
             dt,
             seconds_per_step: wall / steps as f64,
             microseconds_per_cell_step: wall * 1e6 / (steps * n) as f64,
@@ -82,5 +97,5 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
             kinetic_energy_ratio: ke / ke0,
             timing: s.timing.scaled(1.0 / steps as f64),
         }
-    })
+    }
 }

@@ -1,19 +1,17 @@
 //! The coupled loop of [`super::coupled`] over the processes of a communicator: the DEM
-//! decomposed into slabs ([`DecomposedDem`]), the gas replicated. Every process deposits
-//! its own particles onto the whole grid; the deposits are summed over the processes in
-//! rank order, so every process holds the same eps, K and S to the bit, advances the same
-//! gas with the same solver, and gets the same gas back, which it interpolates to its own
+//! decomposed into slabs ([`DecomposedDem`]), the gas held whole by every process. Every
+//! process deposits its own particles onto the whole grid; the deposits are summed over
+//! the processes in rank order, so every process holds the same eps, K and S to the bit,
+//! advances the same gas, and gets the same gas back, which it interpolates to its own
 //! particles. The sums of the deposit and of the particle momenta are the only places
 //! where the result differs from the serial loop's (by the order of the processes' parts,
 //! at round-off); the schedule of gas evaluations, the implicit drag update, the momentum
 //! correction and the per-step sample are the serial loop's.
 //!
-//! The gas is not decomposed: each process holds the whole grid and solves it, which costs
-//! the serial solve on every process. That is cheap next to the DEM for the study's boxes
-//! (a fluid step costs about as much as 2 ns per particle-substep of the reference box),
-//! and it is what decomposing the native solver (halo exchange, global CG reductions) will
-//! replace. Not here yet: the optional hydrodynamic torque and fluctuating drag, and
-//! OpenFOAM, which the pipeline refuses over processes.
+//! The native gas's two linear solvers are split over the processes in z-slabs
+//! (`fluid::native::spread`, bitwise the one-process solve); its assembly runs whole on
+//! every process. foamdemFoam is driven from rank 0 (`coupling::root_fluid`). Not here
+//! yet: the optional hydrodynamic torque and fluctuating drag.
 
 use super::coupled::{
     advance_gas, evaluate_block, gas_averages, particles_at, void_fraction_failure, CoupledSample, CoupledTiming,

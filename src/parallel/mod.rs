@@ -34,6 +34,10 @@ pub enum Tag {
     Collective = 6,
     /// gathers to the root
     Gather = 7,
+    /// the planes of a gas vector for the process below / above (the native gas spread
+    /// over processes, `team::run_spread`)
+    GasHaloDown = 8,
+    GasHaloUp = 9,
 }
 
 /// The processes a decomposed run spans. Every process calls the collective methods in
@@ -71,6 +75,11 @@ pub trait Communicator {
     }
     /// Every process's bytes, in rank order, on every process.
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>>;
+    /// Whether any one thread at a time may make the calls (not only the one that started
+    /// the communicator): a team region spread over processes calls from its thread 0.
+    fn threads_may_call(&self) -> bool {
+        true
+    }
     /// Every process's bytes, in rank order, on rank 0 (`None` elsewhere).
     fn gather(&self, bytes: Vec<u8>) -> Option<Vec<Vec<u8>>> {
         let all = self.all_gather(bytes);

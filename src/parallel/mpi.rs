@@ -12,13 +12,17 @@ pub struct MpiComm {
     world: SimpleCommunicator,
     rank: usize,
     size: usize,
+    /// MPI_THREAD_SERIALIZED or better: a pool thread may call, one at a time
+    serialized: bool,
 }
 
 /// MPI started (the environment lives until the returned `Universe` is dropped, which
 /// finalises it), with the communicator of all processes; `None` if it already was.
+/// Asks for MPI_THREAD_SERIALIZED: the native gas's solvers call from a team thread.
 pub fn initialize() -> Option<(mpi::environment::Universe, MpiComm)> {
-    let universe = mpi::initialize()?;
-    let comm = MpiComm::new(universe.world());
+    let (universe, provided) = mpi::initialize_with_threading(mpi::Threading::Serialized)?;
+    let mut comm = MpiComm::new(universe.world());
+    comm.serialized = provided >= mpi::Threading::Serialized;
     Some((universe, comm))
 }
 
@@ -30,7 +34,7 @@ pub fn abort_all(code: i32) -> ! {
 impl MpiComm {
     pub fn new(world: SimpleCommunicator) -> Self {
         let (rank, size) = (world.rank() as usize, world.size() as usize);
-        Self { world, rank, size }
+        Self { world, rank, size, serialized: false }
     }
 
     /// Stop every process with `code` (a process that cannot go on must not leave the
@@ -64,6 +68,9 @@ impl Communicator for MpiComm {
             }
             got
         })
+    }
+    fn threads_may_call(&self) -> bool {
+        self.serialized
     }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         let mut counts = vec![0 as Count; self.size];

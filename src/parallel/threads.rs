@@ -59,19 +59,31 @@ impl Communicator for ThreadComm {
     }
 }
 
-/// Run `f` on `n` ranks, one thread each, and return their results in rank order. The
-/// threads share the rayon pool of the caller.
+/// Run `f` on `n` ranks, one thread each, and return their results in rank order.
 pub fn run_ranks<R: Send>(n: usize, f: impl Fn(&ThreadComm) -> R + Sync) -> Vec<R> {
-    assert!(n >= 1);
+    run_ranks_threaded(n, 1, f)
+}
+
+/// As [`run_ranks`], each rank with a rayon pool of `threads` of its own, as an MPI
+/// process has: a rank's team region can then wait for another rank's message without
+/// holding threads that rank needs (the native gas spread over processes does).
+pub fn run_ranks_threaded<R: Send>(n: usize, threads: usize, f: impl Fn(&ThreadComm) -> R + Sync) -> Vec<R> {
+    assert!(n >= 1 && threads >= 1);
     let (senders, receivers): (Vec<_>, Vec<_>) = (0..n).map(|_| channel::<Message>()).unzip();
     std::thread::scope(|scope| {
         let handles: Vec<_> = receivers
             .into_iter()
             .enumerate()
             .map(|(rank, inbox)| {
-                let comm = ThreadComm { rank, to: senders.clone(), inbox, pending: RefCell::new(HashMap::new()) };
-                let f = &f;
-                scope.spawn(move || f(&comm))
+                let (f, to) = (&f, senders.clone());
+                scope.spawn(move || {
+                    let pool =
+                        rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a rank's thread pool");
+                    pool.install(move || {
+                        let comm = ThreadComm { rank, to, inbox, pending: RefCell::new(HashMap::new()) };
+                        f(&comm)
+                    })
+                })
             })
             .collect();
         handles.into_iter().map(|h| h.join().expect("a rank panicked")).collect()

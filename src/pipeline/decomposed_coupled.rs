@@ -1,5 +1,6 @@
 //! A coupled scene over several processes (`coupling::decomposed`: the DEM in slabs, the
-//! native gas replicated, or foamdemFoam driven from rank 0 with its state broadcast,
+//! native gas on every process with its linear solvers split over them, or foamdemFoam
+//! driven from rank 0 with its state broadcast,
 //! `coupling::root_fluid`): the serial run's series.csv, VTK files and summary, written by
 //! rank 0, whatever the number of processes.
 //!
@@ -117,6 +118,13 @@ pub fn refusal(scene: &Scene) -> Option<String> {
     None
 }
 
+/// Whether the native gas's solvers can be split over the processes of `comm`: their
+/// calls come from a team thread, which MPI must allow (MPI_THREAD_SERIALIZED) unless the
+/// team is the one thread that started MPI.
+fn spreads_native<C: Communicator>(comm: &C) -> bool {
+    comm.threads_may_call() || rayon::current_num_threads() == 1
+}
+
 /// The scene's coupled stages over the processes of `comm`, each building the same
 /// particles and keeping its slab's.
 pub fn build<'c, C: Communicator>(
@@ -137,6 +145,11 @@ pub fn build<'c, C: Communicator>(
     let grid = Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
     let native = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
     let fluid: Box<dyn crate::fluid::FluidSolver + 'c> = match spec.fluid_solver {
+        // every process holds the whole gas; its linear solvers are split over the processes
+        FluidChoice::Native if spreads_native(comm) => Box::new(crate::fluid::native::spread::SpreadNative::new(
+            crate::fluid::native::NativeSolver::new(grid.clone(), native),
+            comm,
+        )),
         FluidChoice::Native => Box::new(crate::fluid::native::NativeSolver::new(grid.clone(), native)),
         // one co-simulation peer, started by rank 0, its answers broadcast
         FluidChoice::OpenFoam { .. } => Box::new(
@@ -358,6 +371,9 @@ pub fn run<C: Communicator>(
         max_continuity_error: t.max_continuity,
         mean_pressure_iterations: t.pressure_iterations as f64 / t.pressure_solves.max(1) as f64,
         fluid_solver: match &spec.fluid_solver {
+            FluidChoice::Native if spreads_native(comm) => {
+                format!("native (linear solvers split over {} processes)", comm.size())
+            }
             FluidChoice::Native => format!("native (replicated on {} processes)", comm.size()),
             FluidChoice::OpenFoam { transport, processes, .. } => format!(
                 "openfoam/{}{} (driven by rank 0 of {})",

@@ -28,10 +28,12 @@
 
 pub mod par;
 pub mod pressure;
+pub mod spread;
 pub mod stencil;
 
 use super::{FluidInput, FluidSolver, FluidState, StepReport};
 use crate::mapping::Grid;
+use crate::parallel::Communicator;
 use nalgebra::Vector3;
 use pressure::PressureSolver;
 use rayon::prelude::*;
@@ -527,8 +529,52 @@ impl NativeSolver {
         }
     }
 
+    /// One PIMPLE step (docs/fluid.md): the parts of the momentum equation fixed over the
+    /// step, then per outer corrector the momentum predictor (UEqn.H in foamdemFoam) and the
+    /// pressure correctors (pEqn.H). With `spread`, the two linear solvers are split over
+    /// its processes (every process holds the whole gas and calls this with the same
+    /// input); the rest of the step is computed whole on every process.
+    pub fn step(&mut self, input: &FluidInput, dt: f64, spread: Option<&dyn Communicator>) -> StepReport {
+        let s = self.settings.clone();
+        let mut w = std::mem::take(&mut self.work);
+        w.resize(self.grid.n_cells());
+        let mut lap = Lap(std::time::Instant::now());
+        let mut timing = self.timing;
+        let a = self.begin_step(input, dt, &mut w);
+        self.assemble_fixed(input, a, &mut w);
+        let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
+        lap.add(&mut timing.setup);
+        for outer in 0..s.outer_correctors {
+            let last = outer + 1 == s.outer_correctors;
+            w.p_prev.copy_from_slice(&self.p);
+            self.momentum_predictor(
+                &mut w,
+                if last { 1.0 } else { s.velocity_relaxation },
+                &mut report,
+                &mut lap,
+                &mut timing,
+                spread,
+            );
+            self.set_pressure_coefficients(&mut w);
+            for corrector in 0..s.pressure_correctors {
+                let final_solve = last && corrector + 1 == s.pressure_correctors;
+                self.pressure_corrector(&mut w, last, final_solve, &mut report, &mut lap, &mut timing, spread);
+            }
+            report.outer_iterations += 1;
+            lap.add(&mut timing.pressure_assembly);
+        }
+        self.timing = timing;
+        report.continuity_error = self.continuity_error(&w.deps_dt, &w.hbya);
+        self.work = w;
+        self.time += dt;
+        self.dt_old = dt;
+        self.steps += 1;
+        report
+    }
+
     /// Momentum predictor: the three components are independent; their CG runs as one
     /// stacked solve so that the work balances over any number of threads.
+    #[allow(clippy::too_many_arguments)]
     fn momentum_predictor(
         &mut self,
         w: &mut Workspace,
@@ -536,6 +582,7 @@ impl NativeSolver {
         report: &mut StepReport,
         lap: &mut Lap,
         timing: &mut NativeTiming,
+        spread: Option<&dyn Communicator>,
     ) {
         let n = self.grid.n_cells();
         let (rho, dims) = (self.settings.density, self.grid.dims);
@@ -594,6 +641,7 @@ impl NativeSolver {
                 &mut w.cg,
                 self.settings.momentum_tolerance,
                 500,
+                spread,
             );
             report.momentum_iterations.extend(its);
         }
@@ -614,6 +662,7 @@ impl NativeSolver {
     /// One pressure corrector: HbyA from the current velocity, the pressure equation
     /// A p = -(div(eps HbyA) + d eps/dt), the relaxed pressure (not on the last outer
     /// corrector) and the corrected face velocities.
+    #[allow(clippy::too_many_arguments)]
     fn pressure_corrector(
         &mut self,
         w: &mut Workspace,
@@ -622,6 +671,7 @@ impl NativeSolver {
         report: &mut StepReport,
         lap: &mut Lap,
         timing: &mut NativeTiming,
+        spread: Option<&dyn Communicator>,
     ) {
         let (s, dims) = (self.settings.clone(), self.grid.dims);
         let inv_h = self.h.map(|h| 1.0 / h);
@@ -658,7 +708,7 @@ impl NativeSolver {
         self.pressure.relative_tolerance = s.pressure_tolerance;
         let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
         lap.add(&mut timing.pressure_assembly);
-        let (it, res, mean) = self.pressure.solve_with(&w.p_rhs, &mut self.p, rel);
+        let (it, res, mean) = self.pressure.solve_spread(&w.p_rhs, &mut self.p, rel, spread);
         lap.add(&mut timing.pressure_solve);
         report.pressure_iterations.push(it);
         report.pressure_residuals.push(res);
@@ -694,44 +744,8 @@ impl FluidSolver for NativeSolver {
         (self.steps > 0).then_some(self.dt_old)
     }
 
-    /// One PIMPLE step (docs/fluid.md): the parts of the momentum equation fixed over the
-    /// step, then per outer corrector the momentum predictor (UEqn.H in foamdemFoam) and the
-    /// pressure correctors (pEqn.H).
     fn advance(&mut self, input: &FluidInput, dt: f64) -> StepReport {
-        let s = self.settings.clone();
-        let mut w = std::mem::take(&mut self.work);
-        w.resize(self.grid.n_cells());
-        let mut lap = Lap(std::time::Instant::now());
-        let mut timing = self.timing;
-        let a = self.begin_step(input, dt, &mut w);
-        self.assemble_fixed(input, a, &mut w);
-        let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
-        lap.add(&mut timing.setup);
-        for outer in 0..s.outer_correctors {
-            let last = outer + 1 == s.outer_correctors;
-            w.p_prev.copy_from_slice(&self.p);
-            self.momentum_predictor(
-                &mut w,
-                if last { 1.0 } else { s.velocity_relaxation },
-                &mut report,
-                &mut lap,
-                &mut timing,
-            );
-            self.set_pressure_coefficients(&mut w);
-            for corrector in 0..s.pressure_correctors {
-                let final_solve = last && corrector + 1 == s.pressure_correctors;
-                self.pressure_corrector(&mut w, last, final_solve, &mut report, &mut lap, &mut timing);
-            }
-            report.outer_iterations += 1;
-            lap.add(&mut timing.pressure_assembly);
-        }
-        self.timing = timing;
-        report.continuity_error = self.continuity_error(&w.deps_dt, &w.hbya);
-        self.work = w;
-        self.time += dt;
-        self.dt_old = dt;
-        self.steps += 1;
-        report
+        self.step(input, dt, None)
     }
 
     fn momentum(&self) -> Vector3<f64> {

@@ -128,6 +128,8 @@ struct LevelView<'a> {
     factor: [usize; 3],
     /// red-black colours are independent across every wrap (even extents on periodic axes)
     red_black: bool,
+    /// split over the processes of a spread solve (a prefix of the levels)
+    spread: bool,
     x: Shared<'a>,
     b: Shared<'a>,
     r: Shared<'a>,
@@ -196,17 +198,21 @@ impl LevelView<'_> {
 }
 
 /// How a V-cycle level runs: by the whole team over its blocks of planes, or by one thread
-/// over all of them (`solo`), the others waiting at the next barrier.
+/// over all of them (`solo`), the others waiting at the next barrier; on a level split over
+/// processes (`spread`, never solo) each process's team over that process's planes.
 #[derive(Clone, Copy)]
 struct Ctx<'t, 'a> {
     team: &'t Team<'a>,
     solo: bool,
+    spread: bool,
 }
 
 impl Ctx<'_, '_> {
     fn planes(&self, nz: usize) -> Range<usize> {
         if self.solo {
             0..nz
+        } else if self.spread {
+            self.team.own_block(nz)
         } else {
             self.team.block(nz)
         }
@@ -217,6 +223,16 @@ impl Ctx<'_, '_> {
             self.team.barrier();
         }
     }
+
+    /// After a phase that wrote `v` of level `lv`: a barrier, and on a spread level the
+    /// neighbours' planes of `v` brought as well (the next phase reads them).
+    fn sync_halo(&self, lv: &LevelView, v: &Shared) {
+        if self.spread {
+            self.team.halo(v, lv.plane(), lv.dims[2]);
+        } else {
+            self.sync();
+        }
+    }
 }
 
 /// One V-cycle from level l down (x of level l holds the start, b the right-hand side).
@@ -224,7 +240,8 @@ impl Ctx<'_, '_> {
 fn vcycle(levels: &[LevelView], l: usize, sweeps: usize, coarse_sweeps: usize, ctx: Ctx) {
     let lv = &levels[l];
     let last = levels.len() - 1;
-    if !ctx.solo && (ctx.team.size == 1 || lv.n() < PARALLEL_CELLS || !lv.red_black || l == last) {
+    debug_assert_eq!(ctx.spread, lv.spread);
+    if !ctx.solo && !ctx.spread && (ctx.team.size == 1 || lv.n() < PARALLEL_CELLS || !lv.red_black || l == last) {
         if ctx.team.index == 0 {
             vcycle(levels, l, sweeps, coarse_sweeps, Ctx { solo: true, ..ctx });
         }
@@ -253,7 +270,7 @@ fn vcycle(levels: &[LevelView], l: usize, sweeps: usize, coarse_sweeps: usize, c
     for _ in 0..sweeps {
         for color in [0, 1] {
             unsafe { lv.smooth_color(color, planes.clone()) };
-            ctx.sync();
+            ctx.sync_halo(lv, &lv.x);
         }
     }
     {
@@ -266,7 +283,8 @@ fn vcycle(levels: &[LevelView], l: usize, sweeps: usize, coarse_sweeps: usize, c
             *r = b - *r;
         }
     }
-    ctx.sync();
+    // a process's coarse planes can have a child one plane below its fine block
+    ctx.sync_halo(lv, &lv.r);
     // restrict: mean of the children
     let cv = &levels[l + 1];
     let (fd, cd, fac) = (lv.dims, cv.dims, lv.factor);
@@ -275,7 +293,9 @@ fn vcycle(levels: &[LevelView], l: usize, sweeps: usize, coarse_sweeps: usize, c
         let w = 1.0 / (fac[0] * fac[1] * fac[2]) as f64;
         let fr = unsafe { lv.r.read() };
         let cells = cv.cells(&coarse_planes);
-        let (cb, cx) = unsafe { (cv.b.write(cells.clone()), cv.x.write(cells.clone())) };
+        // a coarse level that runs whole on every process starts from zero everywhere
+        let start = if ctx.spread && !cv.spread { cv.cells(&ctx.team.block(cd[2])) } else { cells.clone() };
+        let (cb, cx) = unsafe { (cv.b.write(cells.clone()), cv.x.write(start)) };
         for k in coarse_planes.clone() {
             for j in 0..cd[1] {
                 for i in 0..cd[0] {
@@ -293,8 +313,14 @@ fn vcycle(levels: &[LevelView], l: usize, sweeps: usize, coarse_sweeps: usize, c
         }
         cx.iter_mut().for_each(|x| *x = 0.0);
     }
-    ctx.sync();
-    vcycle(levels, l + 1, sweeps, coarse_sweeps, ctx);
+    if cv.spread {
+        ctx.sync_halo(cv, &cv.x);
+    } else if ctx.spread {
+        ctx.team.gather_planes(&cv.b, cv.plane(), cd[2]);
+    } else {
+        ctx.sync();
+    }
+    vcycle(levels, l + 1, sweeps, coarse_sweeps, Ctx { spread: cv.spread, ..ctx });
     // prolong (piecewise constant), then post-smooth in reverse order
     {
         let cells = lv.cells(&planes);
@@ -309,11 +335,11 @@ fn vcycle(levels: &[LevelView], l: usize, sweeps: usize, coarse_sweeps: usize, c
             }
         }
     }
-    ctx.sync();
+    ctx.sync_halo(lv, &lv.x);
     for _ in 0..sweeps {
         for color in [1, 0] {
             unsafe { lv.smooth_color(color, planes.clone()) };
-            ctx.sync();
+            ctx.sync_halo(lv, &lv.x);
         }
     }
 }
@@ -449,6 +475,21 @@ impl PressureSolver {
     /// As `solve`, also stopping once the residual fell by `relative_to_initial` (OpenFOAM's
     /// relTol, used on non-final PIMPLE correctors). Runs as one team region (`team`).
     pub fn solve_with(&mut self, rhs: &[f64], p: &mut [f64], relative_to_initial: f64) -> (usize, f64, f64) {
+        self.solve_spread(rhs, p, relative_to_initial, None)
+    }
+
+    /// As `solve_with`, split over the processes of `spread` as well (each holding the whole
+    /// grid, `rhs` and the guess in `p`): the fine level and the coarse levels of at least
+    /// two planes per process and `PARALLEL_CELLS` cells are split in z-slabs with one-plane
+    /// halos; the coarser ones run whole on every process. Every process gets the whole
+    /// solution, with the bits of one process alone.
+    pub fn solve_spread(
+        &mut self,
+        rhs: &[f64],
+        p: &mut [f64],
+        relative_to_initial: f64,
+        spread: Option<&dyn crate::parallel::Communicator>,
+    ) -> (usize, f64, f64) {
         let n = rhs.len();
         assert_eq!(p.len(), n);
         let mut cg = std::mem::take(&mut self.cg);
@@ -457,34 +498,49 @@ impl PressureSolver {
         }
         let (sweeps, coarse_sweeps, max_iterations) = (self.smoothing_sweeps, self.coarse_sweeps, self.max_iterations);
         let (relative_tolerance, absolute_tolerance) = (self.relative_tolerance, self.absolute_tolerance);
+        let ranks = spread.map_or(1, |c| c.size());
+        let last = self.levels.len() - 1;
+        let mut spreading = true;
         let views: Vec<LevelView> = self
             .levels
             .iter_mut()
-            .map(|lv| {
+            .enumerate()
+            .map(|(l, lv)| {
                 let Level { dims, link, diag, inv_diag, factor, periodic, x, b, r, .. } = lv;
                 let dims = *dims;
+                let red_black = (0..3).all(|a| dims[a] % 2 == 0 || !periodic[a]);
+                let n = dims[0] * dims[1] * dims[2];
+                spreading &= team::spreads(dims[2], ranks) && red_black && n >= PARALLEL_CELLS && l != last;
                 LevelView {
                     dims,
                     op: LowLinks { dims, diag, link: [&link[0], &link[1], &link[2]] },
                     inv_diag,
                     factor: *factor,
-                    red_black: (0..3).all(|a| dims[a] % 2 == 0 || !periodic[a]),
+                    red_black,
+                    spread: spreading,
                     x: Shared::new(x),
                     b: Shared::new(b),
                     r: Shared::new(r),
                 }
             })
             .collect();
+        let spread = spread.filter(|_| views[0].spread);
         let PressureCg { b, r, z, d, ad } = &mut cg;
         let (b, r, z, d, ad, ps) =
             (Shared::new(b), Shared::new(r), Shared::new(z), Shared::new(d), Shared::new(ad), Shared::new(p));
         let fine = &views[0];
         let (plane, nz) = (fine.plane(), fine.dims[2]);
         let result = std::sync::Mutex::new((0usize, 0.0f64, 0.0f64));
-        team::run(nz, |team| {
-            let ctx = Ctx { team, solo: false };
+        team::run_spread(nz, spread, |team| {
+            let ctx = Ctx { team, solo: false, spread: fine.spread };
             let planes = |k: usize| k * plane..(k + 1) * plane;
-            let mine = fine.cells(&team.block(nz));
+            let mine = fine.cells(&team.own_block(nz));
+            // the whole solution on every process of a spread solve
+            let gather_p = || {
+                if team.spread() {
+                    team.gather_planes(&ps, plane, nz);
+                }
+            };
             // SAFETY (every unsafe block below): inside a `sum_planes` closure a thread writes
             // only plane k of its own block; outside, only its own cells `mine`; reads of
             // other cells are of vectors last written before a barrier (each `sum_planes`
@@ -508,6 +564,7 @@ impl PressureSolver {
             let b_norm = bb.sqrt();
             if b_norm == 0.0 {
                 p_mean_removed();
+                gather_p();
                 if team.index == 0 {
                     *result.lock().unwrap() = (0, 0.0, mean);
                 }
@@ -536,7 +593,7 @@ impl PressureSolver {
                     fine.b.write(mine.clone()).copy_from_slice(&r.read()[mine.clone()]);
                     fine.x.write(mine.clone()).iter_mut().for_each(|x| *x = 0.0);
                 }
-                team.barrier();
+                ctx.sync_halo(fine, &fine.x);
                 vcycle(&views, 0, sweeps, coarse_sweeps, ctx);
                 let [xs, rx, rs] = team.sum_planes(nz, |k| {
                     let (xk, rk) = unsafe { (&fine.x.read()[planes(k)], &r.read()[planes(k)]) };
@@ -552,7 +609,7 @@ impl PressureSolver {
             };
             let mut rz = precondition();
             unsafe { d.write(mine.clone()).copy_from_slice(z.read_part(mine.clone())) };
-            team.barrier();
+            ctx.sync_halo(fine, &d);
             let mut iterations = 0;
             let mut res = rr.sqrt() / b_norm;
             let target = relative_tolerance.max(relative_to_initial * res);
@@ -588,9 +645,10 @@ impl PressureSolver {
                         *d = z + beta * *d;
                     }
                 }
-                team.barrier();
+                ctx.sync_halo(fine, &d);
             }
             p_mean_removed();
+            gather_p();
             if team.index == 0 {
                 *result.lock().unwrap() = (iterations, res, mean);
             }

@@ -165,6 +165,11 @@ pub const MAX_SYSTEMS: usize = team::MAX_SUMS / 2;
 /// It runs as one team region (`team`): each thread owns a block of z-planes of all the
 /// systems, which balances three components over any number of threads.
 /// Each system stops on its own at |r| <= tolerance |b|. Returns the iterations per system.
+///
+/// With `spread` (the processes of a run, each holding the whole grid), the z-planes are
+/// split over the processes as well, with a one-plane halo brought before each operator
+/// application and the solution gathered at the end: every process gets the bits of one
+/// process alone.
 pub fn solve_jacobi_cg(
     ops: &[LowLinks],
     b: &[&[f64]],
@@ -172,6 +177,7 @@ pub fn solve_jacobi_cg(
     work: &mut [CgWork],
     tolerance: f64,
     max_iterations: usize,
+    spread: Option<&dyn crate::parallel::Communicator>,
 ) -> Vec<usize> {
     let m = ops.len();
     assert!(m <= MAX_SYSTEMS && b.len() == m && x.len() == m && work.len() >= m);
@@ -207,7 +213,15 @@ pub fn solve_jacobi_cg(
         })
         .collect();
     let result = std::sync::Mutex::new(vec![0usize; m]);
-    team::run(nz, |team| {
+    let spread = spread.filter(|c| team::spreads(nz, c.size()));
+    team::run_spread(nz, spread, |team| {
+        let halo = |active: &[bool]| {
+            if team.spread() {
+                for (v, _) in views.iter().zip(active).filter(|(_, a)| **a) {
+                    team.halo(&v.z, plane, nz);
+                }
+            }
+        };
         let planes = |k: usize| k * plane..(k + 1) * plane;
         // r = b - A x, z = r / diag, |r|^2 and |b|^2 per system. SAFETY (all blocks below):
         // a thread writes only the planes of its own block; what it reads of other planes
@@ -231,6 +245,7 @@ pub fn solve_jacobi_cg(
         });
         let b_norm: Vec<f64> = (0..m).map(|s| sums[2 * s + 1].sqrt().max(f64::MIN_POSITIVE)).collect();
         let mut active: Vec<bool> = (0..m).map(|s| sums[2 * s].sqrt() / b_norm[s] > tolerance).collect();
+        halo(&active);
         let mut iterations = vec![0usize; m];
         let (mut gamma_old, mut alpha_old) = (vec![0.0; m], vec![0.0; m]);
         let (mut alpha, mut beta) = (vec![0.0; m], vec![0.0; m]);
@@ -297,6 +312,12 @@ pub fn solve_jacobi_cg(
                     active[sys] = false;
                 }
             }
+            halo(&active);
+        }
+        if team.spread() {
+            for v in &views {
+                team.gather_planes(&v.x, plane, nz);
+            }
         }
         if team.index == 0 {
             *result.lock().unwrap() = iterations;
@@ -362,6 +383,7 @@ mod tests {
             &mut work,
             1e-12,
             200,
+            None,
         );
         for c in 0..n {
             assert!((x1[c] - truth[c]).abs() < 1e-10, "x1[{c}] {} vs {}", x1[c], truth[c]);

@@ -550,7 +550,7 @@ fn run_decomposed(a: RunArgs) -> Outcome {
     Ok(())
 }
 
-/// `mpirun -np N foamdem bench fluid`: the native gas with its linear solvers split over
+/// `mpirun -np N foamdem bench fluid`: the native gas with its step split over
 /// the N processes; rank 0 reports (its own timing).
 #[cfg(feature = "mpi")]
 fn bench_fluid_over_processes(cells: [usize; 3], steps: usize, threads: usize, json: bool) -> Outcome {

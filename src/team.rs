@@ -116,6 +116,41 @@ pub fn spreads(planes: usize, ranks: usize) -> bool {
     ranks > 1 && planes >= 2 * ranks
 }
 
+/// Process `rank`'s block of `count` planes split over `size` processes.
+pub fn slab(count: usize, rank: usize, size: usize) -> Range<usize> {
+    count * rank / size..count * (rank + 1) / size
+}
+
+/// Bring the planes just below and above this process's slab of `v` (a grid of `nz`
+/// planes of `plane` values, periodic along z) from the processes that own them. Every
+/// process calls it.
+pub fn halo_planes(comm: &dyn Communicator, v: &mut [f64], plane: usize, nz: usize) {
+    let (r, n) = (comm.rank(), comm.size());
+    let mine = slab(nz, r, n);
+    let (below, above) = ((r + n - 1) % n, (r + 1) % n);
+    let low = bytes_of(&v[mine.start * plane..(mine.start + 1) * plane]);
+    let high = bytes_of(&v[(mine.end - 1) * plane..mine.end * plane]);
+    let got = comm.exchange(
+        vec![(below, Tag::GasHaloDown, low), (above, Tag::GasHaloUp, high)],
+        &[(above, Tag::GasHaloDown), (below, Tag::GasHaloUp)],
+    );
+    for (k, bytes) in [(mine.end % nz, &got[0]), ((mine.start + nz - 1) % nz, &got[1])] {
+        for (d, x) in v[k * plane..(k + 1) * plane].iter_mut().zip(f64s_of(bytes)) {
+            *d = x;
+        }
+    }
+}
+
+/// Every process's slab of `v` (a grid of `nz` planes of `plane` values) on every
+/// process. Every process calls it.
+pub fn gather_slabs(comm: &dyn Communicator, v: &mut [f64], plane: usize, nz: usize) {
+    let mine = slab(nz, comm.rank(), comm.size());
+    let all = comm.all_gather(bytes_of(&v[mine.start * plane..mine.end * plane]));
+    for (d, x) in v[..nz * plane].iter_mut().zip(all.iter().flat_map(|b| f64s_of(b))) {
+        *d = x;
+    }
+}
+
 /// One thread's handle inside `run`.
 pub struct Team<'a> {
     pub index: usize,
@@ -152,10 +187,7 @@ impl Team<'_> {
     pub fn rank_block(&self, count: usize) -> Range<usize> {
         match self.spread {
             None => 0..count,
-            Some(s) => {
-                let (r, n) = (s.comm.rank(), s.comm.size());
-                count * r / n..count * (r + 1) / n
-            }
+            Some(s) => slab(count, s.comm.rank(), s.comm.size()),
         }
     }
 
@@ -172,29 +204,9 @@ impl Team<'_> {
     pub fn halo(&self, v: &Shared, plane: usize, nz: usize) {
         self.barrier();
         if let (Some(s), 0) = (self.spread, self.index) {
-            let (r, n) = (s.comm.rank(), s.comm.size());
-            let mine = self.rank_block(nz);
-            let (below, above) = ((r + n - 1) % n, (r + 1) % n);
-            // SAFETY: the other threads wait at the barrier below; the planes sent are this
-            // process's, written before the barrier above
-            let (low, high) = unsafe {
-                (
-                    v.read_part(mine.start * plane..(mine.start + 1) * plane).to_vec(),
-                    v.read_part((mine.end - 1) * plane..mine.end * plane).to_vec(),
-                )
-            };
-            let got = s.comm.exchange(
-                vec![(below, Tag::GasHaloDown, bytes_of(&low)), (above, Tag::GasHaloUp, bytes_of(&high))],
-                &[(above, Tag::GasHaloDown), (below, Tag::GasHaloUp)],
-            );
-            for (k, bytes) in [(mine.end % nz, &got[0]), ((mine.start + nz - 1) % nz, &got[1])] {
-                // SAFETY: the halo planes belong to other processes; no thread of this one
-                // reads them before the barrier below
-                let dst = unsafe { v.write(k * plane..(k + 1) * plane) };
-                for (d, x) in dst.iter_mut().zip(f64s_of(bytes)) {
-                    *d = x;
-                }
-            }
+            // SAFETY: the other threads wait at the barrier below, and everything they wrote
+            // before the barrier above is visible
+            halo_planes(s.comm, unsafe { v.write(0..v.len) }, plane, nz);
         }
         self.barrier();
     }
@@ -205,14 +217,8 @@ impl Team<'_> {
     pub fn gather_planes(&self, v: &Shared, plane: usize, nz: usize) {
         self.barrier();
         if let (Some(s), 0) = (self.spread, self.index) {
-            let mine = self.rank_block(nz);
             // SAFETY: as in `halo`
-            let part = unsafe { v.read_part(mine.start * plane..mine.end * plane) };
-            let all = s.comm.all_gather(bytes_of(part));
-            let dst = unsafe { v.write(0..nz * plane) };
-            for (d, x) in dst.iter_mut().zip(all.iter().flat_map(|b| f64s_of(b))) {
-                *d = x;
-            }
+            gather_slabs(s.comm, unsafe { v.write(0..v.len) }, plane, nz);
         }
         self.barrier();
     }

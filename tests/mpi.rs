@@ -552,3 +552,37 @@ fn the_homogeneous_suspension_over_two_to_four_processes_keeps_the_analytic_slip
         assert!((got - analytic).abs() < 5e-3 * analytic, "{n} processes: slip {got} against {analytic}");
     }
 }
+
+/// `foamdem bench fluid --json` on `n` processes (1: without mpirun) of `threads` threads.
+fn bench_fluid(n: usize, threads: usize) -> serde_json::Value {
+    let args: Vec<String> = ["bench", "fluid", "--cells", "16x32x16", "--steps", "3", "--json", "--threads"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([threads.to_string()])
+        .collect();
+    let out = if n == 1 { Command::new(BIN).args(&args).output().unwrap() } else { mpirun(n, &args) };
+    assert!(out.status.success(), "{n} x {threads}: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{n} x {threads}: {e}"))
+}
+
+/// The native gas step split over 2, 3 and 4 MPI processes (and 2 of 2 threads, whose
+/// thread 0 calls MPI from a pool thread) against one process: the kinetic energy after
+/// 3 steps of the decaying field, the continuity error and the mean iteration counts
+/// printed as the shortest decimal that reads back to the same double, so equal text is
+/// equal bits (docs/parallel.md, "The native gas over processes").
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn the_native_gas_step_over_mpi_processes_is_the_one_process_step_bitwise() {
+    require_mpi_build();
+    let alone = bench_fluid(1, 1);
+    assert_eq!(alone["processes"], 1);
+    for (n, threads) in [(2, 1), (3, 1), (4, 1), (2, 2)] {
+        let split = bench_fluid(n, threads);
+        assert_eq!(split["processes"], n, "{split}");
+        for key in
+            ["kinetic_energy_ratio", "max_continuity_error", "mean_pressure_iterations", "mean_momentum_iterations"]
+        {
+            assert_eq!(split[key], alone[key], "{key} on {n} processes of {threads} threads");
+        }
+    }
+}

@@ -49,7 +49,7 @@ pub fn run(cells: [usize; 3], steps: usize, threads: usize) -> FluidBenchResult 
     pool.install(|| run_spread(cells, steps, None))
 }
 
-/// As `run` on the current rayon pool, with the linear solvers split over the processes
+/// As `run` on the current rayon pool, with the step split over the processes
 /// of `spread` (`fluid::native::spread`); every process returns the same figures but its
 /// own timing.
 pub fn run_spread(

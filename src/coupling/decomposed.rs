@@ -8,10 +8,10 @@
 //! at round-off); the schedule of gas evaluations, the implicit drag update, the momentum
 //! correction and the per-step sample are the serial loop's.
 //!
-//! The native gas's two linear solvers are split over the processes in z-slabs
-//! (`fluid::native::spread`, bitwise the one-process solve); its assembly runs whole on
-//! every process. foamdemFoam is driven from rank 0 (`coupling::root_fluid`). Not here
-//! yet: the optional hydrodynamic torque and fluctuating drag.
+//! The native gas's outer correctors and linear solvers are split over the processes in
+//! z-slabs (`fluid::native::spread`, bitwise the one-process step). foamdemFoam is driven
+//! from rank 0 (`coupling::root_fluid`). Not here yet: the optional hydrodynamic torque
+//! and fluctuating drag.
 
 use super::coupled::{
     advance_gas, evaluate_block, gas_averages, particles_at, void_fraction_failure, CoupledSample, CoupledTiming,

@@ -1,5 +1,5 @@
 //! A coupled scene over several processes (`coupling::decomposed`: the DEM in slabs, the
-//! native gas on every process with its linear solvers split over them, or foamdemFoam
+//! native gas held by every process and its step split over them, or foamdemFoam
 //! driven from rank 0 with its state broadcast,
 //! `coupling::root_fluid`): the serial run's series.csv, VTK files and summary, written by
 //! rank 0, whatever the number of processes.
@@ -118,7 +118,7 @@ pub fn refusal(scene: &Scene) -> Option<String> {
     None
 }
 
-/// Whether the native gas's solvers can be split over the processes of `comm`: their
+/// Whether the native gas's step can be split over the processes of `comm`: its solvers'
 /// calls come from a team thread, which MPI must allow (MPI_THREAD_SERIALIZED) unless the
 /// team is the one thread that started MPI.
 fn spreads_native<C: Communicator>(comm: &C) -> bool {
@@ -145,7 +145,7 @@ pub fn build<'c, C: Communicator>(
     let grid = Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
     let native = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
     let fluid: Box<dyn crate::fluid::FluidSolver + 'c> = match spec.fluid_solver {
-        // every process holds the whole gas; its linear solvers are split over the processes
+        // every process holds the whole gas; its step is split over the processes
         FluidChoice::Native if spreads_native(comm) => Box::new(crate::fluid::native::spread::SpreadNative::new(
             crate::fluid::native::NativeSolver::new(grid.clone(), native),
             comm,
@@ -372,7 +372,7 @@ pub fn run<C: Communicator>(
         mean_pressure_iterations: t.pressure_iterations as f64 / t.pressure_solves.max(1) as f64,
         fluid_solver: match &spec.fluid_solver {
             FluidChoice::Native if spreads_native(comm) => {
-                format!("native (linear solvers split over {} processes)", comm.size())
+                format!("native (split over {} processes)", comm.size())
             }
             FluidChoice::Native => format!("native (replicated on {} processes)", comm.size()),
             FluidChoice::OpenFoam { transport, processes, .. } => format!(

@@ -220,6 +220,48 @@ impl Workspace {
     }
 }
 
+/// The cells a step computes: all of them alone; over the processes of a spread step, the
+/// z-slab of this process (`team::slab`), whose results the next reader needs brought
+/// (`halo`: the planes next to the slab; `gather`: all of it).
+struct Part<'c> {
+    comm: Option<&'c dyn Communicator>,
+    /// this process's cells
+    own: std::ops::Range<usize>,
+    /// the plane just below the slab, when it is not the slab's own
+    below: Option<std::ops::Range<usize>>,
+    /// `own` in groups of whole planes of about `par::CHUNK` cells
+    groups: Vec<std::ops::Range<usize>>,
+    plane: usize,
+    nz: usize,
+}
+
+impl<'c> Part<'c> {
+    fn new(grid: &Grid, spread: Option<&'c dyn Communicator>) -> Self {
+        let (plane, nz) = (grid.dims[0] * grid.dims[1], grid.dims[2]);
+        let comm = spread.filter(|c| crate::team::spreads(nz, c.size()));
+        let planes = comm.map_or(0..nz, |c| crate::team::slab(nz, c.rank(), c.size()));
+        let below = comm.map(|_| {
+            let k = (planes.start + nz - 1) % nz;
+            k * plane..(k + 1) * plane
+        });
+        let per = (par::CHUNK / plane).max(1);
+        let groups = planes.clone().step_by(per).map(|k| k * plane..(k + per).min(planes.end) * plane).collect();
+        Self { comm, own: planes.start * plane..planes.end * plane, below, groups, plane, nz }
+    }
+
+    fn halo(&self, v: &mut [f64]) {
+        if let Some(c) = self.comm {
+            crate::team::halo_planes(c, v, self.plane, self.nz);
+        }
+    }
+
+    fn gather(&self, v: &mut [f64]) {
+        if let Some(c) = self.comm {
+            crate::team::gather_slabs(c, v, self.plane, self.nz);
+        }
+    }
+}
+
 fn shifted(grid: &Grid, a: usize, s: i64) -> Vec<u32> {
     let [nx, ny, nz] = grid.dims;
     let mut out = vec![0u32; grid.n_cells()];
@@ -347,14 +389,14 @@ impl NativeSolver {
     }
 
     /// div(eps u u_d) at every face of component d, from the current iterate (`flux` is
-    /// scratch).
-    fn convection(&self, d: usize, flux: &mut [f64], out: &mut [f64]) {
+    /// scratch). On a slab, the cells of the slab; u must hold the planes next to it.
+    fn convection(&self, d: usize, flux: &mut [f64], out: &mut [f64], part: &Part) {
         let u = &self.u;
         for a in 0..3 {
             // G_a(c): flux through the +a side of the control volume of face (d, c), once per
             // side (each side is shared by two control volumes)
             let (plus_a, minus_d) = (&self.plus[a], &self.minus[d]);
-            par::fill(flux, |c| {
+            let flux_at = |c: usize| {
                 let cp = plus_a[c] as usize;
                 let transport = if a == d {
                     0.5 * (u[d][c] + u[d][cp])
@@ -363,11 +405,17 @@ impl NativeSolver {
                     0.5 * (u[a][cp] + u[a][cpm])
                 };
                 self.eps_between(d, a, c) * transport * 0.5 * (u[d][c] + u[d][cp])
-            });
+            };
+            par::fill_range(flux, part.own.clone(), flux_at);
+            if let (2, Some(below)) = (a, &part.below) {
+                // the divergence along z of the slab's first plane reads the plane below
+                par::fill_range(flux, below.clone(), flux_at);
+            }
             let (minus_a, inv_h, g) = (&self.minus[a], 1.0 / self.h[a], &*flux);
-            out.par_chunks_mut(par::CHUNK).enumerate().for_each(|(k, part)| {
-                for (o, v) in part.iter_mut().enumerate() {
-                    let c = k * par::CHUNK + o;
+            let base = part.own.start;
+            out[part.own.clone()].par_chunks_mut(par::CHUNK).enumerate().for_each(|(k, chunk)| {
+                for (o, v) in chunk.iter_mut().enumerate() {
+                    let c = base + k * par::CHUNK + o;
                     let div = (g[c] - g[minus_a[c] as usize]) * inv_h;
                     *v = if a == 0 { div } else { *v + div };
                 }
@@ -531,10 +579,13 @@ impl NativeSolver {
 
     /// One PIMPLE step (docs/fluid.md): the parts of the momentum equation fixed over the
     /// step, then per outer corrector the momentum predictor (UEqn.H in foamdemFoam) and the
-    /// pressure correctors (pEqn.H). With `spread`, the two linear solvers are split over
-    /// its processes (every process holds the whole gas and calls this with the same
-    /// input); the rest of the step is computed whole on every process.
+    /// pressure correctors (pEqn.H). With `spread` (every process holds the whole gas and
+    /// calls this with the same input), each process computes the outer correctors on its
+    /// z-slab, with the two linear solvers split over the processes as well; the parts
+    /// fixed over the step are computed whole on every process, and every process ends the
+    /// step with the whole gas, bitwise what one process alone computes.
     pub fn step(&mut self, input: &FluidInput, dt: f64, spread: Option<&dyn Communicator>) -> StepReport {
+        let part = Part::new(&self.grid, spread);
         let s = self.settings.clone();
         let mut w = std::mem::take(&mut self.work);
         w.resize(self.grid.n_cells());
@@ -553,16 +604,22 @@ impl NativeSolver {
                 &mut report,
                 &mut lap,
                 &mut timing,
-                spread,
+                &part,
             );
-            self.set_pressure_coefficients(&mut w);
+            self.set_pressure_coefficients(&mut w, &part);
             for corrector in 0..s.pressure_correctors {
                 let final_solve = last && corrector + 1 == s.pressure_correctors;
-                self.pressure_corrector(&mut w, last, final_solve, &mut report, &mut lap, &mut timing, spread);
+                self.pressure_corrector(&mut w, last, final_solve, &mut report, &mut lap, &mut timing, &part);
             }
             report.outer_iterations += 1;
             lap.add(&mut timing.pressure_assembly);
         }
+        // the whole gas on every process (the state, the continuity error, the next step)
+        for d in 0..3 {
+            part.gather(&mut self.u[d]);
+            part.gather(&mut w.hbya[d]);
+        }
+        lap.add(&mut timing.pressure_assembly);
         self.timing = timing;
         report.continuity_error = self.continuity_error(&w.deps_dt, &w.hbya);
         self.work = w;
@@ -582,30 +639,30 @@ impl NativeSolver {
         report: &mut StepReport,
         lap: &mut Lap,
         timing: &mut NativeTiming,
-        spread: Option<&dyn Communicator>,
+        part: &Part,
     ) {
         let n = self.grid.n_cells();
         let (rho, dims) = (self.settings.density, self.grid.dims);
         let inv_h = self.h.map(|h| 1.0 / h);
         for d in 0..3 {
-            self.convection(d, &mut w.flux, &mut w.conv[d]);
+            self.convection(d, &mut w.flux, &mut w.conv[d], part);
         }
         for d in 0..3 {
             let (conv, rhs) = (&w.conv[d], &mut w.rhs[d]);
             let (u, p, minus, boundary) = (&self.u[d], &self.p, &self.minus[d], &self.boundary);
             let (e, ap_base, b_base) = (&w.eps_f[d], &w.ap_base[d], &w.b_base[d]);
-            let ih = inv_h[d];
+            let (ih, own, base) = (inv_h[d], part.own.clone(), part.own.start);
             (
-                w.a_p[d].par_chunks_mut(par::CHUNK),
-                w.b[d].par_chunks_mut(par::CHUNK),
-                rhs.par_chunks_mut(par::CHUNK),
-                w.inv_ap[d].par_chunks_mut(par::CHUNK),
+                w.a_p[d][own.clone()].par_chunks_mut(par::CHUNK),
+                w.b[d][own.clone()].par_chunks_mut(par::CHUNK),
+                rhs[own.clone()].par_chunks_mut(par::CHUNK),
+                w.inv_ap[d][own].par_chunks_mut(par::CHUNK),
             )
                 .into_par_iter()
                 .enumerate()
                 .for_each(|(chunk, (ap_d, b_d, rhs, inv_ap))| {
                     for o in 0..ap_d.len() {
-                        let c = chunk * par::CHUNK + o;
+                        let c = base + chunk * par::CHUNK + o;
                         if boundary[c] & (1 << d) != 0 {
                             // an identity row: u = 0 on the wall
                             (ap_d[o], b_d[o], rhs[o], inv_ap[o]) = (1.0, 0.0, 0.0, 1.0);
@@ -641,7 +698,7 @@ impl NativeSolver {
                 &mut w.cg,
                 self.settings.momentum_tolerance,
                 500,
-                spread,
+                part.comm,
             );
             report.momentum_iterations.extend(its);
         }
@@ -650,11 +707,25 @@ impl NativeSolver {
 
     /// The pressure equation's coefficients for this outer corrector: eps_f^2 / a_P, and
     /// eps_f / a_P for the velocity correction (0 on wall faces).
-    fn set_pressure_coefficients(&mut self, w: &mut Workspace) {
+    /// On a slab the slab's; the multigrid levels are set up whole on every process.
+    fn set_pressure_coefficients(&mut self, w: &mut Workspace, part: &Part) {
         for d in 0..3 {
             let (e, inv_ap, boundary) = (&w.eps_f[d], &w.inv_ap[d], &self.boundary);
-            par::fill(&mut w.coef[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * e[c] * inv_ap[c] });
-            par::fill(&mut w.e_over_ap[d], |c| if boundary[c] & (1 << d) != 0 { 0.0 } else { e[c] * inv_ap[c] });
+            par::fill_range(&mut w.coef[d], part.own.clone(), |c| {
+                if boundary[c] & (1 << d) != 0 {
+                    0.0
+                } else {
+                    e[c] * e[c] * inv_ap[c]
+                }
+            });
+            par::fill_range(&mut w.e_over_ap[d], part.own.clone(), |c| {
+                if boundary[c] & (1 << d) != 0 {
+                    0.0
+                } else {
+                    e[c] * inv_ap[c]
+                }
+            });
+            part.gather(&mut w.coef[d]);
         }
         self.pressure.set_coefficients([&w.coef[0], &w.coef[1], &w.coef[2]]);
     }
@@ -671,7 +742,7 @@ impl NativeSolver {
         report: &mut StepReport,
         lap: &mut Lap,
         timing: &mut NativeTiming,
-        spread: Option<&dyn Communicator>,
+        part: &Part,
     ) {
         let (s, dims) = (self.settings.clone(), self.grid.dims);
         let inv_h = self.h.map(|h| 1.0 / h);
@@ -681,9 +752,9 @@ impl NativeSolver {
             // its links to interior nodes are removed, and the nodes it still links to
             // are wall faces too, held at u = 0
             let (u, bd, inv_ap) = (&self.u[d], &w.b[d], &w.inv_ap[d]);
-            let groups = &w.groups;
+            let groups = if part.comm.is_some() { &part.groups } else { &w.groups };
             let mut parts = Vec::with_capacity(groups.len());
-            let mut rest = w.hbya[d].as_mut_slice();
+            let mut rest = &mut w.hbya[d][part.own.clone()];
             for g in groups {
                 let (head, tail) = rest.split_at_mut(g.len());
                 parts.push((g.clone(), head));
@@ -693,10 +764,12 @@ impl NativeSolver {
                 op.map_range(u, g, out, |c, _, links| (bd[c] + links) * inv_ap[c]);
             });
         }
-        // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad)
+        // A p = -(div(eps HbyA) + d eps/dt), A = -div(coef grad): the divergence along z
+        // reads the plane above
+        part.halo(&mut w.hbya[2]);
         {
             let (eps_f, hbya, plus, deps_dt) = (&w.eps_f, &w.hbya, &self.plus, &w.deps_dt);
-            par::fill(&mut w.p_rhs, |c| {
+            par::fill_range(&mut w.p_rhs, part.own.clone(), |c| {
                 let mut div = deps_dt[c];
                 for d in 0..3 {
                     let cp = plus[d][c] as usize;
@@ -708,7 +781,11 @@ impl NativeSolver {
         self.pressure.relative_tolerance = s.pressure_tolerance;
         let rel = if final_solve { 0.0 } else { s.pressure_relative_tolerance };
         lap.add(&mut timing.pressure_assembly);
-        let (it, res, mean) = self.pressure.solve_spread(&w.p_rhs, &mut self.p, rel, spread);
+        if part.comm.is_some_and(|c| !self.pressure.splits_over(c.size())) {
+            // a pressure solve run whole reads all of the right-hand side
+            part.gather(&mut w.p_rhs);
+        }
+        let (it, res, mean) = self.pressure.solve_spread(&w.p_rhs, &mut self.p, rel, part.comm);
         lap.add(&mut timing.pressure_solve);
         report.pressure_iterations.push(it);
         report.pressure_residuals.push(res);
@@ -726,7 +803,11 @@ impl NativeSolver {
             let (p, minus, ih) = (&self.p, &self.minus[d], inv_h[d]);
             let (hb, eap) = (&w.hbya[d], &w.e_over_ap[d]);
             // e_over_ap and hbya are 0 on wall faces
-            par::fill(&mut self.u[d], |c| hb[c] - eap[c] * ((p[c] - p[minus[c] as usize]) * ih));
+            par::fill_range(&mut self.u[d], part.own.clone(), |c| {
+                hb[c] - eap[c] * ((p[c] - p[minus[c] as usize]) * ih)
+            });
+            // the next HbyA and convection read the planes next to the slab
+            part.halo(&mut self.u[d]);
         }
     }
 }

@@ -17,3 +17,15 @@ pub fn fill(out: &mut [f64], f: impl Fn(usize) -> f64 + Sync) {
         }
     });
 }
+
+/// out[c] = f(c) for every c of `range`.
+#[inline]
+pub fn fill_range(out: &mut [f64], range: std::ops::Range<usize>, f: impl Fn(usize) -> f64 + Sync) {
+    let base = range.start;
+    out[range].par_chunks_mut(CHUNK).enumerate().for_each(|(k, part)| {
+        let start = base + k * CHUNK;
+        for (o, v) in part.iter_mut().enumerate() {
+            *v = f(start + o);
+        }
+    });
+}

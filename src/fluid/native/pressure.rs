@@ -47,6 +47,12 @@ impl Level {
         self.dims[0] * self.dims[1] * self.dims[2]
     }
 
+    /// The red-black colours are independent across every wrap (even extents on periodic
+    /// axes).
+    fn red_black(&self) -> bool {
+        (0..3).all(|a| self.dims[a].is_multiple_of(2) || !self.periodic[a])
+    }
+
     fn operator(&self) -> LowLinks<'_> {
         LowLinks { dims: self.dims, diag: &self.diag, link: [&self.link[0], &self.link[1], &self.link[2]] }
     }
@@ -423,6 +429,20 @@ impl PressureSolver {
         self.levels.len()
     }
 
+    /// Whether `solve_spread` over `ranks` processes splits the solve (the fine level can
+    /// be split) rather than running it whole on every process.
+    pub fn splits_over(&self, ranks: usize) -> bool {
+        self.level_splits(0, ranks)
+    }
+
+    /// Whether level `l` can be split over `ranks` processes (the coarser levels of a split
+    /// level are split while they can be): red-black sweeps, at least two planes per
+    /// process, enough cells to pay for the messages, and not the coarsest (solved whole).
+    fn level_splits(&self, l: usize, ranks: usize) -> bool {
+        let lv = &self.levels[l];
+        team::spreads(lv.dims[2], ranks) && lv.red_black() && lv.n() >= PARALLEL_CELLS && l + 1 < self.levels.len()
+    }
+
     /// Set the fine-level face coefficients; coarse levels average the fine faces that
     /// make up each coarse face.
     pub fn set_coefficients(&mut self, coef: [&[f64]; 3]) {
@@ -499,18 +519,21 @@ impl PressureSolver {
         let (sweeps, coarse_sweeps, max_iterations) = (self.smoothing_sweeps, self.coarse_sweeps, self.max_iterations);
         let (relative_tolerance, absolute_tolerance) = (self.relative_tolerance, self.absolute_tolerance);
         let ranks = spread.map_or(1, |c| c.size());
-        let last = self.levels.len() - 1;
         let mut spreading = true;
+        let splits: Vec<bool> = (0..self.levels.len())
+            .map(|l| {
+                spreading &= self.level_splits(l, ranks);
+                spreading
+            })
+            .collect();
         let views: Vec<LevelView> = self
             .levels
             .iter_mut()
-            .enumerate()
-            .map(|(l, lv)| {
-                let Level { dims, link, diag, inv_diag, factor, periodic, x, b, r, .. } = lv;
+            .zip(splits)
+            .map(|(lv, spreading)| {
+                let red_black = lv.red_black();
+                let Level { dims, link, diag, inv_diag, factor, x, b, r, .. } = lv;
                 let dims = *dims;
-                let red_black = (0..3).all(|a| dims[a] % 2 == 0 || !periodic[a]);
-                let n = dims[0] * dims[1] * dims[2];
-                spreading &= team::spreads(dims[2], ranks) && red_black && n >= PARALLEL_CELLS && l != last;
                 LevelView {
                     dims,
                     op: LowLinks { dims, diag, link: [&link[0], &link[1], &link[2]] },

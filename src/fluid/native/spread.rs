@@ -1,14 +1,18 @@
 //! The native solver over the processes of a run (`mpirun -np N foamdem run`): every
 //! process holds the whole gas and is given the same coupling fields (the deposits summed
-//! over the processes), and the two linear solvers, the momentum CG and the pressure
-//! MG-PCG, are split over the processes in z-slabs with one-plane halos (`team::run_spread`).
-//! Every process ends each step with the whole solution, bitwise what one process alone
-//! computes: the plane sums of every inner product are added in plane order whatever the
-//! split, and red-black sweeps do not depend on the order within a colour.
+//! over the processes). Each process computes the outer correctors of a step on its z-slab
+//! of the grid (convection, the momentum matrices, HbyA, the pressure right-hand side, the
+//! velocity correction), bringing the planes next to its slab from its neighbours where a
+//! stencil reads them, and the two linear solvers, the momentum CG and the pressure
+//! MG-PCG, are split the same way (`team::run_spread`). Every process ends each step with
+//! the whole gas, bitwise what one process alone computes: every value has the same
+//! formula whatever the split, the plane sums of every inner product are added in plane
+//! order, and red-black sweeps do not depend on the order within a colour.
 //!
-//! What is not split: the assembly (face values, convection, the matrices, HbyA and the
-//! right-hand sides) runs whole on every process, as do the coarse multigrid levels below
-//! two planes per process, and every process stores the whole grid (docs/parallel.md).
+//! What is not split (docs/parallel.md): the parts fixed over a step (face eps, old time
+//! levels, viscous links), the multigrid levels' coefficients (gathered whole every outer
+//! corrector) and the coarse levels below two planes per process, and the storage: every
+//! process holds the whole grid.
 
 use super::NativeSolver;
 use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};

@@ -16,7 +16,7 @@
 //! Results never depend on the thread count: inner products are summed per plane (in a
 //! fixed order within the plane) and the plane sums added in plane order by every thread.
 
-use crate::parallel::{bytes_of, f64s_of, Communicator, Tag};
+use crate::parallel::{Communicator, Tag};
 use std::cell::{Cell, UnsafeCell};
 use std::marker::PhantomData;
 use std::mem::MaybeUninit;
@@ -128,27 +128,30 @@ pub fn halo_planes(comm: &dyn Communicator, v: &mut [f64], plane: usize, nz: usi
     let (r, n) = (comm.rank(), comm.size());
     let mine = slab(nz, r, n);
     let (below, above) = ((r + n - 1) % n, (r + 1) % n);
-    let low = bytes_of(&v[mine.start * plane..(mine.start + 1) * plane]);
-    let high = bytes_of(&v[(mine.end - 1) * plane..mine.end * plane]);
-    let got = comm.exchange(
-        vec![(below, Tag::GasHaloDown, low), (above, Tag::GasHaloUp, high)],
-        &[(above, Tag::GasHaloDown), (below, Tag::GasHaloUp)],
+    let (k_above, k_below) = (mine.end % nz, (mine.start + nz - 1) % nz);
+    // the slab has at least two planes (`spreads`), so the planes sent and the two
+    // received are four different planes; split the vector so that all are borrowed at once
+    let mut parts: Vec<(usize, &mut [f64])> = v[..nz * plane].chunks_mut(plane).enumerate().collect();
+    let mut take = |k: usize| -> &mut [f64] {
+        let i = parts.iter().position(|(j, _)| *j == k).expect("a plane of the grid");
+        std::mem::take(&mut parts[i].1)
+    };
+    let (low, high) = (take(mine.start), take(mine.end - 1));
+    let (up, down) = (take(k_above), take(k_below));
+    comm.exchange_f64(
+        &[(below, Tag::GasHaloDown, &*low), (above, Tag::GasHaloUp, &*high)],
+        &mut [(above, Tag::GasHaloDown, up), (below, Tag::GasHaloUp, down)],
     );
-    for (k, bytes) in [(mine.end % nz, &got[0]), ((mine.start + nz - 1) % nz, &got[1])] {
-        for (d, x) in v[k * plane..(k + 1) * plane].iter_mut().zip(f64s_of(bytes)) {
-            *d = x;
-        }
-    }
 }
 
 /// Every process's slab of `v` (a grid of `nz` planes of `plane` values) on every
 /// process. Every process calls it.
 pub fn gather_slabs(comm: &dyn Communicator, v: &mut [f64], plane: usize, nz: usize) {
-    let mine = slab(nz, comm.rank(), comm.size());
-    let all = comm.all_gather(bytes_of(&v[mine.start * plane..mine.end * plane]));
-    for (d, x) in v[..nz * plane].iter_mut().zip(all.iter().flat_map(|b| f64s_of(b))) {
-        *d = x;
-    }
+    let n = comm.size();
+    let mine = slab(nz, comm.rank(), n);
+    let counts: Vec<usize> = (0..n).map(|r| slab(nz, r, n).len() * plane).collect();
+    let part = v[mine.start * plane..mine.end * plane].to_vec();
+    comm.all_gather_f64_into(&part, &counts, &mut v[..nz * plane]);
 }
 
 /// One thread's handle inside `run`.
@@ -248,8 +251,10 @@ impl Team<'_> {
                 // SAFETY: the slots of this round are complete (the barrier above) and the
                 // other threads wait at the barrier below
                 let part: Vec<f64> = mine.clone().flat_map(|k| unsafe { (&*buf[k].get())[..K].to_vec() }).collect();
-                let all = s.comm.all_gather(bytes_of(&part));
-                let values: Vec<f64> = all.iter().flat_map(|b| f64s_of(b)).collect();
+                let n = s.comm.size();
+                let counts: Vec<usize> = (0..n).map(|r| slab(planes, r, n).len() * K).collect();
+                let mut values = vec![0.0; planes * K];
+                s.comm.all_gather_f64_into(&part, &counts, &mut values);
                 for (k, v) in values.chunks_exact(K).enumerate() {
                     let slot = unsafe { &mut *buf[k].get() };
                     slot[..K].copy_from_slice(v);

@@ -80,6 +80,26 @@ pub trait Communicator {
     fn threads_may_call(&self) -> bool {
         true
     }
+    /// `exchange` of doubles, each received straight into its buffer, whose length the
+    /// sender's message must have (the gas's halo planes: no byte copies).
+    fn exchange_f64(&self, outgoing: &[(usize, Tag, &[f64])], incoming: &mut [(usize, Tag, &mut [f64])]) {
+        let out = outgoing.iter().map(|&(to, tag, v)| (to, tag, bytes_of(v))).collect();
+        let from: Vec<(usize, Tag)> = incoming.iter().map(|(f, t, _)| (*f, *t)).collect();
+        for ((_, _, dst), bytes) in incoming.iter_mut().zip(self.exchange(out, &from)) {
+            assert_eq!(bytes.len(), 8 * dst.len(), "a message of another length than its buffer");
+            for (d, x) in dst.iter_mut().zip(f64s_of(&bytes)) {
+                *d = x;
+            }
+        }
+    }
+    /// Every process's `mine` into `all`, in rank order, process r's part `counts[r]`
+    /// doubles long (every process knows the counts: no count exchange).
+    fn all_gather_f64_into(&self, mine: &[f64], counts: &[usize], all: &mut [f64]) {
+        assert_eq!(counts.iter().sum::<usize>(), all.len());
+        for (d, x) in all.iter_mut().zip(self.all_gather(bytes_of(mine)).iter().flat_map(|b| f64s_of(b))) {
+            *d = x;
+        }
+    }
     /// Every process's bytes, in rank order, on rank 0 (`None` elsewhere).
     fn gather(&self, bytes: Vec<u8>) -> Option<Vec<Vec<u8>>> {
         let all = self.all_gather(bytes);

@@ -72,6 +72,36 @@ impl Communicator for MpiComm {
     fn threads_may_call(&self) -> bool {
         self.serialized
     }
+    fn exchange_f64(&self, outgoing: &[(usize, Tag, &[f64])], incoming: &mut [(usize, Tag, &mut [f64])]) {
+        mpi::request::scope(|scope| {
+            let sends: Vec<_> = outgoing
+                .iter()
+                .map(|&(to, tag, v)| {
+                    self.world.process_at_rank(to as i32).immediate_send_with_tag(scope, v, tag as i32)
+                })
+                .collect();
+            for (from, tag, dst) in incoming.iter_mut() {
+                let status = self.world.process_at_rank(*from as i32).receive_into_with_tag(&mut dst[..], *tag as i32);
+                assert_eq!(status.count(f64::equivalent_datatype()) as usize, dst.len(), "a message of another length");
+            }
+            for s in sends {
+                s.wait();
+            }
+        })
+    }
+    fn all_gather_f64_into(&self, mine: &[f64], counts: &[usize], all: &mut [f64]) {
+        let counts: Vec<Count> = counts.iter().map(|&c| c as Count).collect();
+        let displs: Vec<Count> = counts
+            .iter()
+            .scan(0, |acc, &c| {
+                let d = *acc;
+                *acc += c;
+                Some(d)
+            })
+            .collect();
+        let mut partition = PartitionMut::new(all, &counts[..], &displs[..]);
+        self.world.all_gather_varcount_into(mine, &mut partition);
+    }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         let mut counts = vec![0 as Count; self.size];
         self.world.all_gather_into(&(bytes.len() as Count), &mut counts[..]);

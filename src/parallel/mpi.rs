@@ -91,28 +91,14 @@ impl Communicator for MpiComm {
     }
     fn all_gather_f64_into(&self, mine: &[f64], counts: &[usize], all: &mut [f64]) {
         let counts: Vec<Count> = counts.iter().map(|&c| c as Count).collect();
-        let displs: Vec<Count> = counts
-            .iter()
-            .scan(0, |acc, &c| {
-                let d = *acc;
-                *acc += c;
-                Some(d)
-            })
-            .collect();
+        let displs = displacements(&counts);
         let mut partition = PartitionMut::new(all, &counts[..], &displs[..]);
         self.world.all_gather_varcount_into(mine, &mut partition);
     }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         let mut counts = vec![0 as Count; self.size];
         self.world.all_gather_into(&(bytes.len() as Count), &mut counts[..]);
-        let displs: Vec<Count> = counts
-            .iter()
-            .scan(0, |acc, &c| {
-                let d = *acc;
-                *acc += c;
-                Some(d)
-            })
-            .collect();
+        let displs = displacements(&counts);
         let total: usize = counts.iter().map(|&c| c as usize).sum();
         if total == 0 {
             // every process knows it from the counts; MPI refuses empty buffers here
@@ -125,4 +111,16 @@ impl Communicator for MpiComm {
         }
         counts.iter().zip(&displs).map(|(&c, &d)| buf[d as usize..(d + c) as usize].to_vec()).collect()
     }
+}
+
+/// Where each process's part starts in a gather of parts `counts` long.
+fn displacements(counts: &[Count]) -> Vec<Count> {
+    counts
+        .iter()
+        .scan(0, |acc, &c| {
+            let d = *acc;
+            *acc += c;
+            Some(d)
+        })
+        .collect()
 }

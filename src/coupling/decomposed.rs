@@ -1,7 +1,7 @@
 //! The coupled loop of [`super::coupled`] over the processes of a communicator: the DEM
 //! decomposed into slabs ([`DecomposedDem`]), the gas held whole by every process. Every
 //! process deposits its own particles onto the whole grid; the deposits are summed over
-//! the processes in rank order, so every process holds the same eps, K and S to the bit,
+//! the processes along a fixed tree, so every process holds the same eps, K and S to the bit,
 //! advances the same gas, and gets the same gas back, which it interpolates to its own
 //! particles. The sums of the deposit and of the particle momenta are the only places
 //! where the result differs from the serial loop's (by the order of the processes' parts,

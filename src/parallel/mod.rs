@@ -38,6 +38,8 @@ pub enum Tag {
     /// over processes, `team::run_spread`)
     GasHaloDown = 8,
     GasHaloUp = 9,
+    /// the partial sums of `Communicator::sum`
+    Sum = 10,
 }
 
 /// The processes a decomposed run spans. Every process calls the collective methods in
@@ -50,15 +52,37 @@ pub trait Communicator {
     /// `(from, tag)` of `incoming`, returned in that order. Messages between two
     /// processes with one tag arrive in the order sent.
     fn exchange(&self, outgoing: Vec<(usize, Tag, Vec<u8>)>, incoming: &[(usize, Tag)]) -> Vec<Vec<u8>>;
-    /// Element-wise sums over the processes, added in rank order (so every process, and
-    /// every run with the same number of processes, gets the same bits).
+    /// Element-wise sums over the processes along a fixed tree (recursive doubling, the
+    /// lower half's partial always added first), so every process, and every run with the
+    /// same number of processes, gets the same bits; each process receives its values'
+    /// size log2 P times (an all-gather would receive it P times: the deposit of a coupled
+    /// run is 5 doubles per cell).
     fn sum(&self, values: &[f64]) -> Vec<f64> {
-        let parts = self.all_gather(bytes_of(values));
-        let mut total = vec![0.0; values.len()];
-        for p in parts {
-            for (t, v) in total.iter_mut().zip(f64s_of(&p)) {
-                *t += v;
-            }
+        let (r, n) = (self.rank(), self.size());
+        let mut total = values.to_vec();
+        if n == 1 {
+            return total;
+        }
+        let mut other = vec![0.0; values.len()];
+        // the largest power of two not above n; the ranks beyond it fold into rank - p2
+        let p2 = 1 << n.ilog2();
+        if r >= p2 {
+            self.exchange_f64(&[(r - p2, Tag::Sum, &total)], &mut [(r - p2, Tag::Sum, &mut other)]);
+            return other;
+        }
+        if r + p2 < n {
+            self.exchange_f64(&[], &mut [(r + p2, Tag::Sum, &mut other)]);
+            add_in_order(&mut total, &other, true);
+        }
+        let mut mask = 1;
+        while mask < p2 {
+            let partner = r ^ mask;
+            self.exchange_f64(&[(partner, Tag::Sum, &total)], &mut [(partner, Tag::Sum, &mut other)]);
+            add_in_order(&mut total, &other, r < partner);
+            mask <<= 1;
+        }
+        if r + p2 < n {
+            self.exchange_f64(&[(r + p2, Tag::Sum, &total)], &mut []);
         }
         total
     }
@@ -130,6 +154,14 @@ impl Communicator for Single {
     }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         vec![bytes]
+    }
+}
+
+/// mine = mine + theirs when `mine_first`, theirs + mine otherwise: both partners of a
+/// tree sum add the lower rank's partial first, so both get the same bits.
+fn add_in_order(mine: &mut [f64], theirs: &[f64], mine_first: bool) {
+    for (m, t) in mine.iter_mut().zip(theirs) {
+        *m = if mine_first { *m + t } else { t + *m };
     }
 }
 

@@ -94,8 +94,28 @@ pub fn run_ranks_threaded<R: Send>(n: usize, threads: usize, f: impl Fn(&ThreadC
 mod tests {
     use super::*;
 
+    /// The tree sum on 1 to 7 ranks: integers (exact in any order) give the exact total,
+    /// and values whose sum rounds give every rank the same bits.
     #[test]
-    fn sums_are_in_rank_order_and_messages_keep_their_tags() {
+    fn tree_sums_are_exact_and_the_same_on_every_rank() {
+        for n in 1..=7 {
+            let out = run_ranks(n, |c| {
+                let r = c.rank() as f64;
+                c.sum(&[r, r * r, 0.1 * (r + 1.0), 1.0 / (r + 3.0)])
+            });
+            let exact = |f: fn(f64) -> f64| (0..n).map(|r| f(r as f64)).sum::<f64>();
+            for got in &out {
+                assert_eq!(got[0], exact(|r| r), "{n} ranks");
+                assert_eq!(got[1], exact(|r| r * r), "{n} ranks");
+                assert!((got[2] - 0.1 * exact(|r| r + 1.0)).abs() < 1e-15, "{n} ranks: {got:?}");
+                assert_eq!(got[2].to_bits(), out[0][2].to_bits(), "{n} ranks");
+                assert_eq!(got[3].to_bits(), out[0][3].to_bits(), "{n} ranks");
+            }
+        }
+    }
+
+    #[test]
+    fn sums_and_maxima_reach_every_rank_and_messages_keep_their_tags() {
         let out = run_ranks(3, |c| {
             let s = c.sum(&[c.rank() as f64, 1.0]);
             let m = c.max(&[c.rank() as f64]);

@@ -52,9 +52,8 @@ pub trait Communicator {
     /// `(from, tag)` of `incoming`, returned in that order. Messages between two
     /// processes with one tag arrive in the order sent.
     fn exchange(&self, outgoing: Vec<(usize, Tag, Vec<u8>)>, incoming: &[(usize, Tag)]) -> Vec<Vec<u8>>;
-    /// Element-wise sums over the processes along a fixed tree (recursive doubling, the
-    /// lower half's partial always added first), so every process, and every run with the
-    /// same number of processes, gets the same bits; each process receives its values'
+    /// Element-wise sums over the processes along a fixed tree (recursive doubling), so
+    /// every process, and every run with the same number of processes, gets the same bits; each process receives its values'
     /// size log2 P times (an all-gather would receive it P times: the deposit of a coupled
     /// run is 5 doubles per cell).
     fn sum(&self, values: &[f64]) -> Vec<f64> {
@@ -72,13 +71,13 @@ pub trait Communicator {
         }
         if r + p2 < n {
             self.exchange_f64(&[], &mut [(r + p2, Tag::Sum, &mut other)]);
-            add_in_order(&mut total, &other, true);
+            add(&mut total, &other);
         }
         let mut mask = 1;
         while mask < p2 {
             let partner = r ^ mask;
             self.exchange_f64(&[(partner, Tag::Sum, &total)], &mut [(partner, Tag::Sum, &mut other)]);
-            add_in_order(&mut total, &other, r < partner);
+            add(&mut total, &other);
             mask <<= 1;
         }
         if r + p2 < n {
@@ -157,11 +156,11 @@ impl Communicator for Single {
     }
 }
 
-/// mine = mine + theirs when `mine_first`, theirs + mine otherwise: both partners of a
-/// tree sum add the lower rank's partial first, so both get the same bits.
-fn add_in_order(mine: &mut [f64], theirs: &[f64], mine_first: bool) {
+/// mine += theirs: the two partners of a tree sum add the same two partials, and the sum of
+/// two doubles does not depend on their order, so both get the same bits.
+fn add(mine: &mut [f64], theirs: &[f64]) {
     for (m, t) in mine.iter_mut().zip(theirs) {
-        *m = if mine_first { *m + t } else { t + *m };
+        *m += t;
     }
 }
 

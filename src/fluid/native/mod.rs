@@ -707,7 +707,7 @@ impl NativeSolver {
 
     /// The pressure equation's coefficients for this outer corrector: eps_f^2 / a_P, and
     /// eps_f / a_P for the velocity correction (0 on wall faces).
-    /// On a slab the slab's; the multigrid levels are set up whole on every process.
+    /// On a slab the slab's.
     fn set_pressure_coefficients(&mut self, w: &mut Workspace, part: &Part) {
         for d in 0..3 {
             let (e, inv_ap, boundary) = (&w.eps_f[d], &w.inv_ap[d], &self.boundary);
@@ -725,9 +725,15 @@ impl NativeSolver {
                     e[c] * inv_ap[c]
                 }
             });
-            part.gather(&mut w.coef[d]);
+            // a split pressure solve sets up its levels on the slab: the coefficients'
+            // planes next to it are enough (the links read the plane above, the diagonal
+            // the plane below); a solve run whole needs all of them
+            match part.comm {
+                Some(c) if self.pressure.splits_over(c.size()) => part.halo(&mut w.coef[d]),
+                _ => part.gather(&mut w.coef[d]),
+            }
         }
-        self.pressure.set_coefficients([&w.coef[0], &w.coef[1], &w.coef[2]]);
+        self.pressure.set_coefficients_spread([&w.coef[0], &w.coef[1], &w.coef[2]], part.comm);
     }
 
     /// One pressure corrector: HbyA from the current velocity, the pressure equation

@@ -58,6 +58,14 @@ impl Level {
     }
 
     fn build_links(&mut self) {
+        self.build_links_on(&|_| true, &|_| true);
+    }
+
+    /// The links on the planes `links_on` accepts and the diagonal on those `diag_on`
+    /// accepts: a level split over processes builds its links on its slab and the plane
+    /// below it (the diagonal of the slab's first plane reads that plane's z links), its
+    /// diagonal on its slab. Each value depends on its own cell's coefficients alone.
+    fn build_links_on(&mut self, links_on: &(dyn Fn(usize) -> bool + Sync), diag_on: &(dyn Fn(usize) -> bool + Sync)) {
         let d = self.dims;
         let n = self.n();
         let (nx, plane) = (d[0], d[0] * d[1]);
@@ -71,6 +79,9 @@ impl Level {
         let parallel = n >= PARALLEL_CELLS;
         let (coef, ih2) = (&self.coef, self.inv_h2);
         let links_of_plane = |k: usize, (lx, (ly, lz)): (&mut [f64], (&mut [f64], &mut [f64]))| {
+            if !links_on(k) {
+                return;
+            }
             for j in 0..d[1] {
                 let r = stencil::row(d, j, k);
                 let o = r.base - k * plane;
@@ -98,6 +109,9 @@ impl Level {
         }
         let [lx, ly, lz] = [&self.link[0], &self.link[1], &self.link[2]];
         let diag_of_plane = |k: usize, (diag, inv): (&mut [f64], &mut [f64])| {
+            if !diag_on(k) {
+                return;
+            }
             for j in 0..d[1] {
                 let r = stencil::row(d, j, k);
                 let o = r.base - k * plane;
@@ -446,6 +460,25 @@ impl PressureSolver {
     /// Set the fine-level face coefficients; coarse levels average the fine faces that
     /// make up each coarse face.
     pub fn set_coefficients(&mut self, coef: [&[f64]; 3]) {
+        self.set_coefficients_spread(coef, None);
+    }
+
+    /// As `set_coefficients`, for a solve split over the processes of `spread`
+    /// (`solve_spread`): where the fine level is split, `coef` need only hold this
+    /// process's slab and the planes next to it, and each split level is set up on its
+    /// slab (the coarse averages, then the planes next to it brought for the links); the
+    /// first level that runs whole gets its coefficients gathered. The same bits on every
+    /// process as `set_coefficients` on the whole.
+    pub fn set_coefficients_spread(&mut self, coef: [&[f64]; 3], spread: Option<&dyn crate::parallel::Communicator>) {
+        let ranks = spread.map_or(1, |c| c.size());
+        let mut spreading = true;
+        let splits: Vec<bool> = (0..self.levels.len())
+            .map(|l| {
+                spreading &= self.level_splits(l, ranks);
+                spreading
+            })
+            .collect();
+        let slab_of = |nz: usize| spread.map_or(0..nz, |c| team::slab(nz, c.rank(), c.size()));
         for a in 0..3 {
             self.levels[0].coef[a].copy_from_slice(coef[a]);
         }
@@ -453,8 +486,11 @@ impl PressureSolver {
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             let (f, c) = (&fine[l], &mut coarse[0]);
             let (fd, cd, fac) = (f.dims, c.dims, f.factor);
+            // a split fine level holds its slab and the plane below, where a coarse slab's
+            // children can start
+            let planes = if splits[l] { slab_of(cd[2]) } else { 0..cd[2] };
             for a in 0..3 {
-                for k in 0..cd[2] {
+                for k in planes.clone() {
                     for j in 0..cd[1] {
                         for i in 0..cd[0] {
                             // the coarse face on the low side of coarse cell (i,j,k) along a
@@ -478,10 +514,24 @@ impl PressureSolver {
                         }
                     }
                 }
+                if let (true, Some(comm)) = (splits[l], spread) {
+                    let plane = cd[0] * cd[1];
+                    if splits[l + 1] {
+                        team::halo_planes(comm, &mut c.coef[a], plane, cd[2]);
+                    } else {
+                        team::gather_slabs(comm, &mut c.coef[a], plane, cd[2]);
+                    }
+                }
             }
         }
-        for lv in &mut self.levels {
-            lv.build_links();
+        for (l, lv) in self.levels.iter_mut().enumerate() {
+            if splits[l] && spread.is_some() {
+                let (mine, nz) = (slab_of(lv.dims[2]), lv.dims[2]);
+                let below = (mine.start + nz - 1) % nz;
+                lv.build_links_on(&|k| mine.contains(&k) || k == below, &|k| mine.contains(&k));
+            } else {
+                lv.build_links();
+            }
         }
     }
 

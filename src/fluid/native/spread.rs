@@ -10,9 +10,9 @@
 //! order, and red-black sweeps do not depend on the order within a colour.
 //!
 //! What is not split (docs/parallel.md): the parts fixed over a step (face eps, old time
-//! levels, viscous links), the multigrid levels' coefficients (gathered whole every outer
-//! corrector) and the coarse levels below two planes per process, and the storage: every
-//! process holds the whole grid.
+//! levels, viscous links) and the coarse multigrid levels below two planes per process,
+//! which every process computes whole, and the storage: every process holds the whole
+//! grid, and gathers u and HbyA whole at the end of each step.
 
 use super::NativeSolver;
 use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};

@@ -576,9 +576,15 @@ fn the_native_gas_step_over_mpi_processes_is_the_one_process_step_bitwise() {
     require_mpi_build();
     let alone = bench_fluid(1, 1);
     assert_eq!(alone["processes"], 1);
+    // 16 z-planes: 9 processes would have fewer than 2 each, and every one computes the
+    // whole step (the same bits again)
+    let whole = bench_fluid(9, 1);
+    assert_eq!(whole["split_over_processes"], 1, "{whole}");
+    assert_eq!(whole["kinetic_energy_ratio"], alone["kinetic_energy_ratio"]);
     for (n, threads) in [(2, 1), (3, 1), (4, 1), (2, 2)] {
         let split = bench_fluid(n, threads);
         assert_eq!(split["processes"], n, "{split}");
+        assert_eq!(split["split_over_processes"], n, "{split}");
         for key in
             ["kinetic_energy_ratio", "max_continuity_error", "mean_pressure_iterations", "mean_momentum_iterations"]
         {

@@ -236,7 +236,7 @@ fn decomposed_coupled<C: Communicator>(comm: &C, s: &Scene) -> CoupledTrace {
     (rows, sim.dd.gather(), sim.dd.traffic.rebuilds)
 }
 
-/// The coupled loop over processes (the DEM in slabs, the gas replicated on each) against
+/// The coupled loop over processes (the DEM in slabs, the gas on each, its step split) against
 /// the serial loop: on one process the positions are bitwise the serial ones and the
 /// velocities and domain averages within round-off (the process sums the momentum that the
 /// correction returns to the gas over its own slot order); on 2 and 3 within round-off of
@@ -337,7 +337,7 @@ fn clustered_gas(
     (out, iterations)
 }
 
-/// The native gas with its two linear solvers split over 2, 3 and 4 processes (each with
+/// The native gas step split over 2, 3 and 4 processes (each with
 /// one thread, and 2 processes of 2 threads) against the same solve on one: bitwise the
 /// same velocities, pressure and iteration counts, on a periodic box and on one walled
 /// along z, the cut axis. On 16 x 32 x 16 cells the fine level and the first coarse one

@@ -20,8 +20,11 @@ pub struct FluidBenchResult {
     pub cells: [usize; 3],
     pub steps: usize,
     pub threads: usize,
-    /// processes the linear solvers were split over (`mpirun -np N foamdem bench fluid`)
+    /// processes the run had (`mpirun -np N foamdem bench fluid`)
     pub processes: usize,
+    /// processes the step was split over: `processes`, or 1 when the grid has fewer than 2
+    /// z-planes per process and every process computed the whole step
+    pub split_over_processes: usize,
     pub dt: f64,
     pub seconds_per_step: f64,
     pub microseconds_per_cell_step: f64,
@@ -88,6 +91,8 @@ pub fn run_spread(
             steps,
             threads,
             processes: spread.map_or(1, |c| c.size()),
+            split_over_processes: spread
+                .map_or(1, |c| if crate::team::spreads(cells[2], c.size()) { c.size() } else { 1 }),
             dt,
             seconds_per_step: wall / steps as f64,
             microseconds_per_cell_step: wall * 1e6 / (steps * n) as f64,

@@ -371,10 +371,12 @@ pub fn run<C: Communicator>(
         max_continuity_error: t.max_continuity,
         mean_pressure_iterations: t.pressure_iterations as f64 / t.pressure_solves.max(1) as f64,
         fluid_solver: match &spec.fluid_solver {
-            FluidChoice::Native if spreads_native(comm) => {
+            FluidChoice::Native if spreads_native(comm) && crate::team::spreads(spec.cells[2], comm.size()) => {
                 format!("native (split over {} processes)", comm.size())
             }
-            FluidChoice::Native => format!("native (replicated on {} processes)", comm.size()),
+            // a grid of fewer than 2 z-planes per process, or an MPI without
+            // MPI_THREAD_SERIALIZED under threads: every process computes the whole step
+            FluidChoice::Native => format!("native (whole on each of {} processes)", comm.size()),
             FluidChoice::OpenFoam { transport, processes, .. } => format!(
                 "openfoam/{}{} (driven by rank 0 of {})",
                 transport.name(),

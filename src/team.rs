@@ -130,14 +130,20 @@ pub fn halo_planes(comm: &dyn Communicator, v: &mut [f64], plane: usize, nz: usi
     let (below, above) = ((r + n - 1) % n, (r + 1) % n);
     let (k_above, k_below) = (mine.end % nz, (mine.start + nz - 1) % nz);
     // the slab has at least two planes (`spreads`), so the planes sent and the two
-    // received are four different planes; split the vector so that all are borrowed at once
-    let mut parts: Vec<(usize, &mut [f64])> = v[..nz * plane].chunks_mut(plane).enumerate().collect();
-    let mut take = |k: usize| -> &mut [f64] {
-        let i = parts.iter().position(|(j, _)| *j == k).expect("a plane of the grid");
-        std::mem::take(&mut parts[i].1)
-    };
-    let (low, high) = (take(mine.start), take(mine.end - 1));
-    let (up, down) = (take(k_above), take(k_below));
+    // received are four different planes, borrowed at once
+    let (mut low, mut high, mut up, mut down) = (None, None, None, None);
+    for (k, p) in v[..nz * plane].chunks_mut(plane).enumerate() {
+        let slot = match k {
+            _ if k == mine.start => &mut low,
+            _ if k == mine.end - 1 => &mut high,
+            _ if k == k_above => &mut up,
+            _ if k == k_below => &mut down,
+            _ => continue,
+        };
+        *slot = Some(p);
+    }
+    let four = "four different planes of the grid";
+    let (low, high, up, down) = (low.expect(four), high.expect(four), up.expect(four), down.expect(four));
     comm.exchange_f64(
         &[(below, Tag::GasHaloDown, &*low), (above, Tag::GasHaloUp, &*high)],
         &mut [(above, Tag::GasHaloDown, up), (below, Tag::GasHaloUp, down)],

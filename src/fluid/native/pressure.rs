@@ -449,6 +449,18 @@ impl PressureSolver {
         self.level_splits(0, ranks)
     }
 
+    /// Per level, whether a solve over `ranks` processes splits it: the levels that can be
+    /// split, down to the first that cannot (its coarser ones run whole as well).
+    fn split_levels(&self, ranks: usize) -> Vec<bool> {
+        let mut spreading = true;
+        (0..self.levels.len())
+            .map(|l| {
+                spreading &= self.level_splits(l, ranks);
+                spreading
+            })
+            .collect()
+    }
+
     /// Whether level `l` can be split over `ranks` processes (the coarser levels of a split
     /// level are split while they can be): red-black sweeps, at least two planes per
     /// process, enough cells to pay for the messages, and not the coarsest (solved whole).
@@ -470,14 +482,7 @@ impl PressureSolver {
     /// first level that runs whole gets its coefficients gathered. The same bits on every
     /// process as `set_coefficients` on the whole.
     pub fn set_coefficients_spread(&mut self, coef: [&[f64]; 3], spread: Option<&dyn crate::parallel::Communicator>) {
-        let ranks = spread.map_or(1, |c| c.size());
-        let mut spreading = true;
-        let splits: Vec<bool> = (0..self.levels.len())
-            .map(|l| {
-                spreading &= self.level_splits(l, ranks);
-                spreading
-            })
-            .collect();
+        let splits = self.split_levels(spread.map_or(1, |c| c.size()));
         let slab_of = |nz: usize| spread.map_or(0..nz, |c| team::slab(nz, c.rank(), c.size()));
         for a in 0..3 {
             self.levels[0].coef[a].copy_from_slice(coef[a]);
@@ -568,14 +573,7 @@ impl PressureSolver {
         }
         let (sweeps, coarse_sweeps, max_iterations) = (self.smoothing_sweeps, self.coarse_sweeps, self.max_iterations);
         let (relative_tolerance, absolute_tolerance) = (self.relative_tolerance, self.absolute_tolerance);
-        let ranks = spread.map_or(1, |c| c.size());
-        let mut spreading = true;
-        let splits: Vec<bool> = (0..self.levels.len())
-            .map(|l| {
-                spreading &= self.level_splits(l, ranks);
-                spreading
-            })
-            .collect();
+        let splits = self.split_levels(spread.map_or(1, |c| c.size()));
         let views: Vec<LevelView> = self
             .levels
             .iter_mut()

@@ -483,11 +483,12 @@ fn run_decomposed(a: RunArgs) -> Outcome {
         set_threads(a.threads)?;
         let (s, resume) = match &a.resume {
             Some(dir) if pipeline::decomposed_coupled::is_checkpoint(&dir.join("checkpoint.bin")) => {
-                let (s, c) = pipeline::decomposed_coupled::load_resume(dir, &a.set).map_err(Failure::input)?;
+                let (s, c) =
+                    pipeline::decomposed_coupled::load_resume(dir, &a.set, rank, size).map_err(Failure::input)?;
                 (s, Some(ResumeOverProcesses::Coupled(Box::new(c))))
             }
             Some(dir) => {
-                let (s, c) = pipeline::decomposed::load_resume(dir, &a.set).map_err(Failure::input)?;
+                let (s, c) = pipeline::decomposed::load_resume(dir, &a.set, rank, size).map_err(Failure::input)?;
                 (s, Some(ResumeOverProcesses::Dry(Box::new(c))))
             }
             None => (load_scene(&a.scene, &a.set)?, None),

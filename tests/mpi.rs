@@ -380,9 +380,18 @@ fn a_coupled_checkpoint_written_on_two_processes_is_resumed_on_three() {
     let middle = table.rows[table.rows.len() / 2][table.column("tstar", &path).unwrap()];
     let out = mpirun(2, &coupled_args(&split, &["--set", &format!("time.duration_tstar={middle}")]));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // written in parallel: one piece per process beside the index
+    let pieces = |d: &Path| {
+        std::fs::read_dir(d)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("checkpoint_"))
+            .count()
+    };
+    assert_eq!(pieces(&split), 2, "the checkpoint of 2 processes is in 2 pieces");
     let rest = resume_args(&split, "time.duration_tstar=0.3".to_string());
     let out = mpirun(3, &rest);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(pieces(&split), 3, "resumed on 3, its checkpoints are in 3 pieces (the 2 older ones gone)");
     // the resumed processes rebuild their lists from the checkpoint, so the contact sums
     // run in another order from there: round-off, not a jump
     same_coupled_series(&whole, &split, 1e-7, "resumed on 3");

@@ -4,6 +4,7 @@
 //! energies and momentum of the serial run.
 
 use foamdem::dem::{Dem, Particles};
+use foamdem::io::series::NumericTable;
 use foamdem::parallel::threads::run_ranks;
 use foamdem::parallel::{Communicator, DecomposedDem, DemSettings, Single};
 use foamdem::scene::{self, Scene};
@@ -360,4 +361,90 @@ fn the_native_gas_spread_over_processes_is_the_one_process_solve_bitwise() {
             }
         }
     }
+}
+
+/// A dry run checkpointed in parallel on 4 processes: one piece per process beside the
+/// index, holding every particle once. Resumed on 6 (each reading only the pieces near
+/// its slab) and on 1, it ends where the uninterrupted 4-process run ends; the older
+/// checkpoint's pieces go once the new index is written, a piece left by a checkpoint cut
+/// short is ignored, and a missing piece is refused naming its file.
+#[test]
+fn a_checkpoint_in_pieces_written_on_four_processes_resumes_on_six_and_on_one() {
+    use foamdem::parallel::pieces;
+    use foamdem::pipeline::decomposed::{load_resume, read_checkpoint, run_dry};
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = |name: &str| tmp.path().join(name);
+    let scene_in = |d: &Path, duration: &str| {
+        let out = format!("output.directory={:?}", d.display().to_string());
+        gas(&[duration, "output.series_interval=6e-6", "output.checkpoint_interval=1.0", out.as_str()])
+    };
+    let whole = scene_in(&dir("whole"), "time.duration=0.0006");
+    run_ranks(4, |c| run_dry(&whole, c, None, None).map(|_| ()).map_err(|e| e.to_string()))
+        .into_iter()
+        .for_each(|r| r.unwrap());
+    let first = scene_in(&dir("first"), "time.duration=0.0003");
+    run_ranks(4, |c| run_dry(&first, c, None, None).map(|_| ()).map_err(|e| e.to_string()))
+        .into_iter()
+        .for_each(|r| r.unwrap());
+    let index = read_checkpoint(&dir("first").join("checkpoint.bin")).unwrap();
+    let n = whole.build_particles().unwrap().len();
+    assert_eq!(index.pieces.pieces.len(), 4, "one piece per process");
+    assert_eq!(index.pieces.particles(), n, "every particle once");
+    assert_eq!(index.state.particles.len(), 0, "no particle in the index");
+    let names = |d: &Path| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .filter(|f| f.starts_with("checkpoint_"))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names(&dir("first")), index.pieces.pieces.iter().map(|p| p.file.clone()).collect::<Vec<_>>());
+    let copy = |to: &str| {
+        std::fs::create_dir_all(dir(to)).unwrap();
+        for f in std::fs::read_dir(dir("first")).unwrap() {
+            let f = f.unwrap();
+            std::fs::copy(f.path(), dir(to).join(f.file_name())).unwrap();
+        }
+    };
+    let rest = ["time.duration=0.0006".to_string()];
+    for (m, to) in [(6, "on6"), (1, "on1")] {
+        copy(to);
+        // a piece of a later checkpoint that was cut short before its index: not named, ignored
+        std::fs::write(dir(to).join(pieces::file_name(999_999, 0)), b"cut short").unwrap();
+        let got = run_ranks(m, |c| {
+            let (s, checkpoint) = load_resume(&dir(to), &rest, c.rank(), c.size()).map_err(|e| e.to_string())?;
+            let read = checkpoint.state.particles.len();
+            run_dry(&s, c, Some(checkpoint), None).map_err(|e| e.to_string())?;
+            Ok::<usize, String>(read)
+        });
+        let read: Vec<usize> = got.into_iter().map(|r| r.unwrap()).collect();
+        println!("resumed on {m}: particles read per process {read:?} of {n}");
+        if m == 6 {
+            // a process of 6 needs half the box (its slab and two neighbours'): 2 or 3 of
+            // the 4 pieces, never all
+            assert!(read.iter().all(|&r| r < n), "{read:?} of {n}");
+        }
+        let (pa, pb) = (dir("whole").join("series.csv"), dir(to).join("series.csv"));
+        let (a, b) = (NumericTable::read(&pa).unwrap(), NumericTable::read(&pb).unwrap());
+        assert_eq!(a.rows.len(), b.rows.len(), "resumed on {m}: the series continues where the checkpoint was");
+        let col = |name: &str| a.column(name, &pa).unwrap();
+        for (x, y) in a.rows.iter().zip(&b.rows) {
+            assert_eq!(x[col("contacts")], y[col("contacts")], "resumed on {m}, t = {}", x[0]);
+            let (u, v) = (x[col("kinetic_energy")], y[col("kinetic_energy")]);
+            assert!((u - v).abs() <= 1e-9 * u, "resumed on {m}, t = {}: kinetic energy {u} vs {v}", x[0]);
+        }
+        // the end's checkpoint is in m pieces; the 4 older ones and the stray one are gone
+        let end = read_checkpoint(&dir(to).join("checkpoint.bin")).unwrap();
+        assert_eq!(end.pieces.pieces.len(), m);
+        assert_eq!(end.pieces.particles(), n);
+        assert_eq!(names(&dir(to)), end.pieces.pieces.iter().map(|p| p.file.clone()).collect::<Vec<_>>());
+    }
+    // a missing piece is refused before any work, naming the file
+    copy("lost");
+    let lost = &index.pieces.pieces[2].file;
+    std::fs::remove_file(dir("lost").join(lost)).unwrap();
+    let err = load_resume(&dir("lost"), &rest, 0, 1).err().expect("refused").to_string();
+    assert!(err.contains(lost.as_str()) && err.contains("cannot read"), "{err}");
 }

@@ -29,12 +29,14 @@ use nalgebra::Vector3;
 const CARRIED_WIDTH: usize = 11;
 
 /// The coupled loop's state, whatever the number of processes that held it (gathered on
-/// rank 0 by [`DecomposedCoupled::state`]); any number of processes continues it.
+/// rank 0 by [`DecomposedCoupled::state`], or the index of a checkpoint in pieces with
+/// the particles of the pieces a process read, [`Self::with_pieces`]); any number of
+/// processes continues it.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct DecomposedCoupledState {
     pub dem: DecomposedState,
-    /// per particle in id order: u, grad p, beta at the last evaluation and the pull
-    /// (acceleration, damping) the substeps read, 11 values each
+    /// per particle of `dem.particles`, in their order (id order): u, grad p, beta at the
+    /// last evaluation and the pull (acceleration, damping) the substeps read, 11 values each
     pub gas_at_particles: Vec<f64>,
     /// the gas solver's own checkpoint (the same on every process)
     pub fluid: Vec<u8>,
@@ -42,6 +44,47 @@ pub struct DecomposedCoupledState {
     pub void_fraction: Vec<f64>,
     pub momentum0: Vector3<f64>,
     pub correction_impulse: Vector3<f64>,
+}
+
+/// One process's particles with the gas values they carry: its piece of a checkpoint.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct CoupledPiece {
+    pub dem: DecomposedState,
+    /// per particle of `dem.particles`, in their order, as
+    /// [`DecomposedCoupledState::gas_at_particles`]
+    pub gas_at_particles: Vec<f64>,
+}
+
+impl DecomposedCoupledState {
+    /// The state of an index (whose particles are in the pieces) with the particles of
+    /// `pieces`, merged in id order with their gas values.
+    pub fn with_pieces(mut self, pieces: Vec<CoupledPiece>) -> Result<Self, String> {
+        let mut gas: std::collections::HashMap<u32, &[f64]> = std::collections::HashMap::new();
+        for piece in &pieces {
+            let n = piece.dem.particles.len();
+            if piece.gas_at_particles.len() != n * CARRIED_WIDTH {
+                return Err(format!("{} gas values for {n} particles", piece.gas_at_particles.len() / CARRIED_WIDTH));
+            }
+            for (k, &id) in piece.dem.particles.id.iter().enumerate() {
+                gas.insert(id, &piece.gas_at_particles[k * CARRIED_WIDTH..(k + 1) * CARRIED_WIDTH]);
+            }
+        }
+        let dems: Vec<DecomposedState> = pieces.iter().map(|p| p.dem.clone()).collect();
+        let dem = if dems.is_empty() {
+            DecomposedState { particles: Default::default(), springs: vec![], ..self.dem.clone() }
+        } else {
+            DecomposedState::merge(dems)?
+        };
+        if dem.step_count != self.dem.step_count || dem.global_count != self.dem.global_count {
+            return Err(format!(
+                "pieces of step {} with {} particles for an index of step {} with {}",
+                dem.step_count, dem.global_count, self.dem.step_count, self.dem.global_count
+            ));
+        }
+        self.gas_at_particles = dem.particles.id.iter().flat_map(|id| gas[id].iter().copied()).collect();
+        self.dem = dem;
+        Ok(self)
+    }
 }
 
 pub struct DecomposedCoupled<'c, C: Communicator> {
@@ -164,38 +207,49 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         Vector3::from_column_slice(&self.dd.comm().sum(local.as_slice()))
     }
 
-    /// Everything needed to continue exactly where the loop is, on rank 0 (`None`
-    /// elsewhere; every process takes part). Call it between fluid steps.
-    pub fn state(&mut self) -> Result<Option<DecomposedCoupledState>, String> {
+    /// This process's owned particles with their gas values, and the rest of the state
+    /// with no particles in it (the index of a checkpoint in pieces; the gas is the same
+    /// on every process, and rank 0's is the one written). Every process takes part. Call
+    /// it between fluid steps.
+    pub fn state_in_pieces(&mut self) -> Result<(CoupledPiece, DecomposedCoupledState), String> {
         let carried = self.pack();
+        let dem = self.dd.state_piece();
         let p = &self.dd.dem.particles;
         let owned = self.dd.owned();
-        let mut rows: Vec<f64> = Vec::new();
-        for i in (0..p.len()).filter(|&i| owned[i]) {
-            rows.push(p.id[i] as f64);
-            rows.extend_from_slice(&carried.values[i * CARRIED_WIDTH..(i + 1) * CARRIED_WIDTH]);
-        }
+        // the piece's particles are in id order
+        let mut slots: Vec<usize> = (0..p.len()).filter(|&i| owned[i]).collect();
+        slots.sort_by_key(|&i| p.id[i]);
+        let gas_at_particles = slots
+            .iter()
+            .flat_map(|&i| carried.values[i * CARRIED_WIDTH..(i + 1) * CARRIED_WIDTH].iter().copied())
+            .collect();
         let fluid = self.fluid.checkpoint()?;
-        let dem = self.dd.state();
-        let Some(parts) = self.dd.comm().gather(crate::parallel::bytes_of(&rows)) else { return Ok(None) };
-        let all: Vec<f64> = parts.iter().flat_map(|b| crate::parallel::f64s_of(b).collect::<Vec<_>>()).collect();
-        let w = CARRIED_WIDTH + 1;
-        let mut order: Vec<usize> = (0..all.len() / w).collect();
-        order.sort_by(|&a, &b| all[a * w].total_cmp(&all[b * w]));
-        let gas_at_particles = order.iter().flat_map(|&k| all[k * w + 1..(k + 1) * w].iter().copied()).collect();
-        Ok(Some(DecomposedCoupledState {
-            dem: dem.expect("rank 0 gathers the DEM too"),
-            gas_at_particles,
+        let index = DecomposedCoupledState {
+            dem: DecomposedState { particles: Default::default(), springs: vec![], ..dem.clone() },
+            gas_at_particles: vec![],
             fluid,
             fluid_state: self.state.clone(),
             void_fraction: self.void_fraction.clone(),
             momentum0: self.momentum0,
             correction_impulse: self.correction_impulse,
-        }))
+        };
+        Ok((CoupledPiece { dem, gas_at_particles }, index))
     }
 
-    /// Continue `c` (from [`Self::state`], on any number of processes): each process takes
-    /// its slab's particles with their gas values, and every process the gas.
+    /// Everything needed to continue exactly where the loop is, on rank 0 (`None`
+    /// elsewhere; every process takes part): [`Self::state_in_pieces`] gathered. Call it
+    /// between fluid steps.
+    pub fn state(&mut self) -> Result<Option<DecomposedCoupledState>, String> {
+        let (piece, index) = self.state_in_pieces()?;
+        let bytes = bincode::serialize(&piece).expect("a piece serialises");
+        let Some(parts) = self.dd.comm().gather(bytes) else { return Ok(None) };
+        let pieces = parts.iter().map(|b| bincode::deserialize(b).expect("a piece from this build")).collect();
+        index.with_pieces(pieces).map(Some)
+    }
+
+    /// Continue `c` (from [`Self::state`], or an index with the pieces this process needs,
+    /// on any number of processes): each process takes its slab's particles with their
+    /// gas values, and every process the gas.
     pub fn restore(&mut self, c: &DecomposedCoupledState, settings: DemSettings) -> Result<(), String> {
         let n = c.dem.particles.len();
         if c.gas_at_particles.len() != n * CARRIED_WIDTH {
@@ -204,12 +258,13 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         let comm = self.dd.comm();
         let mut dd = DecomposedDem::from_state(comm, &c.dem, settings)?;
         dd.dem.collisions = self.mode.collisions();
-        // the state's particles are in id order, ids 0..n
+        // the state's particles are in id order: find each of this process's there
+        let ids = &c.dem.particles.id;
         let p = &dd.dem.particles;
         let mut values = Vec::with_capacity(p.len() * CARRIED_WIDTH);
-        for &id in &p.id {
-            let id = id as usize;
-            values.extend_from_slice(&c.gas_at_particles[id * CARRIED_WIDTH..(id + 1) * CARRIED_WIDTH]);
+        for id in &p.id {
+            let k = ids.binary_search(id).map_err(|_| format!("particle {id} is in no piece this process read"))?;
+            values.extend_from_slice(&c.gas_at_particles[k * CARRIED_WIDTH..(k + 1) * CARRIED_WIDTH]);
         }
         self.dd = dd;
         self.unpack(&Carried { width: CARRIED_WIDTH, values });

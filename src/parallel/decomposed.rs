@@ -95,7 +95,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         dem.neighbors.rebuild(&mut dem.particles, &domain);
         // the start's half step counts towards the next rebuild, as in the serial DEM
         dem.neighbors.drift = drift;
-        let mut d = Self::assemble(comm, slabs, dem, &bands, &all, Traffic::default());
+        let mut d = Self::assemble(comm, slabs, dem, &bands, &all, all.len(), Traffic::default());
         // the start's half kick gave the ghosts wrong velocities: take the owners'
         d.halo();
         Ok(d)
@@ -103,7 +103,16 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
 
     /// The decomposition around a built `dem` holding `bands` of `all`: the owned mask and
     /// the slots of the ghost messages.
-    fn assemble(comm: &'c C, slabs: Slabs, dem: Dem, bands: &Bands, all: &Particles, traffic: Traffic) -> Self {
+    /// `all` holds `global_count` particles or, when resuming from pieces, some of them.
+    fn assemble(
+        comm: &'c C,
+        slabs: Slabs,
+        dem: Dem,
+        bands: &Bands,
+        all: &Particles,
+        global_count: usize,
+        traffic: Traffic,
+    ) -> Self {
         let mut d = Self {
             dem,
             comm,
@@ -112,11 +121,11 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             send_above: vec![],
             recv_below: vec![],
             recv_above: vec![],
-            global_count: all.len(),
+            global_count,
             traffic,
         };
         let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
-        let owned_ids = IdSet::of(all.len(), ids(&bands.mine).into_iter());
+        let owned_ids = IdSet::of(global_count, ids(&bands.mine).into_iter());
         d.index(
             &owned_ids,
             &ids(&bands.to_below),
@@ -449,49 +458,65 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         Ok(Some(name))
     }
 
-    /// The whole state, on rank 0 (`None` elsewhere): every particle in id order with both
-    /// leapfrog levels, and every contact spring once (from the owner of its lower id),
-    /// so that any number of processes can continue it ([`Self::from_state`]).
-    pub fn state(&self) -> Option<DecomposedState> {
+    /// This process's part of the state: the particles it owns in id order with both
+    /// leapfrog levels, and the springs of the pairs whose lower id it owns (so that the
+    /// parts of all the processes hold every spring once). Nothing is sent.
+    pub fn state_piece(&self) -> DecomposedState {
         let p = &self.dem.particles;
         let owned = self.owned();
         let records: Vec<wire::ParticleRecord> =
             (0..p.len()).filter(|&i| owned[i]).map(|i| wire::record(p, i)).collect();
         let owned_ids = IdSet::of(self.global_count, records.iter().map(|r| r.id));
-        let springs: Vec<SpringRecord> = self
+        let mut springs: Vec<(u64, Vector3<f64>)> = self
             .dem
             .neighbors
             .springs(p)
             .into_iter()
             .filter(|(key, _)| owned_ids.contains((key >> 32) as u32))
-            .map(|(key, spring)| SpringRecord { key, spring, from_lower_owner: true })
             .collect();
-        let parts = self.comm.gather(Parcel { particles: records, springs, carried: vec![] }.encode())?;
-        let mut all = Parcel::default();
-        for b in &parts {
-            let part = Parcel::decode(b);
-            all.particles.extend(part.particles);
-            all.springs.extend(part.springs);
-        }
-        let mut springs: Vec<(u64, Vector3<f64>)> = all.springs.iter().map(|s| (s.key, s.spring)).collect();
         springs.sort_by_key(|s| s.0);
-        Some(DecomposedState {
-            particles: wire::particles_of(&all.particles).sorted_by_id(),
+        DecomposedState {
+            particles: wire::particles_of(&records).sorted_by_id(),
             springs,
+            global_count: self.global_count,
             time: self.dem.time,
             step_count: self.dem.step_count,
             rebuilds: self.traffic.rebuilds,
-        })
+        }
+    }
+
+    /// Where this process's owned particles lie along y, as [`super::pieces::span`]
+    /// gives it for the index of a checkpoint in pieces (`None` for no particles).
+    pub fn owned_y_span(&self) -> Option<(f64, f64)> {
+        let p = &self.dem.particles;
+        let owned = self.owned();
+        let domain = &self.dem.domain;
+        let ys = (0..p.len()).filter(|&i| owned[i]).map(|i| domain.wrap(p.position_next[i]).y);
+        super::pieces::span(ys, self.slabs.bounds(self.comm.rank()), self.slabs.length, self.slabs.periodic)
+    }
+
+    /// The whole state, on rank 0 (`None` elsewhere): every process's
+    /// [`Self::state_piece`] gathered and merged, so that any number of processes can
+    /// continue it ([`Self::from_state`]).
+    pub fn state(&self) -> Option<DecomposedState> {
+        let piece = bincode::serialize(&self.state_piece()).expect("a state serialises");
+        let parts = self.comm.gather(piece)?;
+        let parts = parts.iter().map(|b| bincode::deserialize(b).expect("a state from this build")).collect();
+        Some(DecomposedState::merge(parts).expect("the processes' parts of one state"))
     }
 
     /// Continue `state` (from [`Self::state`], written by any number of processes) on the
     /// processes of `comm`: each keeps the particles of its slab, takes its ghosts, and
-    /// builds its list with the springs of the state.
+    /// builds its list with the springs of the state. `state` may hold only some of the
+    /// particles ([`DecomposedState::global_count`] says how many there are): it must hold
+    /// every particle of this process's slab and of its neighbours' (the pieces
+    /// [`super::pieces::wanted`] picks).
     #[allow(clippy::too_many_arguments)]
     pub fn from_state(comm: &'c C, state: &DecomposedState, settings: DemSettings) -> Result<Self, String> {
         let DemSettings { domain, contact: params, dt, gravity, skin } = settings;
         let all = &state.particles;
-        let r_max = all.radius.iter().cloned().fold(0.0, f64::max);
+        // one list reach on every process, whichever pieces of a state each holds
+        let r_max = comm.max(&[all.radius.iter().cloned().fold(0.0, f64::max)])[0];
         let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;
         let bands = Bands::of(&slabs, comm.rank(), all.len(), |i| domain.wrap(all.position_next[i]).y);
         let local = bands.particles(all);
@@ -511,7 +536,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         dem.neighbors = list;
         dem.neighbors.rebuild_with_springs(&mut dem.particles, &domain, &state.springs);
         let traffic = Traffic { rebuilds: state.rebuilds, ..Traffic::default() };
-        Ok(Self::assemble(comm, slabs, dem, &bands, all, traffic))
+        Ok(Self::assemble(comm, slabs, dem, &bands, all, state.global_count, traffic))
     }
 
     /// Owned particles on this process.
@@ -531,9 +556,42 @@ pub struct DecomposedState {
     pub particles: Particles,
     /// every contact spring once: (key, spring seen from the lower id), sorted by key
     pub springs: Vec<(u64, Vector3<f64>)>,
+    /// particles in the run (`particles` holds them all, or one process's part of them)
+    pub global_count: usize,
     pub time: f64,
     pub step_count: u64,
     pub rebuilds: u64,
+}
+
+impl DecomposedState {
+    /// One state of the parts of several processes (or pieces of a checkpoint) taken at
+    /// the same step: their particles in id order, their springs by key.
+    pub fn merge(parts: Vec<DecomposedState>) -> Result<DecomposedState, String> {
+        let first = parts.first().ok_or("no parts to merge")?;
+        let (time, step_count, rebuilds, global_count) =
+            (first.time, first.step_count, first.rebuilds, first.global_count);
+        if let Some(p) = parts.iter().find(|p| p.step_count != step_count || p.global_count != global_count) {
+            return Err(format!(
+                "parts of different states: step {} of {} particles and step {} of {}",
+                step_count, global_count, p.step_count, p.global_count
+            ));
+        }
+        let mut records = Vec::new();
+        let mut springs = Vec::new();
+        for part in parts {
+            records.extend((0..part.particles.len()).map(|i| wire::record(&part.particles, i)));
+            springs.extend(part.springs);
+        }
+        springs.sort_by_key(|s| s.0);
+        Ok(DecomposedState {
+            particles: wire::particles_of(&records).sorted_by_id(),
+            springs,
+            global_count,
+            time,
+            step_count,
+            rebuilds,
+        })
+    }
 }
 
 /// The sums [`DecomposedDem::totals`] gives.

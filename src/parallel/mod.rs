@@ -10,6 +10,7 @@
 mod decomposed;
 #[cfg(feature = "mpi")]
 pub mod mpi;
+pub mod pieces;
 mod slabs;
 pub mod threads;
 mod wire;

@@ -4,15 +4,18 @@
 
 use super::{DryTotals, RunSummary, SERIES_COLUMNS};
 use crate::io::{self, series::Series};
-use crate::parallel::{Communicator, DecomposedDem, DecomposedState, DemSettings, Traffic};
+use crate::parallel::pieces::{self, Pieces};
+use crate::parallel::{Communicator, DecomposedDem, DecomposedState, DemSettings, Slabs, Traffic};
 use crate::scene::Scene;
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// The state of a decomposed dry run (`DIR/checkpoint.bin`, bincode, sealed, written
-/// atomically by rank 0): the scene as run, every particle and spring once, and the
-/// run's running totals. Any number of processes can continue it.
+/// The state of a decomposed dry run, written in parallel ([`crate::parallel::pieces`]):
+/// each process's particles and springs in its own piece, and the index
+/// `DIR/checkpoint.bin` (bincode, sealed, written atomically by rank 0) with the scene as
+/// run, the run's running totals and the pieces. Any number of processes can continue
+/// it; as read back for a process, `state` holds the particles of the pieces it read.
 #[derive(serde::Serialize, serde::Deserialize)]
 pub struct DecomposedCheckpoint {
     pub version: u32,
@@ -20,6 +23,7 @@ pub struct DecomposedCheckpoint {
     pub scene_source: PathBuf,
     pub scene_text: String,
     pub state: DecomposedState,
+    pub pieces: Pieces,
     /// bytes of series.csv at the checkpoint (a resumed run truncates to it)
     pub series_bytes: u64,
     pub vtk_entries: Vec<(f64, String)>,
@@ -29,8 +33,10 @@ pub struct DecomposedCheckpoint {
     pub max_relative_overlap: f64,
 }
 
-const DECOMPOSED_VERSION: u32 = 1;
-const DECOMPOSED_TAG: &[u8; 8] = b"FDDECK01";
+const DECOMPOSED_VERSION: u32 = 2;
+const DECOMPOSED_TAG: &[u8; 8] = b"FDDECK02";
+/// the tag of a process's piece (its particles and springs)
+const PIECE_TAG: &[u8; 8] = b"FDDEPC02";
 
 /// Read and check `path` as a decomposed run's checkpoint.
 pub fn read_checkpoint(path: &Path) -> anyhow::Result<DecomposedCheckpoint> {
@@ -49,13 +55,29 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<DecomposedCheckpoint> {
     Ok(c)
 }
 
-/// `foamdem run --resume DIR` of a run over processes: its checkpoint and its scene with
+/// `foamdem run --resume DIR` of a run over processes, on process `rank` of `processes`:
+/// its checkpoint with the particles of the pieces this process needs, and its scene with
 /// `overrides` (the keys a resume may change), checked before any work.
-pub fn load_resume(dir: &Path, overrides: &[String]) -> anyhow::Result<(Scene, DecomposedCheckpoint)> {
+pub fn load_resume(
+    dir: &Path,
+    overrides: &[String],
+    rank: usize,
+    processes: usize,
+) -> anyhow::Result<(Scene, DecomposedCheckpoint)> {
     super::run::check_resume_overrides(overrides)?;
-    let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
+    let mut checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
     let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
     scene.output.directory = dir.to_path_buf();
+    // only where the slabs lie matters here, not how far the ghosts reach
+    let slabs = Slabs::new(&scene.domain, processes, 0.0).map_err(anyhow::Error::msg)?;
+    let count = checkpoint.state.global_count;
+    let parts = pieces::read_for(dir, &checkpoint.pieces, PIECE_TAG, (&slabs, rank), count, |p: &DecomposedState| {
+        (p.particles.len(), p.step_count)
+    })
+    .map_err(anyhow::Error::msg)?;
+    if !parts.is_empty() {
+        checkpoint.state = DecomposedState::merge(parts).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    }
     anyhow::ensure!(
         checkpoint.state.step_count < scene.steps,
         "{}: the run is complete ({} of {} DEM steps); to go on, extend it: --set time.duration=... (or time.steps)",
@@ -251,13 +273,26 @@ pub fn run_dry<C: Communicator>(
         if step % checkpoint_every == 0 || step == scene.steps || stop {
             // every process gives its part; rank 0 writes
             let max_overlap = comm.max(&[max_overlap])[0];
-            if let Some(state) = d.state() {
+            // every process writes its own particles; then rank 0 the index naming them
+            let piece = d.state_piece();
+            let payload = bincode::serialize(&piece)?;
+            let written = pieces::write(
+                comm,
+                out,
+                piece.step_count,
+                PIECE_TAG,
+                &payload,
+                piece.particles.len(),
+                d.owned_y_span(),
+            )?;
+            if let Some(written) = written {
                 let c = DecomposedCheckpoint {
                     version: DECOMPOSED_VERSION,
                     processes: comm.size(),
                     scene_source: scene.source.clone(),
                     scene_text: scene.text.clone(),
-                    state,
+                    state: DecomposedState { particles: Default::default(), springs: vec![], ..piece },
+                    pieces: written,
                     series_bytes: series_kept,
                     vtk_entries: vtk_entries[..vtk_kept].to_vec(),
                     momentum_start: p0.into(),
@@ -267,6 +302,8 @@ pub fn run_dry<C: Communicator>(
                 };
                 let bytes = io::sealed::seal(DECOMPOSED_TAG, &bincode::serialize(&c)?);
                 io::atomic::write(&out.join("checkpoint.bin"), &bytes)?;
+                // the older checkpoints' pieces go only once the new index names its own
+                pieces::retire(out, &c.pieces)?;
             }
             if stop {
                 // nobody leaves before rank 0 has written it

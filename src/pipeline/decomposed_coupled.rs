@@ -7,27 +7,32 @@
 //! Snapshots and the in-run filtered statistics gather the particles to rank 0, which
 //! writes them as a serial run does.
 //!
-//! Checkpoints (`DIR/checkpoint.bin`, written by rank 0, sealed and atomic) hold every
-//! particle once with its gas values, the gas, the run's totals and the in-run filter
-//! accumulation: `mpirun -np M foamdem run --resume DIR` continues on any M. SIGINT or
-//! SIGTERM on any process stops every process after the fluid step, with a checkpoint.
+//! Checkpoints are written in parallel ([`crate::parallel::pieces`]): every process writes
+//! its own particles with their gas values (`DIR/checkpoint_STEP_pRANK.bin`), then rank 0
+//! the index `DIR/checkpoint.bin` with the gas, the run's totals and the in-run filter
+//! accumulation (all sealed and atomic). `mpirun -np M foamdem run --resume DIR` continues
+//! on any M, each process reading only the pieces near its slab. SIGINT or SIGTERM on any
+//! process stops every process after the fluid step, with a checkpoint.
 //!
 //! Not yet over processes, and refused before any work with the key that asks for it
 //! ([`refusal`]): the hydrodynamic torque and the fluctuating drag.
 
 use super::run::{substeps_for, Interrupted};
 use super::{coupling_drag_law, CoupledRunSummary, COUPLED_SERIES_COLUMNS};
-use crate::coupling::decomposed::{DecomposedCoupled, DecomposedCoupledState};
+use crate::coupling::decomposed::{CoupledPiece, DecomposedCoupled, DecomposedCoupledState};
 use crate::io::{self, series::Series};
 use crate::mapping::Grid;
-use crate::parallel::{Communicator, DecomposedDem, DemSettings};
+use crate::parallel::pieces::{self, Pieces};
+use crate::parallel::{Communicator, DecomposedDem, DemSettings, Slabs};
 use crate::scene::{CouplingSpec, FluidChoice, Scene};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// A coupled run over processes at a fluid-step boundary (`DIR/checkpoint.bin`, bincode,
-/// sealed): the scene as run, the loop's state, the totals.
+/// sealed): the scene as run, the loop's state, the totals, and the pieces that hold the
+/// particles. As read back for a process, `simulation` holds the particles of the pieces
+/// it read.
 #[derive(serde::Serialize, serde::Deserialize)]
 pub struct CoupledProcessesCheckpoint {
     pub version: u32,
@@ -37,12 +42,15 @@ pub struct CoupledProcessesCheckpoint {
     pub scene_text: String,
     pub completed_fluid_steps: u64,
     pub simulation: DecomposedCoupledState,
+    pub pieces: Pieces,
     pub totals: Totals,
     pub filter: Option<crate::post::Accumulated>,
 }
 
-const VERSION: u32 = 1;
-pub(super) const TAG: &[u8; 8] = b"FDCPCK01";
+const VERSION: u32 = 2;
+pub(super) const TAG: &[u8; 8] = b"FDCPCK02";
+/// the tag of a process's piece (its particles with their gas values)
+const PIECE_TAG: &[u8; 8] = b"FDCPPC02";
 
 /// What the run has accumulated so far (checkpointed, so a resumed run reports what the
 /// uninterrupted one would): the serial run's totals and what only this loop counts.
@@ -79,13 +87,23 @@ pub fn is_checkpoint(path: &Path) -> bool {
     std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut tag)).is_ok() && &tag == TAG
 }
 
-/// `mpirun ... foamdem run --resume DIR` of a coupled run over processes: its checkpoint
-/// and its scene with `overrides` (the keys a resume may change), checked before any work.
-pub fn load_resume(dir: &Path, overrides: &[String]) -> anyhow::Result<(Scene, CoupledProcessesCheckpoint)> {
+/// `mpirun ... foamdem run --resume DIR` of a coupled run over processes, on process
+/// `rank` of `processes`: its checkpoint with the particles of the pieces this process
+/// needs, and its scene with `overrides` (the keys a resume may change), checked before
+/// any work.
+pub fn load_resume(
+    dir: &Path,
+    overrides: &[String],
+    rank: usize,
+    processes: usize,
+) -> anyhow::Result<(Scene, CoupledProcessesCheckpoint)> {
     super::run::check_resume_overrides(overrides)?;
-    let checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
+    let mut checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
     let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
     scene.output.directory = dir.to_path_buf();
+    let pieces = read_pieces(dir, &checkpoint, &scene, rank, processes)?;
+    checkpoint.simulation =
+        checkpoint.simulation.with_pieces(pieces).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
     if let Some(c) = &scene.coupling {
         super::run::check_gas_state(dir, &checkpoint.simulation.fluid, &c.fluid_solver)?;
     }
@@ -97,6 +115,23 @@ pub fn load_resume(dir: &Path, overrides: &[String]) -> anyhow::Result<(Scene, C
         scene.steps
     );
     Ok((scene, checkpoint))
+}
+
+/// The pieces of `checkpoint` that process `rank` of `processes` needs, read from `dir`.
+fn read_pieces(
+    dir: &Path,
+    checkpoint: &CoupledProcessesCheckpoint,
+    scene: &Scene,
+    rank: usize,
+    processes: usize,
+) -> anyhow::Result<Vec<CoupledPiece>> {
+    // only where the slabs lie matters here, not how far the ghosts reach
+    let slabs = Slabs::new(&scene.domain, processes, 0.0).map_err(anyhow::Error::msg)?;
+    let count = checkpoint.simulation.dem.global_count;
+    pieces::read_for(dir, &checkpoint.pieces, PIECE_TAG, (&slabs, rank), count, |p: &CoupledPiece| {
+        (p.dem.particles.len(), p.dem.step_count)
+    })
+    .map_err(anyhow::Error::msg)
 }
 
 /// What a coupled scene asks for that a run over processes cannot do yet, said with the
@@ -297,9 +332,16 @@ pub fn run<C: Communicator>(
         let signal = comm.max(&[interrupt.map_or(0, |f| f.load(Ordering::Relaxed)) as f64])[0] as usize;
         if super::run::crossed(scene.output.checkpoint_interval, t_before, s.time) || last || signal != 0 {
             totals.run.wall_seconds = wall_before + start.elapsed().as_secs_f64();
-            let state = sim.state().map_err(|e| anyhow::anyhow!("checkpoint after fluid step {step}: {e}"))?;
+            let (piece, index) =
+                sim.state_in_pieces().map_err(|e| anyhow::anyhow!("checkpoint after fluid step {step}: {e}"))?;
             let path = out.join("checkpoint.bin");
-            if let Some(state) = state {
+            // every process writes its own particles; then rank 0 the index naming them
+            let owned = piece.dem.particles.len();
+            let payload = bincode::serialize(&piece)?;
+            drop(piece);
+            let written =
+                pieces::write(comm, out, index.dem.step_count, PIECE_TAG, &payload, owned, sim.dd.owned_y_span())?;
+            if let Some(written) = written {
                 totals.run.series_bytes = std::fs::metadata(&series_path)?.len();
                 let c = CoupledProcessesCheckpoint {
                     version: VERSION,
@@ -307,11 +349,14 @@ pub fn run<C: Communicator>(
                     scene_source: scene.source.clone(),
                     scene_text: scene.text.clone(),
                     completed_fluid_steps: step,
-                    simulation: state,
+                    simulation: index,
+                    pieces: written,
                     totals: totals.clone(),
                     filter: filter.clone(),
                 };
                 io::atomic::write(&path, &io::sealed::seal(TAG, &bincode::serialize(&c)?))?;
+                // the older checkpoints' pieces go only once the new index names its own
+                pieces::retire(out, &c.pieces)?;
             }
             // nobody leaves before rank 0 has written it
             comm.max(&[0.0]);

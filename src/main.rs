@@ -463,6 +463,12 @@ fn launched_processes() -> usize {
     ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE"].iter().find_map(|k| std::env::var(k).ok()?.parse().ok()).unwrap_or(1)
 }
 
+/// Whether mpirun started this process (even alone: `mpirun -np 1 foamdem bench fluid`
+/// measures the step as a run over processes takes it).
+fn under_mpirun() -> bool {
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE"].iter().any(|k| std::env::var(k).is_ok())
+}
+
 /// `mpirun -np N foamdem run SCENE`: the scene over N processes (docs/parallel.md).
 #[cfg(feature = "mpi")]
 fn run_decomposed(a: RunArgs) -> Outcome {
@@ -705,7 +711,7 @@ fn bench_command(which: BenchCommand) -> Outcome {
         BenchCommand::Filter { particles, cells, filters, threads, repeats, json } => {
             emit_debug(&bench::filter::run(particles, cells, filters, threads, repeats).map_err(Failure::input)?, json);
         }
-        BenchCommand::Fluid { cells, steps, threads, json } if launched_processes() > 1 => {
+        BenchCommand::Fluid { cells, steps, threads, json } if under_mpirun() => {
             bench_fluid_over_processes(cells, steps, threads, json)?
         }
         BenchCommand::Fluid { cells, steps, threads, json } => {

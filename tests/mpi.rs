@@ -563,19 +563,20 @@ fn the_homogeneous_suspension_over_two_to_four_processes_keeps_the_analytic_slip
 }
 
 /// `foamdem bench fluid --json` on `n` processes (1: without mpirun) of `threads` threads.
-fn bench_fluid(n: usize, threads: usize) -> serde_json::Value {
-    let args: Vec<String> = ["bench", "fluid", "--cells", "16x32x16", "--steps", "3", "--json", "--threads"]
+fn bench_fluid(n: usize, threads: usize, cells: &str) -> serde_json::Value {
+    let args: Vec<String> = ["bench", "fluid", "--cells", cells, "--steps", "3", "--json", "--threads"]
         .iter()
         .map(|s| s.to_string())
         .chain([threads.to_string()])
         .collect();
-    let out = if n == 1 { Command::new(BIN).args(&args).output().unwrap() } else { mpirun(n, &args) };
+    let out = mpirun(n, &args);
     assert!(out.status.success(), "{n} x {threads}: {}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{n} x {threads}: {e}"))
 }
 
 /// The native gas step split over 2, 3 and 4 MPI processes (and 2 of 2 threads, whose
-/// thread 0 calls MPI from a pool thread) against one process: the kinetic energy after
+/// thread 0 calls MPI from a pool thread) against one (`mpirun -np 1`, the same gas split
+/// along y on the exchanged grid): the kinetic energy after
 /// 3 steps of the decaying field, the continuity error and the mean iteration counts
 /// printed as the shortest decimal that reads back to the same double, so equal text is
 /// equal bits (docs/parallel.md, "The native gas over processes").
@@ -583,15 +584,15 @@ fn bench_fluid(n: usize, threads: usize) -> serde_json::Value {
 #[ignore = "needs MPI and --features mpi: scripts/test runs it"]
 fn the_native_gas_step_over_mpi_processes_is_the_one_process_step_bitwise() {
     require_mpi_build();
-    let alone = bench_fluid(1, 1);
+    let alone = bench_fluid(1, 1, "16x32x16");
     assert_eq!(alone["processes"], 1);
-    // 16 z-planes: 9 processes would have fewer than 2 each, and every one computes the
+    // 16 y-planes: 9 processes would have fewer than 2 each, and every one computes the
     // whole step (the same bits again)
-    let whole = bench_fluid(9, 1);
+    let (alone16, whole) = (bench_fluid(1, 1, "16x16x16"), bench_fluid(9, 1, "16x16x16"));
     assert_eq!(whole["split_over_processes"], 1, "{whole}");
-    assert_eq!(whole["kinetic_energy_ratio"], alone["kinetic_energy_ratio"]);
+    assert_eq!(whole["kinetic_energy_ratio"], alone16["kinetic_energy_ratio"]);
     for (n, threads) in [(2, 1), (3, 1), (4, 1), (2, 2)] {
-        let split = bench_fluid(n, threads);
+        let split = bench_fluid(n, threads, "16x32x16");
         assert_eq!(split["processes"], n, "{split}");
         assert_eq!(split["split_over_processes"], n, "{split}");
         for key in

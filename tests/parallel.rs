@@ -448,3 +448,96 @@ fn a_checkpoint_in_pieces_written_on_four_processes_resumes_on_six_and_on_one() 
     let err = load_resume(&dir("lost"), &rest, 0, 1).err().expect("refused").to_string();
     assert!(err.contains(lost.as_str()) && err.contains("cannot read"), "{err}");
 }
+
+/// The native gas as a run over processes has it (`SpreadNative`: split along y, the axis
+/// the DEM is cut along, on the grid with y and z exchanged), on 12 x 32 x 8 cells of a
+/// clustered gas under gravity with a mixture density and a mean pressure gradient along
+/// z, periodic and walled along y: on 2, 3 and 4 processes bitwise what it gives on one;
+/// against the plain solver on the box's own grid the same flow to round-off (the
+/// exchanged grid adds some sums in another order); its checkpoint is in the box's order
+/// (the plain solver continues it bitwise) and it continues the plain solver's.
+#[test]
+fn the_gas_split_along_y_is_one_flow_on_any_number_of_processes_and_the_plain_solvers() {
+    use foamdem::fluid::native::spread::SpreadNative;
+    use foamdem::fluid::native::{NativeSettings, NativeSolver};
+    use foamdem::fluid::{FluidInput, FluidSolver, FluidState};
+    use foamdem::mapping::Grid;
+    use nalgebra::Vector3;
+    let cells = [12, 32, 8];
+    let h = 2.5e-4;
+    let length = Vector3::new(cells[0] as f64 * h, cells[1] as f64 * h, cells[2] as f64 * h);
+    let settings = NativeSettings {
+        mixture_density: Some(30.0),
+        mean_pressure_gradient: Vector3::new(0.0, 0.0, 40.0),
+        ..NativeSettings::default()
+    };
+    let n = cells.iter().product::<usize>();
+    let mut seed = 11u64;
+    let mut rnd = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let eps: Vec<f64> = (0..n).map(|_| 0.45 + 0.54 * rnd()).collect();
+    let k: Vec<f64> = eps.iter().map(|e| 2.0e4 * (1.0 - e) / e).collect();
+    let s: Vec<Vector3<f64>> =
+        eps.iter().map(|e| Vector3::new(3.0 * (e - 0.7), 40.0 * (1.0 - e), 5.0 * (0.7 - e))).collect();
+    let input = FluidInput { void_fraction: &eps, implicit: &k, explicit: &s };
+    let flat = |st: &FluidState| -> Vec<f64> {
+        st.velocity
+            .iter()
+            .chain(&st.pressure_gradient)
+            .flat_map(|v| [v.x, v.y, v.z])
+            .chain(st.pressure.iter().copied())
+            .collect()
+    };
+    for periodic in [[true; 3], [true, false, true]] {
+        let grid = Grid::new(length, cells, periodic);
+        // the plain solver from a swirl with the void fraction's history set
+        let mut plain = NativeSolver::new(grid.clone(), settings.clone());
+        plain.set_void_fraction(&eps);
+        plain.set_face_velocity(|d, x| match d {
+            0 => 0.05 * (x.y / length.y * std::f64::consts::TAU).sin(),
+            1 if periodic[1] => 0.1 * (x.z / length.z * std::f64::consts::TAU).cos(),
+            1 => 0.0,
+            _ => 0.05 * (x.x / length.x * std::f64::consts::TAU).sin(),
+        });
+        let start = plain.checkpoint().unwrap();
+        for _ in 0..3 {
+            plain.advance(&input, 1e-4);
+        }
+        let reference = flat(&plain.state());
+        let scale = reference.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let spread = |c: &dyn Communicator| {
+            let mut g = SpreadNative::new(grid.clone(), settings.clone(), c);
+            g.restore(&start).unwrap();
+            let mut its = Vec::new();
+            for _ in 0..3 {
+                let r = g.advance(&input, 1e-4);
+                its.extend(r.pressure_iterations.iter().chain(&r.momentum_iterations).copied());
+            }
+            (flat(&g.state()), its, g.momentum(), g.checkpoint().unwrap(), g.splits())
+        };
+        let (alone, its, momentum, checkpoint, _) = spread(&Single);
+        let worst = alone.iter().zip(&reference).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        println!(
+            "walls {periodic:?}: split along y vs the plain solver: largest difference {:.2e} of {scale:.3e}",
+            worst
+        );
+        assert!(worst <= 1e-9 * scale, "{worst:.3e} against {scale:.3e}");
+        let pm = plain.momentum();
+        assert!((momentum - pm).norm() <= 1e-7 * pm.norm(), "momentum {momentum:?} vs {pm:?}");
+        // its checkpoint, in the box's order, continues in the plain solver as the same gas
+        let mut continued = NativeSolver::new(grid.clone(), settings.clone());
+        continued.restore(&checkpoint).unwrap();
+        assert!(flat(&continued.state()).iter().zip(&alone).all(|(a, b)| a.to_bits() == b.to_bits()));
+        for p in [2, 3, 4] {
+            let out = run_ranks(p, |c| spread(c as &dyn Communicator));
+            for (rank, (fields, its_r, _, _, splits)) in out.iter().enumerate() {
+                assert!(splits, "32 y-planes split over {p}");
+                assert_eq!(its_r, &its, "{p} processes, rank {rank}, walls {periodic:?}");
+                let differ = fields.iter().zip(&alone).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+                assert_eq!(differ, 0, "{p} processes, rank {rank}, walls {periodic:?}: {differ} values differ");
+            }
+        }
+    }
+}

@@ -9,7 +9,8 @@
 //! correction and the per-step sample are the serial loop's.
 //!
 //! The native gas's outer correctors and linear solvers are split over the processes in
-//! z-slabs (`fluid::native::spread`, bitwise the one-process step). foamdemFoam is driven
+//! slabs of y-planes, as the DEM is cut (`fluid::native::spread`, bitwise the same on any
+//! number of processes). foamdemFoam is driven
 //! from rank 0 (`coupling::root_fluid`). Not here yet: the optional hydrodynamic torque
 //! and fluctuating drag.
 

@@ -181,10 +181,9 @@ pub fn build<'c, C: Communicator>(
     let native = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
     let fluid: Box<dyn crate::fluid::FluidSolver + 'c> = match spec.fluid_solver {
         // every process holds the whole gas; its step is split over the processes
-        FluidChoice::Native if spreads_native(comm) => Box::new(crate::fluid::native::spread::SpreadNative::new(
-            crate::fluid::native::NativeSolver::new(grid.clone(), native),
-            comm,
-        )),
+        FluidChoice::Native if spreads_native(comm) => {
+            Box::new(crate::fluid::native::spread::SpreadNative::new(grid.clone(), native, comm))
+        }
         FluidChoice::Native => Box::new(crate::fluid::native::NativeSolver::new(grid.clone(), native)),
         // one co-simulation peer, started by rank 0, its answers broadcast
         FluidChoice::OpenFoam { .. } => Box::new(
@@ -416,10 +415,10 @@ pub fn run<C: Communicator>(
         max_continuity_error: t.max_continuity,
         mean_pressure_iterations: t.pressure_iterations as f64 / t.pressure_solves.max(1) as f64,
         fluid_solver: match &spec.fluid_solver {
-            FluidChoice::Native if spreads_native(comm) && crate::team::spreads(spec.cells[2], comm.size()) => {
+            FluidChoice::Native if spreads_native(comm) && crate::team::spreads(spec.cells[1], comm.size()) => {
                 format!("native (split over {} processes)", comm.size())
             }
-            // a grid of fewer than 2 z-planes per process, or an MPI without
+            // a grid of fewer than 2 y-planes per process, or an MPI without
             // MPI_THREAD_SERIALIZED under threads: every process computes the whole step
             FluidChoice::Native => format!("native (whole on each of {} processes)", comm.size()),
             FluidChoice::OpenFoam { transport, processes, .. } => format!(

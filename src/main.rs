@@ -500,11 +500,6 @@ fn run_decomposed(a: RunArgs) -> Outcome {
             None => (load_scene(&a.scene, &a.set)?, None),
         };
         s.check_output_directory()?;
-        if s.coupling.is_some() {
-            if let Some(why) = pipeline::decomposed_coupled::refusal(&s) {
-                return Err(Failure::Input(why));
-            }
-        }
         Ok((s, resume))
     })();
     let code = prepared.as_ref().err().map_or(0, Failure::exit_code);

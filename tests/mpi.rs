@@ -333,18 +333,33 @@ fn a_coupled_run_over_two_and_three_processes_writes_the_serial_outputs() {
     }
 }
 
+/// The optional forces over processes (the hydrodynamic torque and the fluctuating drag,
+/// which drive the particles' spin and add a random force): 2 processes write the serial
+/// run's series to round-off; without the fluctuating drag the slip is another.
 #[test]
 #[ignore = "needs MPI and --features mpi: scripts/test runs it"]
-fn a_coupled_scene_with_what_processes_cannot_do_yet_is_refused_once() {
+fn the_torque_and_the_fluctuating_drag_run_over_processes_as_in_the_serial_run() {
     require_mpi_build();
     let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("torque");
-    let out = mpirun(2, &coupled_args(&run, &["--set", "coupling.hydrodynamic_torque=true"]));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert_eq!(err.matches("coupling.hydrodynamic_torque").count(), 1, "said once, by rank 0: {err}");
-    assert!(err.contains("not supported over several processes"), "{err}");
-    assert!(!run.exists(), "nothing written");
+    let optional = [
+        "--set",
+        "coupling.hydrodynamic_torque=true",
+        "--set",
+        "coupling.fluctuating_drag={relative_intensity=0.3, correlation_time=2e-5, seed=3}",
+        "--set",
+        "time.duration_tstar=0.15",
+    ];
+    let (serial, split, plain) = (dir.path().join("serial"), dir.path().join("np2"), dir.path().join("plain"));
+    let out = Command::new(BIN).args(coupled_args(&serial, &optional)).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = mpirun(2, &coupled_args(&split, &optional));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    same_coupled_series(&serial, &split, 1e-8, "2 processes with the optional forces");
+    // the same run without them moves differently: the comparison above can fail
+    let out = mpirun(2, &coupled_args(&plain, &["--set", "time.duration_tstar=0.15"]));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let differs = std::panic::catch_unwind(|| same_coupled_series(&serial, &plain, 1e-8, "")).is_err();
+    assert!(differs, "the optional forces changed nothing the series shows");
 }
 
 /// Series rows of two runs of one scene: the same fluid steps, slips within `tolerance` of

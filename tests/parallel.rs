@@ -246,33 +246,80 @@ fn decomposed_coupled<C: Communicator>(comm: &C, s: &Scene) -> CoupledTrace {
 /// 1e-4 d off after these 4 fluid steps.
 #[test]
 fn coupled_loop_over_processes_matches_the_serial_loop() {
-    let s = coupled_box();
-    let (rows, particles, builds) = serial_coupled(&s);
+    coupled_over_processes_matches_the_serial_loop(&coupled_box(), "", 0.0);
+}
+
+/// As above with the optional forces on: the hydrodynamic torque (from the vorticity at
+/// each particle) and the fluctuating drag (an Ornstein-Uhlenbeck force drawn by particle
+/// id and substep, whose state travels with a particle that migrates), at 30% of the mean
+/// drag with a correlation time of 20 substeps, so that both move the particles well
+/// beyond the tolerances: the serial loop's spins and velocities again.
+#[test]
+fn the_torque_and_the_fluctuating_drag_over_processes_match_the_serial_loop() {
+    let mut s = coupled_box();
+    let c = s.coupling.as_mut().unwrap();
+    c.hydrodynamic_torque = true;
+    c.fluctuating_drag = Some(foamdem::drag::forces::FluctuatingDrag {
+        relative_intensity: 0.3,
+        correlation_time: 20.0 * s.dem_step,
+        seed: 5,
+    });
+    // how far the optional forces move the run, so that the tolerances below mean something
+    let plain = serial_coupled(&coupled_box()).1.unwrap();
+    let with = serial_coupled(&s).1.unwrap();
+    let speed = with.velocity.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let moved = largest_velocity_difference(&plain, &with) / speed;
+    let spun = largest_spin_difference(&plain, &with);
+    println!("the optional forces move the velocities by {moved:.3e} of the fastest, the spins by {spun:.3e} rad/s");
+    assert!(moved > 1e-6 && spun > 1e-3, "the optional forces must act: {moved:.3e}, {spun:.3e}");
+    // one process sums the momentum returned to the gas over its own slot order: here that
+    // round-off reaches the positions (an ulp of a position of 20 d is 3.6e-15 d)
+    coupled_over_processes_matches_the_serial_loop(&s, "with the torque and the fluctuating drag, ", 1e-14);
+}
+
+/// `one_process_positions`: how far (d) one process's positions may lie from the serial
+/// run's (0: bitwise).
+fn coupled_over_processes_matches_the_serial_loop(s: &Scene, what: &str, one_process_positions: f64) {
+    let (rows, particles, builds) = serial_coupled(s);
     let particles = particles.unwrap();
     assert!(builds >= 3, "{builds} list builds: the test must cross several");
     let speed = particles.velocity.iter().map(|v| v.norm()).fold(0.0, f64::max);
-    let (one_rows, one_particles, _) = decomposed_coupled(&Single, &s);
+    let spin = particles.angular_velocity.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let (one_rows, one_particles, _) = decomposed_coupled(&Single, s);
     let one_particles = one_particles.unwrap();
-    assert_eq!(largest_difference(&s, &particles, &one_particles), 0.0, "one process: positions bitwise");
+    let d1 = largest_difference(s, &particles, &one_particles);
+    assert!(d1 <= one_process_positions, "{what}one process: positions {d1:.3e} d from the serial run");
     let dv = largest_velocity_difference(&particles, &one_particles);
-    println!("one process: velocities {:.3e} of the fastest from the serial run", dv / speed);
-    assert!(dv < 1e-12 * speed, "one process: velocities {dv:.3e} m/s from the serial run");
-    close(&rows, &one_rows, "one process");
+    println!("{what}one process: velocities {:.3e} of the fastest from the serial run", dv / speed);
+    assert!(dv < 1e-12 * speed, "{what}one process: velocities {dv:.3e} m/s from the serial run");
+    let dw = largest_spin_difference(&particles, &one_particles);
+    assert!(dw <= 1e-12 * spin, "{what}one process: spins {dw:.3e} rad/s from the serial run (largest {spin:.3e})");
+    close(&rows, &one_rows, &format!("{what}one process"));
     for n in [2, 3] {
-        let out = run_ranks(n, |c| decomposed_coupled(c, &s));
+        let out = run_ranks(n, |c| decomposed_coupled(c, s));
         let (got, all, rebuilds) = &out[0];
         let all = all.as_ref().unwrap();
-        let diff = largest_difference(&s, &particles, all);
+        let diff = largest_difference(s, &particles, all);
         let dv = largest_velocity_difference(&particles, all);
+        let dw = largest_spin_difference(&particles, all);
         println!(
-            "{n} processes: {rebuilds} rebuilds, largest difference {diff:.3e} d, velocity {:.3e} of the fastest",
-            dv / speed
+            "{what}{n} processes: {rebuilds} rebuilds, largest difference {diff:.3e} d, velocity {:.3e} of the \
+             fastest, spin {:.3e} of the fastest",
+            dv / speed,
+            dw / spin.max(f64::MIN_POSITIVE)
         );
-        assert!(*rebuilds >= 3, "{n} processes: {rebuilds} rebuilds");
-        assert!(diff < 1e-10, "{n} processes: positions {diff:.3e} d from the serial run");
-        assert!(dv < 1e-9 * speed, "{n} processes: velocities {dv:.3e} m/s from the serial run");
-        close(&rows, got, &format!("{n} processes"));
+        assert!(*rebuilds >= 3, "{what}{n} processes: {rebuilds} rebuilds");
+        assert!(diff < 1e-10, "{what}{n} processes: positions {diff:.3e} d from the serial run");
+        assert!(dv < 1e-9 * speed, "{what}{n} processes: velocities {dv:.3e} m/s from the serial run");
+        assert!(dw <= 1e-9 * spin, "{what}{n} processes: spins {dw:.3e} rad/s from the serial run");
+        close(&rows, got, &format!("{what}{n} processes"));
     }
+}
+
+/// Largest |omega_a - omega_b| over particles in id order (rad/s).
+fn largest_spin_difference(a: &Particles, b: &Particles) -> f64 {
+    assert_eq!(a.id, b.id, "the same particles in id order");
+    a.angular_velocity.iter().zip(&b.angular_velocity).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max)
 }
 
 /// Largest |v_a - v_b| over particles in id order (both sorted by id) (m/s).

@@ -11,23 +11,26 @@
 //! The native gas's outer correctors and linear solvers are split over the processes in
 //! slabs of y-planes, as the DEM is cut (`fluid::native::spread`, bitwise the same on any
 //! number of processes). foamdemFoam is driven
-//! from rank 0 (`coupling::root_fluid`). Not here yet: the optional hydrodynamic torque
-//! and fluctuating drag.
+//! from rank 0 (`coupling::root_fluid`). The optional hydrodynamic torque and
+//! fluctuating drag are the serial loop's: each process computes them for its particles
+//! (the fluctuating drag's random numbers are drawn by particle id and substep, and its
+//! state travels with the particle).
 
 use super::coupled::{
     advance_gas, evaluate_block, gas_averages, particles_at, void_fraction_failure, CoupledSample, CoupledTiming,
     CouplingMode, GasAtParticles, DEFAULT_DRAG_UPDATE_INTERVAL, GAS_BLOCK,
 };
 use crate::dem::{FluidForces, GasPull};
+use crate::drag::forces::FluctuatingDrag;
 use crate::drag::{DragLaw, Fluid};
 use crate::fluid::{FluidSolver, FluidState, StepReport};
 use crate::mapping::{self, CouplingFields, Kernel, ParticleSample};
 use crate::parallel::{Carried, Communicator, DecomposedDem, DecomposedState, DemSettings};
 use nalgebra::Vector3;
 
-/// Doubles per particle that follow it through a rebuild: u, grad p, beta, and the pull
-/// (acceleration, damping).
-const CARRIED_WIDTH: usize = 11;
+/// Doubles per particle that follow it through a rebuild: u, grad p, beta, the pull
+/// (acceleration, damping), and the fluctuating drag's state (N; zero when it is off).
+const CARRIED_WIDTH: usize = 14;
 
 /// The coupled loop's state, whatever the number of processes that held it (gathered on
 /// rank 0 by [`DecomposedCoupled::state`], or the index of a checkpoint in pieces with
@@ -37,7 +40,8 @@ const CARRIED_WIDTH: usize = 11;
 pub struct DecomposedCoupledState {
     pub dem: DecomposedState,
     /// per particle of `dem.particles`, in their order (id order): u, grad p, beta at the
-    /// last evaluation and the pull (acceleration, damping) the substeps read, 11 values each
+    /// last evaluation, the pull (acceleration, damping) the substeps read and the
+    /// fluctuating drag's state, 14 values each
     pub gas_at_particles: Vec<f64>,
     /// the gas solver's own checkpoint (the same on every process)
     pub fluid: Vec<u8>,
@@ -45,6 +49,9 @@ pub struct DecomposedCoupledState {
     pub void_fraction: Vec<f64>,
     pub momentum0: Vector3<f64>,
     pub correction_impulse: Vector3<f64>,
+    /// substeps taken (the fluctuating drag's random numbers are drawn by particle id and
+    /// substep)
+    pub substep_count: u64,
 }
 
 /// One process's particles with the gas values they carry: its piece of a checkpoint.
@@ -102,6 +109,17 @@ pub struct DecomposedCoupled<'c, C: Communicator> {
     pub momentum_correction: bool,
     /// as [`super::coupled::CoupledSimulation::min_void_fraction`]
     pub min_void_fraction: f64,
+    /// as [`super::coupled::CoupledSimulation::hydrodynamic_torque`]
+    pub hydrodynamic_torque: bool,
+    /// as [`super::coupled::CoupledSimulation::fluctuating_drag`]
+    pub fluctuating_drag: Option<FluctuatingDrag>,
+    /// per slot: the fluctuating force (N), also its state (it travels with the particle)
+    fluctuation: Vec<Vector3<f64>>,
+    /// per slot: the hydrodynamic torque (N m)
+    torque: Vec<Vector3<f64>>,
+    /// cell-centred curl u of the gas (1/s), when the torque is on
+    vorticity: Vec<Vector3<f64>>,
+    substep_count: u64,
     /// per slot (owned and ghost; a ghost's values are never summed): gas velocity,
     /// pressure gradient and beta at the last evaluation, and the substeps' pull
     fluid_velocity: Vec<Vector3<f64>>,
@@ -151,6 +169,12 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             drag_update_interval: DEFAULT_DRAG_UPDATE_INTERVAL,
             momentum_correction: true,
             min_void_fraction: 0.2,
+            hydrodynamic_torque: false,
+            fluctuating_drag: None,
+            fluctuation: Vec::new(),
+            torque: Vec::new(),
+            vorticity: Vec::new(),
+            substep_count: 0,
             fluid_velocity: Vec::new(),
             pressure_gradient: Vec::new(),
             beta: Vec::new(),
@@ -233,6 +257,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             void_fraction: self.void_fraction.clone(),
             momentum0: self.momentum0,
             correction_impulse: self.correction_impulse,
+            substep_count: self.substep_count,
         };
         Ok((CoupledPiece { dem, gas_at_particles }, index))
     }
@@ -275,6 +300,10 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.gas_table_stale = true;
         self.momentum0 = c.momentum0;
         self.correction_impulse = c.correction_impulse;
+        self.substep_count = c.substep_count;
+        if self.hydrodynamic_torque {
+            self.vorticity = super::coupled::vorticity(self.fluid.grid(), &self.state.velocity);
+        }
         Ok(())
     }
 
@@ -357,8 +386,22 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         let mine: Vec<usize> = (0..p.len()).filter(|&i| owned[i]).collect();
         let position: Vec<Vector3<f64>> = mine.iter().map(|&i| p.position_next[i]).collect();
         let radius: Vec<f64> = mine.iter().map(|&i| p.radius[i]).collect();
+        // the gas receives the reaction of the fluctuating drag too, as in the serial loop:
+        // V beta slip' = V beta (v - u) - F'
+        let fluctuating = self.fluctuating_drag.is_some();
         let (beta, slip): (Vec<f64>, Vec<Vector3<f64>>) = if with_drag {
-            mine.iter().map(|&i| (self.beta[i], p.velocity[i] - self.fluid_velocity[i])).unzip()
+            mine.iter()
+                .map(|&i| {
+                    let base = p.velocity[i] - self.fluid_velocity[i];
+                    let slip = if fluctuating && self.beta[i] > 0.0 {
+                        let v = 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
+                        base - self.fluctuation.get(i).copied().unwrap_or_else(Vector3::zeros) / (v * self.beta[i])
+                    } else {
+                        base
+                    };
+                    (self.beta[i], slip)
+                })
+                .unzip()
         } else {
             (Vec::new(), Vec::new())
         };
@@ -427,6 +470,37 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.timing.interpolation_and_drag += t.elapsed().as_secs_f64();
     }
 
+    /// The optional torque and fluctuating drag at this process's particles (slot order),
+    /// as the serial loop computes them: the fluctuating force advanced from the state the
+    /// particle carries, drawn by its id and the substep; the torque from the vorticity at
+    /// its centre. A ghost's are computed too and never used (its owner's state replaces it).
+    fn optional_forces(&mut self) {
+        let p = &self.dd.dem.particles;
+        let n = p.len();
+        if let Some(fd) = self.fluctuating_drag {
+            self.fluctuation.resize(n, Vector3::zeros());
+            for i in 0..n {
+                let v = 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3);
+                let mean = v * self.beta[i] * (self.fluid_velocity[i] - p.velocity[i]).norm();
+                self.fluctuation[i] =
+                    fd.advance(self.fluctuation[i], mean, p.id[i] as u64, self.substep_count, self.dd.dem.dt);
+            }
+        }
+        if self.hydrodynamic_torque {
+            let vort = mapping::interpolate_vectors(self.fluid.grid(), &self.vorticity, &p.position_next);
+            self.torque = (0..n)
+                .map(|i| {
+                    crate::drag::forces::hydrodynamic_torque(
+                        2.0 * p.radius[i],
+                        p.angular_velocity[i],
+                        vort[i],
+                        &self.gas,
+                    )
+                })
+                .collect();
+        }
+    }
+
     /// The per-slot gas values as one carried block, and back after a rebuild.
     fn pack(&self) -> Carried {
         let mut values = Vec::with_capacity(self.beta.len() * CARRIED_WIDTH);
@@ -434,6 +508,8 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             let (u, gp, pull) = (self.fluid_velocity[i], self.pressure_gradient[i], self.gas_pull[i]);
             values.extend_from_slice(&[u.x, u.y, u.z, gp.x, gp.y, gp.z, self.beta[i]]);
             values.extend_from_slice(&[pull.acceleration.x, pull.acceleration.y, pull.acceleration.z, pull.damping]);
+            let f = self.fluctuation.get(i).copied().unwrap_or_else(Vector3::zeros);
+            values.extend_from_slice(&[f.x, f.y, f.z]);
         }
         Carried { width: CARRIED_WIDTH, values }
     }
@@ -444,6 +520,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.fluid_velocity = rows.clone().map(|r| Vector3::new(r[0], r[1], r[2])).collect();
         self.pressure_gradient = rows.clone().map(|r| Vector3::new(r[3], r[4], r[5])).collect();
         self.beta = rows.clone().map(|r| r[6]).collect();
+        self.fluctuation = rows.clone().map(|r| Vector3::new(r[11], r[12], r[13])).collect();
         // a ghost's row is zero: no pull (its state comes from its owner after the step)
         self.gas_pull = rows
             .map(|r| {
@@ -481,6 +558,10 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.state = self.fluid.state();
         self.gas_table_stale = true;
         self.timing.fluid += t1.elapsed().as_secs_f64();
+        if self.hydrodynamic_torque {
+            self.vorticity = super::coupled::vorticity(&grid, &self.state.velocity);
+        }
+        let optional = self.hydrodynamic_torque || self.fluctuating_drag.is_some();
         for k in 0..self.substeps {
             let t2 = std::time::Instant::now();
             if self.dd.rebuild_due() {
@@ -492,10 +573,20 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             if k % self.drag_update_interval == 0 {
                 self.evaluate_gas(self.dd.dem.dt);
             }
+            if optional {
+                let t = std::time::Instant::now();
+                self.optional_forces();
+                self.timing.optional_forces += t.elapsed().as_secs_f64();
+            }
             let t3 = std::time::Instant::now();
-            let forces = FluidForces { pull: &self.gas_pull, extra_force: None, torque: None };
+            let forces = FluidForces {
+                pull: &self.gas_pull,
+                extra_force: self.fluctuating_drag.map(|_| self.fluctuation.as_slice()),
+                torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
+            };
             self.dd.advance(Some(&forces));
             self.timing.dem += t3.elapsed().as_secs_f64();
+            self.substep_count += 1;
         }
         self.sample(report)
     }

@@ -13,9 +13,6 @@
 //! accumulation (all sealed and atomic). `mpirun -np M foamdem run --resume DIR` continues
 //! on any M, each process reading only the pieces near its slab. SIGINT or SIGTERM on any
 //! process stops every process after the fluid step, with a checkpoint.
-//!
-//! Not yet over processes, and refused before any work with the key that asks for it
-//! ([`refusal`]): the hydrodynamic torque and the fluctuating drag.
 
 use super::run::{substeps_for, Interrupted};
 use super::{coupling_drag_law, CoupledRunSummary, COUPLED_SERIES_COLUMNS};
@@ -134,25 +131,6 @@ fn read_pieces(
     .map_err(anyhow::Error::msg)
 }
 
-/// What a coupled scene asks for that a run over processes cannot do yet, said with the
-/// key; `None` if it can run.
-pub fn refusal(scene: &Scene) -> Option<String> {
-    let c = scene.coupling.as_ref()?;
-    let why = |key: &str, what: &str| {
-        Some(format!(
-            "{}: {key}: {what} is not supported over several processes yet (run it without mpirun; docs/parallel.md)",
-            scene.source.display()
-        ))
-    };
-    if c.hydrodynamic_torque {
-        return why("coupling.hydrodynamic_torque", "the hydrodynamic torque");
-    }
-    if c.fluctuating_drag.is_some() {
-        return why("coupling.fluctuating_drag", "the fluctuating drag");
-    }
-    None
-}
-
 /// Whether the native gas's step can be split over the processes of `comm`: its solvers'
 /// calls come from a team thread, which MPI must allow (MPI_THREAD_SERIALIZED) unless the
 /// team is the one thread that started MPI.
@@ -167,9 +145,6 @@ pub fn build<'c, C: Communicator>(
     spec: &CouplingSpec,
     comm: &'c C,
 ) -> anyhow::Result<(DecomposedCoupled<'c, C>, Grid)> {
-    if let Some(why) = refusal(scene) {
-        anyhow::bail!(why);
-    }
     let gas = scene.fluid.as_ref().expect("a coupled scene has a gas").clone();
     let all = scene.build_particles()?;
     // rho_mix = (rho_f V_gas + sum m_p) / V_box, of every particle (each process has them all here)
@@ -181,7 +156,7 @@ pub fn build<'c, C: Communicator>(
     let native = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
     let fluid: Box<dyn crate::fluid::FluidSolver + 'c> = match spec.fluid_solver {
         // every process holds the whole gas; its step is split over the processes
-        FluidChoice::Native if spreads_native(comm) => {
+        FluidChoice::Native if comm.size() > 1 && spreads_native(comm) => {
             Box::new(crate::fluid::native::spread::SpreadNative::new(grid.clone(), native, comm))
         }
         FluidChoice::Native => Box::new(crate::fluid::native::NativeSolver::new(grid.clone(), native)),
@@ -199,6 +174,8 @@ pub fn build<'c, C: Communicator>(
     sim.momentum_correction = spec.momentum_correction;
     sim.min_void_fraction = spec.min_void_fraction;
     sim.drag_update_interval = spec.drag_update_interval;
+    sim.hydrodynamic_torque = spec.hydrodynamic_torque;
+    sim.fluctuating_drag = spec.fluctuating_drag;
     Ok((sim, grid))
 }
 
@@ -415,6 +392,7 @@ pub fn run<C: Communicator>(
         max_continuity_error: t.max_continuity,
         mean_pressure_iterations: t.pressure_iterations as f64 / t.pressure_solves.max(1) as f64,
         fluid_solver: match &spec.fluid_solver {
+            FluidChoice::Native if comm.size() == 1 => "native".to_string(),
             FluidChoice::Native if spreads_native(comm) && crate::team::spreads(spec.cells[1], comm.size()) => {
                 format!("native (split over {} processes)", comm.size())
             }

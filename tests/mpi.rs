@@ -330,6 +330,25 @@ fn a_coupled_run_over_two_and_three_processes_writes_the_serial_outputs() {
             }
         }
         assert!(filled >= 3, "{filled} filled bins");
+        // the snapshots are in pieces, one per process, which `foamdem filter` reads as
+        // the serial run's: the same samples per bin
+        let piece_count = std::fs::read_dir(&run)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".fdsnap-piece"))
+            .count();
+        assert_eq!(piece_count, n * snapshots(&run), "{n} processes: a piece per process and snapshot");
+        let post = |d: &Path| {
+            let out = d.join("post");
+            let args = ["filter", &d.display().to_string(), "--filters", "3", "--from-tstar", "0", "--out"];
+            let o = Command::new(BIN).args(args).arg(&out).output().unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            NumericTable::read(&out.join("bins_3cells.csv")).unwrap()
+        };
+        let (a, b) = (post(&serial), post(&run));
+        assert_eq!(a.rows.len(), b.rows.len());
+        for (x, y) in a.rows.iter().zip(&b.rows) {
+            assert_eq!(x[c("count")], y[c("count")], "{n} processes, foamdem filter: bin at phi {}", x[0]);
+        }
     }
 }
 

@@ -588,3 +588,30 @@ fn the_gas_split_along_y_is_one_flow_on_any_number_of_processes_and_the_plain_so
         }
     }
 }
+
+/// A snapshot of a coupled run over 3 processes written in pieces (a piece per process,
+/// an index with the gas from rank 0) reads back as the gathered snapshot, bitwise: the
+/// particles merged in id order. A missing piece is refused naming its file.
+#[test]
+fn a_snapshot_in_pieces_reads_back_as_the_gathered_one() {
+    use foamdem::io::snapshot::{piece_name, Snapshot};
+    let s = coupled_box();
+    let spec = s.coupling.as_ref().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let u_t = s.fluid.as_ref().unwrap().terminal_velocity;
+    let gathered = run_ranks(3, |c| {
+        let (mut sim, _) = foamdem::pipeline::decomposed_coupled::build(&s, spec, c).unwrap();
+        sim.substeps = SUBSTEPS;
+        sim.step();
+        sim.write_snapshot_pieces(tmp.path(), "snapshot_000000", u_t).unwrap();
+        sim.snapshot(u_t)
+    });
+    let gathered = gathered[0].clone().expect("rank 0 gathers");
+    let index = tmp.path().join("snapshot_000000.fdsnap");
+    let read = Snapshot::read(&index).unwrap();
+    assert_eq!(read.position.len(), s.build_particles().unwrap().len());
+    assert!(read == gathered, "the snapshot in pieces is the gathered snapshot");
+    std::fs::remove_file(tmp.path().join(piece_name("snapshot_000000", 1))).unwrap();
+    let err = Snapshot::read(&index).unwrap_err();
+    assert!(err.contains("snapshot_000000_p0001.fdsnap-piece") && err.contains("cannot read"), "{err}");
+}

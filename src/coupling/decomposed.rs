@@ -31,6 +31,8 @@ use nalgebra::Vector3;
 /// Doubles per particle that follow it through a rebuild: u, grad p, beta, the pull
 /// (acceleration, damping), and the fluctuating drag's state (N; zero when it is off).
 const CARRIED_WIDTH: usize = 14;
+/// Doubles per particle of a snapshot's rows (`DecomposedCoupled::own_snapshot_rows`).
+const SNAPSHOT_ROW: usize = 17;
 
 /// The coupled loop's state, whatever the number of processes that held it (gathered on
 /// rank 0 by [`DecomposedCoupled::state`], or the index of a checkpoint in pieces with
@@ -311,7 +313,56 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// [`super::coupled::CoupledSimulation::snapshot`] with the particles in id order, on
     /// rank 0 (`None` elsewhere; every process takes part).
     pub fn snapshot(&self, terminal_velocity: f64) -> Option<crate::io::snapshot::Snapshot> {
-        const W: usize = 17;
+        let rows = self.own_snapshot_rows();
+        let parts = self.dd.comm().gather(crate::parallel::bytes_of(&rows))?;
+        let all: Vec<f64> = parts.iter().flat_map(|b| crate::parallel::f64s_of(b).collect::<Vec<_>>()).collect();
+        let (_, snapshot) = self.snapshot_of_rows(&all, terminal_velocity, None);
+        Some(snapshot)
+    }
+
+    /// [`Self::snapshot`] written in pieces, nothing gathered: every process writes its
+    /// particles to `dir/STEM_pRANK.fdsnap-piece`, then rank 0 the index `dir/STEM.fdsnap`
+    /// with the header, the gas and the pieces (`io::snapshot::read` merges them into the
+    /// gathered snapshot, bitwise). Every process takes part.
+    pub fn write_snapshot_pieces(
+        &self,
+        dir: &std::path::Path,
+        stem: &str,
+        terminal_velocity: f64,
+    ) -> std::io::Result<()> {
+        const W: usize = SNAPSHOT_ROW;
+        let comm = self.dd.comm();
+        let rows = self.own_snapshot_rows();
+        // the header's particle density is the lowest id's, as in the gathered snapshot
+        let lowest = rows.chunks_exact(W).map(|r| r[0]).fold(f64::INFINITY, f64::min);
+        let global_lowest = -comm.max(&[-lowest])[0];
+        let density = rows
+            .chunks_exact(W)
+            .find(|r| r[0] == global_lowest)
+            .map_or(f64::NEG_INFINITY, |r| 1.0 / (r[15] * crate::dem::particles::sphere_volume(r[16])));
+        let density = comm.max(&[density])[0];
+        let (id, piece) = self.snapshot_of_rows(&rows, terminal_velocity, density.is_finite().then_some(density));
+        let name = crate::io::snapshot::piece_name(stem, comm.rank());
+        let written = crate::io::snapshot::write_piece(&dir.join(&name), &id, &piece);
+        let failed = comm.max(&[written.is_err() as u8 as f64])[0] > 0.0;
+        written?;
+        if failed {
+            return Err(std::io::Error::other("another process could not write its snapshot piece"));
+        }
+        let Some(counts) = comm.gather((id.len() as u64).to_le_bytes().to_vec()) else { return Ok(()) };
+        let pieces: Vec<(String, usize)> = counts
+            .iter()
+            .enumerate()
+            .map(|(r, b)| {
+                (crate::io::snapshot::piece_name(stem, r), u64::from_le_bytes(b[..8].try_into().unwrap()) as usize)
+            })
+            .collect();
+        crate::io::snapshot::write_index(&dir.join(format!("{stem}.fdsnap")), &piece, &pieces)
+    }
+
+    /// Per owned particle, [`SNAPSHOT_ROW`] values: id, position, velocity (at the
+    /// positions' time), diameter, beta, u and grad p at the particle, 1/m, radius.
+    fn own_snapshot_rows(&self) -> Vec<f64> {
         let p = &self.dd.dem.particles;
         let owned = self.dd.owned();
         let mut rows: Vec<f64> = Vec::new();
@@ -327,17 +378,30 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             rows.extend_from_slice(&[u.x, u.y, u.z, gp.x, gp.y, gp.z, p.inv_mass[i]]);
             rows.push(p.radius[i]);
         }
-        let parts = self.dd.comm().gather(crate::parallel::bytes_of(&rows))?;
-        let all: Vec<f64> = parts.iter().flat_map(|b| crate::parallel::f64s_of(b).collect::<Vec<_>>()).collect();
+        rows
+    }
+
+    /// The snapshot of the particles of `all` (rows of [`Self::own_snapshot_rows`] from
+    /// any processes) in id order, with the gas, and their ids. The header's particle
+    /// density is `density`, or the lowest id's of `all`.
+    fn snapshot_of_rows(
+        &self,
+        all: &[f64],
+        terminal_velocity: f64,
+        density: Option<f64>,
+    ) -> (Vec<u32>, crate::io::snapshot::Snapshot) {
+        const W: usize = SNAPSHOT_ROW;
         let mut order: Vec<usize> = (0..all.len() / W).collect();
         order.sort_by(|&a, &b| all[a * W].total_cmp(&all[b * W]));
         let row = |k: usize| &all[order[k] * W..order[k] * W + W];
         let n = order.len();
         let v3 = |r: &[f64], o: usize| Vector3::new(r[o], r[o + 1], r[o + 2]);
         let grid = self.fluid.grid();
-        let density = (n > 0).then(|| {
-            let r = row(0);
-            1.0 / (r[15] * crate::dem::particles::sphere_volume(r[16]))
+        let density = density.or_else(|| {
+            (n > 0).then(|| {
+                let r = row(0);
+                1.0 / (r[15] * crate::dem::particles::sphere_volume(r[16]))
+            })
         });
         let snapshot = crate::io::snapshot::Snapshot {
             time: self.dd.dem.time,
@@ -364,7 +428,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             gas_velocity: self.state.velocity.clone(),
             pressure: self.state.pressure.clone(),
         };
-        Some(snapshot)
+        ((0..n).map(|k| row(k)[0] as u32).collect(), snapshot)
     }
 
     /// The name of the first non-finite particle value on any process, if one is.

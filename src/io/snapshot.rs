@@ -16,7 +16,7 @@ pub const MAGIC_V1: &[u8; 8] = b"FDSNAP01";
 /// Bytes of the NUL-padded drag-law name.
 const LAW_BYTES: usize = 32;
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Snapshot {
     pub time: f64,
     pub dims: [usize; 3],
@@ -238,10 +238,121 @@ impl Snapshot {
         super::atomic::write(path, &self.to_bytes())
     }
 
+    /// A snapshot file: one in the layout of docs/snapshots.md, or the index of a snapshot
+    /// in pieces (a run over processes) with its pieces beside it, merged in id order.
     pub fn read(path: &Path) -> Result<Self, String> {
         let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        if b.starts_with(INDEX_TAG) {
+            return read_pieces(path, &b);
+        }
         Self::from_bytes(&b).map_err(|e| format!("{}: {e}", path.display()))
     }
+
+    /// The same snapshot without its particles (the header and the gas of an index).
+    fn without_particles(&self) -> Snapshot {
+        Snapshot {
+            position: vec![],
+            velocity: vec![],
+            diameter: vec![],
+            beta: vec![],
+            gas_velocity_at_particle: vec![],
+            pressure_gradient_at_particle: vec![],
+            ..self.clone()
+        }
+    }
+}
+
+/// The tag of the index of a snapshot written in pieces (`STEM.fdsnap`, sealed bincode).
+const INDEX_TAG: &[u8; 8] = b"FDSNPX01";
+/// The tag of one process's piece (`STEM_pRANK.fdsnap-piece`, sealed bincode).
+const PIECE_TAG: &[u8; 8] = b"FDSNPC01";
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SnapshotIndex {
+    /// the header and the gas; no particles
+    snapshot: Snapshot,
+    /// each piece's file name (beside the index) and particle count, in rank order
+    pieces: Vec<(String, usize)>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SnapshotPiece {
+    /// the particles' ids, ascending
+    id: Vec<u32>,
+    /// the particles (no gas)
+    particles: Snapshot,
+}
+
+/// The file name of process `rank`'s piece of the snapshot `stem` (`snapshot_NNNNNN`).
+pub fn piece_name(stem: &str, rank: usize) -> String {
+    format!("{stem}_p{rank:04}.fdsnap-piece")
+}
+
+/// One process's part of a snapshot in pieces: its particles (`particles`, any header, no
+/// gas needed) with their ids, ascending, written atomically to `path`.
+pub fn write_piece(path: &Path, id: &[u32], particles: &Snapshot) -> std::io::Result<()> {
+    let piece = SnapshotPiece {
+        id: id.to_vec(),
+        particles: Snapshot { void_fraction: vec![], gas_velocity: vec![], pressure: vec![], ..particles.clone() },
+    };
+    let payload = bincode::serialize(&piece).map_err(std::io::Error::other)?;
+    super::atomic::write(path, &super::sealed::seal(PIECE_TAG, &payload))
+}
+
+/// The index of a snapshot in pieces: `snapshot`'s header and gas (its particles are left
+/// out) and the pieces (file names beside `path`, particle counts), written atomically
+/// once every piece is on disk.
+pub fn write_index(path: &Path, snapshot: &Snapshot, pieces: &[(String, usize)]) -> std::io::Result<()> {
+    let index = SnapshotIndex { snapshot: snapshot.without_particles(), pieces: pieces.to_vec() };
+    let payload = bincode::serialize(&index).map_err(std::io::Error::other)?;
+    super::atomic::write(path, &super::sealed::seal(INDEX_TAG, &payload))
+}
+
+/// The snapshot whose index `bytes` was read from `path`: every piece read and checked
+/// (seal, count), the particles merged in id order as a gathered snapshot has them.
+fn read_pieces(path: &Path, bytes: &[u8]) -> Result<Snapshot, String> {
+    let named = |e: String| format!("{}: {e}", path.display());
+    let payload = super::sealed::unseal(bytes, INDEX_TAG, path, "snapshot index")?;
+    let index: SnapshotIndex =
+        bincode::deserialize(payload).map_err(|e| named(format!("not a snapshot index ({e})")))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut rows: Vec<(u32, usize, usize)> = Vec::new();
+    let mut pieces = Vec::with_capacity(index.pieces.len());
+    for (k, (file, count)) in index.pieces.iter().enumerate() {
+        let piece_path = dir.join(file);
+        let b = std::fs::read(&piece_path).map_err(|e| {
+            format!("{}: cannot read this piece of the snapshot {}: {e}", piece_path.display(), path.display())
+        })?;
+        let payload = super::sealed::unseal(&b, PIECE_TAG, &piece_path, "snapshot piece")?;
+        let piece: SnapshotPiece = bincode::deserialize(payload)
+            .map_err(|e| format!("{}: not a snapshot piece ({e})", piece_path.display()))?;
+        let p = &piece.particles;
+        let n = piece.id.len();
+        let lengths = [p.position.len(), p.velocity.len(), p.diameter.len(), p.beta.len()];
+        let more = [p.gas_velocity_at_particle.len(), p.pressure_gradient_at_particle.len()];
+        if n != *count || lengths.iter().chain(&more).any(|&l| l != n) {
+            return Err(format!(
+                "{}: a piece of {n} ids and fields of {lengths:?} {more:?} values where {} names {count} particles",
+                piece_path.display(),
+                path.display()
+            ));
+        }
+        rows.extend(piece.id.iter().enumerate().map(|(i, &id)| (id, k, i)));
+        pieces.push(piece);
+    }
+    rows.sort_unstable();
+    let mut s = index.snapshot;
+    for &(_, k, i) in &rows {
+        let p = &pieces[k].particles;
+        s.position.push(p.position[i]);
+        s.velocity.push(p.velocity[i]);
+        s.diameter.push(p.diameter[i]);
+        s.beta.push(p.beta[i]);
+        s.gas_velocity_at_particle.push(p.gas_velocity_at_particle[i]);
+        s.pressure_gradient_at_particle.push(p.pressure_gradient_at_particle[i]);
+    }
+    s.check_finite().map_err(named)?;
+    Ok(s)
 }
 
 /// Sequential little-endian reads (lengths checked by the caller).

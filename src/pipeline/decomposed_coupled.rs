@@ -4,8 +4,9 @@
 //! `coupling::root_fluid`): the serial run's series.csv, VTK files and summary, written by
 //! rank 0, whatever the number of processes.
 //!
-//! Snapshots and the in-run filtered statistics gather the particles to rank 0, which
-//! writes them as a serial run does.
+//! Snapshots are written in pieces (every process its particles, rank 0 an index with the
+//! gas; `io::snapshot::read` merges them). The in-run filtered statistics gather the
+//! particles to rank 0, which accumulates them as a serial run does.
 //!
 //! Checkpoints are written in parallel ([`crate::parallel::pieces`]): every process writes
 //! its own particles with their gas values (`DIR/checkpoint_STEP_pRANK.bin`), then rank 0
@@ -286,9 +287,8 @@ pub fn run<C: Communicator>(
             write_vtk(&sim, &mut totals)?;
         }
         if scene.output.snapshot_interval.is_some_and(|i| super::run::crossed(i, t_before, s.time)) {
-            if let Some(snap) = sim.snapshot(u_t) {
-                snap.write(&out.join(format!("snapshot_{:06}.fdsnap", totals.run.snapshots)))?;
-            }
+            // in pieces, one per process, and an index from rank 0: nothing gathered
+            sim.write_snapshot_pieces(out, &format!("snapshot_{:06}", totals.run.snapshots), u_t)?;
             totals.run.snapshots += 1;
         }
         if let Some((fs, interval)) = &scene.filter {

@@ -150,8 +150,7 @@ fn a_case_on_two_and_three_processors_gives_the_serial_flow() {
 }
 
 /// A decomposed foamdemFoam stopped after step 6 and restored into a new one on as many
-/// processors continues bitwise (file transport); the state is refused by a serial solver
-/// and by a solver on another processor count, with the count to use.
+/// processors continues bitwise (file transport).
 #[test]
 #[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
 fn a_decomposed_gas_state_resumes_bitwise_on_as_many_processors() {
@@ -173,11 +172,48 @@ fn a_decomposed_gas_state_resumes_bitwise_on_as_many_processors() {
     assert!(a.velocity == b.velocity, "velocities differ after the resume: {:?}", difference(&a, &b));
     assert!(a.pressure_gradient == b.pressure_gradient && a.pressure == b.pressure);
     assert_eq!(full.time(), second.time());
-    for processes in [1, 3] {
-        let mut other =
-            solver(&grid, &settings, &dir.path().join(format!("other{processes}")), Transport::File, processes);
-        let e = other.restore(&saved).unwrap_err();
-        assert!(e.contains("coupling.openfoam_processes = 2"), "{e}");
+}
+
+/// A gas state goes on on another number of processors: written on 2 and resumed on 1 and
+/// 3, written serially and resumed on 2 (the checkpoint holds the whole mesh's state, made
+/// from the processors' through decomposePar's cell and face addressing, and split again
+/// for the new processors). With every pressure solve converged the flows of 1, 2 and 3
+/// processors are one to the solver tolerance (`a_case_on_two_and_three_processors_...`),
+/// so each resumed run must end within 1e-8 of the largest velocity and pressure gradient
+/// of the uninterrupted run on the writing count; a face flux handed to the wrong face or
+/// with the wrong sign changes the next steps at O(1e-3) or more. Walled along x, periodic
+/// along the cut axis y (the processors' slabs meet across the wrap as well).
+#[test]
+#[ignore = "needs OpenFOAM (scripts/install-openfoam.sh); scripts/test runs it with --ignored"]
+fn a_gas_state_resumes_on_another_number_of_processors() {
+    installed();
+    let dir = tempfile::tempdir().unwrap();
+    let h = 3.33 * D;
+    let grid = Grid::new(Vector3::new(6.0 * h, 12.0 * h, 6.0 * h), [6, 12, 6], [false, true, true]);
+    let settings = NativeSettings {
+        gravity: Vector3::zeros(),
+        pressure_relative_tolerance: 0.0,
+        pressure_tolerance: 1e-12,
+        ..Default::default()
+    };
+    let case = |name: &str| dir.path().join(name);
+    for written in [2, 1] {
+        let mut full = solver(&grid, &settings, &case(&format!("full{written}")), Transport::Shm, written);
+        run(&mut full, &grid, 0..10);
+        let mut first = solver(&grid, &settings, &case(&format!("first{written}")), Transport::Shm, written);
+        run(&mut first, &grid, 0..6);
+        let saved = first.checkpoint().unwrap();
+        drop(first);
+        let others: &[usize] = if written == 2 { &[1, 3] } else { &[2] };
+        for &m in others {
+            let mut other = solver(&grid, &settings, &case(&format!("from{written}on{m}")), Transport::Shm, m);
+            other.restore(&saved).unwrap();
+            run(&mut other, &grid, 6..10);
+            let (du, dg) = difference(&full.state(), &other.state());
+            println!("written on {written}, resumed on {m}: u {du:.2e}, grad p {dg:.2e} from the uninterrupted run");
+            assert!(du < 1e-8 && dg < 1e-8, "written on {written}, resumed on {m}: u {du:.3e}, grad p {dg:.3e}");
+            assert_eq!(other.time(), full.time());
+        }
     }
 }
 
@@ -226,31 +262,13 @@ fn a_coupled_run_with_openfoam_on_two_processors_follows_the_serial_run() {
     let scale = slips[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
     println!("slip histories on 1 and 2 OpenFOAM processors differ by {worst:.2e} (largest slip {scale:.3})");
     assert!(worst < 1e-6 * scale, "slip histories differ by {worst:.3e}");
-    // its final checkpoint resumes on 2 processors only, refused otherwise before any work
+    // its final checkpoint resumes on another processor count (here 3)
     let p2 = dir.path().join("p2");
     let longer = "time.duration_tstar=0.35".to_string();
-    for (processes, written) in [(1, 2), (3, 2)] {
-        let e = foamdem::pipeline::ResumePlan::load(
-            &p2,
-            &[longer.clone(), format!("coupling.openfoam_processes={processes}")],
-        )
-        .err()
-        .expect("a resume on another processor count must be refused")
-        .to_string();
-        assert!(e.contains(&format!("resume it with coupling.openfoam_processes = {written}")), "{e}");
-    }
-    let e = foamdem::pipeline::ResumePlan::load(
-        &dir.path().join("p1"),
-        &[longer.clone(), "coupling.openfoam_processes=2".into()],
-    )
-    .err()
-    .expect("a serial foamdemFoam's state cannot be decomposed")
-    .to_string();
-    assert!(e.contains("a serial foamdemFoam") && e.contains("coupling.openfoam_processes = 1"), "{e}");
     let rows = |d: &Path| std::fs::read_to_string(d.join("series.csv")).unwrap().lines().count();
     let before = rows(&p2);
-    foamdem::pipeline::resume(&p2, &[longer], &Default::default()).unwrap();
-    assert!(rows(&p2) > before, "the resumed run on 2 processors went on");
+    foamdem::pipeline::resume(&p2, &[longer, "coupling.openfoam_processes=3".into()], &Default::default()).unwrap();
+    assert!(rows(&p2) > before, "the resumed run on 3 processors went on");
 }
 
 /// The pids of the foamdemFoam processors whose case is `case` (scanning /proc: mpirun

@@ -267,10 +267,10 @@ impl ResumePlan {
     }
 }
 
-/// Whether the checkpoint's gas state can go on in the solver `choice`: foamdemFoam's
-/// state is per processor once decomposed, so a resume runs it on as many processors as
-/// wrote it, and the native solver's (or a serial foamdemFoam's) state goes on in a
-/// serial foamdemFoam only; the native solver cannot take foamdemFoam's.
+/// Whether the checkpoint's gas state can go on in the solver `choice`: foamdemFoam's on
+/// any number of processors (`fluid::openfoam::resumes_on` says which cannot), the native
+/// solver's in the native solver or a serial foamdemFoam; the native solver cannot take
+/// foamdemFoam's.
 pub(super) fn check_gas_state(dir: &Path, gas: &[u8], choice: &crate::scene::FluidChoice) -> anyhow::Result<()> {
     let crate::scene::FluidChoice::OpenFoam { processes, .. } = choice else {
         if crate::fluid::openfoam::is_openfoam_gas_state(gas) {
@@ -282,21 +282,8 @@ pub(super) fn check_gas_state(dir: &Path, gas: &[u8], choice: &crate::scene::Flu
         }
         return Ok(());
     };
-    let by = crate::fluid::openfoam::gas_state_processes(gas);
-    let written = by.unwrap_or(1);
-    if written != *processes {
-        anyhow::bail!(
-            "{}: the checkpoint's gas state was written by {}; resume it with coupling.openfoam_processes = {written} \
-             (the run asks for {processes})",
-            dir.join("checkpoint.bin").display(),
-            match by {
-                None => "the native solver".to_string(),
-                Some(1) => "a serial foamdemFoam".to_string(),
-                Some(p) => format!("foamdemFoam on {p} processors"),
-            }
-        );
-    }
-    Ok(())
+    crate::fluid::openfoam::resumes_on(gas, *processes)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("checkpoint.bin").display()))
 }
 
 /// A run folder's checkpoint with its scene (and `overrides` of the keys a resume may

@@ -194,9 +194,34 @@ pub fn decompose(dir: &Path, project_dir: &Path, grid: &Grid, processes: usize) 
     Ok(pieces)
 }
 
+/// Every processor's faceProcAddressing after [`decompose`]: for each of its local faces
+/// (internal, then each patch's, processor patches included), the whole mesh's face + 1,
+/// negative where the local face points the other way.
+pub fn face_addressing(dir: &Path, processes: usize, faces: usize) -> Result<Vec<Vec<i64>>, String> {
+    (0..processes)
+        .map(|p| {
+            let file = dir.join(format!("processor{p}/constant/polyMesh/faceProcAddressing"));
+            let bytes = std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let list = read_signed_label_list(&bytes).map_err(|e| format!("{}: {e}", file.display()))?;
+            if let Some(a) = list.iter().find(|&&a| a == 0 || a.unsigned_abs() as usize > faces) {
+                return Err(format!("{}: face {a} is not +-(1..={faces})", file.display()));
+            }
+            Ok(list)
+        })
+        .collect()
+}
+
 /// An OpenFOAM labelList file (FoamFile header, then `N (a b c ...)`), ascii or binary
 /// with 32-bit labels, as `writeFormat` made it.
 pub fn read_label_list(bytes: &[u8]) -> Result<Vec<usize>, String> {
+    read_signed_label_list(bytes)?
+        .into_iter()
+        .map(|v| usize::try_from(v).map_err(|_| format!("negative label {v}")))
+        .collect()
+}
+
+/// [`read_label_list`] of labels that may be negative.
+pub fn read_signed_label_list(bytes: &[u8]) -> Result<Vec<i64>, String> {
     let text_end = bytes.len().min(4096);
     let head = String::from_utf8_lossy(&bytes[..text_end]);
     let start = head.find("FoamFile").ok_or("no FoamFile header")?;
@@ -237,8 +262,7 @@ pub fn read_label_list(bytes: &[u8]) -> Result<Vec<usize>, String> {
     if binary {
         let body = bytes.get(at..at + 4 * count).ok_or(format!("{count} labels announced, the file is shorter"))?;
         for c in body.chunks_exact(4) {
-            let v = i32::from_le_bytes(c.try_into().expect("4 bytes"));
-            out.push(usize::try_from(v).map_err(|_| format!("negative label {v}"))?);
+            out.push(i64::from(i32::from_le_bytes(c.try_into().expect("4 bytes"))));
         }
         at += 4 * count;
         if bytes.get(at) != Some(&b')') {

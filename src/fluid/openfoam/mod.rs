@@ -16,6 +16,7 @@
 
 pub mod case;
 pub mod exchange;
+mod state_map;
 pub mod wire;
 
 use super::native::{NativeCheckpoint, NativeSettings};
@@ -74,12 +75,16 @@ pub fn find_installation() -> Result<Installation, String> {
 
 /// The first bytes of an OpenFOAM solver's checkpoint (then its bincode).
 const CHECKPOINT_TAG: &[u8; 8] = b"FDOFCK01";
-/// The same for a solver run over processors: one piece of foamdemFoam's state per processor.
-const PARALLEL_CHECKPOINT_TAG: &[u8; 8] = b"FDOFPK01";
+/// The same for a solver run over processors: one piece of foamdemFoam's state per
+/// processor (version 1: no whole-mesh state, so it resumes on as many processors only).
+const PARALLEL_CHECKPOINT_TAG_V1: &[u8; 8] = b"FDOFPK01";
+/// Version 2: the pieces and the whole mesh's state made from them.
+const PARALLEL_CHECKPOINT_TAG: &[u8; 8] = b"FDOFPK02";
 
 /// [`OpenFoamCheckpoint`] of a decomposed case: each processor's "checkpoint" layout, in
-/// processor order. It resumes on as many processors (the decomposition is a function of
-/// the grid and that count).
+/// processor order, which resumes bitwise on as many processors (the decomposition is a
+/// function of the grid and that count), and in version 2 the whole mesh's layout made
+/// from them through decomposePar's addressing, which resumes on any number.
 #[derive(serde::Serialize, serde::Deserialize)]
 struct ParallelCheckpoint {
     time: f64,
@@ -88,6 +93,21 @@ struct ParallelCheckpoint {
     eps: Vec<f64>,
     pieces: Vec<Vec<f64>>,
 }
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ParallelCheckpointV2 {
+    time: f64,
+    steps: u64,
+    previous_step: Option<f64>,
+    eps: Vec<f64>,
+    pieces: Vec<Vec<f64>>,
+    /// the serial "checkpoint" layout of the whole mesh
+    whole: Vec<f64>,
+}
+
+/// Above this disagreement (relative to the largest face flux) between the two
+/// processors holding a face of their common patch, the addressing is taken for broken.
+const SIDE_MISMATCH_LIMIT: f64 = 1e-8;
 
 /// The gas of an OpenFOAM-coupled run in foamdem's checkpoint: foamdem's view of the solver
 /// and foamdemFoam's complete time-level state (openfoam-case/solver/checkpoint.H), so a
@@ -107,10 +127,13 @@ struct OpenFoamCheckpoint {
 /// face count, three levels of eps and U, p, three levels of the face flux. A block mesh
 /// stores (n_a + 1) faces per line of cells along each axis a, periodic or walled.
 pub fn checkpoint_values(grid: &Grid) -> usize {
+    4 + 13 * grid.n_cells() + 3 * whole_faces(grid)
+}
+
+/// The faces foamdemFoam stores for the block mesh of `grid`: internal and boundary.
+fn whole_faces(grid: &Grid) -> usize {
     let [nx, ny, nz] = grid.dims;
-    let n = nx * ny * nz;
-    let faces = 3 * n + ny * nz + nx * nz + nx * ny;
-    4 + 13 * n + 3 * faces
+    3 * nx * ny * nz + ny * nz + nx * nz + nx * ny
 }
 
 #[derive(Clone, Debug)]
@@ -176,6 +199,8 @@ pub struct OpenFoamSolver {
     exchanges: Vec<Box<dyn Exchange>>,
     /// per processor, the whole grid's cell of each local cell (None: serial)
     pieces: Option<Vec<Vec<usize>>>,
+    /// per processor, the whole mesh's face of each local face (+1, negative if flipped)
+    face_addressing: Option<Vec<Vec<i64>>>,
     /// the shared-memory folder of a parallel run, removed with the solver
     shm_folder: Option<PathBuf>,
     log: PathBuf,
@@ -334,6 +359,10 @@ impl OpenFoamSolver {
         } else {
             None
         };
+        let face_addressing = match &pieces {
+            Some(_) => Some(case::face_addressing(case_dir, o.processes, whole_faces(&grid))?),
+            None => None,
+        };
         let shm_base = || {
             let base = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { case_dir.clone() };
             base.join(format!("foamdem-{}-{:x}.shm", std::process::id(), fastrand_suffix(case_dir)))
@@ -458,6 +487,7 @@ impl OpenFoamSolver {
             buf: Vec::new(),
             reply: Message::new(Kind::Stop, 0, 0, "", Vec::new()),
             reply_pieces: Vec::new(),
+            face_addressing,
         })
     }
 
@@ -709,19 +739,32 @@ impl FluidSolver for OpenFoamSolver {
     /// Either solver's gas state: foamdemFoam's own checkpoint (the run continues bitwise)
     /// or the native solver's (the run continues from the same gas state in foamdemFoam).
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
-        if let Some(body) = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG.as_slice()) {
+        resumes_on(bytes, self.processes())?;
+        if let Some(body) = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG_V1.as_slice()) {
             return self.restore_parallel(body);
         }
-        if self.pieces.is_some() {
-            return Err(format!(
-                "this gas state was written by {}; a run with coupling.openfoam_processes = {} resumes only \
-                 its own (resume with coupling.openfoam_processes = 1)",
-                if bytes.starts_with(CHECKPOINT_TAG.as_slice()) { "a serial foamdemFoam" } else { "the native solver" },
-                self.processes()
-            ));
+        if let Some(body) = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG.as_slice()) {
+            let ck: ParallelCheckpointV2 =
+                bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state (processors): {e}"))?;
+            let own = OpenFoamCheckpoint {
+                time: ck.time,
+                steps: ck.steps,
+                previous_step: ck.previous_step,
+                eps: ck.eps,
+                foam: ck.whole,
+            };
+            // on as many processors: their own pieces, bitwise
+            if ck.pieces.len() == self.processes() {
+                return self.restore_pieces(own, Some(ck.pieces));
+            }
+            return self.restore_whole(own);
         }
         match bytes.strip_prefix(CHECKPOINT_TAG.as_slice()) {
-            Some(body) => self.restore_own(body),
+            Some(body) => {
+                let ck: OpenFoamCheckpoint =
+                    bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
+                self.restore_whole(ck)
+            }
             None => self.restore_native(bytes),
         }
     }
@@ -737,7 +780,34 @@ impl FluidSolver for OpenFoamSolver {
 
 /// Is `bytes` (a gas state from [`FluidSolver::checkpoint`]) an OpenFOAM solver's?
 pub fn is_openfoam_gas_state(bytes: &[u8]) -> bool {
-    bytes.starts_with(CHECKPOINT_TAG.as_slice()) || bytes.starts_with(PARALLEL_CHECKPOINT_TAG.as_slice())
+    bytes.starts_with(CHECKPOINT_TAG.as_slice())
+        || bytes.starts_with(PARALLEL_CHECKPOINT_TAG.as_slice())
+        || bytes.starts_with(PARALLEL_CHECKPOINT_TAG_V1.as_slice())
+}
+
+/// Whether a gas state `bytes` (a checkpoint's) can go on in foamdemFoam on `processes`
+/// processors, and why not: foamdemFoam's own goes on in any number (a decomposed one
+/// through the whole mesh's state it holds, bitwise on as many processors), except a
+/// version-1 decomposed one (no whole-mesh state: as many processors only); the native
+/// solver's goes on in a serial foamdemFoam only (its staggered load is not decomposed).
+pub fn resumes_on(bytes: &[u8], processes: usize) -> Result<(), String> {
+    let written = gas_state_processes(bytes);
+    let fits = match written {
+        None => processes == 1,
+        Some(w) if bytes.starts_with(PARALLEL_CHECKPOINT_TAG_V1.as_slice()) => w == processes,
+        Some(_) => true,
+    };
+    if fits {
+        return Ok(());
+    }
+    let w = written.unwrap_or(1);
+    Err(format!(
+        "the gas state was written by {}; resume it with coupling.openfoam_processes = {w} (the run asks for {processes})",
+        match written {
+            None => "the native solver, whose state goes on in a serial foamdemFoam only".to_string(),
+            Some(p) => format!("foamdemFoam on {p} processors (an older checkpoint that resumes on as many only)"),
+        }
+    ))
 }
 
 /// On how many processors foamdemFoam wrote a gas state (None: not foamdemFoam's).
@@ -745,7 +815,11 @@ pub fn gas_state_processes(bytes: &[u8]) -> Option<usize> {
     if bytes.starts_with(CHECKPOINT_TAG.as_slice()) {
         return Some(1);
     }
-    let body = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG.as_slice())?;
+    if let Some(body) = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG.as_slice()) {
+        let ck: ParallelCheckpointV2 = bincode::deserialize(body).ok()?;
+        return Some(ck.pieces.len());
+    }
+    let body = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG_V1.as_slice())?;
     let ck: ParallelCheckpoint = bincode::deserialize(body).ok()?;
     Some(ck.pieces.len())
 }
@@ -767,36 +841,66 @@ impl OpenFoamSolver {
                 ));
             }
         }
-        let ck = ParallelCheckpoint {
+        let (cells, faces) =
+            (self.pieces.as_ref().expect("decomposed"), self.face_addressing.as_ref().expect("decomposed"));
+        let (whole, mismatch) = state_map::whole(&pieces, cells, faces, self.grid.n_cells(), whole_faces(&self.grid))?;
+        if mismatch > SIDE_MISMATCH_LIMIT {
+            return Err(format!(
+                "the processors' face fluxes on their common patches disagree by {mismatch:.2e} of the largest: \
+                 the decomposition's face addressing does not fit their states"
+            ));
+        }
+        let ck = ParallelCheckpointV2 {
             time: self.time,
             steps: self.steps,
             previous_step: self.previous_step,
             eps: self.eps.clone(),
             pieces,
+            whole,
         };
         let mut bytes = PARALLEL_CHECKPOINT_TAG.to_vec();
         bytes.extend(bincode::serialize(&ck).map_err(|e| e.to_string())?);
         Ok(bytes)
     }
 
-    fn restore_parallel(&mut self, body: &[u8]) -> Result<(), String> {
-        let ck: ParallelCheckpoint =
-            bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state (processors): {e}"))?;
-        if self.pieces.is_none() || ck.pieces.len() != self.processes() {
-            return Err(format!(
-                "this gas state was written by foamdemFoam on {} processors; resume with \
-                 coupling.openfoam_processes = {} (it is {})",
-                ck.pieces.len(),
-                ck.pieces.len(),
-                self.processes()
-            ));
+    /// A whole mesh's state, into the serial solver or split over this solver's processors.
+    fn restore_whole(&mut self, ck: OpenFoamCheckpoint) -> Result<(), String> {
+        if self.pieces.is_none() {
+            return self.restore_own(ck);
         }
+        let n = self.grid.n_cells();
+        let (cells, faces) =
+            (self.pieces.as_ref().expect("decomposed"), self.face_addressing.as_ref().expect("decomposed"));
+        let pieces = cells
+            .iter()
+            .zip(faces)
+            .map(|(c, f)| state_map::split(&ck.foam, c, f, n))
+            .collect::<Result<Vec<_>, String>>()?;
+        self.restore_pieces(ck, Some(pieces))
+    }
+
+    /// Each processor's own "checkpoint" layout, loaded.
+    fn restore_pieces(&mut self, ck: OpenFoamCheckpoint, pieces: Option<Vec<Vec<f64>>>) -> Result<(), String> {
         if ck.eps.len() != self.grid.n_cells() {
             return Err(format!("OpenFOAM gas state of {} cells, the grid has {}", ck.eps.len(), self.grid.n_cells()));
         }
         let m = Message::new(Kind::Load, ck.steps, self.grid.n_cells(), "checkpoint", vec![]);
-        self.round_trip_pieces(&m, Some(ck.pieces))?;
+        self.round_trip_pieces(&m, pieces)?;
         self.loaded(ck.steps, ck.time, ck.previous_step, ck.eps)
+    }
+
+    /// A version-1 decomposed state (its pieces only), on as many processors.
+    fn restore_parallel(&mut self, body: &[u8]) -> Result<(), String> {
+        let ck: ParallelCheckpoint =
+            bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state (processors): {e}"))?;
+        let own = OpenFoamCheckpoint {
+            time: ck.time,
+            steps: ck.steps,
+            previous_step: ck.previous_step,
+            eps: ck.eps,
+            foam: vec![],
+        };
+        self.restore_pieces(own, Some(ck.pieces))
     }
 
     /// After a load: the state it answered with, and foamdem's view of the solver.
@@ -809,8 +913,7 @@ impl OpenFoamSolver {
         Ok(())
     }
 
-    fn restore_own(&mut self, body: &[u8]) -> Result<(), String> {
-        let ck: OpenFoamCheckpoint = bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
+    fn restore_own(&mut self, ck: OpenFoamCheckpoint) -> Result<(), String> {
         let n = self.grid.n_cells();
         if ck.eps.len() != n || ck.foam.len() != checkpoint_values(&self.grid) {
             return Err(format!(

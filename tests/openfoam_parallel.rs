@@ -73,7 +73,7 @@ fn difference(a: &FluidState, b: &FluidState) -> (f64, f64) {
     )
 }
 
-fn run(of: &mut OpenFoamSolver, grid: &Grid, steps: std::ops::Range<u64>) {
+fn run(of: &mut dyn FluidSolver, grid: &Grid, steps: std::ops::Range<u64>) {
     for step in steps {
         let (eps, k, s) = clustered(grid, step);
         if step == 0 {
@@ -215,6 +215,22 @@ fn a_gas_state_resumes_on_another_number_of_processors() {
             assert_eq!(other.time(), full.time());
         }
     }
+    // the native solver's state: into a serial foamdemFoam (its staggered load), and into
+    // one on 2 processors (a serial one loads it and its whole-mesh state is split): the
+    // same flow 4 steps later
+    let mut native = foamdem::fluid::native::NativeSolver::new(grid.clone(), settings.clone());
+    run(&mut native, &grid, 0..6);
+    let saved = native.checkpoint().unwrap();
+    let mut states = vec![];
+    for m in [1, 2] {
+        let mut of = solver(&grid, &settings, &case(&format!("native_on{m}")), Transport::Shm, m);
+        of.restore(&saved).unwrap();
+        run(&mut of, &grid, 6..10);
+        states.push(of.state());
+    }
+    let (du, dg) = difference(&states[0], &states[1]);
+    println!("a native state continued on 2 processors: u {du:.2e}, grad p {dg:.2e} from the serial foamdemFoam");
+    assert!(du < 1e-8 && dg < 1e-8, "native on 2: u {du:.3e}, grad p {dg:.3e}");
 }
 
 /// The default coupled box (14,105 particles, four-way, cells of 6.66 d) for 0.3 t* with

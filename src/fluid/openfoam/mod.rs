@@ -201,6 +201,9 @@ pub struct OpenFoamSolver {
     pieces: Option<Vec<Vec<usize>>>,
     /// per processor, the whole mesh's face of each local face (+1, negative if flipped)
     face_addressing: Option<Vec<Vec<i64>>>,
+    /// the options it was started with (a decomposed solver starts a serial one beside
+    /// it to load a native state)
+    options: OpenFoamOptions,
     /// the shared-memory folder of a parallel run, removed with the solver
     shm_folder: Option<PathBuf>,
     log: PathBuf,
@@ -488,6 +491,7 @@ impl OpenFoamSolver {
             reply: Message::new(Kind::Stop, 0, 0, "", Vec::new()),
             reply_pieces: Vec::new(),
             face_addressing,
+            options: o.clone(),
         })
     }
 
@@ -765,6 +769,7 @@ impl FluidSolver for OpenFoamSolver {
                     bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
                 self.restore_whole(ck)
             }
+            None if self.pieces.is_some() => self.restore_native_decomposed(bytes),
             None => self.restore_native(bytes),
         }
     }
@@ -789,13 +794,12 @@ pub fn is_openfoam_gas_state(bytes: &[u8]) -> bool {
 /// processors, and why not: foamdemFoam's own goes on in any number (a decomposed one
 /// through the whole mesh's state it holds, bitwise on as many processors), except a
 /// version-1 decomposed one (no whole-mesh state: as many processors only); the native
-/// solver's goes on in a serial foamdemFoam only (its staggered load is not decomposed).
+/// solver's goes on in any number (a decomposed solver has a serial one load it first).
 pub fn resumes_on(bytes: &[u8], processes: usize) -> Result<(), String> {
     let written = gas_state_processes(bytes);
     let fits = match written {
-        None => processes == 1,
         Some(w) if bytes.starts_with(PARALLEL_CHECKPOINT_TAG_V1.as_slice()) => w == processes,
-        Some(_) => true,
+        _ => true,
     };
     if fits {
         return Ok(());
@@ -803,10 +807,7 @@ pub fn resumes_on(bytes: &[u8], processes: usize) -> Result<(), String> {
     let w = written.unwrap_or(1);
     Err(format!(
         "the gas state was written by {}; resume it with coupling.openfoam_processes = {w} (the run asks for {processes})",
-        match written {
-            None => "the native solver, whose state goes on in a serial foamdemFoam only".to_string(),
-            Some(p) => format!("foamdemFoam on {p} processors (an older checkpoint that resumes on as many only)"),
-        }
+        format_args!("foamdemFoam on {w} processors (an older checkpoint that resumes on as many only)")
     ))
 }
 
@@ -887,6 +888,27 @@ impl OpenFoamSolver {
         let m = Message::new(Kind::Load, ck.steps, self.grid.n_cells(), "checkpoint", vec![]);
         self.round_trip_pieces(&m, pieces)?;
         self.loaded(ck.steps, ck.time, ck.previous_step, ck.eps)
+    }
+
+    /// The native solver's state into a decomposed foamdemFoam: a serial foamdemFoam started
+    /// beside it (in CASE/serial-load) loads it in the staggered layout and saves it in
+    /// the whole mesh's "checkpoint" layout, which is split for the processors. The same
+    /// state a serial foamdemFoam would continue from.
+    fn restore_native_decomposed(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let o = OpenFoamOptions {
+            processes: 1,
+            case_dir: self.options.case_dir.join("serial-load"),
+            ..self.options.clone()
+        };
+        let mut serial = OpenFoamSolver::new(self.grid.clone(), self.settings.clone(), o)
+            .map_err(|e| format!("the serial foamdemFoam that loads the native state: {e}"))?;
+        serial.restore_native(bytes)?;
+        let saved = serial.checkpoint()?;
+        drop(serial);
+        let _ = std::fs::remove_dir_all(self.options.case_dir.join("serial-load"));
+        let body = saved.strip_prefix(CHECKPOINT_TAG.as_slice()).ok_or("the serial foamdemFoam saved no checkpoint")?;
+        let ck: OpenFoamCheckpoint = bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
+        self.restore_whole(ck)
     }
 
     /// A version-1 decomposed state (its pieces only), on as many processors.

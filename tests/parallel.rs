@@ -615,3 +615,58 @@ fn a_snapshot_in_pieces_reads_back_as_the_gathered_one() {
     let err = Snapshot::read(&index).unwrap_err();
     assert!(err.contains("snapshot_000000_p0001.fdsnap-piece") && err.contains("cannot read"), "{err}");
 }
+
+/// The in-run filtered statistics over 3 processes without a gather (each filters and bins
+/// its own particles against the whole gas, rank 0 merges the bins) against the same
+/// sample from the gathered snapshot: every bin's count the same, its sums within 1e-9
+/// (the same samples added in another order: the sums of squared drag ratios, with their
+/// few large terms, move by up to 1e-11), the domain slip and the start's mean diameter
+/// and volume fraction within 1e-12. Filters of 3 cells and of 10 diameters (the
+/// latter sized by the mean diameter over every process).
+#[test]
+fn the_in_run_filter_over_processes_bins_what_the_gathered_snapshot_bins() {
+    use foamdem::post::{Accumulated, FilterSettings, FilterSize, SamplePart};
+    let s = coupled_box();
+    let spec = s.coupling.as_ref().unwrap();
+    let u_t = s.fluid.as_ref().unwrap().terminal_velocity;
+    let fs = FilterSettings {
+        filters: vec![FilterSize::Cells(3.0), FilterSize::Diameters(10.0)],
+        from_tstar: 0.0,
+        ..Default::default()
+    };
+    let out = run_ranks(3, |c| {
+        let (mut sim, _) = foamdem::pipeline::decomposed_coupled::build(&s, spec, c).unwrap();
+        sim.substeps = SUBSTEPS;
+        sim.step();
+        let (own, part, d, solid) = sim.filter_part(&fs, u_t).unwrap();
+        let parts = c.gather(bincode::serialize(&part).unwrap());
+        let merged = parts.map(|parts| {
+            let parts: Vec<SamplePart> = parts.iter().map(|b| bincode::deserialize(b).unwrap()).collect();
+            let mut a = Accumulated::start_with(&own, &fs, d, solid).unwrap();
+            a.add_parts(&own, &parts).unwrap();
+            a
+        });
+        (merged, sim.snapshot(u_t))
+    });
+    let (merged, gathered) = (out[0].0.as_ref().unwrap(), out[0].1.as_ref().unwrap());
+    let mut whole = Accumulated::start(gathered, &fs).unwrap();
+    whole.add(gathered).unwrap();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1e-300);
+    assert!(close(merged.diameter, whole.diameter) && close(merged.mean_phi, whole.mean_phi));
+    assert!(close(merged.domain_slip[0], whole.domain_slip[0]), "{:?} {:?}", merged.domain_slip, whole.domain_slip);
+    let mut filled = 0;
+    for (m, w) in merged.filters.iter().zip(&whole.filters) {
+        assert!(close(m.width, w.width));
+        let (a, b) = (&m.per_snapshot[0], &w.per_snapshot[0]);
+        assert_eq!((a.out_of_range, a.undefined), (b.out_of_range, b.undefined));
+        for (x, y) in a.bins.iter().zip(&b.bins) {
+            assert_eq!(x.count, y.count);
+            filled += (x.count > 0) as usize;
+            for (u, v) in [(x.phi, y.phi), (x.slip, y.slip), (x.force, y.force), (x.ratio_sq, y.ratio_sq)] {
+                assert!((u - v).abs() <= 1e-9 * u.abs().max(v.abs()), "bin sums {u} vs {v}");
+            }
+        }
+    }
+    println!("{filled} filled bins over the two filter sizes, each as the gathered snapshot's");
+    assert!(filled >= 6, "{filled} filled bins");
+}

@@ -330,18 +330,10 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         stem: &str,
         terminal_velocity: f64,
     ) -> std::io::Result<()> {
-        const W: usize = SNAPSHOT_ROW;
         let comm = self.dd.comm();
         let rows = self.own_snapshot_rows();
-        // the header's particle density is the lowest id's, as in the gathered snapshot
-        let lowest = rows.chunks_exact(W).map(|r| r[0]).fold(f64::INFINITY, f64::min);
-        let global_lowest = -comm.max(&[-lowest])[0];
-        let density = rows
-            .chunks_exact(W)
-            .find(|r| r[0] == global_lowest)
-            .map_or(f64::NEG_INFINITY, |r| 1.0 / (r[15] * crate::dem::particles::sphere_volume(r[16])));
-        let density = comm.max(&[density])[0];
-        let (id, piece) = self.snapshot_of_rows(&rows, terminal_velocity, density.is_finite().then_some(density));
+        let density = self.global_density(&rows);
+        let (id, piece) = self.snapshot_of_rows(&rows, terminal_velocity, density);
         let name = crate::io::snapshot::piece_name(stem, comm.rank());
         let written = crate::io::snapshot::write_piece(&dir.join(&name), &id, &piece);
         let failed = comm.max(&[written.is_err() as u8 as f64])[0] > 0.0;
@@ -358,6 +350,42 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             })
             .collect();
         crate::io::snapshot::write_index(&dir.join(format!("{stem}.fdsnap")), &piece, &pieces)
+    }
+
+    /// The particle density of the lowest id over every process (the gathered
+    /// snapshot's header has it), from this process's [`Self::own_snapshot_rows`];
+    /// `None` with no particles anywhere. Every process takes part.
+    fn global_density(&self, rows: &[f64]) -> Option<f64> {
+        const W: usize = SNAPSHOT_ROW;
+        let comm = self.dd.comm();
+        let lowest = rows.chunks_exact(W).map(|r| r[0]).fold(f64::INFINITY, f64::min);
+        let global_lowest = -comm.max(&[-lowest])[0];
+        let density = rows
+            .chunks_exact(W)
+            .find(|r| r[0] == global_lowest)
+            .map_or(f64::NEG_INFINITY, |r| 1.0 / (r[15] * crate::dem::particles::sphere_volume(r[16])));
+        let density = comm.max(&[density])[0];
+        density.is_finite().then_some(density)
+    }
+
+    /// This process's part of an in-run filtered-statistics sample, nothing gathered: its
+    /// particles with the whole gas as a snapshot (the header of the gathered one), their
+    /// filtered values binned, and over every process the particles' mean diameter (m)
+    /// and solid volume (m^3). Every process takes part.
+    pub fn filter_part(
+        &self,
+        settings: &crate::post::FilterSettings,
+        terminal_velocity: f64,
+    ) -> Result<(crate::io::snapshot::Snapshot, crate::post::SamplePart, f64, f64), String> {
+        let rows = self.own_snapshot_rows();
+        let density = self.global_density(&rows);
+        let (_, own) = self.snapshot_of_rows(&rows, terminal_velocity, density);
+        let d_sum: f64 = own.diameter.iter().sum();
+        let solid: f64 = own.diameter.iter().map(|d| std::f64::consts::PI / 6.0 * d * d * d).sum();
+        let sums = self.dd.comm().sum(&[d_sum, own.diameter.len() as f64, solid]);
+        let mean_diameter = sums[0] / sums[1].max(1.0);
+        let part = crate::post::SamplePart::of(&own, settings, mean_diameter)?;
+        Ok((own, part, mean_diameter, sums[2]))
     }
 
     /// Per owned particle, [`SNAPSHOT_ROW`] values: id, position, velocity (at the

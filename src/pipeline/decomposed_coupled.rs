@@ -5,8 +5,9 @@
 //! rank 0, whatever the number of processes.
 //!
 //! Snapshots are written in pieces (every process its particles, rank 0 an index with the
-//! gas; `io::snapshot::read` merges them). The in-run filtered statistics gather the
-//! particles to rank 0, which accumulates them as a serial run does.
+//! gas; `io::snapshot::read` merges them). For the in-run filtered statistics every
+//! process filters and bins its own particles (it holds the whole gas), and rank 0 merges
+//! the bins in rank order: no particle is gathered.
 //!
 //! Checkpoints are written in parallel ([`crate::parallel::pieces`]): every process writes
 //! its own particles with their gas values (`DIR/checkpoint_STEP_pRANK.bin`), then rank 0
@@ -295,11 +296,17 @@ pub fn run<C: Communicator>(
             if super::run::crossed(*interval, t_before, s.time) && s.time * g / u_t >= fs.from_tstar {
                 let started = Instant::now();
                 totals.filter_samples += 1;
-                if let Some(snap) = sim.snapshot(u_t) {
+                // every process filters and bins its own particles; rank 0 merges the bins
+                let (own, part, mean_diameter, solid) = sim.filter_part(fs, u_t).map_err(anyhow::Error::msg)?;
+                let part = bincode::serialize(&part)?;
+                if let Some(parts) = comm.gather(part) {
+                    let parts: Vec<crate::post::SamplePart> =
+                        parts.iter().map(|b| bincode::deserialize(b)).collect::<Result<_, _>>()?;
                     if filter.is_none() {
-                        filter = Some(crate::post::Accumulated::start(&snap, fs).map_err(anyhow::Error::msg)?);
+                        let a = crate::post::Accumulated::start_with(&own, fs, mean_diameter, solid);
+                        filter = Some(a.map_err(anyhow::Error::msg)?);
                     }
-                    filter.as_mut().expect("started").add(&snap).map_err(anyhow::Error::msg)?;
+                    filter.as_mut().expect("started").add_parts(&own, &parts).map_err(anyhow::Error::msg)?;
                 }
                 totals.filter_seconds += started.elapsed().as_secs_f64();
             }

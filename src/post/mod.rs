@@ -118,6 +118,46 @@ pub struct Accumulated {
     pub skipped_early: usize,
 }
 
+/// The drag law the filtered drag is normalised by: the settings', or the snapshot's.
+fn drag_law_name(s: &Snapshot, settings: &FilterSettings) -> Result<String, String> {
+    settings
+        .law
+        .clone()
+        .or(s.drag_law.clone())
+        .ok_or("the snapshots (format version 1) do not name their drag law: give --law".to_string())
+}
+
+/// One process's part of a sample of the in-run filtered statistics: its particles
+/// filtered (every process holds the whole gas, so each particle's filtered values are
+/// those of a gathered snapshot) and binned per filter size, and the sums the domain slip
+/// needs. Rank 0 merges the parts ([`Accumulated::add_parts`]); no particle is gathered.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct SamplePart {
+    /// per filter size of the settings, in their order
+    pub binned: Vec<Binned>,
+    pub particles: u64,
+    /// the particles' velocity component along gravity, summed (m/s)
+    pub velocity_sum: f64,
+}
+
+impl SamplePart {
+    /// The part of `s` (this process's particles with the whole gas) for the filter sizes
+    /// of `settings`, `mean_diameter` (m, over every process's particles) setting the
+    /// sizes given in diameters.
+    pub fn of(s: &Snapshot, settings: &FilterSettings, mean_diameter: f64) -> Result<Self, String> {
+        let law = law_named(&drag_law_name(s, settings)?)?;
+        let cell = s.cell.iter().product::<f64>().cbrt();
+        let (axis, _) = statistics::gravity_axis(s.gravity)?;
+        let mut binned = Vec::with_capacity(settings.filters.len());
+        for f in &settings.filters {
+            let w = f.metres(cell, mean_diameter);
+            let smp = statistics::filter_snapshot(s, &[w], law.as_ref(), settings.brute_force)?;
+            binned.push(statistics::bin_samples(&smp[0], settings.bins, settings.phi_max));
+        }
+        Ok(Self { binned, particles: s.velocity.len() as u64, velocity_sum: s.velocity.iter().map(|v| v[axis]).sum() })
+    }
+}
+
 /// The snapshot files of a run folder, in time order.
 pub fn snapshot_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
     let rd = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
@@ -136,17 +176,19 @@ pub fn snapshot_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
 impl Accumulated {
     /// An empty accumulation whose scales come from snapshot `s` (the first one used).
     pub fn start(s: &Snapshot, settings: &FilterSettings) -> Result<Self, String> {
-        let name = settings
-            .law
-            .clone()
-            .or(s.drag_law.clone())
-            .ok_or("the snapshots (format version 1) do not name their drag law: give --law".to_string())?;
+        let d = s.diameter.iter().sum::<f64>() / s.diameter.len().max(1) as f64;
+        let solid: f64 = s.diameter.iter().map(|d| std::f64::consts::PI / 6.0 * d * d * d).sum();
+        Self::start_with(s, settings, d, solid)
+    }
+
+    /// As [`Self::start`] with the particles' mean diameter (m) and solid volume (m^3)
+    /// given, not taken from `s` (whose particles may be one process's).
+    pub fn start_with(s: &Snapshot, settings: &FilterSettings, d: f64, solid: f64) -> Result<Self, String> {
+        let name = drag_law_name(s, settings)?;
         law_named(&name)?;
         let g = nalgebra::Vector3::from(s.gravity).norm();
-        let d = s.diameter.iter().sum::<f64>() / s.diameter.len().max(1) as f64;
         let cell = s.cell.iter().product::<f64>().cbrt();
         let volume = s.cell.iter().product::<f64>() * s.void_fraction.len() as f64;
-        let solid: f64 = s.diameter.iter().map(|d| std::f64::consts::PI / 6.0 * d * d * d).sum();
         Ok(Self {
             settings: settings.clone(),
             law: name,
@@ -173,6 +215,28 @@ impl Accumulated {
     /// accumulation can also come back from a checkpoint, so the lookup stays fallible.
     pub fn drag_law(&self) -> Result<Box<dyn crate::drag::DragLaw>, String> {
         law_named(&self.law)
+    }
+
+    /// One more sample made of the parts of several processes ([`SamplePart::of`], in
+    /// rank order): their bins merged in that order, the domain slip from their sums.
+    pub fn add_parts(&mut self, s: &Snapshot, parts: &[SamplePart]) -> Result<(), String> {
+        for (k, f) in self.filters.iter_mut().enumerate() {
+            let mut total = parts.first().ok_or("no parts")?.binned[k].clone();
+            for part in &parts[1..] {
+                let b = &part.binned[k];
+                total.out_of_range += b.out_of_range;
+                total.undefined += b.undefined;
+                for (t, x) in total.bins.iter_mut().zip(&b.bins) {
+                    t.merge(x);
+                }
+            }
+            f.per_snapshot.push(total);
+        }
+        let (n, v): (u64, f64) = parts.iter().fold((0, 0.0), |(n, v), p| (n + p.particles, v + p.velocity_sum));
+        self.times.push(s.time);
+        self.tstars.push(s.time * self.gravity / self.terminal_velocity);
+        self.domain_slip.push(statistics::domain_slip_of(s, v / n.max(1) as f64)?);
+        Ok(())
     }
 
     /// Filter and bin one more snapshot.

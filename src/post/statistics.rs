@@ -133,13 +133,20 @@ pub fn filter_snapshot(
 /// Domain-averaged slip along n: fluid-phase-weighted mean gas velocity minus the mean
 /// particle velocity (m/s).
 pub fn domain_slip(s: &Snapshot) -> Result<f64, String> {
+    let (axis, _) = gravity_axis(s.gravity)?;
+    let v = s.velocity.iter().map(|v| v[axis]).sum::<f64>() / s.velocity.len().max(1) as f64;
+    domain_slip_of(s, v)
+}
+
+/// [`domain_slip`] with the mean particle velocity along the gravity axis `v` (m/s) given
+/// (of particles that `s` may not all hold).
+pub fn domain_slip_of(s: &Snapshot, v: f64) -> Result<f64, String> {
     let (axis, sign) = gravity_axis(s.gravity)?;
     let (mut eu, mut e) = (0.0, 0.0);
     for (c, &eps) in s.void_fraction.iter().enumerate() {
         eu += eps * s.gas_velocity[c][axis];
         e += eps;
     }
-    let v = s.velocity.iter().map(|v| v[axis]).sum::<f64>() / s.velocity.len().max(1) as f64;
     Ok(sign * (eu / e - v))
 }
 

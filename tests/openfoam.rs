@@ -473,12 +473,11 @@ fn stopped_and_resumed_openfoam_run_equals_the_uninterrupted_one() {
         assert_eq!(ca.completed_fluid_steps, cb.completed_fluid_steps);
         assert!(ca.simulation.fluid == cb.simulation.fluid, "{t}: gas state differs bitwise");
         assert!(ca.simulation.dem.particles == cb.simulation.dem.particles, "{t}: particles differ bitwise");
-        // the native solver cannot continue from foamdemFoam's state: refused before any work
-        let refused = foamdem::pipeline::ResumePlan::load(&part_dir, &["coupling.fluid_solver=\"native\"".into()])
-            .err()
-            .expect("a native resume of an OpenFOAM checkpoint must be refused")
-            .to_string();
-        assert!(refused.contains("gas state is foamdemFoam's") && refused.contains("--fluid openfoam"), "{refused}");
+        // the checkpoint holds the gas in the native form too: the native solver may take it
+        // (tests/openfoam_parallel.rs checks the form against the native solver's own state)
+        let longer = ["coupling.fluid_solver=\"native\"".to_string(), "time.duration=0.01".to_string()];
+        let plan = foamdem::pipeline::ResumePlan::load(&part_dir, &longer);
+        assert!(plan.is_ok(), "{t}: a native resume of foamdemFoam's checkpoint: {:?}", plan.err());
     }
 }
 

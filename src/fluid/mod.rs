@@ -1,5 +1,5 @@
-//! The gas phase: the `FluidSolver` seam and its native implementation (`native/`).
-//! The OpenFOAM co-simulation will implement the same trait.
+//! The gas phase: the `FluidSolver` seam, its native implementation (`native/`) and the
+//! OpenFOAM co-simulation (`openfoam/`).
 //!
 //! A solver takes per cell the void fraction eps, the implicit coupling coefficient K
 //! and the explicit source S (docs/physics.md section 4) and returns the cell-centred gas
@@ -10,6 +10,29 @@ pub mod openfoam;
 
 use crate::mapping::Grid;
 use nalgebra::Vector3;
+
+/// The tag of a gas state that holds a co-simulation peer's own state and, beside it, the
+/// same gas in the native solver's form, so that either solver continues it.
+const WITH_NATIVE_TAG: &[u8; 8] = b"FDGSNV01";
+
+/// A peer's gas state `own` with its native form `native` (a native solver's checkpoint).
+pub fn with_native(own: &[u8], native: &[u8]) -> Vec<u8> {
+    let mut b = Vec::with_capacity(16 + own.len() + native.len());
+    b.extend_from_slice(WITH_NATIVE_TAG);
+    b.extend_from_slice(&(own.len() as u64).to_le_bytes());
+    b.extend_from_slice(own);
+    b.extend_from_slice(native);
+    b
+}
+
+/// The peer's own state and the native form of a [`with_native`] state; `None` for any
+/// other gas state.
+pub fn split_with_native(bytes: &[u8]) -> Option<(&[u8], &[u8])> {
+    let rest = bytes.strip_prefix(WITH_NATIVE_TAG.as_slice())?;
+    let len = u64::from_le_bytes(rest.get(..8)?.try_into().ok()?) as usize;
+    let body = &rest[8..];
+    (len <= body.len()).then(|| body.split_at(len))
+}
 
 /// Per-cell coupling input for one fluid step.
 #[derive(Clone, Debug)]

@@ -269,14 +269,16 @@ impl ResumePlan {
 
 /// Whether the checkpoint's gas state can go on in the solver `choice`: foamdemFoam's on
 /// any number of processors (`fluid::openfoam::resumes_on` says which cannot), the native
-/// solver's in the native solver or a serial foamdemFoam; the native solver cannot take
-/// foamdemFoam's.
+/// solver's in either; the native solver takes foamdemFoam's when the checkpoint holds its
+/// native form (written since 2026-12-24).
 pub(super) fn check_gas_state(dir: &Path, gas: &[u8], choice: &crate::scene::FluidChoice) -> anyhow::Result<()> {
     let crate::scene::FluidChoice::OpenFoam { processes, .. } = choice else {
-        if crate::fluid::openfoam::is_openfoam_gas_state(gas) {
+        // foamdemFoam's state with its native form beside it goes on in the native solver
+        if crate::fluid::openfoam::is_openfoam_gas_state(gas) && crate::fluid::split_with_native(gas).is_none() {
             anyhow::bail!(
-                "{}: the checkpoint's gas state is foamdemFoam's; the native solver cannot continue from it \
-                 (resume with --fluid openfoam, or without --fluid/--set coupling.fluid_solver)",
+                "{}: the checkpoint's gas state is foamdemFoam's, written by an older foamdem without its native \
+                 form; the native solver cannot continue from it (resume with --fluid openfoam, or without \
+                 --fluid/--set coupling.fluid_solver)",
                 dir.join("checkpoint.bin").display()
             );
         }

@@ -107,6 +107,8 @@ impl NativeCheckpoint {
     /// A native solver's gas state from [`FluidSolver::checkpoint`]'s bytes (another solver
     /// continues from it: foamdemFoam's "staggered" load).
     pub(crate) fn read(bytes: &[u8]) -> Result<Self, String> {
+        // a co-simulation peer's state with its native form beside it: that form
+        let bytes = crate::fluid::split_with_native(bytes).map_or(bytes, |(_, native)| native);
         bincode::deserialize(bytes).map_err(|e| e.to_string())
     }
 }

@@ -204,6 +204,9 @@ pub struct OpenFoamSolver {
     /// the options it was started with (a decomposed solver starts a serial one beside
     /// it to load a native state)
     options: OpenFoamOptions,
+    /// per stored face of the whole mesh, the native face velocity it carries
+    /// (`state_map::native_faces`): a checkpoint holds the gas in the native form too
+    native_faces: Vec<i64>,
     /// the shared-memory folder of a parallel run, removed with the solver
     shm_folder: Option<PathBuf>,
     log: PathBuf,
@@ -354,6 +357,15 @@ impl OpenFoamSolver {
         }
         case::write_case(case_dir, &grid, &settings, o.write_interval, o.momentum_interpolation)?;
         case::block_mesh(case_dir, &o.installation.project_dir)?;
+        let native_faces = {
+            let mesh = case_dir.join("constant/polyMesh");
+            let list = |name: &str| -> Result<Vec<usize>, String> {
+                let file = mesh.join(name);
+                let bytes = std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+                case::read_label_list(&bytes).map_err(|e| format!("{}: {e}", file.display()))
+            };
+            state_map::native_faces(&grid, &list("owner")?, &list("neighbour")?)?
+        };
         let pieces = if o.processes > 1 {
             if let Some(why) = missing_parallel_tools(o.processes) {
                 return Err(why);
@@ -492,6 +504,7 @@ impl OpenFoamSolver {
             reply_pieces: Vec::new(),
             face_addressing,
             options: o.clone(),
+            native_faces,
         })
     }
 
@@ -735,14 +748,17 @@ impl FluidSolver for OpenFoamSolver {
             eps: self.eps.clone(),
             foam: std::mem::take(&mut self.reply.data),
         };
+        let native = self.native_form(&ck.foam)?;
         let mut bytes = CHECKPOINT_TAG.to_vec();
         bytes.extend(bincode::serialize(&ck).map_err(|e| e.to_string())?);
-        Ok(bytes)
+        Ok(crate::fluid::with_native(&bytes, &native))
     }
 
     /// Either solver's gas state: foamdemFoam's own checkpoint (the run continues bitwise)
     /// or the native solver's (the run continues from the same gas state in foamdemFoam).
     fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        // its own state, when the native form is beside it
+        let bytes = crate::fluid::split_with_native(bytes).map_or(bytes, |(own, _)| own);
         resumes_on(bytes, self.processes())?;
         if let Some(body) = bytes.strip_prefix(PARALLEL_CHECKPOINT_TAG_V1.as_slice()) {
             return self.restore_parallel(body);
@@ -785,6 +801,7 @@ impl FluidSolver for OpenFoamSolver {
 
 /// Is `bytes` (a gas state from [`FluidSolver::checkpoint`]) an OpenFOAM solver's?
 pub fn is_openfoam_gas_state(bytes: &[u8]) -> bool {
+    let bytes = crate::fluid::split_with_native(bytes).map_or(bytes, |(own, _)| own);
     bytes.starts_with(CHECKPOINT_TAG.as_slice())
         || bytes.starts_with(PARALLEL_CHECKPOINT_TAG.as_slice())
         || bytes.starts_with(PARALLEL_CHECKPOINT_TAG_V1.as_slice())
@@ -796,6 +813,7 @@ pub fn is_openfoam_gas_state(bytes: &[u8]) -> bool {
 /// version-1 decomposed one (no whole-mesh state: as many processors only); the native
 /// solver's goes on in any number (a decomposed solver has a serial one load it first).
 pub fn resumes_on(bytes: &[u8], processes: usize) -> Result<(), String> {
+    let bytes = crate::fluid::split_with_native(bytes).map_or(bytes, |(own, _)| own);
     let written = gas_state_processes(bytes);
     let fits = match written {
         Some(w) if bytes.starts_with(PARALLEL_CHECKPOINT_TAG_V1.as_slice()) => w == processes,
@@ -813,6 +831,7 @@ pub fn resumes_on(bytes: &[u8], processes: usize) -> Result<(), String> {
 
 /// On how many processors foamdemFoam wrote a gas state (None: not foamdemFoam's).
 pub fn gas_state_processes(bytes: &[u8]) -> Option<usize> {
+    let bytes = crate::fluid::split_with_native(bytes).map_or(bytes, |(own, _)| own);
     if bytes.starts_with(CHECKPOINT_TAG.as_slice()) {
         return Some(1);
     }
@@ -826,6 +845,14 @@ pub fn gas_state_processes(bytes: &[u8]) -> Option<usize> {
 }
 
 impl OpenFoamSolver {
+    /// The native solver's checkpoint of the whole mesh's state `whole`, so that a run
+    /// made with foamdemFoam can go on in the native solver.
+    fn native_form(&self, whole: &[f64]) -> Result<Vec<u8>, String> {
+        let dt_old = self.previous_step.unwrap_or(whole[2]);
+        let c = state_map::native(whole, &self.native_faces, &self.grid, (self.steps, dt_old, self.settings.density))?;
+        bincode::serialize(&c).map_err(|e| e.to_string())
+    }
+
     /// The processors' answers to a save request, each checked against its own cell count
     /// (its face count is the piece's own fourth value), as one gas state.
     fn parallel_checkpoint(&mut self) -> Result<Vec<u8>, String> {
@@ -851,6 +878,7 @@ impl OpenFoamSolver {
                  the decomposition's face addressing does not fit their states"
             ));
         }
+        let native = self.native_form(&whole)?;
         let ck = ParallelCheckpointV2 {
             time: self.time,
             steps: self.steps,
@@ -861,7 +889,7 @@ impl OpenFoamSolver {
         };
         let mut bytes = PARALLEL_CHECKPOINT_TAG.to_vec();
         bytes.extend(bincode::serialize(&ck).map_err(|e| e.to_string())?);
-        Ok(bytes)
+        Ok(crate::fluid::with_native(&bytes, &native))
     }
 
     /// A whole mesh's state, into the serial solver or split over this solver's processors.
@@ -906,7 +934,8 @@ impl OpenFoamSolver {
         let saved = serial.checkpoint()?;
         drop(serial);
         let _ = std::fs::remove_dir_all(self.options.case_dir.join("serial-load"));
-        let body = saved.strip_prefix(CHECKPOINT_TAG.as_slice()).ok_or("the serial foamdemFoam saved no checkpoint")?;
+        let own = crate::fluid::split_with_native(&saved).map_or(saved.as_slice(), |(own, _)| own);
+        let body = own.strip_prefix(CHECKPOINT_TAG.as_slice()).ok_or("the serial foamdemFoam saved no checkpoint")?;
         let ck: OpenFoamCheckpoint = bincode::deserialize(body).map_err(|e| format!("OpenFOAM gas state: {e}"))?;
         self.restore_whole(ck)
     }

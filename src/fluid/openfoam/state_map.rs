@@ -129,6 +129,104 @@ pub fn split(whole: &[f64], cells: &[usize], face_addressing: &[i64], n: usize) 
     Ok(out)
 }
 
+/// Per stored face of the whole block mesh (internal faces, then each patch's), the native
+/// solver's face velocity it carries: +-(d n + c + 1) when its flux is +- eps_f u[d][c] A_d
+/// (u[d][c] on the low face of cell c along d), 0 for a face the native solver does not
+/// store or holds at zero (the high side of a periodic pair, walls). From the mesh's
+/// `owner` (every face) and `neighbour` (internal faces) lists; the patches are foamdem's
+/// (xmin, xmax, ymin, ymax, zmin, zmax, [`super::case`]).
+pub fn native_faces(grid: &crate::mapping::Grid, owner: &[usize], neighbour: &[usize]) -> Result<Vec<i64>, String> {
+    let [nx, ny, nz] = grid.dims;
+    let n = nx * ny * nz;
+    let coords = |c: usize| [c % nx, (c / nx) % ny, c / (nx * ny)];
+    let patch_sizes = [ny * nz, ny * nz, nx * nz, nx * nz, nx * ny, nx * ny];
+    let boundary: usize = patch_sizes.iter().sum();
+    if owner.len() != neighbour.len() + boundary || owner.iter().chain(neighbour).any(|&c| c >= n) {
+        return Err(format!(
+            "a mesh of {} faces ({} internal) and cells up to {} is not the block mesh of {:?} cells",
+            owner.len(),
+            neighbour.len(),
+            owner.iter().chain(neighbour).max().copied().unwrap_or(0),
+            grid.dims
+        ));
+    }
+    let mut out = Vec::with_capacity(owner.len());
+    for (&o, &nb) in owner.iter().zip(neighbour) {
+        let (a, b) = (coords(o), coords(nb));
+        let differ: Vec<usize> = (0..3).filter(|&d| a[d] != b[d]).collect();
+        let [d] = differ[..] else { return Err(format!("internal face between cells {o} and {nb}: not neighbours")) };
+        if a[d].abs_diff(b[d]) != 1 {
+            return Err(format!("internal face between cells {o} and {nb}: not neighbours along axis {d}"));
+        }
+        // the face is the low face of the higher cell; the flux points from owner to neighbour
+        let (high, sign) = if b[d] > a[d] { (nb, 1) } else { (o, -1) };
+        out.push(sign * (d * n + high + 1) as i64);
+    }
+    let mut at = neighbour.len();
+    for (p, &size) in patch_sizes.iter().enumerate() {
+        let d = p / 2;
+        for &o in &owner[at..at + size] {
+            // a min patch's face is its cell's low face, the flux pointing out (-e_d)
+            let low = p % 2 == 0 && grid.periodic[d];
+            if (p % 2 == 0 && coords(o)[d] != 0) || (p % 2 == 1 && coords(o)[d] != grid.dims[d] - 1) {
+                return Err(format!("face of patch {p} on cell {o}, not on that side of the box"));
+            }
+            out.push(if low { -((d * n + o + 1) as i64) } else { 0 });
+        }
+        at += size;
+    }
+    Ok(out)
+}
+
+/// The native solver's state of the whole mesh's "checkpoint" layout `whole` on `grid`:
+/// each stored face velocity u[d][c] = flux / (eps_f A_d) of its level, with eps_f the
+/// mean of the two cells' eps of that level (as the native solver and foamdemFoam's
+/// staggered load have it); wall faces at zero; p_dyn in Pa from foamdemFoam's kinematic
+/// p times the gas `density` (kg/m^3).
+pub(crate) fn native(
+    whole: &[f64],
+    faces_map: &[i64],
+    grid: &crate::mapping::Grid,
+    (steps, dt_old, density): (u64, f64, f64),
+) -> Result<crate::fluid::native::NativeCheckpoint, String> {
+    let n = grid.n_cells();
+    let from = Offsets { n, f: faces_map.len() };
+    if whole.len() != from.len() {
+        return Err(format!("a whole state of {} values for {} cells and {} faces", whole.len(), n, faces_map.len()));
+    }
+    let area = [grid.cell.y * grid.cell.z, grid.cell.x * grid.cell.z, grid.cell.x * grid.cell.y];
+    let eps: [Vec<f64>; 3] = [0, 1, 2].map(|l| (0..n).map(|c| whole[from.eps(l, c)]).collect());
+    let mut levels: [[Vec<f64>; 3]; 3] = Default::default();
+    for (l, level) in levels.iter_mut().enumerate() {
+        for u in level.iter_mut() {
+            *u = vec![0.0; n];
+        }
+        for (f, &m) in faces_map.iter().enumerate() {
+            if m == 0 {
+                continue;
+            }
+            let k = m.unsigned_abs() as usize - 1;
+            let (d, c) = (k / n, k % n);
+            let mut ijk = [c % grid.dims[0], (c / grid.dims[0]) % grid.dims[1], c / (grid.dims[0] * grid.dims[1])];
+            ijk[d] = grid.fold(d, ijk[d] as i64 - 1);
+            let below = grid.index(ijk[0], ijk[1], ijk[2]);
+            let eps_f = 0.5 * (eps[l][c] + eps[l][below]);
+            level[d][c] = m.signum() as f64 * whole[from.phi(l, f)] / (eps_f * area[d]);
+        }
+    }
+    let [u, u_old, u_old2] = levels;
+    Ok(crate::fluid::native::NativeCheckpoint {
+        u,
+        u_old,
+        u_old2,
+        eps,
+        p: (0..n).map(|c| density * whole[from.p(c)]).collect(),
+        time: whole[0],
+        dt_old,
+        steps,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

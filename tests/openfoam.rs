@@ -473,11 +473,16 @@ fn stopped_and_resumed_openfoam_run_equals_the_uninterrupted_one() {
         assert_eq!(ca.completed_fluid_steps, cb.completed_fluid_steps);
         assert!(ca.simulation.fluid == cb.simulation.fluid, "{t}: gas state differs bitwise");
         assert!(ca.simulation.dem.particles == cb.simulation.dem.particles, "{t}: particles differ bitwise");
-        // the checkpoint holds the gas in the native form too: the native solver may take it
-        // (tests/openfoam_parallel.rs checks the form against the native solver's own state)
-        let longer = ["coupling.fluid_solver=\"native\"".to_string(), "time.duration=0.01".to_string()];
-        let plan = foamdem::pipeline::ResumePlan::load(&part_dir, &longer);
-        assert!(plan.is_ok(), "{t}: a native resume of foamdemFoam's checkpoint: {:?}", plan.err());
+        // the checkpoint holds the gas in the native form too: the run goes on in the native
+        // solver, its scene without the keys only OpenFOAM reads (tests/openfoam_parallel.rs
+        // checks the form against the native solver's own state)
+        let longer = ["coupling.fluid_solver=\"native\"".to_string(), "time.duration_tstar=0.1".to_string()];
+        let before = series(&part_dir).lines().count();
+        match foamdem::pipeline::resume(&part_dir, &longer, &Default::default()).unwrap() {
+            foamdem::pipeline::RunReport::Coupled(c) => assert!(c.fluid_solver.starts_with("native"), "{c}"),
+            other => panic!("{other}"),
+        }
+        assert!(series(&part_dir).lines().count() > before, "{t}: the native resume went on");
     }
 }
 

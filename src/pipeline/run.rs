@@ -236,8 +236,11 @@ impl ResumePlan {
             o.split_once('=')
                 .is_some_and(|(k, v)| k.trim() == "coupling.fluid_solver" && v.trim().trim_matches('"') == "native")
         });
+        let mut checkpoint = checkpoint;
         if asks_native {
             check_gas_state(dir, &checkpoint.simulation.fluid, &crate::scene::FluidChoice::Native)?;
+            // the run goes on without the keys that only OpenFOAM reads
+            checkpoint.scene_text = crate::scene::without_openfoam_keys(&checkpoint.scene_text);
         }
         let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
         // the run goes on where the user resumes it, not in the folder it was first written

@@ -242,6 +242,10 @@ fn pimple_settings(
     Ok(settings)
 }
 
+/// The `[coupling]` keys only the OpenFOAM solver reads.
+pub(crate) const OPENFOAM_ONLY_KEYS: [&str; 4] =
+    ["exchange", "exchange_timeout", "openfoam_momentum_interpolation", "openfoam_processes"];
+
 /// `coupling.fluid_solver` and the keys only the OpenFOAM solver reads.
 fn fluid_solver(c: &CouplingFile, src: &Source, cells: [usize; 3]) -> Result<FluidChoice, SceneError> {
     let choice = match c.fluid_solver.as_deref().unwrap_or("native") {

@@ -236,6 +236,20 @@ pub fn from_str(text: &str, path: &Path, overrides: &[String]) -> Result<Scene, 
     resolve(raw, &src)
 }
 
+/// The scene text `text` with the `[coupling]` keys that only the OpenFOAM solver reads
+/// taken out (and `coupling.fluid_solver`), so that a run made with OpenFOAM resumes in
+/// the native solver from its own scene; `text` unchanged if it does not parse (the
+/// scene's reader then says why).
+pub fn without_openfoam_keys(text: &str) -> String {
+    let Ok(mut doc) = text.parse::<toml_edit::DocumentMut>() else { return text.to_string() };
+    if let Some(c) = doc.get_mut("coupling").and_then(|c| c.as_table_like_mut()) {
+        for key in coupling::OPENFOAM_ONLY_KEYS.iter().chain(&["fluid_solver"]) {
+            c.remove(key);
+        }
+    }
+    doc.to_string()
+}
+
 /// TOML allows nan and inf: refuse them anywhere in the scene, by key, before any value
 /// is read (a NaN passes every `<` and `>` check a resolver makes).
 fn non_finite_numbers(table: &dyn toml_edit::TableLike, prefix: &str, src: &Source) -> Result<(), SceneError> {

@@ -489,18 +489,7 @@ impl CoupledSimulation {
             }
         }
         if self.hydrodynamic_torque {
-            let grid = self.fluid.grid();
-            let vort = mapping::interpolate_vectors(grid, &self.vorticity, &p.position_next);
-            self.torque = (0..n)
-                .map(|i| {
-                    crate::drag::forces::hydrodynamic_torque(
-                        2.0 * p.radius[i],
-                        p.angular_velocity[i],
-                        vort[i],
-                        &self.gas,
-                    )
-                })
-                .collect();
+            self.torque = hydrodynamic_torques(self.fluid.grid(), &self.vorticity, p, &self.gas);
         }
     }
 
@@ -795,6 +784,20 @@ pub fn mixture_density(dem: &Dem, gas: &Fluid, box_volume: f64) -> f64 {
     let solid = dem.particles.solid_volume();
     let particle_mass: f64 = dem.particles.inv_mass.iter().map(|im| 1.0 / im).sum();
     (gas.density * (box_volume - solid) + particle_mass) / box_volume
+}
+
+/// The hydrodynamic torque on each particle of `p` (N m, slot order) from the cell-centred
+/// `vorticity` (1/s) interpolated at its centre and its spin.
+pub(super) fn hydrodynamic_torques(
+    grid: &Grid,
+    vorticity: &[Vector3<f64>],
+    p: &crate::dem::Particles,
+    gas: &Fluid,
+) -> Vec<Vector3<f64>> {
+    let vort = mapping::interpolate_vectors(grid, vorticity, &p.position_next);
+    (0..p.len())
+        .map(|i| crate::drag::forces::hydrodynamic_torque(2.0 * p.radius[i], p.angular_velocity[i], vort[i], gas))
+        .collect()
 }
 
 /// Cell-centred vorticity curl u by central differences on the periodic grid (1/s).

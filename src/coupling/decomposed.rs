@@ -579,17 +579,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             }
         }
         if self.hydrodynamic_torque {
-            let vort = mapping::interpolate_vectors(self.fluid.grid(), &self.vorticity, &p.position_next);
-            self.torque = (0..n)
-                .map(|i| {
-                    crate::drag::forces::hydrodynamic_torque(
-                        2.0 * p.radius[i],
-                        p.angular_velocity[i],
-                        vort[i],
-                        &self.gas,
-                    )
-                })
-                .collect();
+            self.torque = super::coupled::hydrodynamic_torques(self.fluid.grid(), &self.vorticity, p, &self.gas);
         }
     }
 

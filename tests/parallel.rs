@@ -380,6 +380,10 @@ fn clustered_gas(
         iterations.extend(r.pressure_iterations);
         iterations.extend(r.momentum_iterations);
     }
+    // a spread step leaves each process its own planes (and the planes next to them)
+    if let Some(c) = spread {
+        solver.gather_state(c);
+    }
     let mut out: Vec<Vec<f64>> = solver.u.to_vec();
     out.push(solver.p.clone());
     (out, iterations)
@@ -557,6 +561,20 @@ fn the_gas_split_along_y_is_one_flow_on_any_number_of_processes_and_the_plain_so
         let spread = |c: &dyn Communicator| {
             let mut g = SpreadNative::new(grid.clone(), settings.clone(), c);
             g.restore(&start).unwrap();
+            // a split gas reads its fields on its own y-planes and INPUT_HALO either side
+            // only: NaN everywhere else must not reach it
+            let (mut eps, mut k, mut s) = (eps.clone(), k.clone(), s.clone());
+            if let Some(own) = g.held_planes() {
+                let ny = cells[1] as i64;
+                let halo = foamdem::fluid::INPUT_HALO as i64;
+                let held = |j: i64| (own.start as i64 - halo..own.end as i64 + halo).any(|h| h.rem_euclid(ny) == j);
+                for c in 0..n {
+                    if !held(((c / cells[0]) % cells[1]) as i64) {
+                        (eps[c], k[c], s[c]) = (f64::NAN, f64::NAN, Vector3::repeat(f64::NAN));
+                    }
+                }
+            }
+            let input = FluidInput { void_fraction: &eps, implicit: &k, explicit: &s };
             let mut its = Vec::new();
             for _ in 0..3 {
                 let r = g.advance(&input, 1e-4);
@@ -669,4 +687,67 @@ fn the_in_run_filter_over_processes_bins_what_the_gathered_snapshot_bins() {
     }
     println!("{filled} filled bins over the two filter sizes, each as the gathered snapshot's");
     assert!(filled >= 6, "{filled} filled bins");
+}
+
+/// The split gas exchanges planes, never whole grids: the coupled box at twice its height
+/// (20 x 160 x 20 d on 6 x 48 x 6 cells against 20 x 80 x 20 d on 6 x 24 x 6, twice the
+/// cells and the particles) costs each of 2 and 3 processes about the same bytes per
+/// fluid step in the coupling's gas exchanges (the deposit summed into the planes'
+/// owners, the planes read next to a slab) and in the tree sums: planes of the
+/// cross-section, whose count does not grow with the grid. The whole-grid tree sum of the
+/// deposit that these replaced received 5 log2 P doubles per cell and fluid step, and
+/// doubled with the grid.
+#[test]
+fn the_split_gas_traffic_per_process_does_not_grow_with_the_grid() {
+    use foamdem::parallel::metered::{Kind, Metered};
+    let box_of = |height: f64| {
+        let text = std::fs::read_to_string("scenes/default.toml").unwrap();
+        let set = [
+            format!("domain.size_in_diameters=[20.0, {height}, 20.0]"),
+            "particles.velocity=\"random\"".into(),
+            "particles.temperature=0.01".into(),
+            "output.snapshot_interval=1e9".into(),
+        ];
+        scene::from_str(&text, Path::new("scenes/default.toml"), &set).unwrap()
+    };
+    for n in [2, 3] {
+        let mut per_step = Vec::new();
+        for height in [80.0, 160.0] {
+            let s = box_of(height);
+            let spec = s.coupling.as_ref().unwrap();
+            let cells: usize = spec.cells.iter().product();
+            let out = run_ranks(n, |c| {
+                let metered = Metered::new(c);
+                let (mut sim, _) = foamdem::pipeline::decomposed_coupled::build(&s, spec, &metered).unwrap();
+                sim.substeps = SUBSTEPS;
+                let before = metered.received();
+                for _ in 0..FLUID_STEPS {
+                    sim.step();
+                }
+                let got = metered.received().since(&before);
+                let sums = got.bytes[foamdem::parallel::Tag::Sum as usize];
+                ((got.of(Kind::GasPlanes).0 + sums) as f64 / FLUID_STEPS as f64, got.of(Kind::GasPlanes).0)
+            });
+            let most = out.iter().map(|o| o.0).fold(0.0, f64::max);
+            assert!(out.iter().all(|o| o.1 > 0), "every process exchanges planes of the split gas");
+            println!(
+                "{n} processes, {:?} cells: at most {most:.0} B per process and fluid step in the gas planes and tree sums \
+                 ({:.3} doubles per cell)",
+                spec.cells,
+                most / 8.0 / cells as f64
+            );
+            per_step.push((most, cells));
+        }
+        let (short, tall) = (per_step[0], per_step[1]);
+        assert_eq!(tall.1, 2 * short.1, "the taller box has twice the cells");
+        assert!(
+            tall.0 <= 1.4 * short.0,
+            "{n} processes: {:.0} B against {:.0} B: the gas traffic grows with the grid",
+            tall.0,
+            short.0
+        );
+        // below what a whole-grid tree sum of the deposit alone receives
+        let tree = 5.0 * 8.0 * tall.1 as f64 * (n as f64).log2().ceil();
+        assert!(tall.0 < 0.6 * tree, "{n} processes: {:.0} B against the whole grid's {tree:.0} B", tall.0);
+    }
 }

@@ -541,6 +541,7 @@ impl CoupledSimulation {
             && grid.periodic.iter().all(|&p| p))
         .then(|| self.momentum0 - self.total_momentum());
         self.correction_impulse += owed.unwrap_or_else(Vector3::zeros);
+        let owed = owed.map(|m| (m, fields.implicit.iter().sum()));
         let report =
             advance_gas(self.fluid.as_mut(), &fields, &self.state.velocity, self.mode.feeds_back(), owed, dt_f);
         self.state = self.fluid.state();
@@ -634,8 +635,13 @@ impl CoupledSimulation {
 pub(crate) fn void_fraction_failure(grid: &Grid, void_fraction: &[f64], min: f64) -> Option<StepReport> {
     let (c, e) =
         void_fraction.iter().enumerate().filter(|(_, e)| e.is_nan() || **e < min).min_by(|a, b| a.1.total_cmp(b.1))?;
+    Some(void_fraction_report(grid, c, *e, min))
+}
+
+/// The failure of a step whose deposit left void fraction `e` below `min` in cell `c`.
+pub(crate) fn void_fraction_report(grid: &Grid, c: usize, e: f64, min: f64) -> StepReport {
     let [nx, ny, _] = grid.dims;
-    Some(StepReport {
+    StepReport {
         failure: Some(format!(
             "cell ({}, {}, {}): mapped void fraction {e:.4} is below coupling.min_void_fraction = {min} (particles \
              overlap there or are larger than the cells; use larger cells, a wider kernel or a softer packing)",
@@ -644,26 +650,27 @@ pub(crate) fn void_fraction_failure(grid: &Grid, void_fraction: &[f64], min: f64
             c / (nx * ny),
         )),
         ..Default::default()
-    })
+    }
 }
 
 /// One gas step over `dt_f` from the deposited `fields`: with feedback, the explicit source
-/// at the gas velocity `velocity` plus the `owed` momentum of the correction, spread where
-/// the particles are (weighted by K); one-way, the gas alone (eps 1, no sources).
+/// at the gas velocity `velocity` plus the momentum `owed` of the correction, spread where
+/// the particles are (weighted by K, whose sum over the grid is `owed.1`); one-way, the
+/// gas alone (eps 1, no sources).
 pub(crate) fn advance_gas(
     fluid: &mut dyn FluidSolver,
     fields: &mapping::CouplingFields,
     velocity: &[Vector3<f64>],
     feeds_back: bool,
-    owed: Option<Vector3<f64>>,
+    owed: Option<(Vector3<f64>, f64)>,
     dt_f: f64,
 ) -> StepReport {
     let cells = fluid.grid().n_cells();
     if feeds_back {
         let mut source = fields.explicit_source(velocity);
-        if let Some(owed) = owed {
+        if let Some((owed, k_sum)) = owed {
             let cell_volume = fluid.grid().cell_volume();
-            add_distributed_force(&mut source, &fields.implicit, owed / (cell_volume * dt_f));
+            add_distributed_force_with(&mut source, &fields.implicit, k_sum, owed / (cell_volume * dt_f));
         }
         fluid.advance(
             &FluidInput { void_fraction: &fields.void_fraction, implicit: &fields.implicit, explicit: &source },
@@ -766,7 +773,12 @@ pub struct CoupledCheckpoint {
 /// the cell volume) to `source`, shared in proportion to K (uniformly where K is zero
 /// everywhere), so that the cell sum of what is added is exactly `total` up to round-off.
 pub fn add_distributed_force(source: &mut [Vector3<f64>], implicit: &[f64], total: Vector3<f64>) {
-    let k_sum: f64 = implicit.iter().sum();
+    add_distributed_force_with(source, implicit, implicit.iter().sum(), total)
+}
+
+/// [`add_distributed_force`] given the sum of K over the whole grid, `k_sum` (a process
+/// of a split gas holds only its planes' K, and is given the sum over the processes).
+pub fn add_distributed_force_with(source: &mut [Vector3<f64>], implicit: &[f64], k_sum: f64, total: Vector3<f64>) {
     if k_sum > 0.0 {
         for (s, k) in source.iter_mut().zip(implicit) {
             *s += total * (k / k_sum);

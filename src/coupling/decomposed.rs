@@ -17,14 +17,15 @@
 //! state travels with the particle).
 
 use super::coupled::{
-    advance_gas, evaluate_block, gas_averages, particles_at, void_fraction_failure, CoupledSample, CoupledTiming,
-    CouplingMode, GasAtParticles, DEFAULT_DRAG_UPDATE_INTERVAL, GAS_BLOCK,
+    advance_gas, evaluate_block, gas_averages, particles_at, void_fraction_failure, void_fraction_report,
+    CoupledSample, CoupledTiming, CouplingMode, GasAtParticles, DEFAULT_DRAG_UPDATE_INTERVAL, GAS_BLOCK,
 };
 use crate::dem::{FluidForces, GasPull};
 use crate::drag::forces::FluctuatingDrag;
 use crate::drag::{DragLaw, Fluid};
 use crate::fluid::{FluidSolver, FluidState, StepReport};
 use crate::mapping::{self, CouplingFields, Kernel, ParticleSample};
+use crate::parallel::planes::{self, plane_cells, PlaneLayout, Window};
 use crate::parallel::{Carried, Communicator, DecomposedDem, DecomposedState, DemSettings};
 use nalgebra::Vector3;
 
@@ -128,8 +129,15 @@ pub struct DecomposedCoupled<'c, C: Communicator> {
     pressure_gradient: Vec<Vector3<f64>>,
     beta: Vec<f64>,
     gas_pull: Vec<GasPull>,
+    /// the gas at the cells: whole, or with a split gas (`planes`) valid on this
+    /// process's planes and the planes its particles read (`gas_whole` after
+    /// [`Self::gather_gas`])
     state: FluidState,
     void_fraction: Vec<f64>,
+    /// the y-planes over the processes, when the gas is split and each process holds its
+    /// own (`FluidSolver::held_planes`)
+    planes: Option<PlaneLayout>,
+    gas_whole: bool,
     gas_table: mapping::CornerTable,
     gas_table_stale: bool,
     momentum0: Vector3<f64>,
@@ -160,7 +168,10 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             (0..p.len()).filter(|&i| owned[i]).map(|i| 1.0 / p.inv_mass[i]).sum()
         };
         let particle_mass = dd.comm().sum(&[own_mass])[0];
+        let planes = fluid.held_planes().map(|_| PlaneLayout { dims: fluid.grid().dims, ranks: dd.comm().size() });
         let mut sim = Self {
+            planes,
+            gas_whole: true,
             state: fluid.state(),
             fluid,
             kernel,
@@ -195,6 +206,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             sim.fluid.initialize_void_fraction(&fields.void_fraction);
         }
         sim.void_fraction = fields.void_fraction;
+        sim.fill_gas_halo();
         // the first half kick with the drag in it, at x^0 and v^0, as the serial loop; the
         // ghosts take their owners' rewound state before any force reads them
         sim.dd.dem.rewind_to_start();
@@ -208,12 +220,84 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         sim
     }
 
+    /// The whole gas: after [`Self::gather_gas`] when the gas is split.
     pub fn fluid_state(&self) -> &FluidState {
+        assert!(self.gas_whole, "the split gas is read whole only after DecomposedCoupled::gather_gas");
         &self.state
     }
 
+    /// The whole void fraction: after [`Self::gather_gas`] when the gas is split.
     pub fn void_fraction(&self) -> &[f64] {
+        assert!(self.gas_whole, "the split gas is read whole only after DecomposedCoupled::gather_gas");
         &self.void_fraction
+    }
+
+    /// The whole gas on every process, for the outputs, when it is split (each process
+    /// gives its own planes); until the next step. Every process calls it.
+    pub fn gather_gas(&mut self) {
+        let Some(layout) = self.planes else { return };
+        if self.gas_whole {
+            return;
+        }
+        self.state = self.fluid.state();
+        crate::parallel::planes::gather_planes(self.dd.comm(), &layout, &mut self.void_fraction, 1);
+        self.gas_whole = true;
+        self.gas_table_stale = true;
+    }
+
+    /// The largest gas speed over the cells (m/s), over every process.
+    pub fn max_gas_speed(&self) -> f64 {
+        let speed = |c: usize| self.state.velocity[c].norm();
+        match (self.planes, self.gas_whole) {
+            (Some(layout), false) => {
+                let own = layout.own(self.dd.comm().rank());
+                let local = own.flat_map(|j| plane_cells(layout.dims, j)).map(speed).fold(0.0f64, f64::max);
+                self.dd.comm().max(&[local])[0]
+            }
+            _ => (0..self.state.velocity.len()).map(speed).fold(0.0f64, f64::max),
+        }
+    }
+
+    /// With a split gas, the planes this process's particles read (the gas at the
+    /// particles, and the vorticity there, one plane further) from their owners:
+    /// velocity, pressure gradient and void fraction.
+    fn fill_gas_halo(&mut self) {
+        let Some(layout) = self.planes else { return };
+        let p = &self.dd.dem.particles;
+        let grid = self.fluid.grid();
+        let (h, ny, periodic) = (grid.cell.y, layout.ny() as i64, grid.periodic[1]);
+        let own = layout.own(self.dd.comm().rank());
+        // each particle's plane as an offset from the slab's first, the short way round a
+        // periodic axis from the slab's middle (a ghost from across the wrap sits at the
+        // far end of the box)
+        let middle = (own.start + own.len() / 2) as i64;
+        let offset = |y: f64| {
+            let d = (y / h).floor() as i64 - middle;
+            let d = if periodic { (d + ny / 2).rem_euclid(ny) - ny / 2 } else { d };
+            d + middle - own.start as i64
+        };
+        let (lo, hi) = p
+            .position
+            .iter()
+            .chain(&p.position_next)
+            .fold((0, own.len() as i64 - 1), |(lo, hi), x| (lo.min(offset(x.y)), hi.max(offset(x.y))));
+        // trilinear weights reach the centres either side, the vorticity one more
+        let start = own.start as i64;
+        let needed = Window::spanning(start + lo - 2, start + hi + 2, layout.ny());
+        const W: usize = 7;
+        let n = self.void_fraction.len();
+        let mut flat = Vec::with_capacity(n * W);
+        for c in 0..n {
+            let (u, g) = (self.state.velocity[c], self.state.pressure_gradient[c]);
+            flat.extend_from_slice(&[u.x, u.y, u.z, g.x, g.y, g.z, self.void_fraction[c]]);
+        }
+        crate::parallel::planes::fill_from_owners(self.dd.comm(), &layout, &mut flat, W, needed);
+        for (c, v) in flat.chunks_exact(W).enumerate() {
+            self.state.velocity[c] = Vector3::new(v[0], v[1], v[2]);
+            self.state.pressure_gradient[c] = Vector3::new(v[3], v[4], v[5]);
+            self.void_fraction[c] = v[6];
+        }
+        self.gas_whole = false;
     }
 
     /// What the momentum correction has returned to the gas so far, over M_p u_t.
@@ -239,6 +323,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// on every process, and rank 0's is the one written). Every process takes part. Call
     /// it between fluid steps.
     pub fn state_in_pieces(&mut self) -> Result<(CoupledPiece, DecomposedCoupledState), String> {
+        self.gather_gas();
         let carried = self.pack();
         let dem = self.dd.state_piece();
         let p = &self.dd.dem.particles;
@@ -299,6 +384,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.fluid.restore(&c.fluid)?;
         self.state = c.fluid_state.clone();
         self.void_fraction = c.void_fraction.clone();
+        self.gas_whole = true;
         self.gas_table_stale = true;
         self.momentum0 = c.momentum0;
         self.correction_impulse = c.correction_impulse;
@@ -312,7 +398,8 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// The state the filtered statistics need, as the serial loop's
     /// [`super::coupled::CoupledSimulation::snapshot`] with the particles in id order, on
     /// rank 0 (`None` elsewhere; every process takes part).
-    pub fn snapshot(&self, terminal_velocity: f64) -> Option<crate::io::snapshot::Snapshot> {
+    pub fn snapshot(&mut self, terminal_velocity: f64) -> Option<crate::io::snapshot::Snapshot> {
+        self.gather_gas();
         let rows = self.own_snapshot_rows();
         let parts = self.dd.comm().gather(crate::parallel::bytes_of(&rows))?;
         let all: Vec<f64> = parts.iter().flat_map(|b| crate::parallel::f64s_of(b).collect::<Vec<_>>()).collect();
@@ -325,11 +412,12 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// with the header, the gas and the pieces (`io::snapshot::read` merges them into the
     /// gathered snapshot, bitwise). Every process takes part.
     pub fn write_snapshot_pieces(
-        &self,
+        &mut self,
         dir: &std::path::Path,
         stem: &str,
         terminal_velocity: f64,
     ) -> std::io::Result<()> {
+        self.gather_gas();
         let comm = self.dd.comm();
         let rows = self.own_snapshot_rows();
         let density = self.global_density(&rows);
@@ -373,10 +461,11 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// filtered values binned, and over every process the particles' mean diameter (m)
     /// and solid volume (m^3). Every process takes part.
     pub fn filter_part(
-        &self,
+        &mut self,
         settings: &crate::post::FilterSettings,
         terminal_velocity: f64,
     ) -> Result<(crate::io::snapshot::Snapshot, crate::post::SamplePart, f64, f64), String> {
+        self.gather_gas();
         let rows = self.own_snapshot_rows();
         let density = self.global_density(&rows);
         let (_, own) = self.snapshot_of_rows(&rows, terminal_velocity, density);
@@ -503,6 +592,9 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             self.kernel.as_ref(),
             &ParticleSample { position: &position, radius: &radius, beta: &beta, slip: &slip },
         );
+        if let Some(layout) = self.planes {
+            return self.sum_split_deposit(&layout, local, &position, &radius, with_drag);
+        }
         // one message: solid fraction, then K and A per cell
         let cells = grid.n_cells();
         let mut flat = local.solid_fraction;
@@ -518,6 +610,62 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
                 total[cells..2 * cells].to_vec(),
                 (0..cells).map(|c| Vector3::new(a[3 * c], a[3 * c + 1], a[3 * c + 2])).collect(),
             )
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        CouplingFields {
+            void_fraction: solid.iter().map(|s| 1.0 - s).collect(),
+            solid_fraction: solid,
+            implicit,
+            explicit_slip,
+        }
+    }
+
+    /// A split gas's deposit: each plane's owner adds every process's part of it, then
+    /// each process takes the planes next to its own that the gas step reads
+    /// ([`crate::fluid::INPUT_HALO`]). `local` is this process's particles' deposit, at
+    /// `position` with `radius`; its planes are found from them and the kernel's reach.
+    fn sum_split_deposit(
+        &self,
+        layout: &PlaneLayout,
+        local: CouplingFields,
+        position: &[Vector3<f64>],
+        radius: &[f64],
+        with_drag: bool,
+    ) -> CouplingFields {
+        let grid = self.fluid.grid();
+        let (comm, h, ny) = (self.dd.comm(), grid.cell.y, layout.ny());
+        let own = layout.own(comm.rank());
+        let touched = if position.is_empty() {
+            Window { start: 0, len: 0 }
+        } else {
+            let (lo, hi, r_max) = position
+                .iter()
+                .zip(radius)
+                .fold((f64::INFINITY, f64::NEG_INFINITY, 0.0f64), |(lo, hi, r), (x, &ri)| {
+                    (lo.min(x.y), hi.max(x.y), r.max(ri))
+                });
+            // the kernel reaches `reach` cells beyond a particle's own, the particle's own
+            // cell by its radius; one plane more for the rounding
+            let reach = self.kernel.reach(r_max, h) as i64 + 1;
+            Window::spanning(((lo - r_max) / h).floor() as i64 - reach, ((hi + r_max) / h).floor() as i64 + reach, ny)
+        };
+        let width = if with_drag { 5 } else { 1 };
+        let cells = grid.n_cells();
+        let mut flat = Vec::with_capacity(cells * width);
+        for c in 0..cells {
+            flat.push(local.solid_fraction[c]);
+            if with_drag {
+                let a = local.explicit_slip[c];
+                flat.extend_from_slice(&[local.implicit[c], a.x, a.y, a.z]);
+            }
+        }
+        planes::sum_into_owners(comm, layout, &mut flat, width, touched);
+        planes::fill_from_owners(comm, layout, &mut flat, width, Window::around(own, crate::fluid::INPUT_HALO, ny));
+        let rows = flat.chunks_exact(width);
+        let solid: Vec<f64> = rows.clone().map(|r| r[0]).collect();
+        let (implicit, explicit_slip) = if with_drag {
+            (rows.clone().map(|r| r[1]).collect(), rows.map(|r| Vector3::new(r[2], r[3], r[4])).collect())
         } else {
             (Vec::new(), Vec::new())
         };
@@ -622,9 +770,10 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         let t0 = std::time::Instant::now();
         let fields = self.deposit(self.mode.feeds_back());
         self.void_fraction = fields.void_fraction.clone();
+        self.gas_whole = self.planes.is_none();
         self.gas_table_stale = true;
         let grid = self.fluid.grid().clone();
-        if let Some(report) = void_fraction_failure(&grid, &fields.void_fraction, self.min_void_fraction) {
+        if let Some(report) = self.void_fraction_failure(&fields.void_fraction) {
             return self.sample(report);
         }
         let t1 = std::time::Instant::now();
@@ -635,9 +784,11 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             && grid.periodic.iter().all(|&p| p))
         .then(|| self.momentum0 - self.total_momentum());
         self.correction_impulse += owed.unwrap_or_else(Vector3::zeros);
+        let owed = owed.map(|m| (m, self.implicit_sum(&fields.implicit)));
         let report =
             advance_gas(self.fluid.as_mut(), &fields, &self.state.velocity, self.mode.feeds_back(), owed, dt_f);
-        self.state = self.fluid.state();
+        self.state = self.fluid.local_state();
+        self.fill_gas_halo();
         self.gas_table_stale = true;
         self.timing.fluid += t1.elapsed().as_secs_f64();
         if self.hydrodynamic_torque {
@@ -673,11 +824,72 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.sample(report)
     }
 
+    /// The sum of K over the grid (over every process's planes when the gas is split).
+    fn implicit_sum(&self, implicit: &[f64]) -> f64 {
+        match self.planes {
+            Some(layout) => {
+                let [s] = planes::sum_over_planes(self.dd.comm(), layout.ny(), |j| {
+                    [plane_cells(layout.dims, j).map(|c| implicit[c]).sum()]
+                });
+                s
+            }
+            None => implicit.iter().sum(),
+        }
+    }
+
+    /// The serial loop's check of the deposited void fraction; with a split gas, each
+    /// process checks its own planes and every process reports the lowest cell.
+    fn void_fraction_failure(&self, eps: &[f64]) -> Option<StepReport> {
+        let grid = self.fluid.grid();
+        let Some(layout) = self.planes else { return void_fraction_failure(grid, eps, self.min_void_fraction) };
+        let comm = self.dd.comm();
+        let own: Vec<usize> = layout.own(comm.rank()).flat_map(|j| plane_cells(layout.dims, j)).collect();
+        let worst = own
+            .iter()
+            .copied()
+            .filter(|&c| eps[c].is_nan() || eps[c] < self.min_void_fraction)
+            .min_by(|&a, &b| eps[a].total_cmp(&eps[b]));
+        // worse is larger: NaN, then the lowest value
+        let key = |c: usize| if eps[c].is_nan() { f64::INFINITY } else { -eps[c] };
+        let mine = worst.map_or(f64::NEG_INFINITY, key);
+        let top = comm.max(&[mine])[0];
+        if top == f64::NEG_INFINITY {
+            return None;
+        }
+        // the report of the first process (in rank order) with the worst cell, on every one
+        let report = worst
+            .filter(|_| mine == top)
+            .and_then(|c| void_fraction_report(grid, c, eps[c], self.min_void_fraction).failure)
+            .unwrap_or_default();
+        let reports = comm.all_gather(report.into_bytes());
+        let why = reports.iter().find(|r| !r.is_empty()).map(|r| String::from_utf8_lossy(r).into_owned());
+        Some(StepReport { failure: why, ..Default::default() })
+    }
+
+    /// The serial loop's fluid-weighted gas velocity and void-fraction variance; with a
+    /// split gas, summed plane by plane over the processes' planes.
+    fn gas_averages(&self) -> (Vector3<f64>, f64) {
+        let Some(layout) = self.planes else { return gas_averages(&self.void_fraction, &self.state.velocity) };
+        let (comm, ny) = (self.dd.comm(), layout.ny());
+        let (eps, u) = (&self.void_fraction, &self.state.velocity);
+        let [e, ux, uy, uz] = planes::sum_over_planes(comm, ny, |j| {
+            plane_cells(layout.dims, j).fold([0.0; 4], |[e, x, y, z], c| {
+                let w = u[c] * eps[c];
+                [e + eps[c], x + w.x, y + w.y, z + w.z]
+            })
+        });
+        let cells = eps.len() as f64;
+        let mean = e / cells;
+        let [sq] =
+            planes::sum_over_planes(comm, ny, |j| [plane_cells(layout.dims, j).map(|c| (eps[c] - mean).powi(2)).sum()]);
+        (Vector3::new(ux, uy, uz) / e, sq / cells)
+    }
+
     /// The serial loop's domain averages, over every process.
     fn sample(&self, fluid: StepReport) -> CoupledSample {
         let n = self.dd.global_count.max(1);
         let vp = self.own_sum(|d, i| d.dem.synchronized_velocity(i)) / n as f64;
-        let (ug, var) = gas_averages(&self.void_fraction, &self.state.velocity);
+        let (ug, var) = self.gas_averages();
         let drift = if self.fluid.grid().periodic.iter().all(|&p| p) {
             (self.total_momentum() - self.momentum0).norm() / self.momentum_scale.max(f64::MIN_POSITIVE)
         } else {

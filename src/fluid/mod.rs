@@ -76,6 +76,12 @@ pub struct StepReport {
     pub failure: Option<String>,
 }
 
+/// Planes next to its own that a split gas reads of the coupling fields it is given
+/// ([`FluidSolver::held_planes`]): the face void fractions, old levels and viscous links
+/// of the slab's rows and of the faces just outside it (tests/parallel.rs puts NaN
+/// beyond these planes and gets the same bits).
+pub const INPUT_HALO: usize = 1;
+
 pub trait FluidSolver {
     fn grid(&self) -> &Grid;
     /// Advance one fluid step of length `dt` (s) with the given coupling fields.
@@ -98,6 +104,19 @@ pub trait FluidSolver {
     /// Seconds spent in a co-simulation exchange (moving bytes, not waiting): 0 in-process.
     fn exchange_seconds(&self) -> f64 {
         0.0
+    }
+    /// The y-planes of the box this process holds, when the gas is split over the
+    /// processes of a run and each holds its own planes (`team::slab` of ny): the coupling
+    /// then gives its fields valid on them and [`INPUT_HALO`] planes either side, and
+    /// reads [`Self::local_state`] there. `None`: every process holds the whole gas.
+    fn held_planes(&self) -> Option<std::ops::Range<usize>> {
+        None
+    }
+    /// The gas on the planes of [`Self::held_planes`] (undefined elsewhere): what a step
+    /// leaves each process; [`Self::state`] is the whole gas (over processes, a gather:
+    /// every process calls it).
+    fn local_state(&self) -> FluidState {
+        self.state()
     }
     /// A co-simulation peer that has died since the last step, noticed between exchanges
     /// (the coupled loop asks during the DEM substeps): `None` in-process.

@@ -8,9 +8,11 @@
 //! communicator). `pipeline::decomposed` runs a scene on it.
 
 mod decomposed;
+pub mod metered;
 #[cfg(feature = "mpi")]
 pub mod mpi;
 pub mod pieces;
+pub mod planes;
 mod slabs;
 pub mod threads;
 mod wire;
@@ -41,6 +43,10 @@ pub enum Tag {
     GasHaloUp = 9,
     /// the partial sums of `Communicator::sum`
     Sum = 10,
+    /// a process's deposit on planes another owns (`planes::sum_into_owners`)
+    GasOwners = 11,
+    /// an owner's planes for a process that reads them (`planes::fill_from_owners`)
+    GasFill = 12,
 }
 
 /// The processes a decomposed run spans. Every process calls the collective methods in

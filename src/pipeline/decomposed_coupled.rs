@@ -21,6 +21,7 @@ use super::{coupling_drag_law, CoupledRunSummary, COUPLED_SERIES_COLUMNS};
 use crate::coupling::decomposed::{CoupledPiece, DecomposedCoupled, DecomposedCoupledState};
 use crate::io::{self, series::Series};
 use crate::mapping::Grid;
+use crate::parallel::metered::Metered;
 use crate::parallel::pieces::{self, Pieces};
 use crate::parallel::{Communicator, DecomposedDem, DemSettings, Slabs};
 use crate::scene::{CouplingSpec, FluidChoice, Scene};
@@ -191,6 +192,9 @@ pub fn run<C: Communicator>(
     resume: Option<CoupledProcessesCheckpoint>,
     interrupt: Option<&AtomicUsize>,
 ) -> anyhow::Result<Option<CoupledRunSummary>> {
+    // every byte received is counted (the summary's communication per fluid step)
+    let metered = Metered::new(comm);
+    let comm = &metered;
     let spec = scene.coupling.as_ref().expect("a coupled scene");
     let root = comm.rank() == 0;
     let out = &scene.output.directory;
@@ -217,12 +221,13 @@ pub fn run<C: Communicator>(
         }
         None => (Totals::default(), None, 0),
     };
+    let first_step = step;
     let mut series = match (root, step) {
         (false, _) => None,
         (true, 0) => Some(Series::create(&series_path, COUPLED_SERIES_COLUMNS)?),
         (true, _) => Some(Series::resume(&series_path, totals.run.series_bytes, COUPLED_SERIES_COLUMNS.len())?),
     };
-    let write_vtk = |sim: &DecomposedCoupled<C>, totals: &mut Totals| -> std::io::Result<()> {
+    let write_vtk = |sim: &DecomposedCoupled<Metered<C>>, totals: &mut Totals| -> std::io::Result<()> {
         // one piece per process; rank 0 writes the index, the gas and the collections
         let time = sim.dd.dem.time;
         let stem = format!("particles_{:06}", totals.run.vtk_entries.len());
@@ -244,6 +249,7 @@ pub fn run<C: Communicator>(
         io::atomic::write(&out.join("particles.pvd"), io::vtk::pvd(&totals.run.vtk_entries).as_bytes())
     };
     if step == 0 && scene.output.vtk_interval.is_some() {
+        sim.gather_gas();
         write_vtk(&sim, &mut totals)?;
     }
     let wall_before = totals.run.wall_seconds;
@@ -251,8 +257,7 @@ pub fn run<C: Communicator>(
     while sim.dd.dem.step_count < scene.steps {
         step += 1;
         let remaining = (scene.steps - sim.dd.dem.step_count) as usize;
-        sim.substeps =
-            substeps_for(spec, sim.fluid.as_ref(), &sim.fluid_state().velocity, scene.dem_step).min(remaining);
+        sim.substeps = substeps_for(spec, sim.fluid.as_ref(), sim.max_gas_speed(), scene.dem_step).min(remaining);
         let t_before = sim.dd.dem.time;
         let s = sim.step();
         if let Some(why) = &s.fluid.failure {
@@ -285,6 +290,7 @@ pub fn run<C: Communicator>(
             );
         }
         if scene.output.vtk_interval.is_some_and(|i| super::run::crossed(i, t_before, s.time)) {
+            sim.gather_gas();
             write_vtk(&sim, &mut totals)?;
         }
         if scene.output.snapshot_interval.is_some_and(|i| super::run::crossed(i, t_before, s.time)) {
@@ -371,10 +377,27 @@ pub fn run<C: Communicator>(
         _ => None,
     };
     let wall = wall_before + start.elapsed().as_secs_f64();
+    let steps_here = (step - first_step).max(1) as f64;
+    let received = comm.all_gather(bincode::serialize(&comm.received()).expect("numbers serialise"));
     drop(lock);
     if !root {
         return Ok(None);
     }
+    use crate::parallel::metered::{Kind, Received};
+    let communication = received
+        .iter()
+        .map(|b| {
+            let r: Received = bincode::deserialize(b).expect("from a process of this build");
+            let per = |k: Kind| r.of(k).0 as f64 / steps_here;
+            super::ProcessTraffic {
+                particle_bytes: per(Kind::Particles),
+                gas_halo_bytes: per(Kind::GasHalo),
+                gas_plane_bytes: per(Kind::GasPlanes),
+                collective_bytes: per(Kind::Collective),
+                messages: r.messages.iter().sum::<u64>() as f64 / steps_here,
+            }
+        })
+        .collect();
     let t = &totals.run;
     let (mean, se) = crate::util::second_half_mean(&t.slips, 10);
     let (variance_mean, variance_se) = crate::util::second_half_mean(&t.variances, 10);
@@ -418,6 +441,7 @@ pub fn run<C: Communicator>(
         filter_seconds: totals.filter_seconds,
         filter_directory,
         output_directory: out.clone(),
+        communication: Some(communication),
     }))
 }
 

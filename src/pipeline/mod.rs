@@ -237,6 +237,26 @@ pub struct CoupledRunSummary {
     /// the in-run filtered statistics (`[filter]`), if the scene asked for them
     pub filter_directory: Option<PathBuf>,
     pub output_directory: PathBuf,
+    /// over processes: what each received per fluid step of this session, in rank order
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub communication: Option<Vec<ProcessTraffic>>,
+}
+
+/// Bytes one process received per fluid step of a run over processes, by kind
+/// (`parallel::metered`).
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct ProcessTraffic {
+    /// migrants, ghosts and their state
+    pub particle_bytes: f64,
+    /// the split gas's halo planes inside its step
+    pub gas_halo_bytes: f64,
+    /// the split gas's planes between the coupling's processes: the deposit summed into
+    /// owners, the planes read next to a slab
+    pub gas_plane_bytes: f64,
+    /// tree sums, all-gathers and gathers (reductions, the multigrid's coarse levels run
+    /// whole, checkpoints, snapshots)
+    pub collective_bytes: f64,
+    pub messages: f64,
 }
 
 impl std::fmt::Display for CoupledRunSummary {
@@ -289,6 +309,13 @@ impl std::fmt::Display for CoupledRunSummary {
         )?;
         if let Some(d) = &self.filter_directory {
             writeln!(f, "  filtered statistics in {} (foamdem filter's tables and plots)", d.display())?;
+        }
+        for (r, t) in self.communication.iter().flatten().enumerate() {
+            writeln!(
+                f,
+                "  rank {r} received per fluid step: {:.0} B of particles, {:.0} B of gas halos, {:.0} B of gas planes, {:.0} B in collectives ({:.0} messages)",
+                t.particle_bytes, t.gas_halo_bytes, t.gas_plane_bytes, t.collective_bytes, t.messages
+            )?;
         }
         write!(f, "  output in {}", self.output_directory.display())
     }

@@ -549,19 +549,19 @@ fn next_substeps(scene: &Scene, spec: &CouplingSpec, sim: &CoupledSimulation) ->
 
 /// [`next_substeps`] without the end of the run: what `foamdem bench coupled` steps by.
 pub fn fluid_step_substeps(spec: &CouplingSpec, sim: &CoupledSimulation, dem_step: f64) -> usize {
-    substeps_for(spec, sim.fluid.as_ref(), &sim.fluid_state().velocity, dem_step)
+    let u_max = sim.fluid_state().velocity.iter().fold(0.0f64, |m, u| m.max(u.norm()));
+    substeps_for(spec, sim.fluid.as_ref(), u_max, dem_step)
 }
 
-/// [`fluid_step_substeps`] of a gas solver and its velocity field (any coupled loop's).
+/// [`fluid_step_substeps`] of a gas solver and the largest gas speed `u_max` (m/s; any coupled loop's).
 pub(super) fn substeps_for(
     spec: &CouplingSpec,
     fluid: &dyn crate::fluid::FluidSolver,
-    velocity: &[nalgebra::Vector3<f64>],
+    u_max: f64,
     dem_step: f64,
 ) -> usize {
     let mut substeps = spec.substeps;
     if let Some(co) = spec.courant {
-        let u_max = velocity.iter().fold(0.0f64, |m, u| m.max(u.norm()));
         if u_max > 0.0 {
             let h_min = fluid.grid().cell.min();
             let allowed = (co * h_min / (u_max * dem_step)).floor() as usize;
@@ -746,6 +746,7 @@ pub(super) fn run_coupled(
         filter_seconds: outputs.filter_seconds,
         filter_directory,
         output_directory: out.clone(),
+        communication: None,
     })
 }
 

@@ -229,6 +229,9 @@ struct Part<'c> {
     comm: Option<&'c dyn Communicator>,
     /// this process's cells
     own: std::ops::Range<usize>,
+    /// the cells of the parts fixed over a step (face eps, old levels, viscous links):
+    /// the slab and the plane either side of it, which its stencils read
+    setup: Vec<std::ops::Range<usize>>,
     /// the plane just below the slab, when it is not the slab's own
     below: Option<std::ops::Range<usize>>,
     /// `own` in groups of whole planes of about `par::CHUNK` cells
@@ -248,7 +251,30 @@ impl<'c> Part<'c> {
         });
         let per = (par::CHUNK / plane).max(1);
         let groups = planes.clone().step_by(per).map(|k| k * plane..(k + per).min(planes.end) * plane).collect();
-        Self { comm, own: planes.start * plane..planes.end * plane, below, groups, plane, nz }
+        let setup = match comm {
+            None => std::iter::once(0..nz * plane).collect(),
+            Some(_) => {
+                let window = crate::parallel::planes::Window::around(planes.clone(), 1, nz);
+                window.planes(nz).map(|k| k * plane..(k + 1) * plane).collect()
+            }
+        };
+        Self { comm, own: planes.start * plane..planes.end * plane, setup, below, groups, plane, nz }
+    }
+
+    /// `out[c] = f(c)` over the setup cells.
+    fn fill_setup(&self, out: &mut [f64], f: impl Fn(usize) -> f64 + Sync) {
+        for range in &self.setup {
+            par::fill_range(out, range.clone(), &f);
+        }
+    }
+
+    /// The sum over the grid of `per_plane(k)` (K sums), plane after plane in plane order
+    /// over the processes of a spread step; alone, `whole()`.
+    fn sum<const K: usize>(&self, per_plane: impl Fn(usize) -> [f64; K], whole: impl Fn() -> [f64; K]) -> [f64; K] {
+        match self.comm {
+            Some(c) => crate::parallel::planes::sum_over_planes(c, self.nz, per_plane),
+            None => whole(),
+        }
     }
 
     fn halo(&self, v: &mut [f64]) {
@@ -359,6 +385,58 @@ impl NativeSolver {
         })
     }
 
+    /// The cell-centred gas of face velocities `u` and pressure `p` at `cells` (zero
+    /// elsewhere; the pressure is `p` everywhere).
+    pub(crate) fn state_of(&self, u: &[Vec<f64>; 3], p: &[f64], cells: std::ops::Range<usize>) -> FluidState {
+        let n = self.grid.n_cells();
+        let rho_mix_g = self.settings.mixture_density.map(|r| self.settings.gravity * r).unwrap_or_else(Vector3::zeros)
+            + self.settings.mean_pressure_gradient;
+        let mut st = FluidState {
+            velocity: vec![Vector3::zeros(); n],
+            pressure_gradient: vec![Vector3::zeros(); n],
+            pressure: p.to_vec(),
+        };
+        for c in cells {
+            for d in 0..3 {
+                let (cp, cm) = (self.plus[d][c] as usize, self.minus[d][c] as usize);
+                st.velocity[c][d] = 0.5 * (u[d][c] + u[d][cp]);
+                // next to a wall the one-sided difference of the interior face
+                let (hi, lo, span) = if self.is_wall_face(d, c) {
+                    (cp, c, 1.0)
+                } else if self.link_crosses_wall(d, c) {
+                    (c, cm, 1.0)
+                } else {
+                    (cp, cm, 2.0)
+                };
+                st.pressure_gradient[c][d] = (p[hi] - p[lo]) / (span * self.h[d]) + rho_mix_g[d];
+            }
+        }
+        st
+    }
+
+    /// sum eps_f u over the faces of `cells` (m/s; [`Self::face_momentum`] over the grid,
+    /// times rho_f V), for sums plane by plane.
+    pub(crate) fn face_flux_sum(&self, cells: std::ops::Range<usize>) -> [f64; 3] {
+        std::array::from_fn(|d| cells.clone().map(|c| self.face_eps(&self.eps, d, c) * self.u[d][c]).sum::<f64>())
+    }
+
+    /// Every process's slab of the state (velocities, void fractions and pressure of
+    /// every stored time level) on every process, after steps spread over `comm`, which
+    /// leave each process its slab and the planes next to it. Every process calls it.
+    pub fn gather_state(&mut self, comm: &dyn Communicator) {
+        let (plane, nz) = (self.grid.dims[0] * self.grid.dims[1], self.grid.dims[2]);
+        if !crate::team::spreads(nz, comm.size()) {
+            return;
+        }
+        let mut fields: Vec<&mut Vec<f64>> = vec![&mut self.eps, &mut self.eps_old, &mut self.eps_old2, &mut self.p];
+        for level in [&mut self.u, &mut self.u_old, &mut self.u_old2] {
+            fields.extend(level.iter_mut());
+        }
+        for v in fields {
+            crate::team::gather_slabs(comm, v, plane, nz);
+        }
+    }
+
     /// The low face of cell c along a is a wall (its normal velocity is 0).
     #[inline(always)]
     fn is_wall_face(&self, a: usize, c: usize) -> bool {
@@ -431,12 +509,14 @@ impl NativeSolver {
     /// correct) and sum |d eps/dt| V. The second matters in a walled box whose gas is at
     /// rest between eps changes: the pressure then holds a body force, the flux after the
     /// step is solver noise (~1e-13), and a ratio to it alone says nothing.
-    fn continuity_error(&self, deps_dt: &[f64], predicted: &[Vec<f64>; 3]) -> f64 {
-        let n = self.grid.n_cells();
+    /// Over `cells`: the sums of |div(eps u) + d eps/dt| V, of the face fluxes |eps u| A
+    /// and |eps u*| A (u* the predicted velocities) and of |d eps/dt| V, whose ratio is
+    /// [`continuity_error`].
+    fn continuity_sums(&self, deps_dt: &[f64], predicted: &[Vec<f64>; 3], cells: std::ops::Range<usize>) -> [f64; 4] {
         let mut err = 0.0;
         let (mut flux, mut flux_predicted, mut deps_sum) = (0.0, 0.0, 0.0);
         let vol = self.grid.cell_volume();
-        for c in 0..n {
+        for c in cells {
             let mut div = deps_dt[c];
             for d in 0..3 {
                 let cp = self.plus[d][c] as usize;
@@ -450,17 +530,30 @@ impl NativeSolver {
             deps_sum += deps_dt[c].abs() * vol;
             err += div.abs() * vol;
         }
-        let scale = flux.max(flux_predicted).max(deps_sum);
-        if scale > 0.0 {
-            err / scale
-        } else {
-            err
-        }
+        [err, flux, flux_predicted, deps_sum]
     }
 
     /// Largest face Courant number |u| dt / h.
     pub fn courant(&self, dt: f64) -> f64 {
-        (0..3).map(|d| self.u[d].iter().fold(0.0f64, |m, v| m.max(v.abs())) * dt / self.h[d]).fold(0.0, f64::max)
+        self.courant_on(dt, 0..self.grid.n_cells())
+    }
+
+    /// Largest face Courant number |u| dt / h over the faces of `cells`.
+    fn courant_on(&self, dt: f64, cells: std::ops::Range<usize>) -> f64 {
+        (0..3)
+            .map(|d| self.u[d][cells.clone()].iter().fold(0.0f64, |m, v| m.max(v.abs())) * dt / self.h[d])
+            .fold(0.0, f64::max)
+    }
+}
+
+/// The continuity error of a step from [`NativeSolver::continuity_sums`]: the imbalance
+/// over the largest of the flux and d eps/dt sums.
+fn continuity_error([err, flux, flux_predicted, deps_sum]: [f64; 4]) -> f64 {
+    let scale = flux.max(flux_predicted).max(deps_sum);
+    if scale > 0.0 {
+        err / scale
+    } else {
+        err
     }
 }
 
@@ -483,7 +576,7 @@ pub const BDF2_MAX_STEP_RATIO: f64 = 2.0;
 impl NativeSolver {
     /// Rotate the time levels, take the new eps and its time derivative; returns the BDF2
     /// (or Euler) coefficients of d/dt: a0 x^(n+1) + a1 x^n + a2 x^(n-1).
-    fn begin_step(&mut self, input: &FluidInput, dt: f64, w: &mut Workspace) -> (f64, f64, f64) {
+    fn begin_step(&mut self, input: &FluidInput, dt: f64, w: &mut Workspace, part: &Part) -> (f64, f64, f64) {
         let s = &self.settings;
         // rotate time levels
         std::mem::swap(&mut self.eps_old2, &mut self.eps_old);
@@ -505,7 +598,7 @@ impl NativeSolver {
         };
         if s.void_fraction_time_derivative {
             let (e0, e1, e2) = (&self.eps, &self.eps_old, &self.eps_old2);
-            par::fill(&mut w.deps_dt, |c| a0 * e0[c] + a1 * e1[c] + a2 * e2[c]);
+            part.fill_setup(&mut w.deps_dt, |c| a0 * e0[c] + a1 * e1[c] + a2 * e2[c]);
         } else {
             w.deps_dt.iter_mut().for_each(|v| *v = 0.0);
         }
@@ -515,7 +608,7 @@ impl NativeSolver {
     /// The parts of the momentum equation that the outer correctors do not change: face
     /// eps, the old time levels, the coupling force and the body force (b_base), the
     /// viscous links and the diagonal without relaxation (ap_base), with the wall rows.
-    fn assemble_fixed(&mut self, input: &FluidInput, (a0, a1, a2): (f64, f64, f64), w: &mut Workspace) {
+    fn assemble_fixed(&mut self, input: &FluidInput, (a0, a1, a2): (f64, f64, f64), w: &mut Workspace, part: &Part) {
         let n = self.grid.n_cells();
         let s = &self.settings;
         let rho = s.density;
@@ -527,9 +620,9 @@ impl NativeSolver {
         // ~10^5 operations on a 16 x 64 x 16 grid, enough to pay for waking the pool
         for d in 0..3 {
             let minus = &self.minus[d];
-            par::fill(&mut w.eps_f[d], |c| 0.5 * (self.eps[c] + self.eps[minus[c] as usize]));
+            part.fill_setup(&mut w.eps_f[d], |c| 0.5 * (self.eps[c] + self.eps[minus[c] as usize]));
             let e = &w.eps_f[d];
-            par::fill(&mut w.b_base[d], |c| {
+            part.fill_setup(&mut w.b_base[d], |c| {
                 let m = minus[c] as usize;
                 let e1 = 0.5 * (self.eps_old[c] + self.eps_old[m]);
                 let e2 = 0.5 * (self.eps_old2[c] + self.eps_old2[m]);
@@ -538,7 +631,7 @@ impl NativeSolver {
             });
             for a in 0..3 {
                 let scale = s.viscosity / (self.h[a] * self.h[a]);
-                par::fill(&mut w.visc[d][a], |c| scale * self.eps_between(d, a, c));
+                part.fill_setup(&mut w.visc[d][a], |c| scale * self.eps_between(d, a, c));
             }
         }
         // viscous diagonal per face row; with walls the off-diagonal couplings to wall
@@ -547,7 +640,7 @@ impl NativeSolver {
         // node sees the wall at h/2 (coefficient 2 mu eps / h^2 on the diagonal)
         for d in 0..3 {
             let (visc, minus, e, k) = (&w.visc[d], &self.minus, &w.eps_f[d], input.implicit);
-            par::fill(&mut w.ap_base[d], |c| {
+            part.fill_setup(&mut w.ap_base[d], |c| {
                 let k_f = 0.5 * (k[c] + k[minus[d][c] as usize]);
                 let viscous: f64 = (0..3).map(|a| visc[a][c] + visc[a][minus[a][c] as usize]).sum();
                 rho * a0 * e[c] + k_f + viscous
@@ -593,9 +686,13 @@ impl NativeSolver {
         w.resize(self.grid.n_cells());
         let mut lap = Lap(std::time::Instant::now());
         let mut timing = self.timing;
-        let a = self.begin_step(input, dt, &mut w);
-        self.assemble_fixed(input, a, &mut w);
-        let mut report = StepReport { time: self.time + dt, dt, courant: self.courant(dt), ..Default::default() };
+        let a = self.begin_step(input, dt, &mut w, &part);
+        self.assemble_fixed(input, a, &mut w, &part);
+        let courant = match part.comm {
+            Some(c) => c.max(&[self.courant_on(dt, part.own.clone())])[0],
+            None => self.courant(dt),
+        };
+        let mut report = StepReport { time: self.time + dt, dt, courant, ..Default::default() };
         lap.add(&mut timing.setup);
         for outer in 0..s.outer_correctors {
             let last = outer + 1 == s.outer_correctors;
@@ -616,14 +713,19 @@ impl NativeSolver {
             report.outer_iterations += 1;
             lap.add(&mut timing.pressure_assembly);
         }
-        // the whole gas on every process (the state, the continuity error, the next step)
-        for d in 0..3 {
-            part.gather(&mut self.u[d]);
-            part.gather(&mut w.hbya[d]);
-        }
+        // a spread step ends with the slab and the planes next to it (the state and the
+        // next step read no further; `gather_state` brings the whole gas)
+        part.halo(&mut self.p);
         lap.add(&mut timing.pressure_assembly);
         self.timing = timing;
-        report.continuity_error = self.continuity_error(&w.deps_dt, &w.hbya);
+        report.continuity_error = {
+            let plane = part.plane;
+            let sums = part.sum(
+                |k| self.continuity_sums(&w.deps_dt, &w.hbya, k * plane..(k + 1) * plane),
+                || self.continuity_sums(&w.deps_dt, &w.hbya, 0..self.grid.n_cells()),
+            );
+            continuity_error(sums)
+        };
         self.work = w;
         self.time += dt;
         self.dt_old = dt;
@@ -872,29 +974,6 @@ impl FluidSolver for NativeSolver {
     }
 
     fn state(&self) -> FluidState {
-        let n = self.grid.n_cells();
-        let rho_mix_g = self.settings.mixture_density.map(|r| self.settings.gravity * r).unwrap_or_else(Vector3::zeros)
-            + self.settings.mean_pressure_gradient;
-        let mut st = FluidState {
-            velocity: vec![Vector3::zeros(); n],
-            pressure_gradient: vec![Vector3::zeros(); n],
-            pressure: self.p.clone(),
-        };
-        for c in 0..n {
-            for d in 0..3 {
-                let (cp, cm) = (self.plus[d][c] as usize, self.minus[d][c] as usize);
-                st.velocity[c][d] = 0.5 * (self.u[d][c] + self.u[d][cp]);
-                // next to a wall the one-sided difference of the interior face
-                let (hi, lo, span) = if self.is_wall_face(d, c) {
-                    (cp, c, 1.0)
-                } else if self.link_crosses_wall(d, c) {
-                    (c, cm, 1.0)
-                } else {
-                    (cp, cm, 2.0)
-                };
-                st.pressure_gradient[c][d] = (self.p[hi] - self.p[lo]) / (span * self.h[d]) + rho_mix_g[d];
-            }
-        }
-        st
+        self.state_of(&self.u, &self.p, 0..self.grid.n_cells())
     }
 }

@@ -556,8 +556,8 @@ impl PressureSolver {
     /// As `solve_with`, split over the processes of `spread` as well (each holding the whole
     /// grid, `rhs` and the guess in `p`): the fine level and the coarse levels of at least
     /// two planes per process and `PARALLEL_CELLS` cells are split in z-slabs with one-plane
-    /// halos; the coarser ones run whole on every process. Every process gets the whole
-    /// solution, with the bits of one process alone.
+    /// halos; the coarser ones run whole on every process. Every process gets its slab
+    /// of the solution and the planes next to it, with the bits of one process alone.
     pub fn solve_spread(
         &mut self,
         rhs: &[f64],
@@ -606,10 +606,11 @@ impl PressureSolver {
             let ctx = Ctx { team, solo: false, spread: fine.spread };
             let planes = |k: usize| k * plane..(k + 1) * plane;
             let mine = fine.cells(&team.own_block(nz));
-            // the whole solution on every process of a spread solve
-            let gather_p = || {
+            // a spread solve leaves each process its slab of the solution and the planes
+            // next to it, which the velocity correction reads
+            let halo_p = || {
                 if team.spread() {
-                    team.gather_planes(&ps, plane, nz);
+                    team.halo(&ps, plane, nz);
                 }
             };
             // SAFETY (every unsafe block below): inside a `sum_planes` closure a thread writes
@@ -635,7 +636,7 @@ impl PressureSolver {
             let b_norm = bb.sqrt();
             if b_norm == 0.0 {
                 p_mean_removed();
-                gather_p();
+                halo_p();
                 if team.index == 0 {
                     *result.lock().unwrap() = (0, 0.0, mean);
                 }
@@ -719,7 +720,7 @@ impl PressureSolver {
                 ctx.sync_halo(fine, &d);
             }
             p_mean_removed();
-            gather_p();
+            halo_p();
             if team.index == 0 {
                 *result.lock().unwrap() = (iterations, res, mean);
             }

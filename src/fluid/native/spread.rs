@@ -73,6 +73,13 @@ impl<'c> SpreadNative<'c> {
     pub fn splits(&self) -> bool {
         crate::team::spreads(self.grid.dims[1], self.comm.size())
     }
+
+    /// This process's cells of the exchanged grid (its box y-planes).
+    fn own_cells(&self) -> std::ops::Range<usize> {
+        let plane = self.grid.dims[0] * self.grid.dims[2];
+        let own = crate::team::slab(self.grid.dims[1], self.comm.rank(), self.comm.size());
+        own.start * plane..own.end * plane
+    }
 }
 
 /// A vector with its y and z components exchanged.
@@ -144,6 +151,16 @@ impl YzSwap {
     }
 }
 
+impl SpreadNative<'_> {
+    fn to_box_state(&self, s: FluidState) -> FluidState {
+        FluidState {
+            velocity: self.swap.to_box(&s.velocity, yz),
+            pressure_gradient: self.swap.to_box(&s.pressure_gradient, yz),
+            pressure: self.swap.to_box(&s.pressure, |v| v),
+        }
+    }
+}
+
 impl FluidSolver for SpreadNative<'_> {
     fn grid(&self) -> &Grid {
         &self.grid
@@ -155,13 +172,29 @@ impl FluidSolver for SpreadNative<'_> {
         let exchanged = FluidInput { void_fraction: &self.eps, implicit: &self.implicit, explicit: &self.explicit };
         self.solver.step(&exchanged, dt, Some(self.comm))
     }
+    /// The whole gas: a split step leaves each process its own planes, so they are
+    /// gathered first (every process calls it).
     fn state(&self) -> FluidState {
-        let s = self.solver.state();
-        FluidState {
-            velocity: self.swap.to_box(&s.velocity, yz),
-            pressure_gradient: self.swap.to_box(&s.pressure_gradient, yz),
-            pressure: self.swap.to_box(&s.pressure, |v| v),
+        let s = if self.splits() {
+            let (plane, nz) = (self.grid.dims[0] * self.grid.dims[2], self.grid.dims[1]);
+            let (mut u, mut p) = (self.solver.u.clone(), self.solver.p.clone());
+            for v in u.iter_mut().chain([&mut p]) {
+                crate::team::gather_slabs(self.comm, v, plane, nz);
+            }
+            self.solver.state_of(&u, &p, 0..p.len())
+        } else {
+            self.solver.state()
+        };
+        self.to_box_state(s)
+    }
+    fn held_planes(&self) -> Option<std::ops::Range<usize>> {
+        self.splits().then(|| crate::team::slab(self.grid.dims[1], self.comm.rank(), self.comm.size()))
+    }
+    fn local_state(&self) -> FluidState {
+        if !self.splits() {
+            return self.state();
         }
+        self.to_box_state(self.solver.state_of(&self.solver.u, &self.solver.p, self.own_cells()))
     }
     fn time(&self) -> f64 {
         self.solver.time()
@@ -169,8 +202,18 @@ impl FluidSolver for SpreadNative<'_> {
     fn previous_step(&self) -> Option<f64> {
         self.solver.previous_step()
     }
+    /// Over the processes of a split step, the face sums of each plane added in plane
+    /// order (every process calls it).
     fn momentum(&self) -> Vector3<f64> {
-        yz(self.solver.momentum())
+        if !self.splits() {
+            return yz(self.solver.momentum());
+        }
+        let plane = self.grid.dims[0] * self.grid.dims[2];
+        let sums = crate::parallel::planes::sum_over_planes(self.comm, self.grid.dims[1], |k| {
+            self.solver.face_flux_sum(k * plane..(k + 1) * plane)
+        });
+        let v = self.grid.cell_volume() * self.solver.settings.density;
+        yz(Vector3::from_column_slice(&sums) * v)
     }
     fn initialize_void_fraction(&mut self, eps: &[f64]) {
         let mut exchanged = Vec::new();
@@ -179,6 +222,7 @@ impl FluidSolver for SpreadNative<'_> {
     }
     /// In the box's order: any native solver continues it.
     fn checkpoint(&mut self) -> Result<Vec<u8>, String> {
+        self.solver.gather_state(self.comm);
         let c = NativeCheckpoint::read(&self.solver.checkpoint()?)?;
         let c = self.swap.checkpoint(c, YzSwap::faces_to_box, |s, v| s.to_box(v, |x| x));
         bincode::serialize(&c).map_err(|e| e.to_string())

@@ -49,3 +49,25 @@ reb=sum(x['rebuild_bytes']/max(x['rebuilds'],1) for x in t)/n
 print(f\"| {$w} d | {n} | {sum(d['owned'])/n:.0f} | {mean('ghosts'):.0f} | {halo:.0f} | {reb:.0f} | {1000*t[0]['rebuilds']/steps:.1f} |\")"
     done
 done
+
+# The coupled runs' traffic: bytes each process receives per fluid step (the steps alone),
+# by kind, with the native gas split over the processes (the run summary's
+# `communication`); 3 fluid steps of the reference box, 1 of the 107 d box (its
+# 32 x 128 x 32 cells of 3.33 d).
+echo
+echo "| box | cells | processes | particles B | gas halo B | gas planes B | collectives B | messages |"
+echo "|---|---|---|---|---|---|---|---|"
+for w in 53.3 106.6; do
+    for n in 2 4 8; do
+        if [ "$w" = 53.3 ]; then cells="[16, 64, 16]"; tstar=0.04; else cells="[32, 128, 32]"; tstar=0.014; fi
+        h=$(python3 -c "print($w*4)")
+        "${mpi[@]}" -np "$n" "$bin" run scenes/reference_box.toml --quiet --json --threads 1 \
+            --set "domain.size_in_diameters=[$w,$h,$w]" --set "coupling.cells=$cells" \
+            --set time.duration_tstar="$tstar" --set output.vtk_interval=1e9 \
+            --set "output.directory=\"$out/c${w}_$n\"" | python3 -c "
+import json,sys
+d=json.load(sys.stdin); d=d.get('run',d); c=d['communication']; n=len(c)
+mx=lambda k: max(x[k] for x in c)
+print(f\"| {$w} d | {'x'.join(str(v) for v in d['cells'])} | {n} | {mx('particle_bytes'):.3g} | {mx('gas_halo_bytes'):.3g} | {mx('gas_plane_bytes'):.3g} | {mx('collective_bytes'):.3g} | {mx('messages'):.0f} |\")"
+    done
+done

@@ -102,6 +102,10 @@ pub fn run_spread(
         cont = cont.max(r.continuity_error);
     }
     let wall = t0.elapsed().as_secs_f64();
+    if let (Gas::Spread(s), Some(comm)) = (&mut gas, spread) {
+        // a split step leaves each process its own planes
+        s.solver.gather_state(comm);
+    }
     FluidBenchResult {
         benchmark: "fluid",
         cells,

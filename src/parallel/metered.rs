@@ -47,6 +47,13 @@ impl Received {
         slots(k).iter().fold((0, 0), |(b, m), &s| (b + self.bytes[s], m + self.messages[s]))
     }
 
+    pub fn add(&mut self, other: &Received) {
+        for s in 0..SLOTS {
+            self.bytes[s] += other.bytes[s];
+            self.messages[s] += other.messages[s];
+        }
+    }
+
     /// What arrived since `before`.
     pub fn since(&self, before: &Received) -> Received {
         Received {

@@ -222,6 +222,8 @@ pub fn run<C: Communicator>(
         None => (Totals::default(), None, 0),
     };
     let first_step = step;
+    // what the fluid steps receive, the outputs and checkpoints apart
+    let mut stepping = crate::parallel::metered::Received::default();
     let mut series = match (root, step) {
         (false, _) => None,
         (true, 0) => Some(Series::create(&series_path, COUPLED_SERIES_COLUMNS)?),
@@ -259,7 +261,9 @@ pub fn run<C: Communicator>(
         let remaining = (scene.steps - sim.dd.dem.step_count) as usize;
         sim.substeps = substeps_for(spec, sim.fluid.as_ref(), sim.max_gas_speed(), scene.dem_step).min(remaining);
         let t_before = sim.dd.dem.time;
+        let before = comm.received();
         let s = sim.step();
+        stepping.add(&comm.received().since(&before));
         if let Some(why) = &s.fluid.failure {
             anyhow::bail!("{why}\nthe run stopped at fluid step {step} (t = {t_before:.6e} s)");
         }
@@ -378,7 +382,7 @@ pub fn run<C: Communicator>(
     };
     let wall = wall_before + start.elapsed().as_secs_f64();
     let steps_here = (step - first_step).max(1) as f64;
-    let received = comm.all_gather(bincode::serialize(&comm.received()).expect("numbers serialise"));
+    let received = comm.all_gather(bincode::serialize(&stepping).expect("numbers serialise"));
     drop(lock);
     if !root {
         return Ok(None);

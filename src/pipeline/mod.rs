@@ -237,7 +237,8 @@ pub struct CoupledRunSummary {
     /// the in-run filtered statistics (`[filter]`), if the scene asked for them
     pub filter_directory: Option<PathBuf>,
     pub output_directory: PathBuf,
-    /// over processes: what each received per fluid step of this session, in rank order
+    /// over processes: what each received per fluid step of this session (the steps
+    /// alone: outputs and checkpoints apart), in rank order
     #[serde(skip_serializing_if = "Option::is_none")]
     pub communication: Option<Vec<ProcessTraffic>>,
 }

@@ -268,12 +268,18 @@ impl<'c> Part<'c> {
         }
     }
 
-    /// The sum over the grid of `per_plane(k)` (K sums), plane after plane in plane order
-    /// over the processes of a spread step; alone, `whole()`.
-    fn sum<const K: usize>(&self, per_plane: impl Fn(usize) -> [f64; K], whole: impl Fn() -> [f64; K]) -> [f64; K] {
+    /// The sum over the grid of `per_plane(k)` (K sums), the planes' partials added in
+    /// plane order, over the processes of a spread step as alone: the same bits on any
+    /// number of processes.
+    fn sum<const K: usize>(&self, per_plane: impl Fn(usize) -> [f64; K]) -> [f64; K] {
         match self.comm {
             Some(c) => crate::parallel::planes::sum_over_planes(c, self.nz, per_plane),
-            None => whole(),
+            None => (0..self.nz).map(per_plane).fold([0.0; K], |mut total, plane| {
+                for k in 0..K {
+                    total[k] += plane[k];
+                }
+                total
+            }),
         }
     }
 
@@ -720,10 +726,7 @@ impl NativeSolver {
         self.timing = timing;
         report.continuity_error = {
             let plane = part.plane;
-            let sums = part.sum(
-                |k| self.continuity_sums(&w.deps_dt, &w.hbya, k * plane..(k + 1) * plane),
-                || self.continuity_sums(&w.deps_dt, &w.hbya, 0..self.grid.n_cells()),
-            );
+            let sums = part.sum(|k| self.continuity_sums(&w.deps_dt, &w.hbya, k * plane..(k + 1) * plane));
             continuity_error(sums)
         };
         self.work = w;

@@ -202,16 +202,16 @@ impl FluidSolver for SpreadNative<'_> {
     fn previous_step(&self) -> Option<f64> {
         self.solver.previous_step()
     }
-    /// Over the processes of a split step, the face sums of each plane added in plane
-    /// order (every process calls it).
+    /// The face sums of each plane added in plane order, over the processes of a split
+    /// step as on one: the same bits on any number (every process calls it).
     fn momentum(&self) -> Vector3<f64> {
-        if !self.splits() {
-            return yz(self.solver.momentum());
-        }
         let plane = self.grid.dims[0] * self.grid.dims[2];
-        let sums = crate::parallel::planes::sum_over_planes(self.comm, self.grid.dims[1], |k| {
-            self.solver.face_flux_sum(k * plane..(k + 1) * plane)
-        });
+        let per_plane = |k: usize| self.solver.face_flux_sum(k * plane..(k + 1) * plane);
+        let sums = if self.splits() {
+            crate::parallel::planes::sum_over_planes(self.comm, self.grid.dims[1], per_plane)
+        } else {
+            crate::parallel::planes::sum_over_planes(&crate::parallel::Single, self.grid.dims[1], per_plane)
+        };
         let v = self.grid.cell_volume() * self.solver.settings.density;
         yz(Vector3::from_column_slice(&sums) * v)
     }

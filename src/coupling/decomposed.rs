@@ -1,11 +1,15 @@
 //! The coupled loop of [`super::coupled`] over the processes of a communicator: the DEM
-//! decomposed into slabs ([`DecomposedDem`]), the gas held whole by every process. Every
-//! process deposits its own particles onto the whole grid; the deposits are summed over
-//! the processes along a fixed tree, so every process holds the same eps, K and S to the bit,
-//! advances the same gas, and gets the same gas back, which it interpolates to its own
-//! particles. The sums of the deposit and of the particle momenta are the only places
-//! where the result differs from the serial loop's (by the order of the processes' parts,
-//! at round-off); the schedule of gas evaluations, the implicit drag update, the momentum
+//! decomposed into slabs ([`DecomposedDem`]). Every process deposits its own particles.
+//! With the native gas split over the processes (`FluidSolver::held_planes`), each
+//! plane's owner sums every process's part of it, each process advances its own planes of
+//! the gas and takes from their owners the planes its particles read
+//! (`parallel::planes`); the domain averages are sums in plane order. With a gas held
+//! whole (foamdemFoam through rank 0) the deposits are summed over the processes along a
+//! fixed tree, so every process holds the same eps, K and S to the bit, advances the same
+//! gas, and gets the same gas back. Each process interpolates the gas to its own
+//! particles. The sums (the deposit, the particle momenta, the gas averages) are the only
+//! places where the result differs from the serial loop's (by the order of the parts, at
+//! round-off); the schedule of gas evaluations, the implicit drag update, the momentum
 //! correction and the per-step sample are the serial loop's.
 //!
 //! The native gas's outer correctors and linear solvers are split over the processes in

@@ -1,24 +1,24 @@
-//! The native solver over the processes of a run (`mpirun -np N foamdem run`): every
-//! process holds the whole gas and is given the same coupling fields (the deposits summed
-//! over the processes). Each process computes the outer correctors of a step on its slab
-//! of y-planes of the grid, the slabs along which the DEM is cut (convection, the momentum
+//! The native solver over the processes of a run (`mpirun -np N foamdem run`): each
+//! process owns a slab of y-planes of the grid, the slabs along which the DEM is cut, is
+//! given the coupling fields there and on the plane either side (`fluid::INPUT_HALO`),
+//! and computes the step on it (the parts fixed over the step, convection, the momentum
 //! matrices, HbyA, the pressure right-hand side, the velocity correction), bringing the
-//! planes next to its slab from its neighbours where a stencil reads them, and the two
-//! linear solvers, the momentum CG and the pressure MG-PCG, are split the same way
-//! (`team::run_spread`). Every process ends each step with the whole gas, bitwise what
-//! one process alone computes: every value has the same formula whatever the split, the
-//! plane sums of every inner product are added in plane order, and red-black sweeps do
-//! not depend on the order within a colour.
+//! planes next to its slab from its neighbours where a stencil reads them; the two linear
+//! solvers, the momentum CG and the pressure MG-PCG, are split the same way
+//! (`team::run_spread`). Each process ends a step with its planes and the ones next to
+//! them (`local_state`), bitwise what one process alone computes there: every value has
+//! the same formula whatever the split, the plane sums of every inner product are added
+//! in plane order, and red-black sweeps do not depend on the order within a colour.
+//! `state` and `checkpoint` gather the whole gas.
 //!
 //! The solver splits its slowest axis (its z-planes are contiguous in memory); here it
 //! runs on the grid with y and z exchanged ([`SpreadNative`]), so that its planes are the
 //! box's y-planes. Against a plain [`NativeSolver`] on the box's own grid, that changes the
 //! order of some sums: the results agree to round-off, not bitwise.
 //!
-//! What is not split (docs/parallel.md): the parts fixed over a step (face eps, old time
-//! levels, viscous links) and the coarse multigrid levels below two planes per process,
-//! which every process computes whole, and the storage: every process holds the whole
-//! grid, and gathers u and HbyA whole at the end of each step.
+//! What is not split (docs/parallel.md): the coarse multigrid levels below two planes per
+//! process, which every process computes whole, and the memory: every process allocates
+//! whole-grid arrays, valid on its planes and the ones next to them.
 
 use super::{NativeCheckpoint, NativeSettings, NativeSolver};
 use crate::fluid::{FluidInput, FluidSolver, FluidState, StepReport};

@@ -33,6 +33,16 @@ use crate::parallel::planes::{self, plane_cells, PlaneLayout, Window};
 use crate::parallel::{Carried, Communicator, DecomposedDem, DecomposedState, DemSettings};
 use nalgebra::Vector3;
 
+/// The coupling fields of a summed deposit: eps = 1 - solid fraction.
+fn fields_of(solid: Vec<f64>, implicit: Vec<f64>, explicit_slip: Vec<Vector3<f64>>) -> CouplingFields {
+    CouplingFields {
+        void_fraction: solid.iter().map(|s| 1.0 - s).collect(),
+        solid_fraction: solid,
+        implicit,
+        explicit_slip,
+    }
+}
+
 /// Doubles per particle that follow it through a rebuild: u, grad p, beta, the pull
 /// (acceleration, damping), and the fluctuating drag's state (N; zero when it is off).
 const CARRIED_WIDTH: usize = 14;
@@ -617,12 +627,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         } else {
             (Vec::new(), Vec::new())
         };
-        CouplingFields {
-            void_fraction: solid.iter().map(|s| 1.0 - s).collect(),
-            solid_fraction: solid,
-            implicit,
-            explicit_slip,
-        }
+        fields_of(solid, implicit, explicit_slip)
     }
 
     /// A split gas's deposit: each plane's owner adds every process's part of it, then
@@ -673,12 +678,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         } else {
             (Vec::new(), Vec::new())
         };
-        CouplingFields {
-            void_fraction: solid.iter().map(|s| 1.0 - s).collect(),
-            solid_fraction: solid,
-            implicit,
-            explicit_slip,
-        }
+        fields_of(solid, implicit, explicit_slip)
     }
 
     /// The gas at every slot's particle and its beta, with the pulls for velocity steps

@@ -121,6 +121,31 @@ impl PlaneLayout {
     }
 }
 
+/// One exchange of planes of `field`: to every other process q the planes `sent(q)`, from
+/// it the planes `taken(q)` (both sides know both lists); what arrived, per sender in
+/// rank order, with its planes.
+fn swap_planes(
+    comm: &dyn Communicator,
+    layout: &PlaneLayout,
+    field: &[f64],
+    width: usize,
+    tag: Tag,
+    sent: impl Fn(usize) -> Vec<usize>,
+    taken: impl Fn(usize) -> Vec<usize>,
+) -> Vec<(usize, Vec<usize>, Vec<f64>)> {
+    let me = comm.rank();
+    let others = || (0..comm.size()).filter(move |&q| q != me);
+    let outgoing = others()
+        .map(|q| (q, sent(q)))
+        .filter(|(_, planes)| !planes.is_empty())
+        .map(|(q, planes)| (q, tag, super::bytes_of(&layout.pack(field, width, &planes))))
+        .collect();
+    let from: Vec<(usize, Vec<usize>)> = others().map(|q| (q, taken(q))).filter(|(_, p)| !p.is_empty()).collect();
+    let incoming: Vec<(usize, Tag)> = from.iter().map(|&(q, _)| (q, tag)).collect();
+    let received = comm.exchange(outgoing, &incoming);
+    from.into_iter().zip(received).map(|((q, planes), bytes)| (q, planes, super::f64s_of(&bytes).collect())).collect()
+}
+
 /// Each process's `field` is its own deposit, zero outside `touched`; afterwards each
 /// process's own planes hold the sum over the processes, added in rank order. Planes it
 /// does not own are left as they were. Every process calls it.
@@ -131,43 +156,37 @@ pub fn sum_into_owners(
     width: usize,
     touched: Window,
 ) {
-    let (me, n) = (comm.rank(), comm.size());
+    let me = comm.rank();
     let windows = layout.windows(comm, touched);
-    let mut outgoing = Vec::new();
-    for q in (0..n).filter(|&q| q != me) {
-        let planes = layout.owned_by(&touched, q);
-        if !planes.is_empty() {
-            outgoing.push((q, Tag::GasOwners, super::bytes_of(&layout.pack(field, width, &planes))));
-        }
-    }
-    let senders: Vec<(usize, Vec<usize>)> = (0..n)
-        .filter(|&q| q != me)
-        .map(|q| (q, layout.owned_by(&windows[q], me)))
-        .filter(|(_, planes)| !planes.is_empty())
-        .collect();
-    let incoming: Vec<(usize, Tag)> = senders.iter().map(|&(q, _)| (q, Tag::GasOwners)).collect();
-    let received = comm.exchange(outgoing, &incoming);
+    let parts = swap_planes(
+        comm,
+        layout,
+        field,
+        width,
+        Tag::GasOwners,
+        |q| layout.owned_by(&touched, q),
+        |q| layout.owned_by(&windows[q], me),
+    );
     // the sum in rank order, the own deposit in its place
-    let own: Vec<usize> = layout.own(me).collect();
-    let mine = layout.pack(field, width, &own);
-    let mut sum = vec![0.0; mine.len()];
-    let position = |j: usize| (j - layout.own(me).start) * layout.dims[0] * layout.dims[2] * width;
+    let own = layout.own(me);
+    let planes: Vec<usize> = own.clone().collect();
+    let mine = layout.pack(field, width, &planes);
     let plane_len = layout.dims[0] * layout.dims[2] * width;
-    let mut next = senders.iter().zip(&received).peekable();
-    for q in 0..n {
+    let mut sum = vec![0.0; mine.len()];
+    let mut next = parts.iter().peekable();
+    for q in 0..comm.size() {
         if q == me {
             sum.iter_mut().zip(&mine).for_each(|(s, v)| *s += v);
             continue;
         }
-        let Some(((_, planes), bytes)) = next.next_if(|((from, _), _)| *from == q) else { continue };
-        let values: Vec<f64> = super::f64s_of(bytes).collect();
+        let Some((_, planes, values)) = next.next_if(|(from, _, _)| *from == q) else { continue };
         for (p, &j) in planes.iter().enumerate() {
-            let at = position(j);
+            let at = (j - own.start) * plane_len;
             let part = &values[p * plane_len..(p + 1) * plane_len];
             sum[at..at + plane_len].iter_mut().zip(part).for_each(|(s, v)| *s += v);
         }
     }
-    layout.unpack(field, width, &own, &sum, |slot, v| *slot = v);
+    layout.unpack(field, width, &planes, &sum, |slot, v| *slot = v);
 }
 
 /// The planes of `needed` this process does not own, from their owners (each process
@@ -179,25 +198,19 @@ pub fn fill_from_owners(
     width: usize,
     needed: Window,
 ) {
-    let (me, n) = (comm.rank(), comm.size());
+    let me = comm.rank();
     let windows = layout.windows(comm, needed);
-    let mut outgoing = Vec::new();
-    for q in (0..n).filter(|&q| q != me) {
-        let planes = layout.owned_by(&windows[q], me);
-        if !planes.is_empty() {
-            outgoing.push((q, Tag::GasFill, super::bytes_of(&layout.pack(field, width, &planes))));
-        }
-    }
-    let owners: Vec<(usize, Vec<usize>)> = (0..n)
-        .filter(|&q| q != me)
-        .map(|q| (q, layout.owned_by(&needed, q)))
-        .filter(|(_, planes)| !planes.is_empty())
-        .collect();
-    let incoming: Vec<(usize, Tag)> = owners.iter().map(|&(q, _)| (q, Tag::GasFill)).collect();
-    let received = comm.exchange(outgoing, &incoming);
-    for ((_, planes), bytes) in owners.iter().zip(&received) {
-        let values: Vec<f64> = super::f64s_of(bytes).collect();
-        layout.unpack(field, width, planes, &values, |slot, v| *slot = v);
+    let parts = swap_planes(
+        comm,
+        layout,
+        field,
+        width,
+        Tag::GasFill,
+        |q| layout.owned_by(&windows[q], me),
+        |q| layout.owned_by(&needed, q),
+    );
+    for (_, planes, values) in parts {
+        layout.unpack(field, width, &planes, &values, |slot, v| *slot = v);
     }
 }
 

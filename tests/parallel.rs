@@ -751,3 +751,42 @@ fn the_split_gas_traffic_per_process_does_not_grow_with_the_grid() {
         assert!(tall.0 < 0.6 * tree, "{n} processes: {:.0} B against the whole grid's {tree:.0} B", tall.0);
     }
 }
+
+/// The coupled loop over processes with walls along the cut axis (the settling column:
+/// walls at y = 0 and the top, 20 x 200 x 20 d on 5 x 50 x 5 cells of 4 d, about 7,600
+/// particles with a granular temperature): the split gas's planes end at the walls, the
+/// deposit's and the halos' windows do not wrap, and 2 and 3 processes stay within
+/// round-off of the serial loop (positions 1e-10 d, the slips 1e-9 of u_t).
+#[test]
+fn the_coupled_loop_over_processes_with_walls_along_the_cut_axis_matches_the_serial_loop() {
+    let text = std::fs::read_to_string("scenes/settling_column.toml").unwrap();
+    let set: Vec<String> =
+        ["particles.velocity=\"random\"", "particles.temperature=0.01", "output.snapshot_interval=1e9"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    let s = scene::from_str(&text, Path::new("scenes/settling_column.toml"), &set).unwrap();
+    assert!(!s.domain.periodic[1], "walls along y");
+    let (rows, particles, _) = serial_coupled(&s);
+    let particles = particles.unwrap();
+    let u_t = s.fluid.as_ref().unwrap().terminal_velocity;
+    for n in [2, 3] {
+        let out = run_ranks(n, |c| {
+            let spec = s.coupling.as_ref().unwrap();
+            let (sim, _) = foamdem::pipeline::decomposed_coupled::build(&s, spec, c).unwrap();
+            let split = sim.fluid.held_planes().is_some();
+            (decomposed_coupled(c, &s), split)
+        });
+        let ((got, all, _), split) = &out[0];
+        assert!(*split, "{n} processes split the 50 y-planes");
+        let diff = largest_difference(&s, &particles, all.as_ref().unwrap());
+        println!("walls along y, {n} processes: positions {diff:.3e} d from the serial run");
+        assert!(diff < 1e-10, "{n} processes: positions {diff:.3e} d from the serial run");
+        for (step, (a, b)) in rows.iter().zip(got).enumerate() {
+            for c in 0..3 {
+                assert!((a[c] - b[c]).abs() <= 1e-9 * u_t, "{n} processes, fluid step {step}: slip {a:?} vs {b:?}");
+            }
+            assert!(a[3].is_nan() && b[3].is_nan(), "walls take momentum: no drift to compare");
+        }
+    }
+}

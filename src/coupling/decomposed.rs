@@ -256,7 +256,6 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         self.state = self.fluid.state();
         crate::parallel::planes::gather_planes(self.dd.comm(), &layout, &mut self.void_fraction, 1);
         self.gas_whole = true;
-        self.gas_table_stale = true;
     }
 
     /// The largest gas speed over the cells (m/s), over every process.
@@ -853,8 +852,9 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             .copied()
             .filter(|&c| eps[c].is_nan() || eps[c] < self.min_void_fraction)
             .min_by(|&a, &b| eps[a].total_cmp(&eps[b]));
-        // worse is larger: NaN, then the lowest value
-        let key = |c: usize| if eps[c].is_nan() { f64::INFINITY } else { -eps[c] };
+        // worse is larger: the lowest value, as the serial check picks it, and NaN only
+        // where no value is below the limit
+        let key = |c: usize| if eps[c].is_nan() { f64::MIN } else { -eps[c] };
         let mine = worst.map_or(f64::NEG_INFINITY, key);
         let top = comm.max(&[mine])[0];
         if top == f64::NEG_INFINITY {

@@ -272,15 +272,8 @@ impl<'c> Part<'c> {
     /// plane order, over the processes of a spread step as alone: the same bits on any
     /// number of processes.
     fn sum<const K: usize>(&self, per_plane: impl Fn(usize) -> [f64; K]) -> [f64; K] {
-        match self.comm {
-            Some(c) => crate::parallel::planes::sum_over_planes(c, self.nz, per_plane),
-            None => (0..self.nz).map(per_plane).fold([0.0; K], |mut total, plane| {
-                for k in 0..K {
-                    total[k] += plane[k];
-                }
-                total
-            }),
-        }
+        let comm = self.comm.unwrap_or(&crate::parallel::Single);
+        crate::parallel::planes::sum_over_planes(comm, self.nz, per_plane)
     }
 
     fn halo(&self, v: &mut [f64]) {
@@ -509,12 +502,6 @@ impl NativeSolver {
         }
     }
 
-    /// Relative continuity error: sum |div(eps u) + d eps/dt| V over the flux scale, the
-    /// largest of sum |eps_f u_f| A after the step, sum |eps_f HbyA_f| A (the flux the
-    /// momentum predictor gave before the last projection: what the pressure had to
-    /// correct) and sum |d eps/dt| V. The second matters in a walled box whose gas is at
-    /// rest between eps changes: the pressure then holds a body force, the flux after the
-    /// step is solver noise (~1e-13), and a ratio to it alone says nothing.
     /// Over `cells`: the sums of |div(eps u) + d eps/dt| V, of the face fluxes |eps u| A
     /// and |eps u*| A (u* the predicted velocities) and of |d eps/dt| V, whose ratio is
     /// [`continuity_error`].
@@ -552,8 +539,12 @@ impl NativeSolver {
     }
 }
 
-/// The continuity error of a step from [`NativeSolver::continuity_sums`]: the imbalance
-/// over the largest of the flux and d eps/dt sums.
+/// Relative continuity error from [`NativeSolver::continuity_sums`]: sum |div(eps u) +
+/// d eps/dt| V over the flux scale, the largest of sum |eps_f u_f| A after the step, sum
+/// |eps_f HbyA_f| A (the flux the momentum predictor gave before the last projection: what
+/// the pressure had to correct) and sum |d eps/dt| V. The second matters in a walled box
+/// whose gas is at rest between eps changes: the pressure then holds a body force, the
+/// flux after the step is solver noise (~1e-13), and a ratio to it alone says nothing.
 fn continuity_error([err, flux, flux_predicted, deps_sum]: [f64; 4]) -> f64 {
     let scale = flux.max(flux_predicted).max(deps_sum);
     if scale > 0.0 {

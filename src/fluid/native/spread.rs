@@ -207,11 +207,8 @@ impl FluidSolver for SpreadNative<'_> {
     fn momentum(&self) -> Vector3<f64> {
         let plane = self.grid.dims[0] * self.grid.dims[2];
         let per_plane = |k: usize| self.solver.face_flux_sum(k * plane..(k + 1) * plane);
-        let sums = if self.splits() {
-            crate::parallel::planes::sum_over_planes(self.comm, self.grid.dims[1], per_plane)
-        } else {
-            crate::parallel::planes::sum_over_planes(&crate::parallel::Single, self.grid.dims[1], per_plane)
-        };
+        let comm = if self.splits() { self.comm } else { &crate::parallel::Single };
+        let sums = crate::parallel::planes::sum_over_planes(comm, self.grid.dims[1], per_plane);
         let v = self.grid.cell_volume() * self.solver.settings.density;
         yz(Vector3::from_column_slice(&sums) * v)
     }

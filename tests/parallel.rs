@@ -39,7 +39,7 @@ fn serial(s: &Scene, steps: usize) -> Dem {
 /// The scene's particles decomposed over the processes of `comm`.
 /// The DEM settings of scene `s`, as every process builds its DEM with them.
 fn settings(s: &Scene) -> DemSettings {
-    DemSettings { domain: s.domain.clone(), contact: s.contact, dt: s.dem_step, gravity: s.gravity, skin: s.skin }
+    DemSettings { domain: s.domain.clone(), contact: s.contact, dt: s.dem_step, gravity: s.gravity, skin: s.skin, process_grid: s.process_grid }
 }
 
 fn start<'c, C: Communicator>(comm: &'c C, s: &Scene) -> Result<DecomposedDem<'c, C>, String> {

@@ -21,6 +21,10 @@ pub struct CoupledBenchResult {
     pub ns_per_particle_substep: f64,
     /// seconds per fluid step by stage
     pub split: CoupledTiming,
+    /// neighbour-list rebuilds per fluid step, and their seconds per fluid step (part of
+    /// `split.dem`): the skin's trade against the contact tests
+    pub neighbor_rebuilds_per_fluid_step: f64,
+    pub neighbor_rebuild_seconds: f64,
     /// with `--from`: the same particles from the same state, as many DEM steps without the
     /// gas (contacts, gravity, drift: the dry DEM of the clustered state, the baseline of
     /// the coupled figure)
@@ -106,6 +110,7 @@ fn time_steps(
     let n = sim.dem.particles.len();
     let dry = dry_baseline.then(|| sim.dem.clone());
     let before = sim.timing;
+    let (builds_before, rebuild_before) = (sim.dem.neighbors.builds, sim.dem.timing.neighbor_rebuild);
     let dem_step = sim.dem.dt;
     let mut substeps = 0;
     let t0 = Instant::now();
@@ -141,6 +146,8 @@ fn time_steps(
             // per fluid step, rounded down
             gas_evaluations: (t.gas_evaluations - b.gas_evaluations) / steps.max(1) as u64,
         },
+        neighbor_rebuilds_per_fluid_step: (sim.dem.neighbors.builds - builds_before) as f64 / steps.max(1) as f64,
+        neighbor_rebuild_seconds: per(sim.dem.timing.neighbor_rebuild, rebuild_before),
         dry_dem_ns_per_particle_step,
     }
 }

@@ -1,16 +1,19 @@
 //! The DEM stage over a communicator: each process steps its own particles and ghost
-//! copies of its neighbours' particles near its slab's faces with the serial [`Dem`].
+//! copies of its neighbours' particles near its sub-box's faces, edges and corners
+//! ([`ProcessGrid`]: slabs along y by default) with the serial [`Dem`].
 //!
 //! Between rebuilds the set of particles a process holds is fixed; after every step the
 //! owners send the ghosts' new state (what the next force evaluation reads), so the forces
 //! on owned particles are those of the serial run, to round-off (the order in which a
 //! particle's contact forces are summed follows its process's slots). At a rebuild, which
 //! every process makes when any one's list needs it:
-//! 1. particles whose `position_next` left the slab move to their new owner (one slab at
-//!    most: a particle moves less than half a skin between rebuilds, a slab is at least
-//!    two reaches thick), with the springs of their contacts;
+//! 1. particles whose `position_next` left the sub-box move to their new owner (a
+//!    neighbour: a particle moves less than half a skin between rebuilds, a sub-box is at
+//!    least two reaches across every cut axis), with the springs of their contacts;
 //! 2. every owned particle within the reach of a face (contact distance plus skin) goes
-//!    to that neighbour as a ghost, with the springs of its contacts;
+//!    as a ghost to the process across it, and across the edge or corner where it is
+//!    within reach of two or three faces, with the springs of its contacts; one message
+//!    per neighbouring process;
 //! 3. each process rebuilds its list over its owned particles and ghosts, the springs
 //!    taken from the owner of the pair's lower id where both owners sent one.
 //!
@@ -19,7 +22,7 @@
 //! which is why springs travel only from owners.
 
 use super::wire::{self, Parcel, SpringRecord};
-use super::{Communicator, Slabs, Tag};
+use super::{Communicator, ProcessGrid, Tag};
 use crate::dem::{ContactParams, ContactStats, Dem, Domain, FluidForces, NeighborList, Particles};
 use nalgebra::Vector3;
 use std::collections::HashMap;
@@ -40,13 +43,9 @@ pub struct Traffic {
 pub struct DecomposedDem<'c, C: Communicator> {
     pub dem: Dem,
     comm: &'c C,
-    pub slabs: Slabs,
-    /// slots sent as ghosts to the process below / above, in the order sent
-    send_below: Vec<usize>,
-    send_above: Vec<usize>,
-    /// slots of the ghosts from the process below / above, in the order received
-    recv_below: Vec<usize>,
-    recv_above: Vec<usize>,
+    pub grid: ProcessGrid,
+    /// the neighbouring processes, in rank order, with the ghost slots of their messages
+    links: Vec<Link>,
     /// particles over all processes
     pub global_count: usize,
     pub traffic: Traffic,
@@ -62,6 +61,16 @@ pub struct Carried {
     pub values: Vec<f64>,
 }
 
+/// A neighbouring process and the ghosts exchanged with it every step.
+#[derive(Clone, Debug, Default)]
+struct Link {
+    rank: usize,
+    /// slots sent to it as ghosts, in the order sent
+    send: Vec<usize>,
+    /// slots of the ghosts from it, in the order received
+    recv: Vec<usize>,
+}
+
 /// What every process's DEM is built with (the resolved scene's, the same on every rank).
 #[derive(Clone, Debug)]
 pub struct DemSettings {
@@ -72,19 +81,21 @@ pub struct DemSettings {
     pub gravity: Vector3<f64>,
     /// Verlet skin (m)
     pub skin: f64,
+    /// processes along x, y, z (`domain.process_grid`); `None`: slabs along y
+    pub process_grid: Option<[usize; 3]>,
 }
 
 impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// Every process passes the same `all` particles (the scene builds them identically
-    /// everywhere) and keeps those of its slab.
+    /// everywhere) and keeps those of its sub-box.
     pub fn new(comm: &'c C, mut all: Particles, settings: DemSettings) -> Result<Self, String> {
-        let DemSettings { domain, contact: params, dt, gravity, skin } = settings;
+        let DemSettings { domain, contact: params, dt, gravity, skin, process_grid } = settings;
         let r_max = all.radius.iter().cloned().fold(0.0, f64::max);
-        let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;
+        let grid = ProcessGrid::new(&domain, comm.size(), process_grid, 2.0 * r_max + skin)?;
         for x in all.position.iter_mut() {
             *x = domain.wrap(*x);
         }
-        let bands = Bands::of(&slabs, comm.rank(), all.len(), |i| all.position[i].y);
+        let bands = Bands::of(&grid, comm.rank(), all.len(), |i| all.position[i]);
         let local = bands.particles(&all);
         let mut dem = Dem::new(local, domain.clone(), params, dt, gravity, skin);
         // one list reach on every process, whatever sizes its own particles have
@@ -95,7 +106,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         dem.neighbors.rebuild(&mut dem.particles, &domain);
         // the start's half step counts towards the next rebuild, as in the serial DEM
         dem.neighbors.drift = drift;
-        let mut d = Self::assemble(comm, slabs, dem, &bands, &all, all.len(), Traffic::default());
+        let mut d = Self::assemble(comm, grid, dem, &bands, &all, all.len(), Traffic::default());
         // the start's half kick gave the ghosts wrong velocities: take the owners'
         d.halo();
         Ok(d)
@@ -106,38 +117,25 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// `all` holds `global_count` particles or, when resuming from pieces, some of them.
     fn assemble(
         comm: &'c C,
-        slabs: Slabs,
+        grid: ProcessGrid,
         dem: Dem,
         bands: &Bands,
         all: &Particles,
         global_count: usize,
         traffic: Traffic,
     ) -> Self {
-        let mut d = Self {
-            dem,
-            comm,
-            slabs,
-            send_below: vec![],
-            send_above: vec![],
-            recv_below: vec![],
-            recv_above: vec![],
-            global_count,
-            traffic,
-        };
+        let mut d = Self { dem, comm, grid, links: vec![], global_count, traffic };
         let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
         let owned_ids = IdSet::of(global_count, ids(&bands.mine).into_iter());
-        d.index(
-            &owned_ids,
-            &ids(&bands.to_below),
-            &ids(&bands.to_above),
-            &ids(&bands.from_below),
-            &ids(&bands.from_above),
-        );
+        let links: Vec<(usize, Vec<u32>, Vec<u32>)> =
+            bands.links.iter().map(|(r, to, from)| (*r, ids(to), ids(from))).collect();
+        d.index(&owned_ids, &links);
         d
     }
 
-    /// After a list build: the owned mask and the slots of the ghost messages.
-    fn index(&mut self, owned: &IdSet, to_below: &[u32], to_above: &[u32], below: &[u32], above: &[u32]) {
+    /// After a list build: the owned mask and the slots of the ghost messages, from the
+    /// ids sent to and received from each neighbour (rank, sent, received).
+    fn index(&mut self, owned: &IdSet, links: &[(usize, Vec<u32>, Vec<u32>)]) {
         let p = &self.dem.particles;
         let mut slot = vec![u32::MAX; self.global_count];
         for (s, &id) in p.id.iter().enumerate() {
@@ -145,11 +143,9 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         }
         let slots = |ids: &[u32]| -> Vec<usize> { ids.iter().map(|&id| slot[id as usize] as usize).collect() };
         self.dem.owned = Some(p.id.iter().map(|&id| owned.contains(id)).collect());
-        self.send_below = slots(to_below);
-        self.send_above = slots(to_above);
-        self.recv_below = slots(below);
-        self.recv_above = slots(above);
-        self.traffic.ghosts = below.len() + above.len();
+        self.links =
+            links.iter().map(|(rank, sent, got)| Link { rank: *rank, send: slots(sent), recv: slots(got) }).collect();
+        self.traffic.ghosts = links.iter().map(|l| l.2.len()).sum();
     }
 
     /// Which slots this process owns (the others are ghosts).
@@ -159,32 +155,19 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
 
     /// The ghosts' state from their owners.
     fn halo(&mut self) {
-        let rank = self.comm.rank();
-        let (below, above) = (self.slabs.below(rank), self.slabs.above(rank));
-        let p = &self.dem.particles;
-        let mut outgoing = Vec::new();
-        let mut incoming = Vec::new();
-        if let Some(b) = below {
-            outgoing.push((b, Tag::HaloDown, wire::pack_halo(p, &self.send_below)));
-            incoming.push((b, Tag::HaloUp));
-        }
-        if let Some(a) = above {
-            outgoing.push((a, Tag::HaloUp, wire::pack_halo(p, &self.send_above)));
-            incoming.push((a, Tag::HaloDown));
-        }
-        if outgoing.is_empty() {
+        if self.links.is_empty() {
             return;
         }
+        let p = &self.dem.particles;
+        let outgoing: Vec<(usize, Tag, Vec<u8>)> =
+            self.links.iter().map(|l| (l.rank, Tag::Halo, wire::pack_halo(p, &l.send))).collect();
+        let incoming: Vec<(usize, Tag)> = self.links.iter().map(|l| (l.rank, Tag::Halo)).collect();
         self.traffic.halo_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
         self.traffic.halo_exchanges += 1;
         let got = self.comm.exchange(outgoing, &incoming);
-        let mut got = got.into_iter();
         let p = &mut self.dem.particles;
-        if below.is_some() {
-            wire::unpack_halo(p, &self.recv_below, &got.next().expect("from below"));
-        }
-        if above.is_some() {
-            wire::unpack_halo(p, &self.recv_above, &got.next().expect("from above"));
+        for (link, bytes) in self.links.iter().zip(&got) {
+            wire::unpack_halo(p, &link.recv, bytes);
         }
     }
 
@@ -255,12 +238,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
             .collect();
         // 1. migration, particles in slot order (a process alone re-sorts exactly as the
         //    serial DEM does)
-        let neighbours: Vec<usize> = {
-            let mut v: Vec<usize> = [self.slabs.below(rank), self.slabs.above(rank)].into_iter().flatten().collect();
-            v.dedup();
-            v.retain(|&r| r != rank);
-            v
-        };
+        let neighbours = self.grid.neighbours(rank);
         let mut kept = Vec::new();
         let mut leaving: HashMap<usize, Vec<wire::ParticleRecord>> = HashMap::new();
         let width = carried.as_ref().map_or(0, |c| c.width);
@@ -268,15 +246,14 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let mut kept_values: Vec<f64> = Vec::new();
         let mut leaving_values: HashMap<usize, Vec<f64>> = HashMap::new();
         for i in (0..p.len()).filter(|&i| owned[i]) {
-            let y = domain.wrap(p.position_next[i]).y;
-            let to = self.slabs.owner(y);
+            let to = self.grid.owner(&domain.wrap(p.position_next[i]));
             if to == rank {
                 kept.push(wire::record(p, i));
                 kept_values.extend_from_slice(values_of(i));
             } else {
                 assert!(
                     neighbours.contains(&to),
-                    "particle {} moved from the slab of process {rank} to that of {to}, beyond its neighbours",
+                    "particle {} moved from the sub-box of process {rank} to that of {to}, beyond its neighbours",
                     p.id[i]
                 );
                 leaving.entry(to).or_default().push(wire::record(p, i));
@@ -303,40 +280,30 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let kept_count = kept.len();
         let owned_ids = IdSet::of(n, kept.iter().map(|r| r.id));
 
-        // 2. ghosts
-        let (below, above) = (self.slabs.below(rank), self.slabs.above(rank));
-        let mut to_below = Parcel::default();
-        let mut to_above = Parcel::default();
+        // 2. ghosts, one parcel per neighbour (in the order of `neighbours`)
+        let mut parcels: Vec<Parcel> = neighbours.iter().map(|_| Parcel::default()).collect();
+        let mut targets = Vec::new();
         for r in &kept {
-            let (down, up) = self.slabs.ghost_of(rank, domain.wrap(r.position_next).y);
-            if down {
-                to_below.particles.push(r.clone());
-            }
-            if up {
-                to_above.particles.push(r.clone());
+            self.grid.ghost_targets(rank, &domain.wrap(r.position_next), &mut targets);
+            for t in &targets {
+                let k = neighbours.binary_search(t).expect("a ghost goes to a neighbour");
+                parcels[k].particles.push(r.clone());
             }
         }
-        to_below.springs = springs_of(&pool, to_below.particles.iter().map(|r| r.id), n);
-        to_above.springs = springs_of(&pool, to_above.particles.iter().map(|r| r.id), n);
+        for parcel in &mut parcels {
+            parcel.springs = springs_of(&pool, parcel.particles.iter().map(|r| r.id), n);
+        }
         let ids = |parcel: &Parcel| -> Vec<u32> { parcel.particles.iter().map(|r| r.id).collect() };
-        let (sent_below, sent_above) = (ids(&to_below), ids(&to_above));
-        let mut outgoing = Vec::new();
-        let mut incoming = Vec::new();
-        if let Some(b) = below {
-            outgoing.push((b, Tag::GhostsDown, to_below.encode()));
-            incoming.push((b, Tag::GhostsUp));
-        }
-        if let Some(a) = above {
-            outgoing.push((a, Tag::GhostsUp, to_above.encode()));
-            incoming.push((a, Tag::GhostsDown));
-        }
+        let sent: Vec<Vec<u32>> = parcels.iter().map(ids).collect();
+        let outgoing: Vec<(usize, Tag, Vec<u8>)> =
+            neighbours.iter().zip(&parcels).map(|(&to, parcel)| (to, Tag::Ghosts, parcel.encode())).collect();
+        let incoming: Vec<(usize, Tag)> = neighbours.iter().map(|&r| (r, Tag::Ghosts)).collect();
         self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
-        let mut got = self.comm.exchange(outgoing, &incoming).into_iter().map(|b| Parcel::decode(&b));
-        let from_below = if below.is_some() { got.next().expect("from below") } else { Parcel::default() };
-        let from_above = if above.is_some() { got.next().expect("from above") } else { Parcel::default() };
-        let (got_below, got_above) = (ids(&from_below), ids(&from_above));
+        let got: Vec<Parcel> = self.comm.exchange(outgoing, &incoming).iter().map(|b| Parcel::decode(b)).collect();
+        let links: Vec<(usize, Vec<u32>, Vec<u32>)> =
+            neighbours.iter().zip(sent).zip(&got).map(|((&r, sent), parcel)| (r, sent, ids(parcel))).collect();
         let mut local = kept;
-        for parcel in [from_below, from_above] {
+        for parcel in got {
             local.extend(parcel.particles);
             pool.extend(parcel.springs);
         }
@@ -348,7 +315,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.dem.particles = wire::particles_of(&local);
         self.dem.owned = None;
         self.dem.neighbors.rebuild_with_springs(&mut self.dem.particles, &domain, &springs);
-        self.index(&owned_ids, &sent_below, &sent_above, &got_below, &got_above);
+        self.index(&owned_ids, &links);
         self.traffic.rebuilds += 1;
         // the carried values to the particles' new slots (the list build re-sorted them)
         if let Some(c) = carried {
@@ -492,7 +459,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let owned = self.owned();
         let domain = &self.dem.domain;
         let ys = (0..p.len()).filter(|&i| owned[i]).map(|i| domain.wrap(p.position_next[i]).y);
-        super::pieces::span(ys, self.slabs.bounds(self.comm.rank()), self.slabs.length, self.slabs.periodic)
+        super::pieces::span(ys, self.grid.bounds(self.comm.rank(), 1), self.grid.length.y, self.grid.periodic[1])
     }
 
     /// The whole state, on rank 0 (`None` elsewhere): every process's
@@ -506,19 +473,19 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     }
 
     /// Continue `state` (from [`Self::state`], written by any number of processes) on the
-    /// processes of `comm`: each keeps the particles of its slab, takes its ghosts, and
+    /// processes of `comm`: each keeps the particles of its sub-box, takes its ghosts, and
     /// builds its list with the springs of the state. `state` may hold only some of the
     /// particles ([`DecomposedState::global_count`] says how many there are): it must hold
-    /// every particle of this process's slab and of its neighbours' (the pieces
+    /// every particle of this process's sub-box and of its neighbours' (the pieces
     /// [`super::pieces::wanted`] picks).
     #[allow(clippy::too_many_arguments)]
     pub fn from_state(comm: &'c C, state: &DecomposedState, settings: DemSettings) -> Result<Self, String> {
-        let DemSettings { domain, contact: params, dt, gravity, skin } = settings;
+        let DemSettings { domain, contact: params, dt, gravity, skin, process_grid } = settings;
         let all = &state.particles;
         // one list reach on every process, whichever pieces of a state each holds
         let r_max = comm.max(&[all.radius.iter().cloned().fold(0.0, f64::max)])[0];
-        let slabs = Slabs::new(&domain, comm.size(), 2.0 * r_max + skin)?;
-        let bands = Bands::of(&slabs, comm.rank(), all.len(), |i| domain.wrap(all.position_next[i]).y);
+        let grid = ProcessGrid::new(&domain, comm.size(), process_grid, 2.0 * r_max + skin)?;
+        let bands = Bands::of(&grid, comm.rank(), all.len(), |i| domain.wrap(all.position_next[i]));
         let local = bands.particles(all);
         // a Dem of these particles, then their state as it was (not the start of a run)
         let mut dem = Dem::new(local.clone(), domain.clone(), params, dt, gravity, skin);
@@ -536,7 +503,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         dem.neighbors = list;
         dem.neighbors.rebuild_with_springs(&mut dem.particles, &domain, &state.springs);
         let traffic = Traffic { rebuilds: state.rebuilds, ..Traffic::default() };
-        Ok(Self::assemble(comm, slabs, dem, &bands, all, state.global_count, traffic))
+        Ok(Self::assemble(comm, grid, dem, &bands, all, state.global_count, traffic))
     }
 
     /// Owned particles on this process.
@@ -605,50 +572,47 @@ pub struct Totals {
     pub stats: ContactStats,
 }
 
-/// Which particles of a whole state (slots of `all`) a process owns, receives as ghosts
-/// from the process below and above, and sends to them: the particles in its own slab,
-/// and those of each neighbour's slab within reach of the shared face.
+/// Which particles of a whole state (slots of `all`, in id order on every process) a
+/// process owns, and the ghosts it sends to and receives from each neighbour: the
+/// particles in its own sub-box, and those of each neighbour's within reach of it.
 struct Bands {
     mine: Vec<usize>,
-    from_below: Vec<usize>,
-    from_above: Vec<usize>,
-    to_below: Vec<usize>,
-    to_above: Vec<usize>,
+    /// per neighbour in rank order: (rank, slots sent to it, slots received from it)
+    links: Vec<(usize, Vec<usize>, Vec<usize>)>,
 }
 
 impl Bands {
-    fn of(slabs: &Slabs, rank: usize, n: usize, y: impl Fn(usize) -> f64) -> Self {
-        let owner: Vec<usize> = (0..n).map(|i| slabs.owner(y(i))).collect();
-        // the particles of process r in its band towards its upper (or lower) neighbour
-        let band = |r: Option<usize>, upper: bool| -> Vec<usize> {
-            let Some(r) = r else { return vec![] };
-            (0..n)
-                .filter(|&i| owner[i] == r)
-                .filter(|&i| {
-                    let (down, up) = slabs.ghost_of(r, y(i));
-                    if upper {
-                        up
-                    } else {
-                        down
-                    }
-                })
-                .collect()
-        };
-        let (below, above) = (slabs.below(rank), slabs.above(rank));
-        Self {
-            mine: (0..n).filter(|&i| owner[i] == rank).collect(),
-            // what the process below sends up; what the one above sends down
-            from_below: band(below, true),
-            from_above: band(above, false),
-            to_below: if below.is_some() { band(Some(rank), false) } else { vec![] },
-            to_above: if above.is_some() { band(Some(rank), true) } else { vec![] },
+    fn of(grid: &ProcessGrid, rank: usize, n: usize, x: impl Fn(usize) -> Vector3<f64>) -> Self {
+        let neighbours = grid.neighbours(rank);
+        let mut links: Vec<(usize, Vec<usize>, Vec<usize>)> =
+            neighbours.iter().map(|&r| (r, vec![], vec![])).collect();
+        let mut mine = Vec::new();
+        let mut targets = Vec::new();
+        for i in 0..n {
+            let xi = x(i);
+            let owner = grid.owner(&xi);
+            if owner == rank {
+                mine.push(i);
+                grid.ghost_targets(rank, &xi, &mut targets);
+                for t in &targets {
+                    let k = neighbours.binary_search(t).expect("a ghost goes to a neighbour");
+                    links[k].1.push(i);
+                }
+            } else if let Ok(k) = neighbours.binary_search(&owner) {
+                grid.ghost_targets(owner, &xi, &mut targets);
+                if targets.contains(&rank) {
+                    links[k].2.push(i);
+                }
+            }
         }
+        Self { mine, links }
     }
 
-    /// This process's particles: its own, then the ghosts from below and from above.
+    /// This process's particles: its own, then the ghosts from each neighbour in rank order.
     fn particles(&self, all: &Particles) -> Particles {
+        let ghosts = self.links.iter().flat_map(|l| &l.2);
         let records: Vec<wire::ParticleRecord> =
-            self.mine.iter().chain(&self.from_below).chain(&self.from_above).map(|&i| wire::record(all, i)).collect();
+            self.mine.iter().chain(ghosts).map(|&i| wire::record(all, i)).collect();
         wire::particles_of(&records)
     }
 }

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// What a message carried.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Kind {
-    /// migrants, ghosts and their state (the DEM's slabs)
+    /// migrants, ghosts and their state (the DEM's sub-boxes)
     Particles,
     /// the split gas's halo planes inside its step
     GasHalo,
@@ -26,7 +26,7 @@ fn slots(k: Kind) -> &'static [usize] {
     use Tag::*;
     match k {
         Kind::Particles => {
-            &[Migrate as usize, GhostsDown as usize, GhostsUp as usize, HaloDown as usize, HaloUp as usize]
+            &[Migrate as usize, Ghosts as usize, Halo as usize]
         }
         Kind::GasHalo => &[GasHaloDown as usize, GasHaloUp as usize],
         Kind::GasPlanes => &[GasOwners as usize, GasFill as usize],

@@ -1,38 +1,36 @@
-//! Domain decomposition over processes: the box cut into slabs along y (the long axis),
-//! each process owning the particles of its slab and holding ghost copies of the particles
-//! of its neighbours within the neighbour-list reach (docs/parallel.md).
+//! Domain decomposition over processes: the box cut into a grid of sub-boxes (slabs along
+//! y, the long axis, unless `domain.process_grid` says otherwise), each process owning the
+//! particles of its sub-box and holding ghost copies of the particles of its neighbours
+//! within the neighbour-list reach (docs/parallel.md).
 //!
 //! Public face: [`Communicator`] (the seam: MPI processes with the `mpi` feature, threads
 //! of one process in [`threads`] for the tests and machines without MPI, or one process
-//! alone), [`Slabs`] (who owns what) and [`DecomposedDem`] (the DEM stage over a
+//! alone), [`ProcessGrid`] (who owns what) and [`DecomposedDem`] (the DEM stage over a
 //! communicator). `pipeline::decomposed` runs a scene on it.
 
 mod decomposed;
+mod grid;
 pub mod metered;
 #[cfg(feature = "mpi")]
 pub mod mpi;
 pub mod pieces;
 pub mod planes;
-mod slabs;
 pub mod threads;
 mod wire;
 
 pub use decomposed::{Carried, DecomposedDem, DecomposedState, DemSettings, Totals, Traffic};
-pub use slabs::Slabs;
+pub use grid::ProcessGrid;
 
 /// Message tags: what a message is, so that two messages between the same pair of
-/// processes (with two slabs, a process's lower and upper neighbour are one process)
-/// cannot be taken for each other.
+/// processes cannot be taken for each other.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Tag {
     /// particles (and their springs) moving to their new owner at a rebuild
     Migrate = 1,
-    /// ghost copies for the process below / above, at a rebuild
-    GhostsDown = 2,
-    GhostsUp = 3,
+    /// ghost copies for a neighbouring process, at a rebuild
+    Ghosts = 2,
     /// the state of the ghosts, every step
-    HaloDown = 4,
-    HaloUp = 5,
+    Halo = 4,
     /// collectives built from point-to-point messages (thread communicator)
     Collective = 6,
     /// gathers to the root

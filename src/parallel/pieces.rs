@@ -12,7 +12,7 @@
 //! particles can belong to its slab or to its neighbours' (those it owns or takes as
 //! ghosts), so a resume reads each particle on about three processes, not on all.
 
-use super::{Communicator, Slabs};
+use super::{Communicator, ProcessGrid};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -102,35 +102,30 @@ pub fn retire(dir: &Path, keep: &Pieces) -> std::io::Result<()> {
     Ok(())
 }
 
-/// Whether the process `rank` of `slabs` needs `piece` to resume: whether any of its
-/// particles can lie in the slab of `rank` or of a neighbour (it owns them or takes
-/// ghosts from them).
-pub fn wanted(slabs: &Slabs, rank: usize, piece: &Piece) -> bool {
+/// Whether the process `rank` of `grid` needs `piece` to resume: whether any of its
+/// particles can lie in the y-slab of `rank` or of a neighbour along y (it owns them or
+/// takes ghosts from them; on a grid cut along x or z too, that reads pieces of the other
+/// sub-boxes of those y-slabs as well, which the process then leaves).
+pub fn wanted(grid: &ProcessGrid, rank: usize, piece: &Piece) -> bool {
     if piece.particles == 0 {
         return false;
     }
-    let l = slabs.length;
-    let (mut lo, mut hi) = slabs.bounds(rank);
-    if let Some(b) = slabs.below(rank) {
-        lo = if b < rank { slabs.bounds(b).0 } else { slabs.bounds(b).0 - l };
-    }
-    if let Some(a) = slabs.above(rank) {
-        hi = if a > rank { slabs.bounds(a).1 } else { slabs.bounds(a).1 + l };
-    }
-    let shifts: &[f64] = if slabs.periodic { &[-1.0, 0.0, 1.0] } else { &[0.0] };
+    let l = grid.length.y;
+    let (lo, hi) = grid.y_band(rank);
+    let shifts: &[f64] = if grid.periodic[1] { &[-1.0, 0.0, 1.0] } else { &[0.0] };
     let (a, b) = piece.y_span;
     shifts.iter().any(|k| a + k * l <= hi && b + k * l >= lo)
 }
 
 /// The pieces of the checkpoint in `dir` whose index lists `index` that process `rank` of
-/// `slabs` needs ([`wanted`]), read, checked (tag, length, checksum; against the index:
+/// `grid` needs ([`wanted`]), read, checked (tag, length, checksum; against the index:
 /// `global_count` particles in all, each piece's count and step, as `count_and_step`
 /// tells them) and decoded. An error names the file.
 pub fn read_for<T: serde::de::DeserializeOwned>(
     dir: &Path,
     index: &Pieces,
     tag: &[u8; 8],
-    (slabs, rank): (&Slabs, usize),
+    (grid, rank): (&ProcessGrid, usize),
     global_count: usize,
     count_and_step: impl Fn(&T) -> (usize, u64),
 ) -> Result<Vec<T>, String> {
@@ -145,7 +140,7 @@ pub fn read_for<T: serde::de::DeserializeOwned>(
     index
         .pieces
         .iter()
-        .filter(|p| wanted(slabs, rank, p))
+        .filter(|p| wanted(grid, rank, p))
         .map(|p| {
             let path = dir.join(&p.file);
             let bytes = std::fs::read(&path).map_err(|e| {
@@ -197,11 +192,11 @@ mod tests {
     fn a_process_reads_the_pieces_of_its_slab_and_its_neighbours() {
         // 12 m periodic in 4 slabs of 3 m: rank 0 owns [0, 3), its neighbours [9, 12), [3, 6)
         let d = Domain::new(Vector3::new(1.0, 12.0, 1.0), [true; 3]);
-        let s = Slabs::new(&d, 4, 0.1).unwrap();
+        let s = ProcessGrid::new(&d, 4, None, 0.1).unwrap();
         // pieces of a run on 12 processes (1 m slabs), each particle within 0.05 m of its slab
         let old: Vec<Piece> = (0..12).map(|r| piece(r as f64 - 0.05, r as f64 + 1.05)).collect();
         let wanted_by =
-            |s: &Slabs, rank: usize| -> Vec<usize> { (0..12).filter(|&k| wanted(s, rank, &old[k])).collect() };
+            |s: &ProcessGrid, rank: usize| -> Vec<usize> { (0..12).filter(|&k| wanted(s, rank, &old[k])).collect() };
         // rank 0 wants y in [-3, 6] (its slab and [9, 12) below it, across the wrap): old 0-6
         // (old 6 starts at 5.95) and old 8-11 shifted by -12 (old 8 ends at 9.05 - 12 = -2.95);
         // old 7 spans [6.95, 8.05], or [-5.05, -3.95] shifted: not wanted
@@ -213,8 +208,8 @@ mod tests {
         // walled: no wrap, so rank 0 of 4 wants [0, 6]: old 0-6
         let mut w = d.clone();
         w.periodic[1] = false;
-        assert_eq!(wanted_by(&Slabs::new(&w, 4, 0.1).unwrap(), 0), vec![0, 1, 2, 3, 4, 5, 6]);
+        assert_eq!(wanted_by(&ProcessGrid::new(&w, 4, None, 0.1).unwrap(), 0), vec![0, 1, 2, 3, 4, 5, 6]);
         // 8 slabs of 1.5 m: rank 3 owns [4.5, 6) and wants [3, 7.5]: old 2 (to 3.05) to old 7
-        assert_eq!(wanted_by(&Slabs::new(&d, 8, 0.1).unwrap(), 3), vec![2, 3, 4, 5, 6, 7]);
+        assert_eq!(wanted_by(&ProcessGrid::new(&d, 8, None, 0.1).unwrap(), 3), vec![2, 3, 4, 5, 6, 7]);
     }
 }

@@ -5,7 +5,7 @@
 use super::{DryTotals, RunSummary, SERIES_COLUMNS};
 use crate::io::{self, series::Series};
 use crate::parallel::pieces::{self, Pieces};
-use crate::parallel::{Communicator, DecomposedDem, DecomposedState, DemSettings, Slabs, Traffic};
+use crate::parallel::{Communicator, DecomposedDem, DecomposedState, DemSettings, ProcessGrid, Traffic};
 use crate::scene::Scene;
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
@@ -68,10 +68,10 @@ pub fn load_resume(
     let mut checkpoint = read_checkpoint(&dir.join("checkpoint.bin"))?;
     let mut scene = crate::scene::from_str(&checkpoint.scene_text, &checkpoint.scene_source, overrides)?;
     scene.output.directory = dir.to_path_buf();
-    // only where the slabs lie matters here, not how far the ghosts reach
-    let slabs = Slabs::new(&scene.domain, processes, 0.0).map_err(anyhow::Error::msg)?;
+    // only where the sub-boxes lie matters here, not how far the ghosts reach
+    let grid = ProcessGrid::new(&scene.domain, processes, scene.process_grid, 0.0).map_err(anyhow::Error::msg)?;
     let count = checkpoint.state.global_count;
-    let parts = pieces::read_for(dir, &checkpoint.pieces, PIECE_TAG, (&slabs, rank), count, |p: &DecomposedState| {
+    let parts = pieces::read_for(dir, &checkpoint.pieces, PIECE_TAG, (&grid, rank), count, |p: &DecomposedState| {
         (p.particles.len(), p.step_count)
     })
     .map_err(anyhow::Error::msg)?;
@@ -93,6 +93,8 @@ pub fn load_resume(
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct DecomposedSummary {
     pub processes: usize,
+    /// processes along x, y, z
+    pub grid: [usize; 3],
     pub run: RunSummary,
     /// per process, in rank order
     pub traffic: Vec<Traffic>,
@@ -103,7 +105,8 @@ pub struct DecomposedSummary {
 impl std::fmt::Display for DecomposedSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(f, "{}", self.run)?;
-        write!(f, "  {} processes (slabs along y):", self.processes)?;
+        let [x, y, z] = self.grid;
+        write!(f, "  {} processes ({x} x {y} x {z} along x, y, z):", self.processes)?;
         for (r, (t, n)) in self.traffic.iter().zip(&self.owned).enumerate() {
             let steps = t.halo_exchanges.max(1) as f64;
             write!(
@@ -173,6 +176,7 @@ pub fn run_dry<C: Communicator>(
         dt: scene.dem_step,
         gravity: scene.gravity,
         skin: scene.skin,
+        process_grid: scene.process_grid,
     };
     let mut d = match &resume {
         Some(c) => DecomposedDem::from_state(comm, &c.state, settings),
@@ -357,6 +361,7 @@ pub fn run_dry<C: Communicator>(
     let drift = end.momentum_drift(p0, scale);
     Ok(Some(DecomposedSummary {
         processes: comm.size(),
+        grid: d.grid.dims,
         run: RunSummary {
             particles: n,
             steps: scene.steps,

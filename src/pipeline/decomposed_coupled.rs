@@ -23,7 +23,7 @@ use crate::io::{self, series::Series};
 use crate::mapping::Grid;
 use crate::parallel::metered::Metered;
 use crate::parallel::pieces::{self, Pieces};
-use crate::parallel::{Communicator, DecomposedDem, DemSettings, Slabs};
+use crate::parallel::{Communicator, DecomposedDem, DemSettings, ProcessGrid};
 use crate::scene::{CouplingSpec, FluidChoice, Scene};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -125,10 +125,10 @@ fn read_pieces(
     rank: usize,
     processes: usize,
 ) -> anyhow::Result<Vec<CoupledPiece>> {
-    // only where the slabs lie matters here, not how far the ghosts reach
-    let slabs = Slabs::new(&scene.domain, processes, 0.0).map_err(anyhow::Error::msg)?;
+    // only where the sub-boxes lie matters here, not how far the ghosts reach
+    let grid = ProcessGrid::new(&scene.domain, processes, scene.process_grid, 0.0).map_err(anyhow::Error::msg)?;
     let count = checkpoint.simulation.dem.global_count;
-    pieces::read_for(dir, &checkpoint.pieces, PIECE_TAG, (&slabs, rank), count, |p: &CoupledPiece| {
+    pieces::read_for(dir, &checkpoint.pieces, PIECE_TAG, (&grid, rank), count, |p: &CoupledPiece| {
         (p.dem.particles.len(), p.dem.step_count)
     })
     .map_err(anyhow::Error::msg)
@@ -456,5 +456,6 @@ fn dem_settings(scene: &Scene) -> DemSettings {
         dt: scene.dem_step,
         gravity: scene.gravity,
         skin: scene.skin,
+        process_grid: scene.process_grid,
     }
 }

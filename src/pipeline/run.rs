@@ -198,6 +198,8 @@ pub const RESUME_OVERRIDABLE: &[&str] = &[
     "coupling.openfoam_momentum_interpolation",
     // checked against the gas state below: a decomposed state resumes on as many
     "coupling.openfoam_processes",
+    // how the box is cut over processes: a checkpoint resumes on any number, so on any grid
+    "domain.process_grid",
 ];
 
 /// Overrides of a resumed run touch only [`RESUME_OVERRIDABLE`] keys.
@@ -209,7 +211,7 @@ pub(super) fn check_resume_overrides(overrides: &[String]) -> anyhow::Result<()>
             anyhow::bail!(
                 "--set {o}: a resumed run may change only output.* (not output.directory: it writes into the \
                  folder it resumes), the run length (time.duration, time.duration_tstar, time.steps), \
-                 coupling.drag_update_interval and the gas solver (coupling.fluid_solver and the OpenFOAM keys: a \
+                 coupling.drag_update_interval, domain.process_grid and the gas solver (coupling.fluid_solver and the OpenFOAM keys: a \
                  native run may go on in OpenFOAM); other keys would change the trajectory so far"
             );
         }

@@ -1,5 +1,5 @@
 //! `[domain]` and `[neighbor]`: the box (m, or in mean diameters), which axes are periodic,
-//! and the Verlet skin.
+//! how a run over processes cuts it, and the Verlet skin.
 
 use super::file::SceneFile;
 use super::{exactly_one, SceneError, Source};
@@ -10,6 +10,7 @@ pub(super) struct DomainSpec {
     pub domain: Domain,
     /// Verlet skin (m)
     pub skin: f64,
+    pub process_grid: Option<[usize; 3]>,
     /// the key the box was given with, and its value as written, for messages
     pub size_key: &'static str,
     pub given: String,
@@ -37,6 +38,11 @@ pub(super) fn resolve(raw: &SceneFile, src: &Source, mean_diameter: f64) -> Resu
         return Err(src.error("neighbor.skin", skin, "must be in (0, 2] particle diameters"));
     }
     let skin = skin * mean_diameter;
+    if let Some(g) = d.process_grid {
+        if g.contains(&0) {
+            return Err(src.error("domain.process_grid", format!("{g:?}"), "every count must be at least 1"));
+        }
+    }
     let domain = Domain::new(length, d.periodic);
-    Ok(DomainSpec { domain, skin, size_key, given })
+    Ok(DomainSpec { domain, skin, process_grid: d.process_grid, size_key, given })
 }

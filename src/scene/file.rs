@@ -135,6 +135,10 @@ pub struct DomainFile {
     pub size_in_diameters: Option<[f64; 3]>,
     #[serde(default = "all_true", deserialize_with = "exactly")]
     pub periodic: [bool; 3],
+    /// processes along x, y, z in a run over processes (their product is the process
+    /// count); unset: slabs along y
+    #[serde(default, deserialize_with = "exactly_opt")]
+    pub process_grid: Option<[usize; 3]>,
 }
 
 fn all_true() -> [bool; 3] {

@@ -185,6 +185,9 @@ pub struct Scene {
     pub steps: u64,
     /// Verlet skin (m)
     pub skin: f64,
+    /// processes along x, y, z of a run over processes (`domain.process_grid`); `None`:
+    /// slabs along y
+    pub process_grid: Option<[usize; 3]>,
     pub output: OutputSpec,
     /// given as Re_p, Fr_p, rho_p/rho_f
     pub dimensionless_input: bool,
@@ -379,6 +382,7 @@ fn resolve(raw: SceneFile, src: &Source) -> Result<Scene, SceneError> {
         dem_step: time.dem_step,
         steps: time.steps,
         skin: dom.skin,
+        process_grid: dom.process_grid,
         output,
         dimensionless_input: raw.dimensionless.is_some(),
         warnings,

@@ -97,12 +97,18 @@ fn two_three_and_four_processes_write_the_serial_series() {
     let path = serial.join("series.csv");
     let reference = NumericTable::read(&path).unwrap();
     let col = |name: &str| reference.column(name, &path).unwrap();
-    for n in [2, 3, 4] {
-        let run = dir.path().join(format!("np{n}"));
-        let out = mpirun(n, &gas_args(&run));
+    // slabs along y, and a 2 x 1 x 2 grid of sub-boxes (domain.process_grid)
+    for (n, grid) in [(2, None), (3, None), (4, None), (4, Some([2, 1, 2]))] {
+        let run = dir.path().join(format!("np{n}{}", if grid.is_some() { "grid" } else { "" }));
+        let mut args = gas_args(&run);
+        if let Some([x, y, z]) = grid {
+            args.extend(["--set".to_string(), format!("domain.process_grid=[{x}, {y}, {z}]")]);
+        }
+        let out = mpirun(n, &args);
         assert!(out.status.success(), "{n} processes: {}", String::from_utf8_lossy(&out.stderr));
         let text = String::from_utf8_lossy(&out.stdout);
-        assert!(text.contains(&format!("{n} processes (slabs along y)")), "{text}");
+        let [x, y, z] = grid.unwrap_or([1, n, 1]);
+        assert!(text.contains(&format!("{n} processes ({x} x {y} x {z} along x, y, z)")), "{text}");
         let p = run.join("series.csv");
         let got = NumericTable::read(&p).unwrap();
         assert_eq!(got.header, reference.header);

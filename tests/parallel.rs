@@ -39,7 +39,14 @@ fn serial(s: &Scene, steps: usize) -> Dem {
 /// The scene's particles decomposed over the processes of `comm`.
 /// The DEM settings of scene `s`, as every process builds its DEM with them.
 fn settings(s: &Scene) -> DemSettings {
-    DemSettings { domain: s.domain.clone(), contact: s.contact, dt: s.dem_step, gravity: s.gravity, skin: s.skin, process_grid: s.process_grid }
+    DemSettings {
+        domain: s.domain.clone(),
+        contact: s.contact,
+        dt: s.dem_step,
+        gravity: s.gravity,
+        skin: s.skin,
+        process_grid: s.process_grid,
+    }
 }
 
 fn start<'c, C: Communicator>(comm: &'c C, s: &Scene) -> Result<DecomposedDem<'c, C>, String> {
@@ -129,6 +136,89 @@ fn two_three_and_four_processes_match_the_serial_dem_to_round_off() {
     }
 }
 
+/// Grids of sub-boxes: cut along x or z alone, along two axes, along all three (2 x 2 x 2:
+/// every process is every other's neighbour, across faces, edges and corners, and the
+/// two sides of an axis of two processes are one neighbour), and three across x. The
+/// particles cross faces, edges and corners between the sub-boxes, and the trajectories stay
+/// within round-off of the serial run as on slabs (bitwise here). Sending ghosts across
+/// the faces alone (not the edges and corners) puts the 2 x 2 x 1 grid 0.29 d off the
+/// serial run after these steps.
+#[test]
+fn grids_of_sub_boxes_match_the_serial_dem_to_round_off() {
+    let s = gas(&[]);
+    let dem = serial(&s, STEPS);
+    let sync = dem.synchronized_particles();
+    let serial_ke = dem.kinetic_energy();
+    for grid in ["[2, 1, 1]", "[1, 1, 3]", "[2, 2, 1]", "[1, 2, 2]", "[2, 2, 2]", "[3, 2, 1]"] {
+        let sg = gas(&[&format!("domain.process_grid={grid}")]);
+        let n: usize = sg.process_grid.unwrap().iter().product();
+        let out = run_ranks(n, |c| {
+            let mut d = start(c, &sg).unwrap();
+            let neighbours = d.grid.neighbours(c.rank()).len();
+            for _ in 0..STEPS {
+                d.step();
+            }
+            (d.gather(), d.totals(), d.traffic.rebuilds, neighbours, d.traffic.ghosts)
+        });
+        let (all, totals, rebuilds, _, _) = &out[0];
+        let diff = largest_difference(&s, &sync, all.as_ref().unwrap());
+        let ghosts: usize = out.iter().map(|o| o.4).sum();
+        println!(
+            "grid {grid} ({n} processes, {} neighbours each): largest difference {diff:.3e} d, {rebuilds} rebuilds, \
+             {ghosts} ghosts in all, contacts {} (serial {})",
+            out[0].3, totals.stats.pair_contacts, dem.stats.pair_contacts
+        );
+        assert!(*rebuilds >= 3, "grid {grid}: {rebuilds} rebuilds");
+        assert!(diff < 1e-12, "grid {grid}: {diff:.3e} d from the serial run");
+        assert!(
+            (totals.stats.pair_contacts as i64 - dem.stats.pair_contacts as i64).abs() <= 1,
+            "grid {grid}: contacts {} vs {}",
+            totals.stats.pair_contacts,
+            dem.stats.pair_contacts
+        );
+        assert!((totals.kinetic_energy / serial_ke - 1.0).abs() < 1e-9, "grid {grid}: kinetic energy");
+        let scale: f64 = (0..sync.len()).map(|i| sync.velocity[i].norm() / sync.inv_mass[i]).sum();
+        assert!(totals.momentum.norm() / scale < 1e-12, "grid {grid}: momentum {:?}", totals.momentum);
+    }
+    // 2 x 2 x 2 periodic: seven distinct neighbours
+    let sg = gas(&["domain.process_grid=[2, 2, 2]"]);
+    let d = run_ranks(8, |c| start(c, &sg).unwrap().grid.neighbours(c.rank()).len());
+    assert!(d.iter().all(|&k| k == 7), "{d:?}");
+}
+
+/// Walls along a cut x axis on a 2 x 1 x 2 grid: the sub-boxes next to the walls have no
+/// neighbour beyond them, and their particles meet the walls.
+#[test]
+fn a_grid_with_walls_along_a_cut_axis() {
+    let s = gas(&["domain.periodic=[false, true, true]"]);
+    let dem = serial(&s, 300);
+    let sync = dem.synchronized_particles();
+    let sg = gas(&["domain.periodic=[false, true, true]", "domain.process_grid=[2, 1, 2]"]);
+    let out = run_ranks(4, |c| decomposed(c, &sg, 300));
+    let (all, totals, _) = &out[0];
+    let diff = largest_difference(&s, &sync, all.as_ref().unwrap());
+    println!("walled x, 2 x 1 x 2: largest difference {diff:.3e} d; wall contacts {}", totals.stats.wall_contacts);
+    assert!(dem.stats.wall_contacts > 0, "the walls must be touched");
+    assert!(diff < 1e-12, "{diff:.3e} d");
+    assert_eq!(totals.stats.wall_contacts, dem.stats.wall_contacts);
+}
+
+/// A grid the box cannot take, or one whose product is not the process count, is
+/// refused before any work, naming the key.
+#[test]
+fn a_process_grid_that_does_not_fit_is_refused() {
+    let s = gas(&["domain.process_grid=[2, 2, 1]"]);
+    let e = run_ranks(3, |c| start(c, &s).err())[0].clone().expect("refused");
+    assert!(e.contains("domain.process_grid = [2, 2, 1] makes 4 processes, but the run has 3"), "{e}");
+    // 12 d / 6 = 2 d, under twice the reach (2.2 d)
+    let s = gas(&["domain.process_grid=[6, 1, 1]"]);
+    let e = run_ranks(6, |c| start(c, &s).err())[0].clone().expect("refused");
+    assert!(e.contains("along x") && e.contains("at most 5"), "{e}");
+    let text = std::fs::read_to_string("scenes/granular_gas.toml").unwrap();
+    let e = scene::from_str(&text, Path::new("g.toml"), &["domain.process_grid=[0, 2, 1]".to_string()]).unwrap_err();
+    assert!(e.to_string().contains("domain.process_grid"), "{e}");
+}
+
 /// A walled y axis: the first and last slabs have one neighbour each, and their particles
 /// meet the walls.
 #[test]
@@ -193,6 +283,41 @@ fn a_state_written_by_two_processes_continues_on_three_and_on_one() {
     }
 }
 
+/// A state written on a 2 x 2 x 1 grid continues on a 3 x 1 x 1 grid and on 1 x 2 x 2 to
+/// the serial run's end (the checkpoint does not remember the grid).
+#[test]
+fn a_state_written_on_a_grid_continues_on_other_grids() {
+    let s = gas(&[]);
+    let half = STEPS / 2;
+    let dem = serial(&s, STEPS);
+    let sync = dem.synchronized_particles();
+    let written = gas(&["domain.process_grid=[2, 2, 1]"]);
+    let states = run_ranks(4, |c| {
+        let mut d = start(c, &written).unwrap();
+        for _ in 0..half {
+            d.step();
+        }
+        d.state()
+    });
+    let state = states[0].clone().expect("rank 0 holds the state");
+    for grid in ["[3, 1, 1]", "[1, 2, 2]"] {
+        let sg = gas(&[&format!("domain.process_grid={grid}")]);
+        let n: usize = sg.process_grid.unwrap().iter().product();
+        let out = run_ranks(n, |c| {
+            let mut d = DecomposedDem::from_state(c, &state, settings(&sg)).unwrap();
+            for _ in half..STEPS {
+                d.step();
+            }
+            (d.gather(), d.totals())
+        });
+        let (all, totals) = &out[0];
+        let diff = largest_difference(&s, &sync, all.as_ref().unwrap());
+        println!("2 x 2 x 1 for {half} steps, then {grid}: largest difference {diff:.3e} d");
+        assert!(diff < 1e-12, "continued on {grid}: {diff:.3e} d from the serial run");
+        assert_eq!(totals.stats.pair_contacts, dem.stats.pair_contacts);
+    }
+}
+
 /// A small four-way coupled box (the embedded default's physics in 20 x 80 x 20 d, 6 x 24 x
 /// 6 cells, about 3,000 particles) with a granular temperature, so that the lists rebuild
 /// and particles migrate between slabs while the gas acts on them.
@@ -246,7 +371,7 @@ fn decomposed_coupled<C: Communicator>(comm: &C, s: &Scene) -> CoupledTrace {
 /// 1e-4 d off after these 4 fluid steps.
 #[test]
 fn coupled_loop_over_processes_matches_the_serial_loop() {
-    coupled_over_processes_matches_the_serial_loop(&coupled_box(), "", 0.0);
+    coupled_over_processes_matches_the_serial_loop(&coupled_box(), "", 0.0, SLABS);
 }
 
 /// As above with the optional forces on: the hydrodynamic torque (from the vorticity at
@@ -274,12 +399,31 @@ fn the_torque_and_the_fluctuating_drag_over_processes_match_the_serial_loop() {
     assert!(moved > 1e-6 && spun > 1e-3, "the optional forces must act: {moved:.3e}, {spun:.3e}");
     // one process sums the momentum returned to the gas over its own slot order: here that
     // round-off reaches the positions (an ulp of a position of 20 d is 3.6e-15 d)
-    coupled_over_processes_matches_the_serial_loop(&s, "with the torque and the fluctuating drag, ", 1e-14);
+    coupled_over_processes_matches_the_serial_loop(&s, "with the torque and the fluctuating drag, ", 1e-14, SLABS);
+}
+
+/// Slabs along y on 2 and 3 processes.
+const SLABS: &[(usize, Option<[usize; 3]>)] = &[(2, None), (3, None)];
+
+/// The coupled loop with the DEM on grids of sub-boxes: 2 x 2 x 1 (the split gas's planes,
+/// cut over the ranks in rank order, inside each process's y-slab) and 1 x 1 x 2 (not cut
+/// along y: each process's particles span the whole height, so it reads every plane of
+/// the gas, while the gas is still split along y).
+#[test]
+fn the_coupled_loop_on_grids_of_sub_boxes_matches_the_serial_loop() {
+    let cases = [(4, Some([2, 2, 1])), (2, Some([1, 1, 2]))];
+    coupled_over_processes_matches_the_serial_loop(&coupled_box(), "grid, ", 0.0, &cases);
 }
 
 /// `one_process_positions`: how far (d) one process's positions may lie from the serial
 /// run's (0: bitwise).
-fn coupled_over_processes_matches_the_serial_loop(s: &Scene, what: &str, one_process_positions: f64) {
+/// `cases`: the process counts, each with its grid (`None`: slabs along y).
+fn coupled_over_processes_matches_the_serial_loop(
+    s: &Scene,
+    what: &str,
+    one_process_positions: f64,
+    cases: &[(usize, Option<[usize; 3]>)],
+) {
     let (rows, particles, builds) = serial_coupled(s);
     let particles = particles.unwrap();
     assert!(builds >= 3, "{builds} list builds: the test must cross several");
@@ -295,7 +439,11 @@ fn coupled_over_processes_matches_the_serial_loop(s: &Scene, what: &str, one_pro
     let dw = largest_spin_difference(&particles, &one_particles);
     assert!(dw <= 1e-12 * spin, "{what}one process: spins {dw:.3e} rad/s from the serial run (largest {spin:.3e})");
     close(&rows, &one_rows, &format!("{what}one process"));
-    for n in [2, 3] {
+    for (n, grid) in cases {
+        let mut s = s.clone();
+        s.process_grid = *grid;
+        let s = &s;
+        let n = *n;
         let out = run_ranks(n, |c| decomposed_coupled(c, s));
         let (got, all, rebuilds) = &out[0];
         let all = all.as_ref().unwrap();

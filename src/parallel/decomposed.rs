@@ -584,8 +584,7 @@ struct Bands {
 impl Bands {
     fn of(grid: &ProcessGrid, rank: usize, n: usize, x: impl Fn(usize) -> Vector3<f64>) -> Self {
         let neighbours = grid.neighbours(rank);
-        let mut links: Vec<(usize, Vec<usize>, Vec<usize>)> =
-            neighbours.iter().map(|&r| (r, vec![], vec![])).collect();
+        let mut links: Vec<(usize, Vec<usize>, Vec<usize>)> = neighbours.iter().map(|&r| (r, vec![], vec![])).collect();
         let mut mine = Vec::new();
         let mut targets = Vec::new();
         for i in 0..n {

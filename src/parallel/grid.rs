@@ -29,7 +29,8 @@ impl ProcessGrid {
     /// ghost of one neighbour at most once and a particle moving half a skin between
     /// rebuilds moves to a neighbour at most.
     pub fn new(domain: &Domain, ranks: usize, dims: Option<[usize; 3]>, reach: f64) -> Result<Self, String> {
-        let grid = Self { dims: dims.unwrap_or([1, ranks, 1]), length: domain.length, periodic: domain.periodic, reach };
+        let grid =
+            Self { dims: dims.unwrap_or([1, ranks, 1]), length: domain.length, periodic: domain.periodic, reach };
         let cells: usize = grid.dims.iter().product();
         if let Some(d) = dims {
             if cells != ranks || d.contains(&0) {

@@ -25,9 +25,7 @@ const SLOTS: usize = 13;
 fn slots(k: Kind) -> &'static [usize] {
     use Tag::*;
     match k {
-        Kind::Particles => {
-            &[Migrate as usize, Ghosts as usize, Halo as usize]
-        }
+        Kind::Particles => &[Migrate as usize, Ghosts as usize, Halo as usize],
         Kind::GasHalo => &[GasHaloDown as usize, GasHaloUp as usize],
         Kind::GasPlanes => &[GasOwners as usize, GasFill as usize],
         Kind::Collective => &[0, Collective as usize, Gather as usize, Sum as usize],

@@ -71,3 +71,30 @@ mx=lambda k: max(x[k] for x in c)
 print(f\"| {$w} d | {'x'.join(str(v) for v in d['cells'])} | {n} | {mx('particle_bytes'):.3g} | {mx('gas_halo_bytes'):.3g} | {mx('gas_plane_bytes'):.3g} | {mx('collective_bytes'):.3g} | {mx('messages'):.0f} |\")"
     done
 done
+
+# Slabs against grids of sub-boxes (domain.process_grid) for the 107 d box's dry gas: the
+# ghosts and the halo bytes per process and step, and the neighbours each talks to.
+# Oversubscribed: volumes only, not times. GRID_COUNTS overrides the process counts.
+echo
+echo "| processes | grid (x, y, z) | sub-box (d) | ghosts per process | halo B per process and step | B per process and rebuild |"
+echo "|---|---|---|---|---|---|"
+for n in ${GRID_COUNTS:-8 32 64}; do
+    case "$n" in
+        8) grids="1,8,1 2,2,2" ;;
+        16) grids="1,16,1 2,4,2" ;;
+        32) grids="1,32,1 2,8,2" ;;
+        64) grids="1,64,1 2,16,2 4,4,4" ;;
+        *) grids="1,$n,1" ;;
+    esac
+    for g in $grids; do
+        gas 106.6 0.0001 "g${n}_${g//,/_}"
+        "${mpi[@]}" -np "$n" "$bin" "${ARGS[@]}" --threads 1 --set "domain.process_grid=[$g]" | python3 -c "
+import json,sys
+d=json.load(sys.stdin); t=d['traffic']; n=len(t)
+g=[int(v) for v in '$g'.split(',')]; box=[106.6,426.4,106.6]
+mean=lambda k: sum(x[k] for x in t)/n
+halo=sum(x['halo_bytes']/max(x['halo_exchanges'],1) for x in t)/n
+reb=sum(x['rebuild_bytes']/max(x['rebuilds'],1) for x in t)/n
+print(f\"| {n} | {g[0]} x {g[1]} x {g[2]} | {' x '.join(f'{b/k:.1f}' for b,k in zip(box,g))} | {mean('ghosts'):.0f} | {halo:.0f} | {reb:.0f} |\")"
+    done
+done

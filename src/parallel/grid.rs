@@ -36,7 +36,8 @@ impl ProcessGrid {
             if cells != ranks || d.contains(&0) {
                 return Err(format!(
                     "domain.process_grid = {d:?} makes {cells} processes, but the run has {ranks}: the product of \
-                     the three counts must be the number of processes (mpirun -np)"
+                     the three counts must be the number of processes (mpirun -np; a resumed run takes --set \
+                     domain.process_grid=[...] for another count)"
                 ));
             }
         }

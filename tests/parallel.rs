@@ -59,8 +59,13 @@ fn decomposed<C: Communicator>(
     steps: usize,
 ) -> (Option<Particles>, foamdem::parallel::Totals, u64) {
     let mut d = start(comm, s).unwrap();
-    for _ in 0..steps {
-        d.step();
+    // in place but for the last step, as a run steps between its outputs
+    for k in 0..steps {
+        if k + 1 == steps {
+            d.step();
+        } else {
+            d.step_in_place();
+        }
     }
     (d.gather(), d.totals(), d.traffic.rebuilds)
 }

@@ -820,7 +820,13 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
                 extra_force: self.fluctuating_drag.map(|_| self.fluctuation.as_slice()),
                 torque: if self.hydrodynamic_torque { Some(self.torque.as_slice()) } else { None },
             };
-            self.dd.advance(Some(&forces));
+            // in place but for the last substep, after which the fluid step's sample and the
+            // next deposit read the whole state (the same bits either way)
+            if k + 1 == self.substeps {
+                self.dd.advance(Some(&forces));
+            } else {
+                self.dd.advance_in_place(Some(&forces));
+            }
             self.timing.dem += t3.elapsed().as_secs_f64();
             self.substep_count += 1;
         }

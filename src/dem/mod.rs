@@ -365,6 +365,31 @@ impl Dem {
         self.step_count += 1;
     }
 
+    /// One step as [`Self::advance`], written in place: the forces at `position_next`
+    /// kick `velocity` and `angular_velocity` and drift `position_next` where they are,
+    /// so the step streams half the state of a double-buffered one; the same bits. The
+    /// previous leapfrog level (`position`, the `_prev` velocities) goes stale until the
+    /// next [`Self::advance`], which is what anything reading the whole state (the
+    /// synchronized velocities, outputs, checkpoints) must follow. For a decomposed DEM
+    /// stepped one step at a time (ghost exchange); frozen particles step as `advance`.
+    pub fn advance_in_place(&mut self, fluid: Option<&FluidForces>) {
+        if self.frozen {
+            return self.advance(fluid);
+        }
+        let t1 = std::time::Instant::now();
+        self.force_kick(self.dt, self.dt, fluid, true);
+        self.timing.contact_forces += t1.elapsed().as_secs_f64();
+        self.previous_stale = true;
+        self.time += self.dt;
+        self.step_count += 1;
+    }
+
+    /// Whether both leapfrog levels hold the state (false after in-place steps, until a
+    /// double-buffered one).
+    pub fn state_complete(&self) -> bool {
+        !self.previous_stale
+    }
+
     /// `steps` steps without gas forces; `observe` sees the contact statistics after each.
     ///
     /// All but the last step update the particles in place: the velocities v^(n+3/2) are

@@ -178,6 +178,16 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.advance(None);
     }
 
+    /// As [`Self::step`] with the particles' state written in place
+    /// (`Dem::advance_in_place`: the same bits, half the memory traffic). The previous
+    /// leapfrog level goes stale: the step before anything reads the whole state
+    /// ([`Self::totals`], [`Self::gather`], [`Self::state_piece`], the VTK pieces) must be
+    /// a [`Self::step`].
+    pub fn step_in_place(&mut self) {
+        self.update_neighbors(None);
+        self.advance_in_place(None);
+    }
+
     /// The distributed rebuild where any process's list needs one (every process takes
     /// part); true when it ran. `carried` values follow their particles.
     pub fn update_neighbors(&mut self, carried: Option<&mut Carried>) -> bool {
@@ -207,6 +217,12 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// given, in slot order), then the ghosts' new state from their owners.
     pub fn advance(&mut self, fluid: Option<&FluidForces>) {
         self.dem.advance(fluid);
+        self.halo();
+    }
+
+    /// [`Self::advance`] written in place ([`Self::step_in_place`] says what that asks).
+    pub fn advance_in_place(&mut self, fluid: Option<&FluidForces>) {
+        self.dem.advance_in_place(fluid);
         self.halo();
     }
 
@@ -340,6 +356,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// Sums over the processes of the owned particles' kinetic and rotational energy (J),
     /// momentum (kg m/s), mass (kg), and the contact statistics of this process's share.
     pub fn totals(&self) -> Totals {
+        assert!(self.dem.state_complete(), "the state after in-place steps: end with a double-buffered step");
         let p = &self.dem.particles;
         let owned = self.owned();
         let (mut ke, mut re, mut mom, mut mass, mut scale) = (0.0, 0.0, Vector3::zeros(), 0.0, 0.0);
@@ -389,6 +406,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// Every owned particle with its velocities at the positions' time, sorted by id, on
     /// rank 0 (`None` elsewhere): for the VTK output and the tests.
     pub fn gather(&self) -> Option<Particles> {
+        assert!(self.dem.state_complete(), "the state after in-place steps: end with a double-buffered step");
         let sync = self.dem.synchronized_particles();
         let owned = self.owned();
         let records: Vec<wire::ParticleRecord> =
@@ -403,6 +421,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// once every piece is written, the index `dir/STEM.pvtu` naming them, whose file name
     /// it returns (`None` elsewhere). Nothing is gathered.
     pub fn write_vtk_pieces(&self, dir: &std::path::Path, stem: &str) -> std::io::Result<Option<String>> {
+        assert!(self.dem.state_complete(), "the state after in-place steps: end with a double-buffered step");
         let sync = self.dem.synchronized_particles();
         let owned = self.owned();
         let records: Vec<wire::ParticleRecord> =
@@ -429,6 +448,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// leapfrog levels, and the springs of the pairs whose lower id it owns (so that the
     /// parts of all the processes hold every spring once). Nothing is sent.
     pub fn state_piece(&self) -> DecomposedState {
+        assert!(self.dem.state_complete(), "the state after in-place steps: end with a double-buffered step");
         let p = &self.dem.particles;
         let owned = self.owned();
         let records: Vec<wire::ParticleRecord> =

@@ -249,8 +249,21 @@ pub fn run_dry<C: Communicator>(
     let size = |p: &Path| std::fs::metadata(p).map_or(0, |m| m.len());
     let mut series_kept = if root { size(&series_path) } else { 0 };
     let mut vtk_kept = vtk_entries.len();
+    // the steps after which the whole state is read (a row, a VTK output, a checkpoint,
+    // the signal check that may end in one) are double-buffered, the others run in place
+    let observed = |step: u64| {
+        step % series_every == 0
+            || step == scene.steps
+            || vtk_every.is_some_and(|every| step % every == 0)
+            || step % checkpoint_every == 0
+            || (interrupt.is_some() && step % SIGNAL_CHECK_STEPS == 0)
+    };
     for step in first_step..=scene.steps {
-        d.step();
+        if observed(step) {
+            d.step();
+        } else {
+            d.step_in_place();
+        }
         max_overlap = max_overlap.max(d.dem.stats.max_relative_overlap);
         if step % series_every == 0 || step == scene.steps {
             let r = row(&d);

@@ -252,11 +252,11 @@ pub fn run_dry<C: Communicator>(
     // the steps after which the whole state is read (a row, a VTK output, a checkpoint,
     // the signal check that may end in one) are double-buffered, the others run in place
     let observed = |step: u64| {
-        step % series_every == 0
+        step.is_multiple_of(series_every)
             || step == scene.steps
-            || vtk_every.is_some_and(|every| step % every == 0)
-            || step % checkpoint_every == 0
-            || (interrupt.is_some() && step % SIGNAL_CHECK_STEPS == 0)
+            || vtk_every.is_some_and(|every| step.is_multiple_of(every))
+            || step.is_multiple_of(checkpoint_every)
+            || (interrupt.is_some() && step.is_multiple_of(SIGNAL_CHECK_STEPS))
     };
     for step in first_step..=scene.steps {
         if observed(step) {

@@ -327,6 +327,11 @@ fn a_state_written_on_a_grid_continues_on_other_grids() {
 /// 6 cells, about 3,000 particles) with a granular temperature, so that the lists rebuild
 /// and particles migrate between slabs while the gas acts on them.
 fn coupled_box() -> Scene {
+    coupled_box_with(&[])
+}
+
+/// [`coupled_box`] with `extra` overrides.
+fn coupled_box_with(extra: &[&str]) -> Scene {
     let text = std::fs::read_to_string("scenes/default.toml").unwrap();
     let set: Vec<String> = [
         "domain.size_in_diameters=[20.0, 80.0, 20.0]",
@@ -335,6 +340,7 @@ fn coupled_box() -> Scene {
         "output.snapshot_interval=1e9",
     ]
     .iter()
+    .chain(extra)
     .map(|s| s.to_string())
     .collect();
     scene::from_str(&text, Path::new("scenes/default.toml"), &set).unwrap()
@@ -418,6 +424,26 @@ const SLABS: &[(usize, Option<[usize; 3]>)] = &[(2, None), (3, None)];
 fn the_coupled_loop_on_grids_of_sub_boxes_matches_the_serial_loop() {
     let cases = [(4, Some([2, 2, 1])), (2, Some([1, 1, 2]))];
     coupled_over_processes_matches_the_serial_loop(&coupled_box(), "grid, ", 0.0, &cases);
+}
+
+/// More processes than the gas has pairs of y-planes (8 planes: at most 4 processes split
+/// one gas): 5 processes compute two copies of the gas, split over ranks 0-1 and 2-4, and 9
+/// processes three copies over groups of three; the loop is the serial loop's as when one
+/// gas is split over all the processes (each copy the same bits as one process computes).
+/// Taking the deposit from the owners of its own group (who summed only their group's
+/// particles) instead of the first group's puts 5 processes 2.6e-3 d off.
+#[test]
+fn more_processes_than_pairs_of_planes_split_copies_of_the_gas() {
+    let s = coupled_box_with(&["coupling.cell_size_in_diameters=10.0"]);
+    assert_eq!(s.coupling.as_ref().unwrap().cells, [2, 8, 2]);
+    let held = run_ranks(5, |c| {
+        let spec = s.coupling.as_ref().unwrap();
+        let (sim, _) = foamdem::pipeline::decomposed_coupled::build(&s, spec, c).unwrap();
+        sim.held_planes()
+    });
+    let want = [Some(0..4), Some(4..8), Some(0..2), Some(2..5), Some(5..8)];
+    assert_eq!(held, want, "two copies of the gas, each split over its group");
+    coupled_over_processes_matches_the_serial_loop(&s, "copies of the gas, ", 0.0, &[(5, None), (9, None)]);
 }
 
 /// `one_process_positions`: how far (d) one process's positions may lie from the serial

@@ -30,6 +30,7 @@ use crate::drag::{DragLaw, Fluid};
 use crate::fluid::{FluidSolver, FluidState, StepReport};
 use crate::mapping::{self, CouplingFields, Kernel, ParticleSample};
 use crate::parallel::planes::{self, plane_cells, PlaneLayout, Window};
+use crate::parallel::Group;
 use crate::parallel::{Carried, Communicator, DecomposedDem, DecomposedState, DemSettings};
 use nalgebra::Vector3;
 
@@ -150,7 +151,7 @@ pub struct DecomposedCoupled<'c, C: Communicator> {
     void_fraction: Vec<f64>,
     /// the y-planes over the processes, when the gas is split and each process holds its
     /// own (`FluidSolver::held_planes`)
-    planes: Option<PlaneLayout>,
+    planes: Option<SplitGas<'c>>,
     gas_whole: bool,
     gas_table: mapping::CornerTable,
     gas_table_stale: bool,
@@ -160,13 +161,37 @@ pub struct DecomposedCoupled<'c, C: Communicator> {
     pub timing: CoupledTiming,
 }
 
+/// How a split gas lies over the processes: its planes over the members of this
+/// process's group (all the processes, or, with more processes than the gas has pairs of
+/// planes, each group its own copy of the gas), and the deposit summed into the first
+/// group's planes over every process.
+#[derive(Clone, Copy)]
+struct SplitGas<'c> {
+    layout: PlaneLayout,
+    group: Group<'c>,
+    /// the first group's planes, owners among the ranks from 0: every process's deposit
+    /// is summed there, and each process takes its planes of it from there
+    deposit: PlaneLayout,
+}
+
+impl SplitGas<'_> {
+    /// This process's planes of the gas.
+    fn own(&self) -> std::ops::Range<usize> {
+        self.layout.own(self.group.rank())
+    }
+}
+
 impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// The serial loop's start on every process: the gas from the summed void fraction,
     /// the first half kick with the drag in it. `velocity_scale` (m/s, e.g. u_t) sets the
     /// momentum scale M_p u_t of the drift.
+    /// `gas_groups`: how many copies of a split gas the processes compute
+    /// ([`crate::fluid::native::spread::gas_groups`]; 1: one, split over all of them).
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         dd: DecomposedDem<'c, C>,
         fluid: Box<dyn FluidSolver + 'c>,
+        gas_groups: usize,
         kernel: Box<dyn Kernel>,
         law: Box<dyn DragLaw>,
         gas: Fluid,
@@ -182,7 +207,16 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             (0..p.len()).filter(|&i| owned[i]).map(|i| 1.0 / p.inv_mass[i]).sum()
         };
         let particle_mass = dd.comm().sum(&[own_mass])[0];
-        let planes = fluid.held_planes().map(|_| PlaneLayout { dims: fluid.grid().dims, ranks: dd.comm().size() });
+        let comm: &'c dyn Communicator = dd.comm();
+        let planes = fluid.held_planes().map(|_| {
+            let (dims, group) = (fluid.grid().dims, Group::of(comm, gas_groups));
+            let first = Group::members(comm.size(), gas_groups, 0).len();
+            SplitGas {
+                layout: PlaneLayout { dims, ranks: group.size() },
+                group,
+                deposit: PlaneLayout { dims, ranks: first },
+            }
+        });
         let mut sim = Self {
             planes,
             gas_whole: true,
@@ -249,22 +283,27 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// The whole gas on every process, for the outputs, when it is split (each process
     /// gives its own planes); until the next step. Every process calls it.
     pub fn gather_gas(&mut self) {
-        let Some(layout) = self.planes else { return };
+        let Some(split) = self.planes else { return };
         if self.gas_whole {
             return;
         }
         self.state = self.fluid.state();
-        crate::parallel::planes::gather_planes(self.dd.comm(), &layout, &mut self.void_fraction, 1);
+        crate::parallel::planes::gather_planes(&split.group, &split.layout, &mut self.void_fraction, 1);
         self.gas_whole = true;
+    }
+
+    /// The box's y-planes of the gas this process computes (`None`: the gas is not split).
+    pub fn held_planes(&self) -> Option<std::ops::Range<usize>> {
+        self.fluid.held_planes()
     }
 
     /// The largest gas speed over the cells (m/s), over every process.
     pub fn max_gas_speed(&self) -> f64 {
         let speed = |c: usize| self.state.velocity[c].norm();
         match (self.planes, self.gas_whole) {
-            (Some(layout), false) => {
-                let own = layout.own(self.dd.comm().rank());
-                let local = own.flat_map(|j| plane_cells(layout.dims, j)).map(speed).fold(0.0f64, f64::max);
+            (Some(split), false) => {
+                let own = split.own();
+                let local = own.flat_map(|j| plane_cells(split.layout.dims, j)).map(speed).fold(0.0f64, f64::max);
                 self.dd.comm().max(&[local])[0]
             }
             _ => (0..self.state.velocity.len()).map(speed).fold(0.0f64, f64::max),
@@ -275,11 +314,11 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// particles, and the vorticity there, one plane further) from their owners:
     /// velocity, pressure gradient and void fraction.
     fn fill_gas_halo(&mut self) {
-        let Some(layout) = self.planes else { return };
+        let Some(split) = self.planes else { return };
         let p = &self.dd.dem.particles;
         let grid = self.fluid.grid();
-        let (h, ny, periodic) = (grid.cell.y, layout.ny() as i64, grid.periodic[1]);
-        let own = layout.own(self.dd.comm().rank());
+        let (h, ny, periodic) = (grid.cell.y, split.layout.ny() as i64, grid.periodic[1]);
+        let own = split.own();
         // each particle's plane as an offset from the slab's first, the short way round a
         // periodic axis from the slab's middle (a ghost from across the wrap sits at the
         // far end of the box)
@@ -296,7 +335,7 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             .fold((0, own.len() as i64 - 1), |(lo, hi), x| (lo.min(offset(x.y)), hi.max(offset(x.y))));
         // trilinear weights reach the centres either side, the vorticity one more
         let start = own.start as i64;
-        let needed = Window::spanning(start + lo - 2, start + hi + 2, layout.ny());
+        let needed = Window::spanning(start + lo - 2, start + hi + 2, split.layout.ny());
         const W: usize = 7;
         let n = self.void_fraction.len();
         let mut flat = Vec::with_capacity(n * W);
@@ -304,7 +343,8 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             let (u, g) = (self.state.velocity[c], self.state.pressure_gradient[c]);
             flat.extend_from_slice(&[u.x, u.y, u.z, g.x, g.y, g.z, self.void_fraction[c]]);
         }
-        crate::parallel::planes::fill_from_owners(self.dd.comm(), &layout, &mut flat, W, needed);
+        // from the owners of this process's copy of the gas
+        crate::parallel::planes::fill_from_owners(&split.group, &split.layout, &mut flat, W, needed);
         for (c, v) in flat.chunks_exact(W).enumerate() {
             self.state.velocity[c] = Vector3::new(v[0], v[1], v[2]);
             self.state.pressure_gradient[c] = Vector3::new(v[3], v[4], v[5]);
@@ -605,8 +645,8 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
             self.kernel.as_ref(),
             &ParticleSample { position: &position, radius: &radius, beta: &beta, slip: &slip },
         );
-        if let Some(layout) = self.planes {
-            return self.sum_split_deposit(&layout, local, &position, &radius, with_drag);
+        if let Some(split) = self.planes {
+            return self.sum_split_deposit(&split, local, &position, &radius, with_drag);
         }
         // one message: solid fraction, then K and A per cell
         let cells = grid.n_cells();
@@ -629,21 +669,22 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
         fields_of(solid, implicit, explicit_slip)
     }
 
-    /// A split gas's deposit: each plane's owner adds every process's part of it, then
-    /// each process takes the planes next to its own that the gas step reads
+    /// A split gas's deposit: each plane's owner in the first group adds every process's
+    /// part of it, then each process takes its own planes of the gas (those of the first
+    /// group are its own already) and the planes next to them that the gas step reads
     /// ([`crate::fluid::INPUT_HALO`]). `local` is this process's particles' deposit, at
     /// `position` with `radius`; its planes are found from them and the kernel's reach.
     fn sum_split_deposit(
         &self,
-        layout: &PlaneLayout,
+        split: &SplitGas,
         local: CouplingFields,
         position: &[Vector3<f64>],
         radius: &[f64],
         with_drag: bool,
     ) -> CouplingFields {
         let grid = self.fluid.grid();
-        let (comm, h, ny) = (self.dd.comm(), grid.cell.y, layout.ny());
-        let own = layout.own(comm.rank());
+        let (comm, h, ny) = (self.dd.comm(), grid.cell.y, split.layout.ny());
+        let own = split.own();
         let touched = if position.is_empty() {
             Window { start: 0, len: 0 }
         } else {
@@ -668,8 +709,9 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
                 flat.extend_from_slice(&[local.implicit[c], a.x, a.y, a.z]);
             }
         }
-        planes::sum_into_owners(comm, layout, &mut flat, width, touched);
-        planes::fill_from_owners(comm, layout, &mut flat, width, Window::around(own, crate::fluid::INPUT_HALO, ny));
+        planes::sum_into_owners(comm, &split.deposit, &mut flat, width, touched);
+        let needed = Window::around(own, crate::fluid::INPUT_HALO, ny);
+        planes::fill_from_owners(comm, &split.deposit, &mut flat, width, needed);
         let rows = flat.chunks_exact(width);
         let solid: Vec<f64> = rows.clone().map(|r| r[0]).collect();
         let (implicit, explicit_slip) = if with_drag {
@@ -836,9 +878,9 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// The sum of K over the grid (over every process's planes when the gas is split).
     fn implicit_sum(&self, implicit: &[f64]) -> f64 {
         match self.planes {
-            Some(layout) => {
-                let [s] = planes::sum_over_planes(self.dd.comm(), layout.ny(), |j| {
-                    [plane_cells(layout.dims, j).map(|c| implicit[c]).sum()]
+            Some(split) => {
+                let [s] = planes::sum_over_planes(&split.group, split.layout.ny(), |j| {
+                    [plane_cells(split.layout.dims, j).map(|c| implicit[c]).sum()]
                 });
                 s
             }
@@ -850,9 +892,9 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// process checks its own planes and every process reports the lowest cell.
     fn void_fraction_failure(&self, eps: &[f64]) -> Option<StepReport> {
         let grid = self.fluid.grid();
-        let Some(layout) = self.planes else { return void_fraction_failure(grid, eps, self.min_void_fraction) };
+        let Some(split) = self.planes else { return void_fraction_failure(grid, eps, self.min_void_fraction) };
         let comm = self.dd.comm();
-        let own: Vec<usize> = layout.own(comm.rank()).flat_map(|j| plane_cells(layout.dims, j)).collect();
+        let own: Vec<usize> = split.own().flat_map(|j| plane_cells(split.layout.dims, j)).collect();
         let worst = own
             .iter()
             .copied()
@@ -879,8 +921,8 @@ impl<'c, C: Communicator> DecomposedCoupled<'c, C> {
     /// The serial loop's fluid-weighted gas velocity and void-fraction variance; with a
     /// split gas, summed plane by plane over the processes' planes.
     fn gas_averages(&self) -> (Vector3<f64>, f64) {
-        let Some(layout) = self.planes else { return gas_averages(&self.void_fraction, &self.state.velocity) };
-        let (comm, ny) = (self.dd.comm(), layout.ny());
+        let Some(split) = self.planes else { return gas_averages(&self.void_fraction, &self.state.velocity) };
+        let (comm, ny, layout) = (&split.group, split.layout.ny(), split.layout);
         let (eps, u) = (&self.void_fraction, &self.state.velocity);
         let [e, ux, uy, uz] = planes::sum_over_planes(comm, ny, |j| {
             plane_cells(layout.dims, j).fold([0.0; 4], |[e, x, y, z], c| {

@@ -10,6 +10,7 @@
 
 mod decomposed;
 mod grid;
+mod group;
 pub mod metered;
 #[cfg(feature = "mpi")]
 pub mod mpi;
@@ -20,6 +21,7 @@ mod wire;
 
 pub use decomposed::{Carried, DecomposedDem, DecomposedState, DemSettings, Totals, Traffic};
 pub use grid::ProcessGrid;
+pub use group::Group;
 
 /// Message tags: what a message is, so that two messages between the same pair of
 /// processes cannot be taken for each other.

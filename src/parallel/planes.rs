@@ -63,8 +63,12 @@ impl PlaneLayout {
         self.dims[1]
     }
 
-    /// The planes `rank` owns.
+    /// The planes `rank` owns (none beyond the layout's ranks: a layout may cover only
+    /// the first processes of a communicator).
     pub fn own(&self, rank: usize) -> Range<usize> {
+        if rank >= self.ranks {
+            return self.ny()..self.ny();
+        }
         crate::team::slab(self.ny(), rank, self.ranks)
     }
 

@@ -157,10 +157,13 @@ pub fn build<'c, C: Communicator>(
     let dd = DecomposedDem::new(comm, all, dem_settings(scene)).map_err(anyhow::Error::msg)?;
     let grid = Grid::new(scene.domain.length, spec.cells, scene.domain.periodic);
     let native = crate::fluid::native::NativeSettings { mixture_density: Some(rho_mix), ..spec.fluid.clone() };
+    // more processes than pairs of y-planes: each group of them splits a copy of the gas
+    let gas_groups = crate::fluid::native::spread::gas_groups(spec.cells[1], comm.size());
     let fluid: Box<dyn crate::fluid::FluidSolver + 'c> = match spec.fluid_solver {
         // every process holds the whole gas; its step is split over the processes
         FluidChoice::Native if comm.size() > 1 && spreads_native(comm) => {
-            Box::new(crate::fluid::native::spread::SpreadNative::new(grid.clone(), native, comm))
+            let group = crate::parallel::Group::of(comm, gas_groups);
+            Box::new(crate::fluid::native::spread::SpreadNative::over(grid.clone(), native, group))
         }
         FluidChoice::Native => Box::new(crate::fluid::native::NativeSolver::new(grid.clone(), native)),
         // one co-simulation peer, started by rank 0, its answers broadcast
@@ -172,8 +175,16 @@ pub fn build<'c, C: Communicator>(
         ),
     };
     let law = coupling_drag_law(scene).expect("a coupled scene has a gas");
-    let mut sim =
-        DecomposedCoupled::new(dd, fluid, (spec.kernel.build)(), law, gas.fluid, spec.mode, gas.terminal_velocity);
+    let mut sim = DecomposedCoupled::new(
+        dd,
+        fluid,
+        gas_groups,
+        (spec.kernel.build)(),
+        law,
+        gas.fluid,
+        spec.mode,
+        gas.terminal_velocity,
+    );
     sim.momentum_correction = spec.momentum_correction;
     sim.min_void_fraction = spec.min_void_fraction;
     sim.drag_update_interval = spec.drag_update_interval;

@@ -37,7 +37,8 @@ pub struct SpreadNative<'c> {
     pub solver: NativeSolver,
     grid: Grid,
     swap: YzSwap,
-    comm: &'c dyn Communicator,
+    /// the processes that split this copy of the gas (all of them, or a group of them)
+    comm: crate::parallel::Group<'c>,
     /// the coupling fields in the solver's order, kept between steps
     eps: Vec<f64>,
     implicit: Vec<f64>,
@@ -47,6 +48,12 @@ pub struct SpreadNative<'c> {
 impl<'c> SpreadNative<'c> {
     /// The gas on `grid` (the box's) with `settings` (the box's axes), split over `comm`.
     pub fn new(grid: Grid, settings: NativeSettings, comm: &'c dyn Communicator) -> Self {
+        Self::over(grid, settings, crate::parallel::Group::whole(comm))
+    }
+
+    /// The gas split over the processes of `group` alone (every group computes its own
+    /// copy, the same bits).
+    pub fn over(grid: Grid, settings: NativeSettings, comm: crate::parallel::Group<'c>) -> Self {
         let swap = YzSwap::new(grid.dims);
         let exchanged = Grid {
             dims: [grid.dims[0], grid.dims[2], grid.dims[1]],
@@ -80,6 +87,19 @@ impl<'c> SpreadNative<'c> {
         let own = crate::team::slab(self.grid.dims[1], self.comm.rank(), self.comm.size());
         own.start * plane..own.end * plane
     }
+}
+
+/// How many copies of the native gas `processes` processes compute, each split over a
+/// group of consecutive ranks: one while the gas has two y-planes per process
+/// (`team::spreads`); with more processes, as few as leave each group at most ny/2 of
+/// them, so that every group splits its copy (the same bits as one process computes);
+/// one, not split at all, for a grid under six planes.
+pub fn gas_groups(ny: usize, processes: usize) -> usize {
+    let most = ny / 2;
+    if processes <= 1 || crate::team::spreads(ny, processes) || most < 3 {
+        return 1;
+    }
+    processes.div_ceil(most)
 }
 
 /// A vector with its y and z components exchanged.
@@ -170,7 +190,7 @@ impl FluidSolver for SpreadNative<'_> {
         self.swap.to_exchanged(input.implicit, &mut self.implicit, |v| v);
         self.swap.to_exchanged(input.explicit, &mut self.explicit, yz);
         let exchanged = FluidInput { void_fraction: &self.eps, implicit: &self.implicit, explicit: &self.explicit };
-        self.solver.step(&exchanged, dt, Some(self.comm))
+        self.solver.step(&exchanged, dt, Some(&self.comm))
     }
     /// The whole gas: a split step leaves each process its own planes, so they are
     /// gathered first (every process calls it).
@@ -179,7 +199,7 @@ impl FluidSolver for SpreadNative<'_> {
             let (plane, nz) = (self.grid.dims[0] * self.grid.dims[2], self.grid.dims[1]);
             let (mut u, mut p) = (self.solver.u.clone(), self.solver.p.clone());
             for v in u.iter_mut().chain([&mut p]) {
-                crate::team::gather_slabs(self.comm, v, plane, nz);
+                crate::team::gather_slabs(&self.comm, v, plane, nz);
             }
             self.solver.state_of(&u, &p, 0..p.len())
         } else {
@@ -207,7 +227,7 @@ impl FluidSolver for SpreadNative<'_> {
     fn momentum(&self) -> Vector3<f64> {
         let plane = self.grid.dims[0] * self.grid.dims[2];
         let per_plane = |k: usize| self.solver.face_flux_sum(k * plane..(k + 1) * plane);
-        let comm = if self.splits() { self.comm } else { &crate::parallel::Single };
+        let comm: &dyn Communicator = if self.splits() { &self.comm } else { &crate::parallel::Single };
         let sums = crate::parallel::planes::sum_over_planes(comm, self.grid.dims[1], per_plane);
         let v = self.grid.cell_volume() * self.solver.settings.density;
         yz(Vector3::from_column_slice(&sums) * v)
@@ -219,7 +239,7 @@ impl FluidSolver for SpreadNative<'_> {
     }
     /// In the box's order: any native solver continues it.
     fn checkpoint(&mut self) -> Result<Vec<u8>, String> {
-        self.solver.gather_state(self.comm);
+        self.solver.gather_state(&self.comm);
         let c = NativeCheckpoint::read(&self.solver.checkpoint()?)?;
         let c = self.swap.checkpoint(c, YzSwap::faces_to_box, |s, v| s.to_box(v, |x| x));
         bincode::serialize(&c).map_err(|e| e.to_string())
@@ -235,5 +255,27 @@ impl FluidSolver for SpreadNative<'_> {
             out
         });
         self.solver.restore(&bincode::serialize(&c).map_err(|e| e.to_string())?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every group of the processes splits its copy of the gas: between 2 and ny/2 of
+    /// them (`team::spreads`), for grids of 6 to 64 planes and up to 300 processes.
+    #[test]
+    fn every_group_splits_its_copy() {
+        for ny in 6..=64 {
+            for p in 2..=300 {
+                let g = gas_groups(ny, p);
+                let sizes: Vec<usize> = (0..g).map(|k| crate::team::slab(p, k, g).len()).collect();
+                assert_eq!(sizes.iter().sum::<usize>(), p);
+                assert!(sizes.iter().all(|&n| crate::team::spreads(ny, n)), "ny {ny}, {p} processes: {sizes:?}");
+                assert_eq!(g == 1, crate::team::spreads(ny, p), "ny {ny}, {p}: one group exactly when all split");
+            }
+        }
+        assert_eq!((gas_groups(128, 64), gas_groups(128, 65), gas_groups(128, 200)), (1, 2, 4));
+        assert_eq!(gas_groups(4, 3), 1, "too few planes: not split");
     }
 }

@@ -642,3 +642,46 @@ fn the_native_gas_step_over_mpi_processes_is_the_one_process_step_bitwise() {
         }
     }
 }
+
+/// More processes than the gas has pairs of y-planes: the embedded default on cells of
+/// 16.6 d (2 x 8 x 2: at most 4 processes split one gas) on 5 processes, which compute two
+/// copies of the gas (ranks 0-1 and 2-4, tests/parallel.rs), writes the serial series.
+#[test]
+#[ignore = "needs MPI and --features mpi: scripts/test runs it"]
+fn more_processes_than_pairs_of_planes_write_the_serial_series() {
+    require_mpi_build();
+    let dir = tempfile::tempdir().unwrap();
+    let args = |out: &Path| -> Vec<String> {
+        let set = [
+            "time.duration_tstar=0.3",
+            "output.series_interval=1e-4",
+            "coupling.cell_size_in_diameters=16.625",
+            "output.vtk_interval=1e9",
+        ];
+        let mut v: Vec<String> = ["run", "--quiet", "--threads", "1"].iter().map(|s| s.to_string()).collect();
+        for s in set {
+            v.extend(["--set".to_string(), s.to_string()]);
+        }
+        v.extend(["--set".to_string(), format!("output.directory={:?}", out.display().to_string())]);
+        v
+    };
+    let serial = dir.path().join("serial");
+    let out = Command::new(BIN).args(args(&serial)).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let run = dir.path().join("np5");
+    let out = mpirun(5, &args(&run));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (path, p) = (serial.join("series.csv"), run.join("series.csv"));
+    let (reference, got) = (NumericTable::read(&path).unwrap(), NumericTable::read(&p).unwrap());
+    let col = |name: &str| reference.column(name, &path).unwrap();
+    assert_eq!(got.rows.len(), reference.rows.len());
+    assert!(reference.rows.len() >= 4, "{} rows", reference.rows.len());
+    for (a, b) in reference.rows.iter().zip(&got.rows) {
+        let scale = ["slip_x", "slip_y", "slip_z"].iter().fold(0.0f64, |m, c| m.max(a[col(c)].abs()));
+        for c in ["slip_x", "slip_y", "slip_z", "gas_velocity_y", "void_fraction_variance"] {
+            let (x, y) = (a[col(c)], b[col(c)]);
+            let s = if c == "void_fraction_variance" { x.abs() } else { scale };
+            assert!((x - y).abs() <= 1e-8 * s, "t = {}: {c} {x} vs {y}", a[0]);
+        }
+    }
+}

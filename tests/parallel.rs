@@ -127,18 +127,25 @@ fn two_three_and_four_processes_match_the_serial_dem_to_round_off() {
              kinetic energy {:.15e} (serial {serial_ke:.15e})",
             totals.stats.pair_contacts, dem.stats.pair_contacts, totals.kinetic_energy
         );
-        assert!(diff < 1e-12, "{n} processes: {diff:.3e} d from the serial run");
-        assert!(
-            (totals.stats.pair_contacts as i64 - dem.stats.pair_contacts as i64).abs() <= 1,
-            "contacts {} vs {}",
-            totals.stats.pair_contacts,
-            dem.stats.pair_contacts
-        );
-        assert!((totals.kinetic_energy / serial_ke - 1.0).abs() < 1e-9, "kinetic energy");
-        // momentum: zero at the start (thermal velocities about their mean) and conserved
-        let scale: f64 = (0..sync.len()).map(|i| sync.velocity[i].norm() / sync.inv_mass[i]).sum();
-        assert!(totals.momentum.norm() / scale < 1e-12, "momentum {:?}", totals.momentum);
+        matches_serial(&format!("{n} processes"), diff, totals, &dem);
     }
+}
+
+/// A decomposed dry run `who` against the serial `dem`: positions within 1e-12 d (`diff`),
+/// contact counts within one, the kinetic energy within 1e-9 and the momentum (zero at
+/// the start: thermal velocities about their mean) conserved to 1e-12 of its scale.
+fn matches_serial(who: &str, diff: f64, totals: &foamdem::parallel::Totals, dem: &Dem) {
+    let sync = dem.synchronized_particles();
+    assert!(diff < 1e-12, "{who}: {diff:.3e} d from the serial run");
+    assert!(
+        (totals.stats.pair_contacts as i64 - dem.stats.pair_contacts as i64).abs() <= 1,
+        "{who}: contacts {} vs {}",
+        totals.stats.pair_contacts,
+        dem.stats.pair_contacts
+    );
+    assert!((totals.kinetic_energy / dem.kinetic_energy() - 1.0).abs() < 1e-9, "{who}: kinetic energy");
+    let scale: f64 = (0..sync.len()).map(|i| sync.velocity[i].norm() / sync.inv_mass[i]).sum();
+    assert!(totals.momentum.norm() / scale < 1e-12, "{who}: momentum {:?}", totals.momentum);
 }
 
 /// Grids of sub-boxes: cut along x or z alone, along two axes, along all three (2 x 2 x 2:
@@ -153,7 +160,6 @@ fn grids_of_sub_boxes_match_the_serial_dem_to_round_off() {
     let s = gas(&[]);
     let dem = serial(&s, STEPS);
     let sync = dem.synchronized_particles();
-    let serial_ke = dem.kinetic_energy();
     for grid in ["[2, 1, 1]", "[1, 1, 3]", "[2, 2, 1]", "[1, 2, 2]", "[2, 2, 2]", "[3, 2, 1]"] {
         let sg = gas(&[&format!("domain.process_grid={grid}")]);
         let n: usize = sg.process_grid.unwrap().iter().product();
@@ -174,16 +180,7 @@ fn grids_of_sub_boxes_match_the_serial_dem_to_round_off() {
             out[0].3, totals.stats.pair_contacts, dem.stats.pair_contacts
         );
         assert!(*rebuilds >= 3, "grid {grid}: {rebuilds} rebuilds");
-        assert!(diff < 1e-12, "grid {grid}: {diff:.3e} d from the serial run");
-        assert!(
-            (totals.stats.pair_contacts as i64 - dem.stats.pair_contacts as i64).abs() <= 1,
-            "grid {grid}: contacts {} vs {}",
-            totals.stats.pair_contacts,
-            dem.stats.pair_contacts
-        );
-        assert!((totals.kinetic_energy / serial_ke - 1.0).abs() < 1e-9, "grid {grid}: kinetic energy");
-        let scale: f64 = (0..sync.len()).map(|i| sync.velocity[i].norm() / sync.inv_mass[i]).sum();
-        assert!(totals.momentum.norm() / scale < 1e-12, "grid {grid}: momentum {:?}", totals.momentum);
+        matches_serial(&format!("grid {grid}"), diff, totals, &dem);
     }
     // 2 x 2 x 2 periodic: seven distinct neighbours
     let sg = gas(&["domain.process_grid=[2, 2, 2]"]);

@@ -22,6 +22,14 @@ gas() { # box width in d, duration (s), output name: the run's arguments in ARGS
         --set "output.directory=\"$out/$3\"")
 }
 ns() { python3 -c "import json,sys; d=json.load(sys.stdin); d=d.get('run', d); print(f\"{d['ns_per_particle_step']:.2f}\")"; }
+# the dry run summary's traffic, per process: mean ghosts, halo bytes per step, bytes per rebuild
+traffic_py="
+import json,sys
+d=json.load(sys.stdin); t=d['traffic']; n=len(t)
+mean=lambda k: sum(x[k] for x in t)/n
+halo=sum(x['halo_bytes']/max(x['halo_exchanges'],1) for x in t)/n
+reb=sum(x['rebuild_bytes']/max(x['rebuilds'],1) for x in t)/n
+"
 echo "| configuration | ns per particle-step | speed-up over 1 process, 1 thread |"
 echo "|---|---|---|"
 gas 53.3 0.002 serial1
@@ -40,12 +48,8 @@ for w in 53.3 106.6; do
     for n in 2 4 8; do
         dur=0.0005; [ "$w" = 106.6 ] && dur=0.0002
         gas "$w" "$dur" "t${w}_$n"
-        "${mpi[@]}" -np "$n" "$bin" "${ARGS[@]}" --threads 1 | python3 -c "
-import json,sys
-d=json.load(sys.stdin); t=d['traffic']; n=len(t); steps=d['run']['steps']
-mean=lambda k: sum(x[k] for x in t)/n
-halo=sum(x['halo_bytes']/max(x['halo_exchanges'],1) for x in t)/n
-reb=sum(x['rebuild_bytes']/max(x['rebuilds'],1) for x in t)/n
+        "${mpi[@]}" -np "$n" "$bin" "${ARGS[@]}" --threads 1 | python3 -c "$traffic_py
+steps=d['run']['steps']
 print(f\"| {$w} d | {n} | {sum(d['owned'])/n:.0f} | {mean('ghosts'):.0f} | {halo:.0f} | {reb:.0f} | {1000*t[0]['rebuilds']/steps:.1f} |\")"
     done
 done
@@ -73,11 +77,12 @@ print(f\"| {$w} d | {'x'.join(str(v) for v in d['cells'])} | {n} | {mx('particle
 done
 
 # Slabs against grids of sub-boxes (domain.process_grid) for the 107 d box's dry gas: the
-# ghosts and the halo bytes per process and step, and the neighbours each talks to.
+# ghosts per process with the shell model's count (docs/scaling.md: the particles within a
+# reach r = 1.1 d of the sub-box, across its cut faces), the halo bytes per process and step.
 # Oversubscribed: volumes only, not times. GRID_COUNTS overrides the process counts.
 echo
-echo "| processes | grid (x, y, z) | sub-box (d) | ghosts per process | halo B per process and step | B per process and rebuild |"
-echo "|---|---|---|---|---|---|"
+echo "| processes | grid (x, y, z) | sub-box (d) | ghosts per process | shell g | halo B per process and step | B per process and rebuild |"
+echo "|---|---|---|---|---|---|---|"
 for n in ${GRID_COUNTS:-8 32 64}; do
     case "$n" in
         8) grids="1,8,1 2,2,2" ;;
@@ -88,13 +93,11 @@ for n in ${GRID_COUNTS:-8 32 64}; do
     esac
     for g in $grids; do
         gas 106.6 0.0001 "g${n}_${g//,/_}"
-        "${mpi[@]}" -np "$n" "$bin" "${ARGS[@]}" --threads 1 --set "domain.process_grid=[$g]" | python3 -c "
-import json,sys
-d=json.load(sys.stdin); t=d['traffic']; n=len(t)
-g=[int(v) for v in '$g'.split(',')]; box=[106.6,426.4,106.6]
-mean=lambda k: sum(x[k] for x in t)/n
-halo=sum(x['halo_bytes']/max(x['halo_exchanges'],1) for x in t)/n
-reb=sum(x['rebuild_bytes']/max(x['rebuilds'],1) for x in t)/n
-print(f\"| {n} | {g[0]} x {g[1]} x {g[2]} | {' x '.join(f'{b/k:.1f}' for b,k in zip(box,g))} | {mean('ghosts'):.0f} | {halo:.0f} | {reb:.0f} |\")"
+        "${mpi[@]}" -np "$n" "$bin" "${ARGS[@]}" --threads 1 --set "domain.process_grid=[$g]" | python3 -c "$traffic_py
+import math
+g=[int(v) for v in '$g'.split(',')]; box=[106.6,426.4,106.6]; r=1.1; density=0.05/(math.pi/6)
+sub=[b/k for b,k in zip(box,g)]; ext=[a+2*r if k>1 else a for a,k in zip(sub,g)]
+shell=density*(math.prod(ext)-math.prod(sub))
+print(f\"| {n} | {g[0]} x {g[1]} x {g[2]} | {' x '.join(f'{a:.1f}' for a in sub)} | {mean('ghosts'):.0f} | {shell:.0f} | {halo:.0f} | {reb:.0f} |\")"
     done
 done

@@ -107,6 +107,16 @@ impl<C: Communicator> Communicator for Metered<'_, C> {
             self.count(*tag as usize, 8 * v.len());
         }
     }
+    /// The inner communicator's maxima (MPI's allreduce), counted as what a recursive
+    /// doubling receives: the values, log2 P times.
+    fn max(&self, values: &[f64]) -> Vec<f64> {
+        let top = self.inner.max(values);
+        let stages = self.size().next_power_of_two().trailing_zeros() as usize;
+        if stages > 0 {
+            self.count(0, 8 * values.len() * stages);
+        }
+        top
+    }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         let all = self.inner.all_gather(bytes);
         let others: usize = all.iter().enumerate().filter(|&(r, _)| r != self.rank()).map(|(_, b)| b.len()).sum();

@@ -95,6 +95,15 @@ impl Communicator for MpiComm {
         let mut partition = PartitionMut::new(all, &counts[..], &displs[..]);
         self.world.all_gather_varcount_into(mine, &mut partition);
     }
+    /// One MPI_Allreduce (log2 P stages), not the trait's all-gather of every process's
+    /// values: a decomposed step asks for a maximum every step (the rebuild decision).
+    /// NaN counts as -inf, as in the gathered maxima (f64::max passes it over).
+    fn max(&self, values: &[f64]) -> Vec<f64> {
+        let send: Vec<f64> = values.iter().map(|&v| if v.is_nan() { f64::NEG_INFINITY } else { v }).collect();
+        let mut top = vec![0.0; values.len()];
+        self.world.all_reduce_into(&send[..], &mut top[..], mpi::collective::SystemOperation::max());
+        top
+    }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         let mut counts = vec![0 as Count; self.size];
         self.world.all_gather_into(&(bytes.len() as Count), &mut counts[..]);

@@ -472,14 +472,18 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         }
     }
 
-    /// Where this process's owned particles lie along y, as [`super::pieces::span`]
-    /// gives it for the index of a checkpoint in pieces (`None` for no particles).
-    pub fn owned_y_span(&self) -> Option<(f64, f64)> {
+    /// Where this process's owned particles lie along x, y and z, as
+    /// [`super::pieces::span`] gives it for the index of a checkpoint in pieces (`None` for
+    /// no particles).
+    pub fn owned_spans(&self) -> Option<[(f64, f64); 3]> {
         let p = &self.dem.particles;
         let owned = self.owned();
-        let domain = &self.dem.domain;
-        let ys = (0..p.len()).filter(|&i| owned[i]).map(|i| domain.wrap(p.position_next[i]).y);
-        super::pieces::span(ys, self.grid.bounds(self.comm.rank(), 1), self.grid.length.y, self.grid.periodic[1])
+        let (domain, rank, g) = (&self.dem.domain, self.comm.rank(), &self.grid);
+        let span = |k: usize| {
+            let xs = (0..p.len()).filter(|&i| owned[i]).map(|i| domain.wrap(p.position_next[i])[k]);
+            super::pieces::span(xs, g.bounds(rank, k), g.length[k], g.periodic[k])
+        };
+        Some([span(0)?, span(1)?, span(2)?])
     }
 
     /// The whole state, on rank 0 (`None` elsewhere): every process's

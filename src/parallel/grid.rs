@@ -166,15 +166,15 @@ impl ProcessGrid {
         out.dedup();
     }
 
-    /// The heights (m) where the particles `rank` owns or takes as ghosts can lie when
-    /// its list is built: its y-slab with the neighbouring slabs along y, as one interval
+    /// Where along axis `k` (m) the particles `rank` owns or takes as ghosts can lie when
+    /// its list is built: its part of the axis with its neighbours' parts, as one interval
     /// that may reach below 0 or above the box side on a periodic axis.
-    pub fn y_band(&self, rank: usize) -> (f64, f64) {
-        let (lo, hi) = self.bounds(rank, 1);
-        let t = self.thickness()[1];
-        let c = self.coords(rank)[1];
-        let down = self.step(c, 1, -1).map_or(lo, |_| lo - t);
-        let up = self.step(c, 1, 1).map_or(hi, |_| hi + t);
+    pub fn band(&self, rank: usize, k: usize) -> (f64, f64) {
+        let (lo, hi) = self.bounds(rank, k);
+        let t = self.thickness()[k];
+        let c = self.coords(rank)[k];
+        let down = self.step(c, k, -1).map_or(lo, |_| lo - t);
+        let up = self.step(c, k, 1).map_or(hi, |_| hi + t);
         (down, up)
     }
 }
@@ -237,7 +237,7 @@ mod tests {
         // the middle of a face along x only
         g.ghost_targets(0, &Vector3::new(1.8, 1.0, 1.0), &mut out);
         assert_eq!(out, vec![1]);
-        assert_eq!(g.y_band(4), (0.0, 6.0));
+        assert_eq!((g.band(4, 1), g.band(0, 0)), ((0.0, 6.0), (-2.0, 4.0)));
         assert!(ProcessGrid::new(&d, 12, Some([2, 2, 2]), 0.5).unwrap_err().contains("makes 8 processes"));
         assert!(ProcessGrid::new(&d, 10, Some([5, 2, 1]), 0.5).unwrap_err().contains("at most 4 along x"));
     }

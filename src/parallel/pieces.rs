@@ -22,9 +22,9 @@ pub struct Piece {
     /// file name inside the run folder
     pub file: String,
     pub particles: usize,
-    /// lowest and highest particle height (m; on a periodic axis, as one unbroken
-    /// interval that may reach below 0 or above the box side)
-    pub y_span: (f64, f64),
+    /// lowest and highest particle position along x, y and z (m; on a periodic axis, as
+    /// one unbroken interval that may reach below 0 or above the box side)
+    pub spans: [(f64, f64); 3],
 }
 
 /// The pieces of one checkpoint, in the order of the processes that wrote them.
@@ -60,7 +60,7 @@ pub fn span(ys: impl Iterator<Item = f64>, slab: (f64, f64), length: f64, period
 }
 
 /// Every process writes `payload` (its own particles, sealed with `tag`) as its piece of
-/// the checkpoint at `step`, with `particles` and `y_span` for the index. Rank 0 gets the
+/// the checkpoint at `step`, with `particles` and `spans` for the index. Rank 0 gets the
 /// pieces for the index once every process's piece is on disk; the others get `None`. A
 /// process that cannot write makes every process fail (none is left waiting).
 #[allow(clippy::too_many_arguments)]
@@ -71,7 +71,7 @@ pub fn write<C: Communicator>(
     tag: &[u8; 8],
     payload: &[u8],
     particles: usize,
-    y_span: Option<(f64, f64)>,
+    spans: Option<[(f64, f64); 3]>,
 ) -> std::io::Result<Option<Pieces>> {
     let file = file_name(step, comm.rank());
     let written = crate::io::atomic::write(&dir.join(&file), &crate::io::sealed::seal(tag, payload));
@@ -80,9 +80,9 @@ pub fn write<C: Communicator>(
     if failed {
         return Err(std::io::Error::other("another process could not write its checkpoint piece"));
     }
-    // an empty slab has no span: it can never be wanted
-    let (lo, hi) = y_span.unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
-    let entry = bincode::serialize(&Piece { file, particles, y_span: (lo, hi) }).expect("a piece entry serialises");
+    // an empty sub-box has no span: it can never be wanted
+    let spans = spans.unwrap_or([(f64::INFINITY, f64::NEG_INFINITY); 3]);
+    let entry = bincode::serialize(&Piece { file, particles, spans }).expect("a piece entry serialises");
     let Some(all) = comm.gather(entry) else { return Ok(None) };
     let pieces = all.iter().map(|b| bincode::deserialize(b).expect("a piece entry from this build")).collect();
     Ok(Some(Pieces { step, pieces }))
@@ -103,18 +103,19 @@ pub fn retire(dir: &Path, keep: &Pieces) -> std::io::Result<()> {
 }
 
 /// Whether the process `rank` of `grid` needs `piece` to resume: whether any of its
-/// particles can lie in the y-slab of `rank` or of a neighbour along y (it owns them or
-/// takes ghosts from them; on a grid cut along x or z too, that reads pieces of the other
-/// sub-boxes of those y-slabs as well, which the process then leaves).
+/// particles can lie in the sub-box of `rank` or of a neighbour (it owns them or takes
+/// ghosts from them): the piece's span meets the process's band along every cut axis.
 pub fn wanted(grid: &ProcessGrid, rank: usize, piece: &Piece) -> bool {
     if piece.particles == 0 {
         return false;
     }
-    let l = grid.length.y;
-    let (lo, hi) = grid.y_band(rank);
-    let shifts: &[f64] = if grid.periodic[1] { &[-1.0, 0.0, 1.0] } else { &[0.0] };
-    let (a, b) = piece.y_span;
-    shifts.iter().any(|k| a + k * l <= hi && b + k * l >= lo)
+    (0..3).filter(|&k| grid.dims[k] > 1).all(|k| {
+        let l = grid.length[k];
+        let (lo, hi) = grid.band(rank, k);
+        let shifts: &[f64] = if grid.periodic[k] { &[-1.0, 0.0, 1.0] } else { &[0.0] };
+        let (a, b) = piece.spans[k];
+        shifts.iter().any(|s| a + s * l <= hi && b + s * l >= lo)
+    })
 }
 
 /// The pieces of the checkpoint in `dir` whose index lists `index` that process `rank` of
@@ -175,7 +176,7 @@ mod tests {
     use nalgebra::Vector3;
 
     fn piece(lo: f64, hi: f64) -> Piece {
-        Piece { file: String::new(), particles: 1, y_span: (lo, hi) }
+        Piece { file: String::new(), particles: 1, spans: [(0.0, 1.0), (lo, hi), (0.0, 1.0)] }
     }
 
     #[test]
@@ -211,5 +212,24 @@ mod tests {
         assert_eq!(wanted_by(&ProcessGrid::new(&w, 4, None, 0.1).unwrap(), 0), vec![0, 1, 2, 3, 4, 5, 6]);
         // 8 slabs of 1.5 m: rank 3 owns [4.5, 6) and wants [3, 7.5]: old 2 (to 3.05) to old 7
         assert_eq!(wanted_by(&ProcessGrid::new(&d, 8, None, 0.1).unwrap(), 3), vec![2, 3, 4, 5, 6, 7]);
+    }
+
+    /// On a grid cut along x too, a process reads only the pieces that meet its band along
+    /// x as well: 8 x 1 x 1 processes on a periodic 8 m x side, rank 0 owning [0, 1) wants
+    /// x in [-1, 2], so of pieces 1 m wide it reads those at 0, 1 and 7 (across the wrap).
+    #[test]
+    fn a_grid_reads_the_pieces_of_its_band_along_every_cut_axis() {
+        let d = Domain::new(Vector3::new(8.0, 12.0, 1.0), [true; 3]);
+        let g = ProcessGrid::new(&d, 8, Some([8, 1, 1]), 0.1).unwrap();
+        let at = |x: f64| Piece {
+            file: String::new(),
+            particles: 1,
+            spans: [(x + 0.05, x + 0.95), (0.0, 12.0), (0.0, 1.0)],
+        };
+        let read: Vec<usize> = (0..8).filter(|&k| wanted(&g, 0, &at(k as f64))).collect();
+        assert_eq!(read, vec![0, 1, 7]);
+        // y is not cut: any height is wanted
+        let high = Piece { spans: [(0.1, 0.9), (20.0, 30.0), (0.0, 1.0)], ..at(0.0) };
+        assert!(wanted(&g, 0, &high));
     }
 }

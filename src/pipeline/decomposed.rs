@@ -33,7 +33,8 @@ pub struct DecomposedCheckpoint {
     pub max_relative_overlap: f64,
 }
 
-const DECOMPOSED_VERSION: u32 = 2;
+/// 3: the pieces' spans along x, y and z (2 had y alone)
+const DECOMPOSED_VERSION: u32 = 3;
 const DECOMPOSED_TAG: &[u8; 8] = b"FDDECK02";
 /// the tag of a process's piece (its particles and springs)
 const PIECE_TAG: &[u8; 8] = b"FDDEPC02";
@@ -44,15 +45,8 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<DecomposedCheckpoint> {
         std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
     let payload = io::sealed::unseal(&bytes, DECOMPOSED_TAG, path, "checkpoint of a run over processes")
         .map_err(anyhow::Error::msg)?;
-    let c: DecomposedCheckpoint = bincode::deserialize(payload)
-        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
-    anyhow::ensure!(
-        c.version == DECOMPOSED_VERSION,
-        "{}: checkpoint version {} (this foamdem reads {DECOMPOSED_VERSION})",
-        path.display(),
-        c.version
-    );
-    Ok(c)
+    super::run::check_version(payload, DECOMPOSED_VERSION, path)?;
+    bincode::deserialize(payload).map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))
 }
 
 /// `foamdem run --resume DIR` of a run over processes, on process `rank` of `processes`:
@@ -300,7 +294,7 @@ pub fn run_dry<C: Communicator>(
                 PIECE_TAG,
                 &payload,
                 piece.particles.len(),
-                d.owned_y_span(),
+                d.owned_spans(),
             )?;
             if let Some(written) = written {
                 let c = DecomposedCheckpoint {

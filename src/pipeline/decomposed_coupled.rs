@@ -47,7 +47,8 @@ pub struct CoupledProcessesCheckpoint {
     pub filter: Option<crate::post::Accumulated>,
 }
 
-const VERSION: u32 = 2;
+/// 3: the pieces' spans along x, y and z (2 had y alone)
+const VERSION: u32 = 3;
 pub(super) const TAG: &[u8; 8] = b"FDCPCK02";
 /// the tag of a process's piece (its particles with their gas values)
 const PIECE_TAG: &[u8; 8] = b"FDCPPC02";
@@ -69,15 +70,8 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<CoupledProcessesCheckpoint
         std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: cannot read the checkpoint: {e}", path.display()))?;
     let payload = io::sealed::unseal(&bytes, TAG, path, "checkpoint of a coupled run over processes")
         .map_err(anyhow::Error::msg)?;
-    let c: CoupledProcessesCheckpoint = bincode::deserialize(payload)
-        .map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))?;
-    anyhow::ensure!(
-        c.version == VERSION,
-        "{}: checkpoint version {} (this foamdem reads {VERSION})",
-        path.display(),
-        c.version
-    );
-    Ok(c)
+    super::run::check_version(payload, VERSION, path)?;
+    bincode::deserialize(payload).map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))
 }
 
 /// Whether `path` is sealed as a coupled run's checkpoint over processes (its tag alone).
@@ -344,7 +338,7 @@ pub fn run<C: Communicator>(
             let payload = bincode::serialize(&piece)?;
             drop(piece);
             let written =
-                pieces::write(comm, out, index.dem.step_count, PIECE_TAG, &payload, owned, sim.dd.owned_y_span())?;
+                pieces::write(comm, out, index.dem.step_count, PIECE_TAG, &payload, owned, sim.dd.owned_spans())?;
             if let Some(written) = written {
                 totals.run.series_bytes = std::fs::metadata(&series_path)?.len();
                 let c = CoupledProcessesCheckpoint {

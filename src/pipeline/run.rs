@@ -167,18 +167,22 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<RunCheckpoint> {
         }
     }
     let payload = io::sealed::unseal(&bytes, CHECKPOINT_TAG, path, "checkpoint").map_err(anyhow::Error::msg)?;
-    // the version leads the payload (bincode writes the first u32 field as 4 little-endian
-    // bytes): check it before the layout it announces
+    check_version(payload, CHECKPOINT_VERSION, path)?;
+    bincode::deserialize(payload).map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))
+}
+
+/// A checkpoint payload's version against `expected`, before the layout it announces is
+/// read: bincode writes the leading u32 field as 4 little-endian bytes.
+pub(super) fn check_version(payload: &[u8], expected: u32, path: &Path) -> anyhow::Result<()> {
     let version = payload.get(..4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-    if version != Some(CHECKPOINT_VERSION) {
+    if version != Some(expected) {
         anyhow::bail!(
-            "{}: checkpoint version {} (this foamdem reads {CHECKPOINT_VERSION}); continue it with the foamdem \
-             that wrote it",
+            "{}: checkpoint version {} (this foamdem reads {expected}); continue it with the foamdem that wrote it",
             path.display(),
             version.map(|v| v.to_string()).unwrap_or_else(|| "unreadable".into())
         );
     }
-    bincode::deserialize(payload).map_err(|e| anyhow::anyhow!("{}: not a foamdem checkpoint ({e})", path.display()))
+    Ok(())
 }
 
 /// Scene keys that `foamdem run --resume DIR --set ...` may change: outputs and the run

@@ -987,11 +987,14 @@ fn main() -> ExitCode {
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => {
-            match &f {
-                Failure::Input(m) | Failure::Run(m) => eprintln!("error: {m}"),
-                Failure::Interrupted(i) => eprintln!("foamdem: {i}"),
-                Failure::ReportedByRoot(_) => {}
-            }
+            // one write each: under mpirun, a message written piece by piece interleaves
+            // with mpirun's own notice of the exit
+            let said = match &f {
+                Failure::Input(m) | Failure::Run(m) => format!("error: {m}\n"),
+                Failure::Interrupted(i) => format!("foamdem: {i}\n"),
+                Failure::ReportedByRoot(_) => String::new(),
+            };
+            let _ = std::io::Write::write_all(&mut std::io::stderr().lock(), said.as_bytes());
             ExitCode::from(f.exit_code())
         }
     }

@@ -70,10 +70,6 @@ impl ProcessGrid {
         Ok(grid)
     }
 
-    pub fn ranks(&self) -> usize {
-        self.dims.iter().product()
-    }
-
     /// Sub-box sides (m).
     pub fn thickness(&self) -> Vector3<f64> {
         Vector3::from_fn(|k, _| self.length[k] / self.dims[k] as f64)

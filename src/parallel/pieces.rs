@@ -50,12 +50,12 @@ fn is_piece_name(name: &str) -> bool {
     name.starts_with("checkpoint_") && name.ends_with(".bin") && name.contains("_p")
 }
 
-/// The heights `ys` (m) of the particles of the slab `[lo, hi)` as one interval: on a
-/// periodic axis a particle that drifted across the wrap since the last rebuild counts
-/// on the slab's side of it. `None` for no particles.
-pub fn span(ys: impl Iterator<Item = f64>, slab: (f64, f64), length: f64, periodic: bool) -> Option<(f64, f64)> {
-    let centre = 0.5 * (slab.0 + slab.1);
-    ys.map(|y| if periodic { centre + (y - centre - length * ((y - centre) / length).round()) } else { y })
+/// The positions `xs` (m, along one axis) of the particles of the sub-box's part `[lo, hi)`
+/// of that axis as one interval: on a periodic axis a particle that drifted across the wrap
+/// since the last rebuild counts on the sub-box's side of it. `None` for no particles.
+pub fn span(xs: impl Iterator<Item = f64>, part: (f64, f64), length: f64, periodic: bool) -> Option<(f64, f64)> {
+    let centre = 0.5 * (part.0 + part.1);
+    xs.map(|y| if periodic { centre + (y - centre - length * ((y - centre) / length).round()) } else { y })
         .fold(None, |acc: Option<(f64, f64)>, y| Some(acc.map_or((y, y), |(a, b)| (a.min(y), b.max(y)))))
 }
 

@@ -188,6 +188,64 @@ fn grids_of_sub_boxes_match_the_serial_dem_to_round_off() {
     assert!(d.iter().all(|&k| k == 7), "{d:?}");
 }
 
+/// The staged exchange on a 3 x 3 x 3 periodic grid, where every process has 26 distinct
+/// neighbours: what crosses an edge or a corner is relayed across the faces, so each
+/// process receives six messages of particles a step (two per axis) and twelve more per
+/// rebuild (migrants and ghosts), where a message per neighbour would be 26 and 52. The
+/// ghosts it holds are those that the direct rule names (every process across a face,
+/// edge or corner the particle is within reach of: `ProcessGrid::ghost_targets`, counted
+/// here from the start's particles), and the run is the serial one. Relaying the ghosts
+/// of the faces alone at the rebuilds (no ghosts of earlier stages passed on) leaves the
+/// edges and corners without theirs: 0.59 d off the serial run after these steps.
+#[test]
+fn the_staged_exchange_relays_edges_and_corners_in_six_messages_a_step() {
+    use foamdem::parallel::metered::{Kind, Metered};
+    let steps = 300;
+    let s = gas(&[]);
+    let dem = serial(&s, steps);
+    let sync = dem.synchronized_particles();
+    let sg = gas(&["domain.process_grid=[3, 3, 3]"]);
+    let out = run_ranks(27, |c| {
+        let metered = Metered::new(c);
+        let mut d = start(&metered, &sg).unwrap();
+        let ghosts_at_start = d.traffic.ghosts;
+        let neighbours = d.grid.neighbours(c.rank()).len();
+        for _ in 0..steps {
+            d.step();
+        }
+        let messages = metered.received().of(Kind::Particles).1;
+        (d.gather(), d.totals(), d.traffic, ghosts_at_start, neighbours, messages)
+    });
+    let (all, totals, traffic, ..) = &out[0];
+    let diff = largest_difference(&sg, &sync, all.as_ref().unwrap());
+    // the direct rule's ghosts of the start's particles
+    let particles = sg.build_particles().unwrap();
+    let r_max = particles.radius.iter().cloned().fold(0.0, f64::max);
+    let grid = foamdem::parallel::ProcessGrid::new(&sg.domain, 27, sg.process_grid, 2.0 * r_max + sg.skin).unwrap();
+    let mut targets = Vec::new();
+    let direct: usize = (0..particles.len())
+        .map(|i| {
+            let x = sg.domain.wrap(particles.position[i]);
+            grid.ghost_targets(grid.owner(&x), &x, &mut targets);
+            targets.len()
+        })
+        .sum();
+    let staged: usize = out.iter().map(|o| o.3).sum();
+    println!(
+        "3 x 3 x 3: {diff:.3e} d from the serial run, {} rebuilds, {staged} ghosts at the start (direct rule {direct}), \
+         {} neighbours, {} particle messages received by rank 0",
+        traffic.rebuilds, out[0].4, out[0].5
+    );
+    assert!(out.iter().all(|o| o.4 == 26), "every process has 26 neighbours");
+    assert_eq!(staged, direct, "the ghosts of the staged exchange are the direct rule's");
+    for (rank, o) in out.iter().enumerate() {
+        let (halos, rebuilds) = (o.2.halo_exchanges, o.2.rebuilds);
+        assert_eq!(o.5, 6 * halos + 12 * rebuilds, "rank {rank}: {} messages, {halos} halos, {rebuilds} rebuilds", o.5);
+    }
+    assert!(traffic.rebuilds >= 3, "{} rebuilds", traffic.rebuilds);
+    matches_serial("3 x 3 x 3", diff, totals, &dem);
+}
+
 /// Walls along a cut x axis on a 2 x 1 x 2 grid: the sub-boxes next to the walls have no
 /// neighbour beyond them, and their particles meet the walls.
 #[test]

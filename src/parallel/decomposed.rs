@@ -2,30 +2,36 @@
 //! copies of its neighbours' particles near its sub-box's faces, edges and corners
 //! ([`ProcessGrid`]: slabs along y by default) with the serial [`Dem`].
 //!
+//! Messages go in stages, one per cut axis (x, then y, then z), each to the process below
+//! and the one above along it ([`ProcessGrid::stages`]): what crosses an edge or a corner
+//! is relayed by the processes across the faces, one stage after another, as LAMMPS
+//! does. A 3-D grid then needs six messages a step where a message per neighbouring
+//! process is 26: at many processes the exchange is bound by the latency of its messages
+//! (docs/scaling.md).
+//!
 //! Between rebuilds the set of particles a process holds is fixed; after every step the
-//! owners send the ghosts' new state (what the next force evaluation reads), so the forces
-//! on owned particles are those of the serial run, to round-off (the order in which a
-//! particle's contact forces are summed follows its process's slots). At a rebuild, which
-//! every process makes when any one's list needs it:
+//! ghosts' new state (what the next force evaluation reads) goes out from their owners
+//! through the stages, so the forces on owned particles are those of the serial run, to
+//! round-off (the order in which a particle's contact forces are summed follows its
+//! process's slots). At a rebuild, which every process makes when any one's list needs it:
 //! 1. particles whose `position_next` left the sub-box move to their new owner (a
 //!    neighbour: a particle moves less than half a skin between rebuilds, a sub-box is at
-//!    least two reaches across every cut axis), with the springs of their contacts;
-//! 2. every owned particle within the reach of a face (contact distance plus skin) goes
-//!    as a ghost to the process across it, and across the edge or corner where it is
-//!    within reach of two or three faces, with the springs of its contacts; one message
-//!    per neighbouring process;
+//!    least two reaches across every cut axis), with the springs of their contacts, stage
+//!    by stage: at each, those outside the sub-box along its axis;
+//! 2. every particle a process holds (owned, or a ghost of an earlier stage) within the
+//!    reach (contact distance plus skin) of a face along the stage's axis goes as a ghost
+//!    to the process across it, with the springs of its contacts;
 //! 3. each process rebuilds its list over its owned particles and ghosts, the springs
 //!    taken from the owner of the pair's lower id where both owners sent one.
 //!
 //! A spring is exact on every process that holds both its particles since the contact
 //! began; the owner of a particle always does (its contact partners lie within the reach),
-//! which is why springs travel only from owners.
+//! which is why springs start only from owners (and a relay passes on what it received).
 
 use super::wire::{self, Parcel, SpringRecord};
-use super::{Communicator, ProcessGrid, Tag};
+use super::{Communicator, GhostRoute, ProcessGrid, Tag};
 use crate::dem::{ContactParams, ContactStats, Dem, Domain, FluidForces, NeighborList, Particles};
 use nalgebra::Vector3;
-use std::collections::HashMap;
 
 /// Bytes a process sent, by kind (docs/parallel.md).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -44,8 +50,8 @@ pub struct DecomposedDem<'c, C: Communicator> {
     pub dem: Dem,
     comm: &'c C,
     pub grid: ProcessGrid,
-    /// the neighbouring processes, in rank order, with the ghost slots of their messages
-    links: Vec<Link>,
+    /// the stages of the exchange, with the ghost slots of their messages
+    stages: Vec<Stage>,
     /// particles over all processes
     pub global_count: usize,
     pub traffic: Traffic,
@@ -61,15 +67,63 @@ pub struct Carried {
     pub values: Vec<f64>,
 }
 
-/// A neighbouring process and the ghosts exchanged with it every step.
+/// One stage of the exchange (a cut axis) and the ghosts sent and received in it every
+/// step, on each side: 0 below, 1 above (`None` beyond a wall).
 #[derive(Clone, Debug, Default)]
-struct Link {
-    rank: usize,
-    /// slots sent to it as ghosts, in the order sent
-    send: Vec<usize>,
-    /// slots of the ghosts from it, in the order received
-    recv: Vec<usize>,
+struct Stage {
+    sides: [Option<Side<usize>>; 2],
 }
+
+/// The process on one side of a stage, and the ghosts exchanged with it: slots (or ids)
+/// sent to it in the order sent, which may be ghosts of earlier stages passed on, and
+/// those received from it in the order received.
+#[derive(Clone, Debug, Default)]
+struct Side<T> {
+    rank: usize,
+    send: Vec<T>,
+    recv: Vec<T>,
+}
+
+/// Messages to send: (rank, tag, bytes).
+type Outgoing = Vec<(usize, Tag, Vec<u8>)>;
+
+/// The messages of one stage: `(rank, tag, bytes)` to each side with a process, and what
+/// is expected back, `(rank, tag)`, in side order. A side's message carries the tag of its
+/// direction; the one from it, the other (what the process below sends goes up).
+fn stage_messages(
+    ranks: [Option<usize>; 2],
+    tags: (Tag, Tag),
+    mut payload: impl FnMut(usize) -> Vec<u8>,
+) -> (Outgoing, Vec<(usize, Tag)>) {
+    let mut outgoing = Vec::new();
+    let mut incoming = Vec::new();
+    for side in 0..2 {
+        if let Some(r) = ranks[side] {
+            outgoing.push((r, Tag::towards(side, tags), payload(side)));
+            incoming.push((r, Tag::towards(1 - side, tags)));
+        }
+    }
+    (outgoing, incoming)
+}
+
+/// The received messages of a stage by side (`None` for a side without a process).
+fn by_side(ranks: [Option<usize>; 2], got: Vec<Vec<u8>>) -> [Option<Vec<u8>>; 2] {
+    let mut got = got.into_iter();
+    ranks.map(|r| r.map(|_| got.next().expect("one message per side")))
+}
+
+/// Particles on the move at a rebuild, with the values a caller carries (`width` per
+/// particle, in the same order).
+#[derive(Default)]
+struct Moving {
+    records: Vec<wire::ParticleRecord>,
+    values: Vec<f64>,
+    width: usize,
+}
+
+/// The ids sent and received per stage and side (what [`DecomposedDem::index`] turns into
+/// slots).
+type StageIds = Vec<[Option<Side<u32>>; 2]>;
 
 /// What every process's DEM is built with (the resolved scene's, the same on every rank).
 #[derive(Clone, Debug)]
@@ -124,18 +178,25 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         global_count: usize,
         traffic: Traffic,
     ) -> Self {
-        let mut d = Self { dem, comm, grid, links: vec![], global_count, traffic };
+        let mut d = Self { dem, comm, grid, stages: vec![], global_count, traffic };
         let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
         let owned_ids = IdSet::of(global_count, ids(&bands.mine).into_iter());
-        let links: Vec<(usize, Vec<u32>, Vec<u32>)> =
-            bands.links.iter().map(|(r, to, from)| (*r, ids(to), ids(from))).collect();
-        d.index(&owned_ids, &links);
+        let stages: StageIds = bands
+            .stages
+            .iter()
+            .map(|sides| {
+                sides
+                    .each_ref()
+                    .map(|side| side.as_ref().map(|s| Side { rank: s.rank, send: ids(&s.send), recv: ids(&s.recv) }))
+            })
+            .collect();
+        d.index(&owned_ids, &stages);
         d
     }
 
     /// After a list build: the owned mask and the slots of the ghost messages, from the
-    /// ids sent to and received from each neighbour (rank, sent, received).
-    fn index(&mut self, owned: &IdSet, links: &[(usize, Vec<u32>, Vec<u32>)]) {
+    /// ids sent to and received from each side of each stage.
+    fn index(&mut self, owned: &IdSet, stages: &StageIds) {
         let p = &self.dem.particles;
         let mut slot = vec![u32::MAX; self.global_count];
         for (s, &id) in p.id.iter().enumerate() {
@@ -143,9 +204,15 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         }
         let slots = |ids: &[u32]| -> Vec<usize> { ids.iter().map(|&id| slot[id as usize] as usize).collect() };
         self.dem.owned = Some(p.id.iter().map(|&id| owned.contains(id)).collect());
-        self.links =
-            links.iter().map(|(rank, sent, got)| Link { rank: *rank, send: slots(sent), recv: slots(got) }).collect();
-        self.traffic.ghosts = links.iter().map(|l| l.2.len()).sum();
+        self.stages = stages
+            .iter()
+            .map(|sides| Stage {
+                sides: sides.each_ref().map(|side| {
+                    side.as_ref().map(|s| Side { rank: s.rank, send: slots(&s.send), recv: slots(&s.recv) })
+                }),
+            })
+            .collect();
+        self.traffic.ghosts = stages.iter().flatten().flatten().map(|s| s.recv.len()).sum();
     }
 
     /// Which slots this process owns (the others are ghosts).
@@ -153,22 +220,29 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.dem.owned.as_deref().expect("set at every build")
     }
 
-    /// The ghosts' state from their owners.
+    /// The ghosts' state from their owners, stage by stage: a stage passes on the state
+    /// that the earlier ones brought.
     fn halo(&mut self) {
-        if self.links.is_empty() {
+        if self.stages.is_empty() {
             return;
         }
-        let p = &self.dem.particles;
-        let outgoing: Vec<(usize, Tag, Vec<u8>)> =
-            self.links.iter().map(|l| (l.rank, Tag::Halo, wire::pack_halo(p, &l.send))).collect();
-        let incoming: Vec<(usize, Tag)> = self.links.iter().map(|l| (l.rank, Tag::Halo)).collect();
-        self.traffic.halo_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
-        self.traffic.halo_exchanges += 1;
-        let got = self.comm.exchange(outgoing, &incoming);
-        let p = &mut self.dem.particles;
-        for (link, bytes) in self.links.iter().zip(&got) {
-            wire::unpack_halo(p, &link.recv, bytes);
+        for stage in &self.stages {
+            let ranks = stage.sides.each_ref().map(|s| s.as_ref().map(|s| s.rank));
+            let p = &self.dem.particles;
+            let sides = &stage.sides;
+            let (outgoing, incoming) = stage_messages(ranks, (Tag::HaloDown, Tag::HaloUp), |side| {
+                wire::pack_halo(p, &sides[side].as_ref().expect("a side with a process").send)
+            });
+            self.traffic.halo_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
+            let got = by_side(ranks, self.comm.exchange(outgoing, &incoming));
+            let p = &mut self.dem.particles;
+            for (side, bytes) in stage.sides.iter().zip(&got) {
+                if let (Some(side), Some(bytes)) = (side, bytes) {
+                    wire::unpack_halo(p, &side.recv, bytes);
+                }
+            }
         }
+        self.traffic.halo_exchanges += 1;
     }
 
     /// One step of every process: a rebuild where any list needs one, the forces and the
@@ -234,7 +308,6 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
 
     /// The distributed rebuild (module docs).
     fn rebuild(&mut self, carried: Option<&mut Carried>) {
-        let rank = self.comm.rank();
         let domain = self.dem.domain.clone();
         let p = &self.dem.particles;
         let owned = self.owned();
@@ -252,77 +325,20 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
                 (lo_owned || owned_ids.contains(hi)).then_some(SpringRecord { key, spring, from_lower_owner: lo_owned })
             })
             .collect();
-        // 1. migration, particles in slot order (a process alone re-sorts exactly as the
-        //    serial DEM does)
-        let neighbours = self.grid.neighbours(rank);
-        let mut kept = Vec::new();
-        let mut leaving: HashMap<usize, Vec<wire::ParticleRecord>> = HashMap::new();
+        // 1. migration, stage by stage, the particles in slot order (a process alone
+        //    re-sorts exactly as the serial DEM does)
         let width = carried.as_ref().map_or(0, |c| c.width);
         let values_of = |i: usize| carried.as_ref().map_or(&[][..], |c| &c.values[i * width..(i + 1) * width]);
-        let mut kept_values: Vec<f64> = Vec::new();
-        let mut leaving_values: HashMap<usize, Vec<f64>> = HashMap::new();
+        let mut moving = Moving { records: vec![], values: vec![], width };
         for i in (0..p.len()).filter(|&i| owned[i]) {
-            let to = self.grid.owner(&domain.wrap(p.position_next[i]));
-            if to == rank {
-                kept.push(wire::record(p, i));
-                kept_values.extend_from_slice(values_of(i));
-            } else {
-                assert!(
-                    neighbours.contains(&to),
-                    "particle {} moved from the sub-box of process {rank} to that of {to}, beyond its neighbours",
-                    p.id[i]
-                );
-                leaving.entry(to).or_default().push(wire::record(p, i));
-                leaving_values.entry(to).or_default().extend_from_slice(values_of(i));
-            }
+            moving.records.push(wire::record(p, i));
+            moving.values.extend_from_slice(values_of(i));
         }
-        let outgoing: Vec<(usize, Tag, Vec<u8>)> = neighbours
-            .iter()
-            .map(|&to| {
-                let particles = leaving.remove(&to).unwrap_or_default();
-                let springs = springs_of(&pool, particles.iter().map(|r| r.id), n);
-                let carried = leaving_values.remove(&to).unwrap_or_default();
-                (to, Tag::Migrate, Parcel { particles, springs, carried }.encode())
-            })
-            .collect();
-        self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
-        let incoming: Vec<(usize, Tag)> = neighbours.iter().map(|&r| (r, Tag::Migrate)).collect();
-        for bytes in self.comm.exchange(outgoing, &incoming) {
-            let parcel = Parcel::decode(&bytes);
-            kept.extend(parcel.particles);
-            pool.extend(parcel.springs);
-            kept_values.extend(parcel.carried);
-        }
+        let Moving { records: kept, values: kept_values, .. } = self.migrate(moving, &mut pool);
         let kept_count = kept.len();
         let owned_ids = IdSet::of(n, kept.iter().map(|r| r.id));
-
-        // 2. ghosts, one parcel per neighbour (in the order of `neighbours`)
-        let mut parcels: Vec<Parcel> = neighbours.iter().map(|_| Parcel::default()).collect();
-        let mut targets = Vec::new();
-        for r in &kept {
-            self.grid.ghost_targets(rank, &domain.wrap(r.position_next), &mut targets);
-            for t in &targets {
-                let k = neighbours.binary_search(t).expect("a ghost goes to a neighbour");
-                parcels[k].particles.push(r.clone());
-            }
-        }
-        for parcel in &mut parcels {
-            parcel.springs = springs_of(&pool, parcel.particles.iter().map(|r| r.id), n);
-        }
-        let ids = |parcel: &Parcel| -> Vec<u32> { parcel.particles.iter().map(|r| r.id).collect() };
-        let sent: Vec<Vec<u32>> = parcels.iter().map(ids).collect();
-        let outgoing: Vec<(usize, Tag, Vec<u8>)> =
-            neighbours.iter().zip(&parcels).map(|(&to, parcel)| (to, Tag::Ghosts, parcel.encode())).collect();
-        let incoming: Vec<(usize, Tag)> = neighbours.iter().map(|&r| (r, Tag::Ghosts)).collect();
-        self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
-        let got: Vec<Parcel> = self.comm.exchange(outgoing, &incoming).iter().map(|b| Parcel::decode(b)).collect();
-        let links: Vec<(usize, Vec<u32>, Vec<u32>)> =
-            neighbours.iter().zip(sent).zip(&got).map(|((&r, sent), parcel)| (r, sent, ids(parcel))).collect();
-        let mut local = kept;
-        for parcel in got {
-            local.extend(parcel.particles);
-            pool.extend(parcel.springs);
-        }
+        // 2. ghosts, stage by stage
+        let (local, sent_and_got) = self.send_ghosts(kept, &mut pool);
 
         // 3. the list, springs from the lower id's owner where there is a choice
         pool.sort_by_key(|s| (s.key, !s.from_lower_owner));
@@ -331,7 +347,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.dem.particles = wire::particles_of(&local);
         self.dem.owned = None;
         self.dem.neighbors.rebuild_with_springs(&mut self.dem.particles, &domain, &springs);
-        self.index(&owned_ids, &links);
+        self.index(&owned_ids, &sent_and_got);
         self.traffic.rebuilds += 1;
         // the carried values to the particles' new slots (the list build re-sorted them)
         if let Some(c) = carried {
@@ -351,6 +367,88 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
                 }
             }
         }
+    }
+
+    /// Step 1 of a rebuild: the owned particles (with their carried values) to their new
+    /// owners, stage by stage: at each, those outside the sub-box along its axis go to the
+    /// side they left by, with the springs of `pool` they take part in; what arrives (a
+    /// migrant that crossed an edge passed on) joins `pool` and the particles. Returns this
+    /// process's particles after the move.
+    fn migrate(&mut self, mut kept: Moving, pool: &mut Vec<SpringRecord>) -> Moving {
+        let (rank, n, width) = (self.comm.rank(), self.global_count, kept.width);
+        for (k, ranks) in self.grid.stages(rank) {
+            let mut staying = Moving { records: vec![], values: vec![], width };
+            let mut leaving: [Moving; 2] = std::array::from_fn(|_| Moving { records: vec![], values: vec![], width });
+            for (m, r) in kept.records.into_iter().enumerate() {
+                let values = &kept.values[m * width..(m + 1) * width];
+                let to = match self.grid.leaving_side(rank, &self.dem.domain.wrap(r.position_next), k) {
+                    None => &mut staying,
+                    Some(side) => {
+                        assert!(ranks[side].is_some(), "particle {} crossed a wall of the box", r.id);
+                        &mut leaving[side]
+                    }
+                };
+                to.records.push(r);
+                to.values.extend_from_slice(values);
+            }
+            let (outgoing, incoming) = stage_messages(ranks, (Tag::MigrateDown, Tag::MigrateUp), |side| {
+                let Moving { records: particles, values: carried, .. } = std::mem::take(&mut leaving[side]);
+                let springs = springs_of(pool, particles.iter().map(|r| r.id), n);
+                Parcel { particles, springs, carried }.encode()
+            });
+            self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
+            for bytes in self.comm.exchange(outgoing, &incoming) {
+                let parcel = Parcel::decode(&bytes);
+                staying.records.extend(parcel.particles);
+                pool.extend(parcel.springs);
+                staying.values.extend(parcel.carried);
+            }
+            kept = staying;
+        }
+        kept
+    }
+
+    /// Step 2 of a rebuild: ghosts, stage by stage: what this process holds (its `owned`
+    /// particles and the ghosts of the earlier stages) within reach of a face along the
+    /// stage's axis goes to the process across it, with the springs of `pool` it takes part
+    /// in; what arrives joins `pool`. Returns the particles held (owned first, then the
+    /// ghosts in the order received) and the ids sent and received per stage and side.
+    fn send_ghosts(
+        &mut self,
+        owned: Vec<wire::ParticleRecord>,
+        pool: &mut Vec<SpringRecord>,
+    ) -> (Vec<wire::ParticleRecord>, StageIds) {
+        let (rank, n) = (self.comm.rank(), self.global_count);
+        let mut local = owned;
+        let mut sent_and_got: StageIds = Vec::new();
+        let ids = |parcel: &Parcel| -> Vec<u32> { parcel.particles.iter().map(|r| r.id).collect() };
+        for (k, ranks) in self.grid.stages(rank) {
+            let mut parcels: [Parcel; 2] = Default::default();
+            for r in &local {
+                let near = self.grid.ghost_sides(rank, &self.dem.domain.wrap(r.position_next), k);
+                for side in (0..2).filter(|&side| near[side]) {
+                    parcels[side].particles.push(r.clone());
+                }
+            }
+            for parcel in &mut parcels {
+                parcel.springs = springs_of(pool, parcel.particles.iter().map(|r| r.id), n);
+            }
+            let sent = parcels.each_ref().map(ids);
+            let (outgoing, incoming) =
+                stage_messages(ranks, (Tag::GhostsDown, Tag::GhostsUp), |side| parcels[side].encode());
+            self.traffic.rebuild_bytes += outgoing.iter().map(|m| m.2.len() as u64).sum::<u64>();
+            let got = by_side(ranks, self.comm.exchange(outgoing, &incoming));
+            let mut sides: [Option<Side<u32>>; 2] = [None, None];
+            for (side, bytes) in got.into_iter().enumerate() {
+                let (Some(r), Some(bytes)) = (ranks[side], bytes) else { continue };
+                let parcel = Parcel::decode(&bytes);
+                sides[side] = Some(Side { rank: r, send: sent[side].clone(), recv: ids(&parcel) });
+                local.extend(parcel.particles);
+                pool.extend(parcel.springs);
+            }
+            sent_and_got.push(sides);
+        }
+        (local, sent_and_got)
     }
 
     /// Sums over the processes of the owned particles' kinetic and rotational energy (J),
@@ -597,43 +695,53 @@ pub struct Totals {
 }
 
 /// Which particles of a whole state (slots of `all`, in id order on every process) a
-/// process owns, and the ghosts it sends to and receives from each neighbour: the
-/// particles in its own sub-box, and those of each neighbour's within reach of it.
+/// process owns, and the ghosts it sends and receives in each stage of the exchange: the
+/// particles in its own sub-box, and what reaches it from its neighbours' by the routes
+/// of [`ProcessGrid::ghost_routes`].
 struct Bands {
     mine: Vec<usize>,
-    /// per neighbour in rank order: (rank, slots sent to it, slots received from it)
-    links: Vec<(usize, Vec<usize>, Vec<usize>)>,
+    /// per stage, per side (0 below, 1 above): the process there, the slots sent to it and
+    /// those received from it
+    stages: Vec<[Option<Side<usize>>; 2]>,
 }
 
 impl Bands {
     fn of(grid: &ProcessGrid, rank: usize, n: usize, x: impl Fn(usize) -> Vector3<f64>) -> Self {
         let neighbours = grid.neighbours(rank);
-        let mut links: Vec<(usize, Vec<usize>, Vec<usize>)> = neighbours.iter().map(|&r| (r, vec![], vec![])).collect();
+        let plan = grid.stages(rank);
+        let mut stages: Vec<[Option<Side<usize>>; 2]> = plan
+            .iter()
+            .map(|(_, ranks)| ranks.map(|r| r.map(|rank| Side { rank, send: vec![], recv: vec![] })))
+            .collect();
+        let stage_of = |axis: usize| plan.iter().position(|&(k, _)| k == axis).expect("a stage per cut axis");
         let mut mine = Vec::new();
-        let mut targets = Vec::new();
+        let mut routes: Vec<GhostRoute> = Vec::new();
         for i in 0..n {
             let xi = x(i);
             let owner = grid.owner(&xi);
             if owner == rank {
                 mine.push(i);
-                grid.ghost_targets(rank, &xi, &mut targets);
-                for t in &targets {
-                    let k = neighbours.binary_search(t).expect("a ghost goes to a neighbour");
-                    links[k].1.push(i);
+            } else if neighbours.binary_search(&owner).is_err() {
+                continue;
+            }
+            grid.ghost_routes(owner, &xi, &mut routes);
+            for route in &routes {
+                let stage = &mut stages[stage_of(route.axis)];
+                if route.sender == rank {
+                    stage[route.side].as_mut().expect("a side with a process").send.push(i);
                 }
-            } else if let Ok(k) = neighbours.binary_search(&owner) {
-                grid.ghost_targets(owner, &xi, &mut targets);
-                if targets.contains(&rank) {
-                    links[k].2.push(i);
+                if route.holder == rank {
+                    // the sender's side below is this process's above
+                    stage[1 - route.side].as_mut().expect("a side with a process").recv.push(i);
                 }
             }
         }
-        Self { mine, links }
+        Self { mine, stages }
     }
 
-    /// This process's particles: its own, then the ghosts from each neighbour in rank order.
+    /// This process's particles: its own, then the ghosts of each stage and side.
     fn particles(&self, all: &Particles) -> Particles {
-        let ghosts = self.links.iter().flat_map(|l| &l.2);
+        let ghosts = self.stages.iter().flatten().flatten().flat_map(|s| &s.recv);
         let records: Vec<wire::ParticleRecord> =
             self.mine.iter().chain(ghosts).map(|&i| wire::record(all, i)).collect();
         wire::particles_of(&records)

@@ -22,6 +22,19 @@ pub struct ProcessGrid {
 
 const AXES: [&str; 3] = ["x", "y", "z"];
 
+/// One leg of a ghost's way through the staged exchange ([`ProcessGrid::ghost_routes`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GhostRoute {
+    /// the process that takes the ghost
+    pub holder: usize,
+    /// the axis of the stage in which it arrives
+    pub axis: usize,
+    /// the process that sends it in that stage
+    pub sender: usize,
+    /// the sender's side it goes to: 0 below, 1 above
+    pub side: usize,
+}
+
 impl ProcessGrid {
     /// The grid of `dims` (or slabs along y, `[1, ranks, 1]`) over `domain` for `ranks`
     /// processes, or why it cannot be cut: the grid must have `ranks` cells, and a
@@ -88,9 +101,99 @@ impl ProcessGrid {
 
     /// The owner of a particle at `x` (m, inside the box).
     pub fn owner(&self, x: &Vector3<f64>) -> usize {
-        let t = self.thickness();
-        let c = |k: usize| ((x[k] / t[k]).floor().max(0.0) as usize).min(self.dims[k] - 1);
-        self.rank_at([c(0), c(1), c(2)])
+        self.rank_at([self.coord(x, 0), self.coord(x, 1), self.coord(x, 2)])
+    }
+
+    /// The grid coordinate along axis `k` of the sub-box holding `x` (m, inside the box).
+    pub fn coord(&self, x: &Vector3<f64>, k: usize) -> usize {
+        ((x[k] / self.thickness()[k]).floor().max(0.0) as usize).min(self.dims[k] - 1)
+    }
+
+    /// The stages of the exchange between neighbours: one per cut axis, x first, each with
+    /// the process below `rank` along it and the one above (`None` beyond a wall; on a
+    /// periodic axis of two processes both are the other one). Particles cross an edge or a
+    /// corner one stage after another, relayed by the processes across the faces: six
+    /// messages at most where the direct exchange of a 3-D grid needs 26.
+    pub fn stages(&self, rank: usize) -> Vec<(usize, [Option<usize>; 2])> {
+        let c = self.coords(rank);
+        let across = |k: usize, dir: i64| {
+            self.step(c[k], k, dir).map(|to| {
+                let mut d = c;
+                d[k] = to;
+                self.rank_at(d)
+            })
+        };
+        (0..3).filter(|&k| self.dims[k] > 1).map(|k| (k, [across(k, -1), across(k, 1)])).collect()
+    }
+
+    /// Which way (0 below, 1 above) along cut axis `k` a particle of `rank`'s sub-box at
+    /// `x` lies in the sub-box of the process there: the migration of the stage of `k`
+    /// (`None`: it stays along `k`).
+    pub fn leaving_side(&self, rank: usize, x: &Vector3<f64>, k: usize) -> Option<usize> {
+        let (c, to) = (self.coords(rank)[k], self.coord(x, k));
+        if to == c {
+            None
+        } else if self.step(c, k, -1) == Some(to) {
+            Some(0)
+        } else {
+            assert_eq!(
+                self.step(c, k, 1),
+                Some(to),
+                "a particle moved from the sub-box of process {rank} past the next one along {}",
+                AXES[k]
+            );
+            Some(1)
+        }
+    }
+
+    /// Whether a particle that `rank` holds at `x` goes as a ghost, at the stage of axis
+    /// `k`, to the process below (0) and the one above (1): within the reach of that face
+    /// of `rank`'s sub-box, with a process beyond it.
+    pub fn ghost_sides(&self, rank: usize, x: &Vector3<f64>, k: usize) -> [bool; 2] {
+        let c = self.coords(rank)[k];
+        let (lo, hi) = self.bounds(rank, k);
+        [
+            self.step(c, k, -1).is_some() && x[k] < lo + self.reach,
+            self.step(c, k, 1).is_some() && x[k] >= hi - self.reach,
+        ]
+    }
+
+    /// How a particle of `owner` at `x` reaches each process that takes it as a ghost
+    /// through the staged exchange ([`Self::stages`]), into `out`: the holder, the axis of
+    /// the stage it arrives in, the process that sends it then (the owner across a face,
+    /// a holder of an earlier stage across an edge or a corner) and the sender's side it
+    /// goes to. The holders are [`Self::ghost_targets`]'s.
+    pub fn ghost_routes(&self, owner: usize, x: &Vector3<f64>, out: &mut Vec<GhostRoute>) {
+        out.clear();
+        let c = self.coords(owner);
+        // per axis: (displacement, coordinate) of the owner's own and of the sides that take it
+        let options = |k: usize| -> Vec<(i64, usize)> {
+            let sides = self.ghost_sides(owner, x, k);
+            let mut o = vec![(0, c[k])];
+            for (side, dir) in [(0, -1i64), (1, 1)] {
+                if sides[side] {
+                    o.push((dir, self.step(c[k], k, dir).expect("a side with a process")));
+                }
+            }
+            o
+        };
+        let (ox, oy, oz) = (options(0), options(1), options(2));
+        for &(dx, gx) in &ox {
+            for &(dy, gy) in &oy {
+                for &(dz, gz) in &oz {
+                    let (d, g) = ([dx, dy, dz], [gx, gy, gz]);
+                    let Some(axis) = (0..3).rev().find(|&k| d[k] != 0) else { continue };
+                    let mut from = g;
+                    from[axis] = c[axis];
+                    out.push(GhostRoute {
+                        holder: self.rank_at(g),
+                        axis,
+                        sender: self.rank_at(from),
+                        side: (d[axis] > 0) as usize,
+                    });
+                }
+            }
+        }
     }
 
     /// [lo, hi) of `rank`'s sub-box along axis `k` (m).
@@ -234,6 +337,24 @@ mod tests {
         g.ghost_targets(0, &Vector3::new(1.8, 1.0, 1.0), &mut out);
         assert_eq!(out, vec![1]);
         assert_eq!((g.band(4, 1), g.band(0, 0)), ((0.0, 6.0), (-2.0, 4.0)));
+        // the corner's seven holders through the stages: x from the owner, y from the owner
+        // or its x neighbour, z from a holder of the x and y stages, each holder once
+        let mut routes = vec![];
+        g.ghost_routes(0, &Vector3::new(0.2, 0.3, 0.1), &mut routes);
+        let mut holders: Vec<usize> = routes.iter().map(|r| r.holder).collect();
+        holders.sort_unstable();
+        assert_eq!(holders, want);
+        let route = |c: [usize; 3]| *routes.iter().find(|r| r.holder == g.rank_at(c)).unwrap();
+        let r = route([1, 2, 1]);
+        assert_eq!((r.axis, r.sender, r.side), (2, g.rank_at([1, 2, 0]), 0));
+        let r = route([1, 2, 0]);
+        assert_eq!((r.axis, r.sender, r.side), (1, g.rank_at([1, 0, 0]), 0));
+        let r = route([1, 0, 0]);
+        assert_eq!((r.axis, r.sender, r.side), (0, 0, 0));
+        // the stages: the other process is on both sides of an axis of two; y has two others
+        assert_eq!(g.stages(0), vec![(0, [Some(1), Some(1)]), (1, [Some(8), Some(4)]), (2, [Some(2), Some(2)])]);
+        assert_eq!(g.leaving_side(4, &Vector3::new(0.5, 1.9, 0.5), 1), Some(0));
+        assert_eq!(g.leaving_side(4, &Vector3::new(0.5, 2.1, 0.5), 1), None);
         assert!(ProcessGrid::new(&d, 12, Some([2, 2, 2]), 0.5).unwrap_err().contains("makes 8 processes"));
         assert!(ProcessGrid::new(&d, 10, Some([5, 2, 1]), 0.5).unwrap_err().contains("at most 4 along x"));
     }

@@ -19,13 +19,20 @@ pub enum Kind {
     Collective,
 }
 
-const SLOTS: usize = 13;
+const SLOTS: usize = 14;
 
 /// The tags of a kind (slot 0: the all-gathers, which carry no tag).
 fn slots(k: Kind) -> &'static [usize] {
     use Tag::*;
     match k {
-        Kind::Particles => &[Migrate as usize, Ghosts as usize, Halo as usize],
+        Kind::Particles => &[
+            MigrateDown as usize,
+            MigrateUp as usize,
+            GhostsDown as usize,
+            GhostsUp as usize,
+            HaloDown as usize,
+            HaloUp as usize,
+        ],
         Kind::GasHalo => &[GasHaloDown as usize, GasHaloUp as usize],
         Kind::GasPlanes => &[GasOwners as usize, GasFill as usize],
         Kind::Collective => &[0, Collective as usize, Gather as usize, Sum as usize],

@@ -20,19 +20,23 @@ pub mod threads;
 mod wire;
 
 pub use decomposed::{Carried, DecomposedDem, DecomposedState, DemSettings, Totals, Traffic};
-pub use grid::ProcessGrid;
+pub use grid::{GhostRoute, ProcessGrid};
 pub use group::Group;
 
 /// Message tags: what a message is, so that two messages between the same pair of
 /// processes cannot be taken for each other.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Tag {
-    /// particles (and their springs) moving to their new owner at a rebuild
-    Migrate = 1,
+    /// particles (and their springs) moving to their new owner at a rebuild, to the
+    /// process below along the stage's axis (`Down`) or above (`Up`)
+    MigrateDown = 1,
+    MigrateUp = 3,
     /// ghost copies for a neighbouring process, at a rebuild
-    Ghosts = 2,
+    GhostsDown = 2,
+    GhostsUp = 5,
     /// the state of the ghosts, every step
-    Halo = 4,
+    HaloDown = 4,
+    HaloUp = 13,
     /// collectives built from point-to-point messages (thread communicator)
     Collective = 6,
     /// gathers to the root
@@ -47,6 +51,18 @@ pub enum Tag {
     GasOwners = 11,
     /// an owner's planes for a process that reads them (`planes::fill_from_owners`)
     GasFill = 12,
+}
+
+impl Tag {
+    /// The tag of a message of the staged exchange to the process on `side` (0 below, 1
+    /// above): (down, up) by side. The one received from `side` carries the other.
+    pub fn towards(side: usize, (down, up): (Tag, Tag)) -> Tag {
+        if side == 0 {
+            down
+        } else {
+            up
+        }
+    }
 }
 
 /// The processes a decomposed run spans. Every process calls the collective methods in

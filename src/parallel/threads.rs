@@ -122,8 +122,8 @@ mod tests {
             let up = (c.rank() + 1) % 3;
             let down = (c.rank() + 2) % 3;
             let got = c.exchange(
-                vec![(up, Tag::Halo, vec![c.rank() as u8]), (down, Tag::Ghosts, vec![10 + c.rank() as u8])],
-                &[(up, Tag::Ghosts), (down, Tag::Halo)],
+                vec![(up, Tag::HaloDown, vec![c.rank() as u8]), (down, Tag::GhostsDown, vec![10 + c.rank() as u8])],
+                &[(up, Tag::GhostsDown), (down, Tag::HaloDown)],
             );
             (s, m, got)
         });

@@ -78,6 +78,13 @@ fn stop_with_sigusr1(args: &[String], run: &Path, rows: usize) -> (std::process:
     (status, err, waited)
 }
 
+/// The neighbour rebuilds a run's summary reports ("..., N neighbour rebuilds)").
+fn neighbour_rebuilds(summary: &str) -> u64 {
+    let at = summary.find(" neighbour rebuilds").unwrap_or_else(|| panic!("no rebuild count in {summary}"));
+    let count = summary[..at].rsplit(|c: char| !c.is_ascii_digit()).next().unwrap();
+    count.parse().unwrap_or_else(|_| panic!("a rebuild count in {summary}"))
+}
+
 fn require_mpi_build() {
     let probe = Command::new("mpirun")
         .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", BIN, "run", "--help"])
@@ -94,6 +101,7 @@ fn two_three_and_four_processes_write_the_serial_series() {
     let serial = dir.path().join("serial");
     let out = Command::new(BIN).args(gas_args(&serial)).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let serial_rebuilds = neighbour_rebuilds(&String::from_utf8_lossy(&out.stdout));
     let path = serial.join("series.csv");
     let reference = NumericTable::read(&path).unwrap();
     let col = |name: &str| reference.column(name, &path).unwrap();
@@ -109,6 +117,9 @@ fn two_three_and_four_processes_write_the_serial_series() {
         let text = String::from_utf8_lossy(&out.stdout);
         let [x, y, z] = grid.unwrap_or([1, n, 1]);
         assert!(text.contains(&format!("{n} processes ({x} x {y} x {z} along x, y, z)")), "{text}");
+        // the processes decide each rebuild together (an allreduce overlapped with the
+        // ghosts' messages), at the steps the serial run rebuilds
+        assert_eq!(neighbour_rebuilds(&text), serial_rebuilds, "{n} processes: rebuilds\n{text}");
         let p = run.join("series.csv");
         let got = NumericTable::read(&p).unwrap();
         assert_eq!(got.header, reference.header);

@@ -240,7 +240,9 @@ fn the_staged_exchange_relays_edges_and_corners_in_six_messages_a_step() {
     assert_eq!(staged, direct, "the ghosts of the staged exchange are the direct rule's");
     for (rank, o) in out.iter().enumerate() {
         let (halos, rebuilds) = (o.2.halo_exchanges, o.2.rebuilds);
-        assert_eq!(o.5, 6 * halos + 12 * rebuilds, "rank {rank}: {} messages, {halos} halos, {rebuilds} rebuilds", o.5);
+        // the start's list build, counted among the rebuilds, sends nothing
+        let sent = 6 * halos + 12 * (rebuilds - 1);
+        assert_eq!(o.5, sent, "rank {rank}: {} messages, {halos} halos, {rebuilds} rebuilds", o.5);
     }
     assert!(traffic.rebuilds >= 3, "{} rebuilds", traffic.rebuilds);
     matches_serial("3 x 3 x 3", diff, totals, &dem);

@@ -41,6 +41,8 @@ pub struct Traffic {
     pub halo_exchanges: u64,
     /// migrants and ghosts with their springs, at rebuilds
     pub rebuild_bytes: u64,
+    /// list builds, the start's included as the serial DEM counts them (the start's
+    /// sends nothing: every process finds its ghosts in the whole state)
     pub rebuilds: u64,
     /// ghosts held now
     pub ghosts: usize,
@@ -55,6 +57,9 @@ pub struct DecomposedDem<'c, C: Communicator> {
     /// particles over all processes
     pub global_count: usize,
     pub traffic: Traffic,
+    /// whether the next step rebuilds, decided after the last one while its ghosts' state
+    /// travelled (`None`: decide when asked)
+    decided: Option<bool>,
 }
 
 /// Values a caller keeps per slot (`width` per slot, slot order) that must follow their
@@ -160,7 +165,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         dem.neighbors.rebuild(&mut dem.particles, &domain);
         // the start's half step counts towards the next rebuild, as in the serial DEM
         dem.neighbors.drift = drift;
-        let mut d = Self::assemble(comm, grid, dem, &bands, &all, all.len(), Traffic::default());
+        let traffic = Traffic { rebuilds: 1, ..Traffic::default() };
+        let mut d = Self::assemble(comm, grid, dem, &bands, &all, all.len(), traffic);
         // the start's half kick gave the ghosts wrong velocities: take the owners'
         d.halo();
         Ok(d)
@@ -178,7 +184,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         global_count: usize,
         traffic: Traffic,
     ) -> Self {
-        let mut d = Self { dem, comm, grid, stages: vec![], global_count, traffic };
+        let mut d = Self { dem, comm, grid, stages: vec![], global_count, traffic, decided: None };
         let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
         let owned_ids = IdSet::of(global_count, ids(&bands.mine).into_iter());
         let stages: StageIds = bands
@@ -274,11 +280,36 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
 
     /// Whether any process's list needs a rebuild now (every process takes part, and each
     /// takes the largest drift as its own so they agree on the next one too).
+    /// After a step the decision was taken while the ghosts' state travelled
+    /// ([`Self::advance`]); otherwise it is taken now.
     pub fn rebuild_due(&mut self) -> bool {
-        let need = (self.dem.collisions && self.dem.neighbors.needs_rebuild()) as u8 as f64;
-        let m = self.comm.max(&[self.dem.neighbors.drift, need]);
-        self.dem.neighbors.drift = m[0];
-        self.dem.collisions && (m[1] > 0.0 || self.dem.neighbors.needs_rebuild())
+        if let Some(due) = self.decided.take() {
+            return due;
+        }
+        let m = self.comm.max(&self.decision_values());
+        self.decide(&m)
+    }
+
+    /// What the processes' rebuild decision reduces: this process's drift bound and
+    /// whether its list needs a rebuild.
+    fn decision_values(&self) -> [f64; 2] {
+        [self.dem.neighbors.drift, (self.dem.collisions && self.dem.neighbors.needs_rebuild()) as u8 as f64]
+    }
+
+    fn decide(&mut self, maxima: &[f64]) -> bool {
+        self.dem.neighbors.drift = maxima[0];
+        self.dem.collisions && (maxima[1] > 0.0 || self.dem.neighbors.needs_rebuild())
+    }
+
+    /// The ghosts' new state after a step, with the next step's rebuild decision reduced
+    /// meanwhile (`Communicator::max_while`): the allreduce and the halo's messages wait
+    /// out their latencies together. The decision reads only the drift, which the halo
+    /// leaves alone, so it is the one the next step would take.
+    fn halo_deciding(&mut self) {
+        let values = self.decision_values();
+        let comm = self.comm;
+        let maxima = comm.max_while(&values, &mut || self.halo());
+        self.decided = Some(self.decide(&maxima));
     }
 
     /// The distributed rebuild, now, on every process (after [`Self::rebuild_due`] said so
@@ -291,23 +322,25 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     /// given, in slot order), then the ghosts' new state from their owners.
     pub fn advance(&mut self, fluid: Option<&FluidForces>) {
         self.dem.advance(fluid);
-        self.halo();
+        self.halo_deciding();
     }
 
     /// [`Self::advance`] written in place ([`Self::step_in_place`] says what that asks).
     pub fn advance_in_place(&mut self, fluid: Option<&FluidForces>) {
         self.dem.advance_in_place(fluid);
-        self.halo();
+        self.halo_deciding();
     }
 
     /// The ghosts' state (position_next, velocity, angular velocity) from their owners,
     /// after a caller changed the owned particles' (the coupling's rewind to the start).
     pub fn refresh_ghosts(&mut self) {
+        self.decided = None;
         self.halo();
     }
 
     /// The distributed rebuild (module docs).
     fn rebuild(&mut self, carried: Option<&mut Carried>) {
+        self.decided = None;
         let domain = self.dem.domain.clone();
         let p = &self.dem.particles;
         let owned = self.owned();

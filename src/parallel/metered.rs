@@ -124,6 +124,14 @@ impl<C: Communicator> Communicator for Metered<'_, C> {
         }
         top
     }
+    fn max_while(&self, values: &[f64], work: &mut dyn FnMut()) -> Vec<f64> {
+        let top = self.inner.max_while(values, work);
+        let stages = self.size().next_power_of_two().trailing_zeros() as usize;
+        if stages > 0 {
+            self.count(0, 8 * values.len() * stages);
+        }
+        top
+    }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         let all = self.inner.all_gather(bytes);
         let others: usize = all.iter().enumerate().filter(|&(r, _)| r != self.rank()).map(|(_, b)| b.len()).sum();

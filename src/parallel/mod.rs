@@ -119,6 +119,14 @@ pub trait Communicator {
         }
         top
     }
+    /// [`Self::max`] of `values` with `work` done meanwhile: where the transport can, the
+    /// reduction's messages travel while `work` exchanges its own (under MPI an
+    /// MPI_Iallreduce around it), so the latencies of the two overlap. The same maxima as
+    /// `max`; `work` may exchange messages but make no collective call.
+    fn max_while(&self, values: &[f64], work: &mut dyn FnMut()) -> Vec<f64> {
+        work();
+        self.max(values)
+    }
     /// Every process's bytes, in rank order, on every process.
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>>;
     /// Whether any one thread at a time may make the calls (not only the one that started

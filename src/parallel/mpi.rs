@@ -104,6 +104,23 @@ impl Communicator for MpiComm {
         self.world.all_reduce_into(&send[..], &mut top[..], mpi::collective::SystemOperation::max());
         top
     }
+    /// One MPI_Iallreduce, started before `work` and waited for after it: the DEM's
+    /// rebuild decision travels while the ghosts' state does.
+    fn max_while(&self, values: &[f64], work: &mut dyn FnMut()) -> Vec<f64> {
+        let send: Vec<f64> = values.iter().map(|&v| if v.is_nan() { f64::NEG_INFINITY } else { v }).collect();
+        let mut top = vec![0.0; values.len()];
+        mpi::request::scope(|scope| {
+            let request = self.world.immediate_all_reduce_into(
+                scope,
+                &send[..],
+                &mut top[..],
+                mpi::collective::SystemOperation::max(),
+            );
+            work();
+            request.wait();
+        });
+        top
+    }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {
         let mut counts = vec![0 as Count; self.size];
         self.world.all_gather_into(&(bytes.len() as Count), &mut counts[..]);

@@ -63,6 +63,12 @@ for phi in "${phis[@]}"; do
   else
     echo "seed-study: phi $phi starts in $dir"
     mkdir -p "$dir"
+    # random insertion stops at 0.35 (dem::insertion::RANDOM_INSERTION_MAX_PHI): denser
+    # runs start from a simple-cubic lattice, from rest as the others
+    placement=()
+    if python3 -c "import sys; sys.exit(0 if float(sys.argv[1]) > 0.35 else 1)" "$phi"; then
+      placement=(--set 'particles.placement="lattice"')
+    fi
     nice -n 19 "$bin" run scenes/reference_box.toml --threads "$threads" \
       --set "particles.volume_fraction=$phi" \
       --set "time.duration_tstar=$duration" \
@@ -71,7 +77,7 @@ for phi in "${phis[@]}"; do
       --set "output.checkpoint_interval=0.0118" \
       --set "filter.from_tstar=15" \
       --set "filter.filters=$filters" \
-      "${extra[@]}" > "$dir/log" 2>&1
+      "${placement[@]}" "${extra[@]}" > "$dir/log" 2>&1
   fi
   touch "$dir/done"
 done

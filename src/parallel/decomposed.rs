@@ -89,6 +89,13 @@ struct Side<T> {
     recv: Vec<T>,
 }
 
+impl<T> Side<T> {
+    /// The same side with its lists turned into others (ids into slots, slots into ids).
+    fn map<U>(&self, f: impl Fn(&[T]) -> Vec<U>) -> Side<U> {
+        Side { rank: self.rank, send: f(&self.send), recv: f(&self.recv) }
+    }
+}
+
 /// Messages to send: (rank, tag, bytes).
 type Outgoing = Vec<(usize, Tag, Vec<u8>)>;
 
@@ -124,6 +131,12 @@ struct Moving {
     records: Vec<wire::ParticleRecord>,
     values: Vec<f64>,
     width: usize,
+}
+
+impl Moving {
+    fn new(width: usize) -> Self {
+        Self { records: vec![], values: vec![], width }
+    }
 }
 
 /// The ids sent and received per stage and side (what [`DecomposedDem::index`] turns into
@@ -187,15 +200,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         let mut d = Self { dem, comm, grid, stages: vec![], global_count, traffic, decided: None };
         let ids = |slots: &[usize]| -> Vec<u32> { slots.iter().map(|&i| all.id[i]).collect() };
         let owned_ids = IdSet::of(global_count, ids(&bands.mine).into_iter());
-        let stages: StageIds = bands
-            .stages
-            .iter()
-            .map(|sides| {
-                sides
-                    .each_ref()
-                    .map(|side| side.as_ref().map(|s| Side { rank: s.rank, send: ids(&s.send), recv: ids(&s.recv) }))
-            })
-            .collect();
+        let stages: StageIds =
+            bands.stages.iter().map(|sides| sides.each_ref().map(|side| side.as_ref().map(|s| s.map(ids)))).collect();
         d.index(&owned_ids, &stages);
         d
     }
@@ -212,11 +218,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         self.dem.owned = Some(p.id.iter().map(|&id| owned.contains(id)).collect());
         self.stages = stages
             .iter()
-            .map(|sides| Stage {
-                sides: sides.each_ref().map(|side| {
-                    side.as_ref().map(|s| Side { rank: s.rank, send: slots(&s.send), recv: slots(&s.recv) })
-                }),
-            })
+            .map(|sides| Stage { sides: sides.each_ref().map(|side| side.as_ref().map(|s| s.map(slots))) })
             .collect();
         self.traffic.ghosts = stages.iter().flatten().flatten().map(|s| s.recv.len()).sum();
     }
@@ -362,7 +364,7 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
         //    re-sorts exactly as the serial DEM does)
         let width = carried.as_ref().map_or(0, |c| c.width);
         let values_of = |i: usize| carried.as_ref().map_or(&[][..], |c| &c.values[i * width..(i + 1) * width]);
-        let mut moving = Moving { records: vec![], values: vec![], width };
+        let mut moving = Moving::new(width);
         for i in (0..p.len()).filter(|&i| owned[i]) {
             moving.records.push(wire::record(p, i));
             moving.values.extend_from_slice(values_of(i));
@@ -410,8 +412,8 @@ impl<'c, C: Communicator> DecomposedDem<'c, C> {
     fn migrate(&mut self, mut kept: Moving, pool: &mut Vec<SpringRecord>) -> Moving {
         let (rank, n, width) = (self.comm.rank(), self.global_count, kept.width);
         for (k, ranks) in self.grid.stages(rank) {
-            let mut staying = Moving { records: vec![], values: vec![], width };
-            let mut leaving: [Moving; 2] = std::array::from_fn(|_| Moving { records: vec![], values: vec![], width });
+            let mut staying = Moving::new(width);
+            let mut leaving: [Moving; 2] = std::array::from_fn(|_| Moving::new(width));
             for (m, r) in kept.records.into_iter().enumerate() {
                 let values = &kept.values[m * width..(m + 1) * width];
                 let to = match self.grid.leaving_side(rank, &self.dem.domain.wrap(r.position_next), k) {

@@ -88,6 +88,14 @@ impl<'c, C: Communicator> Metered<'c, C> {
         }
     }
 
+    /// An allreduce of `len` doubles as a recursive doubling receives it: log2 P times.
+    fn count_allreduce(&self, len: usize) {
+        let stages = self.size().next_power_of_two().trailing_zeros() as usize;
+        if stages > 0 {
+            self.count(0, 8 * len * stages);
+        }
+    }
+
     fn count(&self, slot: usize, bytes: usize) {
         self.bytes[slot].fetch_add(bytes as u64, Ordering::Relaxed);
         self.messages[slot].fetch_add(1, Ordering::Relaxed);
@@ -118,18 +126,12 @@ impl<C: Communicator> Communicator for Metered<'_, C> {
     /// doubling receives: the values, log2 P times.
     fn max(&self, values: &[f64]) -> Vec<f64> {
         let top = self.inner.max(values);
-        let stages = self.size().next_power_of_two().trailing_zeros() as usize;
-        if stages > 0 {
-            self.count(0, 8 * values.len() * stages);
-        }
+        self.count_allreduce(values.len());
         top
     }
     fn max_while(&self, values: &[f64], work: &mut dyn FnMut()) -> Vec<f64> {
         let top = self.inner.max_while(values, work);
-        let stages = self.size().next_power_of_two().trailing_zeros() as usize;
-        if stages > 0 {
-            self.count(0, 8 * values.len() * stages);
-        }
+        self.count_allreduce(values.len());
         top
     }
     fn all_gather(&self, bytes: Vec<u8>) -> Vec<Vec<u8>> {

@@ -99,7 +99,7 @@ impl Communicator for MpiComm {
     /// values: a decomposed step asks for a maximum every step (the rebuild decision).
     /// NaN counts as -inf, as in the gathered maxima (f64::max passes it over).
     fn max(&self, values: &[f64]) -> Vec<f64> {
-        let send: Vec<f64> = values.iter().map(|&v| if v.is_nan() { f64::NEG_INFINITY } else { v }).collect();
+        let send = nan_as_lowest(values);
         let mut top = vec![0.0; values.len()];
         self.world.all_reduce_into(&send[..], &mut top[..], mpi::collective::SystemOperation::max());
         top
@@ -107,7 +107,7 @@ impl Communicator for MpiComm {
     /// One MPI_Iallreduce, started before `work` and waited for after it: the DEM's
     /// rebuild decision travels while the ghosts' state does.
     fn max_while(&self, values: &[f64], work: &mut dyn FnMut()) -> Vec<f64> {
-        let send: Vec<f64> = values.iter().map(|&v| if v.is_nan() { f64::NEG_INFINITY } else { v }).collect();
+        let send = nan_as_lowest(values);
         let mut top = vec![0.0; values.len()];
         mpi::request::scope(|scope| {
             let request = self.world.immediate_all_reduce_into(
@@ -149,4 +149,10 @@ fn displacements(counts: &[Count]) -> Vec<Count> {
             Some(d)
         })
         .collect()
+}
+
+/// The values of a maximum with NaN as -inf, as the gathered maxima take it (f64::max
+/// passes it over); MPI's MAX of a NaN is not defined.
+fn nan_as_lowest(values: &[f64]) -> Vec<f64> {
+    values.iter().map(|&v| if v.is_nan() { f64::NEG_INFINITY } else { v }).collect()
 }

@@ -14,8 +14,8 @@
 //! filtered volume fraction and the filter width, not on the domain's mean.
 
 use super::fit::{self, BinFit};
-use super::plot::{Plot, Series, Style};
-use super::report::BinRow;
+use super::plot::Style;
+use super::report::{correction_series, drag_and_slip_plots, published_label, push_bins, BinRow};
 use super::statistics::BinSums;
 use super::{BinResult, FilterResult};
 use crate::drag::filtered::{RadlSundaresan, RadlSundaresanCoefficients, RadlSundaresanVariant};
@@ -385,59 +385,20 @@ pub fn write(report: &PoolReport, out: &Path) -> Result<Vec<PathBuf>, String> {
         files.push(p);
     }
     let phis: Vec<String> = report.runs.iter().map(|r| format!("{:.2}", r.mean_volume_fraction)).collect();
-    let mut drag = Plot {
-        title: format!("Pooled filtered drag, {} runs (<phi> {})", report.runs.len(), phis.join(", ")),
-        x_label: "filtered particle volume fraction".into(),
-        y_label: format!("filtered drag / {} drag", report.law),
-        series: vec![],
-        y_range: Some((0.0, 1.6)),
-    };
-    let mut slip = Plot {
-        title: "Pooled filtered slip along -g".into(),
-        x_label: "filtered particle volume fraction".into(),
-        y_label: "filtered slip / u_t".into(),
-        series: vec![],
-        y_range: None,
-    };
+    let (mut drag, mut slip) = drag_and_slip_plots(
+        format!("Pooled filtered drag, {} runs (<phi> {})", report.runs.len(), phis.join(", ")),
+        "Pooled filtered slip along -g",
+        &report.law,
+    );
     let ut = report.terminal_velocity;
-    let grid: Vec<f64> = (1..60).map(|k| k as f64 * 0.01).collect();
     for (c, f) in report.filters.iter().enumerate() {
-        let name = format!("{:.1} d", f.width_diameters);
-        let dense: Vec<&BinResult> = f.result.bins.iter().filter(|b| !b.sparse).collect();
-        let sparse: Vec<&BinResult> = f.result.bins.iter().filter(|b| b.sparse && b.count > 0).collect();
-        drag.series.push(Series {
-            label: name.clone(),
-            points: dense.iter().map(|b| (b.phi_mean, b.normalised_drag, b.normalised_drag_uncertainty)).collect(),
-            style: Style::Points,
-            colour: c,
-        });
-        drag.series.push(Series {
-            label: String::new(),
-            points: sparse.iter().map(|b| (b.phi_mean, b.normalised_drag, f64::NAN)).collect(),
-            style: Style::Hollow,
-            colour: c,
-        });
+        push_bins(&mut drag, &mut slip, &f.result.bins, format!("{:.1} d", f.width_diameters), c, ut);
         if let Some(rs) = curve(f, report.fitted_coefficients.as_ref()) {
-            drag.series.push(Series {
-                label: if c == 0 { "fit (line)".into() } else { String::new() },
-                points: grid.iter().map(|&p| (p, 1.0 - rs.h_total(p), f64::NAN)).collect(),
-                style: Style::Line,
-                colour: c,
-            });
+            let label = if c == 0 { "fit (line)".into() } else { String::new() };
+            drag.series.push(correction_series(&rs, label, Style::Line, c));
         }
         let rs = curve(f, Some(&published)).unwrap();
-        drag.series.push(Series {
-            label: if c == 0 { "Radl & Sundaresan (dashed)".into() } else { String::new() },
-            points: grid.iter().map(|&p| (p, 1.0 - rs.h_total(p), f64::NAN)).collect(),
-            style: Style::Dashed,
-            colour: c,
-        });
-        slip.series.push(Series {
-            label: name,
-            points: dense.iter().map(|b| (b.phi_mean, b.slip_mean / ut, b.slip_uncertainty / ut)).collect(),
-            style: Style::Points,
-            colour: c,
-        });
+        drag.series.push(correction_series(&rs, published_label(c), Style::Dashed, c));
     }
     for (plot, stem) in [(&drag, "drag"), (&slip, "slip")] {
         plot.write(&out.join(stem))?;

@@ -225,53 +225,17 @@ pub fn write(report: &FilterReport, acc: &Accumulated, out: &Path) -> Result<Vec
         files.push(p);
     }
     // plots
-    let mut drag = Plot {
-        title: format!(
-            "Filtered drag, {} snapshots t* {:.0}-{:.0}",
-            report.snapshots, report.tstar_first, report.tstar_last
-        ),
-        x_label: "filtered particle volume fraction".into(),
-        y_label: format!("filtered drag / {} drag", report.law),
-        series: vec![],
-        y_range: Some((0.0, 1.6)),
-    };
-    let mut slip = Plot {
-        title: "Filtered slip along -g".into(),
-        x_label: "filtered particle volume fraction".into(),
-        y_label: "filtered slip / u_t".into(),
-        series: vec![],
-        y_range: None,
-    };
+    let (mut drag, mut slip) = drag_and_slip_plots(
+        format!("Filtered drag, {} snapshots t* {:.0}-{:.0}", report.snapshots, report.tstar_first, report.tstar_last),
+        "Filtered slip along -g",
+        &report.law,
+    );
     let ut = report.terminal_velocity;
     for (c, f) in report.filters.iter().enumerate() {
         let name = format!("{:.1} d ({:.1} cells)", f.width_diameters, f.width_cells);
-        let dense: Vec<_> = f.bins.iter().filter(|b| !b.sparse).collect();
-        let sparse: Vec<_> = f.bins.iter().filter(|b| b.sparse && b.count > 0).collect();
-        drag.series.push(Series {
-            label: name.clone(),
-            points: dense.iter().map(|b| (b.phi_mean, b.normalised_drag, b.normalised_drag_uncertainty)).collect(),
-            style: Style::Points,
-            colour: c,
-        });
-        drag.series.push(Series {
-            label: String::new(),
-            points: sparse.iter().map(|b| (b.phi_mean, b.normalised_drag, f64::NAN)).collect(),
-            style: Style::Hollow,
-            colour: c,
-        });
+        push_bins(&mut drag, &mut slip, &f.bins, name, c, ut);
         let rs = published(report, f.width, acc.diameter);
-        drag.series.push(Series {
-            label: if c == 0 { "Radl & Sundaresan (dashed)".into() } else { String::new() },
-            points: (1..60).map(|k| k as f64 * 0.01).map(|p| (p, 1.0 - rs.h_total(p), f64::NAN)).collect(),
-            style: Style::Dashed,
-            colour: c,
-        });
-        slip.series.push(Series {
-            label: name,
-            points: dense.iter().map(|b| (b.phi_mean, b.slip_mean / ut, b.slip_uncertainty / ut)).collect(),
-            style: Style::Points,
-            colour: c,
-        });
+        drag.series.push(correction_series(&rs, published_label(c), Style::Dashed, c));
     }
     let law = super::law_named(&report.law)?;
     let phi_top =
@@ -291,6 +255,71 @@ pub fn write(report: &FilterReport, acc: &Accumulated, out: &Path) -> Result<Vec
         files.push(out.join(format!("{stem}.svg")));
     }
     Ok(files)
+}
+
+/// The drag and slip plots of filtered statistics against filtered phi, without series.
+pub(super) fn drag_and_slip_plots(drag_title: String, slip_title: &str, law: &str) -> (Plot, Plot) {
+    let drag = Plot {
+        title: drag_title,
+        x_label: "filtered particle volume fraction".into(),
+        y_label: format!("filtered drag / {law} drag"),
+        series: vec![],
+        y_range: Some((0.0, 1.6)),
+    };
+    let slip = Plot {
+        title: slip_title.into(),
+        x_label: "filtered particle volume fraction".into(),
+        y_label: "filtered slip / u_t".into(),
+        series: vec![],
+        y_range: None,
+    };
+    (drag, slip)
+}
+
+/// One filter's bins on the two plots, in colour `colour`: the populated bins as points
+/// with their block errors (the slip over the terminal velocity `ut`, m/s), the sparse
+/// ones hollow on the drag plot.
+pub(super) fn push_bins(drag: &mut Plot, slip: &mut Plot, bins: &[BinResult], name: String, colour: usize, ut: f64) {
+    let dense: Vec<&BinResult> = bins.iter().filter(|b| !b.sparse).collect();
+    let sparse = bins.iter().filter(|b| b.sparse && b.count > 0);
+    drag.series.push(Series {
+        label: name.clone(),
+        points: dense.iter().map(|b| (b.phi_mean, b.normalised_drag, b.normalised_drag_uncertainty)).collect(),
+        style: Style::Points,
+        colour,
+    });
+    drag.series.push(Series {
+        label: String::new(),
+        points: sparse.map(|b| (b.phi_mean, b.normalised_drag, f64::NAN)).collect(),
+        style: Style::Hollow,
+        colour,
+    });
+    slip.series.push(Series {
+        label: name,
+        points: dense.iter().map(|b| (b.phi_mean, b.slip_mean / ut, b.slip_uncertainty / ut)).collect(),
+        style: Style::Points,
+        colour,
+    });
+}
+
+/// The normalised drag 1 - H that a Radl-Sundaresan correction gives at filtered phi
+/// 0.01-0.59, as a curve.
+pub(super) fn correction_series(rs: &RadlSundaresan, label: String, style: Style, colour: usize) -> Series {
+    Series {
+        label,
+        points: (1..60).map(|k| k as f64 * 0.01).map(|p| (p, 1.0 - rs.h_total(p), f64::NAN)).collect(),
+        style,
+        colour,
+    }
+}
+
+/// The legend entry of the published curves: on the first filter's only.
+pub(super) fn published_label(colour: usize) -> String {
+    if colour == 0 {
+        "Radl & Sundaresan (dashed)".into()
+    } else {
+        String::new()
+    }
 }
 
 /// A short human-readable summary.

@@ -4,6 +4,8 @@
 //! a fluid at rest under gravity against a wall with non-uniform eps and K, and the flux a
 //! moving void fraction drives against a wall.
 
+mod common;
+
 use foamdem::fluid::native::{NativeSettings, NativeSolver};
 use foamdem::fluid::{FluidInput, FluidSolver};
 use foamdem::mapping::Grid;
@@ -110,30 +112,9 @@ fn brinkman_flow_between_walls_converges_at_second_order() {
 #[test]
 fn gas_at_rest_under_gravity_between_walls() {
     for mixture in [None, Some(40.0)] {
-        let g = Vector3::new(0.0, -9.81, 0.0);
-        let grid = Grid::new(Vector3::new(0.01, 0.04, 0.01), [4, 16, 4], [true, false, true]);
-        let n = grid.n_cells();
-        let mut s = NativeSolver::new(
-            grid.clone(),
-            NativeSettings {
-                density: 1.3,
-                viscosity: 1.8e-5,
-                gravity: g,
-                mixture_density: mixture,
-                ..Default::default()
-            },
-        );
-        let mut eps = vec![0.0; n];
-        let mut kk = vec![0.0; n];
-        for k in 0..4 {
-            for j in 0..16 {
-                for i in 0..4 {
-                    let c = grid.index(i, j, k);
-                    eps[c] = 0.7 + 0.25 * (0.4 * j as f64).sin() + 0.02 * i as f64;
-                    kk[c] = 1e3 * (1.0 + (0.7 * j as f64).cos().powi(2));
-                }
-            }
-        }
+        let (grid, settings, eps, kk) = common::resting_gas_between_walls(mixture);
+        let (g, n) = (settings.gravity, grid.n_cells());
+        let mut s = NativeSolver::new(grid.clone(), settings);
         s.set_void_fraction(&eps);
         let src = vec![Vector3::zeros(); n];
         for _ in 0..5 {

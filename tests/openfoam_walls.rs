@@ -136,27 +136,8 @@ fn gas_at_rest_under_gravity_between_walls_in_openfoam() {
     installed();
     let dir = tempfile::tempdir().unwrap();
     for mixture in [None, Some(40.0)] {
-        let g = Vector3::new(0.0, -9.81, 0.0);
-        let grid = Grid::new(Vector3::new(0.01, 0.04, 0.01), [4, 16, 4], [true, false, true]);
-        let n = grid.n_cells();
-        let settings = NativeSettings {
-            density: 1.3,
-            viscosity: 1.8e-5,
-            gravity: g,
-            mixture_density: mixture,
-            ..Default::default()
-        };
-        let mut eps = vec![0.0; n];
-        let mut kk = vec![0.0; n];
-        for k in 0..4 {
-            for j in 0..16 {
-                for i in 0..4 {
-                    let c = grid.index(i, j, k);
-                    eps[c] = 0.7 + 0.25 * (0.4 * j as f64).sin() + 0.02 * i as f64;
-                    kk[c] = 1e3 * (1.0 + (0.7 * j as f64).cos().powi(2));
-                }
-            }
-        }
+        let (grid, settings, eps, kk) = common::resting_gas_between_walls(mixture);
+        let g = settings.gravity;
         let dir = dir.path().join(format!("rest{}", mixture.is_some()));
         // at rest the flux is zero and the relative continuity error has no scale: the speed
         // check below is the test of continuity and momentum together

@@ -4,7 +4,7 @@
 # print the rows of the table in docs/seed_study.md, each from `foamdem average` over
 # t* >= 15 (10 blocks) and the run's own summary. A Beetstra run of <phi> X goes to phi_X,
 # a run with another drag law L to L_phi_X (e.g. wen-yu_phi_0.05), a run on another grid
-# to phi_X_cells_NXxNYxNZ. summary.json is rebuilt
+# to phi_X_cells_NXxNYxNZ, one in a larger box to phi_X_box_2x. summary.json is rebuilt
 # from every run folder under docs/data/seed_study/, so publishing one study folder keeps
 # the rows of the others.
 #
@@ -44,7 +44,8 @@ for dest in "$data"/*/; do
   [ -f "$dest/series.csv" ] || continue
   name=${dest##*/}
   phi=${name##*phi_}
-  phi=${phi%%_cells_*}
+  # the number alone: a run on another grid or box has a suffix (_cells_.., _box_2x)
+  phi=${phi%%_*}
   json=$("$bin" average "$dest" --from-tstar 15 --json)
   read -r slip slip_se var var_se < <(python3 -c '
 import json,sys

@@ -9,8 +9,11 @@
 # Environment: FOAMDEM_BIN (default target/release/foamdem, copied into RUNS_DIR/bin),
 # THREADS (default 1), DURATION_TSTAR (default 35), DRAG_UPDATE_INTERVAL (default: the
 # scene default), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3), CELLS
-# (default: the scene's 16x64x16 = 3.33 d; e.g. 8x32x8 for the 6.66 d grid of item 4).
-# Each run writes RUNS_DIR/phi_X/ (RUNS_DIR/phi_X_cells_CELLS/ with CELLS) holding
+# (default: the scene's 16x64x16 = 3.33 d; e.g. 8x32x8 for the 6.66 d grid of item 4), BOX
+# (default 1: the 53.3 x 213.2 x 53.3 d box; 2 for the 106.6 x 426.4 x 106.6 d box of item
+# 2, on 32x128x32 cells of 3.33 d unless CELLS says otherwise).
+# Each run writes RUNS_DIR/phi_X/ (RUNS_DIR/phi_X_cells_CELLS/ with CELLS, .._box_BOXx with
+# BOX) holding
 # series.csv, checkpoint.bin and the in-run filtered statistics from t* 15 under filter/,
 # and a file `done` when finished. With CELLS the filters are given in diameters (10, 16.7,
 # 26.7 and 53.3 d, the widths of 3, 5, 8 and 16 cells of the 3.33 d grid).
@@ -50,6 +53,14 @@ if [ -n "${CELLS:-}" ]; then
   extra+=(--set "coupling.cells=[${CELLS//x/, }]")
   filters='["10d", "16.7d", "26.7d", "53.3d"]'
   suffix=_cells_$CELLS
+fi
+box=${BOX:-1}
+[[ $box =~ ^[1-4]$ ]] || { echo "seed-study: BOX=$box: expected 1, 2, 3 or 4 (the box's width in 53.3 d)" >&2; exit 2; }
+if [ "$box" != 1 ]; then
+  extra+=(--set "domain.size_in_diameters=[$(python3 -c "b=$box; print(f'{53.3*b:.1f}, {213.2*b:.1f}, {53.3*b:.1f}')")]")
+  # the same 3.33 d cells over the larger box
+  [ -n "${CELLS:-}" ] || extra+=(--set "coupling.cells=[$((16 * box)), $((64 * box)), $((16 * box))]")
+  suffix=${suffix}_box_${box}x
 fi
 for phi in "${phis[@]}"; do
   dir="$runs/phi_$phi$suffix"

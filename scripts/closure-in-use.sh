@@ -4,8 +4,9 @@
 # 4 x 16 x 4 cells of 13.3 d three ways (microscopic Beetstra, the published
 # Radl-Sundaresan correction, foamdem's own fit), then each run's domain-averaged slip with
 # block errors. All runs at DEM step t_c/10 (docs/study.md: the slip at t_c/10 equals the
-# t_c/50 value within its statistical error), checkpointed every 0.01 s; re-running the
-# script resumes what a killed run left. Hours on 2 cores.
+# t_c/50 value within its statistical error) and the drag update interval of the published
+# runs (10 substeps; the scene default has been 50 since 2026-12-24), checkpointed every
+# 0.01 s; re-running the script resumes what a killed run left. Hours on 2 cores.
 #
 #   scripts/closure-in-use.sh [DURATION_TSTAR] [FIT_FROM_TSTAR] [AVERAGE_FROM_TSTAR]
 #                                                               # defaults 30, 15 and 8
@@ -18,14 +19,14 @@ from="${3:-8}"
 cargo build --release --locked -q
 bin="$root/target/release/foamdem"
 common=(--quiet --set time.dem_step_fraction=0.1 --set "time.duration_tstar=$duration"
-    --set output.checkpoint_interval=0.01)
+    --set output.checkpoint_interval=0.01 --set coupling.drag_update_interval=10)
 
 run() { # DIR THREADS ARGS...: resume when a checkpoint is there (a finished run resumes
          # to its summary at once); a failed run stops the script
     local dir="$1" threads="$2"
     shift 2
     if [ -f "$dir/checkpoint.bin" ]; then
-        "$bin" run --resume "$dir" --quiet --threads "$threads"
+        "$bin" run --resume "$dir" --quiet --threads "$threads" --set coupling.drag_update_interval=10
     else
         "$bin" run "$@" --threads "$threads"
     fi

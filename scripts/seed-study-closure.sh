@@ -11,13 +11,16 @@
 # Environment: FOAMDEM_BIN (default target/release/foamdem, copied into RUNS_DIR/bin),
 # THREADS (per run, default 1), JOBS (runs at once, default 2), DURATION_TSTAR (default 30),
 # DEM_STEP_FRACTION (default 0.1: t_c/10, as docs/filtered.md's coarse runs; docs/study.md
-# found the slip at t_c/10 equal to the t_c/50 value at <phi> 0.05).
+# found the slip at t_c/10 equal to the t_c/50 value at <phi> 0.05), DRAG_UPDATE_INTERVAL
+# (default 10, the interval of the runs made so far, also on a resume; the scene default
+# has been 50 since 2026-12-24).
 # Each run writes RUNS_DIR/phi_X_CLOSURE/ (CLOSURE: microscopic, published, master) with
 # series.csv and checkpoint.bin, and a file `done` when finished.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # low priority for real (see scripts/seed-study.sh)
 echo 19 > /proc/self/autogroup 2>/dev/null || true
+interval=(--set "coupling.drag_update_interval=${DRAG_UPDATE_INTERVAL:-10}")
 root=$(pwd)
 runs=${1:-runs/seed_closure}
 shift || true
@@ -53,7 +56,7 @@ one() { # PHI CLOSURE
   fi
   if [ -f "$dir/checkpoint.bin" ]; then
     echo "seed-study-closure: $phi $closure resumes from $dir/checkpoint.bin"
-    nice -n 19 "$bin" run --threads "$threads" --resume "$dir" --quiet >> "$dir/log" 2>&1
+    nice -n 19 "$bin" run --threads "$threads" --resume "$dir" --quiet "${interval[@]}" >> "$dir/log" 2>&1
   else
     echo "seed-study-closure: $phi $closure starts in $dir"
     mkdir -p "$dir"
@@ -64,7 +67,7 @@ one() { # PHI CLOSURE
       --set "output.directory=\"$dir\"" \
       --set "output.vtk_interval=1e9" \
       --set "output.checkpoint_interval=0.0118" \
-      "${closure_keys[@]}" > "$dir/log" 2>&1
+      "${interval[@]}" "${closure_keys[@]}" > "$dir/log" 2>&1
   fi
   touch "$dir/done"
 }

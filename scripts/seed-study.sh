@@ -7,8 +7,9 @@
 #   scripts/seed-study.sh [RUNS_DIR] [PHI ...]     (default: runs/seed_study, the item-1 list)
 #
 # Environment: FOAMDEM_BIN (default target/release/foamdem, copied into RUNS_DIR/bin),
-# THREADS (default 1), DURATION_TSTAR (default 35), DRAG_UPDATE_INTERVAL (default: the
-# scene default), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3), CELLS
+# THREADS (default 1), DURATION_TSTAR (default 35), DRAG_UPDATE_INTERVAL (default 10, the
+# interval every run of the study has used, also on a resume: the scene default has been 50
+# since 2026-12-24), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3), CELLS
 # (default: the scene's 16x64x16 = 3.33 d; e.g. 8x32x8 for the 6.66 d grid of item 4), BOX
 # (default 1: the 53.3 x 213.2 x 53.3 d box; 2 for the 106.6 x 426.4 x 106.6 d box of item
 # 2, on 32x128x32 cells of 3.33 d unless CELLS says otherwise).
@@ -40,9 +41,8 @@ cp "$src" "$bin.new" && mv "$bin.new" "$bin"
 threads=${THREADS:-1}
 duration=${DURATION_TSTAR:-35}
 extra=()
-if [ -n "${DRAG_UPDATE_INTERVAL:-}" ]; then
-  extra+=(--set "coupling.drag_update_interval=$DRAG_UPDATE_INTERVAL")
-fi
+# a resume may change the interval, and would take a newer binary's default: say it always
+interval=(--set "coupling.drag_update_interval=${DRAG_UPDATE_INTERVAL:-10}")
 if [ -n "${DRAG_LAW:-}" ]; then
   extra+=(--set "fluid.drag_law=\"$DRAG_LAW\"")
 fi
@@ -70,7 +70,7 @@ for phi in "${phis[@]}"; do
   fi
   if [ -f "$dir/checkpoint.bin" ]; then
     echo "seed-study: phi $phi resumes from $dir/checkpoint.bin"
-    nice -n 19 "$bin" run --threads "$threads" --resume "$dir" >> "$dir/log" 2>&1
+    nice -n 19 "$bin" run --threads "$threads" --resume "$dir" "${interval[@]}" >> "$dir/log" 2>&1
   else
     echo "seed-study: phi $phi starts in $dir"
     mkdir -p "$dir"
@@ -88,7 +88,7 @@ for phi in "${phis[@]}"; do
       --set "output.checkpoint_interval=0.0118" \
       --set "filter.from_tstar=15" \
       --set "filter.filters=$filters" \
-      "${placement[@]}" "${extra[@]}" > "$dir/log" 2>&1
+      "${placement[@]}" "${interval[@]}" "${extra[@]}" > "$dir/log" 2>&1
   fi
   touch "$dir/done"
 done

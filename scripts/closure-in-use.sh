@@ -5,7 +5,7 @@
 # Radl-Sundaresan correction, foamdem's own fit), then each run's domain-averaged slip with
 # block errors. All runs at DEM step t_c/10 (docs/study.md: the slip at t_c/10 equals the
 # t_c/50 value within its statistical error) and the drag update interval of the published
-# runs (10 substeps; the scene default has been 50 since 2026-12-24), checkpointed every
+# runs (10 substeps, whatever the scene default), checkpointed every
 # 0.01 s; re-running the script resumes what a killed run left. Hours on 2 cores.
 #
 #   scripts/closure-in-use.sh [DURATION_TSTAR] [FIT_FROM_TSTAR] [AVERAGE_FROM_TSTAR]

@@ -12,8 +12,8 @@
 # THREADS (per run, default 1), JOBS (runs at once, default 2), DURATION_TSTAR (default 30),
 # DEM_STEP_FRACTION (default 0.1: t_c/10, as docs/filtered.md's coarse runs; docs/study.md
 # found the slip at t_c/10 equal to the t_c/50 value at <phi> 0.05), DRAG_UPDATE_INTERVAL
-# (default 10, the interval of the runs made so far, also on a resume; the scene default
-# has been 50 since 2026-12-24).
+# (default 10, the interval of the runs made so far, also on a resume; a later scene
+# default must not change them).
 # Each run writes RUNS_DIR/phi_X_CLOSURE/ (CLOSURE: microscopic, published, master) with
 # series.csv and checkpoint.bin, and a file `done` when finished.
 set -euo pipefail

@@ -8,8 +8,8 @@
 #
 # Environment: FOAMDEM_BIN (default target/release/foamdem, copied into RUNS_DIR/bin),
 # THREADS (default 1), DURATION_TSTAR (default 35), DRAG_UPDATE_INTERVAL (default 10, the
-# interval every run of the study has used, also on a resume: the scene default has been 50
-# since 2026-12-24), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3), CELLS
+# interval every run of the study has used, also on a resume: a later scene default must not
+# change them), DRAG_LAW (default: the scene's, beetstra; e.g. wen-yu for item 3), CELLS
 # (default: the scene's 16x64x16 = 3.33 d; e.g. 8x32x8 for the 6.66 d grid of item 4), BOX
 # (default 1: the 53.3 x 213.2 x 53.3 d box; 2 for the 106.6 x 426.4 x 106.6 d box of item
 # 2, on 32x128x32 cells of 3.33 d unless CELLS says otherwise).

@@ -47,11 +47,11 @@ pub struct CoupledSample {
 }
 
 /// DEM substeps between evaluations of the gas at the particles and beta when a scene does
-/// not set `coupling.drag_update_interval`: the cheapest interval measured whose
-/// developed-state slip and void-fraction variance stay within the statistical errors of
-/// the every-substep run, and whose bias on the slip, from one state, is 3e-5 u_t
-/// (docs/study.md, "Drag update interval").
-pub const DEFAULT_DRAG_UPDATE_INTERVAL: usize = 50;
+/// not set `coupling.drag_update_interval`: an interval whose developed-state slip and
+/// void-fraction variance stay within the statistical errors of the every-substep run
+/// (docs/study.md, "Drag update interval", which says why 50, cheaper and as accurate, is
+/// not the default yet).
+pub const DEFAULT_DRAG_UPDATE_INTERVAL: usize = 10;
 
 pub struct CoupledSimulation {
     pub dem: Dem,
